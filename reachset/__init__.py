@@ -1,0 +1,60 @@
+"""reachset: reachable and brakable sets of visco-elastic joints (Mansfeld & Haddadin, IROS 2014).
+
+All 1-DOF theory works in the normalized coordinates of ``NOTES.md``: tau = omega t,
+v = qdot / u_max, p = omega phi / u_max, s = u / u_max, so that eq. (8) reads
+v' = 2D (s - v) + p, p' = s - v with |p| <= sqrt(e_SL) and |s| <= 1.
+
+float64 is enabled on import: boundary roots and containment tests need it.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from reachset.closed_forms import (  # noqa: E402
+    BrakeCase,
+    ReachCase,
+    brake_case,
+    deflection_at_max_velocity,
+    eps_max,
+    f1,
+    f2,
+    f3,
+    qdot_max_deflection,
+    qdot_max_limit_cycle,
+    reach_case,
+    sqrt_esl_b12,
+    sqrt_esl_r12,
+    sqrt_esl_r23,
+)
+from reachset.flow import (  # noqa: E402
+    flow,
+    time_to_deflection,
+    time_to_velocity,
+    time_to_velocity_extremum,
+)
+from reachset.joint import Joint  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BrakeCase",
+    "Joint",
+    "ReachCase",
+    "brake_case",
+    "deflection_at_max_velocity",
+    "eps_max",
+    "f1",
+    "f2",
+    "f3",
+    "flow",
+    "qdot_max_deflection",
+    "qdot_max_limit_cycle",
+    "reach_case",
+    "sqrt_esl_b12",
+    "sqrt_esl_r12",
+    "sqrt_esl_r23",
+    "time_to_deflection",
+    "time_to_velocity",
+    "time_to_velocity_extremum",
+]

@@ -1,0 +1,39 @@
+"""The `reachset` console script. User errors exit 2 with one line on stderr, no traceback."""
+
+import sys
+
+from sweeps import xla_env  # noqa: F401  (before jax)
+
+import click  # noqa: E402
+
+from sweeps.commands import COMMANDS  # noqa: E402
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="reachset")
+def cli():
+    """Reachable and brakable sets, design regions and time-optimal control of visco-elastic
+    joints (Mansfeld & Haddadin, IROS 2014)."""
+
+
+for command in COMMANDS:
+    cli.add_command(command)
+
+
+def main(argv=None) -> int:
+    try:
+        cli.main(args=argv, prog_name="reachset", standalone_mode=False)
+    except click.exceptions.Exit as done:
+        return done.exit_code
+    except click.Abort:
+        click.echo("reachset: interrupted", err=True)
+        return 130
+    except click.ClickException as err:  # bad user input: one line, exit 2
+        msg = " ".join(err.format_message().split())
+        click.echo(f"reachset: error: {msg}", err=True)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Independent numpy/scipy reference implementations used only by the tests."""
