@@ -27,14 +27,18 @@ Both the reachable set (from the origin) and the brakable set (to the origin)
 are monotone in the horizon: the origin is an equilibrium for ``s = 0``, so a
 state reachable/brakable in N steps is also reachable/brakable in N + 1 steps.
 
-LP feasibility uses the HiGHS defaults of ``scipy.optimize.linprog``
-(primal/dual feasibility tolerance 1e-7), so an "exact" equality
-``x_N == target`` is satisfied to about 1e-7.
+LPs are solved by ``scipy.optimize.linprog`` with the HiGHS interior-point
+solver (no presolve, no crossover: about 1-2 s for N = 20000) and the default
+HiGHS tolerances (primal/dual feasibility 1e-7, IPM optimality 1e-8); it falls
+back to the HiGHS dual simplex if the IPM ends neither optimal nor infeasible.
+So an "exact" equality ``x_N == target`` holds to about 1e-7, and a target
+within ~1e-7 outside the discrete set may be reported feasible.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import scipy.linalg
@@ -98,9 +102,25 @@ def _solve(sqrt_esl, damping, dt, n, first, last, cost=None):
     if cost is not None:
         at = nx - 2 if last is None else 0
         c[at : at + 2] = cost
-    return scipy.optimize.linprog(
-        c, A_eq=a_eq, b_eq=b_eq, bounds=np.column_stack([lo, hi]), method="highs"
-    )
+    return _linprog(c, a_eq, b_eq, np.column_stack([lo, hi]))
+
+
+def _linprog(c, a_eq, b_eq, bounds):
+    """HiGHS interior point without presolve/crossover (banded KKT, ~linear in N).
+
+    Falls back to the default HiGHS dual simplex if IPX ends with a status other
+    than optimal (0) or infeasible (2).
+    """
+    with warnings.catch_warnings():
+        # run_crossover is a HiGHS option that scipy forwards verbatim (with a warning).
+        warnings.filterwarnings("ignore", "Unrecognized options", scipy.optimize.OptimizeWarning)
+        res = scipy.optimize.linprog(
+            c, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm",
+            options={"presolve": False, "run_crossover": "off"},
+        )
+    if res.status in (0, 2):
+        return res
+    return scipy.optimize.linprog(c, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
 
 
 def _optimal(res) -> float:

@@ -1,0 +1,69 @@
+"""R subset of B and the eight design regions of Fig. 10 (numbering fixed in NOTES.md).
+
+Containment. Both sets are convex, point-symmetric and span the slab |p| <= A (R only up to
+|p| = min(A, r12)), so each is {(v, p): -g(-p) <= v <= g(p)} with g its right boundary, a graph
+over p. Hence R subset of B iff g_R(p) <= g_B(p) for every p: `containment_gap` is
+max_p (g_R - g_B), measured on the exact boundaries (`direct`). Over the whole (sqrt(e_SL), D)
+plane the maximum sits at p = -A once the two boundaries touch, where g_B(-A) = 1 (x_ch^-): so
+R subset of B iff R's corner on p = -A has qdot <= u_max (`corner_gap`, tested equal to the
+direct test). The paper's worded test in Sec. III-C says ">= u_max": its inequality is reversed.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from reachset.closed_forms import brake_case, reach_case, sqrt_esl_r12
+from reachset.flow import flow
+from reachset.sets import reachable_arcs, reachable_right, brakable_right
+
+# (reach case, brake case, R subset of B) -> region, NOTES.md table; anything else is 0.
+REGION_TABLE = {
+    (3, 2, 0): 1, (3, 2, 1): 2, (2, 2, 0): 3, (2, 2, 1): 4,
+    (2, 1, 0): 5, (2, 1, 1): 6, (1, 1, 1): 7, (1, 2, 1): 8,
+}
+REGION_NAMES = ["none", "I", "II", "III", "IV", "V", "VI", "VII", "VIII"]
+
+_LOOKUP = jnp.zeros((4, 3, 2), jnp.int8)
+for (_r, _b, _s), _region in REGION_TABLE.items():
+    _LOOKUP = _LOOKUP.at[_r, _b, _s].set(_region)
+
+
+def containment_gap_direct(sqrt_esl, damping, n: int = 512):
+    """max_p (g_R(p) - g_B(p)) on the sampled exact boundaries; <= 0 iff R subset of B."""
+    r = reachable_right(sqrt_esl, damping, n)
+    b = brakable_right(sqrt_esl, damping, n)[::-1]  # p increasing, for interp
+    return jnp.max(r[:, 0] - jnp.interp(r[:, 1], b[:, 1], b[:, 0]))
+
+
+def reach_corner(sqrt_esl, damping):
+    """State where R's right boundary ends on p = -min(A, r12): (v_c, -A)."""
+    arcs = reachable_arcs(sqrt_esl, damping)
+    z = flow(*arcs.start, arcs.s1, arcs.t1, arcs.damping)
+    return jnp.stack(flow(*z, -arcs.s1, arcs.t2, arcs.damping))
+
+
+def corner_gap(sqrt_esl, damping):
+    """v_c - 1 where R meets p = -A (so B's corner is x_ch^- = (1, -A)); <= 0 iff R subset of B.
+
+    In case r1 (A >= r12) R is the limit cycle R(r12), whose corner is (-1, -r12): inside
+    B(r12), and B grows with A, so R subset of B holds (the tests confirm it directly)."""
+    in_r1 = sqrt_esl >= sqrt_esl_r12(damping)
+    return jnp.where(in_r1, -2.0, reach_corner(sqrt_esl, damping)[0] - 1.0)
+
+
+def r_subset_b(sqrt_esl, damping):
+    """True iff R is a subset of B (fast, exact corner criterion)."""
+    return corner_gap(sqrt_esl, damping) <= 0.0
+
+
+def region(reach, brake, subset):
+    """Region 1-8 from (reach case, brake case, R subset of B); 0 for any other combination."""
+    return _LOOKUP[reach, brake, subset.astype(jnp.int32)]
+
+
+def label(sqrt_esl, damping):
+    """All labels of one joint: (reach_case, brake_case, r_subset_b, region)."""
+    r = reach_case(sqrt_esl, damping)
+    b = brake_case(sqrt_esl, damping)
+    s = r_subset_b(sqrt_esl, damping)
+    return r, b, s.astype(jnp.int8), region(r, b, s)
