@@ -67,3 +67,42 @@ def label(sqrt_esl, damping):
     b = brake_case(sqrt_esl, damping)
     s = r_subset_b(sqrt_esl, damping)
     return r, b, s.astype(jnp.int8), region(r, b, s)
+
+
+_RSUBB_FLOOR = 1e-9  # below this sqrt(e_SL) the containment is taken as its A -> 0 limit
+_RSUBB_STEPS = 80  # bisection in log(A): far below 1e-6 relative over a 1e9..1e15 wide bracket
+
+
+def rsubb(damping):
+    """Smallest sqrt(e_SL) from which R is a subset of B, at damping D.
+
+    Containment is monotone in sqrt(e_SL) (checked in the tests), so this is the root of
+    `corner_gap` in (0, r12), found by bisection in log sqrt(e_SL) to far below 1e-6 relative.
+    Returns 0 if R subset of B for every sqrt(e_SL) (down to 1e-9) and +inf if for none (D = 0,
+    where B is the mirror image of R and the two are never nested).
+    """
+    hi0 = jnp.minimum(sqrt_esl_r12(damping), 1e15)
+    lo0 = jnp.asarray(_RSUBB_FLOOR)
+
+    def step(_, bracket):
+        lo, hi = bracket
+        mid = jnp.sqrt(lo * hi)
+        inside = corner_gap(mid, damping) <= 0.0
+        return jnp.where(inside, lo, mid), jnp.where(inside, mid, hi)
+
+    _, hi = jax.lax.fori_loop(0, _RSUBB_STEPS, step, (lo0, hi0))
+    always = corner_gap(lo0, damping) <= 0.0
+    never = damping <= 0.0
+    return jnp.where(never, jnp.inf, jnp.where(always, 0.0, hi))
+
+
+def region_summary(sqrt_esl: float, damping: float) -> dict:
+    """The region fields of `reachset info --json` for one joint."""
+    r, b, s, reg = (int(x) for x in label(sqrt_esl, damping))
+    bound = float(rsubb(damping))
+    return {
+        "r_subset_b": bool(s),
+        "region": reg,
+        "region_name": REGION_NAMES[reg],
+        "rsubb": None if bound == float("inf") else bound,
+    }

@@ -6,6 +6,7 @@ import math
 import click
 
 import reachset as rs
+from reachset import regions
 from sweeps.joint_options import joint_from_options, joint_options
 
 
@@ -33,16 +34,10 @@ def joint_summary(joint: rs.Joint) -> dict:
             "b12": _finite_or_none(float(rs.sqrt_esl_b12(d))),
         },
     }
-    summary.update(_region_fields(a, d))
+    fields = regions.region_summary(a, d)
+    summary["boundaries"]["rsubb"] = fields.pop("rsubb")
+    summary.update(fields)
     return summary
-
-
-def _region_fields(a: float, d: float) -> dict:
-    try:
-        from reachset import regions
-    except ImportError:  # the region labeller is not built yet
-        return {}
-    return regions.region_summary(a, d)
 
 
 @click.command("info")
