@@ -129,3 +129,10 @@ def time_to_velocity_extremum(v, p, s, damping):
     w0 = v - s
     dw0 = -2.0 * damping * w0 + p
     return first_zero(dw0, -2.0 * damping * dw0 - w0, damping)
+
+
+def time_to_deflection_extremum(v, p, s, damping):
+    """First t > 0 at which p has an extremum (p' = s - v = 0) under constant s; +inf if p is
+    constant. Closed form; used where a level is met tangentially (ill-conditioned by bisection)."""
+    w0 = v - s
+    return first_zero(-w0, 2.0 * damping * w0 - p, damping)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from reachset.closed_forms import sqrt_esl_r12
-from reachset.flow import flow, time_to_deflection
+from reachset.flow import flow, time_to_deflection, time_to_deflection_extremum
 
 N_PER_ARC = 2048
 
@@ -91,7 +91,13 @@ def reachable_arcs(sqrt_esl, damping) -> Arcs:
     """Right boundary of R. For sqrt(e_SL) >= r12 (case r1) the deflection limit is inactive and
     R is the limit-cycle interior, which is exactly the construction at sqrt(e_SL) = r12: the
     limit cycle touches p = +-r12 at (+-1, +-r12) and switches on p = 0."""
-    return deflection_bounded_arcs(jnp.minimum(sqrt_esl, sqrt_esl_r12(damping)), damping)
+    r12 = sqrt_esl_r12(damping)
+    arcs = deflection_bounded_arcs(jnp.minimum(sqrt_esl, r12), damping)
+    # In r1 arc 2 meets p = -r12 tangentially (the cycle's lowest point): take the closed-form
+    # extremum time rather than an ill-conditioned crossing.
+    z = flow(*arcs.start, arcs.s1, arcs.t1, damping)
+    t_bottom = time_to_deflection_extremum(z[0], z[1], -arcs.s1, damping)
+    return arcs._replace(t2=jnp.where(sqrt_esl >= r12, t_bottom, arcs.t2))
 
 
 def reachable_right(sqrt_esl, damping, n: int = N_PER_ARC) -> jnp.ndarray:
@@ -103,7 +109,7 @@ def brakable_right(sqrt_esl, damping, n: int = N_PER_ARC) -> jnp.ndarray:
     """(2n, 2) right boundary of B, clockwise from its corner on p = +A to x_ch^- = (1, -A)."""
     mirrored = sample_arcs(deflection_bounded_arcs(sqrt_esl, -damping), n)
     # The mirror p -> -p reverses orientation: reverse so that it runs clockwise again.
-    return (mirrored * jnp.array([1.0, -1.0]))[::-1]
+    return mirrored.at[:, 1].multiply(-1.0)[::-1]
 
 
 def reachable_boundary(sqrt_esl, damping, n: int = N_PER_ARC) -> jnp.ndarray:

@@ -125,3 +125,15 @@ def test_events_are_jittable_and_vmappable():
     batched = jax.jit(jax.vmap(time_to_deflection))(*map(jnp.asarray, args))
     looped = [time_to_deflection(*a) for a in args.T]
     np.testing.assert_allclose(np.asarray(batched), np.array(looped), rtol=1e-12, atol=1e-13)
+
+
+@pytest.mark.parametrize("damping", DAMPINGS)
+def test_time_to_deflection_extremum_matches_events(damping):
+    from reachset.flow import time_to_deflection_extremum
+
+    rng = np.random.default_rng(9)
+    for _ in range(6):
+        v, p, s = rng.uniform(-2, 2), rng.uniform(-1, 1), rng.choice([-1.0, 1.0])
+        got = float(time_to_deflection_extremum(v, p, s, damping))
+        ref = ode.first_event([v, p], s, damping, lambda x: s - x[0], 10 * np.pi)
+        assert got == pytest.approx(ref, abs=1e-8)
