@@ -136,4 +136,6 @@ def test_time_to_deflection_extremum_matches_events(damping):
         v, p, s = rng.uniform(-2, 2), rng.uniform(-1, 1), rng.choice([-1.0, 1.0])
         got = float(time_to_deflection_extremum(v, p, s, damping))
         ref = ode.first_event([v, p], s, damping, lambda x: s - x[0], 10 * np.pi)
-        assert got == pytest.approx(ref, abs=1e-8)
+        # The reference locates a zero of a signal decaying like exp(-D t) with absolute
+        # tolerance ~1e-13, so its time error grows like 1e-13 / slope ~ 1e-12 exp(D t).
+        assert got == pytest.approx(ref, abs=1e-8 + 1e-12 * np.exp(damping * ref))
