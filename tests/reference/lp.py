@@ -13,22 +13,29 @@ continuous trajectory of a piecewise-constant input.  The approximations are:
 
 * The deflection constraint ``|p_k| <= A`` is enforced at the sample points
   ``k = 0..N`` only.  Between samples a bang arc can exceed ``|p| <= A`` by
-  O(dt^2) (the sample points bracket a maximum of a smooth arc), so the
-  discrete sets are slight *over*-approximations near the constraint.
+  O(dt^2) (the sample points bracket a maximum of a smooth arc), so near
+  the constraint the discrete sets can slightly *over*-approximate (while the
+  piecewise-constant input below makes them slightly *under*-approximate).
 * The input is piecewise constant.  A continuous optimal (bang-bang, or
   bang-singular-bang along ``|p| = A``) input can be approximated by a
   piecewise-constant one to O(dt) in the states, since a fractional value of
   ``s`` in the step that contains a switch reproduces the switch to first
   order.  Hence the discrete minimum time is an upper bound on the continuous
-  one within about one step, up to the O(dt^2) sampling slack above, and the
-  discrete support functions converge to the continuous ones as dt -> 0.
+  one (up to the O(dt^2) sampling slack above) that exceeds it by O(dt):
+  about one to two steps (observed 1.1-1.8 steps for single bang arcs at
+  D = 0, dt = 0.01-0.02, since hitting a point *exactly* at a grid time needs
+  slack).  The discrete support functions converge to the continuous ones as
+  dt -> 0 (observed relative error ~1e-5 at dt = 0.01-0.02).
 
 Both the reachable set (from the origin) and the brakable set (to the origin)
 are monotone in the horizon: the origin is an equilibrium for ``s = 0``, so a
 state reachable/brakable in N steps is also reachable/brakable in N + 1 steps.
 
 LPs are solved by ``scipy.optimize.linprog`` with the HiGHS interior-point
-solver (no presolve, no crossover: about 1-2 s for N = 20000) and the default
+solver (no presolve, no crossover; measured on 2 cores: 0.3-0.7 s for
+N = 5000, 1-8 s for N = 20000, the spread being whether IPX needs its slower
+basis-preconditioned final iterations; the default dual simplex took 15-25 s
+and could fail at N = 20000) and the default
 HiGHS tolerances (primal/dual feasibility 1e-7, IPM optimality 1e-8); it falls
 back to the HiGHS dual simplex if the IPM ends neither optimal nor infeasible.
 So an "exact" equality ``x_N == target`` holds to about 1e-7, and a target
@@ -188,7 +195,7 @@ def min_time_reach(target, sqrt_esl, damping, dt, t_max) -> float:
 
     Bisection on the integer N (monotone feasibility) with N <= floor(t_max/dt);
     returns ``math.inf`` if infeasible at t_max.  Upper bound of the continuous
-    minimum time within about one step (see module docstring).
+    minimum time, larger by O(dt), about 1-2 steps (see module docstring).
     """
     return _min_time(np.zeros(2), np.asarray(target, dtype=float), sqrt_esl, damping, dt, t_max)
 
