@@ -1,0 +1,64 @@
+"""Unconstrained time-optimal braking (Problem II with the deflection limit inactive).
+
+Pontryagin (Sec. II-D-1): the input is bang-bang with switches pi/wd apart, so the solution from
+x0 is a first arc (sign -sign(margin), 0 < tau_1 <= pi/wd) until S_b is met, k - 1 full half
+periods, then the final arc along C_1 (see `switching`). tau_1 is the first sign change of the
+switching margin along the first arc, found by bisection; the rest is read off the curve in
+closed form. The result is exact up to rounding; the deflection limit is not considered here.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from reachset.flow import flow
+from reachset.switching import locate, switching_margin
+
+_STEPS = 64
+_ON_CURVE = 1e-12
+
+
+class BangBang(NamedTuple):
+    """tau_1 with sign s_1, then n_half half periods of alternating sign, then tau_final.
+
+    The final arc's sign is s_1 * (-1)^(n_half + 1) when tau_1 > 0.
+    """
+
+    s1: jnp.ndarray
+    tau1: jnp.ndarray
+    n_half: jnp.ndarray
+    tau_final: jnp.ndarray
+    t_f: jnp.ndarray
+
+
+def _first_switch(v, p, s1, damping):
+    """First tau in (0, pi/wd] where the margin along the s1-arc from (v, p) changes sign."""
+    h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
+    m0 = switching_margin(v, p, damping)
+
+    def bisect(_, bracket):
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        m = switching_margin(*flow(v, p, s1, mid, damping), damping)
+        same = m * m0 > 0.0
+        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+
+    _, hi = jax.lax.fori_loop(0, _STEPS, bisect, (jnp.zeros_like(h), h))
+    return hi
+
+
+def brake_unconstrained(v, p, damping) -> BangBang:
+    """Time-optimal bang-bang braking of (v, p) to the origin, deflection limit ignored."""
+    h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
+    here = locate(v, p, damping)
+    on_curve = (jnp.abs(here.margin) <= _ON_CURVE) & (here.k == 1)
+    s1 = jnp.where(here.sign * here.margin > 0, -1.0, 1.0)
+    tau1 = jnp.where(on_curve, 0.0, _first_switch(v, p, s1, damping))
+    hit = locate(*flow(v, p, s1, tau1, damping), damping)
+    n_half = jnp.where(on_curve, 0.0, hit.k - 1.0)
+    tau_final = jnp.where(on_curve, here.tau_final, hit.tau_final)
+    s1 = jnp.where(on_curve, here.sign, s1)  # a state on C_1 needs the final arc only
+    origin = (v == 0.0) & (p == 0.0)
+    t_f = jnp.where(origin, 0.0, tau1 + n_half * h + tau_final)
+    return BangBang(s1, tau1, n_half, tau_final, t_f)
