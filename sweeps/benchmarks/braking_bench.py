@@ -1,0 +1,61 @@
+"""Time-optimal braking (issue 5): batched exact solutions for 1e4 states and the braking
+feedback at 1e7 evaluations, against the LP minimum-time bisection per state (extrapolated)."""
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachset.braking import brake_unconstrained
+from reachset.feedback import brake_feedback
+from sweeps.benchmarks.timing import Row, compile_and_time
+
+DAMPING = 0.21
+
+
+def _lp_reference():
+    """The independent LP reference of the test suite (tests/reference/lp.py in a checkout)."""
+    import importlib.util
+    from pathlib import Path
+
+    import reachset
+
+    path = Path(reachset.__file__).resolve().parents[1] / "tests" / "reference" / "lp.py"
+    if not path.exists():
+        raise ImportError(path)
+    spec = importlib.util.spec_from_file_location("reachset_lp_reference", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _lp_per_state(states, damping):
+    lp = _lp_reference()
+    t0 = time.perf_counter()
+    for x in states:
+        lp.min_time_brake(x, 1e3, damping, 0.01, 40.0)
+    return (time.perf_counter() - t0) / len(states)
+
+
+def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4) -> list[Row]:
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-3, 3, size=(n_solve, 2))
+    d = jnp.full(n_solve, DAMPING)
+    solve = jax.vmap(brake_unconstrained)
+    c_s, r_s, _ = compile_and_time(solve, jnp.asarray(states[:, 0]), jnp.asarray(states[:, 1]), d)
+    cap = "time-optimal braking"
+    rows = [Row(cap, "reachset batched exact solution (unconstrained)", n_solve, c_s, r_s)]
+    try:
+        per = _lp_per_state(states[:lp_sample], DAMPING)
+        rows.append(Row(cap, "LP min-time bisection per state, HiGHS (extrapolated)", n_solve,
+                        None, per * n_solve))
+    except ImportError:
+        rows.append(Row(cap, "LP baseline needs the repository's tests/ folder", n_solve, None,
+                        float("nan")))
+    big = rng.uniform(-3, 3, size=(n_feedback, 2))
+    feedback = jax.vmap(lambda v, p: brake_feedback(v, p, jnp.inf, DAMPING))
+    c_f, r_f, _ = compile_and_time(feedback, jnp.asarray(big[:, 0]), jnp.asarray(big[:, 1]))
+    rows.append(Row("braking feedback kappa(x)", "reachset jit(vmap(brake_feedback))", n_feedback,
+                    c_f, r_f))
+    return rows
