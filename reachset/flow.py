@@ -16,7 +16,8 @@ backward in time. An event that never happens is reported as t = +inf.
 import jax
 import jax.numpy as jnp
 
-_BISECTION_STEPS = 64  # bracket <= pi/wd; 2^-64 of it is below float64 resolution
+_BISECTION_STEPS = 8  # bracket <= pi/wd shrinks to pi/(256 wd) before Newton takes over
+_NEWTON_STEPS = 12  # quadratic from there; linear (halving) only at an exact tangency
 _TANGENCY_RTOL = 1e-13  # relative to the signal's size: a few hundred ulps
 
 
@@ -74,8 +75,9 @@ def first_crossing(y0, dy0, level, damping):
     runs from 0 to the first extremum t1, the second from t1 to t1 + pi/wd, and (because the
     extrema decay, or stay equal at D = 0) the value ranges of all later pieces are nested in
     that of the second. So a crossing exists iff it is bracketed in one of the first two pieces;
-    it is then found by bisection on the bracket, which is robust at tangency (a level equal to
-    an extremum is found at the extremum) and for any horizon. A crossing exactly at t = 0 does
+    it is then found by safeguarded Newton on the bracket (bisection whenever Newton would leave
+    it), which is robust at tangency (a level equal to an extremum is found at the extremum) and
+    for any horizon. A crossing exactly at t = 0 does
     not count, and a constant y never crosses.
     """
     wd = _wd(damping)
@@ -93,18 +95,36 @@ def first_crossing(y0, dy0, level, damping):
     lo = jnp.where(in_first, 0.0, t1)
     hi = jnp.where(in_first, t1, t2)
     g_lo = jnp.where(in_first, g0, g1)
+    dy_0, ddy_0 = _derivative_initial(y0, dy0, damping)
 
     def bisect(_, bracket):
         a, b = bracket
         mid = 0.5 * (a + b)
-        g_mid = oscillator(y0, dy0, mid, damping) - level
-        same = g_mid * g_lo > 0.0
+        same = (oscillator(y0, dy0, mid, damping) - level) * g_lo > 0.0
         return jnp.where(same, mid, a), jnp.where(same, b, mid)
 
-    _, hi = jax.lax.fori_loop(0, _BISECTION_STEPS, bisect, (lo, hi))
+    def safeguarded_newton(_, state):
+        # y is monotone on the bracket: Newton converges quadratically from inside it; a step
+        # that would leave the bracket is replaced by bisection (rtsafe).
+        a, b, t = state
+        g = oscillator(y0, dy0, t, damping) - level
+        dg = oscillator(dy_0, ddy_0, t, damping)
+        same = g * g_lo > 0.0
+        a, b = jnp.where(same, t, a), jnp.where(same, b, t)
+        step = t - g / jnp.where(dg == 0.0, 1.0, dg)
+        ok = (dg != 0.0) & (step >= a) & (step <= b)  # a converged step may sit on a or b
+        return a, b, jnp.where(ok, step, 0.5 * (a + b))
+
+    lo, hi = jax.lax.fori_loop(0, _BISECTION_STEPS, bisect, (lo, hi))
+    _, _, root = jax.lax.fori_loop(0, _NEWTON_STEPS, safeguarded_newton, (lo, hi, 0.5 * (lo + hi)))
     constant = (y0 == 0.0) & (dy0 == 0.0)
     found = (in_first | in_second) & ~constant
-    return jnp.where(found, hi, jnp.inf)
+    return jnp.where(found, root, jnp.inf)
+
+
+def time_to_zero_deflection(v, p, s, damping):
+    """First t > 0 at which p = 0 under constant s, in closed form; +inf if p stays 0."""
+    return first_zero(p, s - v, damping)
 
 
 def time_to_deflection(v, p, s, level, damping):

@@ -11,6 +11,7 @@ direct test). The paper's worded test in Sec. III-C says ">= u_max": its inequal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from reachset.closed_forms import brake_case, reach_case, sqrt_esl_r12
 from reachset.flow import flow
@@ -23,9 +24,10 @@ REGION_TABLE = {
 }
 REGION_NAMES = ["none", "I", "II", "III", "IV", "V", "VI", "VII", "VIII"]
 
-_LOOKUP = jnp.zeros((4, 3, 2), jnp.int8)
+# numpy, not jnp: importing reachset must not start an XLA backend (jax.distributed needs that).
+_LOOKUP = np.zeros((4, 3, 2), np.int8)
 for (_r, _b, _s), _region in REGION_TABLE.items():
-    _LOOKUP = _LOOKUP.at[_r, _b, _s].set(_region)
+    _LOOKUP[_r, _b, _s] = _region
 
 
 def containment_gap_direct(sqrt_esl, damping, n: int = 512):
@@ -58,7 +60,7 @@ def r_subset_b(sqrt_esl, damping):
 
 def region(reach, brake, subset):
     """Region 1-8 from (reach case, brake case, R subset of B); 0 for any other combination."""
-    return _LOOKUP[reach, brake, subset.astype(jnp.int32)]
+    return jnp.asarray(_LOOKUP)[reach, brake, subset.astype(jnp.int32)]
 
 
 def label(sqrt_esl, damping):

@@ -25,7 +25,12 @@ import jax
 import jax.numpy as jnp
 
 from reachset.closed_forms import sqrt_esl_r12
-from reachset.flow import flow, time_to_deflection, time_to_deflection_extremum
+from reachset.flow import (
+    flow,
+    time_to_deflection,
+    time_to_deflection_extremum,
+    time_to_zero_deflection,
+)
 
 N_PER_ARC = 2048
 
@@ -47,7 +52,7 @@ class Arcs(NamedTuple):
 def deflection_bounded_arcs(sqrt_esl, damping) -> Arcs:
     """From (1, A): s = +1 until p = 0, then s = -1 until p = -A (valid for signed damping)."""
     a = jnp.asarray(sqrt_esl, float)
-    t1 = time_to_deflection(1.0, a, 1.0, 0.0, damping)
+    t1 = time_to_zero_deflection(1.0, a, 1.0, damping)
     z = flow(1.0, a, 1.0, t1, damping)
     t2 = time_to_deflection(z[0], z[1], -1.0, -a, damping)
     return Arcs(jnp.stack([jnp.ones_like(a), a]), jnp.asarray(1.0), t1, t2, jnp.asarray(damping))
