@@ -1,5 +1,8 @@
 """Every subcommand of the `reachset` script, in the order `--help` lists them."""
 
+from sweeps.bench_cmd import bench
 from sweeps.info import info
+from sweeps.map_cmd import map_command
+from sweeps.sets_cmd import sets
 
-COMMANDS = [info]
+COMMANDS = [info, map_command, sets, bench]
