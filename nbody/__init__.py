@@ -1,4 +1,67 @@
-"""n-DOF near time-optimal braking (Sec. IV): decoupling, modal input bounds, MJX simulation.
+"""n-DOF near time-optimal braking (Sec. IV): decoupling, modal input bounds, the controller of
+Fig. 12 and the batched MJX simulation of an elastic LWR4-like arm.
 
-Not implemented yet: this package is the home of issue 6 and currently exports nothing.
+Modules: ``decouple`` (31)-(32), ``bounds`` (33)-(35) and Algorithm 1, ``controller`` (Fig. 12),
+``lwr4`` (the model), ``simulate`` (batched MJX), ``native`` (the C-engine twin),
+``braking_metrics`` (braking time and the other per-run metrics).
+
+The 1-DOF braking law is injected (``feedback(v, p, sqrt_esl, damping) -> s``); the product law is
+``reachset.feedback.brake_feedback``. Nothing here changes JAX's global configuration; the
+MJX-on-CPU XLA flag must be set before jax is imported (``sweeps.xla_env``).
 """
+
+from nbody import lwr4
+from nbody.bounds import algorithm1, modal_input_bounds, predicted_braking_time
+from nbody.controller import (
+    CONTROLLERS,
+    BrakeState,
+    Command,
+    brake_command,
+    impedance_torque,
+    initial_state,
+)
+from nbody.decouple import decouple, modal_frequencies, modal_inverse
+
+# The simulation modules import MJX (slow, and it prints to stdout); they load on first use, so
+# that `import nbody` (e.g. by the CLI's other commands) stays light.
+_LAZY = {
+    "Metrics": "nbody.braking_metrics", "braking_time": "nbody.braking_metrics",
+    "metrics": "nbody.braking_metrics",
+    "rollout_native": "nbody.native",
+    "Scenario": "nbody.simulate", "Trajectory": "nbody.simulate", "bench_braking": "nbody.simulate",
+    "rollout": "nbody.simulate", "rollout_batch": "nbody.simulate", "scenario": "nbody.simulate",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'nbody' has no attribute {name!r}")
+
+__all__ = [
+    "CONTROLLERS",
+    "BrakeState",
+    "Command",
+    "Metrics",
+    "Scenario",
+    "Trajectory",
+    "algorithm1",
+    "bench_braking",
+    "brake_command",
+    "braking_time",
+    "decouple",
+    "impedance_torque",
+    "initial_state",
+    "lwr4",
+    "metrics",
+    "modal_frequencies",
+    "modal_input_bounds",
+    "modal_inverse",
+    "predicted_braking_time",
+    "rollout",
+    "rollout_batch",
+    "rollout_native",
+    "scenario",
+]

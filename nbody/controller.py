@@ -1,0 +1,219 @@
+"""The braking controller of Fig. 12, as pure functions (model first, no jit inside).
+
+Each control step (period dt):
+
+1. M(q) from the simulator, K = diag(K_J); decouple (31): Q, m_q, omega_j = 1/sqrt(m_q,j).
+2. Modal state qdot_Q = Q^-1 qdot, phi_Q = Q^-1 phi with phi = theta_d - q, Q^-1 = Q^T K.
+3. Modal input bounds b (Algorithm 1 / closed form, or balanced; ``bounds``).
+4. Per mode, the 1-DOF time-optimal braking feedback on the normalized state
+   v_j = qdot_Q,j / b_j, p_j = omega_j phi_Q,j / b_j (NOTES.md normalization with u_max = b_j):
+   s_j = feedback(v_j, p_j, sqrt_esl, D_j), u_Q,j = b_j s_j.
+5. Retransform u = Q u_Q; the caller integrates theta_d += u dt and sends theta_d to the joint
+   impedance controller tau = K_J (theta_d - q) - D_J qdot (+ gravity compensation).
+
+The feedback is injected (``feedback(v, p, sqrt_esl, damping) -> s`` in [-1, 1], scalar, vmap-able;
+the product is ``reachset.feedback.brake_feedback``). It is called with sqrt_esl = inf: no
+deflection limit, as in the experiment (a joint-space limit |phi_i| <= phi_max,i has no exact
+per-mode counterpart, so deflection limits are not handled here). Modal damping ratios are taken from the diagonal of Q^T D_J Q (exact for damping
+proportional to stiffness; D = 0 in the experiment). Note that the 1-DOF model (7) damps the
+deflection rate, the impedance law damps qdot; the feedback sees D_j as if it were (7)'s.
+
+Sampled-data layer (beyond the paper; ``sampled=False`` switches it off). A bang-bang law held
+over 1 ms steps switches up to a step late and then chatters along the switching curve and around
+the origin (|phi| ~ u_max dt, forever). Two corrections use only the injected law and the
+mode's one-step map (``step_matrices``): (a) where the law would switch within the step, the
+step's input is cut so that the step ends on the switching surface (``_sampled``); (b) where
+the two-step deadbeat inputs of the discrete mode are admissible (|s| <= 1), they are used, which
+brings the linear mode exactly to rest. On a linear mode this brakes within about one step of
+the continuous minimum time (tests).
+
+Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at every step
+(``Command.excess``, from the command before the final clip) and then enforced by a clip, so no
+command ever exceeds the limit, whatever the feedback returns (``Command.ratio``).
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from nbody import bounds as _bounds
+from nbody.decouple import decouple, modal_frequencies, modal_inverse
+
+CONTROLLERS = ("off", "decoupled", "decoupled-balanced", "per-joint")
+DISCRETIZATIONS = ("euler", "zoh")
+_LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
+
+
+class Command(NamedTuple):
+    """One control step's result. u: (n,) commanded theta_dot_d [rad/s], clipped to the limits;
+    ratio: max_i |u_i| / u_max,i of that command (<= 1); excess: max_i |u_i| / u_max,i - 1 of
+    the command before the clip (<= 0 up to rounding: the bounds guarantee it; checked)."""
+
+    u: jnp.ndarray
+    ratio: jnp.ndarray
+    excess: jnp.ndarray
+
+
+def impedance_torque(theta_d, q, qdot, stiffness, joint_damping):
+    """Joint impedance law of the position interface: tau = K_J (theta_d - q) - D_J qdot [Nm]."""
+    return stiffness * (theta_d - q) - joint_damping * qdot
+
+
+def step_matrices(h, discretization="euler"):
+    """(Ad, Bd) of one normalized mode v' = p, p' = s - v over a step h = omega dt.
+
+    "euler": the simulator's step (semi-implicit Euler, command applied at the step start):
+    p+ = p + h s, v' = v + h p+, p' = p+ - h v'. "zoh": exact flow with the motor ramping.
+    """
+    if discretization == "euler":
+        ad = jnp.array([[1.0, h], [-h, 1.0 - h * h]])
+        bd = jnp.array([h * h, h - h**3])
+    elif discretization == "zoh":
+        c, s = jnp.cos(h), jnp.sin(h)
+        ad = jnp.array([[c, s], [-s, c]])
+        bd = jnp.array([1.0 - c, s])
+    else:
+        raise ValueError(f"discretization must be one of {DISCRETIZATIONS}, got {discretization!r}")
+    return ad, bd
+
+
+def deadbeat(v, p, h, discretization="euler"):
+    """Two-step deadbeat inputs (s0, s1) that bring (v, p) exactly to 0 on the discrete mode."""
+    ad, bd = step_matrices(h, discretization)
+    ctrb = jnp.stack([bd, ad @ bd], axis=1)
+    x = jnp.stack([v, p])
+    # x2 = Ad^2 x + Ad Bd s0 + Bd s1 = 0  ->  [Bd, Ad Bd] (s1, s0) = -Ad^2 x
+    s1, s0 = jnp.linalg.solve(ctrb, -(ad @ (ad @ x)))
+    return s0, s1
+
+
+def _sampled(feedback, v, p, damping, h, discretization):
+    """The continuous law held over one step, cut where it would switch inside the step.
+
+    If the law asks for s now but for something else at the state the step would end in, the
+    switching surface is crossed within the step: the input is then the value in [-s, s] whose
+    step ends on the surface (bisection on the affine map s -> Ad x + Bd s), so that the
+    discrete trajectory follows the switching curve instead of chattering across it.
+    """
+    ad, bd = step_matrices(h, discretization)
+    x = jnp.stack([v, p])
+
+    def law_after(s):
+        x1 = ad @ x + bd * s
+        return feedback(x1[0], x1[1], jnp.inf, damping)
+
+    s = feedback(v, p, jnp.inf, damping)
+    g_s, g_other = law_after(s), law_after(-s)
+    switches = (g_s != s) & (g_other != g_s)
+
+    def bisect(_, bracket):  # invariant: law_after(lo) == g_s, law_after(hi) != g_s
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        same = law_after(mid) == g_s
+        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, _LOOKAHEAD_STEPS, bisect, (s, -s))
+    return jnp.where(switches, lo, s)
+
+
+def _mode_inputs(feedback, v, p, damping, h, sampled, discretization):
+    if not sampled:
+        return feedback(v, p, jnp.inf, damping)
+    s = _sampled(feedback, v, p, damping, h, discretization)
+    s0, s1 = deadbeat(v, p, h, discretization)
+    capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
+    return jnp.where(capture, s0, s)
+
+
+class BrakeState(NamedTuple):
+    """Controller memory (used by "decoupled-balanced" only; others pass it through).
+
+    q_ref: (n, n) modal basis at the first active step; b_ref: (n,) balanced bounds there;
+    anchored: () whether they are set. ``initial_state(n)`` gives the unset state.
+    """
+
+    q_ref: jnp.ndarray
+    b_ref: jnp.ndarray
+    anchored: jnp.ndarray
+
+
+def initial_state(n):
+    return BrakeState(jnp.eye(n), jnp.ones(n), jnp.asarray(False))
+
+
+def _balanced_reference(state, Q, K, b_now):
+    """The anchored balanced bounds carried into the current modal basis.
+
+    The modes of M(q) are re-sorted by frequency at every step and may swap order; the anchor
+    b_ref is carried by eigenvector overlap, ref_j = sum_i (Q_ref^T K Q)_ij^2 b_ref,i. The
+    overlap matrix is orthogonal (both bases are K-orthonormal), so its squares are doubly
+    stochastic: a soft, continuous assignment that follows the modes, not their indices.
+    """
+    W = (state.q_ref.T @ K @ Q) ** 2
+    ref = jnp.where(state.anchored, W.T @ state.b_ref, b_now)
+    new = BrakeState(jnp.where(state.anchored, state.q_ref, Q),
+                     jnp.where(state.anchored, state.b_ref, b_now), jnp.asarray(True))
+    return ref, new
+
+
+def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, u_max, dt,
+                  state=None, *, sampled=True, discretization="euler"):
+    """The controller's motor velocity command for one step (Fig. 12).
+
+    Args:
+        controller: one of CONTROLLERS (static).
+        feedback: 1-DOF braking law feedback(v, p, sqrt_esl, damping) -> s (static).
+        M: (n, n) mass matrix; qdot, phi: (n,) link velocity [rad/s], deflection theta_d - q [rad].
+        stiffness, joint_damping, u_max: (n,) K_J [Nm/rad], D_J [Nms/rad], theta_dot_max [rad/s].
+        dt: control period [s].
+        state: BrakeState from the previous active step (None: a first step).
+        sampled: apply the sampled-data layer; discretization: its one-step map (static).
+    Returns:
+        (Command(u, ratio), new BrakeState). The caller keeps the new state only for steps in
+        which the command is applied.
+
+    "decoupled-balanced" anchors its bounds at its first step: the balanced bounds of the state
+    then (``bounds.modal_input_bounds``, method "balanced") become the reference of a scaled box,
+    b = k(Q) ref with the closed form k of Algorithm 1, ref carried along the modes. Re-balancing
+    at every step instead shrinks a mode's bound as its amplitude shrinks, so its normalized
+    state never approaches the origin and the modes decay geometrically together (measured: all
+    modes settle at the end, later than with the paper box); anchored bounds keep each mode on
+    its own time-optimal arc, like the paper's box.
+    """
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+    n = qdot.shape[0]
+    state = initial_state(n) if state is None else state
+    modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None))
+    if controller == "off":
+        u = jnp.zeros_like(qdot)
+    elif controller == "per-joint":
+        m_ii = jnp.diagonal(M)
+        omega = jnp.sqrt(stiffness / m_ii)
+        damping = joint_damping / (2.0 * jnp.sqrt(stiffness * m_ii))
+        s = modes(feedback, qdot / u_max, omega * phi / u_max, damping, omega * dt, sampled,
+                  discretization)
+        u = u_max * s
+    else:
+        K = jnp.diag(stiffness)
+        Q, m_q = decouple(M, K)
+        omega = modal_frequencies(m_q)
+        Qinv = modal_inverse(Q, K)
+        qdot_q, phi_q = Qinv @ qdot, Qinv @ phi
+        if controller == "decoupled":
+            b = _bounds.modal_input_bounds(Q, u_max, "paper")
+        else:
+            amplitude = jnp.hypot(qdot_q, omega * phi_q)
+            b_now = _bounds.modal_input_bounds(Q, u_max, "balanced", amplitude=amplitude,
+                                               omega=omega, dt=dt if sampled else 0.0)
+            ref, state = _balanced_reference(state, Q, K, b_now)
+            b = _bounds.scaled_box_factor(Q, u_max, ref) * ref
+        c_q = jnp.diagonal(Q.T @ jnp.diag(joint_damping) @ Q)
+        damping = 0.5 * c_q * omega
+        s = modes(feedback, qdot_q / b, omega * phi_q / b, damping, omega * dt, sampled,
+                  discretization)
+        u = Q @ (b * s)
+    excess = jnp.max(jnp.abs(u) / u_max) - 1.0
+    u = jnp.clip(u, -u_max, u_max)
+    return Command(u, jnp.max(jnp.abs(u) / u_max), excess), state

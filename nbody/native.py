@@ -1,0 +1,85 @@
+"""The native MuJoCo twin of ``simulate.rollout_batch``: the same runs stepped by the C engine
+(``mujoco.batch.Batch``, all runs on a thread pool), with the same controller code (the JAX
+``brake_command``, vmapped and jitted once) called between steps.
+
+It follows the time convention of ``simulate`` exactly, including the mass matrix of the last
+forward pass (Batch's derived fields are, like mj_step's, one substep behind the state), so its
+results equal MJX's to rounding (tests: 1e-9). It is the cross-check of the MJX simulation and
+an engine option of ``reachset brake``.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import batch as mj_batch
+
+from nbody.controller import brake_command, impedance_torque, initial_state
+from nbody.simulate import Scenario, Trajectory
+
+
+def _dense_m(m, packed):
+    """(nsim, nv, nv) symmetric mass matrices from MuJoCo's packed lower rows (M, M_colind)."""
+    rows = np.repeat(np.arange(m.nv), m.M_rownnz)
+    dense = np.zeros((packed.shape[0], m.nv, m.nv))
+    dense[:, rows, m.M_colind] = packed
+    return dense + np.tril(dense, -1).transpose(0, 2, 1)
+
+
+def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, record_every=1,
+                   ee_body=None, sampled=True, discretization="euler", nthread=0) -> Trajectory:
+    """Simulate a batch of runs (Scenario leaves with a leading batch axis) natively.
+
+    Returns a Trajectory of numpy arrays with the layout of ``simulate.rollout_batch``.
+    """
+    if n_steps % record_every:
+        raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
+    sc = Scenario(*(np.asarray(x, dtype=float) for x in scenarios))
+    nsim, nv, dt = sc.q0.shape[0], m.nv, m.opt.timestep
+    ee_body = m.nbody - 1 if ee_body is None else ee_body
+    command = jax.jit(jax.vmap(lambda M, qdot, phi, k, c, u, mem: brake_command(
+        controller, feedback, M, qdot, phi, k, c, u, dt, mem, sampled=sampled,
+        discretization=discretization)))
+    memory = jax.vmap(lambda _: initial_state(m.nv))(jnp.arange(nsim))
+    batch = mj_batch.Batch(m, nsim=nsim, nthread=nthread)
+    qpos, qvel, packed_m = batch.bind("qpos"), batch.bind("qvel"), batch.bind("M")
+    ctrl, xfrc = batch.bind("ctrl"), batch.bind("xfrc_applied")
+    qpos[:] = sc.q0
+    qvel[:] = 0.0
+    batch.forward()
+    theta_d = sc.q0.copy()
+    n_rec = n_steps // record_every
+    env = {k: np.zeros((nsim, n_steps))
+           for k in ("qdot_peak", "phi_peak", "energy", "ratio", "excess")}
+    rec = {k: np.zeros((nsim, n_rec, nv)) for k in ("q", "qdot", "theta_d", "u")}
+    for k in range(n_steps):
+        t = k * dt
+        q, qdot = qpos.copy(), qvel.copy()
+        M = _dense_m(m, packed_m)
+        phi = theta_d - q
+        cmd, new_memory = command(
+            jnp.asarray(M), jnp.asarray(qdot), jnp.asarray(phi), jnp.asarray(sc.stiffness),
+            jnp.asarray(sc.joint_damping), jnp.asarray(sc.u_max), memory)
+        u, ratio, excess = (np.asarray(x) for x in cmd)
+        active = (t >= sc.activation_time)[:, None]
+        live = jnp.asarray(active[:, 0])
+        memory = jax.tree.map(
+            lambda a, b, live=live: jnp.where(live.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+            new_memory, memory)
+        u = np.where(active, u, 0.0)
+        env["qdot_peak"][:, k] = np.abs(qdot).max(axis=1)
+        env["phi_peak"][:, k] = np.abs(phi).max(axis=1)
+        env["energy"][:, k] = 0.5 * np.einsum("bi,bij,bj->b", qdot, M, qdot) + 0.5 * np.sum(
+            sc.stiffness * phi * phi, axis=1)
+        env["ratio"][:, k] = np.where(active[:, 0], ratio, 0.0)
+        env["excess"][:, k] = np.where(active[:, 0], excess, 0.0)
+        if k % record_every == 0:
+            for key, val in (("q", q), ("qdot", qdot), ("theta_d", theta_d), ("u", u)):
+                rec[key][:, k // record_every] = val
+        theta_d = theta_d + u * dt
+        ctrl[:] = impedance_torque(theta_d, q, qdot, sc.stiffness, sc.joint_damping)
+        on = (t >= sc.push_start) & (t < sc.push_start + sc.push_duration)
+        xfrc[:] = 0.0
+        xfrc[:, ee_body, :3] = np.where(on[:, None], sc.push / sc.push_duration[:, None], 0.0)
+        batch.step()
+    return Trajectory(env["qdot_peak"], env["phi_peak"], env["energy"], env["ratio"],
+                      env["excess"], rec["q"], rec["qdot"], rec["theta_d"], rec["u"])

@@ -1,0 +1,137 @@
+"""Time-optimal reaching and braking with the deflection limit, against the exact-discretization
+LP minimum time (HiGHS), replayed with scipy's DOP853 (boundary arcs in closed form)."""
+
+import zlib
+
+import jax
+import numpy as np
+import pytest
+from matplotlib.path import Path
+
+import reachset as rs
+from reachset.arc_structure import compress, structure_name, sub_case
+from reachset.sets import brakable_boundary, reachable_boundary
+from reachset.time_optimal import batched_brake, batched_reach
+from tests.reference import lp, ode
+
+_BATCHED = {"brake": batched_brake, "reach": batched_reach}
+
+
+def _one(problem):
+    """Single-state solve through the shared batched compile (one XLA compile per module)."""
+    def solve(v, p, a, d):
+        sol = _BATCHED[problem](np.array([v]), np.array([p]), a, d)
+        return jax.tree_util.tree_map(lambda x: x[0], sol)
+
+    return solve
+
+
+SOLVE = {"brake": _one("brake"), "reach": _one("reach")}
+# One joint per case and sub-case family; none of them round.
+JOINTS = {
+    "r3,b2": (0.43, 0.21),
+    "r2,b2": (0.93, 0.16),
+    "r2,b1": (1.7, 0.23),
+    "r1,b2": (1.87, 0.84),
+    "D=0": (0.77, 0.0),
+    "b1 near corner": (1.946, 0.2678),
+}
+
+
+def _inside(poly, rng, n):
+    path, pts = Path(poly), []
+    while len(pts) < n:
+        x = rng.uniform(poly.min(0), poly.max(0))
+        if path.contains_point(x):
+            pts.append(x)
+    return pts
+
+
+def _replay(x0, arcs, damping, sqrt_esl):
+    """Independent replay: DOP853 on bang arcs, v' = p on boundary arcs; returns end, max |p|."""
+    x, peak = np.array(x0, float), abs(x0[1])
+    for kind, dur in arcs:
+        if kind == 0:
+            assert abs(abs(x[1]) - sqrt_esl) < 1e-6 and abs(x[0]) <= 1 + 1e-6
+            x = np.array([x[0] + x[1] * dur, x[1]])
+            assert abs(x[0]) <= 1 + 1e-6  # boundary control needs |qdot| <= u_max
+        else:
+            t = np.linspace(0, dur, 50)
+            from scipy.integrate import solve_ivp
+
+            sol = solve_ivp(ode.rhs(damping, float(kind)), (0, max(dur, 1e-300)), x,
+                            method="DOP853", rtol=1e-12, atol=1e-13, t_eval=t)
+            peak = max(peak, np.abs(sol.y[1]).max())
+            x = sol.y[:, -1]
+    return x, peak
+
+
+def _check(problem, a, d, x, dt=0.01):
+    sol = SOLVE[problem](x[0], x[1], a, d)
+    assert bool(sol.feasible), (problem, a, d, x)
+    t_f = float(sol.t_f)
+    ref = (lp.min_time_brake if problem == "brake" else lp.min_time_reach)(x, a, d, dt, 60.0)
+    # The LP time is an upper bound within its discretization: 1% plus two steps.
+    assert ref - 0.01 * ref - 2 * dt <= t_f <= ref + 1e-6, (problem, a, d, x, t_f, ref)
+    arcs = compress(sol.arcs.kind, sol.arcs.duration)
+    start = x if problem == "brake" else np.zeros(2)
+    end, peak = _replay(start, arcs, d, a)
+    goal = np.zeros(2) if problem == "brake" else np.asarray(x)
+    assert np.abs(end - goal).max() < 1e-6, (problem, a, d, x, arcs, end)
+    assert peak <= a * (1 + 1e-7) + 1e-7
+    if int(sol.family) == 0:  # unconstrained bang-bang: no bang longer than pi/wd (eq. 17)
+        h = np.pi / np.sqrt(1 - d * d)
+        assert all(t <= h + 1e-9 for k, t in arcs if k != 0)
+    return arcs
+
+
+@pytest.mark.parametrize("name", JOINTS)
+@pytest.mark.parametrize("problem", ["brake", "reach"])
+def test_minimum_time_matches_lp(name, problem):
+    a, d = JOINTS[name]
+    poly = np.asarray((brakable_boundary if problem == "brake" else reachable_boundary)(a, d))
+    rng = np.random.default_rng(zlib.crc32(f"{name}{problem}".encode()))
+    for x in _inside(poly, rng, 3):
+        _check(problem, a, d, x)
+
+
+def test_every_sub_case_occurs_and_is_optimal():
+    """r3,1-3 and b2,1-3 at a joint in r3/b2, on states chosen inside each area."""
+    a, d = 0.43, 0.21
+    seen = set()
+    rng = np.random.default_rng(4)
+    for problem, poly in (("reach", reachable_boundary(a, d)), ("brake", brakable_boundary(a, d))):
+        for x in _inside(np.asarray(poly), rng, 14):
+            sol = SOLVE[problem](x[0], x[1], a, d)
+            arcs = compress(sol.arcs.kind, sol.arcs.duration)
+            seen.add(sub_case(problem, a, d, arcs))
+    assert {"r3,1", "r3,2", "r3,3", "b2,1", "b2,2", "b2,3"} <= seen, seen
+
+
+def test_boundary_states_and_the_origin():
+    a, d = 0.43, 0.21
+    assert float(SOLVE["brake"](0.0, 0.0, a, d).t_f) == 0.0
+    # On the lower boundary inside the ride segment: ride, then the final arc.
+    _check("brake", a, d, np.array([0.6, -a]))
+    # Just outside B and R: infeasible, not an error.
+    poly = np.asarray(brakable_boundary(a, d))
+    far = poly[np.argmax(poly[:, 0])] * 1.01
+    assert not bool(SOLVE["brake"](far[0], far[1], a, d).feasible)
+    assert not bool(SOLVE["reach"](3.0, 0.0, a, d).feasible)
+
+
+def test_structure_names():
+    assert structure_name([(1, 1.0), (-1, 1.0)]) == "bang-bang"
+    assert structure_name([(1, 1.0), (0, 1.0), (-1, 1.0)]) == "bang-singular-bang"
+    assert structure_name([(-1, 1.0), (1, 1.0), (0, 1.0), (1, 1.0)]) == "bang-bang-singular-bang"
+
+
+def test_batched_equals_looped():
+    a, d = 0.93, 0.16
+    rng = np.random.default_rng(2)
+    xs = np.array(_inside(np.asarray(brakable_boundary(a, d)), rng, 8))
+    batched = batched_brake(xs[:, 0], xs[:, 1], a, d)
+    for k, x in enumerate(xs):
+        one = SOLVE["brake"](x[0], x[1], a, d)
+        np.testing.assert_allclose(batched.t_f[k], one.t_f, rtol=1e-12)
+        np.testing.assert_allclose(batched.arcs.duration[k], one.arcs.duration, atol=1e-12)
