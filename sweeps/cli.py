@@ -21,8 +21,14 @@ for command in COMMANDS:
 
 
 def main(argv=None) -> int:
+    import shlex
+
+    from sweeps import output
+
+    args = sys.argv[1:] if argv is None else list(argv)
+    output.COMMAND_LINE = shlex.join(["reachset", *args])
     try:
-        cli.main(args=argv, prog_name="reachset", standalone_mode=False)
+        cli.main(args=args, prog_name="reachset", standalone_mode=False)
     except click.exceptions.Exit as done:
         return done.exit_code
     except click.Abort:

@@ -21,6 +21,8 @@ from pathlib import Path
 import reachset
 
 NETCDF_ENGINE = "scipy"
+# The invocation being served; `sweeps.cli.main` sets it (argv may come from a caller, not sys).
+COMMAND_LINE: str | None = None
 NETCDF_FORMAT = "NETCDF3_64BIT"
 
 
@@ -47,7 +49,7 @@ def provenance(parameters: dict, command_line: str | None = None) -> dict:
     """Attributes every data file carries: the exact command line, the version, the parameters
     (as JSON, since NetCDF attributes are flat)."""
     return {
-        "command_line": " ".join(sys.argv) if command_line is None else command_line,
+        "command_line": command_line or COMMAND_LINE or " ".join(sys.argv),
         "reachset_version": reachset.__version__,
         "parameters": json.dumps(parameters, sort_keys=True),
     }

@@ -77,3 +77,26 @@ def test_sets_writes_the_interface_layout(tmp_path):
     assert "sets" in ds.attrs["command_line"] and ds.attrs["reachset_version"]
     assert json.loads(ds.attrs["parameters"])["damping"] == pytest.approx(0.21)
     assert png.stat().st_size > 0
+
+
+def test_solve_writes_json_lines_in_order(tmp_path):
+    states = tmp_path / "s.csv"
+    states.write_text("qdot,phi\n0.6,-0.43\n0.2,0.1\n5,0\n")
+    out = tmp_path / "out.jsonl"
+    code, _, err = run(["solve", "--damping", "0.21", "--sqrt-esl", "0.43", "--problem", "brake",
+                        "--states", str(states), "--out", str(out)])
+    assert code == 0, err
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["qdot"] for r in rows] == [0.6, 0.2, 5.0]
+    assert rows[0]["feasible"] and rows[0]["arcs"][0]["u"] == "boundary"
+    assert rows[2] == {"qdot": 5.0, "phi": 0.0, "feasible": False, "t_f": None,
+                       "reason": rows[2]["reason"]}
+    assert sum(a["duration"] for a in rows[1]["arcs"]) == pytest.approx(rows[1]["t_f"])
+
+
+def test_solve_bad_csv_is_one_line(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("x,y\n1,2\n")
+    code, _, err = run(["solve", "--damping", "0.2", "--sqrt-esl", "0.5", "--problem", "reach",
+                        "--states", str(bad)])
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "qdot,phi" in err
