@@ -2,13 +2,14 @@
 hj-reachability computing B on a grid (optional `bench` extra). Accuracy is the error of the
 maximum brakable velocity against the exact value."""
 
+import functools
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from reachset.rollouts import rollout_raster_jit
+from reachset.rollouts import default_sizes, rollout_raster
 from reachset.sets import brakable_boundary, reachable_boundary
 from sweeps.benchmarks.timing import Row, block, compile_and_time
 
@@ -20,20 +21,16 @@ def _exact_pair(a, d):
 
 
 def _raster_rows(a, d, cells, sequences):
-    t0 = time.perf_counter()
-    raster = block(rollout_raster_jit(a, d, n_cells=(cells, cells), n_sequences=sequences))
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    raster = block(rollout_raster_jit(a, d, n_cells=(cells, cells), n_sequences=sequences,
-                                      seed=1))
-    run_s = time.perf_counter() - t0
+    fn = functools.partial(rollout_raster, n_cells=(cells, cells), n_sequences=sequences)
+    compile_s, run_s, raster = compile_and_time(fn, a, d, repeats=3)
+    sequences = sequences or default_sizes((cells, cells))[0]
     exact = float(np.max(np.asarray(brakable_boundary(a, d))[:, 0]))
     v_edges = np.asarray(raster.v_edges)
     cols = np.nonzero(np.asarray(raster.mask_brake).any(axis=1))[0]
     v_max = v_edges[cols.max() + 1] if cols.size else np.nan
     err = abs(v_max - exact) / exact
     return Row("sets: B and R", f"reachset rollout raster {cells}x{cells}, {sequences} rollouts",
-               1, first - run_s, run_s, f"max brakable v error {err:.2%} (cell {v_edges[1]-v_edges[0]:.3g})")
+               1, compile_s, run_s, f"max brakable v error {err:.2%} (cell {v_edges[1]-v_edges[0]:.3g})")
 
 
 def _hj_row(a, d, n_grid=201, horizon=8.0):
@@ -52,7 +49,7 @@ def _hj_row(a, d, n_grid=201, horizon=8.0):
                f"max brakable v error {abs(v_max - exact) / exact:.2%} (incl. compile)")
 
 
-def run(cells: int = 512, sequences: int = 200_000, hj_grid: int = 201) -> list[Row]:
+def run(cells: int = 512, sequences: int | None = None, hj_grid: int = 201) -> list[Row]:
     a, d = map(jnp.asarray, JOINT)
     compile_s, run_s, _ = compile_and_time(_exact_pair, a, d)
     rows = [Row("sets: B and R", "reachset exact pair (2 x 8193 vertices)", 1, compile_s, run_s,
