@@ -9,29 +9,13 @@ import numpy as np
 
 from reachset.braking import brake_unconstrained
 from reachset.feedback import brake_feedback
-from sweeps.benchmarks.timing import Row, compile_and_time
+from sweeps.benchmarks.timing import Row, compile_and_time, load_test_reference
 
 DAMPING = 0.21
 
 
-def _lp_reference():
-    """The independent LP reference of the test suite (tests/reference/lp.py in a checkout)."""
-    import importlib.util
-    from pathlib import Path
-
-    import reachset
-
-    path = Path(reachset.__file__).resolve().parents[1] / "tests" / "reference" / "lp.py"
-    if not path.exists():
-        raise ImportError(path)
-    spec = importlib.util.spec_from_file_location("reachset_lp_reference", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _lp_per_state(states, damping):
-    lp = _lp_reference()
+    lp = load_test_reference("lp")
     t0 = time.perf_counter()
     for x in states:
         lp.min_time_brake(x, 1e3, damping, 0.01, 40.0)

@@ -5,21 +5,8 @@ import time
 
 import numpy as np
 
-from sweeps.benchmarks.timing import Row
+from sweeps.benchmarks.timing import Row, load_test_reference
 from sweeps.labeller import bench_map
-
-
-def _slow_reference():
-    import importlib.util
-    from pathlib import Path
-
-    import reachset
-
-    path = Path(reachset.__file__).resolve().parents[1] / "tests" / "reference" / "slow_labels.py"
-    spec = importlib.util.spec_from_file_location("reachset_slow_labels", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def run(n_side: int = 1000, sample: int = 20) -> list[Row]:
@@ -28,7 +15,7 @@ def run(n_side: int = 1000, sample: int = 20) -> list[Row]:
     rows = [Row("design-region map", f"reachset labeller {n_side}x{n_side}", n,
                 stats["compile_s"], stats["run_s"])]
     try:
-        slow = _slow_reference()
+        slow = load_test_reference("slow_labels")
         rng = np.random.default_rng(0)
         pts = zip(np.exp(rng.uniform(np.log(0.05), np.log(5), sample)), rng.uniform(0.02, 0.9, sample))
         t0 = time.perf_counter()

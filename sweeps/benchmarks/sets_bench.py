@@ -5,13 +5,12 @@ maximum brakable velocity against the exact value."""
 import functools
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from reachset.rollouts import default_sizes, rollout_raster
 from reachset.sets import brakable_boundary, reachable_boundary
-from sweeps.benchmarks.timing import Row, block, compile_and_time
+from sweeps.benchmarks.timing import Row, compile_and_time
 
 JOINT = (0.93, 0.16)  # case r2/b2: sqrt(e_SL), D
 

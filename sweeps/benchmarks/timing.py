@@ -49,3 +49,20 @@ def median_per_item(fn: Callable, items, repeats: int = 3) -> float:
             fn(item)
         runs.append((time.perf_counter() - t0) / len(items))
     return statistics.median(runs)
+
+
+def load_test_reference(name: str):
+    """A module of the test suite's independent references (tests/reference/NAME.py in a
+    checkout), the baselines some benchmarks time. ImportError outside a checkout."""
+    import importlib.util
+    from pathlib import Path
+
+    import reachset
+
+    path = Path(reachset.__file__).resolve().parents[1] / "tests" / "reference" / f"{name}.py"
+    if not path.exists():
+        raise ImportError(path)
+    spec = importlib.util.spec_from_file_location(f"reachset_reference_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
