@@ -6,5 +6,6 @@ from sweeps.info import info
 from sweeps.map_cmd import map_command
 from sweeps.sets_cmd import sets
 from sweeps.solve_cmd import solve
+from sweeps.sweep_cmd import sweep
 
-COMMANDS = [info, map_command, sets, solve, brake, bench]
+COMMANDS = [info, map_command, sets, solve, brake, sweep, bench]

@@ -84,13 +84,14 @@ class Blocked(NamedTuple):
 
 
 @cache
-def _blocked(fn: Callable, n_args: int, block_per_device: int, devices: tuple) -> Blocked:
+def _blocked(fn: Callable, n_args: int, block_per_device: int, devices: tuple,
+             compiler_options: tuple = ()) -> Blocked:
     # Each device runs its own copy of the one-device executable. Letting XLA partition a
     # single program instead (jit with shardings, shard_map or pmap) compiles it with
     # num_partitions > 1, which fuses differently: eps_max moved by 1 ulp at 29 of 391 points
     # on 2 CPU devices. Labels must not depend on how many devices computed them.
     sharding = NamedSharding(Mesh(np.array(devices), ("points",)), PartitionSpec("points"))
-    jitted = jax.jit(jax.vmap(fn))
+    jitted = jax.jit(jax.vmap(fn), compiler_options=dict(compiler_options) or None)
     start = time.perf_counter()
     executables = tuple(
         jitted.lower(*[jax.ShapeDtypeStruct((block_per_device,), jnp.float64,
@@ -109,12 +110,15 @@ def default_block_per_device() -> int:
     return CPU_BLOCK_PER_DEVICE if cpu else ACCELERATOR_BLOCK_PER_DEVICE
 
 
-def blocked(fn: Callable, n_args: int, block_per_device: int | None = None) -> Blocked:
-    """`fn` vmapped and compiled for blocks spread over this process's devices (cached)."""
+def blocked(fn: Callable, n_args: int, block_per_device: int | None = None,
+            compiler_options: dict | None = None) -> Blocked:
+    """`fn` vmapped and compiled for blocks spread over this process's devices (cached);
+    `compiler_options` go to `jax.jit` (e.g. `reachset.time_optimal.FAST_COMPILE`)."""
     block_per_device = block_per_device or default_block_per_device()
     if block_per_device < 1:
         raise ValueError(f"block_per_device must be >= 1, got {block_per_device}")
-    return _blocked(fn, n_args, block_per_device, tuple(jax.local_devices()))
+    return _blocked(fn, n_args, block_per_device, tuple(jax.local_devices()),
+                    tuple(sorted((compiler_options or {}).items())))
 
 
 def _share(n_blocks: int) -> range:

@@ -99,7 +99,7 @@ NONNEGATIVE = Bounds(lambda x: 0.0 <= x < math.inf, "must be >= 0 and finite")
 
 def _bounded(value, bounds: Bounds, where: str) -> float:
     if not bounds.valid(value):
-        raise ConfigError(where, f"{bounds.why}, got {value!r}")
+        raise ConfigError(where, f"{bounds.why}, got {value:g}")
     return value
 
 
@@ -158,7 +158,7 @@ def sweep_table(doc: dict, kinds) -> SweepTable:
     kind = get(table, "kind", str, "sweep", check=lambda k: k in kinds,
                why=f"must be one of {', '.join(kinds)}")
     seed = get(table, "seed", int, "sweep", default=DEFAULT_SEED,
-               check=lambda s: 0 <= s < 2**63, why="must be from 0 to 2^63 - 1")
+               check=lambda s: 0 <= s < 2**31, why="must be from 0 to 2^31 - 1")
     chunk = get(table, "chunk_size", int, "sweep", default=None,
                 check=lambda c: 1 <= c <= 10**8, why="must be from 1 to 10^8")
     out = get(table, "out", str, "sweep", default=None, check=bool, why="must not be empty")

@@ -72,7 +72,7 @@ def set_block_per_device(value: int | None) -> None:
     _block_per_device = value
 
 
-def evaluate(fn: Callable, *args: np.ndarray) -> dict:
+def evaluate(fn: Callable, *args: np.ndarray, compiler_options: dict | None = None) -> dict:
     """`jax.vmap(fn)` over equal-length 1-D float64 `args`, on this process's devices.
 
     `fn(*scalars) -> dict[str, array]`. Every device runs the same one-device executable on a
@@ -81,7 +81,7 @@ def evaluate(fn: Callable, *args: np.ndarray) -> dict:
     """
     n = int(np.asarray(args[0]).size)
     b = _block_per_device or block_per_device_for(n)
-    engine = labeller.blocked(fn, len(args), b)
+    engine = labeller.blocked(fn, len(args), b, compiler_options)
     devices = engine.sharding.mesh.devices.ravel()
     cols = [np.asarray(x, np.float64).ravel() for x in args]
     results: dict[str, list] = {name: [] for name in engine.dtypes}

@@ -1,0 +1,202 @@
+"""The "joint" study of `reachset sweep`: 1-DOF joints over parameter axes (protocol:
+`sweeps.sweep_engine`).
+
+Config tables (every key checked; see README "Parameter studies"):
+
+* `[axes]`: swept parameters and `combine = "product" | "zip"`;
+* `[joint]`: fixed values of the parameters that are not swept;
+* `[quantities]`: `compute = [...]` from `joint_quantities.QUANTITIES`, and for "min_time" a
+  table `[quantities.min_time]` with `states = [[qdot, phi], ...]` and
+  `problem = "reach" | "brake" | ["reach", "brake"]` (braking times are problem "brake").
+
+Parameters are given normalized (sqrt_esl, damping) or physical (stiffness K_J [Nm/rad], inertia
+M [kg m^2], damping D or joint_damping D_J [Nms/rad], phi_max [rad], u_max [rad/s]), never mixed.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+
+from sweeps import sweep_engine
+from sweeps.joint_quantities import ATTRS, PROBLEMS, QUANTITIES, point_function
+from sweeps.sweep_config import (
+    DAMPING,
+    NONNEGATIVE,
+    POSITIVE,
+    Axes,
+    ConfigError,
+    axis,
+    check_keys,
+    get,
+    parse_axes,
+    table_of,
+)
+
+NORMALIZED = {"sqrt_esl": POSITIVE, "damping": DAMPING}
+PHYSICAL = {"stiffness": POSITIVE, "inertia": POSITIVE, "damping": DAMPING,
+            "joint_damping": NONNEGATIVE, "phi_max": POSITIVE, "u_max": POSITIVE}
+ALL_PARAMS = NORMALIZED | PHYSICAL
+MAX_STATES = 64
+
+
+class JointSpec(NamedTuple):
+    axes: Axes
+    fixed: dict  # name -> float
+    physical: bool
+    quantities: tuple
+    states: tuple  # ((qdot, phi), ...)
+    problems: tuple
+
+
+def _mode(names: set) -> bool:
+    """True for physical parameters; errors name the offending key."""
+    physical = names & (set(PHYSICAL) - {"damping"})
+    if physical and "sqrt_esl" in names:
+        raise ConfigError("joint.sqrt_esl", "normalized sqrt_esl cannot be mixed with physical "
+                          f"parameters ({', '.join(sorted(physical))})")
+    need = ({"stiffness", "inertia", "phi_max", "u_max"} if physical else {"sqrt_esl", "damping"})
+    for name in sorted(need - names):
+        raise ConfigError(f"joint.{name}", "missing: give it in [joint] or on an axis in [axes]")
+    if physical and ("damping" in names) == ("joint_damping" in names):
+        raise ConfigError("joint.damping", "give exactly one of damping (ratio D) or "
+                          "joint_damping (D_J, Nms/rad)")
+    return bool(physical)
+
+
+def _fixed(table: dict, swept: tuple) -> dict:
+    check_keys(table, ALL_PARAMS, "joint")
+    for name in table:
+        if name in swept:
+            raise ConfigError(f"joint.{name}", "is also an axis in [axes]; give it once")
+    return {n: float(axis(v, ALL_PARAMS[n], f"joint.{n}")[0]) if not isinstance(v, (list, dict))
+            else _scalar_only(n) for n, v in table.items()}
+
+
+def _scalar_only(name):
+    raise ConfigError(f"joint.{name}", "must be a single number (sweep it in [axes])")
+
+
+def _quantities(doc: dict, physical: bool):
+    table = table_of(doc, "quantities")
+    check_keys(table, ("compute", "min_time"), "quantities")
+    chosen = get(table, "compute", list, "quantities", check=bool, why="must not be empty")
+    for i, q in enumerate(chosen):
+        if q not in QUANTITIES:
+            raise ConfigError(f"quantities.compute[{i}]", f"unknown quantity {q!r}; choose from "
+                              f"{', '.join(QUANTITIES)}")
+    states, problems = (), ()
+    if "min_time" in chosen:
+        mt = get(table, "min_time", dict, "quantities")
+        check_keys(mt, ("states", "problem"), "quantities.min_time")
+        states = _states(get(mt, "states", list, "quantities.min_time"))
+        problem = get(mt, "problem", (str, list), "quantities.min_time")
+        problems = tuple([problem] if isinstance(problem, str) else problem)
+        for i, p in enumerate(problems):
+            if p not in PROBLEMS:
+                raise ConfigError("quantities.min_time.problem", f'must be "reach", "brake" or '
+                                  f'a list of them, got {p!r}')
+    elif "min_time" in table:
+        raise ConfigError("quantities.min_time", 'given but "min_time" is not in '
+                          "quantities.compute")
+    return tuple(dict.fromkeys(chosen)), states, tuple(dict.fromkeys(problems))
+
+
+def _states(value: list) -> tuple:
+    where = "quantities.min_time.states"
+    if not 1 <= len(value) <= MAX_STATES:
+        raise ConfigError(where, f"must hold 1 to {MAX_STATES} states [qdot, phi]")
+    out = []
+    for i, s in enumerate(value):
+        ok = (isinstance(s, list) and len(s) == 2
+              and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in s))
+        if not ok or not all(np.isfinite(s)):
+            raise ConfigError(f"{where}[{i}]", f"must be [qdot, phi], two finite numbers, got {s!r}")
+        out.append((float(s[0]), float(s[1])))
+    return tuple(out)
+
+
+def _check_damping_ratio(spec: JointSpec) -> None:
+    """With joint_damping the ratio D = D_J / (2 sqrt(K_J M)) must stay below 1 at every point."""
+    if not spec.physical or "damping" in spec.axes.names or "damping" in spec.fixed:
+        return
+    ext = {n: (v.min(), v.max()) for n, v in spec.axes.values.items()}
+    get_ = lambda n, i: ext[n][i] if n in ext else spec.fixed[n]  # noqa: E731
+    if spec.axes.combine == "zip":
+        d = _normalize(spec, 0, spec.axes.size())[1].max()
+    else:
+        d = get_("joint_damping", 1) / (2 * np.sqrt(get_("stiffness", 0) * get_("inertia", 0)))
+    if d >= 1.0:
+        key = "axes.joint_damping" if "joint_damping" in ext else "joint.joint_damping"
+        raise ConfigError(key, f"gives a damping ratio D = D_J / (2 sqrt(K_J M)) up to {d:.4g}; "
+                          "the theory needs D < 1")
+
+
+def _normalize(spec: JointSpec, lo: int, hi: int):
+    """(sqrt_esl, damping, omega, u_max) at points lo..hi-1 (NOTES.md normalization)."""
+    pts = spec.axes.points(lo, hi)
+    val = lambda n: pts[n] if n in pts else np.full(hi - lo, spec.fixed[n])  # noqa: E731
+    if not spec.physical:
+        one = np.ones(hi - lo)
+        return val("sqrt_esl"), val("damping"), one, one
+    k, m, phi, u = val("stiffness"), val("inertia"), val("phi_max"), val("u_max")
+    omega = np.sqrt(k / m)
+    has_ratio = "damping" in pts or "damping" in spec.fixed
+    d = val("damping") if has_ratio else val("joint_damping") / (2.0 * np.sqrt(k * m))
+    return omega * phi / u, d, omega, u
+
+
+class JointStudy:
+    """1-DOF joints over parameter axes (see the module docstring)."""
+
+    def parse(self, doc: dict) -> JointSpec:
+        check_keys(doc, ("sweep", "axes", "joint", "quantities"))
+        axes_table = table_of(doc, "axes")
+        axes = parse_axes(axes_table, ALL_PARAMS)
+        if not axes.names:
+            raise ConfigError("axes", "needs at least one swept parameter")
+        fixed = _fixed(table_of(doc, "joint", required=False), axes.names)
+        physical = _mode(set(axes.names) | set(fixed))
+        quantities, states, problems = _quantities(doc, physical)
+        spec = JointSpec(axes, fixed, physical, quantities, states, problems)
+        _check_damping_ratio(spec)
+        return spec
+
+    def size(self, spec: JointSpec) -> int:
+        return spec.axes.size()
+
+    def dims(self, spec: JointSpec) -> tuple:
+        return spec.axes.dims()
+
+    def coords(self, spec: JointSpec) -> dict:
+        coords = spec.axes.coords()
+        if spec.states:
+            st = np.asarray(spec.states)
+            coords |= {"state_qdot": ("state", st[:, 0]), "state_phi": ("state", st[:, 1])}
+        return coords
+
+    def chunk_size(self, spec: JointSpec) -> int:
+        return 4096 if spec.problems else 1 << 17
+
+    def variables(self, spec: JointSpec) -> dict:
+        extra = {f"min_time_{p}": ("state",) for p in spec.problems}
+        attrs = {n: ATTRS.get(n, {}) for n in ATTRS} | {
+            "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
+            "damping": {"long_name": "damping ratio D"},
+            "omega": {"long_name": "eigenfrequency sqrt(K_J / M)", "units": "rad/s"}}
+        return {n: (extra.get(n, ()), attrs.get(n, {})) for n in attrs | extra}
+
+    def attrs(self, spec: JointSpec) -> dict:
+        return {"units_mode": "physical" if spec.physical else "normalized"}
+
+    def compute(self, spec: JointSpec, lo: int, hi: int) -> dict:
+        a, d, omega, u = _normalize(spec, lo, hi)
+        fn = point_function(spec.quantities, spec.physical, spec.states, spec.problems)
+        options = None
+        if spec.problems:
+            from reachset.time_optimal import FAST_COMPILE
+            options = FAST_COMPILE
+        out = sweep_engine.evaluate(fn, a, d, omega, u, compiler_options=options)
+        if spec.physical:  # the normalized parameters of each physical joint, for maps
+            derived = {"sqrt_esl": a, "damping": d, "omega": omega}
+            out |= {n: v for n, v in derived.items() if n not in spec.axes.names}
+        return out
