@@ -177,6 +177,9 @@ class JointStudy:
     def chunk_size(self, spec: JointSpec) -> int:
         return 4096 if spec.problems else 1 << 17
 
+    def block_size(self, spec: JointSpec) -> int:
+        return 256 if spec.problems else 1 << 14
+
     def variables(self, spec: JointSpec) -> dict:
         extra = {f"min_time_{p}": ("state",) for p in spec.problems}
         attrs = {n: ATTRS.get(n, {}) for n in ATTRS} | {

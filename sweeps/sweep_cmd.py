@@ -77,7 +77,9 @@ def run_sweep(config: str, out: str | None = None, resume: bool = False,
         sweep_store.write_manifest(layout, table.kind, text)
     _barrier("sweep-manifest")
     variables = getattr(study, "variables", lambda s: {})(spec)
-    sweep_engine.set_block_per_device(sweep_engine.block_per_device_for(layout.chunk_size))
+    study_block = getattr(study, "block_size", lambda s: sweep_engine.DEFAULT_BLOCK_PER_DEVICE)
+    sweep_engine.set_block_per_device(
+        sweep_engine.block_per_device_for(layout.n_points, study_block(spec)))
     try:
         computed = _compute_chunks(study, spec, layout, variables, progress)
     finally:

@@ -27,6 +27,8 @@ imported when used). A study object has:
   stores: int8, int16, int32, float32, float64. Use `evaluate` for jax work, and build the
   per-point function once per spec (cache it), or every chunk recompiles.
 * ``chunk_size(spec) -> int``: the default points per chunk.
+* optional ``block_size(spec) -> int``: points per device and launch (default 2^14); smaller for
+  expensive points so that a chunk still spans several launches.
 * optional ``variables(spec) -> dict``: name -> (extra_dims tuple, attrs dict) for results with
   trailing dims (e.g. ("state",)) or attributes; default: no extra dims, no attrs.
 * optional ``attrs(spec) -> dict``: extra dataset attributes.
@@ -56,15 +58,17 @@ def _braking():
 
 STUDIES: dict[str, Callable] = {"joint": _joint, "braking": _braking}
 
-# Points per device and launch. Results do not depend on it (tests/test_sweep_engine.py); the
-# engine sets it from the chunk size so that every chunk of a run reuses one executable.
+# Points per device and launch. A point's result can differ in the last bit with the block size
+# (vectorized reductions), so the engine fixes it per sweep: from the study's `block_size(spec)`
+# (optional; default DEFAULT_BLOCK_PER_DEVICE) and the sweep's size, never from the chunk size,
+# the device count or the process count.
 DEFAULT_BLOCK_PER_DEVICE = 1 << 14
 _block_per_device: int | None = None
 
 
-def block_per_device_for(chunk_size: int) -> int:
-    """Block size such that a chunk is a few launches over the local devices."""
-    return max(1, min(DEFAULT_BLOCK_PER_DEVICE, math.ceil(chunk_size / jax.local_device_count())))
+def block_per_device_for(n_points: int, study_block: int = DEFAULT_BLOCK_PER_DEVICE) -> int:
+    """Fixed-size launches: the study's block, or the next power of two >= n_points if smaller."""
+    return max(8, min(study_block, 1 << max(0, n_points - 1).bit_length()))
 
 
 def set_block_per_device(value: int | None) -> None:

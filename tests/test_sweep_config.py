@@ -1,0 +1,125 @@
+"""Bad `reachset sweep` configs exit 2 with one line naming the key (through the CLI's main)."""
+
+import pytest
+
+from sweeps.cli import main
+
+GOOD = """
+[sweep]
+kind = "joint"
+seed = 3
+chunk_size = 10
+
+[axes]
+combine = "product"
+sqrt_esl = { min = 0.1, max = 5.0, n = 4, log = true }
+damping = [0.0, 0.3]
+
+[quantities]
+compute = ["labels", "eps_max"]
+"""
+
+PHYSICAL = """
+[sweep]
+kind = "joint"
+
+[axes]
+stiffness = { min = 100.0, max = 1000.0, n = 3 }
+
+[joint]
+inertia = 1.0
+joint_damping = 2.0
+phi_max = 0.05
+u_max = 2.0
+
+[quantities]
+compute = ["qdot_max"]
+"""
+
+BAD = [
+    # (replace this, with this, expected key in the message)
+    ("min = 0.1", "min = -1", "axes.sqrt_esl.min: must be > 0"),
+    ("n = 4", "n = 0", "axes.sqrt_esl.n: must be from 1"),
+    ("n = 4", 'n = "4"', "axes.sqrt_esl.n: must be an integer"),
+    ("max = 5.0", "max = 0.05", "axes.sqrt_esl.max: must be above min"),
+    ("log = true", "log = true, step = 2", "axes.sqrt_esl.step: unknown key"),
+    ("[0.0, 0.3]", "[0.0, 1.0]", "axes.damping[1]: must be in [0, 1)"),
+    ("[0.0, 0.3]", "[0.3, 0.0]", "axes.damping: values of a product axis must be strictly"),
+    ('"product"', '"cartesian"', "axes.combine: must be"),
+    ('"product"', '"zip"', "axes.combine: zip needs axes of equal length"),
+    ("seed = 3", "seed = 3\ncolour = 1", "sweep.colour: unknown key"),
+    ("seed = 3", "seed = -3", "sweep.seed: must be from 0"),
+    ("seed = 3", "seed = 3.5", "sweep.seed: must be an integer"),
+    ("chunk_size = 10", "chunk_size = 0", "sweep.chunk_size: must be from 1"),
+    ('kind = "joint"', 'kind = "planet"', "sweep.kind: must be one of"),
+    ('kind = "joint"', "", "sweep.kind: missing"),
+    ('"eps_max"]', '"eps_max", "energy"]', "quantities.compute[2]: unknown quantity"),
+    ('"eps_max"]', '"eps_max", "min_time"]', "quantities.min_time: missing"),
+    ("[quantities]", "[quantities]\nmin_time = { states = [[0.1, 0.0]] }",
+     'quantities.min_time: given but "min_time" is not'),
+    ("[quantities]", "[extra]\n[quantities]", "extra: unknown key"),
+    ("[axes]", "[joint]\nsqrt_esl = 1.0\n[axes]", "joint.sqrt_esl: is also an axis"),
+    ("damping = [0.0, 0.3]", "stiffness = [1.0]", "joint.sqrt_esl: normalized sqrt_esl cannot"),
+    ("damping = [0.0, 0.3]", "", "joint.damping: missing"),
+]
+
+BAD_PHYSICAL = [
+    ("joint_damping = 2.0", "", "joint.damping: give exactly one of"),
+    ("joint_damping = 2.0", "joint_damping = 2.0\ndamping = 0.1", "joint.damping: give exactly"),
+    ("joint_damping = 2.0", "joint_damping = 30.0", "joint.joint_damping: gives a damping ratio"),
+    ("u_max = 2.0", "", "joint.u_max: missing"),
+    ("phi_max = 0.05", "phi_max = [0.05]", "joint.phi_max: must be a single number"),
+]
+
+MIN_TIME = GOOD.replace('"eps_max"]', '"eps_max", "min_time"]') + """
+[quantities.min_time]
+states = [[0.5, 0.1]]
+problem = "reach"
+"""
+
+BAD_MIN_TIME = [
+    ('"reach"', '"stop"', "quantities.min_time.problem: must be"),
+    ("[[0.5, 0.1]]", "[[0.5]]", "quantities.min_time.states[0]: must be [qdot, phi]"),
+    ("[[0.5, 0.1]]", "[]", "quantities.min_time.states: must hold 1 to"),
+]
+
+
+def _run(tmp_path, capsys, text):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    rc = main(["sweep", str(cfg), "--out", str(tmp_path / "o.nc"), "--no-progress"])
+    return rc, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("base, old, new, expected",
+                         [(GOOD, *b) for b in BAD] + [(PHYSICAL, *b) for b in BAD_PHYSICAL]
+                         + [(MIN_TIME, *b) for b in BAD_MIN_TIME])
+def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, base, old, new, expected):
+    assert old in base
+    rc, err = _run(tmp_path, capsys, base.replace(old, new, 1))
+    assert rc == 2
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"config: {expected}" in err, err
+    assert not (tmp_path / "o.nc").exists()
+
+
+def test_not_toml_and_missing_file(tmp_path, capsys):
+    rc, err = _run(tmp_path, capsys, "[sweep\nkind = 1\n")
+    assert rc == 2 and "not valid TOML" in err and err.count("\n") == 1
+    rc = main(["sweep", str(tmp_path / "none.toml")])
+    assert rc == 2 and "cannot read" in capsys.readouterr().err
+
+
+def test_missing_out(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(GOOD)
+    assert main(["sweep", str(cfg)]) == 2
+    assert "config: sweep.out: missing" in capsys.readouterr().err
+
+
+def test_good_configs_parse(tmp_path, capsys):
+    """The bases of the cases above are valid (so each case fails for its own edit)."""
+    for i, text in enumerate((GOOD, PHYSICAL)):
+        (tmp_path / str(i)).mkdir()
+        rc, err = _run(tmp_path / str(i), capsys, text)
+        assert rc == 0, err
