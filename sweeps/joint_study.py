@@ -168,7 +168,7 @@ class JointStudy:
         return spec.axes.dims()
 
     def coords(self, spec: JointSpec) -> dict:
-        coords = spec.axes.coords()
+        coords = spec.axes.coords() | {n: ((), v) for n, v in spec.fixed.items()}
         if spec.states:
             st = np.asarray(spec.states)
             coords |= {"state_qdot": ("state", st[:, 0]), "state_phi": ("state", st[:, 1])}
@@ -201,5 +201,6 @@ class JointStudy:
         out = sweep_engine.evaluate(fn, a, d, omega, u, compiler_options=options)
         if spec.physical:  # the normalized parameters of each physical joint, for maps
             derived = {"sqrt_esl": a, "damping": d, "omega": omega}
-            out |= {n: v for n, v in derived.items() if n not in spec.axes.names}
+            out |= {n: v for n, v in derived.items()
+                    if n not in spec.axes.names and n not in spec.fixed}
         return out
