@@ -8,9 +8,9 @@ the boundary construction of Sec. III-A-2c for R and of Sec. III-B-1 for B). By 
 
 The integrand is invariant under the point reflection, so the mirrored half contributes as much
 as the right half. Along an arc of constant input s the state is the exact flow of eq. (8), so
-v dp - p dv = (v p' - p v') dt with v' = 2D (s - v) + p and p' = s - v, integrated by
-Gauss-Legendre quadrature on each arc (the integrand is a smooth exponential-trigonometric
-function; 24 nodes give ~1e-13 relative, tests/test_areas.py). The closing edge on p = p_c from
+v dp - p dv = (v p' - p v') dt with v' = 2D (s - v) + p and p' = s - v: a sum of exponentially
+weighted sines and cosines (eq. 17), integrated in closed form (`_arc_integral`; the tests check
+it against Gauss-Legendre quadrature of the same integrand and against polygon areas). The closing edge on p = p_c from
 the corner (v_c, p_c) to the mirrored start (-v_0, -p_0) (p_0 = -p_c) adds -p_c (-v_0 - v_c).
 
 B is the mirror p -> -p of the deflection-bounded construction run with damping -D (time
@@ -21,21 +21,39 @@ Written for one joint; jit- and vmap-able. Physical area [rad^2 / s]: multiply b
 """
 
 import jax.numpy as jnp
-import numpy as np
 
 from reachset.flow import flow
 from reachset.sets import Arcs, deflection_bounded_arcs, reachable_arcs
 
-N_NODES = 24
-_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(N_NODES)
+def _coefficients(y0, dy0, damping):
+    """(a, b) with y(t) = exp(-D t) (a cos(wd t) + b sin(wd t)) (eq. 17, corrected)."""
+    wd = jnp.sqrt(1.0 - damping * damping)
+    return y0, (dy0 + damping * y0) / wd
 
 
 def _arc_integral(v0, p0, s, duration, damping):
-    """Integral of v dp - p dv along the flow of constant input s for `duration` (Gauss-Legendre)."""
-    t = 0.5 * duration * (jnp.asarray(_NODES) + 1.0)
-    v, p = flow(v0, p0, s, t, damping)
-    integrand = v * (s - v) - p * (2.0 * damping * (s - v) + p)
-    return 0.5 * duration * jnp.sum(jnp.asarray(_WEIGHTS) * integrand)
+    """Integral of v dp - p dv along the flow of constant input s for `duration`, in closed form.
+
+    With w = v - s: v p' - p v' = -w^2 - s w + 2D w p - p^2. Both w and p are
+    exp(-D t) (a cos + b sin)(wd t), so the quadratic terms are exp(-2D t) times constants,
+    cos(2 wd t) and sin(2 wd t), and the linear term exp(-D t) cos and sin: all integrate exactly.
+    """
+    d, t = damping, duration
+    wd = jnp.sqrt(1.0 - d * d)
+    w0 = v0 - s
+    aw, bw = _coefficients(w0, -2.0 * d * w0 + p0, d)
+    ap, bp = _coefficients(p0, -w0, d)
+    a_q = -aw * aw + 2.0 * d * aw * ap - ap * ap  # cos^2 coefficient of the quadratic part
+    b_q = -2.0 * aw * bw + 2.0 * d * (aw * bp + bw * ap) - 2.0 * ap * bp  # sin cos
+    c_q = -bw * bw + 2.0 * d * bw * bp - bp * bp  # sin^2
+    small = jnp.abs(d) < 1e-300
+    d_safe = jnp.where(small, 1.0, d)
+    i0 = jnp.where(small, t, -jnp.expm1(-2.0 * d_safe * t) / (2.0 * d_safe))
+    lam = -d + 1j * wd  # |lam| = 1: never zero
+    i2 = (jnp.exp(2.0 * lam * t) - 1.0) / (2.0 * lam)  # int exp(-2Dt) (cos + i sin)(2 wd t)
+    i1 = (jnp.exp(lam * t) - 1.0) / lam  # int exp(-Dt) (cos + i sin)(wd t)
+    quadratic = 0.5 * (a_q + c_q) * i0 + 0.5 * (a_q - c_q) * i2.real + 0.5 * b_q * i2.imag
+    return quadratic - s * (aw * i1.real + bw * i1.imag)
 
 
 def arcs_area(arcs: Arcs):

@@ -7,7 +7,7 @@ import platform
 import click
 import jax
 
-BENCHES = ("flow", "sets", "map", "braking", "nbody")
+BENCHES = ("flow", "sets", "map", "braking", "nbody", "sweep")
 
 
 def _load(name):

@@ -98,3 +98,21 @@ def test_vmap_equals_loop(computed):
     for i, (a, d) in enumerate(EDGES[:4]):
         assert float(areas.reachable_area(a, d)) == pytest.approx(computed[0][i], rel=1e-14)
         assert float(areas.brakable_area(a, d)) == pytest.approx(computed[1][i], rel=1e-14)
+
+
+def test_closed_form_arc_integral_matches_gauss_legendre():
+    """The closed-form integral of v dp - p dv along an arc equals 64-node Gauss-Legendre
+    quadrature of the integrand on the exact flow, including negative damping (used for B)."""
+    from reachset.flow import flow
+
+    nodes, weights = np.polynomial.legendre.leggauss(64)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        v0, p0 = rng.normal(size=2) * rng.choice([1e-3, 1.0, 1e3])
+        s, t = rng.choice([-1.0, 1.0]), rng.uniform(1e-4, 6.0)
+        d = rng.choice([0.0, 0.3, -0.3, 0.99, -0.99])
+        tt = 0.5 * t * (nodes + 1.0)
+        v, p = (np.asarray(x) for x in flow(v0, p0, s, tt, d))
+        ref = 0.5 * t * np.sum(weights * (v * (s - v) - p * (2 * d * (s - v) + p)))
+        got = float(areas._arc_integral(v0, p0, s, t, d))
+        assert got == pytest.approx(ref, rel=1e-11, abs=1e-13 * (v0 * v0 + p0 * p0 + 1)), (v0, p0, s, t, d)
