@@ -22,17 +22,20 @@ class Metrics(NamedTuple):
     max_command_excess: jnp.ndarray
 
 
-def braking_time(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACTION):
+def braking_time(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACTION, peaks=None):
     """First time after activation [s] from which max_i |qdot_i| and max_i |phi_i| both stay
     below ``fraction`` of their peaks over the whole run (push included); inf if the last sample
     is still above (never braked, as far as the run shows).
 
     The peaks are taken over all joints together: a joint the push hardly moved does not get a
-    threshold of its own at the noise level. Args: full-rate envelopes (n_steps,).
+    threshold of its own at the noise level. Args: full-rate envelopes (n_steps,); peaks:
+    optional (qdot, phi) reference peaks replacing the run's own maxima (the braking study uses
+    the peaks before activation, the same for every controller of a scenario).
     """
     n = qdot_peak.shape[-1]
     k = jnp.arange(n)
-    above = (qdot_peak >= fraction * jnp.max(qdot_peak)) | (phi_peak >= fraction * jnp.max(phi_peak))
+    ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
+    above = (qdot_peak >= fraction * ref_qdot) | (phi_peak >= fraction * ref_phi)
     above = above | (k * dt < activation_time)
     last = jnp.max(jnp.where(above, k, -1))
     return jnp.where(last < n - 1, (last + 1) * dt - activation_time, jnp.inf)

@@ -27,6 +27,10 @@ the two-step deadbeat inputs of the discrete mode are admissible (|s| <= 1), the
 brings the linear mode exactly to rest. On a linear mode this brakes within about one step of
 the continuous minimum time (tests).
 
+Baseline (beyond the paper): "damping-injection" skips steps 1-4 and sends the classical
+series-damper law of ``nbody.damping`` (theta_dot_d = -k phi per joint, gain tuned per
+stiffness), the reference against which the braking study measures the laws above.
+
 Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at every step
 (``Command.excess``, from the command before the final clip) and then enforced by a clip, so no
 command ever exceeds the limit, whatever the feedback returns (``Command.ratio``).
@@ -38,9 +42,10 @@ import jax
 import jax.numpy as jnp
 
 from nbody import bounds as _bounds
+from nbody.damping import damping_injection
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
 
-CONTROLLERS = ("off", "decoupled", "decoupled-balanced", "per-joint")
+CONTROLLERS = ("off", "decoupled", "decoupled-balanced", "per-joint", "damping-injection")
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
 
@@ -158,7 +163,7 @@ def _balanced_reference(state, Q, K, b_now):
 
 
 def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, u_max, dt,
-                  state=None, *, sampled=True, discretization="euler"):
+                  state=None, *, sampled=True, discretization="euler", damping_gain=None):
     """The controller's motor velocity command for one step (Fig. 12).
 
     Args:
@@ -169,6 +174,8 @@ def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, 
         dt: control period [s].
         state: BrakeState from the previous active step (None: a first step).
         sampled: apply the sampled-data layer; discretization: its one-step map (static).
+        damping_gain: zeta of "damping-injection" (``nbody.damping``; may be traced); None:
+            the gain tuned for the stiffness. Ignored by the other controllers.
     Returns:
         (Command(u, ratio), new BrakeState). The caller keeps the new state only for steps in
         which the command is applied.
@@ -188,6 +195,8 @@ def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, 
     modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None))
     if controller == "off":
         u = jnp.zeros_like(qdot)
+    elif controller == "damping-injection":  # classical baseline: no feedback law, no modes
+        u = damping_injection(M, phi, stiffness, u_max, dt, damping_gain)
     elif controller == "per-joint":
         m_ii = jnp.diagonal(M)
         omega = jnp.sqrt(stiffness / m_ii)

@@ -102,8 +102,10 @@ def _energy(M, qdot, phi, stiffness):
 
 
 def rollout(mx, sc, *, controller, feedback, n_steps, record_every=1, ee_body=None,
-            sampled=True, discretization="euler") -> Trajectory:
-    """Simulate one run for n_steps steps (n_steps a multiple of record_every)."""
+            sampled=True, discretization="euler", damping_gain=None) -> Trajectory:
+    """Simulate one run for n_steps steps (n_steps a multiple of record_every).
+
+    damping_gain: passed to ``brake_command`` (zeta of "damping-injection", may be traced)."""
     if n_steps % record_every:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
     ee_body = mx.nbody - 1 if ee_body is None else ee_body
@@ -119,7 +121,8 @@ def rollout(mx, sc, *, controller, feedback, n_steps, record_every=1, ee_body=No
         phi = theta_d - q
         cmd, new_memory = brake_command(controller, feedback, M, qdot, phi, sc.stiffness,
                                         sc.joint_damping, sc.u_max, dt, memory, sampled=sampled,
-                                        discretization=discretization)
+                                        discretization=discretization,
+                                        damping_gain=damping_gain)
         active = t >= sc.activation_time
         memory = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_memory, memory)
         u = jnp.where(active, cmd.u, 0.0)

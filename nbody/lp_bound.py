@@ -1,0 +1,189 @@
+"""The coupled linearized optimum (issue 7): minimum braking time of the arm frozen at activation.
+
+Model. At the configuration q_a at activation the arm is linearized as in Sec. IV, (29)-(30):
+M = M(q_a) constant, gravity compensated, Coriolis neglected, and the joint impedance law of the
+position interface tau = K_J phi - D_J qdot with phi = theta_d - q. With the motor velocity
+u = theta_dot_d as input, x = (qdot, phi) in R^2n obeys
+
+    qdd = M^-1 (K phi - D qdot),  phi' = u - qdot,  |u_i| <= u_max,i,                   (LIN)
+
+coupled through M. Unlike the controllers of Fig. 12 nothing is decoupled and the input box is
+not shrunk: this is the problem (29)-(30) whose solution the paper calls out of reach in real time.
+
+Method. Exact zero-order hold of (LIN) with the control period dt (``plant``): x_{k+1} = Ad x_k +
+Bd u_k. In condensed form x_N = Ad^N x_0 + sum_k Ad^(N-1-k) Bd u_k, so "the target is reachable in
+N steps" is an LP feasibility problem with 2n rows and nN bounded columns (HiGHS dual simplex);
+the least N is found by exponential search and bisection (``min_steps``).
+
+Targets. ``tol = 0`` asks for exact rest, x_N = 0 (equalities). The braking time the study
+measures (``nbody.braking_metrics``) is the first time from which max_i |qdot_i| and max_i
+|phi_i| stay below 1 % of their peaks, so the study's bound takes the box |qdot_i| <= tol_qdot,
+|phi_i| <= tol_phi with those thresholds as the target: a run that stays in the box from time T
+on is in it at T, so the least N with the box reachable is a lower bound of that braking time.
+
+In what sense it is a bound (read before quoting a gap):
+
+* Exact rest is an equilibrium, so its feasibility is monotone in N and bisection finds the
+  least N. For the box target monotonicity is not guaranteed (the box is not control invariant);
+  the bisection returns an N with N feasible and N - 1 infeasible, and the tests scan every N
+  below it on sample cases to check that none is feasible.
+* ZOH at dt: the LP optimizes over inputs held for dt, exactly the class the sampled controllers
+  (1 kHz) use, so on the linear plant (LIN) it is a true lower bound of every 1 kHz controller.
+  The continuous-time optimum of (LIN) can be lower, by about one step (tests/reference/lp.py:
+  1-2 steps observed for single arcs).
+* The simulated arm is not (LIN): M(q) changes along the braking path, Coriolis forces act, and
+  MuJoCo's semi-implicit Euler step differs from the exact ZOH by O(dt^2) per step. A controller
+  on the nonlinear arm can therefore beat the bound; the study reports by how much (the gap
+  below 1), and the README quotes it.
+* HiGHS' feasibility tolerance (1e-7, rows scaled to the target's tolerances) decides feasibility
+  at the margin, i.e. to within a step.
+
+Written for one scenario (numpy + scipy, no JAX); callers loop or use a pool.
+"""
+
+import math
+import warnings
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+
+def linear_model(M, stiffness, joint_damping):
+    """(A, B) of (LIN): x = (qdot, phi), x' = A x + B u. M (n, n); stiffness, damping (n,)."""
+    n = M.shape[0]
+    K, D = np.diag(stiffness), np.diag(joint_damping)
+    Minv = np.linalg.inv(M)
+    A = np.block([[-Minv @ D, Minv @ K], [-np.eye(n), np.zeros((n, n))]])
+    B = np.vstack([np.zeros((n, n)), np.eye(n)])
+    return A, B
+
+
+def plant(M, stiffness, joint_damping, dt):
+    """(Ad, Bd): exact ZOH of (LIN) over dt, from expm([[A, B], [0, 0]] dt)."""
+    A, B = linear_model(np.asarray(M, float), np.asarray(stiffness, float),
+                        np.asarray(joint_damping, float))
+    nx, nu = B.shape
+    E = scipy.linalg.expm(np.block([[A, B], [np.zeros((nu, nx + nu))]]) * dt)
+    return E[:nx, :nx], E[:nx, nx:]
+
+
+class Condensed:
+    """Free responses Ad^N x0 and input responses Ad^j Bd for N, j up to n_max (precomputed once,
+    sliced per horizon)."""
+
+    def __init__(self, Ad, Bd, x0, n_max):
+        nx, nu = Bd.shape
+        self.n_max, self.nu = n_max, nu
+        self.free = np.empty((n_max + 1, nx))
+        self.impulse = np.empty((n_max, nx, nu))
+        x, g = np.asarray(x0, float), Bd
+        for j in range(n_max + 1):
+            self.free[j] = x
+            x = Ad @ x
+            if j < n_max:
+                self.impulse[j] = g
+                g = Ad @ g
+
+    def rows(self, N):
+        """(F (nx, N nu), a (nx,)) with x_N = F u + a, u = (u_0, ..., u_{N-1}) stacked."""
+        F = self.impulse[N - 1::-1].transpose(1, 0, 2).reshape(self.free.shape[1], N * self.nu)
+        return F, self.free[N]
+
+
+def gauge(cond, N, u_max, tol):
+    """Largest t >= 0 with t x_free,N reachable into t * target in N steps, |u| <= u_max (LP):
+
+        max t  s.t.  -t tol <= F u + t a <= t tol,  |u_k,i| <= u_max,i.
+
+    Dividing by t shows: t >= 1 iff the target is reachable in N steps with the real bounds
+    (u / t is admissible). inf where the free response alone ends in the target.
+    """
+    if N == 0:
+        return math.inf if np.all(np.abs(cond.free[0]) <= tol) else 0.0
+    F, a = cond.rows(N)
+    box = tol > 0
+    scale = np.where(box, tol, np.maximum(np.abs(cond.free[0]).max(), 1e-300))
+    F, a = F / scale[:, None], a / scale
+    half = box.astype(float)
+    cost = np.zeros(F.shape[1] + 1)
+    cost[-1] = -1.0
+    bounds = np.vstack([np.tile(np.stack([-u_max, u_max], axis=1), (N, 1)), [[0.0, np.inf]]])
+    eq, ub = ~box, box
+    kw = {}
+    if eq.any():
+        kw |= {"A_eq": np.hstack([F[eq], a[eq, None]]), "b_eq": np.zeros(eq.sum())}
+    if ub.any():
+        kw |= {"A_ub": np.vstack([np.hstack([F[ub], (a[ub] - half[ub])[:, None]]),
+                                  np.hstack([-F[ub], (-a[ub] - half[ub])[:, None]])]),
+               "b_ub": np.zeros(2 * ub.sum())}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", scipy.optimize.OptimizeWarning)
+        res = scipy.optimize.linprog(cost, bounds=bounds, method="highs", **kw)
+        if res.status not in (0, 3):
+            res = scipy.optimize.linprog(cost, bounds=bounds, method="highs-ipm", **kw)
+    if res.status == 3:  # unbounded: the free response is in the target
+        return math.inf
+    if res.status != 0:
+        raise RuntimeError(f"LP failed at N = {N} (status {res.status}): {res.message}")
+    return -float(res.fun)
+
+
+def min_steps(Ad, Bd, x0, u_max, tol, n_max, n_hint=None, stats=None):
+    """Least N <= n_max with the target reachable, gauge(N) >= 1 (module docstring), or None.
+
+    tol: (nx,) target half-widths (0: exact). n_hint: a guess of N (e.g. a controller's time).
+    The search keeps a bracket lo < N* <= hi (gauge(lo) < 1 <= gauge(hi)) and proposes the next
+    N by interpolating the gauge linearly in N (safeguarded by bisection); it ends when
+    hi = lo + 1, typically after 3-6 LPs. ``stats`` (a dict) receives the LP count.
+    """
+    u_max, tol = np.asarray(u_max, float), np.broadcast_to(np.asarray(tol, float), Ad.shape[:1])
+    if np.all(np.abs(x0) <= tol):
+        return 0
+    cond = Condensed(Ad, Bd, x0, n_max)
+    lps = 0
+
+    def g(N):
+        nonlocal lps
+        lps += 1
+        return gauge(cond, N, u_max, tol)
+
+    lo, g_lo, hi, g_hi = 0, 0.0, None, None
+    N = int(min(max(n_hint if n_hint is not None else n_max // 8, 1), n_max))
+    while hi is None or hi - lo > 1:
+        t = g(N)
+        if t >= 1.0:
+            hi, g_hi = N, t
+        else:
+            lo, g_lo = N, t
+            if hi is None and N >= n_max:
+                break
+        if hi is None:  # no feasible horizon yet: extrapolate from the origin and lo, at most x2
+            guess = lo * min(max(1.0 / max(g_lo, 1e-12), 1.05), 2.0)
+            N = min(max(int(math.ceil(guess)), lo + 1), n_max)
+            continue
+        if hi - lo <= 1:
+            break
+        if math.isfinite(g_hi) and g_hi > g_lo:
+            guess = lo + (1.0 - g_lo) * (hi - lo) / (g_hi - g_lo)
+        else:
+            guess = 0.5 * (lo + hi)
+        # aim slightly past the interpolated crossing so the next bracket shrinks from both ends
+        N = int(min(max(round(guess), lo + 1), hi - 1))
+    if stats is not None:
+        stats["lps"] = lps
+    return hi
+
+
+def braking_bound(M, stiffness, joint_damping, u_max, qdot, phi, dt, *, tol_qdot=0.0,
+                  tol_phi=0.0, t_max=3.0, t_hint=None, stats=None):
+    """Minimum time [s] to bring (qdot, phi) into |qdot_i| <= tol_qdot, |phi_i| <= tol_phi
+    (exact rest for 0) on the arm frozen at M, by the exact-ZOH LP; inf beyond t_max."""
+    Ad, Bd = plant(M, stiffness, joint_damping, dt)
+    n = len(qdot)
+    x0 = np.concatenate([qdot, phi])
+    tol = np.concatenate([np.full(n, tol_qdot), np.full(n, tol_phi)])
+    n_max = int(math.floor(t_max / dt + 1e-9))
+    hint = None if t_hint is None or not math.isfinite(t_hint) else round(t_hint / dt)
+    N = min_steps(Ad, Bd, x0, u_max, tol, n_max, hint, stats)
+    return math.inf if N is None else N * dt

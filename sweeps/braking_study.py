@@ -1,0 +1,446 @@
+"""The "braking" study of `reachset sweep` (issue 7, item 4): how suboptimal is the n-DOF law?
+
+Each point is one scenario of the LWR4-like arm (``nbody.lwr4``): a random configuration around
+HOME, an end-effector push (random direction, magnitude uniform in [push.min, push.max] N s, over
+push_duration from push_start), free undamped oscillation, and braking from activation_time on.
+Every point is braked by each controller in ``controllers`` (batched MJX, ``nbody.simulate``),
+and the coupled linearized optimum (``nbody.lp_bound``) is computed from the state at
+activation. Axes: stiffness K_J [Nm/rad, all joints], velocity_limit_scale (x the LWR4 limits)
+and joint_damping D_J [Nms/rad], each a number, list or range (``sweeps.sweep_config.axis``),
+combined by product or zip; every cell holds ``scenarios.per_cell`` replicates, so the dims are
+(*axes, "replicate").
+
+Braking time (``nbody.braking_metrics.braking_time``): the first time after activation from
+which max_i |qdot_i| and max_i |phi_i| stay below 1 % of their peaks. Here the peaks are those
+before activation, i.e. of the push's free oscillation: the same thresholds for every controller
+of a scenario and for the LP's target box (a controller that raises the deflection after
+activation does not get a laxer threshold). inf: not braked within ``horizon``.
+gap = braking time / lp_bound, the measured "slightly suboptimal" of Sec. IV.
+
+Reproducibility. A point's randomness comes from ``numpy.random.default_rng([seed, index])``
+(flat point index), so it does not depend on chunking. The simulation runs in fixed-size
+batches of ``scenarios.block`` points aligned to multiples of the block in the flat index: a
+point is always computed in the same batch at the same lane, whatever chunk asked for it (a
+chunk that does not align computes the whole blocks it touches). The LP is plain numpy/scipy
+per point. Hence equal configs give bit-identical datasets for any chunking or resume.
+
+Cost. One compile per controller (10-20 s each), then about 1e5 (off, damping injection) and
+3e4 (the three laws) env-steps/s on one CPU core. The LPs (a few dense HiGHS solves per point)
+run in a thread pool (``lp_threads``) while the next batch is simulated: MJX on CPU keeps about
+one core busy, so on 2 cores the LPs cost little extra wall time.
+"""
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from functools import cache
+from typing import NamedTuple
+
+import numpy as np
+
+from sweeps.sweep_config import (
+    NONNEGATIVE,
+    POSITIVE,
+    Axes,
+    ConfigError,
+    check_keys,
+    get,
+    parse_axes,
+    table_of,
+)
+
+AXES = {"stiffness": POSITIVE, "velocity_limit_scale": POSITIVE, "joint_damping": NONNEGATIVE}
+DEFAULTS = {"stiffness": 200.0, "velocity_limit_scale": 1.0, "joint_damping": 0.0}
+ALL_CONTROLLERS = ("off", "damping-injection", "per-joint", "decoupled", "decoupled-balanced")
+SCENARIO_KEYS = ("per_cell", "push", "push_start", "push_duration", "activation_time",
+                 "horizon", "block", "gravity")
+STUDY_KEYS = ("controllers", "lp_bound", "lp_rest", "lp_threads")
+MAX_OMEGA_DT = 1.4  # semi-implicit Euler of an undamped mode is stable for omega dt < 2
+MAX_STEPS = 20000
+
+
+class BrakingSpec(NamedTuple):
+    axes: Axes
+    seed: int
+    per_cell: int
+    push_min: float
+    push_max: float
+    push_start: float
+    push_duration: float
+    activation_time: float
+    horizon: float
+    block: int
+    gravity: bool
+    controllers: tuple
+    lp_bound: bool
+    lp_rest: bool
+    lp_threads: int
+
+    @property
+    def k_activation(self) -> int:
+        from nbody import lwr4
+
+        return round(self.activation_time / lwr4.DT)
+
+    @property
+    def n_steps(self) -> int:
+        from nbody import lwr4
+
+        return self.k_activation + round(self.horizon / lwr4.DT)
+
+
+# --- config ------------------------------------------------------------------------------------
+
+def _fastest_mode_per_sqrt_k() -> float:
+    """max_j omega_j / sqrt(K) of the arm at HOME [rad/s / sqrt(Nm/rad)] (the flange mode; it
+    varies by < 3 % over the configurations the study draws)."""
+    import mujoco
+    import scipy.linalg
+
+    from nbody import lwr4
+
+    m = lwr4.model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = lwr4.HOME
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    return float(np.sqrt(scipy.linalg.eigh(np.eye(m.nv), M, eigvals_only=True).max()))
+
+
+def _scenarios(table: dict) -> dict:
+    p = "scenarios"
+    check_keys(table, SCENARIO_KEYS, p)
+    pos = dict(check=lambda x: 0 < x < math.inf, why="must be > 0 and finite")
+    nonneg = dict(check=lambda x: 0 <= x < math.inf, why="must be >= 0 and finite")
+    out = {"per_cell": get(table, "per_cell", int, p, default=100, check=lambda n: 1 <= n <= 10**6,
+                           why="must be from 1 to 10^6"),
+           "push_start": get(table, "push_start", "number", p, default=0.05, **nonneg),
+           "push_duration": get(table, "push_duration", "number", p, default=0.02, **pos),
+           "activation_time": get(table, "activation_time", "number", p, default=0.3, **pos),
+           "horizon": get(table, "horizon", "number", p, default=1.5, **pos),
+           "block": get(table, "block", int, p, default=128, check=lambda b: 1 <= b <= 4096,
+                        why="must be from 1 to 4096"),
+           "gravity": get(table, "gravity", bool, p, default=True)}
+    push = get(table, "push", (dict, float, int), p, default={"min": 1.0, "max": 5.0})
+    if isinstance(push, dict):
+        check_keys(push, ("min", "max"), f"{p}.push")
+        lo = get(push, "min", "number", f"{p}.push", **nonneg)
+        hi = get(push, "max", "number", f"{p}.push", **nonneg)
+        if hi < lo:
+            raise ConfigError(f"{p}.push.max", f"must be >= push.min = {lo}, got {hi}")
+    else:
+        lo = hi = get(table, "push", "number", p, **nonneg)
+    if hi <= 0:
+        raise ConfigError(f"{p}.push", "the push must not be 0 (nothing to brake)")
+    out |= {"push_min": lo, "push_max": hi}
+    if out["push_start"] + out["push_duration"] > out["activation_time"]:
+        raise ConfigError(f"{p}.activation_time", "must be after the push ends (push_start + "
+                          f"push_duration = {out['push_start'] + out['push_duration']:g} s), "
+                          f"got {out['activation_time']:g}")
+    for key in ("activation_time", "horizon"):
+        steps = out[key] / 1e-3
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ConfigError(f"{p}.{key}", f"must be a whole number of 1 ms steps, got "
+                              f"{out[key]!r}")
+    if round((out["activation_time"] + out["horizon"]) / 1e-3) > MAX_STEPS:
+        raise ConfigError(f"{p}.horizon", f"activation_time + horizon must be at most "
+                          f"{MAX_STEPS * 1e-3:g} s")
+    return out
+
+
+def _study(table: dict) -> dict:
+    p = "study"
+    check_keys(table, STUDY_KEYS, p)
+    controllers = get(table, "controllers", list, p, default=list(ALL_CONTROLLERS), check=bool,
+                      why="must not be empty")
+    for i, c in enumerate(controllers):
+        if c not in ALL_CONTROLLERS:
+            raise ConfigError(f"{p}.controllers[{i}]", f"unknown controller {c!r}; choose from "
+                              f"{', '.join(ALL_CONTROLLERS)}")
+    if len(set(controllers)) != len(controllers):
+        raise ConfigError(f"{p}.controllers", "lists a controller twice")
+    return {"controllers": tuple(controllers),
+            "lp_bound": get(table, "lp_bound", bool, p, default=True),
+            "lp_rest": get(table, "lp_rest", bool, p, default=False),
+            "lp_threads": get(table, "lp_threads", int, p, default=2,
+                              check=lambda n: 1 <= n <= 64, why="must be from 1 to 64")}
+
+
+def _check_stiffness(axes: Axes) -> None:
+    from nbody import lwr4
+
+    if "stiffness" not in axes.names:
+        return
+    k = float(axes.values["stiffness"].max())
+    omega = math.sqrt(k) * _fastest_mode_per_sqrt_k()
+    if omega * lwr4.DT >= MAX_OMEGA_DT:
+        k_max = (MAX_OMEGA_DT / lwr4.DT / _fastest_mode_per_sqrt_k()) ** 2
+        raise ConfigError("axes.stiffness", f"the arm's fastest mode at {k:g} Nm/rad has omega "
+                          f"dt = {omega * lwr4.DT:.2f} with dt = {lwr4.DT} s (at most "
+                          f"{MAX_OMEGA_DT} for the 1 ms step); use stiffness <= {k_max:.0f}")
+
+
+# --- scenarios ---------------------------------------------------------------------------------
+
+def _axis_values(spec: BrakingSpec, index: np.ndarray) -> dict:
+    """stiffness, velocity_limit_scale, joint_damping at flat points `index` (any order)."""
+    cell = index // spec.per_cell
+    n_cells = spec.axes.size()
+    pts = {n: np.empty(index.size) for n in spec.axes.names}
+    for c in np.unique(cell):  # Axes.points takes a range; cells repeat per_cell times
+        at = cell == c
+        for n, v in spec.axes.points(int(c) % n_cells, int(c) % n_cells + 1).items():
+            pts[n][at] = v[0]
+    return {n: pts[n] if n in pts else np.full(index.size, DEFAULTS[n]) for n in AXES}
+
+
+def draw(seed: int, index: int, push_min: float, push_max: float):
+    """(q0 (7,) [rad], push (3,) [N s]) of flat point `index`, from default_rng([seed, index])."""
+    from nbody import lwr4
+
+    rng = np.random.default_rng([seed, index])
+    q0 = lwr4.random_configurations(rng, 1)[0]
+    direction = rng.normal(size=3)
+    magnitude = rng.uniform(push_min, push_max)
+    return q0, magnitude * direction / np.linalg.norm(direction)
+
+
+def scenario_arrays(spec: BrakingSpec, index: np.ndarray) -> dict:
+    """numpy inputs of the points `index`: q0, push, stiffness, velocity_limit_scale, u_max,
+    joint_damping."""
+    from nbody import lwr4
+
+    drawn = [draw(spec.seed, int(i), spec.push_min, spec.push_max) for i in index]
+    ax = _axis_values(spec, index)
+    return {"q0": np.array([d[0] for d in drawn]), "push": np.array([d[1] for d in drawn]),
+            **ax, "u_max": ax["velocity_limit_scale"][:, None] * lwr4.velocity_limits()[None, :]}
+
+
+def scenarios_of(spec_like, arrays: dict):
+    """The batched nbody.simulate.Scenario of `arrays` (see scenario_arrays)."""
+    import jax
+    import jax.numpy as jnp
+
+    from nbody.simulate import scenario
+
+    def one(q0, push, k, c, u):
+        return scenario(q0, push, stiffness=k, joint_damping=c, u_max=u,
+                        activation_time=spec_like.activation_time,
+                        push_start=spec_like.push_start, push_duration=spec_like.push_duration)
+
+    return jax.vmap(one)(*(jnp.asarray(arrays[n]) for n in
+                           ("q0", "push", "stiffness", "joint_damping", "u_max")))
+
+
+# --- simulation --------------------------------------------------------------------------------
+
+@cache
+def _mjx_model(gravity: bool):
+    from nbody import lwr4
+    from nbody.simulate import mjx
+
+    return mjx.put_model(lwr4.model(gravity))
+
+
+def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
+    """Per-run results from one Trajectory: braking time against the pre-activation peaks, the
+    peaks, the largest motor-velocity ratio and command excess, and the state at activation."""
+    import jax.numpy as jnp
+
+    from nbody.braking_metrics import braking_time
+
+    before = jnp.arange(traj.qdot_peak.shape[0]) < k_activation
+    peaks = (jnp.max(jnp.where(before, traj.qdot_peak, 0.0)),
+             jnp.max(jnp.where(before, traj.phi_peak, 0.0)))
+    at = k_activation // record_every
+    return {"braking_time": braking_time(traj.qdot_peak, traj.phi_peak, k_activation * dt, dt,
+                                         peaks=peaks),
+            "qdot_peak": peaks[0], "phi_peak": peaks[1],
+            "max_motor_velocity_ratio": jnp.max(traj.ratio),
+            "max_command_excess": jnp.max(traj.excess),
+            "q_activation": traj.q[at], "qdot_activation": traj.qdot[at],
+            "phi_activation": traj.theta_d[at] - traj.q[at]}
+
+
+@cache
+def batch_runner(controller: str, block: int, n_steps: int, k_activation: int, gravity: bool,
+                 damping_gain=None):
+    """A compiled function Scenario(batch of `block`) -> dict of per-run results (cached, so one
+    compile per controller and study shape). damping_gain None: the tuned gain."""
+    import jax
+
+    from nbody import lwr4
+    from nbody.simulate import rollout
+    from reachset.feedback import brake_feedback
+
+    mx = _mjx_model(gravity)
+    record = math.gcd(k_activation, n_steps)
+
+    def one(sc, gain):
+        traj = rollout(mx, sc, controller=controller, feedback=brake_feedback, n_steps=n_steps,
+                       record_every=record, damping_gain=gain)
+        return run_summary(traj, k_activation, record, lwr4.DT)
+
+    if damping_gain == "traced":
+        return jax.jit(jax.vmap(one, in_axes=(0, None)))
+    return jax.jit(jax.vmap(lambda sc: one(sc, damping_gain)))
+
+
+# --- LP bound ----------------------------------------------------------------------------------
+
+def lp_point(q_a, qdot_a, phi_a, stiffness, joint_damping, u_max, tol_qdot, tol_phi, hint,
+             t_max, gravity, rest):
+    """(bound [s], LPs, rest time [s] or nan) of one scenario (M from MuJoCo at q_a)."""
+    import mujoco
+
+    from nbody import lp_bound, lwr4
+
+    m = _native_model(gravity)
+    d = mujoco.MjData(m)
+    d.qpos[:] = q_a
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    args = (M, np.full(m.nv, stiffness), np.full(m.nv, joint_damping), u_max, qdot_a, phi_a,
+            lwr4.DT)
+    stats: dict = {}
+    bound = lp_bound.braking_bound(*args, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max,
+                                   t_hint=hint, stats=stats)
+    t_rest = math.nan
+    if rest:
+        t_rest = lp_bound.braking_bound(*args, t_max=t_max,
+                                        t_hint=bound if math.isfinite(bound) else None)
+    return bound, stats.get("lps", 0), t_rest
+
+
+@cache
+def _native_model(gravity: bool):
+    from nbody import lwr4
+
+    return lwr4.model(gravity)
+
+
+# --- the study ---------------------------------------------------------------------------------
+
+class BrakingStudy:
+    """n-DOF braking scenarios x controllers, with the LP bound (see the module docstring)."""
+
+    def parse(self, doc: dict) -> BrakingSpec:
+        check_keys(doc, ("sweep", "axes", "scenarios", "study"))
+        seed = doc["sweep"].get("seed", 0)
+        axes = parse_axes(table_of(doc, "axes", required=False), AXES)
+        _check_stiffness(axes)
+        sc = _scenarios(table_of(doc, "scenarios", required=False))
+        st = _study(table_of(doc, "study", required=False))
+        return BrakingSpec(axes=axes, seed=seed, **sc, **st)
+
+    def size(self, spec: BrakingSpec) -> int:
+        return spec.axes.size() * spec.per_cell
+
+    def dims(self, spec: BrakingSpec) -> tuple:
+        return (*spec.axes.dims(), "replicate")
+
+    def coords(self, spec: BrakingSpec) -> dict:
+        return spec.axes.coords() | {
+            "replicate": ("replicate", np.arange(spec.per_cell, dtype=np.int32)),
+            "controller": ("controller", np.array(spec.controllers)),
+            "joint": ("joint", np.arange(1, 8, dtype=np.int32)),
+            "axis": ("axis", np.array(["x", "y", "z"]))}
+
+    def chunk_size(self, spec: BrakingSpec) -> int:
+        return 2 * spec.block
+
+    def block_size(self, spec: BrakingSpec) -> int:
+        return spec.block
+
+    def variables(self, spec: BrakingSpec) -> dict:
+        c, j = ("controller",), ("joint",)
+        return {
+            "braking_time": (c, {"units": "s", "long_name": "time after activation until all "
+                                 "|qdot|, |phi| stay below 1% of their pre-activation peaks; "
+                                 "inf: not within the horizon"}),
+            "gap": (c, {"units": "1", "long_name": "braking_time / lp_bound"}),
+            "max_motor_velocity_ratio": (c, {"units": "1"}),
+            "max_command_excess": (c, {"units": "1", "long_name": "max |u_i|/u_max,i - 1 before "
+                                       "the safety clip"}),
+            "lp_bound": ((), {"units": "s", "long_name": "coupled linearized optimum: least time "
+                              "into the 1% box, exact-ZOH LP at activation (nbody.lp_bound)"}),
+            "lp_rest": ((), {"units": "s", "long_name": "the same LP to exact rest (NaN: not "
+                             "computed)"}),
+            "lp_solves": ((), {"units": "1"}),
+            "q0": (j, {"units": "rad"}), "push": (("axis",), {"units": "N s"}),
+            "q_activation": (j, {"units": "rad"}), "qdot_activation": (j, {"units": "rad/s"}),
+            "phi_activation": (j, {"units": "rad"}),
+            "qdot_peak": ((), {"units": "rad/s", "long_name": "max_i,t |qdot_i| before "
+                               "activation"}),
+            "phi_peak": ((), {"units": "rad", "long_name": "max_i,t |phi_i| before activation"}),
+        }
+
+    def attrs(self, spec: BrakingSpec) -> dict:
+        from nbody import damping
+
+        return {"model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
+                "dt": 1e-3, "damping_injection_zeta": str(damping.TUNED_ZETA),
+                "feedback": "reachset.feedback.brake_feedback",
+                "braked_fraction": 0.01}
+
+    def compute(self, spec: BrakingSpec, lo: int, hi: int) -> dict:
+        b = spec.block
+        first, last = lo // b, -(-hi // b)
+        parts = []
+        with ThreadPoolExecutor(spec.lp_threads) as pool:
+            for k in range(first, last):  # the LPs of block k run while block k + 1 simulates
+                parts.append(self._block(spec, np.arange(k * b, (k + 1) * b), pool))
+            for p in parts:
+                lp = p.pop("lp")
+                nan = np.full(b, np.nan)
+                bound, solves, rest = lp.result() if lp else (nan, np.zeros(b, np.int32), nan)
+                p |= {"lp_bound": bound, "lp_solves": solves, "lp_rest": rest}
+        out = {n: np.concatenate([p[n] for p in parts])[lo - first * b:hi - first * b]
+               for n in parts[0]}
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out["gap"] = out["braking_time"] / out["lp_bound"][:, None]
+        return out
+
+    def _block(self, spec: BrakingSpec, index: np.ndarray, pool) -> dict:
+        """Simulate one aligned block with every controller and queue its LPs on `pool`."""
+        import jax
+
+        arrays = scenario_arrays(spec, index)
+        scs = scenarios_of(spec, arrays)
+        runs = {c: jax.tree.map(np.asarray, batch_runner(
+            c, spec.block, spec.n_steps, spec.k_activation, spec.gravity)(scs))
+            for c in spec.controllers}
+        ref = runs[spec.controllers[0]]
+        times = np.stack([runs[c]["braking_time"] for c in spec.controllers], axis=1)
+        out = {"braking_time": times,
+               "max_motor_velocity_ratio": np.stack(
+                   [runs[c]["max_motor_velocity_ratio"] for c in spec.controllers], axis=1),
+               "max_command_excess": np.stack(
+                   [runs[c]["max_command_excess"] for c in spec.controllers], axis=1),
+               "q0": arrays["q0"], "push": arrays["push"],
+               **{n: ref[n] for n in ("q_activation", "qdot_activation", "phi_activation",
+                                      "qdot_peak", "phi_peak")}}
+        out["lp"] = _LpBlock(spec, arrays, ref, times, pool) if spec.lp_bound else None
+        return out
+
+
+class _LpBlock:
+    """The LPs of one block, queued on a thread pool; ``result()`` -> (bound, solves, rest)."""
+
+    def __init__(self, spec, arrays, ref, times, pool):
+        from nbody.braking_metrics import BRAKED_FRACTION
+
+        finite = np.where(np.isfinite(times), times, np.inf)
+        hints = finite.min(axis=1)
+        self.futures = [pool.submit(
+            lp_point, ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
+            float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]), arrays["u_max"][i],
+            BRAKED_FRACTION * float(ref["qdot_peak"][i]), BRAKED_FRACTION * float(ref["phi_peak"][i]),
+            float(hints[i]), spec.horizon, spec.gravity, spec.lp_rest)
+            for i in range(len(hints))]
+
+    def result(self):
+        res = [f.result() for f in self.futures]
+        return np.array([r[0] for r in res]), np.array([r[1] for r in res], np.int32), \
+            np.array([r[2] for r in res])

@@ -1,0 +1,84 @@
+"""Tune the damping-injection baseline (``nbody.damping``) once per stiffness: a grid search.
+
+``python -m sweeps.tune_damping [--per-stiffness 64] [--seed 12345]`` draws scenarios exactly as
+the braking study does (``sweeps.braking_study.draw``: random configuration, push 1-5 N s, LWR4
+velocity limits 1x, activation at 0.3 s, 1.5 s horizon), but from its own seed so that the
+baseline is not tuned on the study's scenarios. For every stiffness and every zeta of the grid it
+brakes them all (one compile: zeta is a traced argument) and prints the median and the 90th
+percentile of the braking time (never braked counts as inf); the tuned zeta minimizes the median,
+ties broken by the p90. Paste the result into ``nbody.damping.TUNED_ZETA``.
+"""
+
+import argparse
+import time
+
+from sweeps import xla_env  # noqa: F401  (before jax)
+
+import numpy as np  # noqa: E402
+
+STIFFNESSES = (50.0, 100.0, 200.0, 400.0)
+ZETAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5, 2.0)
+
+
+def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, block=128,
+         activation_time=0.3, horizon=1.5, push=(1.0, 5.0), echo=print):
+    """{stiffness: (best zeta, {zeta: (median, p90)})} of the grid search (module docstring)."""
+    import jax
+    import jax.numpy as jnp
+
+    import reachset  # noqa: F401  (float64)
+    from nbody import lwr4
+    from sweeps import braking_study as bs
+
+    shape = bs.BrakingSpec(axes=None, seed=seed, per_cell=per_stiffness, push_min=push[0],
+                           push_max=push[1], push_start=0.05, push_duration=0.02,
+                           activation_time=activation_time, horizon=horizon, block=block,
+                           gravity=True, controllers=("damping-injection",), lp_bound=False,
+                           lp_rest=False, lp_threads=1)
+    n = per_stiffness * len(stiffnesses)
+    n_pad = -(-n // block) * block
+    index = np.arange(n_pad)
+    draws = [bs.draw(seed, int(i), *push) for i in index]
+    k = np.resize(np.repeat(np.asarray(stiffnesses), per_stiffness), n_pad)
+    arrays = {"q0": np.array([d[0] for d in draws]), "push": np.array([d[1] for d in draws]),
+              "stiffness": k, "joint_damping": np.zeros(n_pad),
+              "u_max": np.tile(lwr4.velocity_limits(), (n_pad, 1))}
+    run = bs.batch_runner("damping-injection", block, shape.n_steps, shape.k_activation, True,
+                          "traced")
+    times = {}
+    for zeta in zetas:
+        t0 = time.perf_counter()
+        parts = [np.asarray(run(bs.scenarios_of(shape, {a: v[s:s + block] for a, v in
+                                                        arrays.items()}),
+                                jnp.asarray(zeta))["braking_time"])
+                 for s in range(0, n_pad, block)]
+        times[zeta] = np.concatenate(parts)[:n]
+        echo(f"zeta {zeta:4.2f}: {time.perf_counter() - t0:5.1f} s")
+    result = {}
+    for j, stiffness in enumerate(stiffnesses):
+        rows = {z: (float(np.median(t[j * per_stiffness:(j + 1) * per_stiffness])),
+                    float(np.percentile(t[j * per_stiffness:(j + 1) * per_stiffness], 90)))
+                for z, t in times.items()}
+        best = min(rows, key=lambda z: rows[z])
+        result[stiffness] = (best, rows)
+    del jax
+    return result
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m sweeps.tune_damping", description=__doc__)
+    parser.add_argument("--per-stiffness", type=int, default=64)
+    parser.add_argument("--seed", type=int, default=12345)
+    args = parser.parse_args(argv)
+    result = tune(args.per_stiffness, args.seed)
+    print("\n| K_J [Nm/rad] | " + " | ".join(f"zeta {z:g}" for z in ZETAS) + " | best |")
+    print("|---:|" + "---:|" * (len(ZETAS) + 1))
+    for k, (best, rows) in result.items():
+        cells = " | ".join(f"{1e3 * m:.0f} / {1e3 * p:.0f}" for m, p in rows.values())
+        print(f"| {k:g} | {cells} | {best:g} |")
+    print("\n(median / p90 braking time [ms]; inf: not braked within the horizon)")
+    print("TUNED_ZETA = (" + ", ".join(f"({k:g}, {b:g})" for k, (b, _) in result.items()) + ")")
+
+
+if __name__ == "__main__":
+    main()
