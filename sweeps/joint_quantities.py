@@ -47,10 +47,14 @@ def _min_time(problem: str, states: tuple):
     return times
 
 
-@cache
 def point_function(quantities: tuple, physical: bool, states: tuple = (), problems: tuple = ()):
     """The per-joint function of the chosen quantities (cached: one compile per sweep shape).
     `states` are (qdot, phi) pairs in physical units (normalized in normalized mode)."""
+    return _point_function(tuple(quantities), bool(physical), tuple(states), tuple(problems))
+
+
+@cache
+def _point_function(quantities: tuple, physical: bool, states: tuple, problems: tuple):
     solvers = {p: _min_time(p, states) for p in problems}
 
     def point(a, d, omega, u):
