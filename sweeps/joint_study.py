@@ -21,6 +21,7 @@ from sweeps import sweep_engine
 from sweeps.joint_quantities import ATTRS, PROBLEMS, QUANTITIES, point_function
 from sweeps.sweep_config import (
     DAMPING,
+    DEFAULT_SEED,
     NONNEGATIVE,
     POSITIVE,
     Axes,
@@ -151,7 +152,8 @@ class JointStudy:
     def parse(self, doc: dict) -> JointSpec:
         check_keys(doc, ("sweep", "axes", "joint", "quantities"))
         axes_table = table_of(doc, "axes")
-        axes = parse_axes(axes_table, ALL_PARAMS)
+        seed = doc["sweep"].get("seed", DEFAULT_SEED)
+        axes = parse_axes(axes_table, ALL_PARAMS, seed=seed)
         if not axes.names:
             raise ConfigError("axes", "needs at least one swept parameter")
         fixed = _fixed(table_of(doc, "joint", required=False), axes.names)

@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import tomllib
+import zlib
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -103,16 +104,40 @@ def _bounded(value, bounds: Bounds, where: str) -> float:
     return value
 
 
-def axis(value, bounds: Bounds, where: str) -> np.ndarray:
-    """One axis: a number, a list of numbers, or a range {min, max, n[, log]} (end points are
-    exact; log spacing needs min > 0). Values must be strictly increasing."""
+RANDOM = ("uniform", "log-uniform")
+
+
+def _random_axis(lo, hi, n, kind, where, seed):
+    """n samples drawn from the axis' own stream of `seed` (independent of the other axes)."""
+    if seed is None:
+        raise ConfigError(join(where, "random"), "needs a seed (sweep.seed)")
+    if kind == "log-uniform" and lo <= 0:
+        raise ConfigError(join(where, "min"), f"must be > 0 for log-uniform, got {lo:g}")
+    rng = np.random.default_rng([seed, zlib.crc32(where.encode())])
+    if kind == "uniform":
+        return rng.uniform(lo, hi, n)
+    return np.exp(rng.uniform(np.log(lo), np.log(hi), n))
+
+
+def axis(value, bounds: Bounds, where: str, seed: int | None = None) -> np.ndarray:
+    """One axis: a number, a list of numbers, a range {min, max, n[, log]} (end points are
+    exact; log spacing needs min > 0), or n random samples {min, max, n, random = "uniform" |
+    "log-uniform"} drawn with `seed` (zip sweeps only)."""
     if isinstance(value, dict):
-        check_keys(value, ("min", "max", "n", "log"), where)
+        check_keys(value, ("min", "max", "n", "log", "random"), where)
         lo = _bounded(get(value, "min", "number", where), bounds, join(where, "min"))
         hi = _bounded(get(value, "max", "number", where), bounds, join(where, "max"))
         n = get(value, "n", int, where, check=lambda k: 1 <= k <= MAX_AXIS,
                 why=f"must be from 1 to {MAX_AXIS}")
         log = get(value, "log", bool, where, default=False)
+        kind = get(value, "random", str, where, default=None, check=lambda k: k in RANDOM,
+                   why='must be "uniform" or "log-uniform"')
+        if kind is not None:
+            if log:
+                raise ConfigError(join(where, "log"), 'use random = "log-uniform" instead')
+            if not lo < hi:
+                raise ConfigError(join(where, "max"), f"must be above min = {lo:g}, got {hi:g}")
+            return _random_axis(lo, hi, n, kind, where, seed)
         if n == 1 and lo != hi:
             raise ConfigError(join(where, "n"), f"n = 1 needs min = max, got {lo} and {hi}")
         if n > 1 and not lo < hi:
@@ -222,16 +247,19 @@ class Axes(NamedTuple):
         return ("point",) if self.combine == "zip" else self.names
 
 
-def parse_axes(table: dict, bounds: dict, prefix: str = "axes") -> Axes:
+def parse_axes(table: dict, bounds: dict, prefix: str = "axes", seed: int | None = None) -> Axes:
     """The axes table: `combine = "product" | "zip"` and one entry per swept name (`axis`).
-    `bounds` maps every name allowed here to its `Bounds`."""
+    `bounds` maps every name allowed here to its `Bounds`; `seed` draws the random axes."""
     check_keys(table, (*bounds, "combine"), prefix)
     combine = get(table, "combine", str, prefix, default="product",
                   check=lambda c: c in ("product", "zip"), why='must be "product" or "zip"')
     names = tuple(n for n in table if n != "combine")
-    values = {n: axis(table[n], bounds[n], join(prefix, n)) for n in names}
+    values = {n: axis(table[n], bounds[n], join(prefix, n), seed) for n in names}
     if combine == "product":
         for n in names:
+            if isinstance(table[n], dict) and "random" in table[n]:
+                raise ConfigError(join(join(prefix, n), "random"), 'random axes need combine = '
+                                  '"zip"')
             if values[n].size > 1 and not np.all(np.diff(values[n]) > 0):
                 raise ConfigError(join(prefix, n), "values of a product axis must be strictly "
                                                    "increasing")

@@ -155,3 +155,40 @@ def test_partial_run_needs_resume_and_bad_chunks_are_redone(normalized, tmp_path
     with xr.open_dataset(out) as again:
         for name in ds.data_vars:
             assert again[name].values.tobytes() == ds[name].values.tobytes()
+
+
+RANDOM = """
+[sweep]
+kind = "joint"
+seed = {seed}
+chunk_size = 50
+
+[axes]
+combine = "zip"
+sqrt_esl = {{ min = 0.01, max = 100.0, n = 200, random = "log-uniform" }}
+damping = {{ min = 0.0, max = 0.99, n = 200, random = "uniform" }}
+
+[quantities]
+compute = ["labels", "eps_max"]
+"""
+
+
+def test_random_axes_are_reproducible_from_the_seed(tmp_path):
+    runs = {}
+    for name, seed in (("a.nc", 7), ("b.nc", 7), ("c.nc", 8)):
+        rc, out = sweep(tmp_path, RANDOM.format(seed=seed), name)
+        assert rc == 0
+        with xr.open_dataset(out) as ds:
+            runs[name] = ds.load()
+    a, b, c = runs["a.nc"], runs["b.nc"], runs["c.nc"]
+    for name in a.variables:
+        assert a[name].values.tobytes() == b[name].values.tobytes()
+    assert not np.array_equal(a.sqrt_esl.values, c.sqrt_esl.values)
+    assert a.attrs["seed"] == 7 and c.attrs["seed"] == 8
+    assert 0.01 <= a.sqrt_esl.min() and a.sqrt_esl.max() <= 100.0
+    assert np.all((0.0 <= a.damping) & (a.damping < 0.99))
+    # the axes are independent streams: sqrt_esl does not change when damping's range does
+    rc, out = sweep(tmp_path, RANDOM.format(seed=7).replace("max = 0.99", "max = 0.5"), "d.nc")
+    with xr.open_dataset(out) as d:
+        assert np.array_equal(d.sqrt_esl.values, a.sqrt_esl.values)
+        assert not np.array_equal(d.damping.values, a.damping.values)

@@ -44,6 +44,8 @@ BAD = [
     ("max = 5.0", "max = 0.05", "axes.sqrt_esl.max: must be above min"),
     ("log = true", "log = true, step = 2", "axes.sqrt_esl.step: unknown key"),
     ("[0.0, 0.3]", "[0.0, 1.0]", "axes.damping[1]: must be in [0, 1)"),
+    ("log = true", 'random = "uniform"', 'axes.sqrt_esl.random: random axes need combine = "zip"'),
+    ("log = true", 'random = "normal"', "axes.sqrt_esl.random: must be"),
     ("[0.0, 0.3]", "[0.3, 0.0]", "axes.damping: values of a product axis must be strictly"),
     ('"product"', '"cartesian"', "axes.combine: must be"),
     ('"product"', '"zip"', "axes.combine: zip needs axes of equal length"),
