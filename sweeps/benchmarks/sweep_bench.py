@@ -48,15 +48,16 @@ def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
     return {"compile_s": compile_s, "run_s": run_s, "n": n, "devices": jax.local_device_count()}
 
 
-def _in_subprocess(devices: int, n_a: int, n_d: int) -> dict:
+def _in_subprocess(devices: int, n_a: int, n_d: int, one_core: bool = False) -> dict:
     flags = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}"
     code = ("from sweeps import xla_env; import json, reachset; "
             "from sweeps.benchmarks.sweep_bench import measure; "
             f"print('RESULT', json.dumps(measure({n_a}, {n_d})))")
     root = Path(__file__).resolve().parents[2]
     env = dict(os.environ, XLA_FLAGS=flags.strip(), PYTHONPATH=str(root))
+    pin = (lambda: os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})) if one_core else None
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=env, cwd=root, check=True)
+                          env=env, cwd=root, check=True, preexec_fn=pin)
     line = [ln for ln in done.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     return json.loads(line[len("RESULT "):])
 
@@ -79,11 +80,14 @@ def _reference_per_point(sample: int) -> float:
 
 def run(n_a: int = 1000, n_d: int = 1000, sample: int = 10) -> list[Row]:
     rows = []
-    for devices in (2, 1):
-        r = _in_subprocess(devices, n_a, n_d)
+    # XLA's CPU client already runs one device's loops on several threads, so the 1-core row
+    # (sched_setaffinity) shows what one core does.
+    for devices, one_core in ((2, False), (1, False), (1, True)):
+        r = _in_subprocess(devices, n_a, n_d, one_core)
+        where = "pinned to 1 core" if one_core else f"{len(os.sched_getaffinity(0))} cores"
         rows.append(Row("1-DOF sweep (labels, eps_max, areas)",
-                        f"reachset sweep, {r['devices']} host device(s)", r["n"], r["compile_s"],
-                        r["run_s"], "chunked NetCDF write and merge included"))
+                        f"reachset sweep, {r['devices']} host device(s), {where}", r["n"],
+                        r["compile_s"], r["run_s"], "chunk writes and merge included"))
     try:
         per = _reference_per_point(sample)
         rows.append(Row("1-DOF sweep (labels, eps_max, areas)",
