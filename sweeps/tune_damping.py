@@ -56,13 +56,19 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
         echo(f"zeta {zeta:4.2f}: {time.perf_counter() - t0:5.1f} s")
     result = {}
     for j, stiffness in enumerate(stiffnesses):
-        rows = {z: (float(np.median(t[j * per_stiffness:(j + 1) * per_stiffness])),
-                    float(np.percentile(t[j * per_stiffness:(j + 1) * per_stiffness], 90)))
+        rows = {z: _median_p90(t[j * per_stiffness:(j + 1) * per_stiffness])
                 for z, t in times.items()}
         best = min(rows, key=lambda z: rows[z])
         result[stiffness] = (best, rows)
     del jax
     return result
+
+
+def _median_p90(t):
+    """(median, p90) with inf (never braked) ranked as the slowest value."""
+    big = np.finfo(float).max / 4
+    q = np.quantile(np.minimum(t, big), (0.5, 0.9))
+    return tuple(float(x) if x < big else float("inf") for x in q)
 
 
 def main(argv=None):

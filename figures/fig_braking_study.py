@@ -1,0 +1,119 @@
+"""The braking study (issue 7): braking-time distributions per controller, and the suboptimality
+gap (controller time / coupled linearized LP optimum) against stiffness and velocity limits.
+
+Reads the output of ``reachset sweep sweeps/examples/braking_study.toml`` (NetCDF; default
+``figures/data/braking_study.nc``, the run the README quotes). Runs not braked within the
+study's horizon are drawn at the horizon and counted above the boxes.
+
+``python -m figures.fig_braking_study [FILE.nc]``
+"""
+
+import sys
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from figures import common
+
+NAME = "fig_braking_study"
+DEFAULT_DATA = Path(__file__).resolve().parent / "data" / "braking_study.nc"
+COLORS = {"off": "0.55", "damping-injection": "#8c564b", "per-joint": "#ff7f0e",
+          "decoupled": "#1f77b4", "decoupled-balanced": "#2ca02c", "LP bound": "#d62728"}
+
+
+def load(path):
+    import json
+
+    import xarray as xr
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: run `reachset sweep sweeps/examples/braking_study.toml "
+                                f"--out {path}` first")
+    with xr.open_dataset(path) as ds:
+        ds = ds.load()
+    horizon = json.loads(ds.attrs["parameters"])["scenarios"].get("horizon", 1.5)
+    return ds, float(horizon)
+
+
+def _flat(da, keep):
+    """Values of `da` with `keep` first and every other dim flattened after it."""
+    rest = [d for d in da.dims if d != keep]
+    return da.transpose(keep, *rest).values.reshape(da.sizes[keep], -1)
+
+
+def _quantiles(x, qs=(0.25, 0.5, 0.75)):
+    """Quantiles with inf (never braked) as the slowest value, not as missing."""
+    big = np.finfo(float).max / 4
+    q = np.quantile(np.minimum(np.nan_to_num(x, nan=np.inf), big), qs)
+    return np.where(q >= big, np.inf, q)
+
+
+def distributions(ax, ds, horizon):
+    names = [str(c) for c in ds.controller.values]
+    series = [ds.braking_time.sel(controller=c).values.ravel() for c in names]
+    if "lp_bound" in ds and np.isfinite(ds.lp_bound.values).any():
+        names.append("LP bound")
+        series.append(ds.lp_bound.values.ravel())
+    clipped = [np.minimum(np.nan_to_num(s, nan=np.inf), horizon) for s in series]
+    box = ax.boxplot(clipped, whis=(5, 95), showfliers=True, patch_artist=True,
+                     flierprops={"markersize": 2, "alpha": 0.4}, medianprops={"color": "k"})
+    for patch, name in zip(box["boxes"], names):
+        patch.set_facecolor(COLORS.get(name, "0.8"))
+        patch.set_alpha(0.8)
+    for i, s in enumerate(series, start=1):
+        never = np.mean(~np.isfinite(s))
+        if never > 0:
+            ax.text(i, horizon * 1.04, f"{100 * never:.0f}%\nnot braked", ha="center",
+                    va="bottom", fontsize=7)
+    ax.axhline(horizon, color=common.LIMIT, ls="--", lw=0.8)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
+    ax.set_ylabel("braking time after activation [s]")
+    ax.set_ylim(0, horizon * 1.22)
+    ax.set_title(f"(a) distributions over {ds.braking_time[..., 0].size} scenarios "
+                 "(box 25-75 %, whiskers 5-95 %)", fontsize=9)
+    ax.grid(True, axis="y", lw=0.3, alpha=0.5)
+
+
+def gap_against(ax, ds, dim, label, log=True):
+    for c in ds.controller.values:
+        c = str(c)
+        gaps = _flat(ds.gap.sel(controller=c), dim)
+        if not np.isfinite(gaps).any():
+            continue
+        q = np.array([_quantiles(g) for g in gaps])
+        x = ds[dim].values
+        ax.plot(x, q[:, 1], "o-", color=COLORS.get(c), label=c, lw=1.4, ms=4)
+        ax.fill_between(x, q[:, 0], np.minimum(q[:, 2], 1e3), color=COLORS.get(c), alpha=0.15)
+    ax.axhline(1.0, color="k", lw=0.8)
+    if log:
+        ax.set_xscale("log")
+    ax.set_xticks(ds[dim].values, [f"{v:g}" for v in ds[dim].values])
+    ax.minorticks_off()
+    ax.set_yscale("log")
+    ax.set_xlabel(label)
+    ax.set_ylabel("gap = braking time / LP bound [-]")
+    ax.grid(True, lw=0.3, alpha=0.5, which="both")
+
+
+def main(out_dir="figures", data=None):
+    ds, horizon = load(data or DEFAULT_DATA)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8), gridspec_kw={"width_ratios": [1.4, 1, 1]})
+    distributions(axes[0], ds, horizon)
+    if "stiffness" in ds.gap.dims:
+        gap_against(axes[1], ds, "stiffness", r"joint stiffness $K_J$ [Nm/rad]")
+        axes[1].set_title("(b) gap against stiffness: median, band 25-75 %", fontsize=9)
+    if "velocity_limit_scale" in ds.gap.dims:
+        gap_against(axes[2], ds, "velocity_limit_scale", "velocity limits [x LWR4]")
+        axes[2].set_title("(c) gap against velocity limits: median, band 25-75 %", fontsize=9)
+    axes[1].legend(fontsize=7, loc="upper left")
+    fig.suptitle("Braking study: LWR4-like arm, random configurations and pushes, D = 0; "
+                 "gap against the coupled linearized optimum (exact-ZOH LP at activation)",
+                 fontsize=10)
+    fig.tight_layout()
+    return common.save(fig, out_dir, NAME)
+
+
+if __name__ == "__main__":
+    print(main(data=sys.argv[1] if len(sys.argv) > 1 else None))

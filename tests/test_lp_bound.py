@@ -1,0 +1,119 @@
+"""The coupled linearized optimum (nbody.lp_bound) against independent references.
+
+* 1 DOF: the sparse exact-ZOH LP of tests/reference/lp.py (normalized units, its own
+  formulation and bisection), which must give the same number of steps, and the exact continuous
+  minimum time of reachset.braking.brake_unconstrained, which the discrete optimum exceeds by
+  at most the reference's documented 1-2 steps.
+* A diagonal (decoupled) arm: the joints are independent with independent input boxes, so the
+  coupled minimum time is the largest of the 1-DOF reference times.
+* A coupled 2-DOF and the LWR4-like arm at HOME: exact rest against the sparse state-space LP of
+  tests/test_nbody_linear.py (another formulation, feasibility bisection).
+* The box target: never later than exact rest, and no horizon below the returned one is feasible
+  (the monotonicity the search relies on, checked by a full scan).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from nbody import lp_bound
+from tests.reference import lp as ref
+from tests.test_nbody_linear import lp_min_steps, lwr4_home, two_dof
+
+DT = 1e-3
+NO_LIMIT = 1e6  # sqrt(e_SL) far beyond any deflection reached: the limit is inactive
+
+
+def one_dof_reference_steps(m, k, u_max, qdot, phi, dt=DT, t_max=2.0):
+    """Steps of the normalized reference LP (v = qdot/u, p = omega phi/u, tau = omega t)."""
+    omega = math.sqrt(k / m)
+    t = ref.min_time_brake((qdot / u_max, omega * phi / u_max), NO_LIMIT, 0.0, omega * dt,
+                           omega * t_max)
+    return round(t / (omega * dt))
+
+
+ONE_DOF = [  # (M [kg m^2], K [Nm/rad], u_max [rad/s], qdot [rad/s], phi [rad])
+    (1.0, 200.0, 1.9, 3.0, 0.0),
+    (0.4, 100.0, 2.2, -1.0, 0.02),
+    (2.5, 400.0, 0.96, 0.5, -0.01),
+]
+
+
+@pytest.mark.parametrize("m, k, u, qdot, phi", ONE_DOF)
+def test_one_dof_matches_reference_lp_and_exact_time(m, k, u, qdot, phi):
+    from reachset.braking import brake_unconstrained
+
+    t = lp_bound.braking_bound(np.array([[m]]), [k], [0.0], np.array([u]), np.array([qdot]),
+                               np.array([phi]), DT, t_max=2.0)
+    n_ref = one_dof_reference_steps(m, k, u, qdot, phi)
+    assert abs(round(t / DT) - n_ref) <= 1, (t, n_ref)  # HiGHS tolerance decides the margin
+    omega = math.sqrt(k / m)
+    exact = float(brake_unconstrained(qdot / u, omega * phi / u, 0.0).t_f) / omega
+    assert exact - 1e-9 <= t <= exact + 2 * DT, (t, exact)
+
+
+def test_diagonal_arm_is_the_slowest_joint():
+    rng = np.random.default_rng(3)
+    n = 3
+    m = rng.uniform(0.3, 2.0, n)
+    k = np.array([100.0, 200.0, 400.0])
+    u = np.array([1.9, 2.2, 3.2])
+    qdot, phi = rng.normal(size=n), 0.01 * rng.normal(size=n)
+    t = lp_bound.braking_bound(np.diag(m), k, np.zeros(n), u, qdot, phi, DT, t_max=2.0)
+    per_joint = [one_dof_reference_steps(m[i], k[i], u[i], qdot[i], phi[i]) for i in range(n)]
+    assert abs(round(t / DT) - max(per_joint)) <= 1, (t, per_joint)
+
+
+@pytest.mark.parametrize("case", [two_dof, pytest.param(lwr4_home, marks=pytest.mark.slow)],
+                         ids=["2-DOF", "LWR4 home"])
+def test_coupled_rest_matches_state_space_lp(case):
+    M, K, u_max, x0 = case()
+    n = M.shape[0]
+    t = lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT, t_max=1.5)
+    n_ref = lp_min_steps(M, K, u_max, x0, 1500)
+    assert abs(round(t / DT) - n_ref) <= 1, (t, n_ref)
+
+
+def test_zoh_plant_is_the_exact_flow():
+    """plant() against a fine RK4 integration of (LIN) with the input held (independent)."""
+    M, K, _, x0 = two_dof()
+    u = np.array([0.7, -1.1])
+    Ad, Bd = lp_bound.plant(M, np.diag(K), np.array([0.5, 0.0]), 0.01)
+    A, B = lp_bound.linear_model(M, np.diag(K), np.array([0.5, 0.0]))
+    f = lambda x: A @ x + B @ u  # noqa: E731
+    x, h = x0.copy(), 0.01 / 1000
+    for _ in range(1000):
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(Ad @ x0 + Bd @ u, x, rtol=0, atol=1e-11)
+    # and the joint-space model is (29)-(30) with the impedance law: qdd = M^-1 (K phi - D qdot)
+    np.testing.assert_allclose(A[:2, 2:], np.linalg.solve(M, K))
+
+
+def test_box_target_is_earlier_and_its_search_is_exhaustive():
+    M, K, u_max, x0 = two_dof()
+    n = M.shape[0]
+    tol = np.concatenate([np.full(n, 0.01 * np.abs(x0[:n]).max()), np.full(n, 2e-4)])
+    Ad, Bd = lp_bound.plant(M, np.diag(K), np.zeros(n), DT)
+    n_box = lp_bound.min_steps(Ad, Bd, x0, u_max, tol, 1500)
+    n_rest = lp_bound.min_steps(Ad, Bd, x0, u_max, np.zeros(2 * n), 1500)
+    assert 0 < n_box <= n_rest
+    cond = lp_bound.Condensed(Ad, Bd, x0, n_box)
+    assert lp_bound.gauge(cond, n_box, u_max, tol) >= 1.0
+    assert all(lp_bound.gauge(cond, N, u_max, tol) < 1.0 for N in range(1, n_box))
+    # the hint does not change the answer
+    assert lp_bound.min_steps(Ad, Bd, x0, u_max, tol, 1500, n_hint=3 * n_box) == n_box
+    assert lp_bound.min_steps(Ad, Bd, x0, u_max, tol, 1500, n_hint=n_box // 3) == n_box
+
+
+def test_start_inside_the_target_and_out_of_reach():
+    M, K, u_max, x0 = two_dof()
+    n = M.shape[0]
+    assert lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, 1e-4 * x0[:n], x0[n:], DT,
+                                  tol_qdot=1.0, tol_phi=1.0) == 0.0
+    assert lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT,
+                                  t_max=0.05) == math.inf
