@@ -72,8 +72,9 @@ def run_sweep(config: str, out: str | None = None, resume: bool = False,
     text, doc, table, study, spec, layout = _prepare(config, out)
     if sweep_store.finished(layout):
         return f"{layout.out} is complete for this config ({layout.n_points} points): nothing to do"
+    _check_manifest(layout, resume)  # on every process, so that all of them stop alike
+    _barrier("sweep-checked")
     if jax.process_index() == 0:
-        _check_manifest(layout, resume)
         sweep_store.write_manifest(layout, table.kind, text)
     _barrier("sweep-manifest")
     variables = getattr(study, "variables", lambda s: {})(spec)
