@@ -23,22 +23,39 @@ reach the origin) or tangentially at (-1, -A). Every candidate is built from exa
 against |p| <= A on every arc, and the fastest is returned. The enumeration is tested against the
 exact-discretization LP minimum time in every case (tests/test_time_optimal.py).
 
-All functions are for one state and jit/vmap-able; `J` (half periods before the terminal piece)
-and `K` (after an exit) are static bounds, and a state that needs more reports infeasible.
+Families a and c need the first-arc duration tau1 at which the arc, continued by j half periods,
+meets a terminal trajectory: the roots of a gap function of tau1 on (0, h]. All those root
+problems (both mirrors, every j and s1) are one vectorized array program: a shared grid of
+first-arc flows locates sign changes, and Illinois (modified regula falsi) refines them.
+
+Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken
+when its whole trajectory respects |p| <= A (it is then optimal for the constrained problem
+too). It covers states that need more than J half periods (large sqrt(e_SL), small D), up to
+MAX_HALF of them. `J` and `K` (half periods after an exit) are static bounds on the enumeration,
+and a state that needs more reports infeasible.
 """
 
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from reachset.braking import brake_unconstrained
 from reachset.flow import flow, time_to_deflection, time_to_deflection_extremum
 
 BANG_PLUS, BANG_MINUS, BOUNDARY = 1, -1, 0
 MAX_J, MAX_K = 3, 2
-_GRID = 64
-_BISECT = 50
+MAX_HALF = 24  # half-period slots of a Solution: the unconstrained candidate's structure bound
+_N_UNIFORM = 33  # uniform grid points on [0, h] for the root search ...
+_N_CLUSTER = 31  # ... plus cubically clustered ones near 0 (two crossings within one cell)
+_N_ROOTS = 4  # brackets refined per root problem
+_N_DIPS = 2  # near-double zeros looked for per root problem
+_DIP_STEPS = 4  # parabolic steps towards a local minimum of |gap|
+_REFINE = 10  # Illinois steps from a bracket of <= h/32 (order ~1.44 per step: ~1e-15 from 1e-2)
 _TOL = 1e-9
+_WRAP_MARGIN = 0.25  # a valid crossing has a backward time in [0, h]; wraps sit >= 0.5 off
+FAMILY_A, FAMILY_B, FAMILY_C = 0, 1, 2
 
 
 class Arcs(NamedTuple):
@@ -61,13 +78,33 @@ def _consts(delta):
     return wd, h, jnp.exp(-delta * h)
 
 
-def _half_periods(y, s_first, j: int, delta):
-    """j alternating half-period flows starting with s_first: P_s(x) = -F2 x + (1+F2) s e_v."""
-    _, _, f2 = _consts(delta)
-    v, p, s = y[0], y[1], s_first
-    for _ in range(j):
-        v, p, s = -f2 * v + (1.0 + f2) * s, -f2 * p, -s
-    return jnp.stack([v, p])
+def _parity(j):
+    """(-1)^j for an integer-valued array."""
+    return 1.0 - 2.0 * jnp.mod(j, 2.0)
+
+
+def _chain_affine(s_first, j, delta):
+    """(scale, shift) of j alternating half-period flows starting with s_first (j may be traced):
+    y -> scale y + shift e_v.
+
+    One half period is affine, P_s(x) = -F2 x + (1 + F2) s e_v, so j of them are
+    (-F2)^j y + (-1)^(j-1) (1 + F2) s_first (1 + F2 + ... + F2^(j-1)) e_v."""
+    _, h, f2 = _consts(delta)
+    j = jnp.asarray(j, float)
+    scale = _parity(j) * jnp.exp(-delta * h * j)
+    ratio = jnp.expm1(-delta * h * j) / jnp.where(delta == 0.0, 1.0, jnp.expm1(-delta * h))
+    geometric = jnp.where(delta == 0.0, j, ratio)
+    return scale, -_parity(j) * (1.0 + f2) * s_first * geometric
+
+
+def _apply(affine, y):
+    scale, shift = affine
+    return jnp.stack([scale * y[0] + shift, scale * y[1]])
+
+
+def _chain(y, s_first, j, delta):
+    """y after j alternating half-period flows starting with s_first (`_chain_affine`)."""
+    return _apply(_chain_affine(s_first, j, delta), y)
 
 
 def _arc_peak(x, s, t, delta):
@@ -78,15 +115,18 @@ def _arc_peak(x, s, t, delta):
     return jnp.maximum(jnp.maximum(jnp.abs(x[1]), jnp.abs(pt)), jnp.abs(pe))
 
 
-def _chain_ok(y, s_first, j: int, sqrt_esl, delta):
-    """Whether the j half-period arcs from y stay in the slab."""
+def _within(peak, sqrt_esl):
+    return peak <= sqrt_esl * (1 + _TOL) + _TOL
+
+
+def _chain_peak(y0, s_first, j, n_max: int, delta):
+    """max |p| over the first j (<= n_max) half-period arcs of the chain from y0."""
     _, h, _ = _consts(delta)
-    ok, s = jnp.asarray(True), s_first
-    for _ in range(j):
-        ok = ok & (_arc_peak(y, s, h, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
-        y = _half_periods(y, s, 1, delta)
-        s = -s
-    return ok
+    i = jnp.arange(n_max, dtype=float)
+    nodes = jax.vmap(lambda k: _chain(y0, s_first, k, delta))(i)
+    signs = s_first * _parity(i)
+    peaks = jax.vmap(lambda y, s: _arc_peak(y, s, h, delta))(nodes, signs)
+    return jnp.max(jnp.where(i < j, peaks, 0.0))
 
 
 def _spiral(y, s, delta):
@@ -98,14 +138,15 @@ def _spiral(y, s, delta):
     return 0.5 * jnp.log(z1 * z1 + z2 * z2), jnp.arctan2(z2, z1)
 
 
-def _on_trajectory(y, s, base, delta):
-    """(signed gap, backward time) of y against the s-trajectory ending at `base`.
+def _on_trajectory(y, s, base_spiral, delta):
+    """(signed gap, backward time) of y against the s-trajectory ending at the point whose
+    spiral coordinates are `base_spiral`.
 
     The gap is continuous except where the unwrapped angle jumps by 2 pi, so a sign change is a
     crossing only if the gap vanishes there and the backward time lies in [0, pi/wd]: callers
     check both (`_crossing_ok`)."""
     wd = jnp.sqrt(1.0 - delta * delta)
-    lr0, th0 = _spiral(base, s, delta)
+    lr0, th0 = base_spiral
     lr, th = _spiral(y, s, delta)
     th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
     back = (th - th0) / wd
@@ -116,91 +157,225 @@ def _crossing_ok(gap, back, h):
     return (jnp.abs(gap) <= 1e-8) & (back >= -_TOL) & (back <= h + _TOL)
 
 
-def _roots(g, h, n_roots: int = 3):
-    """Up to n_roots sign changes of g on (0, h], refined together by bisection.
+# ---------------------------------------------------------------------------------------------
+# families a and c: root problems in tau1, one row of a candidate table each
 
-    Returns [(root, found)]; callers validate each root (the gap may jump where an angle wraps).
-    """
-    # Uniform samples plus cubically clustered ones near t = 0, where a short first arc can
-    # cross a terminal piece twice within one uniform cell (seen near the tangency point).
-    frac = jnp.linspace(0.0, 1.0, _GRID // 2 + 1)
-    ts = jnp.sort(jnp.concatenate([frac, frac[1:-1] ** 3])) * h
+
+class Table(NamedTuple):
+    """Root-problem candidates: mirror m, first sign s1 (in the mirrored frame), half periods j,
+    terminal sign sf, and whether the terminal trajectory is Lambda (family c) or C_1 (a)."""
+
+    m: np.ndarray
+    s1: np.ndarray
+    j: np.ndarray
+    sf: np.ndarray
+    lam: np.ndarray
+
+
+def _table(n_j: int, mirrors=(1.0, -1.0), with_c: bool = True, only_s1=None) -> Table:
+    """Family a for both first signs (its mirror images are the same candidates: -C_1^s is
+    C_1^-s), family c for each mirror (Lambda is tied to one side of the slab)."""
+    rows = []
+    for j in range(n_j + 1):
+        for s1 in ((1.0, -1.0) if only_s1 is None else (only_s1,)):
+            rows.append((1.0, s1, j, s1 * (-1.0) ** (j + 1), 0.0))
+    if with_c:
+        for m in mirrors:
+            for j in range(n_j + 1):
+                rows.append((m, -((-1.0) ** j), j, 1.0, 1.0))
+    return Table(*np.asarray(rows, float).T)
+
+
+def _grid(h):
+    frac = np.linspace(0.0, 1.0, _N_UNIFORM)
+    cluster = np.linspace(0.0, 1.0, _N_CLUSTER + 2)[1:-1] ** 3
+    return jnp.asarray(np.sort(np.concatenate([frac, cluster]))) * h
+
+
+def _brackets(ts, vals, backs, h, gap):
+    """Up to _N_ROOTS brackets (lo, hi, g_lo, g_hi, found) of valid-looking zeros of one gap
+    function sampled at ts.
+
+    Sign changes between samples give one bracket each, except where the gap jumps (the
+    unwrapped angle wraps: backward times near -0.5/wd and (2 pi - 0.5)/wd at the two ends).
+    Two zeros close together (the chain end passing near the terminal trajectory almost
+    tangentially) leave no sign change on the grid: at the _N_DIPS samples where |gap| has its
+    smallest local minima, the minimum is refined by successive parabolic interpolation, and if
+    the gap changes sign there it gives two brackets."""
     n = ts.shape[0] - 1
-    vals = jax.vmap(g)(ts)
-    change = (vals[:-1] * vals[1:] <= 0) & jnp.isfinite(vals[:-1]) & jnp.isfinite(vals[1:])
+    finite = jnp.isfinite(vals)
+    off = jnp.maximum(-backs, backs - h)  # distance of the backward time from [0, h]
+    change = (vals[:-1] * vals[1:] <= 0) & finite[:-1] & finite[1:]
     change = change & ~((vals[:-1] == 0) & (jnp.arange(n) == 0))
-    idx = jnp.nonzero(change, size=n_roots, fill_value=n)[0]
-    cell = jnp.minimum(idx, n - 1)
-    lo, hi, g_lo = ts[cell], ts[cell + 1], vals[cell]
-    gv = jax.vmap(g)
+    change = change & (jnp.minimum(off[:-1], off[1:]) <= _WRAP_MARGIN)
 
-    def bisect(_, b):
-        a, c = b
-        m = 0.5 * (a + c)
-        same = gv(m) * g_lo > 0
-        return jnp.where(same, m, a), jnp.where(same, c, m)
+    sign = jnp.sign(vals)
+    mag = jnp.abs(vals)
+    inner = slice(1, -1)
+    dip = (sign[:-2] == sign[inner]) & (sign[inner] == sign[2:]) & (sign[inner] != 0)
+    dip = dip & (mag[inner] <= mag[:-2]) & (mag[inner] <= mag[2:]) & finite[inner]
+    dip = dip & finite[:-2] & finite[2:] & (off[inner] <= _WRAP_MARGIN)
+    score = jnp.where(dip, mag[inner], jnp.inf)
+    ks = []
+    for _ in range(_N_DIPS):  # the smallest local minima, by repeated argmin (cheap in vmap)
+        ks.append(jnp.argmin(score))
+        score = score.at[ks[-1]].set(jnp.inf)
+    k = jnp.stack(ks) + 1
+    ok_dip = dip[k - 1]
 
-    lo, hi = jax.lax.fori_loop(0, _BISECT, bisect, (lo, hi))
-    root = jnp.where(g_lo == 0, lo, hi)
-    return [(root[r], idx[r] < n) for r in range(n_roots)]
+    def lowest(k):
+        sg = sign[k]
+        f = lambda t: sg * gap(t)
+        a, b, c = ts[k - 1], ts[k], ts[k + 1]
+        fa, fb, fc = sg * vals[k - 1], sg * vals[k], sg * vals[k + 1]
+        for _ in range(_DIP_STEPS):
+            num = (b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)
+            den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+            t = b - 0.5 * num / jnp.where(den != 0.0, den, 1.0)
+            mid = jnp.where(b - a > c - b, 0.5 * (a + b), 0.5 * (b + c))
+            t = jnp.where((den != 0.0) & (t > a) & (t < c) & (t != b), t, mid)
+            ft = f(t)
+            left, better = t < b, ft < fb
+            a, fa, b, fb, c, fc = (
+                jnp.where(left & better | ~left & ~better, a, jnp.where(left, t, b)),
+                jnp.where(left & better | ~left & ~better, fa, jnp.where(left, ft, fb)),
+                jnp.where(better, t, b), jnp.where(better, ft, fb),
+                jnp.where(left & better, b, jnp.where(~left & ~better, t, c)),
+                jnp.where(left & better, fb, jnp.where(~left & ~better, ft, fc)))
+        return b, sg * fb
+
+    t_e, g_e = jax.vmap(lowest)(k)
+    crossed = ok_dip & (g_e * vals[k] < 0)
+    lo = jnp.concatenate([ts[:-1], ts[k - 1], t_e])
+    hi = jnp.concatenate([ts[1:], t_e, ts[k + 1]])
+    g_lo = jnp.concatenate([vals[:-1], vals[k - 1], g_e])
+    g_hi = jnp.concatenate([vals[1:], g_e, vals[k + 1]])
+    valid = jnp.concatenate([change, crossed, crossed])
+    rank = jnp.cumsum(valid) - 1
+    pick = jnp.stack([jnp.argmax(valid & (rank == r)) for r in range(_N_ROOTS)])
+    found = jnp.arange(_N_ROOTS) < jnp.sum(valid)
+    return lo[pick], hi[pick], g_lo[pick], g_hi[pick], found
 
 
-def _pad(kinds, durs, n: int) -> Arcs:
-    kinds = list(kinds) + [0.0] * (n - len(kinds))
-    durs = list(durs) + [0.0] * (n - len(durs))
-    return Arcs(jnp.stack([jnp.asarray(k, float) for k in kinds]),
-                jnp.stack([jnp.asarray(d, float) for d in durs]))
+def _illinois(g, a, b, ga, gb):
+    """Refine a sign change of g on [a, b] (ga * gb <= 0) by the Illinois method."""
+
+    def step(_, st):
+        a, b, ga, gb = st
+        denom = gb - ga
+        c = jnp.where(denom != 0.0, b - gb * (b - a) / jnp.where(denom != 0.0, denom, 1.0),
+                      0.5 * (a + b))
+        c = jnp.clip(c, jnp.minimum(a, b), jnp.maximum(a, b))
+        gc = g(c)
+        flip = gc * gb < 0.0
+        a, ga = jnp.where(flip, b, a), jnp.where(flip, gb, 0.5 * ga)
+        return a, c, ga, gc
+
+    a, b, ga, gb = jax.lax.fori_loop(0, _REFINE, step, (a, b, ga, gb))
+    return jnp.where(jnp.abs(ga) < jnp.abs(gb), a, b)
 
 
-def _prefix(s1, tau1, j: int, h):
-    kinds, durs, s = [s1], [tau1], -s1
-    for _ in range(j):
-        kinds.append(s)
-        durs.append(h)
-        s = -s
-    return kinds, durs
+class Rooted(NamedTuple):
+    """Per candidate and root: time (inf if inadmissible), tau1, terminal duration."""
+
+    t: jnp.ndarray
+    tau1: jnp.ndarray
+    back: jnp.ndarray
+
+
+def _rooted(x, table: Table, sqrt_esl, delta, n_j: int) -> Rooted:
+    """Solve the root problems of `table` for the state x; shapes (candidates, _N_ROOTS)."""
+    _, h, _ = _consts(delta)
+    lam_base = jnp.array([1.0, -sqrt_esl])
+    m, s1, j, sf, lam = (jnp.asarray(c) for c in table)
+    base = jnp.where(lam[:, None] == 1.0, lam_base[None, :], jnp.zeros((1, 2)))
+    base_spiral = jax.vmap(lambda b, s: _spiral(b, s, delta))(base, sf)
+    affine = jax.vmap(lambda s, k: _chain_affine(s, k, delta))(-s1, j)
+
+    def ends(t, c):
+        """First-arc end and chain end (mirrored frame) after a first arc of duration t."""
+        y0 = m[c] * jnp.stack(flow(x[0], x[1], m[c] * s1[c], t, delta))
+        return y0, _apply((affine[0][c], affine[1][c]), y0)
+
+    def gap(t, c):
+        y = ends(t, c)[1]
+        return _on_trajectory(y, sf[c], (base_spiral[0][c], base_spiral[1][c]), delta)[0]
+
+    # The grid stage shares the two first-arc flows (s = +1, -1 on x) over all candidates.
+    ts = _grid(h)
+    arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(jnp.array([1.0, -1.0]))
+
+    def grid_gap(c):
+        first = m[c] * jnp.where(m[c] * s1[c] > 0, arcs[0], arcs[1])  # (2, n_t)
+        y = _apply((affine[0][c], affine[1][c]), first)
+        lr, th = base_spiral[0][c], base_spiral[1][c]
+        return jax.vmap(lambda yy: _on_trajectory(yy, sf[c], (lr, th), delta), in_axes=1)(y)
+
+    cands = jnp.arange(m.shape[0])
+    vals, backs = jax.vmap(grid_gap)(cands)  # (C, n_t) each
+    lo, hi, g_lo, g_hi, found = jax.vmap(
+        lambda g, b, c: _brackets(ts, g, b, h, lambda t: gap(t, c)))(vals, backs, cands)
+    c_idx = jnp.broadcast_to(cands[:, None], lo.shape)
+
+    def refine_one(a, b, ga, gb, c):
+        tau1 = _illinois(lambda t: gap(t, c), a, b, ga, gb)
+        y0, y = ends(tau1, c)
+        g, back = _on_trajectory(y, sf[c], (base_spiral[0][c], base_spiral[1][c]), delta)
+        ok = _crossing_ok(g, back, h)
+        back = jnp.maximum(back, 0.0)
+        ok = ok & _within(_arc_peak(x, m[c] * s1[c], tau1, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -s1[c], j[c], n_j, delta), sqrt_esl)
+        ok = ok & _within(_arc_peak(y, sf[c], back, delta), sqrt_esl)
+        return jnp.where(ok, tau1 + j[c] * h + back, jnp.inf), tau1, back
+
+    flat = lambda z: z.reshape(-1)
+    t, tau1, back = jax.vmap(refine_one)(flat(lo), flat(hi), flat(g_lo), flat(g_hi), flat(c_idx))
+    t = jnp.where(flat(found), t, jnp.inf)
+    return Rooted(*(z.reshape(lo.shape) for z in (t, tau1, back)))
 
 
 # ---------------------------------------------------------------------------------------------
-# family a: bang-bang into the origin along C_1 (no boundary arc)
+# assembling arc lists
 
 
-def _family_a(x, sqrt_esl, delta, n_j: int, only_s1=None):
-    """Candidates (T, Arcs) for first arc + j half periods + final arc along C_1."""
-    _, h, _ = _consts(delta)
-    origin = jnp.zeros(2)
-    out = []
-    for j in range(n_j + 1):
-        for s1 in ((1.0, -1.0) if only_s1 is None else (only_s1,)):
-            sf = s1 * (-1.0) ** (j + 1)
-
-            def g(t, j=j, s1=s1, sf=sf):
-                y = _half_periods(jnp.stack(flow(x[0], x[1], s1, t, delta)), -s1, j, delta)
-                return _on_trajectory(y, sf, origin, delta)[0]
-
-            for tau1, found in _roots(g, h):
-                y0 = jnp.stack(flow(x[0], x[1], s1, tau1, delta))
-                y = _half_periods(y0, -s1, j, delta)
-                gap, tf = _on_trajectory(y, sf, origin, delta)
-                ok = found & _crossing_ok(gap, tf, h)
-                tf = jnp.maximum(tf, 0.0)
-                ok = ok & (_arc_peak(x, s1, tau1, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
-                ok = ok & _chain_ok(y0, -s1, j, sqrt_esl, delta)
-                ok = ok & (_arc_peak(y, sf, tf, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
-                kinds, durs = _prefix(s1, tau1, j, h)
-                t = tau1 + j * h + tf
-                out.append((jnp.where(ok, t, jnp.inf), kinds + [sf], durs + [tf]))
-    return out
+def _tail_len(n_j: int, n_k: int) -> int:
+    return max(n_j + 2, n_k + 1)
 
 
-def _best(cands, n: int):
-    """(T, Arcs) of the fastest candidate; T = inf if none."""
-    ts = jnp.stack([c[0] for c in cands])
-    arcs = [_pad(c[1], c[2], n) for c in cands]
-    kinds = jnp.stack([a.kind for a in arcs])
-    durs = jnp.stack([a.duration for a in arcs])
-    i = jnp.argmin(ts)
-    return ts[i], Arcs(kinds[i], durs[i])
+def n_half(n_j: int = MAX_J) -> int:
+    """Half-period slots of a Solution's arc list."""
+    return max(n_j, MAX_HALF)
+
+
+def n_arcs(n_j: int = MAX_J, n_k: int = MAX_K) -> int:
+    """Length of the arc arrays of a Solution."""
+    return n_half(n_j) + 3 + _tail_len(n_j, n_k)
+
+
+def _assemble(m, s1, j, tau1, mid_kind, mid_dur, ride, tail: Arcs, n_slots: int, h) -> Arcs:
+    """[first arc, j half periods (of n_slots), middle arc, boundary ride, tail], mirrored by m.
+
+    Unused slots have duration 0 (the readers drop them: `arc_structure.compress`)."""
+    i = jnp.arange(1, n_slots + 1, dtype=float)
+    kinds = jnp.concatenate([jnp.stack([s1]), s1 * _parity(i), jnp.stack([mid_kind, 0.0]),
+                             tail.kind])
+    durs = jnp.concatenate([jnp.stack([tau1]), jnp.where(i <= j, h, 0.0),
+                            jnp.stack([mid_dur, ride]), tail.duration])
+    return Arcs(m * kinds, durs)
+
+
+def _bang_bang_arcs(table: Table, r: Rooted, n_j: int, n_len: int, h):
+    """(time, Arcs) of the fastest family-a candidate of a table (for the per-joint tails)."""
+    k = jnp.argmin(r.t.reshape(-1))
+    c, q = k // _N_ROOTS, k % _N_ROOTS
+    t = r.t.reshape(-1)[k]
+    arcs = _assemble(1.0, jnp.asarray(table.s1)[c], jnp.asarray(table.j)[c], r.tau1[c, q],
+                     jnp.asarray(table.sf)[c], r.back[c, q], 0.0, Arcs(jnp.zeros(0), jnp.zeros(0)),
+                     n_j, h)
+    keep = jnp.concatenate([jnp.arange(n_j + 2)])  # first, half periods, final (drop the ride)
+    kinds, durs = arcs.kind[keep], arcs.duration[keep]
+    pad = n_len - kinds.shape[0]
+    return t, Arcs(jnp.pad(kinds, (0, pad)), jnp.pad(durs, (0, pad)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -213,14 +388,10 @@ class Exit(NamedTuple):
     tail: Arcs
 
 
-
-def _tail_len(n_j: int, n_k: int) -> int:
-    return max(n_j + 3, n_k + 1)
-
-
 def _exits(sqrt_esl, delta, n_j: int, n_k: int):
     """Exits E_k (k half periods and a final arc after leaving) and the tangential end (-1, -A)."""
     _, h, f2 = _consts(delta)
+    n_len = _tail_len(n_j, n_k)
     out = []
     for k in range(n_k + 1):
         sf = (-1.0) ** k
@@ -228,25 +399,27 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int):
         tc = time_to_deflection(0.0, 0.0, sf, level, -delta)
         tc_safe = jnp.where(jnp.isfinite(tc) & (tc <= h), tc, 0.0)
         c = jnp.stack(flow(0.0, 0.0, sf, -tc_safe, delta))
-        ok = jnp.isfinite(tc) & (tc <= h)
-        ok = ok & (_arc_peak(c, sf, tc_safe, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
+        ok = jnp.isfinite(tc) & (tc <= h) & _within(_arc_peak(c, sf, tc_safe, delta), sqrt_esl)
         z, s = c, sf
         kinds, durs = [sf], [tc_safe]
         for _ in range(k):  # backward through k half periods
             s = -s
             prev = jnp.stack(flow(z[0], z[1], s, -h, delta))
-            ok = ok & (_arc_peak(prev, s, h, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
+            ok = ok & _within(_arc_peak(prev, s, h, delta), sqrt_esl)
             kinds.insert(0, s)
             durs.insert(0, h)
             z = prev
         ok = ok & (jnp.abs(z[1] + sqrt_esl) <= 1e-7 * (1 + sqrt_esl)) & (jnp.abs(z[0]) <= 1.0)
         if k >= 1:
             ok = ok & (kinds[0] == 1.0)  # leaving p = -A upward needs s = +1
-        out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf),
-                        _pad(kinds, durs, _tail_len(n_j, n_k))))
+        pad = n_len - len(kinds)
+        tail = Arcs(jnp.asarray(kinds + [0.0] * pad, float),
+                    jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad))
+        out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
     end = jnp.array([-1.0, -sqrt_esl])
-    t_end, arcs_end = _best(_family_a(end, sqrt_esl, delta, n_j, only_s1=-1.0),
-                            _tail_len(n_j, n_k))
+    table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=-1.0)
+    t_end, arcs_end = _bang_bang_arcs(table, _rooted(end, table, sqrt_esl, delta, n_j),
+                                      n_j, n_len, h)
     out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
     return out
 
@@ -262,60 +435,53 @@ def _ride_tail(vb, exits, sqrt_esl):
     return ts[i], rides[i], Arcs(kinds, durs)
 
 
-def _families_bc(x, sqrt_esl, delta, exits, touch, n_j: int):
-    """Candidates entering the ride (b) transversally or (c) along Lambda."""
-    _, h, f2 = _consts(delta)
-    out = []
-    lam_base = jnp.array([1.0, -sqrt_esl])
-    t_ride1, ride1, arcs1 = _ride_tail(1.0, exits, sqrt_esl)
-    end_t = jnp.minimum(t_ride1, touch[0])
-    use_touch = touch[0] < t_ride1
-    end_kinds = jnp.where(use_touch, touch[1].kind, arcs1.kind)
-    end_durs = jnp.where(use_touch, touch[1].duration, arcs1.duration)
-    end_ride = jnp.where(use_touch, 0.0, ride1)
-    for j in range(n_j + 1):
-        s1 = -((-1.0) ** j)  # the arc arriving at the terminal piece is -1
-        # (b): p after the prefix equals -A  <=>  p on the first arc equals -A / (-F2)^j
-        level = -sqrt_esl / (-f2) ** j
-        tau1 = time_to_deflection(x[0], x[1], s1, level, delta)
-        tau1 = jnp.where(jnp.abs(x[1] - level) <= 1e-12, 0.0, tau1)
+def _family_b(x, sqrt_esl, delta, exits, n_j: int):
+    """Entering the ride transversally: first arc + j half periods + a -1 arc reaching p = -A
+    (closed-form event times). Per (mirror, j): time, tau1, ride, tail."""
+    _, h, _ = _consts(delta)
+    ms = jnp.repeat(jnp.array([1.0, -1.0]), n_j + 1)
+    js = jnp.tile(jnp.arange(n_j + 1, dtype=float), 2)
+
+    def one(m, j):
+        xm = m * x
+        s1 = -_parity(j)  # the arc arriving at the ride is -1
+        level = -sqrt_esl / (_parity(j) * jnp.exp(-delta * h * j))  # p = -A after the chain
+        tau1 = time_to_deflection(xm[0], xm[1], s1, level, delta)
+        tau1 = jnp.where(jnp.abs(xm[1] - level) <= 1e-12, 0.0, tau1)
         ok = jnp.isfinite(tau1) & (tau1 <= h)
         tau1 = jnp.where(ok, tau1, 0.0)
-        y0 = jnp.stack(flow(x[0], x[1], s1, tau1, delta))
-        y = _half_periods(y0, -s1, j, delta)
-        ok = ok & (_arc_peak(x, s1, tau1, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
-        ok = ok & _chain_ok(y0, -s1, j, sqrt_esl, delta) & (jnp.abs(y[0]) <= 1.0 + 1e-12)
+        y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta))
+        y = _chain(y0, -s1, j, delta)
+        ok = ok & _within(_arc_peak(xm, s1, tau1, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -s1, j, n_j, delta), sqrt_esl)
+        ok = ok & (jnp.abs(y[0]) <= 1.0 + 1e-12)
         t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
-        kinds, durs = _prefix(s1, tau1, j, h)
-        t = tau1 + j * h + t_tail
-        out.append((jnp.where(ok, t, jnp.inf), kinds + [BOUNDARY] + list(tail.kind),
-                    durs + [ride] + list(tail.duration)))
+        return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
 
-        # (c): after the prefix, on Lambda (the +1 arc into (1, -A)), then +1 along it
-        def g(t, j=j, s1=s1):
-            yy = _half_periods(jnp.stack(flow(x[0], x[1], s1, t, delta)), -s1, j, delta)
-            return _on_trajectory(yy, 1.0, lam_base, delta)[0]
-
-        for tau1c, found in _roots(g, h):
-            y0 = jnp.stack(flow(x[0], x[1], s1, tau1c, delta))
-            y = _half_periods(y0, -s1, j, delta)
-            gap, back = _on_trajectory(y, 1.0, lam_base, delta)
-            okc = found & _crossing_ok(gap, back, h) & jnp.isfinite(end_t)
-            back = jnp.maximum(back, 0.0)
-            okc = okc & (_arc_peak(x, s1, tau1c, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
-            okc = okc & _chain_ok(y0, -s1, j, sqrt_esl, delta)
-            okc = okc & (_arc_peak(y, 1.0, back, delta) <= sqrt_esl * (1 + _TOL) + _TOL)
-            kinds, durs = _prefix(s1, tau1c, j, h)
-            t = tau1c + j * h + back + end_t
-            out.append((jnp.where(okc, t, jnp.inf),
-                        kinds + [1.0, BOUNDARY] + list(end_kinds),
-                        durs + [back, end_ride] + list(end_durs)))
-    return out
+    t, s1, tau1, ride, tail = jax.vmap(one)(ms, js)
+    return ms, js, t, s1, tau1, ride, tail
 
 
-def n_arcs(n_j: int = MAX_J, n_k: int = MAX_K) -> int:
-    """Length of the arc arrays of a Solution."""
-    return n_j + 4 + _tail_len(n_j, n_k)
+# ---------------------------------------------------------------------------------------------
+# the unconstrained candidate (delta >= 0)
+
+
+def _unconstrained(x, sqrt_esl, delta):
+    """The unconstrained optimum (`braking.brake_unconstrained`) as a candidate: its time if its
+    whole trajectory respects |p| <= A and it has at most MAX_HALF half periods, else inf."""
+    bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0))
+    y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta))
+    y = _chain(y0, -bb.s1, bb.n_half, delta)
+    sf = bb.s1 * _parity(bb.n_half + 1.0)
+    ok = (delta >= 0.0) & jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)
+    ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
+    ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)
+    ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
+    return jnp.where(ok, bb.t_f, jnp.inf), bb
+
+
+# ---------------------------------------------------------------------------------------------
+# the solver
 
 
 def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K) -> Solution:
@@ -325,24 +491,64 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     within the structure bounds, which happens exactly outside B (up to those bounds).
     """
     a = jnp.asarray(sqrt_esl, float)
+    delta = jnp.asarray(delta, float)
+    _, h, _ = _consts(delta)
+    x = jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)])
+    n_len, slots = _tail_len(n_j, n_k), n_half(n_j)
+    no_tail = Arcs(jnp.zeros(n_len), jnp.zeros(n_len))
+
     exits = _exits(a, delta, n_j, n_k)
-    touch = _best(_family_a(jnp.array([1.0, -a]), a, delta, n_j, only_s1=1.0),
-                  _tail_len(n_j, n_k))
-    cands, family = [], []
-    for mirror in (1.0, -1.0):
-        x = mirror * jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)])
-        fa = _family_a(x, a, delta, n_j)
-        fbc = _families_bc(x, a, delta, exits, touch, n_j)
-        for c in fa + fbc:
-            cands.append((c[0], [mirror * k for k in c[1]], c[2]))
-        family += [0] * len(fa) + [1, 2, 2, 2] * (len(fbc) // 4)
-    t_f, arcs = _best(cands, n_arcs(n_j, n_k))
-    i = jnp.argmin(jnp.stack([c[0] for c in cands]))
-    at_origin = (v == 0) & (p == 0)
+    touch_table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=1.0)
+    touch_t, touch_arcs = _bang_bang_arcs(
+        touch_table, _rooted(jnp.array([1.0, -a]), touch_table, a, delta, n_j), n_j, n_len, h)
+    ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
+    use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
+    end_t = jnp.minimum(ride1_t, touch_t)
+    end_ride = jnp.where(use_touch, 0.0, ride1)
+    end_tail = Arcs(jnp.where(use_touch, touch_arcs.kind, ride1_arcs.kind),
+                    jnp.where(use_touch, touch_arcs.duration, ride1_arcs.duration))
+
+    # families a and c
+    table = _table(n_j)
+    r = _rooted(x, table, a, delta, n_j)
+    lam = jnp.asarray(table.lam)[:, None]
+    t_ac = jnp.where(lam == 1.0, r.t + end_t, r.t)
+    t_ac = jnp.where((lam == 1.0) & ~jnp.isfinite(end_t), jnp.inf, t_ac)
+    # family b
+    mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j)
+    # the unconstrained optimum
+    t_u, bb = _unconstrained(x, a, delta)
+
+    times = jnp.concatenate([t_ac.reshape(-1), t_b, jnp.stack([t_u])])
+    k = jnp.argmin(times)
+    n_ac = t_ac.size
+    c, q = jnp.minimum(k, n_ac - 1) // _N_ROOTS, jnp.minimum(k, n_ac - 1) % _N_ROOTS
+    kb = jnp.clip(k - n_ac, 0, t_b.shape[0] - 1)
+    is_c = lam[c, 0] == 1.0
+    arcs_ac = _assemble(
+        jnp.asarray(table.m)[c], jnp.asarray(table.s1)[c], jnp.asarray(table.j)[c], r.tau1[c, q],
+        jnp.where(is_c, 1.0, jnp.asarray(table.sf)[c]), r.back[c, q],
+        jnp.where(is_c, end_ride, 0.0),
+        Arcs(jnp.where(is_c, end_tail.kind, 0.0), jnp.where(is_c, end_tail.duration, 0.0)),
+        slots, h)
+    arcs_b = _assemble(mb[kb], s1b[kb], jb[kb], tau1b[kb], 0.0, 0.0, rideb[kb],
+                       Arcs(tailb.kind[kb], tailb.duration[kb]), slots, h)
+    arcs_u = _assemble(1.0, bb.s1, bb.n_half, bb.tau1, bb.s1 * _parity(bb.n_half + 1.0),
+                       bb.tau_final, 0.0, no_tail, slots, h)
+    which = jnp.where(k < n_ac, 0, jnp.where(k < n_ac + t_b.shape[0], 1, 2))
+    pick = lambda f: jnp.where(which == 0, f(arcs_ac), jnp.where(which == 1, f(arcs_b),
+                                                                 f(arcs_u)))
+    arcs = Arcs(pick(lambda s: s.kind), pick(lambda s: s.duration))
+    family = jnp.where(which == 1, FAMILY_B,
+                       jnp.where((which == 0) & is_c, FAMILY_C, FAMILY_A))
+
+    t_f = times[k]
+    at_origin = (x[0] == 0) & (x[1] == 0)
     feasible = jnp.isfinite(t_f) | at_origin
     t_f = jnp.where(at_origin, 0.0, t_f)
-    fam = jnp.where(feasible, jnp.asarray(family)[i], -1)
-    return Solution(feasible, t_f, arcs, jnp.where(at_origin, 0, fam))
+    arcs = Arcs(arcs.kind, jnp.where(at_origin | ~feasible, 0.0, arcs.duration))
+    fam = jnp.where(at_origin, FAMILY_A, jnp.where(feasible, family, -1))
+    return Solution(feasible, t_f, arcs, fam)
 
 
 def reach_time_optimal(v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX_K) -> Solution:
@@ -352,9 +558,9 @@ def reach_time_optimal(v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX
     return sol._replace(arcs=Arcs(sol.arcs.kind[::-1], sol.arcs.duration[::-1]))
 
 
-# The candidate enumeration is a large graph; XLA's expensive CPU passes cost minutes of compile
-# for little run-time gain, so the batched solvers are compiled without them.
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+# The candidate graph is large; XLA's expensive CPU passes cost compile time for little run-time
+# gain, so the batched solvers are compiled without them.
+FAST_COMPILE = {"xla_llvm_disable_expensive_passes": True}
 
 
 def _reach_via_brake(brake):

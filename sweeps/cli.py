@@ -2,11 +2,13 @@
 
 import sys
 
-from sweeps import xla_env  # noqa: F401  (before jax)
+from sweeps import xla_env  # (before jax)
 
-import click  # noqa: E402
+xla_env.use_all_cores()
 
-from sweeps.commands import COMMANDS  # noqa: E402
+import click
+
+from sweeps.commands import COMMANDS
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})

@@ -6,15 +6,12 @@ import math
 
 import click
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from reachset.arc_structure import to_record
-from reachset.time_optimal import batched_brake, batched_reach
 from sweeps.joint_options import joint_from_options, joint_options
 from sweeps.output import atomic_path, save_figure
-
-_SOLVERS = {"reach": batched_reach, "brake": batched_brake}
+from sweeps.solve_batch import solve as solve_batch
 
 
 def read_states(path) -> np.ndarray:
@@ -39,11 +36,10 @@ def read_states(path) -> np.ndarray:
 
 
 def solve_states(joint, problem: str, states: np.ndarray) -> list[dict]:
-    """Solve every state in one batched call; records in physical units, in input order."""
+    """Solve every state in batched calls over all devices; records in physical units, in input order."""
     v, p = joint.to_normalized_state(states[:, 0], states[:, 1])
-    sols = _SOLVERS[problem](jnp.asarray(v), jnp.asarray(p), joint.sqrt_esl, joint.damping)
-    sols = jax.tree_util.tree_map(np.asarray, sols)
-    return [to_record(joint, problem, q, phi, jax.tree_util.tree_map(lambda a: a[i], sols))
+    sols = solve_batch(problem, v, p, float(joint.sqrt_esl), float(joint.damping))
+    return [to_record(joint, problem, q, phi, jax.tree_util.tree_map(lambda a, i=i: a[i], sols))
             for i, (q, phi) in enumerate(states)]
 
 
