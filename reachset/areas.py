@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from reachset.flow import flow
 from reachset.sets import Arcs, deflection_bounded_arcs, reachable_arcs
 
+
 def _coefficients(y0, dy0, damping):
     """(a, b) with y(t) = exp(-D t) (a cos(wd t) + b sin(wd t)) (eq. 17, corrected)."""
     wd = jnp.sqrt(1.0 - damping * damping)

@@ -92,7 +92,7 @@ def _quantities(doc: dict, physical: bool):
         states = _states(get(mt, "states", list, "quantities.min_time"))
         problem = get(mt, "problem", (str, list), "quantities.min_time")
         problems = tuple([problem] if isinstance(problem, str) else problem)
-        for i, p in enumerate(problems):
+        for p in problems:
             if p not in PROBLEMS:
                 raise ConfigError("quantities.min_time.problem", f'must be "reach", "brake" or '
                                   f'a list of them, got {p!r}')
@@ -121,7 +121,7 @@ def _check_damping_ratio(spec: JointSpec) -> None:
     if not spec.physical or "damping" in spec.axes.names or "damping" in spec.fixed:
         return
     ext = {n: (v.min(), v.max()) for n, v in spec.axes.values.items()}
-    get_ = lambda n, i: ext[n][i] if n in ext else spec.fixed[n]  # noqa: E731
+    get_ = lambda n, i: ext[n][i] if n in ext else spec.fixed[n]
     if spec.axes.combine == "zip":
         d = _normalize(spec, 0, spec.axes.size())[1].max()
     else:
@@ -135,7 +135,7 @@ def _check_damping_ratio(spec: JointSpec) -> None:
 def _normalize(spec: JointSpec, lo: int, hi: int):
     """(sqrt_esl, damping, omega, u_max) at points lo..hi-1 (NOTES.md normalization)."""
     pts = spec.axes.points(lo, hi)
-    val = lambda n: pts[n] if n in pts else np.full(hi - lo, spec.fixed[n])  # noqa: E731
+    val = lambda n: pts[n] if n in pts else np.full(hi - lo, spec.fixed[n])
     if not spec.physical:
         one = np.ones(hi - lo)
         return val("sqrt_esl"), val("damping"), one, one

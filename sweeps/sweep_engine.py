@@ -38,7 +38,6 @@ barrier process 0 merges. Chunks from any mix of earlier runs are valid if their
 matches.
 """
 
-import math
 from collections.abc import Callable
 from importlib import import_module
 
@@ -99,8 +98,8 @@ def evaluate(fn: Callable, *args: np.ndarray, compiler_options: dict | None = No
 
     def store(pending):
         count, outs = pending
-        for name in results:
-            results[name].append(np.concatenate([np.asarray(o[name]) for o in outs])[:count])
+        for name, parts in results.items():
+            parts.append(np.concatenate([np.asarray(o[name]) for o in outs])[:count])
 
     pending = None
     for lo in range(0, n, engine.block):

@@ -99,12 +99,12 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert 1 <= first < 24 and not out.exists()
     second = _kill_after(_cmd(cfg, out, "--resume"), folder, first + 2)  # killed again
     assert second < 24 and not out.exists()
-    done = subprocess.run(_cmd(cfg, out, "--resume"), cwd=ROOT, env=_env(), capture_output=True,
-                          text=True, timeout=300)
+    done = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert f"{24 - second} computed now" in done.stdout
-    again = subprocess.run(_cmd(cfg, out, "--resume"), cwd=ROOT, env=_env(), capture_output=True,
-                           text=True, timeout=300)
+    again = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
+                           capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "nothing to do" in again.stdout
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "straight.nc"), "--no-progress"]) == 0
     _assert_same(out, tmp_path / "straight.nc")
@@ -120,8 +120,8 @@ def test_two_devices_and_two_processes_equal_one(tmp_path):
     cfg = tmp_path / "small.toml"
     cfg.write_text(SMALL)
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "one.nc"), "--no-progress"]) == 0
-    two_dev = subprocess.run(_cmd(cfg, tmp_path / "dev2.nc"), cwd=ROOT, env=_env(2),
-                             capture_output=True, text=True, timeout=300)
+    two_dev = subprocess.run(_cmd(cfg, tmp_path / "dev2.nc"), check=False, cwd=ROOT,
+                             env=_env(2), capture_output=True, text=True, timeout=300)
     assert two_dev.returncode == 0, two_dev.stderr[-2000:]
     assert "2 device(s)" in two_dev.stdout
     dist = ["--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2"]

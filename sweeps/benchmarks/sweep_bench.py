@@ -29,12 +29,12 @@ compute = ["labels", "eps_max", "areas"]
 
 def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
     """Run in a fresh process: compile (timed alone), then the whole sweep into a temp folder."""
+    import jax
+
     from sweeps import sweep_engine
     from sweeps.joint_quantities import point_function
     from sweeps.labeller import blocked
     from sweeps.sweep_cmd import run_sweep
-
-    import jax
 
     n = n_a * n_d
     block = sweep_engine.block_per_device_for(n)
