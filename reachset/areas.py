@@ -10,8 +10,9 @@ The integrand is invariant under the point reflection, so the mirrored half cont
 as the right half. Along an arc of constant input s the state is the exact flow of eq. (8), so
 v dp - p dv = (v p' - p v') dt with v' = 2D (s - v) + p and p' = s - v: a sum of exponentially
 weighted sines and cosines (eq. 17), integrated in closed form (`_arc_integral`; the tests check
-it against Gauss-Legendre quadrature of the same integrand and against polygon areas). The closing edge on p = p_c from
-the corner (v_c, p_c) to the mirrored start (-v_0, -p_0) (p_0 = -p_c) adds -p_c (-v_0 - v_c).
+it against Gauss-Legendre quadrature of the same integrand and against polygon areas). The
+closing edge on p = p_c from the corner (v_c, p_c) to the mirrored start (-v_0, -p_0)
+(p_0 = -p_c) adds -p_c (-v_0 - v_c).
 
 B is the mirror p -> -p of the deflection-bounded construction run with damping -D (time
 reversal, `reachset.sets.brakable_right`), and a mirror keeps areas.

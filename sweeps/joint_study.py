@@ -111,7 +111,8 @@ def _states(value: list) -> tuple:
         ok = (isinstance(s, list) and len(s) == 2
               and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in s))
         if not ok or not all(np.isfinite(s)):
-            raise ConfigError(f"{where}[{i}]", f"must be [qdot, phi], two finite numbers, got {s!r}")
+            raise ConfigError(f"{where}[{i}]",
+                              f"must be [qdot, phi], two finite numbers, got {s!r}")
         out.append((float(s[0]), float(s[1])))
     return tuple(out)
 

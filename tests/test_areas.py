@@ -115,4 +115,5 @@ def test_closed_form_arc_integral_matches_gauss_legendre():
         v, p = (np.asarray(x) for x in flow(v0, p0, s, tt, d))
         ref = 0.5 * t * np.sum(weights * (v * (s - v) - p * (2 * d * (s - v) + p)))
         got = float(areas._arc_integral(v0, p0, s, t, d))
-        assert got == pytest.approx(ref, rel=1e-11, abs=1e-13 * (v0 * v0 + p0 * p0 + 1)), (v0, p0, s, t, d)
+        scale = 1e-13 * (v0 * v0 + p0 * p0 + 1.0)
+        assert got == pytest.approx(ref, rel=1e-11, abs=scale), (v0, p0, s, t, d)

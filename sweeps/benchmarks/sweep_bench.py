@@ -73,8 +73,9 @@ def _reference_per_point(sample: int) -> float:
 
     start = time.perf_counter()
     for a, d in pts:
-        slow.label(float(a), float(d)), slow.eps_max(float(a), float(d))
-        area(slow.reachable_right(float(a), float(d))), area(slow.brakable_right(float(a), float(d)))
+        a, d = float(a), float(d)
+        slow.label(a, d), slow.eps_max(a, d)
+        area(slow.reachable_right(a, d)), area(slow.brakable_right(a, d))
     return (time.perf_counter() - start) / sample
 
 
