@@ -75,6 +75,7 @@ def run_sweep(config: str, out: str | None = None, resume: bool = False,
     _check_manifest(layout, resume)  # on every process, so that all of them stop alike
     _barrier("sweep-checked")
     if jax.process_index() == 0:
+        sweep_store.remove_stale_temporaries(layout)
         sweep_store.write_manifest(layout, table.kind, text)
     _barrier("sweep-manifest")
     variables = getattr(study, "variables", lambda s: {})(spec)

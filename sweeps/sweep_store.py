@@ -62,6 +62,14 @@ def write_manifest(layout: Layout, kind: str, config_text: str) -> None:
         tmp.write_text(json.dumps(data, indent=1))
 
 
+def remove_stale_temporaries(layout: Layout) -> int:
+    """Delete temp files a killed run left behind (call before any process starts writing)."""
+    stale = list(layout.folder.glob(".*.tmp*")) if layout.folder.is_dir() else []
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return len(stale)
+
+
 def write_chunk(layout: Layout, k: int, results: dict, extra_dims: dict) -> None:
     lo, hi = layout.bounds(k)
     data = {}

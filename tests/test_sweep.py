@@ -148,10 +148,12 @@ def test_partial_run_needs_resume_and_bad_chunks_are_redone(normalized, tmp_path
     folder = tmp_path / "out.nc.chunks"
     (folder / "chunk_000003.nc").write_bytes(b"CDF\x02 truncated")  # as if half written
     (folder / "chunk_000005.nc").unlink()
+    (folder / ".chunk_000005.nc.tmpab12").write_bytes(b"CDF")  # left by a SIGKILL
     rc, _ = sweep(tmp_path, NORMALIZED.format(chunk=7))
     assert rc == 2 and "--resume" in capsys.readouterr().err
     rc, _ = sweep(tmp_path, NORMALIZED.format(chunk=7), "out.nc", "--resume")
     assert rc == 0 and "2 computed now" in capsys.readouterr().out
+    assert not list(folder.glob(".*tmp*"))
     with xr.open_dataset(out) as again:
         for name in ds.data_vars:
             assert again[name].values.tobytes() == ds[name].values.tobytes()
