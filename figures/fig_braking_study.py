@@ -37,6 +37,9 @@ def load(path):
     return ds, float(horizon)
 
 
+GAP_TOP = 40.0  # upper end of the gap axes; a median above it (or inf) is not drawn
+
+
 def _flat(da, keep):
     """Values of `da` with `keep` first and every other dim flattened after it."""
     rest = [d for d in da.dims if d != keep]
@@ -65,8 +68,9 @@ def distributions(ax, ds, horizon):
     for i, s in enumerate(series, start=1):
         never = np.mean(~np.isfinite(s))
         if never > 0:
-            ax.text(i, horizon * 1.04, f"{100 * never:.0f}%\nnot braked", ha="center",
-                    va="bottom", fontsize=7)
+            share = f"{100 * never:.0f}" if never >= 0.01 else f"{100 * never:.1f}"
+            ax.text(i, horizon * 1.04, f"{share}%\nnot braked", ha="center", va="bottom",
+                    fontsize=7)
     ax.axhline(horizon, color=common.LIMIT, ls="--", lw=0.8)
     ax.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
     ax.set_ylabel("braking time after activation [s]")
@@ -84,9 +88,12 @@ def gap_against(ax, ds, dim, label, log=True):
             continue
         q = np.array([_quantiles(g) for g in gaps])
         x = ds[dim].values
-        ax.plot(x, q[:, 1], "o-", color=COLORS.get(c), label=c, lw=1.4, ms=4)
-        ax.fill_between(x, q[:, 0], np.minimum(q[:, 2], 1e3), color=COLORS.get(c), alpha=0.15)
+        shown = np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan)  # inf median: not braked
+        ax.plot(x, shown, "o-", color=COLORS.get(c), label=c, lw=1.4, ms=4)
+        ax.fill_between(x, np.minimum(q[:, 0], GAP_TOP), np.minimum(q[:, 2], GAP_TOP),
+                        color=COLORS.get(c), alpha=0.15)
     ax.axhline(1.0, color="k", lw=0.8)
+    ax.set_ylim(0.9, GAP_TOP)
     if log:
         ax.set_xscale("log")
     ax.set_xticks(ds[dim].values, [f"{v:g}" for v in ds[dim].values])
@@ -107,7 +114,8 @@ def main(out_dir="figures", data=None):
     if "velocity_limit_scale" in ds.gap.dims:
         gap_against(axes[2], ds, "velocity_limit_scale", "velocity limits [x LWR4]")
         axes[2].set_title("(c) gap against velocity limits: median, band 25-75 %", fontsize=9)
-    axes[1].legend(fontsize=7, loc="upper left")
+    axes[1].legend(fontsize=7, loc="upper right", title="(median not drawn where inf)",
+                   title_fontsize=6.5)
     fig.suptitle("Braking study: LWR4-like arm, random configurations and pushes, D = 0; "
                  "gap against the coupled linearized optimum (exact-ZOH LP at activation)",
                  fontsize=10)

@@ -7,7 +7,7 @@ import platform
 import click
 import jax
 
-BENCHES = ("flow", "sets", "map", "braking", "nbody", "sweep")
+BENCHES = ("flow", "sets", "map", "braking", "nbody", "sweep", "study")
 
 
 def _load(name):

@@ -242,3 +242,16 @@ def test_example_config_parses_and_has_1000_scenarios():
     assert set(spec.controllers) == set(bs.ALL_CONTROLLERS) and spec.lp_bound
     assert study.chunk_size(spec) % spec.block == 0
     assert math.isfinite(spec.horizon)
+
+
+def test_study_bench_rows_on_the_tiny_study(tiny, tmp_path):
+    """The bench's code path (compile apart, whole study, native baseline) on the tiny config;
+    its executables are the fixture's, so this adds no compile."""
+    from sweeps.benchmarks import study_bench
+
+    cfg = tmp_path / "b.toml"
+    cfg.write_text(TINY)
+    rows = study_bench.run(config=cfg, sample=2)
+    assert [r.items for r in rows] == [12, 12, 6]
+    assert rows[0].compile_s is not None and all(r.run_s > 0 for r in rows)
+    assert "braking study (2 controllers x 6 scenarios" in rows[0].capability
