@@ -53,7 +53,7 @@ DEFAULTS = {"stiffness": 200.0, "velocity_limit_scale": 1.0, "joint_damping": 0.
 ALL_CONTROLLERS = ("off", "damping-injection", "per-joint", "decoupled", "decoupled-balanced")
 SCENARIO_KEYS = ("per_cell", "push", "push_start", "push_duration", "activation_time",
                  "horizon", "block", "gravity")
-STUDY_KEYS = ("controllers", "lp_bound", "lp_rest", "lp_threads")
+STUDY_KEYS = ("controllers", "lp_bound", "lp_rest_every", "lp_threads")
 MAX_OMEGA_DT = 1.4  # semi-implicit Euler of an undamped mode is stable for omega dt < 2
 MAX_STEPS = 20000
 
@@ -72,7 +72,7 @@ class BrakingSpec(NamedTuple):
     gravity: bool
     controllers: tuple
     lp_bound: bool
-    lp_rest: bool
+    lp_rest_every: int
     lp_threads: int
 
     @property
@@ -161,7 +161,8 @@ def _study(table: dict) -> dict:
         raise ConfigError(f"{p}.controllers", "lists a controller twice")
     return {"controllers": tuple(controllers),
             "lp_bound": get(table, "lp_bound", bool, p, default=True),
-            "lp_rest": get(table, "lp_rest", bool, p, default=False),
+            "lp_rest_every": get(table, "lp_rest_every", int, p, default=0,
+                                 check=lambda n: 0 <= n <= 10**9, why="must be >= 0"),
             "lp_threads": get(table, "lp_threads", int, p, default=2,
                               check=lambda n: 1 <= n <= 64, why="must be from 1 to 64")}
 
@@ -288,9 +289,20 @@ def batch_runner(controller: str, block: int, n_steps: int, k_activation: int, g
 
 # --- LP bound ----------------------------------------------------------------------------------
 
+@cache
+def _decoupled_time():
+    import jax
+
+    from nbody.decoupled_time import decoupled_braking_time
+
+    return jax.jit(decoupled_braking_time)
+
+
 def lp_point(q_a, qdot_a, phi_a, stiffness, joint_damping, u_max, tol_qdot, tol_phi, hint,
              t_max, gravity, rest):
-    """(bound [s], LPs, rest time [s] or nan) of one scenario (M from MuJoCo at q_a)."""
+    """(bound [s], LPs, rest time [s] or nan, decoupled optimum [s]) of one scenario, with M
+    from MuJoCo at q_a: the LP to the 1 % box, with `rest` also to exact rest, and the
+    decoupled problem's optimum (``nbody.decoupled_time``; nan with joint damping)."""
     import mujoco
 
     from nbody import lp_bound, lwr4
@@ -310,7 +322,11 @@ def lp_point(q_a, qdot_a, phi_a, stiffness, joint_damping, u_max, tol_qdot, tol_
     if rest:
         t_rest = lp_bound.braking_bound(*args, t_max=t_max,
                                         t_hint=bound if math.isfinite(bound) else None)
-    return bound, stats.get("lps", 0), t_rest
+    t_dec = math.nan
+    if joint_damping == 0.0:
+        t_dec = float(_decoupled_time()(M, np.full(m.nv, stiffness), np.asarray(u_max), qdot_a,
+                                        phi_a))
+    return bound, stats.get("lps", 0), t_rest, t_dec
 
 
 @cache
@@ -366,7 +382,10 @@ class BrakingStudy:
             "lp_bound": ((), {"units": "s", "long_name": "coupled linearized optimum: least time "
                               "into the 1% box, exact-ZOH LP at activation (nbody.lp_bound)"}),
             "lp_rest": ((), {"units": "s", "long_name": "the same LP to exact rest (NaN: not "
-                             "computed)"}),
+                             "computed; see study.lp_rest_every)"}),
+            "decoupled_optimum": ((), {"units": "s", "long_name": "exact-rest optimum of the "
+                                       "paper's decoupled problem at activation (modal box of "
+                                       "Algorithm 1, per-mode time-optimal; nbody.decoupled_time)"}),
             "lp_solves": ((), {"units": "1"}),
             "q0": (j, {"units": "rad"}), "push": (("axis",), {"units": "N s"}),
             "q_activation": (j, {"units": "rad"}), "qdot_activation": (j, {"units": "rad/s"}),
@@ -394,8 +413,10 @@ class BrakingStudy:
             for p in parts:
                 lp = p.pop("lp")
                 nan = np.full(b, np.nan)
-                bound, solves, rest = lp.result() if lp else (nan, np.zeros(b, np.int32), nan)
-                p |= {"lp_bound": bound, "lp_solves": solves, "lp_rest": rest}
+                bound, solves, rest, dec = (lp.result() if lp else
+                                            (nan, np.zeros(b, np.int32), nan, nan))
+                p |= {"lp_bound": bound, "lp_solves": solves, "lp_rest": rest,
+                      "decoupled_optimum": dec}
         out = {n: np.concatenate([p[n] for p in parts])[lo - first * b:hi - first * b]
                for n in parts[0]}
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -421,14 +442,16 @@ class BrakingStudy:
                "q0": arrays["q0"], "push": arrays["push"],
                **{n: ref[n] for n in ("q_activation", "qdot_activation", "phi_activation",
                                       "qdot_peak", "phi_peak")}}
-        out["lp"] = _LpBlock(spec, arrays, ref, times, pool) if spec.lp_bound else None
+        out["lp"] = _LpBlock(spec, index, arrays, ref, times, pool) if spec.lp_bound else None
         return out
 
 
 class _LpBlock:
-    """The LPs of one block, queued on a thread pool; ``result()`` -> (bound, solves, rest)."""
+    """The LPs of one block, queued on a thread pool; ``result()`` -> (bound, solves, rest,
+    decoupled optimum). The exact-rest LP runs at points whose flat index is a multiple of
+    ``lp_rest_every`` (0: none)."""
 
-    def __init__(self, spec, arrays, ref, times, pool):
+    def __init__(self, spec, index, arrays, ref, times, pool):
         from nbody.braking_metrics import BRAKED_FRACTION
 
         finite = np.where(np.isfinite(times), times, np.inf)
@@ -437,10 +460,11 @@ class _LpBlock:
             lp_point, ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
             float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]), arrays["u_max"][i],
             BRAKED_FRACTION * float(ref["qdot_peak"][i]), BRAKED_FRACTION * float(ref["phi_peak"][i]),
-            float(hints[i]), spec.horizon, spec.gravity, spec.lp_rest)
+            float(hints[i]), spec.horizon, spec.gravity,
+            spec.lp_rest_every > 0 and index[i] % spec.lp_rest_every == 0)
             for i in range(len(hints))]
 
     def result(self):
         res = [f.result() for f in self.futures]
-        return np.array([r[0] for r in res]), np.array([r[1] for r in res], np.int32), \
-            np.array([r[2] for r in res])
+        return (np.array([r[0] for r in res]), np.array([r[1] for r in res], np.int32),
+                np.array([r[2] for r in res]), np.array([r[3] for r in res]))

@@ -34,7 +34,7 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
                            push_max=push[1], push_start=0.05, push_duration=0.02,
                            activation_time=activation_time, horizon=horizon, block=block,
                            gravity=True, controllers=("damping-injection",), lp_bound=False,
-                           lp_rest=False, lp_threads=1)
+                           lp_rest_every=0, lp_threads=1)
     n = per_stiffness * len(stiffnesses)
     n_pad = -(-n // block) * block
     index = np.arange(n_pad)

@@ -108,6 +108,7 @@ push = { min = 1.0, max = 3.0 }
 [study]
 controllers = ["decoupled", "damping-injection"]
 lp_threads = 2
+lp_rest_every = 4
 """
 
 

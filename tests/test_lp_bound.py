@@ -117,3 +117,25 @@ def test_start_inside_the_target_and_out_of_reach():
                                   tol_qdot=1.0, tol_phi=1.0) == 0.0
     assert lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT,
                                   t_max=0.05) == math.inf
+
+
+def test_decoupled_optimum_is_the_decoupled_law_on_the_linear_plant_and_above_the_lp():
+    """nbody.decoupled_time against the 1 kHz 'decoupled' controller on the exact-ZOH linear
+    2-DOF (it brakes every mode in its own minimum time, tests/test_nbody_linear.py), and
+    against the coupled LP: the decoupled problem restricts the coupled one, so its continuous
+    optimum is not below the coupled discrete one by more than the LP's 1-2 steps."""
+    import jax.numpy as jnp
+
+    from nbody.decoupled_time import decoupled_braking_time
+    from tests.test_nbody_linear import rest_step, simulate
+
+    M, K, u_max, x0 = two_dof()
+    n = M.shape[0]
+    t_dec = float(decoupled_braking_time(jnp.asarray(M), jnp.asarray(np.diag(K)),
+                                         jnp.asarray(u_max), jnp.asarray(x0[:n]),
+                                         jnp.asarray(x0[n:])))
+    xs, _, _ = simulate("decoupled", M, K, u_max, x0, 1500)
+    t_law = rest_step(xs, np.abs(x0).max()) * DT
+    assert t_dec - DT <= t_law <= t_dec + 3 * DT, (t_law, t_dec)
+    t_lp = lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT)
+    assert t_dec >= t_lp - 2 * DT, (t_dec, t_lp)
