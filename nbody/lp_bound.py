@@ -59,13 +59,30 @@ def linear_model(M, stiffness, joint_damping):
     return A, B
 
 
-def plant(M, stiffness, joint_damping, dt):
-    """(Ad, Bd): exact ZOH of (LIN) over dt, from expm([[A, B], [0, 0]] dt)."""
-    A, B = linear_model(np.asarray(M, float), np.asarray(stiffness, float),
-                        np.asarray(joint_damping, float))
+def plant(M, stiffness, joint_damping, dt, discretization="zoh"):
+    """(Ad, Bd) of (LIN) over one step dt.
+
+    "zoh": exact zero-order hold, from expm([[A, B], [0, 0]] dt) (the default: the continuous
+    arm with the motor velocity held over each step). "euler": the simulator's step map
+    linearized (``nbody.simulate``: theta_d += u dt first, then MuJoCo's semi-implicit Euler with
+    tau = K phi - D qdot), qdot+ = qdot + dt M^-1 (K (phi + u dt) - D qdot), phi+ = phi + u dt -
+    dt qdot+; it differs from the exact flow most for the fast flange mode (omega dt ~ 1).
+    """
+    M, k, c = (np.asarray(x, float) for x in (M, stiffness, joint_damping))
+    A, B = linear_model(M, k, c)
     nx, nu = B.shape
-    E = scipy.linalg.expm(np.block([[A, B], [np.zeros((nu, nx + nu))]]) * dt)
-    return E[:nx, :nx], E[:nx, nx:]
+    if discretization == "zoh":
+        E = scipy.linalg.expm(np.block([[A, B], [np.zeros((nu, nx + nu))]]) * dt)
+        return E[:nx, :nx], E[:nx, nx:]
+    if discretization != "euler":
+        raise ValueError(f"discretization must be 'zoh' or 'euler', got {discretization!r}")
+    n = nu
+    MK, MD = np.linalg.solve(M, np.diag(k)), np.linalg.solve(M, np.diag(c))
+    Ad, Bd = np.zeros((nx, nx)), np.zeros((nx, nu))
+    Ad[:n, :n], Ad[:n, n:], Bd[:n] = np.eye(n) - dt * MD, dt * MK, dt * dt * MK
+    Ad[n:] = np.hstack([np.zeros((n, n)), np.eye(n)]) - dt * Ad[:n]
+    Bd[n:] = dt * np.eye(n) - dt * Bd[:n]
+    return Ad, Bd
 
 
 class Condensed:
@@ -101,6 +118,22 @@ def gauge(cond, N, u_max, tol):
     """
     if N == 0:
         return math.inf if np.all(np.abs(cond.free[0]) <= tol) else 0.0
+    res = _gauge_lp(cond, N, u_max, tol)
+    return math.inf if res.status == 3 else -float(res.fun)
+
+
+def optimal_inputs(cond, N, u_max, tol):
+    """(N, n) motor velocities [rad/s] that reach the target in N steps on the linear plant
+    (u / t of the gauge LP's solution, t >= 1 required); None if N steps do not suffice."""
+    res = _gauge_lp(cond, N, u_max, tol)
+    t = math.inf if res.status == 3 else -float(res.fun)
+    if res.status == 3:
+        return np.zeros((N, cond.nu))
+    return None if t < 1.0 else (res.x[:-1] / t).reshape(N, cond.nu)
+
+
+def _gauge_lp(cond, N, u_max, tol):
+    """The gauge LP's scipy result (status 0: optimal, 3: unbounded)."""
     F, a = cond.rows(N)
     box = tol > 0
     scale = np.where(box, tol, np.maximum(np.abs(cond.free[0]).max(), 1e-300))
@@ -122,11 +155,9 @@ def gauge(cond, N, u_max, tol):
         res = scipy.optimize.linprog(cost, bounds=bounds, method="highs", **kw)
         if res.status not in (0, 3):
             res = scipy.optimize.linprog(cost, bounds=bounds, method="highs-ipm", **kw)
-    if res.status == 3:  # unbounded: the free response is in the target
-        return math.inf
-    if res.status != 0:
+    if res.status not in (0, 3):  # 3, unbounded: the free response is in the target
         raise RuntimeError(f"LP failed at N = {N} (status {res.status}): {res.message}")
-    return -float(res.fun)
+    return res
 
 
 def min_steps(Ad, Bd, x0, u_max, tol, n_max, n_hint=None, stats=None):
@@ -176,10 +207,11 @@ def min_steps(Ad, Bd, x0, u_max, tol, n_max, n_hint=None, stats=None):
 
 
 def braking_bound(M, stiffness, joint_damping, u_max, qdot, phi, dt, *, tol_qdot=0.0,
-                  tol_phi=0.0, t_max=3.0, t_hint=None, stats=None):
+                  tol_phi=0.0, t_max=3.0, t_hint=None, stats=None, discretization="zoh"):
     """Minimum time [s] to bring (qdot, phi) into |qdot_i| <= tol_qdot, |phi_i| <= tol_phi
-    (exact rest for 0) on the arm frozen at M, by the exact-ZOH LP; inf beyond t_max."""
-    Ad, Bd = plant(M, stiffness, joint_damping, dt)
+    (exact rest for 0) on the arm frozen at M, by the exact-ZOH LP (or the simulator's step
+    map, ``plant``); inf beyond t_max."""
+    Ad, Bd = plant(M, stiffness, joint_damping, dt, discretization)
     n = len(qdot)
     x0 = np.concatenate([qdot, phi])
     tol = np.concatenate([np.full(n, tol_qdot), np.full(n, tol_phi)])
@@ -187,3 +219,26 @@ def braking_bound(M, stiffness, joint_damping, u_max, qdot, phi, dt, *, tol_qdot
     hint = None if t_hint is None or not math.isfinite(t_hint) else round(t_hint / dt)
     N = min_steps(Ad, Bd, x0, u_max, tol, n_max, hint, stats)
     return math.inf if N is None else N * dt
+
+
+def replay_native(m, q, qdot, phi, u, stiffness, joint_damping):
+    """Apply the motor velocities u (N, n) open loop to the nonlinear arm (native MuJoCo model m)
+    from the state (q, qdot, phi = theta_d - q), with the time convention of
+    ``nbody.simulate`` (theta_d integrated first, tau = K_J (theta_d - q) - D_J qdot over the
+    step); returns the states (N + 1, 2n) of (qdot, phi). No push: the state is the one at
+    activation. This measures how far the linearization (LIN) is from the arm it stands for.
+    """
+    import mujoco
+
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = q, qdot
+    mujoco.mj_forward(m, d)
+    theta = np.asarray(q, float) + phi
+    dt = m.opt.timestep
+    out = [np.concatenate([d.qvel, theta - d.qpos])]
+    for u_k in u:
+        theta = theta + u_k * dt
+        d.ctrl[:] = stiffness * (theta - d.qpos) - joint_damping * d.qvel
+        mujoco.mj_step(m, d)
+        out.append(np.concatenate([d.qvel, theta - d.qpos]))
+    return np.array(out)

@@ -139,3 +139,33 @@ def test_decoupled_optimum_is_the_decoupled_law_on_the_linear_plant_and_above_th
     assert t_dec - DT <= t_law <= t_dec + 3 * DT, (t_law, t_dec)
     t_lp = lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT)
     assert t_dec >= t_lp - 2 * DT, (t_dec, t_lp)
+
+
+def test_euler_plant_is_the_simulator_step_for_small_motions():
+    """plant(..., "euler") against native MuJoCo stepping (replay_native) of the LWR4-like arm
+    at HOME for a small state and input over 40 steps: they agree up to the nonlinear terms
+    (measured 9e-9 relative at this amplitude, 9e-6 at 1000x it: linear in the amplitude), while
+    the exact ZOH is 40 % off (the flange mode, omega dt = 0.93, drifts in phase)."""
+    import mujoco
+
+    from nbody import lwr4
+
+    m = lwr4.model()
+    M, K, u_max, x0 = lwr4_home()
+    x0 = 1e-6 * x0 + 1e-9
+    u = 1e-6 * np.sin(np.arange(40)[:, None] * 0.3 + np.arange(7)[None, :]) * u_max
+    k = np.diag(K)
+    xs = lp_bound.replay_native(m, lwr4.HOME, x0[:7], x0[7:], u, k, np.zeros(7))
+    d = mujoco.MjData(m)
+    d.qpos[:] = lwr4.HOME
+    mujoco.mj_forward(m, d)
+    for disc, rel in (("euler", 1e-7), ("zoh", None)):
+        Ad, Bd = lp_bound.plant(M, k, np.zeros(7), DT, disc)
+        x = x0.copy()
+        for u_k in u:
+            x = Ad @ x + Bd @ u_k
+        err = np.abs(x - xs[-1]).max() / np.abs(xs[-1]).max()
+        if rel is not None:
+            assert err < rel, (disc, err)
+        else:
+            assert err > 0.1, err  # the ZOH is not the simulator's step
