@@ -2,6 +2,7 @@
 independence, no-op re-runs, resume checks and provenance."""
 
 import os
+import re
 
 import jax
 import numpy as np
@@ -194,3 +195,12 @@ def test_random_axes_are_reproducible_from_the_seed(tmp_path):
     with xr.open_dataset(out) as d:
         assert np.array_equal(d.sqrt_esl.values, a.sqrt_esl.values)
         assert not np.array_equal(d.damping.values, a.damping.values)
+
+
+def test_progress_bar_shows_rate_and_eta(tmp_path, capsys):
+    cfg = tmp_path / "p.toml"
+    cfg.write_text(NORMALIZED.format(chunk=13))
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "p.nc"), "--progress"]) == 0
+    err = capsys.readouterr().err
+    assert "sweep: 100%" in err and "65.0/65.0" in err and "pt/s" in err  # rate
+    assert re.search(r"\[\d\d:\d\d<\d\d:\d\d", err)  # elapsed < remaining (ETA)
