@@ -19,7 +19,8 @@ from figures import common
 NAME = "fig_braking_study"
 DEFAULT_DATA = Path(__file__).resolve().parent / "data" / "braking_study.nc"
 COLORS = {"off": "0.55", "damping-injection": "#8c564b", "per-joint": "#ff7f0e",
-          "decoupled": "#1f77b4", "decoupled-balanced": "#2ca02c", "LP bound": "#d62728"}
+          "decoupled": "#1f77b4", "decoupled-balanced": "#2ca02c", "LP bound": "#d62728",
+          "decoupled optimum": "#9ecae1"}
 
 
 def load(path):
@@ -56,6 +57,9 @@ def _quantiles(x, qs=(0.25, 0.5, 0.75)):
 def distributions(ax, ds, horizon):
     names = [str(c) for c in ds.controller.values]
     series = [ds.braking_time.sel(controller=c).values.ravel() for c in names]
+    if "decoupled_optimum" in ds and np.isfinite(ds.decoupled_optimum.values).any():
+        names.append("decoupled optimum")
+        series.append(ds.decoupled_optimum.values.ravel())
     if "lp_bound" in ds and np.isfinite(ds.lp_bound.values).any():
         names.append("LP bound")
         series.append(ds.lp_bound.values.ravel())
@@ -92,6 +96,10 @@ def gap_against(ax, ds, dim, label, log=True):
         ax.plot(x, shown, "o-", color=COLORS.get(c), label=c, lw=1.4, ms=4)
         ax.fill_between(x, np.minimum(q[:, 0], GAP_TOP), np.minimum(q[:, 2], GAP_TOP),
                         color=COLORS.get(c), alpha=0.15)
+    if "decoupled_optimum" in ds and np.isfinite(ds.decoupled_optimum.values).any():
+        price = _flat(ds.decoupled_optimum / ds.lp_bound, dim)
+        ax.plot(ds[dim].values, [_quantiles(g)[1] for g in price], "s--", color="#6baed6",
+                lw=1.2, ms=4, label="decoupled optimum (price of decoupling)")
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_ylim(0.9, GAP_TOP)
     if log:
