@@ -12,8 +12,10 @@ not shrunk: this is the problem (29)-(30) whose solution the paper calls out of 
 
 Method. Exact zero-order hold of (LIN) with the control period dt (``plant``): x_{k+1} = Ad x_k +
 Bd u_k. In condensed form x_N = Ad^N x_0 + sum_k Ad^(N-1-k) Bd u_k, so "the target is reachable in
-N steps" is an LP feasibility problem with 2n rows and nN bounded columns (HiGHS dual simplex);
-the least N is found by exponential search and bisection (``min_steps``).
+N steps" is an LP with 2n (exact rest) or 4n (box) rows and nN bounded columns. Each horizon is
+solved as a gauge LP (``gauge``: the largest scale t of the free response that N steps can
+bring into t times the target; reachable iff t >= 1; HiGHS dual simplex), and t(N), nearly
+linear in N, guides the search for the least N (``min_steps``: about 5 LPs per scenario).
 
 Targets. ``tol = 0`` asks for exact rest, x_N = 0 (equalities). The braking time the study
 measures (``nbody.braking_metrics``) is the first time from which max_i |qdot_i| and max_i
@@ -23,22 +25,27 @@ on is in it at T, so the least N with the box reachable is a lower bound of that
 
 In what sense it is a bound (read before quoting a gap):
 
-* Exact rest is an equilibrium, so its feasibility is monotone in N and bisection finds the
-  least N. For the box target monotonicity is not guaranteed (the box is not control invariant);
-  the bisection returns an N with N feasible and N - 1 infeasible, and the tests scan every N
-  below it on sample cases to check that none is feasible.
+* Exact rest is an equilibrium, so its feasibility is monotone in N and the bracketing search
+  finds the least N. For the box target monotonicity is not guaranteed (the box is not control
+  invariant); the search returns an N with N feasible and N - 1 infeasible, and the tests scan
+  every N below it on a sample case to check that none is feasible.
 * ZOH at dt: the LP optimizes over inputs held for dt, exactly the class the sampled controllers
   (1 kHz) use, so on the linear plant (LIN) it is a true lower bound of every 1 kHz controller.
   The continuous-time optimum of (LIN) can be lower, by about one step (tests/reference/lp.py:
   1-2 steps observed for single arcs).
 * The simulated arm is not (LIN): M(q) changes along the braking path, Coriolis forces act, and
-  MuJoCo's semi-implicit Euler step differs from the exact ZOH by O(dt^2) per step. A controller
-  on the nonlinear arm can therefore beat the bound; the study reports by how much (the gap
-  below 1), and the README quotes it.
+  MuJoCo's 1 ms semi-implicit Euler step is not the exact flow (for the flange mode, omega dt
+  ~ 1, a 40-step free response differs by 40 %; ``plant(..., "euler")`` is the simulator's map,
+  tested against native stepping). A controller on the simulated arm can therefore beat the
+  bound. Measured on the study (README "Braking study"): none did (smallest gap 1.06); the
+  bound with the simulator's step map differs by -6..+1 steps (mostly 0 or +1); the LP's own
+  optimal input, replayed open loop on the nonlinear arm (``replay_native``), does not end in
+  the 1 % box (median 4.8x the threshold): an open-loop bang-bang input has no margin.
 * HiGHS' feasibility tolerance (1e-7, rows scaled to the target's tolerances) decides feasibility
   at the margin, i.e. to within a step.
 
-Written for one scenario (numpy + scipy, no JAX); callers loop or use a pool.
+Written for one scenario (numpy + scipy, no JAX; ``replay_native`` needs mujoco); callers loop
+or use a thread pool (HiGHS releases the GIL).
 """
 
 import math
