@@ -198,7 +198,7 @@ def min_steps(Ad, Bd, x0, u_max, tol, n_max, n_hint=None, stats=None):
                 break
         if hi is None:  # no feasible horizon yet: extrapolate from the origin and lo, at most x2
             guess = lo * min(max(1.0 / max(g_lo, 1e-12), 1.05), 2.0)
-            N = min(max(int(math.ceil(guess)), lo + 1), n_max)
+            N = min(max(math.ceil(guess), lo + 1), n_max)
             continue
         if hi - lo <= 1:
             break
@@ -207,7 +207,7 @@ def min_steps(Ad, Bd, x0, u_max, tol, n_max, n_hint=None, stats=None):
         else:
             guess = 0.5 * (lo + hi)
         # aim slightly past the interpolated crossing so the next bracket shrinks from both ends
-        N = int(min(max(round(guess), lo + 1), hi - 1))
+        N = min(max(round(guess), lo + 1), hi - 1)
     if stats is not None:
         stats["lps"] = lps
     return hi
@@ -222,7 +222,7 @@ def braking_bound(M, stiffness, joint_damping, u_max, qdot, phi, dt, *, tol_qdot
     n = len(qdot)
     x0 = np.concatenate([qdot, phi])
     tol = np.concatenate([np.full(n, tol_qdot), np.full(n, tol_phi)])
-    n_max = int(math.floor(t_max / dt + 1e-9))
+    n_max = math.floor(t_max / dt + 1e-9)
     hint = None if t_hint is None or not math.isfinite(t_hint) else round(t_hint / dt)
     N = min_steps(Ad, Bd, x0, u_max, tol, n_max, hint, stats)
     return math.inf if N is None else N * dt

@@ -24,10 +24,12 @@ point is always computed in the same batch at the same lane, whatever chunk aske
 chunk that does not align computes the whole blocks it touches). The LP is plain numpy/scipy
 per point. Hence equal configs give bit-identical datasets for any chunking or resume.
 
-Cost. One compile per controller (10-20 s each), then about 1e5 (off, damping injection) and
-3e4 (the three laws) env-steps/s on one CPU core. The LPs (a few dense HiGHS solves per point)
-run in a thread pool (``lp_threads``) while the next batch is simulated: MJX on CPU keeps about
-one core busy, so on 2 cores the LPs cost little extra wall time.
+Cost. One compile per controller (10-20 s each), then about 1.3e5 (off, damping injection) and
+3.5e4 (the three laws) env-steps/s on one CPU core; MJX on CPU keeps about one core busy. The
+LPs (about 5 dense HiGHS solves a point) run in a thread pool (``lp_threads``; HiGHS releases the
+GIL) while the next block is simulated, so on 2 cores they cost little extra wall time. The
+example (5 controllers x 1200 scenarios) took 9.6 min wall, 467 s CPU, on a loaded 2-core machine
+(README "Braking study").
 """
 
 import math
@@ -110,8 +112,8 @@ def _fastest_mode_per_sqrt_k() -> float:
 def _scenarios(table: dict) -> dict:
     p = "scenarios"
     check_keys(table, SCENARIO_KEYS, p)
-    pos = dict(check=lambda x: 0 < x < math.inf, why="must be > 0 and finite")
-    nonneg = dict(check=lambda x: 0 <= x < math.inf, why="must be >= 0 and finite")
+    pos = {"check": lambda x: 0 < x < math.inf, "why": "must be > 0 and finite"}
+    nonneg = {"check": lambda x: 0 <= x < math.inf, "why": "must be >= 0 and finite"}
     out = {"per_cell": get(table, "per_cell", int, p, default=100, check=lambda n: 1 <= n <= 10**6,
                            why="must be from 1 to 10^6"),
            "push_start": get(table, "push_start", "number", p, default=0.05, **nonneg),

@@ -12,9 +12,9 @@ ties broken by the p90. Paste the result into ``nbody.damping.TUNED_ZETA``.
 import argparse
 import time
 
-from sweeps import xla_env  # noqa: F401  (before jax)
+import numpy as np
 
-import numpy as np  # noqa: E402
+from sweeps import xla_env  # noqa: F401  (before jax)
 
 STIFFNESSES = (50.0, 100.0, 200.0, 400.0)
 ZETAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5, 2.0)

@@ -11,6 +11,7 @@ arrays, another seed gives others, the gap is braking time / LP bound, and `reac
 it end to end (dims, coordinates, provenance, figure). Bad braking configs exit 2 naming the key.
 """
 
+import itertools
 import math
 
 import jax.numpy as jnp
@@ -127,8 +128,8 @@ def tiny():
 
 def _equal(a: dict, b: dict):
     assert a.keys() == b.keys()
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    for name, value in a.items():
+        np.testing.assert_array_equal(value, b[name], err_msg=name)
 
 
 def test_same_seed_gives_identical_arrays(tiny):
@@ -139,12 +140,12 @@ def test_same_seed_gives_identical_arrays(tiny):
 def test_chunking_does_not_change_a_bit(tiny):
     study, spec, out = tiny
     cuts = [0, 1, 5, 6]  # misaligned with the blocks of 4 on purpose
-    parts = [study.compute(spec, a, b) for a, b in zip(cuts, cuts[1:])]
+    parts = [study.compute(spec, a, b) for a, b in itertools.pairwise(cuts)]
     _equal(out, {n: np.concatenate([p[n] for p in parts]) for n in out})
 
 
 def test_another_seed_gives_other_scenarios(tiny):
-    study, spec, out = tiny
+    _, spec, out = tiny
     other = spec._replace(seed=12)
     assert not np.array_equal(bs.scenario_arrays(other, np.arange(6))["q0"], out["q0"])
 
@@ -172,7 +173,7 @@ def test_sweep_cli_end_to_end_and_figure(tiny, tmp_path, capsys):
 
     from figures import fig_braking_study
 
-    _, spec, out = tiny
+    out = tiny[2]
     cfg = tmp_path / "b.toml"
     cfg.write_text(TINY)
     nc = tmp_path / "b.nc"

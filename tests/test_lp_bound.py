@@ -81,7 +81,9 @@ def test_zoh_plant_is_the_exact_flow():
     u = np.array([0.7, -1.1])
     Ad, Bd = lp_bound.plant(M, np.diag(K), np.array([0.5, 0.0]), 0.01)
     A, B = lp_bound.linear_model(M, np.diag(K), np.array([0.5, 0.0]))
-    f = lambda x: A @ x + B @ u  # noqa: E731
+    def f(x):
+        return A @ x + B @ u
+
     x, h = x0.copy(), 0.01 / 1000
     for _ in range(1000):
         k1 = f(x)
