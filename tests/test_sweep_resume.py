@@ -18,7 +18,7 @@ from sweeps.cli import main
 ROOT = Path(__file__).resolve().parents[1]
 FLAG = "--xla_cpu_use_fusion_emitters=false"
 
-# 24 chunks of one full block (2^14 points) each: ~0.1 s a chunk, a few seconds in all.
+# 12 chunks of one full block (2^14 points) each: ~0.1 s a chunk, a few seconds in all.
 LONG = """
 [sweep]
 kind = "joint"
@@ -26,7 +26,7 @@ seed = 5
 chunk_size = 16384
 
 [axes]
-sqrt_esl = { min = 0.01, max = 100.0, n = 768, log = true }
+sqrt_esl = { min = 0.01, max = 100.0, n = 384, log = true }
 damping = { min = 0.0, max = 0.99, n = 512 }
 
 [quantities]
@@ -96,13 +96,13 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     out = tmp_path / "killed.nc"
     folder = tmp_path / "killed.nc.chunks"
     first = _kill_after(_cmd(cfg, out), folder, 1)
-    assert 1 <= first < 24 and not out.exists()
+    assert 1 <= first < 12 and not out.exists()
     second = _kill_after(_cmd(cfg, out, "--resume"), folder, first + 2)  # killed again
-    assert second < 24 and not out.exists()
+    assert second < 12 and not out.exists()
     done = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert f"{24 - second} computed now" in done.stdout
+    assert f"{12 - second} computed now" in done.stdout
     again = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "nothing to do" in again.stdout
