@@ -268,8 +268,9 @@ def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
 @cache
 def batch_runner(controller: str, block: int, n_steps: int, k_activation: int, gravity: bool,
                  damping_gain=None):
-    """A compiled function Scenario(batch of `block`) -> dict of per-run results (cached, so one
-    compile per controller and study shape). damping_gain None: the tuned gain."""
+    """The compiled executable Scenario(batch of `block`) -> dict of per-run results (cached, so
+    one compile per controller and study shape). damping_gain None: the tuned gain; "traced":
+    the executable takes zeta as a second argument."""
     import jax
 
     from nbody import lwr4
@@ -284,9 +285,33 @@ def batch_runner(controller: str, block: int, n_steps: int, k_activation: int, g
                        record_every=record, damping_gain=gain)
         return run_summary(traj, k_activation, record, lwr4.DT)
 
+    float_ = jax.numpy.asarray(0.0).dtype
+    shapes = _scenario_shapes(block, float_)
     if damping_gain == "traced":
-        return jax.jit(jax.vmap(one, in_axes=(0, None)))
-    return jax.jit(jax.vmap(lambda sc: one(sc, damping_gain)))
+        return jax.jit(jax.vmap(one, in_axes=(0, None))).lower(
+            shapes, jax.ShapeDtypeStruct((), float_)).compile()
+    return jax.jit(jax.vmap(lambda sc: one(sc, damping_gain))).lower(shapes).compile()
+
+
+def _scenario_shapes(block: int, dtype):
+    import jax
+
+    from nbody import lwr4
+    from nbody.simulate import Scenario
+
+    n = lwr4.N_JOINTS
+    dims = {"q0": (n,), "push": (3,), "stiffness": (n,), "joint_damping": (n,), "u_max": (n,),
+            "activation_time": (), "push_start": (), "push_duration": ()}
+    return Scenario(**{k: jax.ShapeDtypeStruct((block, *v), dtype) for k, v in dims.items()})
+
+
+def compile_runners(spec: "BrakingSpec") -> dict:
+    """Every controller's executable for the spec's shape, compiled concurrently (XLA compiles
+    release the GIL: on 2 cores the five compiles take about half their sequential time)."""
+    key = (spec.block, spec.n_steps, spec.k_activation, spec.gravity)
+    with ThreadPoolExecutor(len(spec.controllers)) as pool:
+        runners = list(pool.map(lambda c: batch_runner(c, *key), spec.controllers))
+    return dict(zip(spec.controllers, runners))
 
 
 # --- LP bound ----------------------------------------------------------------------------------
@@ -431,9 +456,8 @@ class BrakingStudy:
 
         arrays = scenario_arrays(spec, index)
         scs = scenarios_of(spec, arrays)
-        runs = {c: jax.tree.map(np.asarray, batch_runner(
-            c, spec.block, spec.n_steps, spec.k_activation, spec.gravity)(scs))
-            for c in spec.controllers}
+        runners = compile_runners(spec)  # cached after the first block
+        runs = {c: jax.tree.map(np.asarray, runners[c](scs)) for c in spec.controllers}
         ref = runs[spec.controllers[0]]
         times = np.stack([runs[c]["braking_time"] for c in spec.controllers], axis=1)
         out = {"braking_time": times,

@@ -4,8 +4,8 @@ compile apart, against the native MuJoCo closed loop per run (extrapolated from 
 Rows:
 * ours: ``BrakingStudy.compute`` over the whole study in the config's chunks, exactly what
   ``reachset sweep`` does minus the file writes: batched MJX for every controller, plus the LP
-  bounds in a thread pool. Compile time is taken apart: the first launch of each controller
-  minus a warm launch of the same block.
+  bounds in a thread pool. Compile time (all controllers, compiled concurrently ahead of time)
+  is taken apart.
 * baseline: the native twin ``nbody.native.rollout_native`` (mujoco.batch on all cores, the same
   jitted controller between steps), on ``sample`` scenarios per controller, extrapolated to the
   study; plus the LP bounds of the same sample run one after another (they are part of the study
@@ -34,22 +34,12 @@ def _spec(config):
 
 
 def _compile_seconds(spec) -> float:
-    """First launch of every controller minus a warm launch, on block 0."""
-    import jax
-
+    """Wall time of compiling every controller's executable (concurrently, as the study does)."""
     from sweeps import braking_study as bs
 
-    scs = bs.scenarios_of(spec, bs.scenario_arrays(spec, np.arange(spec.block)))
-    total = 0.0
-    for c in spec.controllers:
-        run = bs.batch_runner(c, spec.block, spec.n_steps, spec.k_activation, spec.gravity)
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(scs))
-        first = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(scs))
-        total += first - (time.perf_counter() - t0)
-    return total
+    t0 = time.perf_counter()
+    bs.compile_runners(spec)
+    return time.perf_counter() - t0
 
 
 def _native_sample(spec, sample: int):
