@@ -3,7 +3,9 @@ Fig. 12 and the batched MJX simulation of an elastic LWR4-like arm.
 
 Modules: ``decouple`` (31)-(32), ``bounds`` (33)-(35) and Algorithm 1, ``controller`` (Fig. 12),
 ``lwr4`` (the model), ``simulate`` (batched MJX), ``native`` (the C-engine twin),
-``braking_metrics`` (braking time and the other per-run metrics).
+``braking_metrics`` (braking time and the other per-run metrics); for the braking study
+(issue 7) ``damping`` (the damping-injection baseline), ``lp_bound`` (the coupled linearized
+optimum, an exact-ZOH LP) and ``decoupled_time`` (the decoupled problem's own optimum).
 
 The 1-DOF braking law is injected (``feedback(v, p, sqrt_esl, damping) -> s``); the product law is
 ``reachset.feedback.brake_feedback``. Nothing here changes JAX's global configuration; the

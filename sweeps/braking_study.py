@@ -480,8 +480,7 @@ class _LpBlock:
     def __init__(self, spec, index, arrays, ref, times, pool):
         from nbody.braking_metrics import BRAKED_FRACTION
 
-        finite = np.where(np.isfinite(times), times, np.inf)
-        hints = finite.min(axis=1)
+        hints = times.min(axis=1)  # the fastest controller: the LP search starts there
         self.futures = [pool.submit(
             lp_point, ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
             float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]), arrays["u_max"][i],
