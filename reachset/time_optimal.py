@@ -186,6 +186,16 @@ def _table(n_j: int, mirrors=(1.0, -1.0), with_c: bool = True, only_s1=None) -> 
     return Table(*np.asarray(rows, float).T)
 
 
+def _columns(table: Table, j0):
+    """The table's columns as arrays, its half-period counts shifted by j0 (may be traced):
+    the signs that depend on j's parity follow it (a: sf = s1 (-1)^(j+1); c: s1 = -(-1)^j)."""
+    m, s1, j, sf, lam = (jnp.asarray(c) for c in table)
+    j = j + j0
+    s1 = jnp.where(lam == 1.0, -_parity(j), s1)
+    sf = jnp.where(lam == 1.0, 1.0, s1 * _parity(j + 1.0))
+    return m, s1, j, sf, lam
+
+
 def _grid(h):
     frac = np.linspace(0.0, 1.0, _N_UNIFORM)
     cluster = np.linspace(0.0, 1.0, _N_CLUSTER + 2)[1:-1] ** 3
@@ -283,33 +293,62 @@ class Rooted(NamedTuple):
     back: jnp.ndarray
 
 
-def _rooted(x, table: Table, sqrt_esl, delta, n_j: int) -> Rooted:
-    """Solve the root problems of `table` for the state x; shapes (candidates, _N_ROOTS)."""
+def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool = False,
+            j0=0.0) -> Rooted:
+    """Solve the root problems of `table` for the state x; shapes (candidates, _N_ROOTS).
+
+    A root problem asks where the first arc (s1 from the mirrored state, duration tau1 in
+    [0, h]) meets the preimage, under the affine chain of j half periods, of the terminal
+    trajectory (sf into `base`, backward time in [0, h]); the preimage is itself a trajectory,
+    of input (sf - shift) / scale, because the dynamics commute with such maps. Either arc can
+    be the parameter. With delta >= 0 the chain contracts and the first arc is searched
+    (`along_terminal` False). With delta < 0 the chain expands by F2^-j (up to ~1e6), the
+    preimage is tiny, and the first arc sweeps around it faster than any grid resolves; then
+    the terminal arc is the parameter, against the first arc's spiral. The table's j are
+    shifted by j0; chains are checked against |p| <= A over at most n_peak half periods."""
     _, h, _ = _consts(delta)
     lam_base = jnp.array([1.0, -sqrt_esl])
-    m, s1, j, sf, lam = (jnp.asarray(c) for c in table)
+    m, s1, j, sf, lam = _columns(table, j0)
     base = jnp.where(lam[:, None] == 1.0, lam_base[None, :], jnp.zeros((1, 2)))
-    base_spiral = jax.vmap(lambda b, s: _spiral(b, s, delta))(base, sf)
-    affine = jax.vmap(lambda s, k: _chain_affine(s, k, delta))(-s1, j)
+    scale, shift = jax.vmap(lambda s, k: _chain_affine(s, k, delta))(-s1, j)
+    s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
+    base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
+    ts = _grid(h)
 
-    def ends(t, c):
-        """First-arc end and chain end (mirrored frame) after a first arc of duration t."""
-        y0 = m[c] * jnp.stack(flow(x[0], x[1], m[c] * s1[c], t, delta))
-        return y0, _apply((affine[0][c], affine[1][c]), y0)
+    def first_arc(t, c):
+        return m[c] * jnp.stack(flow(x[0], x[1], m[c] * s1[c], t, delta))
+
+    if along_terminal:
+        first_end = jax.vmap(lambda c: first_arc(h, c))(jnp.arange(m.shape[0]))
+        target = jax.vmap(lambda y, s: _spiral(y, s, delta))(first_end, s1)
+
+        def point(t, c):  # on the pulled-back terminal arc, t before its end
+            return jnp.stack(flow(base_pre[c, 0], base_pre[c, 1], s_pre[c], -t, delta))
+
+        def against(y, c):  # (gap, first-arc time left to its end at h)
+            return _on_trajectory(y, s1[c], (target[0][c], target[1][c]), delta)
+
+        def grid_points(c):
+            return jnp.stack(flow(base_pre[c, 0], base_pre[c, 1], s_pre[c], -ts, delta))
+    else:
+        target = jax.vmap(lambda y, s: _spiral(y, s, delta))(base_pre, s_pre)
+        point = first_arc
+
+        def against(y, c):  # (gap, terminal-arc duration)
+            return _on_trajectory(y, s_pre[c], (target[0][c], target[1][c]), delta)
+
+        # The grid shares the two first-arc flows (s = +1, -1 on x) over all candidates.
+        arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(
+            jnp.array([1.0, -1.0]))
+
+        def grid_points(c):
+            return m[c] * jnp.where(m[c] * s1[c] > 0, arcs[0], arcs[1])  # (2, n_t)
 
     def gap(t, c):
-        y = ends(t, c)[1]
-        return _on_trajectory(y, sf[c], (base_spiral[0][c], base_spiral[1][c]), delta)[0]
-
-    # The grid stage shares the two first-arc flows (s = +1, -1 on x) over all candidates.
-    ts = _grid(h)
-    arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(jnp.array([1.0, -1.0]))
+        return against(point(t, c), c)[0]
 
     def grid_gap(c):
-        first = m[c] * jnp.where(m[c] * s1[c] > 0, arcs[0], arcs[1])  # (2, n_t)
-        y = _apply((affine[0][c], affine[1][c]), first)
-        lr, th = base_spiral[0][c], base_spiral[1][c]
-        return jax.vmap(lambda yy: _on_trajectory(yy, sf[c], (lr, th), delta), in_axes=1)(y)
+        return jax.vmap(lambda y: against(y, c), in_axes=1)(grid_points(c))
 
     cands = jnp.arange(m.shape[0])
     vals, backs = jax.vmap(grid_gap)(cands)  # (C, n_t) each
@@ -318,13 +357,15 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_j: int) -> Rooted:
     c_idx = jnp.broadcast_to(cands[:, None], lo.shape)
 
     def refine_one(a, b, ga, gb, c):
-        tau1 = _illinois(lambda t: gap(t, c), a, b, ga, gb)
-        y0, y = ends(tau1, c)
-        g, back = _on_trajectory(y, sf[c], (base_spiral[0][c], base_spiral[1][c]), delta)
-        ok = _crossing_ok(g, back, h)
-        back = jnp.maximum(back, 0.0)
+        t = _illinois(lambda t: gap(t, c), a, b, ga, gb)
+        g, other = against(point(t, c), c)
+        ok = _crossing_ok(g, other, h)
+        other = jnp.clip(other, 0.0, h)
+        tau1, back = (h - other, t) if along_terminal else (t, other)
+        y0 = first_arc(tau1, c)
+        y = _apply((scale[c], shift[c]), y0)
         ok = ok & _within(_arc_peak(x, m[c] * s1[c], tau1, delta), sqrt_esl)
-        ok = ok & _within(_chain_peak(y0, -s1[c], j[c], n_j, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -s1[c], j[c], n_peak, delta), sqrt_esl)
         ok = ok & _within(_arc_peak(y, sf[c], back, delta), sqrt_esl)
         return jnp.where(ok, tau1 + j[c] * h + back, jnp.inf), tau1, back
 
@@ -332,6 +373,14 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_j: int) -> Rooted:
     t, tau1, back = jax.vmap(refine_one)(flat(lo), flat(hi), flat(g_lo), flat(g_hi), flat(c_idx))
     t = jnp.where(flat(found), t, jnp.inf)
     return Rooted(*(z.reshape(lo.shape) for z in (t, tau1, back)))
+
+
+def _rooted_either(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
+    """`_rooted` with the better-conditioned parameter for the sign of delta."""
+    return jax.lax.cond(
+        delta < 0.0,
+        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=True, j0=j0),
+        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=False, j0=j0))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -418,7 +467,7 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int):
         out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
     end = jnp.array([-1.0, -sqrt_esl])
     table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=-1.0)
-    t_end, arcs_end = _bang_bang_arcs(table, _rooted(end, table, sqrt_esl, delta, n_j),
+    t_end, arcs_end = _bang_bang_arcs(table, _rooted_either(end, table, sqrt_esl, delta, n_j),
                                       n_j, n_len, h)
     out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
     return out
@@ -435,12 +484,12 @@ def _ride_tail(vb, exits, sqrt_esl):
     return ts[i], rides[i], Arcs(kinds, durs)
 
 
-def _family_b(x, sqrt_esl, delta, exits, n_j: int):
-    """Entering the ride transversally: first arc + j half periods + a -1 arc reaching p = -A
-    (closed-form event times). Per (mirror, j): time, tau1, ride, tail."""
+def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
+    """Entering the ride transversally: first arc + j half periods (j0..j0+n_j) + a -1 arc
+    reaching p = -A (closed-form event times). Per (mirror, j): time, tau1, ride, tail."""
     _, h, _ = _consts(delta)
     ms = jnp.repeat(jnp.array([1.0, -1.0]), n_j + 1)
-    js = jnp.tile(jnp.arange(n_j + 1, dtype=float), 2)
+    js = jnp.tile(jnp.arange(n_j + 1, dtype=float), 2) + j0
 
     def one(m, j):
         xm = m * x
@@ -453,7 +502,7 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int):
         y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta))
         y = _chain(y0, -s1, j, delta)
         ok = ok & _within(_arc_peak(xm, s1, tau1, delta), sqrt_esl)
-        ok = ok & _within(_chain_peak(y0, -s1, j, n_j, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
         ok = ok & (jnp.abs(y[0]) <= 1.0 + 1e-12)
         t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
         return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
@@ -484,12 +533,19 @@ def _unconstrained(x, sqrt_esl, delta):
 # the solver
 
 
-def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K) -> Solution:
+def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0,
+                       n_peak: int | None = None) -> Solution:
     """Time-optimal braking of (v, p) to the origin under |p| <= sqrt_esl, signed damping delta.
 
     Returns the fastest admissible candidate; feasible = False (t_f = inf) if none exists
     within the structure bounds, which happens exactly outside B (up to those bounds).
+
+    The enumeration covers j0..j0+n_j half periods before the terminal piece (j0 may be
+    traced; n_peak >= j0 + n_j, static, bounds the chain checks). `deep_brake` widens the
+    window for states that need more, as braking with delta < 0 (reaching) near the limit
+    cycle does.
     """
+    n_peak = n_j if n_peak is None else n_peak
     a = jnp.asarray(sqrt_esl, float)
     delta = jnp.asarray(delta, float)
     _, h, _ = _consts(delta)
@@ -500,7 +556,8 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     exits = _exits(a, delta, n_j, n_k)
     touch_table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=1.0)
     touch_t, touch_arcs = _bang_bang_arcs(
-        touch_table, _rooted(jnp.array([1.0, -a]), touch_table, a, delta, n_j), n_j, n_len, h)
+        touch_table, _rooted_either(jnp.array([1.0, -a]), touch_table, a, delta, n_j), n_j,
+        n_len, h)
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     end_t = jnp.minimum(ride1_t, touch_t)
@@ -510,12 +567,13 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
 
     # families a and c
     table = _table(n_j)
-    r = _rooted(x, table, a, delta, n_j)
-    lam = jnp.asarray(table.lam)[:, None]
+    r = _rooted_either(x, table, a, delta, n_peak, j0)
+    cm, cs1, cj, csf, clam = _columns(table, j0)
+    lam = clam[:, None]
     t_ac = jnp.where(lam == 1.0, r.t + end_t, r.t)
     t_ac = jnp.where((lam == 1.0) & ~jnp.isfinite(end_t), jnp.inf, t_ac)
     # family b
-    mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j)
+    mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
     # the unconstrained optimum
     t_u, bb = _unconstrained(x, a, delta)
 
@@ -526,8 +584,7 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     kb = jnp.clip(k - n_ac, 0, t_b.shape[0] - 1)
     is_c = lam[c, 0] == 1.0
     arcs_ac = _assemble(
-        jnp.asarray(table.m)[c], jnp.asarray(table.s1)[c], jnp.asarray(table.j)[c], r.tau1[c, q],
-        jnp.where(is_c, 1.0, jnp.asarray(table.sf)[c]), r.back[c, q],
+        cm[c], cs1[c], cj[c], r.tau1[c, q], jnp.where(is_c, 1.0, csf[c]), r.back[c, q],
         jnp.where(is_c, end_ride, 0.0),
         Arcs(jnp.where(is_c, end_tail.kind, 0.0), jnp.where(is_c, end_tail.duration, 0.0)),
         slots, h)
@@ -551,10 +608,11 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     return Solution(feasible, t_f, arcs, fam)
 
 
-def reach_time_optimal(v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX_K) -> Solution:
+def reach_time_optimal(v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0,
+                       n_peak: int | None = None) -> Solution:
     """Time-optimal reaching of (v, p) from the origin: braking of (v, -p) with damping -D,
     arcs in reverse order (boundary arcs stay boundary arcs, on the mirrored side)."""
-    sol = brake_time_optimal(v, -p, sqrt_esl, -damping, n_j, n_k)
+    sol = brake_time_optimal(v, -p, sqrt_esl, -damping, n_j, n_k, j0, n_peak)
     return sol._replace(arcs=Arcs(sol.arcs.kind[::-1], sol.arcs.duration[::-1]))
 
 
@@ -571,8 +629,58 @@ def _reach_via_brake(brake):
     return reach
 
 
-batched_brake = jax.jit(jax.vmap(brake_time_optimal, in_axes=(0, 0, None, None)),
-                        compiler_options=FAST_COMPILE)
-batched_brake.__doc__ = "brake_time_optimal over a batch of states (one joint), jitted once."
+MAX_DEPTH = MAX_HALF - MAX_J  # largest window offset j0 of `deep_brake`
+DEEP_BLOCK = 256  # states per `deep_brake` call in `widen`
+
+
+def _deep(v, p, sqrt_esl, delta, j0):
+    return brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF)
+
+
+_shallow_batch = jax.jit(jax.vmap(brake_time_optimal, in_axes=(0, 0, None, None)),
+                         compiler_options=FAST_COMPILE)
+deep_brake = jax.jit(jax.vmap(_deep, in_axes=(0, 0, None, None, None)),
+                     compiler_options=FAST_COMPILE)
+deep_brake.__doc__ = """brake_time_optimal over a batch with the half-period window j0..j0+J
+(j0 traced: one compile for every window)."""
+
+
+def widen(solution: Solution, v, p, sqrt_esl, delta, solver=None) -> Solution:
+    """Search windows j0 = J+1, 2(J+1), ... (up to MAX_HALF half periods) for the states whose
+    time so far exceeds j0 h, the least time of any path in that window (each half period takes
+    h = pi/wd), and keep the faster path. Infeasible states are re-solved until a window finds
+    a path; a host-side loop over windows, each on the states still in question."""
+    import numpy as onp
+
+    solver = deep_brake if solver is None else solver
+    sol = jax.tree_util.tree_map(onp.array, solution)
+    v, p = onp.asarray(v, float), onp.asarray(p, float)
+    h = float(onp.pi / onp.sqrt(1.0 - float(delta) ** 2))
+    for j0 in range(MAX_J + 1, MAX_DEPTH + 1, MAX_J + 1):
+        todo = onp.nonzero(~(sol.t_f <= j0 * h))[0]  # inf (infeasible) included
+        if todo.size == 0:
+            break
+        # fixed-size blocks: one compile for every window and any number of states
+        pad = -todo.size % DEEP_BLOCK
+        idx = onp.pad(todo, (0, pad), mode="edge")
+        parts = [solver(v[idx[k:k + DEEP_BLOCK]], p[idx[k:k + DEEP_BLOCK]], sqrt_esl, delta,
+                        float(j0)) for k in range(0, idx.size, DEEP_BLOCK)]
+        more = jax.tree_util.tree_map(
+            lambda *a, n=todo.size: onp.concatenate([onp.asarray(x) for x in a])[:n], *parts)
+        better = more.t_f < sol.t_f[todo]
+        at = todo[better]
+        for field in ("feasible", "t_f", "family"):
+            getattr(sol, field)[at] = getattr(more, field)[better]
+        sol.arcs.kind[at] = more.arcs.kind[better]
+        sol.arcs.duration[at] = more.arcs.duration[better]
+    return sol
+
+
+def batched_brake(v, p, sqrt_esl, delta) -> Solution:
+    """brake_time_optimal over a batch of states (one joint): one jitted pass, then `widen`
+    for the states that need more than J half periods. Returns numpy arrays."""
+    return widen(_shallow_batch(v, p, sqrt_esl, delta), v, p, sqrt_esl, delta)
+
+
 batched_reach = _reach_via_brake(batched_brake)
-batched_reach.__doc__ = "reach_time_optimal over a batch of states, sharing batched_brake's compile."
+batched_reach.__doc__ = "reach_time_optimal over a batch of states (via batched_brake)."

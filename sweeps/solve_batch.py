@@ -16,7 +16,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from reachset.time_optimal import FAST_COMPILE, Arcs, Solution, brake_time_optimal
+from reachset.time_optimal import FAST_COMPILE, Arcs, Solution, brake_time_optimal, widen
 
 BLOCK_PER_DEVICE = 4096  # states per device and call (~40 MB of intermediates per device)
 PROGRESS_MIN_STATES = 1 << 16
@@ -44,7 +44,8 @@ def solve(problem: str, v, p, sqrt_esl: float, damping: float,
     """Solve `problem` ("reach" or "brake") for normalized states (v, p) of one joint.
 
     Returns a Solution of numpy arrays with a leading axis over the states, equal to
-    `reachset.time_optimal.batched_brake` / `batched_reach` on one device."""
+    `reachset.time_optimal.batched_brake` / `batched_reach` on one device (the first pass is
+    sharded; `widen`'s later windows, for the few states that need them, run on one)."""
     if problem not in ("reach", "brake"):
         raise ValueError(f"problem must be 'reach' or 'brake', got {problem!r}")
     v = np.asarray(v, np.float64).ravel()
@@ -66,6 +67,7 @@ def solve(problem: str, v, p, sqrt_esl: float, damping: float,
                  jnp.float64(sign * damping))
         out.append(jax.tree_util.tree_map(lambda a, m=hi - lo: np.asarray(a)[:m], sol))
     sol = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *out)
+    sol = widen(sol, v, sign * p, sqrt_esl, sign * damping)  # states needing > J half periods
     if problem == "reach":
         sol = sol._replace(arcs=Arcs(sol.arcs.kind[:, ::-1], sol.arcs.duration[:, ::-1]))
     return sol

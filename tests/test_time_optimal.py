@@ -66,11 +66,11 @@ def _replay(x0, arcs, damping, sqrt_esl):
     return x, peak
 
 
-def _check(problem, a, d, x, dt=0.01):
+def _check(problem, a, d, x, dt=0.01, t_max=60.0):
     sol = SOLVE[problem](x[0], x[1], a, d)
     assert bool(sol.feasible), (problem, a, d, x)
     t_f = float(sol.t_f)
-    ref = (lp.min_time_brake if problem == "brake" else lp.min_time_reach)(x, a, d, dt, 60.0)
+    ref = (lp.min_time_brake if problem == "brake" else lp.min_time_reach)(x, a, d, dt, t_max)
     # The LP time is an upper bound within its discretization: 1% plus two steps.
     assert ref - 0.01 * ref - 2 * dt <= t_f <= ref + 1e-6, (problem, a, d, x, t_f, ref)
     arcs = compress(sol.arcs.kind, sol.arcs.duration)
@@ -93,6 +93,78 @@ def test_minimum_time_matches_lp(name, problem):
     rng = np.random.default_rng(zlib.crc32(f"{name}{problem}".encode()))
     for x in _inside(poly, rng, 3):
         _check(problem, a, d, x)
+
+
+# Edges of the parameter space, none of them round: tiny and huge sqrt(e_SL), D = 0 with a large
+# slab (many half periods: `widen`), D close to 1 (h = pi / wd ~ 13), rides of ~40 time units.
+# (sqrt_esl, D, LP step): the step grows with the times so that the LP stays small.
+EDGES = {
+    "A=0.051 long rides": (0.051, 0.31, 0.05),
+    "A=8.3 many half periods": (8.3, 0.021, 0.02),
+    "A=2.9 D=0": (2.9, 0.0, 0.02),
+    "D=0.97": (0.31, 0.97, 0.02),
+    "A=0.013": (0.013, 0.47, 0.05),
+}
+
+
+@pytest.mark.parametrize("name", EDGES)
+@pytest.mark.parametrize("problem", ["brake", "reach"])
+def test_edge_joints_match_lp(name, problem):
+    a, d, dt = EDGES[name]
+    poly = np.asarray((brakable_boundary if problem == "brake" else reachable_boundary)(a, d))
+    rng = np.random.default_rng(zlib.crc32(f"edge{name}{problem}".encode()))
+    for x in _inside(poly, rng, 2):
+        _check(problem, a, d, x, dt=dt, t_max=250.0)
+
+
+@pytest.mark.parametrize("problem", ["brake", "reach"])
+def test_tiny_slab_rides_and_replays(problem):
+    """sqrt(e_SL) = 1.3e-3: times of hundreds of units (the ride moves v at rate A), beyond a
+    practical LP horizon; the replay must still land, within the limit, mostly riding."""
+    a, d = 0.0013, 0.47
+    poly = np.asarray((brakable_boundary if problem == "brake" else reachable_boundary)(a, d))
+    for x in _inside(poly, np.random.default_rng(5), 3):
+        sol = SOLVE[problem](x[0], x[1], a, d)
+        assert bool(sol.feasible)
+        arcs = compress(sol.arcs.kind, sol.arcs.duration)
+        start = x if problem == "brake" else np.zeros(2)
+        end, peak = _replay(start, arcs, d, a)
+        goal = np.zeros(2) if problem == "brake" else np.asarray(x)
+        assert np.abs(end - goal).max() < 1e-6 and peak <= a * (1 + 1e-7) + 1e-7
+        ride = sum(t for k, t in arcs if k == 0)
+        assert ride >= 0.9 * float(sol.t_f)
+
+
+# States the earlier enumeration got wrong (found by comparing solvers on random states), each
+# checked against the LP: a valid root behind two wraps of the gap's angle (a 0.38 slower path
+# was returned), a near-double zero with no sign change on the grid (reported infeasible; the
+# LP reaches it in 4.8), and a reach at D = 0.84 whose chain amplifies errors by F2^-1 ~ 130.
+REGRESSIONS = [
+    ("brake", 1.7, 0.23, (-2.34802358, 1.02803815), 0.01),
+    ("reach", 3.0, 0.05, (-1.0142433, -2.6494653), 0.01),
+    ("reach", 1.87, 0.84, (0.87071964, -0.08058831), 0.02),
+]
+
+
+@pytest.mark.parametrize("problem,a,d,x,dt", REGRESSIONS)
+def test_regressions_match_lp(problem, a, d, x, dt):
+    _check(problem, a, d, np.asarray(x), dt=dt)
+
+
+def test_feasible_exactly_inside_the_exact_sets():
+    """Every state well inside R or B is solved; states well outside are infeasible."""
+    rng = np.random.default_rng(12)
+    for a, d in ((0.43, 0.21), (8.3, 0.021), (1.87, 0.84), (0.051, 0.31)):
+        for problem, boundary in (("brake", brakable_boundary), ("reach", reachable_boundary)):
+            poly = np.asarray(boundary(a, d))
+            pts = rng.uniform(1.2 * poly.min(0), 1.2 * poly.max(0), size=(300, 2))
+            # keep a margin from the edge: 1% of the set's size, by shrinking and growing it
+            c = 0.5 * (poly.min(0) + poly.max(0))
+            inner = Path(c + 0.99 * (poly - c)).contains_points(pts)
+            outer = ~Path(c + 1.01 * (poly - c)).contains_points(pts)
+            sol = _BATCHED[problem](pts[:, 0], pts[:, 1], a, d)
+            assert np.all(sol.feasible[inner]), (problem, a, d)
+            assert not np.any(sol.feasible[outer]), (problem, a, d)
 
 
 def test_every_sub_case_occurs_and_is_optimal():
