@@ -35,12 +35,39 @@ def read_states(path) -> np.ndarray:
     return np.array(out, float).reshape(-1, 2)
 
 
+STRUCTURE_BOUND_REASON = ("state is inside the {where} but needs more than {n} half periods "
+                          "(the solver's structure bound)")
+
+
+def _inside_exact_set(joint, problem: str, v, p) -> np.ndarray:
+    """Whether normalized states lie strictly inside the exact polygon of R or B."""
+    from matplotlib.path import Path
+
+    from reachset.sets import brakable_boundary, reachable_boundary
+
+    boundary = reachable_boundary if problem == "reach" else brakable_boundary
+    poly = np.asarray(boundary(float(joint.sqrt_esl), float(joint.damping)))
+    return Path(poly).contains_points(np.stack([v, p], 1), radius=-1e-9)
+
+
 def solve_states(joint, problem: str, states: np.ndarray) -> list[dict]:
-    """Solve every state in batched calls over all devices; records in physical units, in input order."""
-    v, p = joint.to_normalized_state(states[:, 0], states[:, 1])
+    """Solve every state in batched calls over all devices; records in physical units, in
+    input order. An infeasible state inside the exact set (one that needs more half periods
+    than the solver's bound, MAX_HALF) says so in its reason."""
+    from reachset.time_optimal import MAX_HALF
+
+    v, p = (np.asarray(z, float) for z in joint.to_normalized_state(states[:, 0], states[:, 1]))
     sols = solve_batch(problem, v, p, float(joint.sqrt_esl), float(joint.damping))
-    return [to_record(joint, problem, q, phi, jax.tree_util.tree_map(lambda a, i=i: a[i], sols))
-            for i, (q, phi) in enumerate(states)]
+    records = [to_record(joint, problem, q, phi,
+                         jax.tree_util.tree_map(lambda a, i=i: a[i], sols))
+               for i, (q, phi) in enumerate(states)]
+    infeasible = np.nonzero(~np.asarray(sols.feasible))[0]
+    if infeasible.size:
+        where = "reachable set R" if problem == "reach" else "brakable set B"
+        inside = _inside_exact_set(joint, problem, v[infeasible], p[infeasible])
+        for i in infeasible[inside]:
+            records[i]["reason"] = STRUCTURE_BOUND_REASON.format(where=where, n=MAX_HALF)
+    return records
 
 
 def _plot(joint, problem, records, path):

@@ -22,26 +22,61 @@ def _lp_per_state(states, damping):
     return (time.perf_counter() - t0) / len(states)
 
 
-def _constrained_rows(rng, n: int = 500, sqrt_esl: float = 0.43):
-    """The full solver (deflection limit active: case r3/b2) on states inside B."""
+def _states_in_b(rng, n: int, sqrt_esl: float) -> np.ndarray:
     from matplotlib.path import Path
 
     from reachset.sets import brakable_boundary
-    from reachset.time_optimal import batched_brake
 
     poly = np.asarray(brakable_boundary(sqrt_esl, DAMPING))
     pts = rng.uniform(poly.min(0), poly.max(0), size=(4 * n, 2))
-    pts = pts[Path(poly).contains_points(pts)][:n]
-    v, p = jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1])
+    return pts[Path(poly).contains_points(pts)][:n]
+
+
+def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: int = 3):
+    """The full solver (deflection limit active: case r3/b2) on states inside B, sharded over
+    all local devices (`sweeps.solve_batch`), against the LP per state (extrapolated)."""
+    import statistics
+
+    from sweeps.solve_batch import solve
+
+    pts = _states_in_b(rng, n, sqrt_esl)
     t0 = time.perf_counter()
-    compiled = batched_brake.lower(v, p, sqrt_esl, DAMPING).compile()
-    compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(v, p, sqrt_esl, DAMPING))
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(v, p, sqrt_esl, DAMPING))
-    run_s = time.perf_counter() - t0
-    return [Row("time-optimal braking", f"reachset batched solver with boundary arcs (r3/b2)",
-                len(pts), compile_s, run_s, "single run (slow); compiled without expensive passes")]
+    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # compiles (block shape fixed)
+    first_s = time.perf_counter() - t0
+    runs = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        sol = solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)
+        runs.append(time.perf_counter() - t0)
+    run_s = statistics.median(runs)
+    cap = "time-optimal braking, deflection limit active"
+    devices = jax.local_device_count()
+    rows = [Row(cap, "reachset solver, boundary arcs (b2), sharded", len(pts),
+                first_s - run_s, run_s, f"{devices} device(s); {np.mean(sol.feasible):.4f} "
+                "feasible")]
+    try:
+        lp = load_test_reference("lp")
+        t0 = time.perf_counter()
+        for x in pts[:lp_sample]:
+            lp.min_time_brake(x, sqrt_esl, DAMPING, 0.01, 40.0)
+        per = (time.perf_counter() - t0) / lp_sample
+        rows.append(Row(cap, "LP min-time bisection per state, HiGHS (extrapolated)", len(pts),
+                        None, per * len(pts)))
+    except ImportError:
+        pass
+    return rows
+
+
+def _limited_feedback_row(rng, n: int = 2000, sqrt_esl: float = 0.43):
+    from reachset.feedback import brake_feedback_limited
+
+    pts = _states_in_b(rng, n, sqrt_esl)
+    law = jax.vmap(lambda v, p: brake_feedback_limited(v, p, sqrt_esl, DAMPING, 0.01))
+    c_s, r_s, _ = compile_and_time(law, jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]),
+                                   repeats=3)
+    return Row("braking feedback kappa(x), deflection limit active",
+               "reachset jit(vmap(brake_feedback_limited)), one device", len(pts), c_s, r_s,
+               "re-plans the constrained optimum per call")
 
 
 def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4) -> list[Row]:
@@ -50,7 +85,7 @@ def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4)
     d = jnp.full(n_solve, DAMPING)
     solve = jax.vmap(brake_unconstrained)
     c_s, r_s, _ = compile_and_time(solve, jnp.asarray(states[:, 0]), jnp.asarray(states[:, 1]), d)
-    cap = "time-optimal braking"
+    cap = "time-optimal braking, no deflection limit"
     rows = [Row(cap, "reachset batched exact solution (unconstrained)", n_solve, c_s, r_s)]
     try:
         per = _lp_per_state(states[:lp_sample], DAMPING)
@@ -60,9 +95,10 @@ def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4)
         rows.append(Row(cap, "LP baseline needs the repository's tests/ folder", n_solve, None,
                         float("nan")))
     rows += _constrained_rows(rng)
+    rows.append(_limited_feedback_row(rng))
     big = rng.uniform(-3, 3, size=(n_feedback, 2))
     feedback = jax.vmap(lambda v, p: brake_feedback(v, p, jnp.inf, DAMPING))
     c_f, r_f, _ = compile_and_time(feedback, jnp.asarray(big[:, 0]), jnp.asarray(big[:, 1]))
-    rows.append(Row("braking feedback kappa(x)", "reachset jit(vmap(brake_feedback))", n_feedback,
-                    c_f, r_f))
+    rows.append(Row("braking feedback kappa(x), no deflection limit",
+                    "reachset jit(vmap(brake_feedback))", n_feedback, c_f, r_f))
     return rows
