@@ -28,8 +28,8 @@ Cost. One compile per controller (10-20 s each), then about 1.3e5 (off, damping 
 3.5e4 (the three laws) env-steps/s on one CPU core; MJX on CPU keeps about one core busy. The
 LPs (about 5 dense HiGHS solves a point) run in a thread pool (``lp_threads``; HiGHS releases the
 GIL) while the next block is simulated, so on 2 cores they cost little extra wall time. The
-example (5 controllers x 1200 scenarios) took 9.6 min wall, 467 s CPU, on a loaded 2-core machine
-(README "Braking study").
+example (5 controllers x 1200 scenarios) took 4.7 min wall, 429 s CPU, on 2 cores (9.6 min
+while other jobs loaded them; README "Braking study").
 """
 
 import math
