@@ -34,7 +34,8 @@ def _states_in_b(rng, n: int, sqrt_esl: float) -> np.ndarray:
 
 def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: int = 3):
     """The full solver (deflection limit active: case r3/b2) on states inside B, sharded over
-    all local devices (`sweeps.solve_batch`), against the LP per state (extrapolated)."""
+    all local devices (`sweeps.solve_batch`), and on one device, against the LP per state
+    (extrapolated). "compile" is the first call's excess over a run."""
     import statistics
 
     from sweeps.solve_batch import solve
@@ -50,10 +51,16 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
         runs.append(time.perf_counter() - t0)
     run_s = statistics.median(runs)
     cap = "time-optimal braking, deflection limit active"
-    devices = jax.local_device_count()
-    rows = [Row(cap, "reachset solver, boundary arcs (b2), sharded", len(pts),
-                first_s - run_s, run_s, f"{devices} device(s); {np.mean(sol.feasible):.4f} "
-                "feasible")]
+    from sweeps.solve_batch import _cores
+
+    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING, workers=1)  # compile here too
+    t0 = time.perf_counter()
+    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING, workers=1)
+    one_s = time.perf_counter() - t0
+    rows = [Row(cap, f"reachset solver, boundary arcs (b2), {_cores()} worker processes",
+                len(pts), first_s - run_s, run_s, f"{np.mean(sol.feasible):.4f} feasible"),
+            Row(cap, "reachset solver, this process only (1 core)", len(pts), None, one_s,
+                "single run, after its compile")]
     try:
         lp = load_test_reference("lp")
         t0 = time.perf_counter()
