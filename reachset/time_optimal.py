@@ -421,8 +421,7 @@ def _bang_bang_arcs(table: Table, r: Rooted, n_j: int, n_len: int, h):
     arcs = _assemble(1.0, jnp.asarray(table.s1)[c], jnp.asarray(table.j)[c], r.tau1[c, q],
                      jnp.asarray(table.sf)[c], r.back[c, q], 0.0, Arcs(jnp.zeros(0), jnp.zeros(0)),
                      n_j, h)
-    keep = jnp.concatenate([jnp.arange(n_j + 2)])  # first, half periods, final (drop the ride)
-    kinds, durs = arcs.kind[keep], arcs.duration[keep]
+    kinds, durs = arcs.kind[:n_j + 2], arcs.duration[:n_j + 2]  # drop the (empty) ride slot
     pad = n_len - kinds.shape[0]
     return t, Arcs(jnp.pad(kinds, (0, pad)), jnp.pad(durs, (0, pad)))
 
@@ -650,23 +649,21 @@ def widen(solution: Solution, v, p, sqrt_esl, delta, solver=None) -> Solution:
     time so far exceeds j0 h, the least time of any path in that window (each half period takes
     h = pi/wd), and keep the faster path. Infeasible states are re-solved until a window finds
     a path; a host-side loop over windows, each on the states still in question."""
-    import numpy as onp
-
     solver = deep_brake if solver is None else solver
-    sol = jax.tree_util.tree_map(onp.array, solution)
-    v, p = onp.asarray(v, float), onp.asarray(p, float)
-    h = float(onp.pi / onp.sqrt(1.0 - float(delta) ** 2))
+    sol = jax.tree_util.tree_map(np.array, solution)
+    v, p = np.asarray(v, float), np.asarray(p, float)
+    h = float(np.pi / np.sqrt(1.0 - float(delta) ** 2))
     for j0 in range(MAX_J + 1, MAX_DEPTH + 1, MAX_J + 1):
-        todo = onp.nonzero(~(sol.t_f <= j0 * h))[0]  # inf (infeasible) included
+        todo = np.nonzero(~(sol.t_f <= j0 * h))[0]  # inf (infeasible) included
         if todo.size == 0:
             break
         # fixed-size blocks: one compile for every window and any number of states
         pad = -todo.size % DEEP_BLOCK
-        idx = onp.pad(todo, (0, pad), mode="edge")
+        idx = np.pad(todo, (0, pad), mode="edge")
         parts = [solver(v[idx[k:k + DEEP_BLOCK]], p[idx[k:k + DEEP_BLOCK]], sqrt_esl, delta,
                         float(j0)) for k in range(0, idx.size, DEEP_BLOCK)]
         more = jax.tree_util.tree_map(
-            lambda *a, n=todo.size: onp.concatenate([onp.asarray(x) for x in a])[:n], *parts)
+            lambda *a, n=todo.size: np.concatenate([np.asarray(x) for x in a])[:n], *parts)
         better = more.t_f < sol.t_f[todo]
         at = todo[better]
         for field in ("feasible", "t_f", "family"):

@@ -51,15 +51,16 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
         runs.append(time.perf_counter() - t0)
     run_s = statistics.median(runs)
     cap = "time-optimal braking, deflection limit active"
-    from sweeps.solve_batch import _cores
+    from reachset.time_optimal import batched_brake
 
-    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING, workers=1)  # compile here too
+    batched_brake(pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # its own compile (one device)
     t0 = time.perf_counter()
-    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING, workers=1)
+    batched_brake(pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)
     one_s = time.perf_counter() - t0
-    rows = [Row(cap, f"reachset solver, boundary arcs (b2), {_cores()} worker processes",
+    devices = jax.local_device_count()
+    rows = [Row(cap, f"reachset solver, boundary arcs (b2), sharded over {devices} device(s)",
                 len(pts), first_s - run_s, run_s, f"{np.mean(sol.feasible):.4f} feasible"),
-            Row(cap, "reachset solver, this process only (1 core)", len(pts), None, one_s,
+            Row(cap, "reachset solver, one device (batched_brake)", len(pts), None, one_s,
                 "single run, after its compile")]
     try:
         lp = load_test_reference("lp")
