@@ -18,7 +18,8 @@ from tqdm import tqdm
 
 from reachset.time_optimal import FAST_COMPILE, Arcs, Solution, brake_time_optimal, widen
 
-BLOCK_PER_DEVICE = 4096  # states per device and call (~40 MB of intermediates per device)
+BLOCK_PER_DEVICE = 8192  # at most this many states per device and call (bounds memory)
+BLOCK_QUANTUM = 512  # block sizes are multiples of this: few distinct shapes, little padding
 PROGRESS_MIN_STATES = 1 << 16
 
 
@@ -34,9 +35,15 @@ def sharded_brake(devices: tuple, block_per_device: int):
 
 
 def _block_shape(n: int, block_per_device: int | None) -> tuple[tuple, int]:
+    """(devices, states per call): the fewest calls of at most BLOCK_PER_DEVICE states per
+    device, split evenly, rounded up to BLOCK_QUANTUM (1e4 states on 2 devices: one call of
+    2 x 5120, not two of 2 x 4096)."""
     devices = tuple(jax.local_devices())
-    per = block_per_device or min(BLOCK_PER_DEVICE, max(1, math.ceil(n / len(devices))))
-    return devices, per * len(devices)
+    if block_per_device:
+        return devices, block_per_device * len(devices)
+    calls = math.ceil(n / (BLOCK_PER_DEVICE * len(devices)))
+    per = math.ceil(n / (calls * len(devices)) / BLOCK_QUANTUM) * BLOCK_QUANTUM
+    return devices, min(per, BLOCK_PER_DEVICE) * len(devices)
 
 
 def solve(problem: str, v, p, sqrt_esl: float, damping: float,
