@@ -26,13 +26,16 @@ exact-discretization LP minimum time in every case (tests/test_time_optimal.py).
 Families a and c need the first-arc duration tau1 at which the arc, continued by j half periods,
 meets a terminal trajectory: the roots of a gap function of tau1 on (0, h]. All those root
 problems (both mirrors, every j and s1) are one vectorized array program: a shared grid of
-first-arc flows locates sign changes, and Illinois (modified regula falsi) refines them.
+first-arc flows locates sign changes (`_brackets`, which also finds near-double zeros), and
+Illinois (modified regula falsi) refines them; for delta < 0 the search runs along the terminal
+arc pulled back through the chain instead (`_rooted`).
 
 Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken
 when its whole trajectory respects |p| <= A (it is then optimal for the constrained problem
-too). It covers states that need more than J half periods (large sqrt(e_SL), small D), up to
-MAX_HALF of them. `J` and `K` (half periods after an exit) are static bounds on the enumeration,
-and a state that needs more reports infeasible.
+too), with up to MAX_HALF half periods. One call enumerates j0..j0+J half periods before the
+terminal piece and K after an exit (static bounds; j0 = 0 by default); `widen` (used by
+`batched_brake` and `batched_reach`) searches the further windows up to MAX_HALF for the states
+that need them. A state that needs more reports infeasible.
 """
 
 from typing import NamedTuple
