@@ -632,6 +632,37 @@ def _reach_via_brake(brake):
 
 
 MAX_DEPTH = MAX_HALF - MAX_J  # largest window offset j0 of `deep_brake`
+
+
+def brake_time_optimal_windows(v, p, sqrt_esl, delta) -> Solution:
+    """`brake_time_optimal` with every half-period window up to MAX_HALF, inside one traced
+    function (for callers that vmap over joints as well as states, e.g. sweeps).
+
+    A while loop over windows j0 = J+1, 2(J+1), ... runs while this state's time exceeds j0 h,
+    the least time of any path in the window (as `widen`); under vmap it runs as long as any
+    state of the batch needs it, and a state's result does not depend on the others."""
+    delta = jnp.asarray(delta, float)
+    _, h, _ = _consts(delta)
+    first = brake_time_optimal(v, p, sqrt_esl, delta)
+
+    def more(carry):
+        j0, _ = carry
+        return (j0 <= MAX_DEPTH) & ~(carry[1].t_f <= j0 * h)
+
+    def window(carry):
+        j0, sol = carry
+        new = brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF)
+        better = new.t_f < sol.t_f
+        sol = jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, sol)
+        return j0 + (MAX_J + 1.0), sol
+
+    return jax.lax.while_loop(more, window, (jnp.asarray(MAX_J + 1.0), first))[1]
+
+
+def reach_time_optimal_windows(v, p, sqrt_esl, damping) -> Solution:
+    """`reach_time_optimal` with every half-period window (`brake_time_optimal_windows`)."""
+    sol = brake_time_optimal_windows(v, -p, sqrt_esl, -damping)
+    return sol._replace(arcs=Arcs(sol.arcs.kind[::-1], sol.arcs.duration[::-1]))
 DEEP_BLOCK = 256  # states per `deep_brake` call in `widen`
 
 

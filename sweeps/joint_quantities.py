@@ -35,8 +35,10 @@ ATTRS = {
 
 
 def _min_time(problem: str, states: tuple):
-    solve = time_optimal.reach_time_optimal if problem == "reach" else \
-        time_optimal.brake_time_optimal
+    # every half-period window in the traced function: joints with large sqrt(e_SL) and small D
+    # need more than J half periods (`time_optimal.brake_time_optimal_windows`)
+    solve = time_optimal.reach_time_optimal_windows if problem == "reach" else \
+        time_optimal.brake_time_optimal_windows
     qdot = jnp.asarray([s[0] for s in states])
     phi = jnp.asarray([s[1] for s in states])
 

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from matplotlib.path import Path
 
-import reachset as rs
 from reachset.arc_structure import compress, structure_name, sub_case
 from reachset.sets import brakable_boundary, reachable_boundary
 from reachset.time_optimal import batched_brake, batched_reach
@@ -165,6 +164,21 @@ def test_feasible_exactly_inside_the_exact_sets():
             sol = _BATCHED[problem](pts[:, 0], pts[:, 1], a, d)
             assert np.all(sol.feasible[inner]), (problem, a, d)
             assert not np.any(sol.feasible[outer]), (problem, a, d)
+
+
+def test_windows_in_one_traced_function_equal_widen():
+    """reach_time_optimal_windows (a while loop over windows, for vmapping over joints too)
+    gives what batched_reach's host-side widen gives, at a joint that needs many windows."""
+    from reachset.time_optimal import reach_time_optimal_windows
+
+    a, d = EDGES["A=8.3 many half periods"][:2]
+    xs = np.array(_inside(np.asarray(reachable_boundary(a, d)), np.random.default_rng(8), 12))
+    ref = batched_reach(xs[:, 0], xs[:, 1], a, d)
+    one = jax.jit(jax.vmap(reach_time_optimal_windows, in_axes=(0, 0, None, None)))
+    got = one(xs[:, 0], xs[:, 1], a, d)
+    assert np.all(ref.feasible) and np.all(np.asarray(got.feasible))
+    np.testing.assert_allclose(np.asarray(got.t_f), ref.t_f, rtol=1e-12)
+    assert ref.t_f.max() > 5 * np.pi  # some states needed windows beyond J = 3
 
 
 def test_every_sub_case_occurs_and_is_optimal():
