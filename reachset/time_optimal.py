@@ -610,12 +610,17 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     return Solution(feasible, t_f, arcs, fam)
 
 
+def reversed_arcs(sol: Solution) -> Solution:
+    """A braking solution read as the reaching one it mirrors: the arcs in reverse order
+    (last axis, so one state or a batch)."""
+    return sol._replace(arcs=Arcs(sol.arcs.kind[..., ::-1], sol.arcs.duration[..., ::-1]))
+
+
 def reach_time_optimal(v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0,
                        n_peak: int | None = None) -> Solution:
     """Time-optimal reaching of (v, p) from the origin: braking of (v, -p) with damping -D,
     arcs in reverse order (boundary arcs stay boundary arcs, on the mirrored side)."""
-    sol = brake_time_optimal(v, -p, sqrt_esl, -damping, n_j, n_k, j0, n_peak)
-    return sol._replace(arcs=Arcs(sol.arcs.kind[::-1], sol.arcs.duration[::-1]))
+    return reversed_arcs(brake_time_optimal(v, -p, sqrt_esl, -damping, n_j, n_k, j0, n_peak))
 
 
 # The candidate graph is large; XLA's expensive CPU passes cost compile time for little run-time
@@ -625,8 +630,7 @@ FAST_COMPILE = {"xla_llvm_disable_expensive_passes": True}
 
 def _reach_via_brake(brake):
     def reach(v, p, sqrt_esl, damping):
-        sol = brake(v, -p, sqrt_esl, -damping)
-        return sol._replace(arcs=Arcs(sol.arcs.kind[..., ::-1], sol.arcs.duration[..., ::-1]))
+        return reversed_arcs(brake(v, -p, sqrt_esl, -damping))
 
     return reach
 
@@ -661,8 +665,7 @@ def brake_time_optimal_windows(v, p, sqrt_esl, delta) -> Solution:
 
 def reach_time_optimal_windows(v, p, sqrt_esl, damping) -> Solution:
     """`reach_time_optimal` with every half-period window (`brake_time_optimal_windows`)."""
-    sol = brake_time_optimal_windows(v, -p, sqrt_esl, -damping)
-    return sol._replace(arcs=Arcs(sol.arcs.kind[::-1], sol.arcs.duration[::-1]))
+    return reversed_arcs(brake_time_optimal_windows(v, -p, sqrt_esl, -damping))
 DEEP_BLOCK = 256  # states per `deep_brake` call in `widen`
 
 

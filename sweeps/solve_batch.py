@@ -16,7 +16,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from reachset.time_optimal import FAST_COMPILE, Arcs, Solution, brake_time_optimal, widen
+from reachset.time_optimal import FAST_COMPILE, Solution, brake_time_optimal, reversed_arcs, widen
 
 BLOCK_PER_DEVICE = 8192  # at most this many states per device and call (bounds memory)
 BLOCK_QUANTUM = 512  # block sizes are multiples of this: few distinct shapes, little padding
@@ -76,5 +76,5 @@ def solve(problem: str, v, p, sqrt_esl: float, damping: float,
     sol = jax.tree_util.tree_map(lambda *a: np.concatenate(a), *out)
     sol = widen(sol, v, sign * p, sqrt_esl, sign * damping)  # states needing > J half periods
     if problem == "reach":
-        sol = sol._replace(arcs=Arcs(sol.arcs.kind[:, ::-1], sol.arcs.duration[:, ::-1]))
+        sol = reversed_arcs(sol)
     return sol
