@@ -2,7 +2,7 @@
 r12 (25), r23 (27), b12 (28) and rsubb (R subset of B, by direct containment).
 
 The same map and drawing as `reachset map --out map.nc --plot map.png` (its default axes);
-the labels come from `sweeps.labeller`, the drawing from `sweeps.map_cmd.plot_region_map`.
+the labels come from `sweeps.engine.labeller`, the drawing from `sweeps.cli.map.plot_region_map`.
 """
 
 import time
@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from figures import common
-from sweeps.map_cmd import plot_region_map, region_map
+from sweeps.cli.map import plot_region_map, region_map
 
 NAME = "fig10_regions"
 SQRT_ESL = np.geomspace(0.05, 20.0, 400)

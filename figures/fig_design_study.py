@@ -20,7 +20,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
 
 from figures import common
 from reachset.regions import REGION_NAMES
-from sweeps.map_cmd import REGION_COLORS
+from sweeps.cli.map import REGION_COLORS
 
 NAME = "fig_design_study"
 CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "examples" / "design_study.toml"
@@ -34,7 +34,7 @@ def load(data=None) -> xr.Dataset:
     if data is not None:
         with xr.open_dataset(data) as ds:
             return ds.load()
-    from sweeps.sweep_cmd import run_sweep
+    from sweeps.cli.sweep import run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "design_study.nc"

@@ -15,7 +15,7 @@ import traceback
 from pathlib import Path
 
 try:  # the XLA CPU flag must be set before jax is imported (MJX figures; ENVIRONMENT.md)
-    from sweeps import xla_env  # noqa: F401
+    from sweeps.engine import xla_env  # noqa: F401
 except ImportError:  # pragma: no cover - figures do not require the sweeps package
     pass
 

@@ -9,7 +9,7 @@ optimum, an exact-ZOH LP) and ``decoupled_time`` (the decoupled problem's own op
 
 The 1-DOF braking law is injected (``feedback(v, p, sqrt_esl, damping) -> s``); the product law is
 ``reachset.feedback.brake_feedback``. Nothing here changes JAX's global configuration; the
-MJX-on-CPU XLA flag must be set before jax is imported (``sweeps.xla_env``).
+MJX-on-CPU XLA flag must be set before jax is imported (``sweeps.engine.xla_env``).
 """
 
 from nbody import lwr4

@@ -17,14 +17,14 @@ LWR4-like arm, omega dt ~ 0.9 at 200 Nm/rad, kept oscillating at 1.7 rad/s for z
 and at most 0.71 per step at k dt = 1/2 for omega dt >= 0.66.
 
 The gain zeta is the one tuning knob. It is tuned once per stiffness (``TUNED_ZETA``) by
-``sweeps.tune_damping`` (a grid search minimizing the median braking time, never-braked runs
+``sweeps.studies.tune_damping`` (a grid search minimizing the median braking time, never-braked runs
 counted as the horizon, on scenarios drawn like the braking study's but from a different seed);
 between the tuned stiffnesses it is interpolated in log K, and held constant beyond them.
 """
 
 import jax.numpy as jnp
 
-# (stiffness K_J [Nm/rad], zeta): `python -m sweeps.tune_damping` (64 scenarios per stiffness,
+# (stiffness K_J [Nm/rad], zeta): `python -m sweeps.studies.tune_damping` (64 scenarios per stiffness,
 # seed 12345, LWR4 velocity limits 1x, push 1-5 N s, activation 0.3 s, horizon 1.5 s), run on
 # 2026-12-14. Median / p90 braking time [ms] over the zeta grid (inf: not braked in 1.5 s):
 #

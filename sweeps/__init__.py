@@ -1,4 +1,4 @@
 """Command line, grids and output of reachset. Depends on `reachset` and `nbody`, never the
 other way round."""
 
-from sweeps import xla_env  # noqa: F401  (must run before jax is first imported)
+from sweeps.engine import xla_env  # noqa: F401  (must run before jax is first imported)

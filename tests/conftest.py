@@ -5,7 +5,7 @@ XLA_FLAGS must be set before jax is imported (ENVIRONMENT.md: the MJX-on-CPU slo
 
 import os
 
-from sweeps import xla_env  # noqa: F401  (sets XLA_FLAGS before jax is imported)
+from sweeps.engine import xla_env  # noqa: F401  (sets XLA_FLAGS before jax is imported)
 
 import jax  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""The braking study (sweeps.braking_study) and its damping-injection baseline (nbody.damping).
+"""The braking study (sweeps.studies.braking) and its damping-injection baseline (nbody.damping).
 
 Baseline: the law's command equals -2 zeta omega_i phi_i within the limits and is clipped
 beyond; on the linear constant-M plant of tests/test_nbody_linear.py (exact ZOH) it never adds
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from nbody import brake_command, damping
-from sweeps import braking_study as bs
+from sweeps.studies import braking as bs
 from sweeps.cli import main
 from tests.test_nbody_linear import DT, plant, simulate, two_dof
 

@@ -16,7 +16,8 @@ import pytest
 import xarray as xr
 
 import reachset
-from sweeps import grid, labeller
+from sweeps.engine import grid
+from sweeps.engine import labeller
 from sweeps.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,7 +130,7 @@ _SHARDED = textwrap.dedent("""
     import sys
     import numpy as np
     import jax
-    from sweeps import labeller
+    from sweeps.engine import labeller
     assert len(jax.local_devices()) == 2, jax.local_devices()
     a, d = np.geomspace(0.05, 20.0, 23), np.linspace(0.0, 0.95, 17)
     out = labeller.label_grid(a, d, block_per_device={block})

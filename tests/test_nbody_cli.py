@@ -1,6 +1,6 @@
 """`reachset brake`: options, NetCDF output, --json summary, bad input.
 
-Most tests monkeypatch sweeps.brake_cmd.resolve_feedback to the test double (so that the CLI's
+Most tests monkeypatch sweeps.cli.brake.resolve_feedback to the test double (so that the CLI's
 contract is tested apart from the product law); test_product_feedback runs the product law
 reachset.feedback.brake_feedback. The fast tests use the native engine (no MJX compile); the
 MJX engine runs in a slow test.
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from sweeps import brake_cmd
+from sweeps.cli import brake as brake_cmd
 from sweeps.cli import cli, main
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
 
-if "brake" not in cli.commands:  # until sweeps/commands.py registers it
+if "brake" not in cli.commands:  # until sweeps/cli/__init__.py registers it
     cli.add_command(brake_cmd.brake)
 
 BASE = ["brake", "--batch", "2", "--duration", "0.4", "--activation-time", "0.15",
@@ -96,7 +96,7 @@ def test_mjx_engine_equals_native(tmp_path):
 
 def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
     """MJX prints 'Failed to import warp' on stdout at import; --json output must still parse.
-    Runs the product law in a subprocess (the command registered as in sweeps/commands.py)."""
+    Runs the product law in a subprocess (the command registered as in sweeps/cli/__init__.py)."""
     import subprocess
     import sys
 

@@ -24,8 +24,8 @@ def _run(tmp_path, cfg: Path, name="out.nc"):
 
 
 def test_every_example_parses():
-    from sweeps import sweep_config, sweep_engine
-
+    from sweeps.engine import config as sweep_config
+    from sweeps.engine import runner as sweep_engine
     names = sorted(p.name for p in EXAMPLES.glob("*.toml"))
     assert {"joint_map.toml", "design_study.toml", "min_time.toml"} <= set(names)
     for path in EXAMPLES.glob("*.toml"):

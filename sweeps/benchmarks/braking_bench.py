@@ -34,11 +34,11 @@ def _states_in_b(rng, n: int, sqrt_esl: float) -> np.ndarray:
 
 def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: int = 3):
     """The full solver (deflection limit active: case r3/b2) on states inside B, sharded over
-    all local devices (`sweeps.solve_batch`), and on one device, against the LP per state
+    all local devices (`sweeps.engine.solve_batch`), and on one device, against the LP per state
     (extrapolated). "compile" is the first call's excess over a run."""
     import statistics
 
-    from sweeps.solve_batch import solve
+    from sweeps.engine.solve_batch import solve
 
     pts = _states_in_b(rng, n, sqrt_esl)
     t0 = time.perf_counter()

@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from sweeps.benchmarks.timing import Row, load_test_reference
-from sweeps.labeller import bench_map
+from sweeps.engine.labeller import bench_map
 
 
 def run(n_side: int = 1000, sample: int = 20) -> list[Row]:

@@ -27,7 +27,7 @@ TARGET_S = 600.0  # issue 7: the full study in at most 10 minutes on 2 cores
 
 
 def _spec(config):
-    from sweeps.braking_study import BrakingStudy
+    from sweeps.studies.braking import BrakingStudy
 
     study = BrakingStudy()
     return study, study.parse(tomllib.loads(Path(config).read_text()))
@@ -35,8 +35,7 @@ def _spec(config):
 
 def _compile_seconds(spec) -> float:
     """Wall time of compiling every controller's executable (concurrently, as the study does)."""
-    from sweeps import braking_study as bs
-
+    from sweeps.studies import braking as bs
     t0 = time.perf_counter()
     bs.compile_runners(spec)
     return time.perf_counter() - t0
@@ -49,8 +48,7 @@ def _native_sample(spec, sample: int):
     from nbody import lwr4
     from nbody.native import rollout_native
     from reachset.feedback import brake_feedback
-    from sweeps import braking_study as bs
-
+    from sweeps.studies import braking as bs
     index = np.linspace(0, spec.axes.size() * spec.per_cell - 1, sample).astype(int)
     arrays = bs.scenario_arrays(spec, index)
     scs = bs.scenarios_of(spec, arrays)

@@ -31,10 +31,10 @@ def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
     """Run in a fresh process: compile (timed alone), then the whole sweep into a temp folder."""
     import jax
 
-    from sweeps import sweep_engine
-    from sweeps.joint_quantities import point_function
-    from sweeps.labeller import blocked
-    from sweeps.sweep_cmd import run_sweep
+    from sweeps.engine import runner as sweep_engine
+    from sweeps.studies.joint_quantities import point_function
+    from sweeps.engine.labeller import blocked
+    from sweeps.cli.sweep import run_sweep
 
     n = n_a * n_d
     block = sweep_engine.block_per_device_for(n)

@@ -1,7 +1,7 @@
 """Files of a sweep: per-chunk NetCDF files, the manifest, and the merged dataset.
 
 Layout for `--out OUT.nc`: `OUT.nc.chunks/manifest.json` (config hash, sizes, config text) and
-`OUT.nc.chunks/chunk_000123.nc`, each written atomically (`sweeps.output.atomic_path`: temp file,
+`OUT.nc.chunks/chunk_000123.nc`, each written atomically (`sweeps.engine.output.atomic_path`: temp file,
 fsync, rename), so after a SIGKILL a chunk file is either complete or absent. A chunk counts as
 done only if it opens and carries this sweep's config hash and its own index range.
 """
@@ -14,8 +14,7 @@ import numpy as np
 import xarray as xr
 
 import reachset
-from sweeps import output
-
+from sweeps.engine import output
 INDEX_DIM = "index"  # flat point index inside a chunk file
 
 

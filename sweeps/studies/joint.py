@@ -1,5 +1,5 @@
 """The "joint" study of `reachset sweep`: 1-DOF joints over parameter axes (protocol:
-`sweeps.sweep_engine`).
+`sweeps.engine.runner`).
 
 Config tables (every key checked; see README "Parameter studies"):
 
@@ -17,9 +17,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sweeps import sweep_engine
-from sweeps.joint_quantities import ATTRS, PROBLEMS, QUANTITIES, point_function
-from sweeps.sweep_config import (
+from sweeps.engine import runner as sweep_engine
+from sweeps.studies.joint_quantities import ATTRS, PROBLEMS, QUANTITIES, point_function
+from sweeps.engine.config import (
     DAMPING,
     DEFAULT_SEED,
     NONNEGATIVE,

@@ -4,7 +4,7 @@
 the batch axis is sharded over a 1-D mesh of the local devices (one SPMD compile; the program
 has no cross-state communication), in fixed-size blocks so that memory stays bounded and every
 block reuses one executable. On a CPU the `reachset` script exposes one XLA device per core
-(`sweeps.xla_env.use_all_cores`), so this is how a solve uses every core.
+(`sweeps.engine.xla_env.use_all_cores`), so this is how a solve uses every core.
 """
 
 import math

@@ -9,9 +9,9 @@ import jax
 import numpy as np
 
 from reachset.arc_structure import to_record
-from sweeps.joint_options import joint_from_options, joint_options
-from sweeps.output import atomic_path, save_figure
-from sweeps.solve_batch import solve as solve_batch
+from sweeps.cli.options import joint_from_options, joint_options
+from sweeps.engine.output import atomic_path, save_figure
+from sweeps.engine.solve_batch import solve as solve_batch
 
 
 def read_states(path) -> np.ndarray:

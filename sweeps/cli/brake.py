@@ -5,7 +5,7 @@ oscillates undamped, and the braking controller takes over at the activation tim
 a batch differ in configuration and push direction (from --seed). Output: a NetCDF file with
 subsampled time series and per-run metrics, and a summary (text or --json).
 
-NetCDF goes through the project's atomic writer ``sweeps.output.write_netcdf`` (xarray, scipy
+NetCDF goes through the project's atomic writer ``sweeps.engine.output.write_netcdf`` (xarray, scipy
 NetCDF-3 engine: h5netcdf would need h5py, which a clean install does not have), with the
 provenance attributes command_line, reachset_version and parameters.
 """
@@ -20,7 +20,7 @@ import numpy as np
 
 from nbody import lwr4
 from nbody.controller import CONTROLLERS
-from sweeps.output import write_netcdf
+from sweeps.engine.output import write_netcdf
 
 ENGINES = ("mjx", "native")
 

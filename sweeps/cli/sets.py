@@ -5,8 +5,8 @@ import numpy as np
 import xarray as xr
 
 from reachset.phase_sets import phase_sets
-from sweeps.joint_options import joint_from_options, joint_options, joint_params
-from sweeps.output import save_figure, write_netcdf
+from sweeps.cli.options import joint_from_options, joint_options, joint_params
+from sweeps.engine.output import save_figure, write_netcdf
 
 
 def sets_dataset(result, raster=None) -> xr.Dataset:

@@ -7,7 +7,7 @@ import click
 
 import reachset as rs
 from reachset import regions
-from sweeps.joint_options import joint_from_options, joint_options
+from sweeps.cli.options import joint_from_options, joint_options
 
 
 def _finite_or_none(x: float):

@@ -1,7 +1,7 @@
 """How far is the arm from its linearization? Replay the LP optimum on the nonlinear arm.
 
-``python -m sweeps.braking_replay STUDY.nc [--sample 60]`` takes evenly spaced scenarios of a
-braking study (``sweeps.braking_study``) and, at the recorded state at activation:
+``python -m sweeps.studies.braking_replay STUDY.nc [--sample 60]`` takes evenly spaced scenarios of a
+braking study (``sweeps.studies.braking``) and, at the recorded state at activation:
 
 1. recomputes the bound's horizon with the simulator's own step map linearized
    (``lp_bound.plant(..., "euler")``) next to the study's exact ZOH: how much the bound depends on
@@ -76,7 +76,7 @@ def replay(path, sample=60, echo=print):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sweeps.braking_replay", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.braking_replay", description=__doc__)
     parser.add_argument("study")
     parser.add_argument("--sample", type=int, default=60)
     args = parser.parse_args(argv)

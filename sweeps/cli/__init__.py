@@ -2,13 +2,23 @@
 
 import sys
 
-from sweeps import xla_env  # (before jax)
+from sweeps.engine import xla_env  # (before jax)
 
 xla_env.use_all_cores()
 
 import click
 
-from sweeps.commands import COMMANDS
+from sweeps.cli.bench import bench
+from sweeps.cli.brake import brake
+from sweeps.cli.info import info
+from sweeps.cli.map import map_command
+from sweeps.cli.sets import sets
+from sweeps.cli.solve import solve
+from sweeps.cli.sweep import sweep
+
+
+# in the order `--help` lists them
+COMMANDS = [info, map_command, sets, solve, brake, sweep, bench]
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -25,8 +35,7 @@ for command in COMMANDS:
 def main(argv=None) -> int:
     import shlex
 
-    from sweeps import output
-
+    from sweeps.engine import output
     args = sys.argv[1:] if argv is None else list(argv)
     output.COMMAND_LINE = shlex.join(["reachset", *args])
     try:

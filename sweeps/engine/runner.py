@@ -2,7 +2,7 @@
 
 A sweep is a flat index space of `size(spec)` points, cut into chunks of `chunk_size` points.
 Each chunk is computed by the study, written atomically as its own NetCDF file
-(`OUT.chunks/chunk_000123.nc`, see `sweeps.sweep_store`), and at the end all chunks are merged
+(`OUT.chunks/chunk_000123.nc`, see `sweeps.engine.store`), and at the end all chunks are merged
 into one self-describing dataset at OUT. A killed run (even SIGKILL) loses at most the chunks in
 flight; `--resume` recomputes only the missing ones, and because every point's result depends on
 that point alone (fixed-size blocks, one executable per device: `evaluate`), the merged result
@@ -44,15 +44,13 @@ from importlib import import_module
 import jax
 import numpy as np
 
-from sweeps import labeller
-
-
+from sweeps.engine import labeller
 def _joint():
-    return import_module("sweeps.joint_study").JointStudy()
+    return import_module("sweeps.studies.joint").JointStudy()
 
 
 def _braking():
-    return import_module("sweeps.braking_study").BrakingStudy()
+    return import_module("sweeps.studies.braking").BrakingStudy()
 
 
 STUDIES: dict[str, Callable] = {"joint": _joint, "braking": _braking}
@@ -80,7 +78,7 @@ def evaluate(fn: Callable, *args: np.ndarray, compiler_options: dict | None = No
 
     `fn(*scalars) -> dict[str, array]`. Every device runs the same one-device executable on a
     fixed-size block (the last one padded by repeating the last point), the approach of
-    `sweeps.labeller.blocked`: a point's result depends on nothing else.
+    `sweeps.engine.labeller.blocked`: a point's result depends on nothing else.
     """
     n = int(np.asarray(args[0]).size)
     b = _block_per_device or block_per_device_for(n)

@@ -5,7 +5,7 @@ line, e.g. ``config: axes.sqrt_esl.min: must be > 0, got -1``, and exits 2. Unkn
 rejected in every table (`check_keys`), so a typo never silently falls back to a default.
 
 The `[sweep]` table belongs to the engine (`SWEEP_KEYS`); all other top-level tables belong to the
-study named by `sweep.kind` (see `sweeps.sweep_engine`). The helpers here (`check_keys`, `get`,
+study named by `sweep.kind` (see `sweeps.engine.runner`). The helpers here (`check_keys`, `get`,
 `axis`, `axes`) are shared by the studies so that every study reports errors the same way.
 """
 

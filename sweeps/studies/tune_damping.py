@@ -1,7 +1,7 @@
 """Tune the damping-injection baseline (``nbody.damping``) once per stiffness: a grid search.
 
-``python -m sweeps.tune_damping [--per-stiffness 64] [--seed 12345]`` draws scenarios exactly as
-the braking study does (``sweeps.braking_study.draw``: random configuration, push 1-5 N s, LWR4
+``python -m sweeps.studies.tune_damping [--per-stiffness 64] [--seed 12345]`` draws scenarios exactly as
+the braking study does (``sweeps.studies.braking.draw``: random configuration, push 1-5 N s, LWR4
 velocity limits 1x, activation at 0.3 s, 1.5 s horizon), but from its own seed so that the
 baseline is not tuned on the study's scenarios. For every stiffness and every zeta of the grid it
 brakes them all (one compile: zeta is a traced argument) and prints the median and the 90th
@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from sweeps import xla_env  # noqa: F401  (before jax)
+from sweeps.engine import xla_env  # noqa: F401  (before jax)
 
 STIFFNESSES = (50.0, 100.0, 200.0, 400.0)
 ZETAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5, 2.0)
@@ -28,8 +28,7 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
 
     import reachset  # noqa: F401  (float64)
     from nbody import lwr4
-    from sweeps import braking_study as bs
-
+    from sweeps.studies import braking as bs
     shape = bs.BrakingSpec(axes=None, seed=seed, per_cell=per_stiffness, push_min=push[0],
                            push_max=push[1], push_start=0.05, push_duration=0.02,
                            activation_time=activation_time, horizon=horizon, block=block,
@@ -72,7 +71,7 @@ def _median_p90(t):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sweeps.tune_damping", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.tune_damping", description=__doc__)
     parser.add_argument("--per-stiffness", type=int, default=64)
     parser.add_argument("--seed", type=int, default=12345)
     args = parser.parse_args(argv)

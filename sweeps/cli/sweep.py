@@ -1,6 +1,6 @@
 """`reachset sweep CONFIG.toml`: a resumable, chunked parameter study (issue 7).
 
-See `sweeps.sweep_engine` for the study protocol and the guarantees, `sweeps.sweep_store` for
+See `sweeps.engine.runner` for the study protocol and the guarantees, `sweeps.engine.store` for
 the files, and the README section "Parameter studies" for the config reference.
 """
 
@@ -11,8 +11,12 @@ import jax
 from jax.experimental import multihost_utils
 from tqdm import tqdm
 
-from sweeps import labeller, output, sweep_config, sweep_engine, sweep_store
-from sweeps.map_cmd import _check_distributed
+from sweeps.engine import labeller
+from sweeps.engine import output
+from sweeps.engine import config as sweep_config
+from sweeps.engine import runner as sweep_engine
+from sweeps.engine import store as sweep_store
+from sweeps.cli.map import _check_distributed
 
 
 def _barrier(name: str) -> None:

@@ -10,8 +10,9 @@ import numpy as np
 import xarray as xr
 
 from reachset.regions import REGION_NAMES
-from sweeps import grid, labeller, output
-
+from sweeps.engine import grid
+from sweeps.engine import labeller
+from sweeps.engine import output
 DEFAULT_SQRT_ESL = "0.05:20:400"  # log-spaced when --sqrt-esl is not given
 DEFAULT_DAMPING = "0:0.95:300"
 MAX_POINTS = 5 * 10**8  # 6 GB of labels; a 1e7-point map needs 120 MB

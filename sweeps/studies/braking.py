@@ -6,7 +6,7 @@ push_duration from push_start), free undamped oscillation, and braking from acti
 Every point is braked by each controller in ``controllers`` (batched MJX, ``nbody.simulate``),
 and the coupled linearized optimum (``nbody.lp_bound``) is computed from the state at
 activation. Axes: stiffness K_J [Nm/rad, all joints], velocity_limit_scale (x the LWR4 limits)
-and joint_damping D_J [Nms/rad], each a number, list or range (``sweeps.sweep_config.axis``),
+and joint_damping D_J [Nms/rad], each a number, list or range (``sweeps.engine.config.axis``),
 combined by product or zip; every cell holds ``scenarios.per_cell`` replicates, so the dims are
 (*axes, "replicate").
 
@@ -39,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sweeps.sweep_config import (
+from sweeps.engine.config import (
     NONNEGATIVE,
     POSITIVE,
     Axes,

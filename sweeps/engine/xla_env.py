@@ -16,7 +16,7 @@ def use_all_cores() -> None:
     """Expose one XLA CPU device per available core, unless XLA_FLAGS already sets a count.
 
     XLA runs one vmapped program on one CPU thread, so a batch only uses every core when it is
-    sharded over several devices (`sweeps.labeller`, `sweeps.solve_batch`). Results do not
+    sharded over several devices (`sweeps.engine.labeller`, `sweeps.engine.solve_batch`). Results do not
     depend on the device count. Must run before jax is imported; the `reachset` script calls
     it, library users choose for themselves."""
     flags = os.environ.get("XLA_FLAGS", "")

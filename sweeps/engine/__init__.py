@@ -1,0 +1,1 @@
+"""The sweep engine: batching over devices, config schema, stores and output."""
