@@ -1,0 +1,247 @@
+"""The one batching layer: a per-point jax function over many points, on every local device.
+
+Every batched computation of the sweeps (map, sweep, solve, the time-optimal windows, the
+braking study) goes through `evaluate` (or `evaluate_range` for points generated on the fly):
+
+* ``fn(*scalars, *shared) -> pytree of arrays`` is written for ONE point; it is `jax.vmap`-ed
+  over the columns and compiled ahead of time for blocks of a fixed size, with the points (and
+  the `shared` arguments, the same for every point: a joint's parameters, a window offset) as
+  traced arguments, never static: any number of points and any values compile once per
+  (fn, block);
+* the block size is an argument (`block_per_device` points on each device), never module state;
+  device memory is bounded by one block, and the last block is padded by repeating the last point;
+* one device policy: each local device runs its own copy of the same one-device executable on
+  its share of a block. Letting XLA partition one program instead (`jit` with shardings,
+  `shard_map`, `pmap`) compiles it with num_partitions > 1, which fuses differently (eps_max moved
+  by 1 ulp at 29 of 391 points on 2 CPU devices). So a point's result depends on the block size
+  only, never on how many devices or processes computed it;
+* blocks are dispatched one ahead: the devices work on block k while the host copies block k-1;
+* with ``processes=True`` (a `jax.distributed` run), process i computes a contiguous share of
+  the blocks and an all-gather (gloo on CPU) gives every process the whole result.
+
+`compiled` exposes the executables and their compile time (the benchmarks report it apart).
+The only module state is the compile cache (`clear_cache`, needed when the backends restart).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from functools import cache
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+from jax.sharding import SingleDeviceSharding
+from tqdm import tqdm
+
+# Points per device and block on a CPU (~1 MB of inputs, tens of ms of work for the labels) and
+# on an accelerator (needs larger launches to be busy). A caller that knows its cost passes its
+# own: results depend on the block size, so a study fixes it per study, never per chunk.
+CPU_BLOCK_PER_DEVICE = 1 << 16
+ACCELERATOR_BLOCK_PER_DEVICE = 1 << 20
+MIN_BLOCK_PER_DEVICE = 8
+PROGRESS_MIN_POINTS = 1 << 22  # progress=None: a bar from about 4e6 points on (if a tty)
+
+
+def default_block_per_device() -> int:
+    """CPU_BLOCK_PER_DEVICE on a CPU backend, ACCELERATOR_BLOCK_PER_DEVICE otherwise."""
+    cpu = jax.default_backend() == "cpu"
+    return CPU_BLOCK_PER_DEVICE if cpu else ACCELERATOR_BLOCK_PER_DEVICE
+
+
+def fixed_block(n_points: int, block_per_device: int) -> int:
+    """`block_per_device`, or the next power of two >= n_points if that is smaller (at least
+    MIN_BLOCK_PER_DEVICE): a small study is not padded to a large block. Depends on the study's
+    size only, never on its chunking, devices or processes."""
+    return max(MIN_BLOCK_PER_DEVICE,
+               min(int(block_per_device), 1 << max(0, int(n_points) - 1).bit_length()))
+
+
+class Compiled(NamedTuple):
+    """`fn` vmapped over its columns and compiled for blocks of `block_per_device` points, once
+    per local device (all from the same program)."""
+
+    executables: tuple  # one per device
+    devices: tuple
+    block_per_device: int
+    compile_s: float
+    out_tree: Any  # pytree structure of fn's output
+    out_leaves: tuple  # (trailing shape, numpy dtype) of each output leaf, per point
+
+    @property
+    def block(self) -> int:
+        """Points per launch, over all devices of this process."""
+        return self.block_per_device * len(self.devices)
+
+    def launch(self, cols: Sequence[np.ndarray], shared_on: Sequence[tuple]) -> list:
+        """Run one block (`cols` of length `block`) asynchronously: the per-device outputs."""
+        b = self.block_per_device
+        return [run(*(jax.device_put(c[i * b:(i + 1) * b], dev) for c in cols), *shared)
+                for i, (dev, run, shared) in enumerate(zip(self.devices, self.executables,
+                                                           shared_on, strict=True))]
+
+    def put_shared(self, shared: Sequence) -> list[tuple]:
+        """The shared arguments placed once on every device."""
+        return [tuple(jax.device_put(s, dev) for s in shared) for dev in self.devices]
+
+
+def _spec(x) -> tuple:
+    x = np.asarray(x)
+    return x.shape, x.dtype.str
+
+
+def _column(x) -> np.ndarray:
+    x = np.asarray(x)
+    if x.dtype.kind not in "biu":
+        x = x.astype(np.float64, copy=False)
+    return x.ravel()
+
+
+def _shared_value(x):
+    x = np.asarray(x)
+    return x if x.dtype.kind in "biu" else x.astype(np.float64, copy=False)
+
+
+@cache
+def _compile(fn: Callable, col_specs: tuple, shared_specs: tuple, block_per_device: int,
+             devices: tuple, compiler_options: tuple) -> Compiled:
+    in_axes = (0,) * len(col_specs) + (None,) * len(shared_specs)
+    batched = jax.vmap(fn, in_axes=in_axes)
+    jitted = jax.jit(batched, compiler_options=dict(compiler_options) or None)
+
+    def structs(device):
+        put = {} if device is None else {"sharding": SingleDeviceSharding(device)}
+        return ([jax.ShapeDtypeStruct((block_per_device, *shape), np.dtype(dt), **put)
+                 for shape, dt in col_specs]
+                + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs])
+
+    start = time.perf_counter()
+    executables = tuple(jitted.lower(*structs(device)).compile() for device in devices)
+    compile_s = time.perf_counter() - start
+    out = jax.eval_shape(batched, *structs(None))
+    leaves, tree = jax.tree_util.tree_flatten(out)
+    return Compiled(executables, devices, block_per_device, compile_s, tree,
+                    tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves))
+
+
+def compiled(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
+             compiler_options: dict | None = None) -> Compiled:
+    """`fn` compiled for blocks of `block_per_device` points on each local device (cached per
+    fn, block, argument dtypes and shapes, and options). `cols` are example columns (only their
+    dtype matters: `np.float64(0)` will do); `compiler_options` go to `jax.jit` (e.g.
+    `reachset.time_optimal.FAST_COMPILE`). `.compile_s` is the compile time of a fresh entry."""
+    block_per_device = int(block_per_device)
+    if block_per_device < 1:
+        raise ValueError(f"block_per_device must be >= 1, got {block_per_device}")
+    col_specs = tuple(((), _column(c).dtype.str) for c in cols)
+    return _compile(fn, col_specs, tuple(_spec(_shared_value(s)) for s in shared),
+                    block_per_device, tuple(jax.local_devices()),
+                    tuple(sorted((compiler_options or {}).items())))
+
+
+def clear_cache() -> None:
+    """Forget every compiled executable (after `jax.extend.backend.clear_backends`)."""
+    _compile.cache_clear()
+
+
+def _share(n_blocks: int, processes: bool) -> tuple[range, int]:
+    """This process's contiguous share of the blocks and the (equal) share length."""
+    if not processes or jax.process_count() == 1:
+        return range(n_blocks), n_blocks
+    per = math.ceil(n_blocks / jax.process_count())
+    start = per * jax.process_index()
+    return range(min(start, n_blocks), min(start + per, n_blocks)), per
+
+
+def _bar(total: int, n: int, progress: bool | None, desc: str | None):
+    if jax.process_index() != 0:
+        disable = True
+    elif progress is None:
+        disable = None if n >= PROGRESS_MIN_POINTS else True  # None: only if stderr is a tty
+    else:
+        disable = not progress
+    return tqdm(total=total, unit="pt", unit_scale=True, desc=desc or "evaluating",
+                disable=disable, leave=False)
+
+
+def evaluate_range(fn: Callable, n: int, inputs: Callable, *, block_per_device: int,
+                   shared: Sequence = (), progress: bool | None = None, desc: str | None = None,
+                   compiler_options: dict | None = None, processes: bool = False):
+    """`fn` at points 0..n-1 whose columns `inputs(lo, hi)` gives block by block (a tuple of
+    1-D arrays of length hi - lo), e.g. a product grid that is never materialized.
+
+    Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
+    first = [_column(c) for c in inputs(0, min(n, 1))]
+    engine = compiled(fn, *first, block_per_device=block_per_device, shared=shared,
+                     compiler_options=compiler_options)
+    if n == 0:
+        leaves = [np.zeros((0, *shape), dtype) for shape, dtype in engine.out_leaves]
+        return jax.tree_util.tree_unflatten(engine.out_tree, leaves)
+    block = engine.block
+    n_blocks = math.ceil(n / block)
+    mine, per = _share(n_blocks, processes)
+    gather = processes and jax.process_count() > 1
+    # Without processes, the output is exactly n long; with them, every process holds the same
+    # padded length (the all-gather needs it), even one left without blocks.
+    length = per * block if gather else n
+    local = [np.empty((length, *shape), dtype) for shape, dtype in engine.out_leaves]
+    offset = mine.start * block if gather else 0
+    shared_on = engine.put_shared([_shared_value(s) for s in shared])
+    bar = _bar(len(mine) * block, n, progress, desc)
+
+    def store(lo: int, hi: int, outs: list):
+        b = engine.block_per_device
+        at = lo - offset
+        for i, out in enumerate(outs):
+            a, z = lo + i * b, min(lo + (i + 1) * b, hi)
+            if z <= a:
+                break
+            for dest, leaf in zip(local, jax.tree_util.tree_leaves(out), strict=True):
+                dest[at + i * b: at + i * b + (z - a)] = np.asarray(leaf)[:z - a]
+        bar.update(hi - lo)
+
+    pending = None
+    for k in mine:
+        lo, hi = k * block, min((k + 1) * block, n)
+        cols = [np.pad(_column(c), (0, block - (hi - lo)), mode="edge") for c in inputs(lo, hi)]
+        outs = engine.launch(cols, shared_on)  # asynchronous: runs while the previous is stored
+        if pending is not None:
+            store(*pending)
+        pending = (lo, hi, outs)
+    if pending is not None:
+        store(*pending)
+    bar.close()
+    if gather:
+        from jax.experimental import multihost_utils
+
+        local = [np.asarray(multihost_utils.process_allgather(x)).reshape(-1, *x.shape[1:])[:n]
+                 for x in local]
+    return jax.tree_util.tree_unflatten(engine.out_tree, local)
+
+
+def evaluate(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
+             progress: bool | None = None, desc: str | None = None,
+             compiler_options: dict | None = None, processes: bool = False):
+    """`jax.vmap(fn)` over equal-length 1-D columns `cols` on this process's devices.
+
+    `fn(*scalars, *shared)` gives one point's outputs (a dict, a NamedTuple: any pytree of
+    arrays); the result has the same structure with numpy arrays of leading length len(col).
+    `shared` arguments are the same for every point (traced: one compile for all their values).
+    Compiled once per (fn, block_per_device, shapes); a point's result depends on that point and
+    the block size only: bit-identical for any device or process count and any split of the
+    points into calls. Float columns are float64; integer and bool columns keep their dtype.
+    `progress`: None shows a bar for large inputs when stderr is a terminal. `processes=True`:
+    split the blocks over the processes of a `jax.distributed` run and all-gather.
+    """
+    columns = [_column(c) for c in cols]
+    if not columns:
+        raise ValueError("evaluate needs at least one column")
+    n = columns[0].size
+    for i, c in enumerate(columns):
+        if c.size != n:
+            raise ValueError(f"columns need equal lengths, got {n} and {c.size} (column {i})")
+    return evaluate_range(fn, n, lambda lo, hi: [c[lo:hi] for c in columns],
+                          block_per_device=block_per_device, shared=shared, progress=progress,
+                          desc=desc, compiler_options=compiler_options, processes=processes)
