@@ -1,5 +1,12 @@
-"""The `reachset` console script. User errors exit 2 with one line on stderr, no traceback."""
+"""The `reachset` console script (docs/cli.md). User errors exit 2 with one line on stderr and
+no traceback; nothing is written then.
 
+Each subcommand lives in its own module and is imported only when it runs (or when `--help`
+lists them), so `reachset info` does not load MJX and a subcommand's imports cannot break
+another one.
+"""
+
+import errno
 import sys
 
 from sweeps.engine import xla_env  # (before jax)
@@ -8,31 +15,58 @@ xla_env.use_all_cores()
 
 import click
 
-from sweeps.cli.bench import bench
-from sweeps.cli.brake import brake
-from sweeps.cli.info import info
-from sweeps.cli.map import map_command
-from sweeps.cli.sets import sets
-from sweeps.cli.solve import solve
-from sweeps.cli.sweep import sweep
+# name -> (module, attribute), in the order `--help` lists them
+COMMANDS = {
+    "info": ("sweeps.cli.info", "info"),
+    "map": ("sweeps.cli.map", "map_command"),
+    "sets": ("sweeps.cli.sets", "sets"),
+    "solve": ("sweeps.cli.solve", "solve"),
+    "brake": ("sweeps.cli.brake", "brake"),
+    "sweep": ("sweeps.cli.sweep", "sweep"),
+    "bench": ("sweeps.cli.bench", "bench"),
+}
+
+# OSErrors a user causes on output or input (full disk, permissions, a path that vanished):
+# one line and exit 2. Any other OSError is a bug and keeps its traceback.
+USER_OS_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS,
+                  errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EEXIST, errno.ENAMETOOLONG,
+                  errno.EFBIG, errno.EMFILE, errno.ENFILE, errno.ELOOP, errno.EIO}
 
 
-# in the order `--help` lists them
-COMMANDS = [info, map_command, sets, solve, brake, sweep, bench]
+class LazyGroup(click.Group):
+    """A group whose subcommands are imported on first use (commands added with
+    `add_command` take precedence)."""
+
+    def list_commands(self, ctx):
+        return list(COMMANDS) + [c for c in self.commands if c not in COMMANDS]
+
+    def get_command(self, ctx, name):
+        if name in self.commands:
+            return self.commands[name]
+        if name not in COMMANDS:
+            return None
+        from importlib import import_module
+
+        module, attr = COMMANDS[name]
+        return getattr(import_module(module), attr)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="reachset")
 def cli():
     """Reachable and brakable sets, design regions and time-optimal control of visco-elastic
     joints (Mansfeld & Haddadin, IROS 2014)."""
 
 
-for command in COMMANDS:
-    cli.add_command(command)
+def _error(message: str) -> int:
+    from sweeps.cli.validate import one_line
+
+    click.echo(f"reachset: error: {one_line(message)}", err=True)
+    return 2
 
 
 def main(argv=None) -> int:
+    """Run the console script on `argv` (default sys.argv[1:]); returns the exit status."""
     import shlex
 
     from sweeps.engine import output
@@ -46,10 +80,29 @@ def main(argv=None) -> int:
         click.echo("reachset: interrupted", err=True)
         return 130
     except click.ClickException as err:  # bad user input: one line, exit 2
-        msg = " ".join(err.format_message().split())
-        click.echo(f"reachset: error: {msg}", err=True)
-        return 2
+        return _error(err.format_message())
+    except BrokenPipeError:  # `reachset solve ... | head`: the reader left; not an error
+        _silence_stdout()
+        return 141
+    except OSError as err:
+        if err.errno not in USER_OS_ERRORS:
+            raise
+        where = f"{err.filename}: " if err.filename else ""
+        return _error(f"{where}{err.strerror or err}")
+    except MemoryError:
+        return _error("out of memory; make the problem smaller or set REACHSET_MEMORY_LIMIT "
+                      "(see docs/cli.md)")
     return 0
+
+
+def _silence_stdout() -> None:
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":

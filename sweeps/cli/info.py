@@ -1,6 +1,5 @@
-"""`reachset info`: a summary of one joint (INTERFACE.md)."""
+"""`reachset info`: a summary of one joint (docs/cli.md, "info")."""
 
-import json
 import math
 
 import click
@@ -8,14 +7,16 @@ import click
 import reachset as rs
 from reachset import regions
 from sweeps.cli.options import joint_from_options, joint_options
+from sweeps.cli.validate import number, strict_json
 
 
 def _finite_or_none(x: float):
-    return None if math.isinf(x) else x
+    """A boundary that does not exist at this D (inf, or NaN) is null."""
+    return x if math.isfinite(x) else None
 
 
 def joint_summary(joint: rs.Joint) -> dict:
-    """The `info --json` record of a single joint."""
+    """The `info --json` record of a single joint (None where a value does not exist)."""
     a, d = float(joint.sqrt_esl), float(joint.damping)
     eps = float(rs.eps_max(a, d))
     summary = {
@@ -35,9 +36,31 @@ def joint_summary(joint: rs.Joint) -> dict:
         },
     }
     fields = regions.region_summary(a, d)
-    summary["boundaries"]["rsubb"] = fields.pop("rsubb")
+    rsubb = fields.pop("rsubb")
+    summary["boundaries"]["rsubb"] = None if rsubb is None else _finite_or_none(float(rsubb))
     summary.update(fields)
     return summary
+
+
+def summary_text(summary: dict) -> str:
+    """The human-readable form of `joint_summary` (6 significant digits)."""
+    b = summary["boundaries"]
+    fmt = lambda x: "inf" if x is None else number(x)  # noqa: E731
+    lines = [
+        f"sqrt(e_SL) = {number(summary['sqrt_esl'])}   D = {number(summary['damping'])}   "
+        f"omega = {number(summary['omega'])} rad/s",
+        f"phi_max = {number(summary['phi_max'])} rad   u_max = {number(summary['u_max'])} rad/s",
+        f"reach case {summary['reach_case']}, brake case {summary['brake_case']}",
+    ]
+    if "region" in summary:
+        lines.append(f"design region {summary['region_name']} (R subset of B: "
+                     f"{'yes' if summary['r_subset_b'] else 'no'})")
+    lines += [
+        f"qdot_max = {fmt(summary['qdot_max'])} rad/s (eps_max = {fmt(summary['eps_max'])})",
+        f"boundaries at this D: r12 = {fmt(b['r12'])}, r23 = {fmt(b['r23'])}, "
+        f"b12 = {fmt(b['b12'])}" + (f", rsubb = {fmt(b['rsubb'])}" if "rsubb" in b else ""),
+    ]
+    return "\n".join(lines)
 
 
 @click.command("info")
@@ -46,22 +69,4 @@ def joint_summary(joint: rs.Joint) -> dict:
 def info(as_json, **joint_kw):
     """Summarize a joint: cases, region, maximum velocity and boundaries."""
     summary = joint_summary(joint_from_options(**joint_kw))
-    if as_json:
-        click.echo(json.dumps(summary, indent=2))
-        return
-    b = summary["boundaries"]
-    fmt = lambda x: "inf" if x is None else f"{x:.6g}"  # noqa: E731
-    lines = [
-        f"sqrt(e_SL) = {summary['sqrt_esl']:.6g}   D = {summary['damping']:.6g}   "
-        f"omega = {summary['omega']:.6g} rad/s",
-        f"reach case {summary['reach_case']}, brake case {summary['brake_case']}",
-    ]
-    if "region" in summary:
-        lines.append(f"design region {summary['region_name']} (R subset of B: "
-                     f"{'yes' if summary['r_subset_b'] else 'no'})")
-    lines += [
-        f"qdot_max = {summary['qdot_max']:.6g} rad/s (eps_max = {summary['eps_max']:.6g})",
-        f"boundaries at this D: r12 = {fmt(b['r12'])}, r23 = {fmt(b['r23'])}, "
-        f"b12 = {fmt(b['b12'])}" + (f", rsubb = {fmt(b['rsubb'])}" if "rsubb" in b else ""),
-    ]
-    click.echo("\n".join(lines))
+    click.echo(strict_json(summary, indent=2) if as_json else summary_text(summary))

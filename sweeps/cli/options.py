@@ -1,20 +1,45 @@
-"""The joint options shared by every 1-DOF subcommand (INTERFACE.md, "Joint parameters")."""
+"""The joint options shared by every 1-DOF subcommand (docs/cli.md, "Joint parameters"; the
+normalization is docs/theory.md, "Normalization").
+
+A joint is given either in normalized form (--sqrt-esl, --damping) or in physical form
+(--stiffness, --inertia, --phi-max, --u-max and one of --damping / --joint-damping). Each value
+is checked while click parses it (finite, in range). The derived quantities of the physical
+form (omega, D, sqrt_esl) are then checked too: finite and in the supported range, with a
+message that names the options the user gave and the derived value, e.g.
+
+    --joint-damping: gives D = 500 with --stiffness 1, --inertia 1; D must lie in [0, 1)
+"""
+
+import math
+import re
 
 import click
 
 from reachset import Joint
+from sweeps.cli.validate import BoundedFloat, number
+
+POSITIVE = BoundedFloat(0.0, math.inf, lo_open=True)
+DAMPING_RATIO = BoundedFloat(0.0, 1.0, hi_open=True)
+NONNEGATIVE = BoundedFloat(0.0, math.inf)
 
 JOINT_OPTIONS = [
-    click.option("--stiffness", type=float, help="K_J [Nm/rad] (physical form)."),
-    click.option("--inertia", type=float, help="M [kg m^2] (physical form)."),
-    click.option("--damping", type=float, help="Damping ratio D in [0, 1)."),
-    click.option("--joint-damping", type=float, help="D_J [Nms/rad] (physical form, instead of --damping)."),
-    click.option("--phi-max", type=float, help="Maximum deflection [rad] (physical form)."),
-    click.option("--u-max", type=float, help="Maximum motor velocity [rad/s] (physical form)."),
-    click.option("--sqrt-esl", type=float, help="sqrt(e_SL) (normalized form, with --damping)."),
+    click.option("--stiffness", type=POSITIVE, help="K_J [Nm/rad] (physical form)."),
+    click.option("--inertia", type=POSITIVE, help="M [kg m^2] (physical form)."),
+    click.option("--damping", type=DAMPING_RATIO, help="Damping ratio D in [0, 1)."),
+    click.option("--joint-damping", type=NONNEGATIVE,
+                 help="D_J [Nms/rad] (physical form, instead of --damping)."),
+    click.option("--phi-max", type=POSITIVE, help="Maximum deflection [rad] (physical form)."),
+    click.option("--u-max", type=POSITIVE, help="Maximum motor velocity [rad/s] (physical form)."),
+    click.option("--sqrt-esl", type=POSITIVE,
+                 help="sqrt(e_SL) (normalized form, with --damping)."),
 ]
 
 DEFAULT_NORMALIZED = {"sqrt_esl": 1.5, "damping": 0.1}
+
+# The physical form's derived scales must keep every physical output finite: times are
+# tau / omega, velocities v * u_max, deflections p * u_max / omega.
+OMEGA_RANGE = (1e-150, 1e150)
+SCALE_MAX = 1e300
 
 
 def joint_options(fn):
@@ -23,29 +48,115 @@ def joint_options(fn):
     return fn
 
 
+def _given(**opts) -> str:
+    """'--stiffness 1, --inertia 1' for the options given (CLI spelling, short numbers)."""
+    return ", ".join(f"--{k.replace('_', '-')} {number(v)}" for k, v in opts.items())
+
+
+def _log(x: float) -> float:
+    return math.log(x)
+
+
+def _derived(stiffness, inertia, phi_max, u_max, joint_damping) -> dict:
+    """omega, D (if D_J given) and sqrt_esl, computed without intermediate overflow (logs),
+    inf where the true value exceeds the float range and 0 where it underflows."""
+    def exp(x):
+        return math.inf if x > 709.78 else math.exp(x)
+
+    log_omega = 0.5 * (_log(stiffness) - _log(inertia))
+    out = {"omega": exp(log_omega),
+           "sqrt_esl": exp(log_omega + _log(phi_max) - _log(u_max))}
+    if joint_damping is not None:
+        out["damping"] = 0.0 if joint_damping == 0 else exp(
+            _log(joint_damping) - math.log(2.0) - 0.5 * (_log(stiffness) + _log(inertia)))
+    return out
+
+
+def _numbers_in(message: str) -> str:
+    """A library message with numpy reprs (np.float64(0.5), array([...])) made plain."""
+    message = re.sub(r"np\.float\d+\(([^()]*)\)", lambda m: _plain(m.group(1)), message)
+    message = re.sub(r"array\(([^()]*)\)", lambda m: _plain(m.group(1)), message)
+    return message
+
+
+def _plain(text: str) -> str:
+    try:
+        return number(float(text))
+    except ValueError:
+        return text
+
+
 def joint_from_options(stiffness, inertia, damping, joint_damping, phi_max, u_max, sqrt_esl):
-    """Build the joint; any inconsistency is a click.UsageError naming the parameter."""
+    """Build the joint; any inconsistency is a click.UsageError naming the option(s)."""
     physical = {"--stiffness": stiffness, "--inertia": inertia, "--phi-max": phi_max,
                 "--u-max": u_max}
     given = [k for k, v in physical.items() if v is not None]
-    try:
-        if sqrt_esl is not None or not given and joint_damping is None:
-            if given or joint_damping is not None:
-                raise click.UsageError(
-                    "--sqrt-esl (normalized form) cannot be combined with "
-                    + ", ".join(given + (["--joint-damping"] if joint_damping is not None else [])))
-            a = DEFAULT_NORMALIZED["sqrt_esl"] if sqrt_esl is None else sqrt_esl
-            d = DEFAULT_NORMALIZED["damping"] if damping is None else damping
+    if sqrt_esl is not None or not given and joint_damping is None:
+        if given or joint_damping is not None:
+            raise click.UsageError(
+                "--sqrt-esl (normalized form) cannot be combined with "
+                + ", ".join(given + (["--joint-damping"] if joint_damping is not None else [])))
+        a = DEFAULT_NORMALIZED["sqrt_esl"] if sqrt_esl is None else sqrt_esl
+        d = DEFAULT_NORMALIZED["damping"] if damping is None else damping
+        try:
             return Joint.normalized(a, d)
-        missing = [k for k, v in physical.items() if v is None]
-        if missing:
-            raise click.UsageError(f"physical form needs {', '.join(missing)} as well")
-        if (damping is None) == (joint_damping is None):
-            raise click.UsageError("physical form needs exactly one of --damping or --joint-damping")
-        return Joint.physical(stiffness, inertia, phi_max, u_max, damping=damping,
-                              joint_damping=joint_damping)
+        except ValueError as err:
+            raise click.UsageError(_cli_name(_numbers_in(str(err)))) from None
+    missing = [k for k, v in physical.items() if v is None]
+    if missing:
+        raise click.UsageError(f"physical form needs {', '.join(missing)} as well")
+    if (damping is None) == (joint_damping is None):
+        raise click.UsageError("physical form needs exactly one of --damping or --joint-damping")
+    return _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping)
+
+
+def _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping) -> Joint:
+    for name, value in [("--stiffness", stiffness), ("--inertia", inertia),
+                        ("--phi-max", phi_max), ("--u-max", u_max)]:
+        if not (math.isfinite(value) and value > 0):  # (the click type checks this already)
+            raise click.UsageError(f"{name} must be finite and positive, got {number(value)}")
+    derived = _derived(stiffness, inertia, phi_max, u_max, joint_damping)
+    omega, a = derived["omega"], derived["sqrt_esl"]
+    lo, hi = OMEGA_RANGE
+    if not lo <= omega <= hi:
+        raise click.UsageError(
+            f"--stiffness, --inertia: give omega = sqrt(K_J/M) = {number(omega)} with "
+            f"{_given(stiffness=stiffness, inertia=inertia)}; omega must lie in "
+            f"[{number(lo)}, {number(hi)}] rad/s")
+    if joint_damping is not None:
+        d = derived["damping"]
+        if not (math.isfinite(d) and 0 <= d < 1):
+            raise click.UsageError(
+                f"--joint-damping: gives D = D_J/(2 sqrt(K_J M)) = {number(d)} with "
+                f"{_given(stiffness=stiffness, inertia=inertia)}; D must lie in [0, 1)")
+        damping = d
+    all_given = _given(stiffness=stiffness, inertia=inertia, phi_max=phi_max, u_max=u_max)
+    if not (math.isfinite(a) and a > 0):
+        raise click.UsageError(
+            f"--phi-max, --u-max: give sqrt_esl = omega phi_max/u_max = {number(a)} with "
+            f"{all_given}; sqrt_esl must be finite and positive")
+    if not u_max * (1.0 + a) <= SCALE_MAX:
+        raise click.UsageError(
+            f"--u-max: gives a maximum joint velocity u_max (1 + sqrt_esl) = "
+            f"{number(u_max * (1.0 + a))} with {all_given}; it must be at most "
+            f"{number(SCALE_MAX)}")
+    try:
+        joint = Joint.physical(stiffness, inertia, phi_max, u_max, damping=damping)
     except ValueError as err:
-        raise click.UsageError(_cli_name(str(err))) from None
+        msg = _numbers_in(str(err))
+        if msg.startswith("sqrt_esl"):  # the supported range of the theory (reachset.Joint)
+            raise click.UsageError(
+                f"--phi-max, --u-max: give sqrt_esl = omega phi_max/u_max = {number(a)} with "
+                f"{all_given}; {msg}") from None
+        raise click.UsageError(_cli_name(msg)) from None
+    fields = {k: float(v) for k, v in joint._asdict().items()} | {
+        "phi_max": float(joint.phi_max)}
+    bad = [k for k, v in fields.items() if not math.isfinite(v)]
+    if bad:  # the library's formulas overflowed where ours did not
+        raise click.UsageError(
+            f"{all_given}: give {', '.join(f'{k} = {number(fields[k])}' for k in bad)}; "
+            f"every derived quantity must be finite")
+    return joint
 
 
 def _cli_name(message: str) -> str:

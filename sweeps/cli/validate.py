@@ -30,29 +30,47 @@ def number(x) -> str:
 class OutputPath(click.ParamType):
     """A file the command will write: allowed suffix, existing writable folder, not a folder.
 
-    The check runs at parse time, so a typo in `--plot out.pnx` fails before a long solve."""
+    With `directory=True` the output is itself a folder (a Zarr store): it may exist as a
+    folder but not as a plain file. The check runs at parse time, so a typo in
+    `--plot out.pnx` fails before a long solve."""
 
     name = "path"
 
-    def __init__(self, suffixes: tuple[str, ...], what: str = "file"):
+    def __init__(self, suffixes: tuple[str, ...], what: str = "file", directory: bool = False):
         self.suffixes = tuple(s.lower() for s in suffixes)
         self.what = what
+        self.directory = directory
 
     def convert(self, value, param, ctx):
         if isinstance(value, Path):
             value = str(value)
+        if not isinstance(value, str) or not value.strip():
+            raise click.BadParameter("needs a file name, got an empty value",
+                                     param_hint=_option_name(param))
         path = Path(os.path.expanduser(value))
-        check_output_path(path, self.suffixes, self.what, _option_name(param))
+        check_output_path(path, self.suffixes, self.what, _option_name(param),
+                          directory=self.directory)
         return path
 
 
-def check_output_path(path: Path, suffixes: tuple[str, ...], what: str, option: str) -> None:
-    """Raise click.BadParameter naming `option` unless `path` can be written as `what`."""
+def check_output_path(path: Path, suffixes: tuple[str, ...], what: str, option: str,
+                      directory: bool = False) -> None:
+    """Raise click.BadParameter naming `option` unless `path` can be written as `what`.
+
+    Also usable outside click (e.g. for a path read from a config file: pass the key as
+    `option`)."""
+    path = Path(path)
     if suffixes and path.suffix.lower() not in suffixes:
         raise click.BadParameter(
             f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option)
-    if path.is_dir():
+    if directory:
+        if path.exists() and not path.is_dir():
+            raise click.BadParameter(f"{str(path)!r} exists and is not a folder",
+                                     param_hint=option)
+    elif path.is_dir():
         raise click.BadParameter(f"{str(path)!r} is a folder; give a file name", param_hint=option)
+    elif path.exists() and not os.access(path, os.W_OK):
+        raise click.BadParameter(f"{str(path)!r} exists and is not writable", param_hint=option)
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise click.BadParameter(f"folder {str(parent)!r} does not exist", param_hint=option)
@@ -62,6 +80,125 @@ def check_output_path(path: Path, suffixes: tuple[str, ...], what: str, option: 
 
 def plot_path() -> OutputPath:
     return OutputPath(PLOT_SUFFIXES, "a plot file")
+
+
+def netcdf_path() -> OutputPath:
+    return OutputPath((".nc",), "a NetCDF file")
+
+
+def jsonl_path() -> OutputPath:
+    return OutputPath((".jsonl", ".json", ".ndjson"), "a JSON Lines file")
+
+
+def json_path() -> OutputPath:
+    return OutputPath((".json",), "a JSON file")
+
+
+class InputPath(click.ParamType):
+    """A file the command will read: exists, is a file, readable, at most `max_bytes` long
+    (the memory bound: a larger file is refused with the limit, before it is read)."""
+
+    name = "path"
+
+    def __init__(self, suffixes: tuple[str, ...] = (), what: str = "file",
+                 max_bytes: int | None = None):
+        self.suffixes = tuple(s.lower() for s in suffixes)
+        self.what = what
+        self.max_bytes = max_bytes
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, Path):
+            value = str(value)
+        option = _option_name(param)
+        if not isinstance(value, str) or not value.strip():
+            raise click.BadParameter("needs a file name, got an empty value", param_hint=option)
+        path = Path(os.path.expanduser(value))
+        check_input_path(path, self.suffixes, self.what, option, self.max_bytes)
+        return path
+
+
+def check_input_path(path: Path, suffixes: tuple[str, ...], what: str, option: str,
+                     max_bytes: int | None = None) -> None:
+    """Raise click.BadParameter naming `option` unless `path` is a readable `what`."""
+    path = Path(path)
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise click.BadParameter(
+            f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option)
+    if not path.exists():
+        raise click.BadParameter(f"{str(path)!r} does not exist", param_hint=option)
+    if path.is_dir():
+        raise click.BadParameter(f"{str(path)!r} is a folder; give a file", param_hint=option)
+    if not os.access(path, os.R_OK):
+        raise click.BadParameter(f"{str(path)!r} is not readable", param_hint=option)
+    if max_bytes is not None:
+        size = path.stat().st_size
+        if size > max_bytes:
+            raise click.BadParameter(
+                f"{str(path)!r} is {format_bytes(size)}; the limit is {format_bytes(max_bytes)} "
+                f"(split the file)", param_hint=option)
+
+
+def format_bytes(n: float) -> str:
+    """1536 -> '1.5 KiB'."""
+    n = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if abs(n) < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} TiB"
+
+
+def memory_limit() -> int:
+    """Bytes one command may plan to hold: REACHSET_MEMORY_LIMIT (bytes, or with a K/M/G/T
+    suffix) if set, else half the memory available now (at least 256 MiB)."""
+    env = os.environ.get("REACHSET_MEMORY_LIMIT")
+    if env:
+        try:
+            return parse_bytes(env)
+        except ValueError:
+            raise click.UsageError(
+                f"REACHSET_MEMORY_LIMIT must be a size such as 4G, got {env!r}") from None
+    available = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    available = int(line.split()[1]) * 1024
+                    break
+    except OSError:
+        pass
+    if available is None:
+        try:
+            available = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            available = 8 << 30
+    return max(available // 2, 256 << 20)
+
+
+def parse_bytes(text: str) -> int:
+    """'4G' -> 4 * 2**30; a plain number is bytes. ValueError if it is not a positive size."""
+    t = str(text).strip().upper().removesuffix("IB").removesuffix("B")
+    scale = 1
+    if t and t[-1] in "KMGT":
+        scale = 1024 ** ("KMGT".index(t[-1]) + 1)
+        t = t[:-1]
+    x = float(t) * scale
+    if not math.isfinite(x) or x <= 0:
+        raise ValueError(text)
+    return int(x)
+
+
+def check_memory(nbytes: float, what: str, option: str | None = None,
+                 limit: int | None = None) -> None:
+    """Refuse, before any compute, a plan that would hold more than `limit` bytes (default
+    `memory_limit()`); the message names the option, the estimate and the limit."""
+    limit = memory_limit() if limit is None else limit
+    if not math.isfinite(float(nbytes)) or nbytes > limit:
+        msg = (f"{what} would need about {format_bytes(nbytes)} of memory; the limit is "
+               f"{format_bytes(limit)} (set REACHSET_MEMORY_LIMIT to change it)")
+        if option:
+            raise click.BadParameter(msg, param_hint=option)
+        raise click.UsageError(msg)
 
 
 class BoundedInt(click.ParamType):
@@ -91,8 +228,9 @@ class BoundedFloat(click.ParamType):
         self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
 
     def _range(self) -> str:
-        return (f"{'(' if self.lo_open else '['}{number(self.lo)}, "
-                f"{number(self.hi)}{')' if self.hi_open else ']'}")
+        lo = "(" if self.lo_open or math.isinf(self.lo) else "["
+        hi = ")" if self.hi_open or math.isinf(self.hi) else "]"
+        return f"{lo}{number(self.lo)}, {number(self.hi)}{hi}"
 
     def convert(self, value, param, ctx):
         try:
@@ -104,6 +242,11 @@ class BoundedFloat(click.ParamType):
         if not math.isfinite(x) or below or above:
             self.fail(f"must be finite and lie in {self._range()}, got {number(x)}", param, ctx)
         return x
+
+
+def one_line(message: str) -> str:
+    """A message as one line (newlines and runs of spaces collapsed)."""
+    return " ".join(str(message).split())
 
 
 def _option_name(param) -> str:
