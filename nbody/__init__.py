@@ -8,10 +8,16 @@ Modules: ``decouple`` (31)-(32), ``bounds`` (33)-(35) and Algorithm 1, ``control
 optimum, an exact-ZOH LP) and ``decoupled_time`` (the decoupled problem's own optimum).
 
 The 1-DOF braking law is injected (``feedback(v, p, sqrt_esl, damping) -> s``); the product law is
-``reachset.feedback.brake_feedback``. Nothing here changes JAX's global configuration; the
-MJX-on-CPU XLA flag must be set before jax is imported (``sweeps.engine.xla_env``).
+``reachset.feedback.brake_feedback``. Importing nbody enables float64, as importing reachset
+or sweeps does (``REACHSET_X64=0`` opts out, see ``reachset._precision``), and keeps MJX's
+"Failed to import warp" lines off the terminal (``nbody._mjx_quiet``). The MJX-on-CPU XLA flag
+must be set before jax is imported (``sweeps.engine.xla_env``).
 """
 
+# isort: off
+from reachset import _precision  # first: the float64 policy before any nbody module runs
+from nbody import _mjx_quiet
+# isort: on
 from nbody import lwr4
 from nbody.bounds import algorithm1, modal_input_bounds, predicted_braking_time
 from nbody.controller import (
@@ -23,6 +29,9 @@ from nbody.controller import (
     initial_state,
 )
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
+
+_precision.apply()  # float64 whichever of reachset, nbody, sweeps is imported first
+_mjx_quiet.install()  # before MJX is first imported (nbody.simulate, tests, figures)
 
 # The simulation modules import MJX (slow, and it prints to stdout); they load on first use, so
 # that `import nbody` (e.g. by the CLI's other commands) stays light.

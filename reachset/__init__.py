@@ -4,12 +4,15 @@ All 1-DOF theory works in the normalized coordinates of ``NOTES.md``: tau = omeg
 v = qdot / u_max, p = omega phi / u_max, s = u / u_max, so that eq. (8) reads
 v' = 2D (s - v) + p, p' = s - v with |p| <= sqrt(e_SL) and |s| <= 1.
 
-float64 is enabled on import: boundary roots and containment tests need it.
+float64 is enabled on import (as by ``import nbody`` and ``import sweeps``): boundary roots and
+containment tests need it. ``REACHSET_X64=0`` opts out (see ``reachset._precision``).
 """
 
-import jax
+from importlib import metadata as _metadata
 
-jax.config.update("jax_enable_x64", True)
+from reachset import _precision
+
+_precision.apply()
 
 from reachset.closed_forms import (  # noqa: E402
     BrakeCase,
@@ -35,7 +38,10 @@ from reachset.flow import (  # noqa: E402
 )
 from reachset.joint import Joint  # noqa: E402
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("reachset")  # the one version source: pyproject.toml
+except _metadata.PackageNotFoundError:  # a source tree that was never installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "BrakeCase",
