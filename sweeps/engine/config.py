@@ -22,7 +22,7 @@ import numpy as np
 MAX_POINTS = 10**9
 MAX_AXIS = 10**8
 DEFAULT_SEED = 0
-FORMATS = ("netcdf",)
+FORMATS = ("zarr", "netcdf")
 
 
 class ConfigError(Exception):
@@ -171,7 +171,7 @@ class SweepTable(NamedTuple):
     seed: int
     chunk_size: int | None  # None: the study's default
     out: str | None
-    format: str
+    format: str | None  # None: from the suffix of the output name
 
 
 SWEEP_KEYS = ("kind", "seed", "chunk_size", "out", "format")
@@ -187,8 +187,8 @@ def sweep_table(doc: dict, kinds) -> SweepTable:
     chunk = get(table, "chunk_size", int, "sweep", default=None,
                 check=lambda c: 1 <= c <= 10**8, why="must be from 1 to 10^8")
     out = get(table, "out", str, "sweep", default=None, check=bool, why="must not be empty")
-    fmt = get(table, "format", str, "sweep", default="netcdf", check=lambda f: f in FORMATS,
-              why=f"must be one of {', '.join(FORMATS)} (zarr is not available here)")
+    fmt = get(table, "format", str, "sweep", default=None, check=lambda f: f in FORMATS,
+              why=f"must be one of {', '.join(FORMATS)}")
     return SweepTable(kind, seed, chunk, out, fmt)
 
 
