@@ -1,11 +1,12 @@
 """`reachset bench`: every capability against its baseline, in one run, as a Markdown table."""
 
-import json
 import math
 import platform
 
 import click
 import jax
+
+from sweeps.cli.validate import OutputPath, strict_json
 
 BENCHES = ("flow", "sets", "map", "braking", "nbody", "sweep", "study")
 
@@ -39,8 +40,8 @@ def table(rows) -> str:
 @click.command("bench")
 @click.option("--only", type=click.Choice(BENCHES), multiple=True,
               help="Run only these benchmarks (repeatable). Default: all.")
-@click.option("--json", "json_path", type=click.Path(dir_okay=False),
-              help="Also write the rows as JSON.")
+@click.option("--json", "json_path", type=OutputPath((".json",), "a JSON file"),
+              metavar="FILE.json", help="Also write the rows as JSON (strict: null for n/a).")
 def bench(only, json_path):
     """Time each capability side by side with its named baseline (medians; compile apart).
 
@@ -54,5 +55,7 @@ def bench(only, json_path):
                f"{jax.device_count()} JAX device(s) [{jax.default_backend()}], jax {jax.__version__}\n")
     click.echo(table(rows))
     if json_path:
-        with open(json_path, "w") as f:
-            json.dump([r._asdict() for r in rows], f, indent=1)
+        from sweeps.engine.output import atomic_path
+
+        with atomic_path(json_path) as tmp:
+            tmp.write_text(strict_json([r._asdict() for r in rows], indent=1) + "\n")

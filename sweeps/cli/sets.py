@@ -1,4 +1,5 @@
-"""`reachset sets`: exact R and B, switching manifolds and rollout rasters (INTERFACE.md)."""
+"""`reachset sets`: exact R and B, switching manifolds and rollout rasters (docs/cli.md, "sets";
+the variables are described in docs/data.md)."""
 
 import click
 import numpy as np
@@ -6,11 +7,12 @@ import xarray as xr
 
 from reachset.phase_sets import phase_sets
 from sweeps.cli.options import joint_from_options, joint_options, joint_params
+from sweeps.cli.validate import netcdf_path, plot_path
 from sweeps.engine.output import save_figure, write_netcdf
 
 
 def sets_dataset(result, raster=None) -> xr.Dataset:
-    """The NetCDF layout of INTERFACE.md: polygons over (vertex, xy), manifolds, rasters."""
+    """The NetCDF layout of docs/data.md: polygons over (vertex, xy), manifolds, rasters."""
     xy = ["qdot", "phi"]
     ds = xr.Dataset(
         {
@@ -52,15 +54,17 @@ def raster_dataset(joint, raster) -> xr.Dataset:
 
 @click.command("sets")
 @joint_options
-@click.option("--out", type=click.Path(dir_okay=False), required=True, help="NetCDF file to write.")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="PNG of Fig. 9.")
+@click.option("--out", type=netcdf_path(), required=True, metavar="FILE.nc",
+              help="NetCDF file to write.")
+@click.option("--plot", "plot_file", type=plot_path(), metavar="FILE.png",
+              help="Plot of Fig. 9 (.png, .pdf, .svg, ...).")
 @click.option("--cells", type=click.IntRange(16, 4096), default=256, show_default=True,
               help="Raster cells per axis.")
 @click.option("--sequences", type=click.IntRange(1000, 10_000_000), default=200_000,
               show_default=True, help="Rollouts (half forward, half backward).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Rollout PRNG seed.")
 @click.option("--no-raster", is_flag=True, help="Skip the rollout rasters.")
-def sets(out, plot_path, cells, sequences, seed, no_raster, **joint_kw):
+def sets(out, plot_file, cells, sequences, seed, no_raster, **joint_kw):
     """Exact reachable and brakable sets, switching manifolds and min-time rasters."""
     joint = joint_from_options(**joint_kw)
     result = phase_sets(joint)
@@ -73,7 +77,7 @@ def sets(out, plot_path, cells, sequences, seed, no_raster, **joint_kw):
     params = joint_params(joint) | {"cells": cells, "sequences": sequences, "seed": seed,
                                     "raster": not no_raster}
     write_netcdf(sets_dataset(result, raster), out, params)
-    if plot_path:
+    if plot_file:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -86,5 +90,6 @@ def sets(out, plot_path, cells, sequences, seed, no_raster, **joint_kw):
             for ax, which in zip(axes[0, 1:], ("reach", "brake")):
                 raster.plot(ax, which=which)
         fig.tight_layout()
-        save_figure(fig, plot_path, dpi=130)
-    click.echo(f"wrote {out}" + (f" and {plot_path}" if plot_path else ""))
+        save_figure(fig, plot_file, dpi=130)
+        plt.close(fig)
+    click.echo(f"wrote {out}" + (f" and {plot_file}" if plot_file else ""))

@@ -82,8 +82,11 @@ def plot_path() -> OutputPath:
     return OutputPath(PLOT_SUFFIXES, "a plot file")
 
 
+NETCDF_SUFFIXES = (".nc", ".nc4", ".cdf", ".netcdf")
+
+
 def netcdf_path() -> OutputPath:
-    return OutputPath((".nc",), "a NetCDF file")
+    return OutputPath(NETCDF_SUFFIXES, "a NetCDF file")
 
 
 def jsonl_path() -> OutputPath:
@@ -96,12 +99,13 @@ def json_path() -> OutputPath:
 
 class InputPath(click.ParamType):
     """A file the command will read: exists, is a file, readable, at most `max_bytes` long
-    (the memory bound: a larger file is refused with the limit, before it is read)."""
+    (the memory bound: a larger file is refused with the limit, before it is read).
+    `max_bytes` may be a function, called at parse time (e.g. from `memory_limit`)."""
 
     name = "path"
 
     def __init__(self, suffixes: tuple[str, ...] = (), what: str = "file",
-                 max_bytes: int | None = None):
+                 max_bytes=None):
         self.suffixes = tuple(s.lower() for s in suffixes)
         self.what = what
         self.max_bytes = max_bytes
@@ -113,7 +117,8 @@ class InputPath(click.ParamType):
         if not isinstance(value, str) or not value.strip():
             raise click.BadParameter("needs a file name, got an empty value", param_hint=option)
         path = Path(os.path.expanduser(value))
-        check_input_path(path, self.suffixes, self.what, option, self.max_bytes)
+        limit = self.max_bytes() if callable(self.max_bytes) else self.max_bytes
+        check_input_path(path, self.suffixes, self.what, option, limit)
         return path
 
 

@@ -1,0 +1,85 @@
+"""Progress of a long CLI job on stderr: a tqdm bar on a terminal, periodic log lines otherwise
+(a batch job's log), and nothing at all for a job shorter than `delay` seconds."""
+
+import sys
+import time
+
+import click
+
+from sweeps.cli.validate import number
+
+
+class Progress:
+    """`with Progress(total, "solving", "states") as bar: bar.update(k)`.
+
+    On a terminal (stderr is a tty) this is a tqdm bar that appears after `delay` seconds. In
+    a log it writes `reachset: solving: 65536/1000000 states (7%), 12 s, about 160 s left` at
+    most every `interval` seconds, the first after `delay` seconds, and a last line when done
+    (only if it wrote one before)."""
+
+    def __init__(self, total: int, desc: str, unit: str = "items", delay: float = 2.0,
+                 interval: float = 10.0, stream=None, tty: bool | None = None,
+                 disable: bool = False):
+        self.total, self.desc, self.unit = int(total), desc, unit
+        self.delay, self.interval = delay, interval
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = _isatty(self.stream) if tty is None else tty
+        self.disable = disable
+        self.done = 0
+        self.t0 = time.monotonic()
+        self._last_log = None
+        self._bar = None
+        if self.tty and not disable:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=self.total, desc=desc, unit=unit, delay=delay, leave=False,
+                             file=self.stream, unit_scale=True, dynamic_ncols=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        self.close(ok=exc_type is None)
+        return False
+
+    def update(self, n: int) -> None:
+        self.done += int(n)
+        if self.disable:
+            return
+        if self._bar is not None:
+            self._bar.update(n)
+            return
+        now = time.monotonic()
+        elapsed = now - self.t0
+        if elapsed < self.delay or self.done >= self.total:
+            return
+        if self._last_log is None or now - self._last_log >= self.interval:
+            self._last_log = now
+            self._log(self.line(elapsed))
+
+    def line(self, elapsed: float) -> str:
+        frac = self.done / self.total if self.total else 1.0
+        text = (f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} "
+                f"({100 * frac:.0f}%), {elapsed:.0f} s")
+        if 0 < frac < 1:
+            text += f", about {number(round(elapsed * (1 - frac) / frac))} s left"
+        return text
+
+    def close(self, ok: bool = True) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        elif ok and not self.disable and self._last_log is not None:
+            self._log(f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} done in "
+                      f"{time.monotonic() - self.t0:.0f} s")
+            self._last_log = None
+
+    def _log(self, text: str) -> None:
+        click.echo(text, file=self.stream)
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
