@@ -141,20 +141,39 @@ def test_rerun_is_noop_and_mismatched_resume_is_refused(normalized, tmp_path, ca
     assert os.stat(out).st_mtime_ns == stamp
 
 
-def test_partial_run_needs_resume_and_bad_chunks_are_redone(normalized, tmp_path, capsys):
+def test_partial_run_needs_resume_and_bad_blocks_are_redone(normalized, tmp_path, capsys):
+    """A NetCDF sweep left unfinished (its working store): a damaged block, a block whose
+    digest was never written (killed between data and digest) and a stale zarr temporary."""
+    import zarr
+
     ds, _ = normalized
-    rc, out = sweep(tmp_path, NORMALIZED.format(chunk=7))
-    assert rc == 0
-    out.unlink()
-    folder = tmp_path / "out.nc.chunks"
-    (folder / "chunk_000003.nc").write_bytes(b"CDF\x02 truncated")  # as if half written
-    (folder / "chunk_000005.nc").unlink()
-    (folder / ".chunk_000005.nc.tmpab12").write_bytes(b"CDF")  # left by a SIGKILL
-    rc, _ = sweep(tmp_path, NORMALIZED.format(chunk=7))
+    text = NORMALIZED.format(chunk=7)
+    out = tmp_path / "out.nc"
+    stop = RuntimeError("stopped")
+
+    def after(k):
+        if k == 8:
+            raise stop
+
+    from sweeps.engine.runner import run_sweep
+
+    (tmp_path / "c.toml").write_text(text)
+    with pytest.raises(RuntimeError):
+        run_sweep(str(tmp_path / "c.toml"), str(out), progress=False, after_block=after)
+    work = tmp_path / "out.nc.partial.zarr"
+    assert work.is_dir() and not out.exists()
+    group = zarr.open_group(work, mode="r+")
+    group["eps_max"][3] = 123.0  # block 3: other numbers, same size
+    group["_blocks/sha256"][5] = 0  # block 5: digest never written
+    (work / "eps_max" / "c" / "0" / "0.1234.partial").write_bytes(b"junk")  # a killed write
+    rc, _ = sweep(tmp_path, text)
     assert rc == 2 and "--resume" in capsys.readouterr().err
-    rc, _ = sweep(tmp_path, NORMALIZED.format(chunk=7), "out.nc", "--resume")
-    assert rc == 0 and "2 computed now" in capsys.readouterr().out
-    assert not list(folder.glob(".*tmp*"))
+    rc, _ = sweep(tmp_path, text, "out.nc", "--resume")
+    captured = capsys.readouterr()
+    assert rc == 0 and "6 computed now" in captured.out  # 3, 5 and the four never computed
+    warnings = [ln for ln in captured.err.splitlines() if "warning" in ln]
+    assert len(warnings) == 1 and "block 3 " in warnings[0] and "checksum" in warnings[0]
+    assert not work.exists()
     with xr.open_dataset(out) as again:
         for name in ds.data_vars:
             assert again[name].values.tobytes() == ds[name].values.tobytes()

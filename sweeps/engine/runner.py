@@ -128,10 +128,10 @@ def prepare(config, out: str | None = None, fmt: str | None = None) -> Plan:
     table = sweep_config.sweep_table(doc, tuple(studies.STUDIES))
     study = studies.load(table.kind)
     spec = study.parse(doc)
+    key = "sweep.out" if out is None else "--out"
     out = out or table.out
     if out is None:
         raise sweep_config.ConfigError("sweep.out", "missing: give it in the config or --out")
-    key = "--out" if out is not table.out else "sweep.out"
     fmt = output_format(out, fmt or table.format, key)
     n = study.size(spec)
     dims = tuple(study.dims(spec))
