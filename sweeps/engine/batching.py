@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from functools import cache
 from typing import Any, NamedTuple
 
@@ -118,7 +119,11 @@ def _compile(fn: Callable, col_specs: tuple, shared_specs: tuple, block_per_devi
                 + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs])
 
     start = time.perf_counter()
-    executables = tuple(jitted.lower(*structs(device)).compile() for device in devices)
+    lowered = [jitted.lower(*structs(device)) for device in devices]
+    # XLA compiles outside the GIL: one thread per device costs the wall time of one compile
+    # on an idle machine (the time-optimal solver takes tens of seconds).
+    with ThreadPoolExecutor(len(lowered)) as pool:
+        executables = tuple(pool.map(lambda low: low.compile(), lowered))
     compile_s = time.perf_counter() - start
     out = jax.eval_shape(batched, *structs(None))
     leaves, tree = jax.tree_util.tree_flatten(out)

@@ -1,11 +1,14 @@
-"""The "joint" study of `reachset sweep`: 1-DOF joints over parameter axes (protocol:
-`sweeps.engine.runner`).
+"""The "joint" study of `reachset sweep`: 1-DOF joints over parameter axes (the study protocol
+is described in `sweeps.engine.runner`; this module imports only `sweeps.engine.batching` and
+`sweeps.engine.config` from the engine).
 
-Config tables (every key checked; see README "Parameter studies"):
+Config tables (every key checked; see docs/cli.md, "reachset sweep"):
 
 * `[axes]`: swept parameters and `combine = "product" | "zip"`;
 * `[joint]`: fixed values of the parameters that are not swept;
-* `[quantities]`: `compute = [...]` from `joint_quantities.QUANTITIES`, and for "min_time" a
+* `[quantities]`: `compute = [...]`, names registered in `sweeps.studies.joint_quantities`
+  (one registration adds a quantity to the sweep and, with ``in_map``, to the map), and for
+  "min_time" a
   table `[quantities.min_time]` with `states = [[qdot, phi], ...]` and
   `problem = "reach" | "brake" | ["reach", "brake"]` (braking times are problem "brake").
 
@@ -17,8 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from sweeps.engine import runner as sweep_engine
-from sweeps.studies.joint_quantities import ATTRS, PROBLEMS, QUANTITIES, point_function
+from sweeps.engine import batching
 from sweeps.engine.config import (
     DAMPING,
     DEFAULT_SEED,
@@ -32,12 +34,20 @@ from sweeps.engine.config import (
     parse_axes,
     table_of,
 )
+from sweeps.studies import joint_quantities as jq
+from sweeps.studies.joint_quantities import PROBLEMS
 
 NORMALIZED = {"sqrt_esl": POSITIVE, "damping": DAMPING}
 PHYSICAL = {"stiffness": POSITIVE, "inertia": POSITIVE, "damping": DAMPING,
             "joint_damping": NONNEGATIVE, "phi_max": POSITIVE, "u_max": POSITIVE}
 ALL_PARAMS = NORMALIZED | PHYSICAL
 MAX_STATES = 64
+
+
+DERIVED_ATTRS = {  # the normalized parameters a physical sweep adds
+    "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
+    "damping": {"long_name": "damping ratio D"},
+    "omega": {"long_name": "eigenfrequency sqrt(K_J / M)", "units": "rad/s"}}
 
 
 class JointSpec(NamedTuple):
@@ -82,9 +92,9 @@ def _quantities(doc: dict, physical: bool):
     check_keys(table, ("compute", "min_time"), "quantities")
     chosen = get(table, "compute", list, "quantities", check=bool, why="must not be empty")
     for i, q in enumerate(chosen):
-        if q not in QUANTITIES:
+        if not isinstance(q, str) or q not in jq.REGISTRY:
             raise ConfigError(f"quantities.compute[{i}]", f"unknown quantity {q!r}; choose from "
-                              f"{', '.join(QUANTITIES)}")
+                              f"{', '.join(jq.names())}")
     states, problems = (), ()
     if "min_time" in chosen:
         mt = get(table, "min_time", dict, "quantities")
@@ -117,12 +127,19 @@ def _states(value: list) -> tuple:
     return tuple(out)
 
 
+def _options(spec: JointSpec) -> jq.Options:
+    return jq.Options(spec.physical, spec.states, spec.problems)
+
+
 def _check_damping_ratio(spec: JointSpec) -> None:
     """With joint_damping the ratio D = D_J / (2 sqrt(K_J M)) must stay below 1 at every point."""
     if not spec.physical or "damping" in spec.axes.names or "damping" in spec.fixed:
         return
     ext = {n: (v.min(), v.max()) for n, v in spec.axes.values.items()}
-    get_ = lambda n, i: ext[n][i] if n in ext else spec.fixed[n]
+
+    def get_(n, i):
+        return ext[n][i] if n in ext else spec.fixed[n]
+
     if spec.axes.combine == "zip":
         d = _normalize(spec, 0, spec.axes.size())[1].max()
     else:
@@ -134,9 +151,12 @@ def _check_damping_ratio(spec: JointSpec) -> None:
 
 
 def _normalize(spec: JointSpec, lo: int, hi: int):
-    """(sqrt_esl, damping, omega, u_max) at points lo..hi-1 (NOTES.md normalization)."""
+    """(sqrt_esl, damping, omega, u_max) at points lo..hi-1 (docs/theory.md, normalization)."""
     pts = spec.axes.points(lo, hi)
-    val = lambda n: pts[n] if n in pts else np.full(hi - lo, spec.fixed[n])
+
+    def val(n):
+        return pts[n] if n in pts else np.full(hi - lo, spec.fixed[n])
+
     if not spec.physical:
         one = np.ones(hi - lo)
         return val("sqrt_esl"), val("damping"), one, one
@@ -178,30 +198,35 @@ class JointStudy:
         return coords
 
     def chunk_size(self, spec: JointSpec) -> int:
-        return 4096 if spec.problems else 1 << 17
+        return jq.chunk_size(spec.quantities)
 
     def block_size(self, spec: JointSpec) -> int:
-        return 256 if spec.problems else 1 << 14
+        """Points per device and launch: the chosen quantities' smallest hint."""
+        return jq.block_per_device(spec.quantities)
+
+    def block_per_device(self, spec: JointSpec) -> int:
+        """The fixed block of this sweep: from the quantities and the sweep's size only, never
+        from the chunking, the devices or the processes (a point's result may depend on it)."""
+        return batching.fixed_block(self.size(spec), self.block_size(spec))
 
     def variables(self, spec: JointSpec) -> dict:
-        extra = {f"min_time_{p}": ("state",) for p in spec.problems}
-        attrs = {n: ATTRS.get(n, {}) for n in ATTRS} | {
-            "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
-            "damping": {"long_name": "damping ratio D"},
-            "omega": {"long_name": "eigenfrequency sqrt(K_J / M)", "units": "rad/s"}}
-        return {n: (extra.get(n, ()), attrs.get(n, {})) for n in attrs | extra}
+        chosen = jq.variables(spec.quantities, _options(spec))
+        out = {n: (v.extra_dims, v.attrs()) for n, v in chosen.items()}
+        return out | {n: ((), attrs) for n, attrs in DERIVED_ATTRS.items()}
 
     def attrs(self, spec: JointSpec) -> dict:
         return {"units_mode": "physical" if spec.physical else "normalized"}
 
-    def compute(self, spec: JointSpec, lo: int, hi: int) -> dict:
+    def compute(self, spec: JointSpec, lo: int, hi: int,
+                block_per_device: int | None = None) -> dict:
+        """Results at flat points lo..hi-1 (`block_per_device`: default the sweep's fixed
+        block, `block_per_device(spec)`)."""
         a, d, omega, u = _normalize(spec, lo, hi)
-        fn = point_function(spec.quantities, spec.physical, spec.states, spec.problems)
-        options = None
-        if spec.problems:
-            from reachset.time_optimal import FAST_COMPILE
-            options = FAST_COMPILE
-        out = sweep_engine.evaluate(fn, a, d, omega, u, compiler_options=options)
+        fn = jq.point_function(spec.quantities, spec.physical, spec.states, spec.problems)
+        out = batching.evaluate(fn, a, d, omega, u,
+                                block_per_device=block_per_device or self.block_per_device(spec),
+                                compiler_options=jq.compiler_options(spec.quantities),
+                                progress=False)
         if spec.physical:  # the normalized parameters of each physical joint, for maps
             derived = {"sqrt_esl": a, "damping": d, "omega": omega}
             out |= {n: v for n, v in derived.items()

@@ -1,83 +1,313 @@
-"""Per-joint quantities of a 1-DOF sweep: one jax function of (sqrt_esl, damping, omega, u_max).
+"""The joint-quantity registry: every per-joint quantity of `reachset sweep` and `reachset map`.
+
+A quantity is ONE `register(Quantity(...))`: its per-joint jax function, its output variables
+(name, dtype, units, long_name, flag_values/flag_meanings for labels) and its cost hints. The
+sweep's `quantities.compute` (`sweeps.studies.joint`), the map (`sweeps.studies.region_map`:
+the quantities with ``in_map=True``), the figures and the benchmarks all read this registry, so
+nothing else needs an edit to add one.
 
 The physics comes from `reachset` (labels: `regions.label`; eps_max: eqs. 19 and 22; areas:
-`reachset.areas`; minimum times: `reachset.time_optimal`). This module only chooses and converts
-units (NOTES.md: qdot = u_max v, phi = u_max p / omega, t = tau / omega).
+`reachset.areas`; minimum times: `reachset.time_optimal`; boundaries: eqs. 25, 27, 28 and
+`regions.rsubb`). This module only chooses and converts units (docs/theory.md, normalization:
+qdot = u_max v, phi = u_max p / omega, t = tau / omega).
+
+A quantity whose `inputs` is ``("damping",)`` depends on the damping ratio only: the map stores
+it over the damping axis (a boundary curve), a sweep at every point.
 """
 
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import cache
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from reachset import areas, closed_forms, regions, time_optimal
+from reachset.regions import REGION_NAMES
 
-QUANTITIES = ("labels", "eps_max", "qdot_max", "areas", "min_time")
 PROBLEMS = ("reach", "brake")
-
-ATTRS = {
-    "reach_case": {"long_name": "reaching case (Sec. III-A): 1, 2, 3 = r1, r2, r3"},
-    "brake_case": {"long_name": "braking case (Sec. III-B): 1, 2 = b1, b2"},
-    "r_subset_b": {"long_name": "R is a subset of B (direct containment): 0 no, 1 yes"},
-    "region": {"long_name": "design region of Fig. 10 (NOTES.md numbering); 0: none of the eight"},
-    "eps_max": {"long_name": "maximum velocity increase qdot_max / u_max (eqs. 19, 22)",
-                "units": "1"},
-    "qdot_max": {"long_name": "maximum link velocity eps_max * u_max", "units": "rad/s"},
-    "reach_area": {"long_name": "area of R in normalized (v, p)", "units": "1"},
-    "brake_area": {"long_name": "area of B in normalized (v, p)", "units": "1"},
-    "reach_area_phys": {"long_name": "area of R in (qdot, phi)", "units": "rad^2/s"},
-    "brake_area_phys": {"long_name": "area of B in (qdot, phi)", "units": "rad^2/s"},
-    "min_time_reach": {"long_name": "minimum time to reach the state from rest; NaN outside R",
-                       "units": "s (normalized: tau)"},
-    "min_time_brake": {"long_name": "minimum time to brake the state to rest; NaN outside B",
-                       "units": "s (normalized: tau)"},
-}
+DEFAULT_BLOCK_PER_DEVICE = 1 << 14  # points per device and launch of a sweep
+DEFAULT_CHUNK_SIZE = 1 << 17
 
 
-def _min_time(problem: str, states: tuple):
-    # every half-period window in the traced function: joints with large sqrt(e_SL) and small D
-    # need more than J half periods (`time_optimal.brake_time_optimal_windows`)
-    solve = time_optimal.reach_time_optimal_windows if problem == "reach" else \
-        time_optimal.brake_time_optimal_windows
-    qdot = jnp.asarray([s[0] for s in states])
-    phi = jnp.asarray([s[1] for s in states])
+class Joint(NamedTuple):
+    """One joint as the per-joint functions see it (traced scalars): normalized sqrt(e_SL) and
+    D, and the scales omega [rad/s] and u_max [rad/s] (both 1 in normalized mode)."""
 
-    def times(a, d, omega, u):
-        sol = jax.vmap(lambda v, p: solve(v, p, a, d))(qdot / u, omega * phi / u)
-        return jnp.where(sol.feasible, sol.t_f, jnp.nan) / omega
-
-    return times
+    sqrt_esl: jax.Array
+    damping: jax.Array
+    omega: jax.Array
+    u_max: jax.Array
 
 
-def point_function(quantities: tuple, physical: bool, states: tuple = (), problems: tuple = ()):
-    """The per-joint function of the chosen quantities (cached: one compile per sweep shape).
+class Options(NamedTuple):
+    """What a sweep's config adds to the joint (hashable: part of the compile cache key)."""
+
+    physical: bool = False
+    states: tuple = ()  # ((qdot, phi), ...) for min_time, physical units in physical mode
+    problems: tuple = ()  # subset of PROBLEMS
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One output variable of a quantity (a per-point value, or `extra_dims` per point)."""
+
+    name: str
+    dtype: str  # a NetCDF-3 dtype: int8, int16, int32, float32, float64
+    long_name: str
+    units: str | None = None
+    flag_values: tuple | None = None
+    flag_meanings: str | None = None
+    extra_dims: tuple = ()
+    physical_only: bool = False  # only in physical mode (e.g. areas in rad^2/s)
+
+    def attrs(self) -> dict:
+        out = {"long_name": self.long_name}
+        if self.units is not None:
+            out["units"] = self.units
+        if self.flag_values is not None:
+            out["flag_values"] = np.asarray(self.flag_values, self.dtype)
+            out["flag_meanings"] = self.flag_meanings
+        return out
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """A registered quantity: `point(joint, options) -> {variable name: value}` for one joint."""
+
+    name: str
+    point: Callable  # (Joint, Options) -> dict[str, jax array]
+    variables: tuple  # Variable, ...; or a callable Options -> tuple of Variable
+    doc: str = ""
+    inputs: tuple = ("sqrt_esl", "damping", "omega", "u_max")  # the Joint fields it reads
+    in_map: bool = False  # part of `reachset map`'s output
+    block_per_device: int = DEFAULT_BLOCK_PER_DEVICE  # smaller for expensive points
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    compiler_options: tuple = ()  # sorted items for `jax.jit`
+    check: Callable | None = field(default=None, compare=False)  # (outputs dict) -> None
+
+    def variables_for(self, options: Options) -> tuple:
+        out = self.variables(options) if callable(self.variables) else self.variables
+        return tuple(v for v in out if options.physical or not v.physical_only)
+
+    @property
+    def damping_only(self) -> bool:
+        return tuple(self.inputs) == ("damping",)
+
+
+REGISTRY: dict[str, Quantity] = {}
+
+
+def register(quantity: Quantity) -> Quantity:
+    """Add `quantity` (its name and variable names must be new); returns it."""
+    if quantity.name in REGISTRY:
+        raise ValueError(f"quantity {quantity.name!r} is already registered")
+    every = Options(True, (), PROBLEMS)  # every variable a quantity can give
+    taken = {v.name for q in REGISTRY.values() for v in q.variables_for(every)}
+    mine = {v.name for v in quantity.variables_for(every)}
+    if taken & mine:
+        raise ValueError(f"quantity {quantity.name!r}: variable(s) {sorted(taken & mine)} are "
+                         "already registered")
+    REGISTRY[quantity.name] = quantity
+    return quantity
+
+
+def unregister(name: str) -> None:
+    """Remove a quantity (tests that register a temporary one)."""
+    REGISTRY.pop(name)
+
+
+def names() -> tuple:
+    return tuple(REGISTRY)
+
+
+def variables(quantities, options: Options | None = None) -> dict:
+    """name -> Variable of the chosen quantities, in registry order."""
+    options = Options() if options is None else options
+    chosen = set(quantities)
+    return {v.name: v for q in REGISTRY.values() if q.name in chosen
+            for v in q.variables_for(options)}
+
+
+def block_per_device(quantities) -> int:
+    return min(REGISTRY[q].block_per_device for q in quantities)
+
+
+def chunk_size(quantities) -> int:
+    return min(REGISTRY[q].chunk_size for q in quantities)
+
+
+def compiler_options(quantities) -> dict | None:
+    merged = {k: v for q in quantities for k, v in REGISTRY[q].compiler_options}
+    return merged or None
+
+
+def point_function(quantities, physical: bool = False, states: tuple = (),
+                   problems: tuple = ()):
+    """The per-joint function `fn(sqrt_esl, damping, omega, u_max) -> dict` of the chosen
+    quantities, each output cast to its registered dtype (cached: one compile per sweep shape).
     `states` are (qdot, phi) pairs in physical units (normalized in normalized mode)."""
-    return _point_function(tuple(quantities), bool(physical), tuple(states), tuple(problems))
+    qs = tuple(REGISTRY[q] for q in REGISTRY if q in set(quantities))
+    return _point_function(qs, Options(bool(physical), tuple(states), tuple(problems)))
 
 
 @cache
-def _point_function(quantities: tuple, physical: bool, states: tuple, problems: tuple):
-    solvers = {p: _min_time(p, states) for p in problems}
-
+def _point_function(qs: tuple, options: Options):
     def point(a, d, omega, u):
-        out = {}
-        if "labels" in quantities:
-            r, b, s, reg = regions.label(a, d)
-            out |= {"reach_case": r, "brake_case": b, "r_subset_b": s, "region": reg}
-        eps = closed_forms.eps_max(a, d)
-        if "eps_max" in quantities:
-            out["eps_max"] = eps
-        if "qdot_max" in quantities:
-            out["qdot_max"] = eps * u
-        if "areas" in quantities:
-            out["reach_area"] = areas.reachable_area(a, d)
-            out["brake_area"] = areas.brakable_area(a, d)
-            if physical:
-                factor = areas.physical_area_factor(omega, u)
-                out["reach_area_phys"] = out["reach_area"] * factor
-                out["brake_area_phys"] = out["brake_area"] * factor
-        for problem, times in solvers.items():
-            out[f"min_time_{problem}"] = times(a, d, omega, u)
+        joint, out = Joint(a, d, omega, u), {}
+        for q in qs:
+            values = q.point(joint, options)
+            for v in q.variables_for(options):
+                out[v.name] = jnp.asarray(values[v.name]).astype(v.dtype)
         return out
 
     return point
+
+
+def map_quantities() -> tuple:
+    """The registered quantities of `reachset map`, in registry order."""
+    return tuple(q for q in REGISTRY if REGISTRY[q].in_map)
+
+
+def grid_function(quantities):
+    """`fn(sqrt_esl, damping) -> dict` of the chosen (normalized) quantities: omega = u_max = 1."""
+    return _grid_function(tuple(REGISTRY[q] for q in quantities))
+
+
+@cache
+def _grid_function(qs: tuple):
+    inner = _point_function(qs, Options())
+    return lambda a, d: inner(a, d, jnp.float64(1.0), jnp.float64(1.0))
+
+
+def damping_function(quantities):
+    """`fn(damping) -> dict` of the chosen damping-only quantities (boundary curves)."""
+    return _damping_function(tuple(REGISTRY[q] for q in quantities))
+
+
+@cache
+def _damping_function(qs: tuple):
+    inner = _point_function(qs, Options())
+    return lambda d: inner(jnp.float64(jnp.nan), d, jnp.float64(1.0), jnp.float64(1.0))
+
+
+# --- the quantities ------------------------------------------------------------------------
+
+
+class RegionZeroWarning(UserWarning):
+    """Some points got a combination of cases outside the eight regions (docs/theory.md)."""
+
+
+def warn_region_zero(outputs: dict) -> None:
+    region = np.asarray(outputs["region"])
+    count = int(np.count_nonzero(region == 0))
+    if count and jax.process_index() == 0:
+        warnings.warn(f"{count} of {region.size} points have a combination of reach case, brake "
+                      "case and R subset of B outside the eight regions (region 0, "
+                      "docs/theory.md)", RegionZeroWarning, stacklevel=3)
+
+
+def _labels(j: Joint, _: Options) -> dict:
+    r, b, s, reg = regions.label(j.sqrt_esl, j.damping)
+    return {"reach_case": r, "brake_case": b, "r_subset_b": s, "region": reg}
+
+
+register(Quantity(
+    "labels", _labels, doc="reaching and braking cases, R subset of B, design region",
+    inputs=("sqrt_esl", "damping"), in_map=True, check=warn_region_zero, variables=(
+        Variable("reach_case", "int8", "reaching case (Sec. III-A)", flag_values=(1, 2, 3),
+                 flag_meanings="r1 r2 r3"),
+        Variable("brake_case", "int8", "braking case (Sec. III-B)", flag_values=(1, 2),
+                 flag_meanings="b1 b2"),
+        Variable("r_subset_b", "int8", "reachable set is a subset of the brakable set (direct "
+                 "containment)", flag_values=(0, 1), flag_meanings="no yes"),
+        Variable("region", "int8", "design region of Fig. 10 (numbering of docs/theory.md), 0: "
+                 "none of the eight", flag_values=tuple(range(9)),
+                 flag_meanings=" ".join(REGION_NAMES)),
+    )))
+
+register(Quantity(
+    "eps_max", lambda j, _: {"eps_max": closed_forms.eps_max(j.sqrt_esl, j.damping)},
+    doc="maximum velocity increase", inputs=("sqrt_esl", "damping"), in_map=True,
+    variables=(Variable("eps_max", "float64", "maximum velocity increase qdot_max / u_max "
+                        "(eqs. 19 and 22)", units="1"),)))
+
+register(Quantity(
+    "qdot_max", lambda j, _: {"qdot_max": closed_forms.eps_max(j.sqrt_esl, j.damping) * j.u_max},
+    doc="maximum link velocity",
+    variables=(Variable("qdot_max", "float64", "maximum link velocity eps_max * u_max",
+                        units="rad/s"),)))
+
+
+def _areas(j: Joint, options: Options) -> dict:
+    out = {"reach_area": areas.reachable_area(j.sqrt_esl, j.damping),
+           "brake_area": areas.brakable_area(j.sqrt_esl, j.damping)}
+    if options.physical:
+        factor = areas.physical_area_factor(j.omega, j.u_max)
+        out["reach_area_phys"] = out["reach_area"] * factor
+        out["brake_area_phys"] = out["brake_area"] * factor
+    return out
+
+
+register(Quantity(
+    "areas", _areas, doc="areas of R and B", variables=(
+        Variable("reach_area", "float64", "area of R in normalized (v, p)", units="1"),
+        Variable("brake_area", "float64", "area of B in normalized (v, p)", units="1"),
+        Variable("reach_area_phys", "float64", "area of R in (qdot, phi)", units="rad^2/s",
+                 physical_only=True),
+        Variable("brake_area_phys", "float64", "area of B in (qdot, phi)", units="rad^2/s",
+                 physical_only=True),
+    )))
+
+
+def _min_time(j: Joint, options: Options) -> dict:
+    # every half-period window in the traced function: joints with large sqrt(e_SL) and small D
+    # need more than J half periods (`time_optimal.brake_time_optimal_windows`)
+    qdot = jnp.asarray([s[0] for s in options.states])
+    phi = jnp.asarray([s[1] for s in options.states])
+    out = {}
+    for problem in options.problems:
+        solve = time_optimal.reach_time_optimal_windows if problem == "reach" else \
+            time_optimal.brake_time_optimal_windows
+        sol = jax.vmap(lambda v, p, solve=solve: solve(v, p, j.sqrt_esl, j.damping))(
+            qdot / j.u_max, j.omega * phi / j.u_max)
+        out[f"min_time_{problem}"] = jnp.where(sol.feasible, sol.t_f, jnp.nan) / j.omega
+    return out
+
+
+_MIN_TIME_VARIABLES = {
+    "reach": Variable("min_time_reach", "float64", "minimum time to reach the state from rest; "
+                      "NaN outside R", units="s (normalized: tau)", extra_dims=("state",)),
+    "brake": Variable("min_time_brake", "float64", "minimum time to brake the state to rest; "
+                      "NaN outside B", units="s (normalized: tau)", extra_dims=("state",)),
+}
+
+register(Quantity(
+    "min_time", _min_time, doc="minimum times to reach / brake given states",
+    variables=lambda options: tuple(_MIN_TIME_VARIABLES[p] for p in options.problems),
+    block_per_device=256, chunk_size=4096,
+    compiler_options=tuple(sorted(time_optimal.FAST_COMPILE.items()))))
+
+
+def _boundaries(j: Joint, _: Options) -> dict:
+    d = j.damping
+    return {"r12": closed_forms.sqrt_esl_r12(d), "r23": closed_forms.sqrt_esl_r23(d),
+            "b12": closed_forms.sqrt_esl_b12(d), "rsubb": regions.rsubb(d)}
+
+
+register(Quantity(
+    "boundaries", _boundaries, doc="the region boundaries in sqrt(e_SL) at the joint's D",
+    inputs=("damping",), in_map=True, block_per_device=256, variables=(
+        Variable("r12", "float64", "sqrt(e_SL) of the r1/r2 boundary, eq. (25); inf: none"),
+        Variable("r23", "float64", "sqrt(e_SL) of the r2/r3 boundary, eq. (27)"),
+        Variable("b12", "float64", "sqrt(e_SL) of the b1/b2 boundary, eq. (28); inf: none"),
+        Variable("rsubb", "float64", "smallest sqrt(e_SL) from which R is a subset of B; 0: for "
+                 "every sqrt(e_SL), inf: for none"),
+    )))
+
+QUANTITIES = REGISTRY  # `name in QUANTITIES`, `", ".join(QUANTITIES)`: the registered names
