@@ -1,6 +1,6 @@
-"""Real `reachset sweep` subprocesses: SIGKILL mid-run then --resume, 2 host devices, and two
-jax.distributed processes on localhost; each must equal the uninterrupted in-process run bit
-for bit."""
+"""Real `reachset sweep` subprocesses: SIGKILL mid-run then --resume (a Zarr store), 2 host
+devices, and two jax.distributed processes on localhost writing disjoint blocks of one store;
+each must equal the uninterrupted in-process run bit for bit."""
 
 import os
 import signal
@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
+import zarr
 
 from sweeps.cli import main
 
@@ -60,12 +61,15 @@ def _cmd(cfg, out, *extra):
             *extra]
 
 
-def _chunks(folder: Path) -> int:
-    return len(list(folder.glob("chunk_*.nc"))) if folder.is_dir() else 0
+def _chunks(store: Path) -> int:
+    """Blocks whose digest is written (one zarr chunk file each under _blocks/sha256)."""
+    folder = store / "_blocks" / "sha256" / "c"
+    return sum(1 for p in folder.iterdir() if not p.name.endswith(".partial")) if folder.is_dir() \
+        else 0
 
 
 def _kill_after(cmd, folder: Path, at_least: int, timeout: float = 240.0) -> int:
-    """Start `cmd`, SIGKILL it once `at_least` chunk files exist; returns how many existed."""
+    """Start `cmd`, SIGKILL it once `at_least` blocks are stored; returns how many were."""
     proc = subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     deadline = time.monotonic() + timeout
@@ -82,7 +86,7 @@ def _kill_after(cmd, folder: Path, at_least: int, timeout: float = 240.0) -> int
 
 
 def _assert_same(a: Path, b: Path) -> None:
-    with xr.open_dataset(a) as x, xr.open_dataset(b) as y:
+    with xr.open_dataset(a, chunks=None) as x, xr.open_dataset(b, chunks=None) as y:
         assert sorted(x.data_vars) == sorted(y.data_vars)
         for name in x.variables:
             assert x[name].dims == y[name].dims and x[name].dtype == y[name].dtype
@@ -93,12 +97,11 @@ def _assert_same(a: Path, b: Path) -> None:
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     cfg = tmp_path / "long.toml"
     cfg.write_text(LONG)
-    out = tmp_path / "killed.nc"
-    folder = tmp_path / "killed.nc.chunks"
-    first = _kill_after(_cmd(cfg, out), folder, 1)
-    assert 1 <= first < 12 and not out.exists()
-    second = _kill_after(_cmd(cfg, out, "--resume"), folder, first + 2)  # killed again
-    assert second < 12 and not out.exists()
+    out = tmp_path / "killed.zarr"
+    first = _kill_after(_cmd(cfg, out), out, 1)
+    assert 1 <= first < 12 and not zarr.open_group(out).attrs["complete"]
+    second = _kill_after(_cmd(cfg, out, "--resume"), out, first + 2)  # killed again
+    assert second < 12 and not zarr.open_group(out).attrs["complete"]
     done = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -108,6 +111,9 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert again.returncode == 0 and "nothing to do" in again.stdout
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "straight.nc"), "--no-progress"]) == 0
     _assert_same(out, tmp_path / "straight.nc")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "killed.zarr", "killed.zarr.lock", "long.toml", "straight.nc", "straight.nc.lock"]
+    assert not list(out.rglob("*.partial"))
 
 
 def _free_port() -> int:
@@ -125,7 +131,7 @@ def test_two_devices_and_two_processes_equal_one(tmp_path):
     assert two_dev.returncode == 0, two_dev.stderr[-2000:]
     assert "2 device(s)" in two_dev.stdout
     dist = ["--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2"]
-    procs = [subprocess.Popen(_cmd(cfg, tmp_path / "proc2.nc", *dist, "--process-id", str(i)),
+    procs = [subprocess.Popen(_cmd(cfg, tmp_path / "proc2.zarr", *dist, "--process-id", str(i)),
                               cwd=ROOT, env=_env(2), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in (0, 1)]
     try:
@@ -136,8 +142,8 @@ def test_two_devices_and_two_processes_equal_one(tmp_path):
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err[-2000:]
     assert "2 process(es) x 2 device(s)" in outs[0][0]
-    assert "process 1: computed 3 chunks" in outs[1][0]  # 7 chunks: 0, 2, 4, 6 and 1, 3, 5
+    assert "process 1: computed 3 blocks" in outs[1][0]  # 7 blocks: 0, 2, 4, 6 and 1, 3, 5
     _assert_same(tmp_path / "one.nc", tmp_path / "dev2.nc")
-    _assert_same(tmp_path / "one.nc", tmp_path / "proc2.nc")
+    _assert_same(tmp_path / "one.nc", tmp_path / "proc2.zarr")
     with xr.open_dataset(tmp_path / "one.nc") as ds:
         assert ds.eps_max.dims == ("point",) and np.unique(ds.region.values).size >= 4
