@@ -1,20 +1,58 @@
-"""Per-run metrics of a braking run (issue 6): braking time, maximum deflection, maximum
-motor-velocity ratio and energy. Written for one run; vmap for a batch."""
+"""Per-run metrics of a braking run (issue 6): braking time, status, maximum deflection, maximum
+motor-velocity ratio and energy. Written for one run; vmap for a batch.
+
+Status of a run (``STATUS_NAMES``, stored as int8 with CF ``flag_values``/``flag_meanings``):
+
+* ``braked`` (0): inside the valid range at every step and settled (``braking_time`` finite);
+* ``never_braked`` (1): inside the valid range at every step, still above the threshold at
+  the end of the run (``braking_time`` inf);
+* ``diverged`` (2): some step left the valid range of ``nbody.lwr4.valid_state`` (non-finite,
+  |qdot_i| > QDOT_MAX or |phi_i| > PHI_MAX); its braking time is NaN, never a number, and it is
+  excluded from every statistic;
+* ``at_rest`` (3): valid, and the reference peaks are below the rest floors (REST_QDOT,
+  REST_PHI): nothing moved, nothing to brake; braking time 0.
+
+A diverged run is never braked, whatever its envelopes look like after the divergence.
+"""
 
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
+
+from nbody import lwr4
 
 BRAKED_FRACTION = 0.01  # "below 1% of their peak"
+BRAKED, NEVER_BRAKED, DIVERGED, AT_REST = 0, 1, 2, 3
+STATUS_NAMES = ("braked", "never_braked", "diverged", "at_rest")
+REST_QDOT = 1e-6  # rad/s: a reference peak below it (and REST_PHI) is an arm at rest
+REST_PHI = 1e-6  # rad
+
+
+def status_attrs() -> dict:
+    """CF flag attributes of a status variable (int8)."""
+    return {"flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8),
+            "flag_meanings": " ".join(STATUS_NAMES),
+            "long_name": "run status: braked, never braked within the run, diverged (left the "
+                         "valid range: non-finite, |qdot_i| > %g rad/s or |phi_i| > %.4g rad), "
+                         "at rest (nothing to brake)" % (lwr4.QDOT_MAX, lwr4.PHI_MAX)}
+
+
+def status_counts(status) -> dict:
+    """{name: count} of an array of statuses, every name present (the counts sum to its size)."""
+    status = np.asarray(status).ravel()
+    return {name: int(np.sum(status == i)) for i, name in enumerate(STATUS_NAMES)}
 
 
 class Metrics(NamedTuple):
-    """braking_time [s after activation] (inf: never braked within the run), max_deflection
-    max_i,t |phi_i| [rad], max_motor_velocity_ratio max_i,t |theta_dot_d,i| / theta_dot_max,i,
-    energy_at_activation and energy_final: kinetic + elastic energy [J], max_command_excess:
-    the largest max_i |u_i| / u_max,i - 1 before the safety clip (<= 0 up to rounding)."""
+    """braking_time [s after activation] (inf: never braked within the run, NaN: diverged, 0:
+    at rest), status (int8, module docstring), max_deflection max_i,t |phi_i| [rad],
+    max_motor_velocity_ratio max_i,t |theta_dot_d,i| / theta_dot_max,i, energy_at_activation
+    and energy_final: kinetic + elastic energy [J], max_command_excess: the largest
+    max_i |u_i| / u_max,i - 1 before the safety clip (<= 0 up to rounding)."""
 
     braking_time: jnp.ndarray
+    status: jnp.ndarray
     max_deflection: jnp.ndarray
     max_motor_velocity_ratio: jnp.ndarray
     energy_at_activation: jnp.ndarray
@@ -31,6 +69,9 @@ def braking_time(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACT
     threshold of its own at the noise level. Args: full-rate envelopes (n_steps,); peaks:
     optional (qdot, phi) reference peaks replacing the run's own maxima (the braking study uses
     the peaks before activation, the same for every controller of a scenario).
+
+    This is the settling time of the envelopes only; ``run_status`` says whether it means
+    anything (a diverged run's envelopes are not a braking).
     """
     n = qdot_peak.shape[-1]
     k = jnp.arange(n)
@@ -41,9 +82,24 @@ def braking_time(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACT
     return jnp.where(last < n - 1, (last + 1) * dt - activation_time, jnp.inf)
 
 
+def run_status(settle_time, qdot_peak, phi_peak, peaks=None):
+    """(status int8, braking time) of one run from its settling time (``braking_time``) and its
+    full-rate envelopes: diverged if any step is outside ``lwr4.valid_state`` (NaN time), else
+    at rest if the reference peaks (default: the run's maxima) are below the rest floors (time
+    0), else braked (finite time) or never braked (inf)."""
+    valid = jnp.all(lwr4.valid_state(qdot_peak, phi_peak, jnp))
+    ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
+    rest = (ref_qdot <= REST_QDOT) & (ref_phi <= REST_PHI)
+    status = jnp.where(~valid, DIVERGED, jnp.where(
+        rest, AT_REST, jnp.where(jnp.isfinite(settle_time), BRAKED, NEVER_BRAKED)))
+    time = jnp.where(~valid, jnp.nan, jnp.where(rest, 0.0, settle_time))
+    return status.astype(jnp.int8), time
+
+
 def metrics(traj, activation_time, dt) -> Metrics:
-    """Metrics of one run from its Trajectory (``simulate.Trajectory``)."""
+    """Metrics of one run from its Trajectory (``nbody.scenario.Trajectory``)."""
     k_act = jnp.clip(jnp.round(activation_time / dt).astype(int), 0, traj.energy.shape[-1] - 1)
-    return Metrics(braking_time(traj.qdot_peak, traj.phi_peak, activation_time, dt),
-                   jnp.max(traj.phi_peak), jnp.max(traj.ratio), traj.energy[k_act],
+    settle = braking_time(traj.qdot_peak, traj.phi_peak, activation_time, dt)
+    status, time = run_status(settle, traj.qdot_peak, traj.phi_peak)
+    return Metrics(time, status, jnp.max(traj.phi_peak), jnp.max(traj.ratio), traj.energy[k_act],
                    traj.energy[-1], jnp.max(traj.excess))

@@ -6,7 +6,7 @@ Each control step (period dt):
 2. Modal state qdot_Q = Q^-1 qdot, phi_Q = Q^-1 phi with phi = theta_d - q, Q^-1 = Q^T K.
 3. Modal input bounds b (Algorithm 1 / closed form, or balanced; ``bounds``).
 4. Per mode, the 1-DOF time-optimal braking feedback on the normalized state
-   v_j = qdot_Q,j / b_j, p_j = omega_j phi_Q,j / b_j (NOTES.md normalization with u_max = b_j):
+   v_j = qdot_Q,j / b_j, p_j = omega_j phi_Q,j / b_j (the normalization of docs/theory.md with u_max = b_j):
    s_j = feedback(v_j, p_j, sqrt_esl, D_j), u_Q,j = b_j s_j.
 5. Retransform u = Q u_Q; the caller integrates theta_d += u dt and sends theta_d to the joint
    impedance controller tau = K_J (theta_d - q) - D_J qdot (+ gravity compensation).
@@ -36,6 +36,7 @@ Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at e
 command ever exceeds the limit, whatever the feedback returns (``Command.ratio``).
 """
 
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax
@@ -45,7 +46,6 @@ from nbody import bounds as _bounds
 from nbody.damping import damping_injection
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
 
-CONTROLLERS = ("off", "decoupled", "decoupled-balanced", "per-joint", "damping-injection")
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
 
@@ -162,12 +162,152 @@ def _balanced_reference(state, Q, K, b_now):
     return ref, new
 
 
+# --- the controller registry -------------------------------------------------------------------
+
+
+class Step(NamedTuple):
+    """What a controller law sees at one control step (see ``brake_command`` for the units)."""
+
+    feedback: Callable
+    M: jnp.ndarray
+    qdot: jnp.ndarray
+    phi: jnp.ndarray
+    stiffness: jnp.ndarray
+    joint_damping: jnp.ndarray
+    u_max: jnp.ndarray
+    dt: float
+    state: BrakeState
+    sampled: bool
+    discretization: str
+    damping_gain: object
+
+
+class Controller(NamedTuple):
+    """A registered braking controller: ``law(step: Step) -> (u (n,), BrakeState)`` gives the
+    motor velocity command before the safety clip (``brake_command`` checks and clips it);
+    ``color`` is its colour in the figures; ``description`` one line for --help and docs."""
+
+    name: str
+    law: Callable
+    color: str
+    description: str
+
+
+_REGISTRY: dict[str, Controller] = {}
+
+
+def register_controller(name: str, law: Callable, *, color: str = "0.3",
+                        description: str = "") -> Controller:
+    """Add a controller: the one registration that `reachset brake` (its --controller
+    choices), the braking study (study.controllers and its default), the figures' colour table
+    and the benchmarks pick up. Re-registering a name replaces it."""
+    if not isinstance(name, str) or not name or name.strip() != name:
+        raise ValueError(f"a controller name must be a non-empty string, got {name!r}")
+    spec = Controller(name, law, color, description)
+    _REGISTRY[name] = spec
+    return spec
+
+
+def unregister_controller(name: str) -> None:
+    """Remove a registered controller (tests that register a dummy one clean up with this)."""
+    _REGISTRY.pop(name, None)
+
+
+def controller(name: str) -> Controller:
+    """The registered controller `name` (ValueError naming the registered ones otherwise)."""
+    try:
+        return _REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"controller must be one of {tuple(_REGISTRY)}, got {name!r}") from None
+
+
+_lookup = controller  # brake_command's argument `controller` shadows the function
+
+
+class _Names(Sequence):
+    """The registered controller names, in registration order (a live view of the registry)."""
+
+    def __getitem__(self, i):
+        return tuple(_REGISTRY)[i]
+
+    def __len__(self):
+        return len(_REGISTRY)
+
+    def __contains__(self, name):
+        return name in _REGISTRY
+
+    def __repr__(self):
+        return repr(tuple(_REGISTRY))
+
+
+CONTROLLERS = _Names()
+
+
+def _off(st: Step):
+    return jnp.zeros_like(st.qdot), st.state
+
+
+def _damping_injection(st: Step):  # classical baseline: no feedback law, no modes
+    return damping_injection(st.M, st.phi, st.stiffness, st.u_max, st.dt, st.damping_gain), st.state
+
+
+def _modes(st: Step, v, p, damping, h):
+    modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None))
+    return modes(st.feedback, v, p, damping, h, st.sampled, st.discretization)
+
+
+def _per_joint(st: Step):
+    m_ii = jnp.diagonal(st.M)
+    omega = jnp.sqrt(st.stiffness / m_ii)
+    damping = st.joint_damping / (2.0 * jnp.sqrt(st.stiffness * m_ii))
+    s = _modes(st, st.qdot / st.u_max, omega * st.phi / st.u_max, damping, omega * st.dt)
+    return st.u_max * s, st.state
+
+
+def _decoupled_law(balanced: bool):
+    def law(st: Step):
+        K = jnp.diag(st.stiffness)
+        Q, m_q = decouple(st.M, K)
+        omega = modal_frequencies(m_q)
+        Qinv = modal_inverse(Q, K)
+        qdot_q, phi_q = Qinv @ st.qdot, Qinv @ st.phi
+        state = st.state
+        if not balanced:
+            b = _bounds.modal_input_bounds(Q, st.u_max, "paper")
+        else:
+            amplitude = jnp.hypot(qdot_q, omega * phi_q)
+            b_now = _bounds.modal_input_bounds(Q, st.u_max, "balanced", amplitude=amplitude,
+                                               omega=omega, dt=st.dt if st.sampled else 0.0)
+            ref, state = _balanced_reference(state, Q, K, b_now)
+            b = _bounds.scaled_box_factor(Q, st.u_max, ref) * ref
+        c_q = jnp.diagonal(Q.T @ jnp.diag(st.joint_damping) @ Q)
+        damping = 0.5 * c_q * omega
+        s = _modes(st, qdot_q / b, omega * phi_q / b, damping, omega * st.dt)
+        return Q @ (b * s), state
+
+    return law
+
+
+# Registration order is the order of the CLI's choices and of the study's default list.
+register_controller("off", _off, color="0.55",
+                    description="no braking: theta_d held (the free oscillation)")
+register_controller("damping-injection", _damping_injection, color="#8c564b",
+                    description="classical baseline: theta_dot_d = -k phi per joint "
+                                "(nbody.damping, gain tuned per stiffness)")
+register_controller("per-joint", _per_joint, color="#ff7f0e",
+                    description="the 1-DOF law per joint with M_ii (no decoupling)")
+register_controller("decoupled", _decoupled_law(False), color="#1f77b4",
+                    description="Fig. 12: decoupled modes, paper box of Algorithm 1")
+register_controller("decoupled-balanced", _decoupled_law(True), color="#2ca02c",
+                    description="Fig. 12 with balanced modal bounds anchored at activation")
+
+
 def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, u_max, dt,
                   state=None, *, sampled=True, discretization="euler", damping_gain=None):
     """The controller's motor velocity command for one step (Fig. 12).
 
     Args:
-        controller: one of CONTROLLERS (static).
+        controller: a registered controller name (``CONTROLLERS``; static).
         feedback: 1-DOF braking law feedback(v, p, sqrt_esl, damping) -> s (static).
         M: (n, n) mass matrix; qdot, phi: (n,) link velocity [rad/s], deflection theta_d - q [rad].
         stiffness, joint_damping, u_max: (n,) K_J [Nm/rad], D_J [Nms/rad], theta_dot_max [rad/s].
@@ -188,41 +328,11 @@ def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, 
     modes settle at the end, later than with the paper box); anchored bounds keep each mode on
     its own time-optimal arc, like the paper's box.
     """
-    if controller not in CONTROLLERS:
-        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+    law = _lookup(controller).law
     n = qdot.shape[0]
     state = initial_state(n) if state is None else state
-    modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None))
-    if controller == "off":
-        u = jnp.zeros_like(qdot)
-    elif controller == "damping-injection":  # classical baseline: no feedback law, no modes
-        u = damping_injection(M, phi, stiffness, u_max, dt, damping_gain)
-    elif controller == "per-joint":
-        m_ii = jnp.diagonal(M)
-        omega = jnp.sqrt(stiffness / m_ii)
-        damping = joint_damping / (2.0 * jnp.sqrt(stiffness * m_ii))
-        s = modes(feedback, qdot / u_max, omega * phi / u_max, damping, omega * dt, sampled,
-                  discretization)
-        u = u_max * s
-    else:
-        K = jnp.diag(stiffness)
-        Q, m_q = decouple(M, K)
-        omega = modal_frequencies(m_q)
-        Qinv = modal_inverse(Q, K)
-        qdot_q, phi_q = Qinv @ qdot, Qinv @ phi
-        if controller == "decoupled":
-            b = _bounds.modal_input_bounds(Q, u_max, "paper")
-        else:
-            amplitude = jnp.hypot(qdot_q, omega * phi_q)
-            b_now = _bounds.modal_input_bounds(Q, u_max, "balanced", amplitude=amplitude,
-                                               omega=omega, dt=dt if sampled else 0.0)
-            ref, state = _balanced_reference(state, Q, K, b_now)
-            b = _bounds.scaled_box_factor(Q, u_max, ref) * ref
-        c_q = jnp.diagonal(Q.T @ jnp.diag(joint_damping) @ Q)
-        damping = 0.5 * c_q * omega
-        s = modes(feedback, qdot_q / b, omega * phi_q / b, damping, omega * dt, sampled,
-                  discretization)
-        u = Q @ (b * s)
+    u, state = law(Step(feedback, M, qdot, phi, stiffness, joint_damping, u_max, dt, state,
+                        sampled, discretization, damping_gain))
     excess = jnp.max(jnp.abs(u) / u_max) - 1.0
     u = jnp.clip(u, -u_max, u_max)
     return Command(u, jnp.max(jnp.abs(u) / u_max), excess), state

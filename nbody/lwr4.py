@@ -28,6 +28,7 @@ tau + tau_ext holds as in Sec. IV.
 """
 
 import math
+from functools import cache
 
 import mujoco
 import numpy as np
@@ -104,6 +105,157 @@ def mjcf(gravity: bool = True) -> str:
 def model(gravity: bool = True) -> mujoco.MjModel:
     """The compiled native model (dt = 1 ms, implicitfast, no contacts)."""
     return mujoco.MjModel.from_xml_string(mjcf(gravity))
+
+
+@cache
+def _shared_model() -> mujoco.MjModel:
+    # the mass matrix does not depend on gravity or gravcomp
+    return model(False)
+
+
+def mass_matrix(q, m: mujoco.MjModel | None = None) -> np.ndarray:
+    """M(q) [kg m^2], (7, 7) dense and symmetric, from MuJoCo (``mj_forward`` + ``mj_fullM``).
+
+    q: (7,) or (batch, 7) configurations [rad] -> (7, 7) or (batch, 7, 7). The one place the
+    project builds the arm's mass matrix on the host (the MJX simulation uses ``mjx.full_m``).
+    """
+    m = _shared_model() if m is None else m
+    q = np.asarray(q, dtype=float)
+    qs = q.reshape(-1, m.nv)
+    d = mujoco.MjData(m)
+    out = np.zeros((qs.shape[0], m.nv, m.nv))
+    for i, qi in enumerate(qs):
+        d.qpos[:] = qi
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, out[i])
+    return out.reshape(q.shape[:-1] + (m.nv, m.nv))
+
+
+# --- the valid range of the simulation ---------------------------------------------------------
+
+MAX_STEPS = 20_000
+"""Longest run [steps of DT] (20 s): the per-step envelopes of a run are held in memory."""
+
+MAX_OMEGA_DT = 1.5
+"""Step-stability limit: the largest omega_max * DT accepted, omega_max the arm's fastest
+undamped mode sqrt(max eig(M(q)^-1 K)) at the initial configuration.
+
+Where it comes from: MuJoCo's implicitfast integrator steps an undamped joint spring (the
+impedance torque K (theta_d - q) is an explicit actuator force) as semi-implicit Euler, whose
+one-step map [[1, h], [-h, 1 - h^2]] (h = omega dt) has eigenvalues on the unit circle only for
+h < 2; beyond 2 every run diverges geometrically. The margin to 2 covers the change of M(q) along
+the motion (omega_max is evaluated at q0 only) and the closed loop with the 1 kHz braking law
+(its sampled-data layer and deadbeat inputs use the same h). Checked against native MuJoCo
+(tests/test_nbody_validity.py): every controller stays bounded just below the limit, and the arm
+diverges with omega_max DT just above 2.
+"""
+
+PHI_MAX = math.pi / 2
+"""Largest joint deflection |theta_d,i - q_i| [rad] of the valid range. The joint is modelled
+as a linear torsion spring between motor and link; a deflection of a quarter turn or more has
+no physical counterpart (the LWR4's elastic joints deflect by well under 0.1 rad at their torque
+limits), and in practice a run beyond it has left the integrator's stable region (measured: legit
+pushes up to 20 N s deflect by at most 1.1 rad)."""
+
+QDOT_MAX = 0.5 / DT
+"""Largest link velocity |qdot_i| [rad/s] of the valid range: 0.5 rad per 1 ms step. The
+implicitfast step treats the velocity-dependent (Coriolis, centrifugal) forces explicitly and
+samples M(q) once a step, so it resolves the motion only while a joint turns by a small fraction
+of a radian per step (measured: pushes up to 20 N s stay below 90 rad/s; diverging runs pass
+1e3 rad/s within a few steps)."""
+
+
+def valid_state(qdot_peak, phi_peak, xp=np):
+    """Whether a step is inside the valid range: finite, max_i |qdot_i| <= QDOT_MAX and
+    max_i |phi_i| <= PHI_MAX (NaN compares False, so a non-finite state is invalid).
+    Works on the full-rate envelopes of ``simulate.Trajectory``; ``xp``: numpy or jax.numpy."""
+    return (qdot_peak <= QDOT_MAX) & (phi_peak <= PHI_MAX) & xp.isfinite(qdot_peak) & xp.isfinite(
+        phi_peak)
+
+
+def fastest_mode(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
+    """omega_max(q) = sqrt(max eig(M(q)^-1 K)) [rad/s] for configurations q (..., 7) and joint
+    stiffnesses (..., 7) or a scalar (K = diag(stiffness))."""
+    import scipy.linalg
+
+    M = mass_matrix(q, m)
+    Ms = M.reshape(-1, N_JOINTS, N_JOINTS)
+    k = np.broadcast_to(np.asarray(stiffness, dtype=float), M.shape[:-1]).reshape(-1, N_JOINTS)
+    w = [np.sqrt(scipy.linalg.eigh(np.diag(ki), Mi, eigvals_only=True).max())
+         for ki, Mi in zip(k, Ms)]
+    return np.asarray(w).reshape(M.shape[:-2])
+
+
+def step_number(q, stiffness, joint_damping=0.0, m: mujoco.MjModel | None = None) -> np.ndarray:
+    """h = omega_max DT sqrt(1 + 2 r / DT), r = max_i D_i / K_i: the number MAX_OMEGA_DT bounds.
+
+    The impedance law's damping -D qdot is an explicit actuator force too. Semi-implicit Euler of
+    a mode m x'' + c x' + x = 0 (h = omega dt, c / m = r omega^2 for D = r K) has the
+    characteristic polynomial z^2 - (2 - c dt / m - h^2) z + 1 - c dt / m, stable (Jury) iff
+    c dt / m < 2 and h^2 + 2 c dt / m < 4, i.e. iff h^2 (1 + 2 r / dt) < 4: damping lowers the
+    step limit. For D = 0 this is omega_max DT. q (..., 7); stiffness, joint_damping scalars or
+    (..., 7) (r is exact for D proportional to K, conservative otherwise)."""
+    k = np.asarray(stiffness, dtype=float)
+    r = np.max(np.broadcast_to(np.asarray(joint_damping, dtype=float) / k, np.shape(q)), axis=-1)
+    return fastest_mode(q, stiffness, m) * DT * np.sqrt(1.0 + 2.0 * r / DT)
+
+
+def max_stable_stiffness(q, joint_damping_ratio=0.0,
+                         m: mujoco.MjModel | None = None) -> np.ndarray:
+    """The largest uniform stiffness [Nm/rad] with ``step_number`` <= MAX_OMEGA_DT at q (..., 7),
+    for joint damping D = joint_damping_ratio * K (0: undamped)."""
+    scale = 1.0 + 2.0 * joint_damping_ratio / DT
+    return (MAX_OMEGA_DT / DT / fastest_mode(q, 1.0, m)) ** 2 / scale
+
+
+def max_stable_damping(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
+    """The largest uniform joint damping D [Nms/rad] with ``step_number`` <= MAX_OMEGA_DT at q for
+    the uniform stiffness (negative: the stiffness alone is beyond the limit)."""
+    h = fastest_mode(q, stiffness, m) * DT
+    return stiffness * DT / 2.0 * ((MAX_OMEGA_DT / h) ** 2 - 1.0)
+
+
+def push_energy(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = None):
+    """Energy [J] a unit end-effector push (1 N s along ``direction``, a constant force over
+    ``push_duration``) gives the arm at rest at q, in the linearized model (M frozen at q,
+    D = 0): mode j of (32) receives the modal impulse I_j = Q_j^T J^T d and keeps
+    I_j^2 / (2 m_q,j) * sinc^2(omega_j T / 2), the energy a rectangular pulse leaves in an
+    undamped oscillator. It scales with the push squared. q (..., 7); direction (..., 3)."""
+    import scipy.linalg
+
+    m = _shared_model() if m is None else m
+    q = np.asarray(q, dtype=float)
+    qs = q.reshape(-1, N_JOINTS)
+    ds = np.broadcast_to(np.asarray(direction, dtype=float), qs.shape[:-1] + (3,))
+    ks = np.broadcast_to(np.asarray(stiffness, dtype=float), qs.shape)
+    d = mujoco.MjData(m)
+    jac = np.zeros((3, m.nv))
+    ee = m.nbody - 1
+    out = np.zeros(qs.shape[0])
+    for i, (qi, di, ki) in enumerate(zip(qs, ds, ks)):
+        d.qpos[:] = qi
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        mujoco.mj_jacBodyCom(m, d, jac, None, ee)  # xfrc_applied acts at the body's com
+        m_q, Q = scipy.linalg.eigh(M, np.diag(ki))  # M Q = K Q diag(m_q), Q^T K Q = I (31)
+        omega = 1.0 / np.sqrt(m_q)
+        impulse = Q.T @ (jac.T @ (di / np.linalg.norm(di)))
+        out[i] = np.sum(impulse**2 / (2.0 * m_q) * np.sinc(omega * push_duration / 2 / np.pi)**2)
+    return out.reshape(q.shape[:-1])
+
+
+def max_push(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = None):
+    """The push [N s] beyond which a run is certain to leave the valid range (per run).
+
+    A push of P N s leaves the arm with the energy E = P^2 push_energy (linearized, D = 0 until
+    activation). An undamped oscillation holds half its energy elastic on time average, so the
+    deflections then reach sqrt(phi^T K phi / sum_i K_i) >= sqrt(E / sum_i K_i) at some time;
+    above PHI_MAX the run leaves the range. Hence P_max = PHI_MAX sqrt(sum_i K_i / push_energy).
+    """
+    ks = np.broadcast_to(np.asarray(stiffness, dtype=float), np.shape(q))
+    e = push_energy(q, direction, stiffness, push_duration, m)
+    return PHI_MAX * np.sqrt(ks.sum(axis=-1) / e)
 
 
 def velocity_limits() -> np.ndarray:

@@ -6,15 +6,21 @@ It follows the time convention of ``simulate`` exactly, including the mass matri
 forward pass (Batch's derived fields are, like mj_step's, one substep behind the state), so its
 results equal MJX's to rounding (tests: 1e-9). It is the cross-check of the MJX simulation and
 an engine option of ``reachset brake``.
+
+Divergence. Where MJX's state becomes NaN, MuJoCo's C engine warns (mjWARN_BADQACC) and resets
+the simulation to the model's default state, which would then look like an arm at rest. From
+the step a simulation's warning counter rises, its recorded values are NaN, exactly as MJX's,
+so that the metrics (``nbody.braking_metrics.run_status``) report it as diverged.
 """
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from mujoco import batch as mj_batch
 
 from nbody.controller import brake_command, impedance_torque, initial_state
-from nbody.simulate import Scenario, Trajectory
+from nbody.scenario import Scenario, Trajectory
 
 
 def _dense_m(m, packed):
@@ -51,35 +57,48 @@ def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, rec
     env = {k: np.zeros((nsim, n_steps))
            for k in ("qdot_peak", "phi_peak", "energy", "ratio", "excess")}
     rec = {k: np.zeros((nsim, n_rec, nv)) for k in ("q", "qdot", "theta_d", "u")}
-    for k in range(n_steps):
-        t = k * dt
-        q, qdot = qpos.copy(), qvel.copy()
-        M = _dense_m(m, packed_m)
-        phi = theta_d - q
-        cmd, new_memory = command(
-            jnp.asarray(M), jnp.asarray(qdot), jnp.asarray(phi), jnp.asarray(sc.stiffness),
-            jnp.asarray(sc.joint_damping), jnp.asarray(sc.u_max), memory)
-        u, ratio, excess = (np.asarray(x) for x in cmd)
-        active = (t >= sc.activation_time)[:, None]
-        live = jnp.asarray(active[:, 0])
-        memory = jax.tree.map(
-            lambda a, b, live=live: jnp.where(live.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-            new_memory, memory)
-        u = np.where(active, u, 0.0)
-        env["qdot_peak"][:, k] = np.abs(qdot).max(axis=1)
-        env["phi_peak"][:, k] = np.abs(phi).max(axis=1)
-        env["energy"][:, k] = 0.5 * np.einsum("bi,bij,bj->b", qdot, M, qdot) + 0.5 * np.sum(
-            sc.stiffness * phi * phi, axis=1)
-        env["ratio"][:, k] = np.where(active[:, 0], ratio, 0.0)
-        env["excess"][:, k] = np.where(active[:, 0], excess, 0.0)
-        if k % record_every == 0:
-            for key, val in (("q", q), ("qdot", qdot), ("theta_d", theta_d), ("u", u)):
-                rec[key][:, k // record_every] = val
-        theta_d = theta_d + u * dt
-        ctrl[:] = impedance_torque(theta_d, q, qdot, sc.stiffness, sc.joint_damping)
-        on = (t >= sc.push_start) & (t < sc.push_start + sc.push_duration)
-        xfrc[:] = 0.0
-        xfrc[:, ee_body, :3] = np.where(on[:, None], sc.push / sc.push_duration[:, None], 0.0)
-        batch.step()
+    bad = [int(getattr(mujoco.mjtWarning, f"mjWARN_BAD{x}")) for x in ("QPOS", "QVEL", "QACC")]
+    dead = np.zeros(nsim, dtype=bool)  # reset by the engine after a divergence
+    previous = mujoco.get_mju_user_warning()
+    # the engine's warning would go to the terminal and to MUJOCO_LOG.TXT in the working folder;
+    # the status reports it instead
+    mujoco.set_mju_user_warning(lambda message: None)
+    try:
+        for k in range(n_steps):
+            t = k * dt
+            q, qdot = qpos.copy(), qvel.copy()
+            M = _dense_m(m, packed_m)
+            phi = theta_d - q
+            cmd, new_memory = command(
+                jnp.asarray(M), jnp.asarray(qdot), jnp.asarray(phi), jnp.asarray(sc.stiffness),
+                jnp.asarray(sc.joint_damping), jnp.asarray(sc.u_max), memory)
+            u, ratio, excess = (np.asarray(x) for x in cmd)
+            active = (t >= sc.activation_time)[:, None]
+            live = jnp.asarray(active[:, 0])
+            memory = jax.tree.map(
+                lambda a, b, live=live: jnp.where(live.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                new_memory, memory)
+            u = np.where(active, u, 0.0)
+            env["qdot_peak"][:, k] = np.abs(qdot).max(axis=1)
+            env["phi_peak"][:, k] = np.abs(phi).max(axis=1)
+            env["energy"][:, k] = 0.5 * np.einsum("bi,bij,bj->b", qdot, M, qdot) + 0.5 * np.sum(
+                sc.stiffness * phi * phi, axis=1)
+            env["ratio"][:, k] = np.where(active[:, 0], ratio, 0.0)
+            env["excess"][:, k] = np.where(active[:, 0], excess, 0.0)
+            if dead.any():
+                for key in env:
+                    env[key][dead, k] = np.nan
+            if k % record_every == 0:
+                for key, val in (("q", q), ("qdot", qdot), ("theta_d", theta_d), ("u", u)):
+                    rec[key][:, k // record_every] = np.where(dead[:, None], np.nan, val)
+            theta_d = theta_d + u * dt
+            ctrl[:] = impedance_torque(theta_d, q, qdot, sc.stiffness, sc.joint_damping)
+            on = (t >= sc.push_start) & (t < sc.push_start + sc.push_duration)
+            xfrc[:] = 0.0
+            xfrc[:, ee_body, :3] = np.where(on[:, None], sc.push / sc.push_duration[:, None], 0.0)
+            batch.step()
+            dead |= (batch.warning[:, bad, 0] > 0).any(axis=1)
+    finally:
+        mujoco.set_mju_user_warning(previous)
     return Trajectory(env["qdot_peak"], env["phi_peak"], env["energy"], env["ratio"],
                       env["excess"], rec["q"], rec["qdot"], rec["theta_d"], rec["u"])

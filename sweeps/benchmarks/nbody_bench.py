@@ -1,24 +1,115 @@
 """n-DOF braking (issue 6): closed-loop batched MJX (7 DOF, batch 256, 1 kHz) against native
-MuJoCo (closed loop, and open-loop `mujoco.rollout` on all cores) of the same model."""
+MuJoCo (closed loop, and open-loop `mujoco.rollout` on all cores) of the same model.
 
-from reachset.feedback import brake_feedback
+``bench_braking`` is the measurement (it was ``nbody.simulate.bench_braking``); ``run`` turns it
+into the bench's rows. ``controller`` is any registered controller (``nbody.controller``).
+"""
+
+import os
+import time
+
 from sweeps.benchmarks.timing import Row
 
 
-def run(batch: int = 256, n_steps: int = 1000) -> list[Row]:
-    from nbody.simulate import bench_braking
+def _timed(fn, *args):
+    import jax
 
-    r = bench_braking(brake_feedback, batch=batch, n_steps=n_steps)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - t0
+
+
+def bench_braking(feedback, *, batch=256, n_steps=1000, controller="decoupled", seed=0,
+                  native_threads=0, gravity=True, breakdown=True) -> dict:
+    """Closed-loop batched MJX braking (7 DOF, 1 kHz) vs native MuJoCo, in one process.
+
+    Measures env-steps/s (batch * n_steps / wall time of a warm run; compile time apart) of:
+    MJX closed loop (jit(vmap(scan)) with the controller inside); the native closed loop
+    (``nbody.native``: mujoco.batch.Batch on native_threads threads, 0 = all cores, with the
+    same jitted controller between steps; its largest deviation from MJX is reported); native
+    open-loop ``mujoco.rollout`` of the same model and configurations on all cores (zero torque:
+    the cost does not depend on the values); and with ``breakdown`` MJX with controller "off"
+    (the simulator alone). ``feedback`` is the injected 1-DOF law.
+    """
+    import jax
+    import jax.numpy as jnp
+    import mujoco
+    import numpy as np
+    from mujoco import rollout as native_rollout
+
+    from nbody import lwr4
+    from nbody.native import rollout_native
+    from nbody.scenario import scenario
+    from nbody.simulate import mjx, rollout_batch
+
+    m = lwr4.model(gravity)
+    mx = mjx.put_model(m)
+    rng = np.random.default_rng(seed)
+    q0 = lwr4.random_configurations(rng, batch)
+    push = rng.normal(size=(batch, 3)) * 2.0
+    scs = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
+    steps = batch * n_steps
+    result = {"batch": batch, "n_steps": n_steps, "controller": controller,
+              "dtype": str(jnp.asarray(1.0).dtype), "cpu_count": os.cpu_count()}
+
+    def mjx_run(name):
+        run = jax.jit(lambda s: rollout_batch(mx, s, controller=name, feedback=feedback,
+                                              n_steps=n_steps, record_every=n_steps // 10))
+        t0 = time.perf_counter()
+        compiled = run.lower(scs).compile()
+        compile_s = time.perf_counter() - t0
+        _timed(compiled, scs)
+        traj, run_s = _timed(compiled, scs)
+        return traj, compile_s, run_s
+
+    traj, compile_s, run_s = mjx_run(controller)
+    result |= {"mjx_compile_s": compile_s, "mjx_run_s": run_s, "mjx_env_steps_per_s": steps / run_s}
+    if breakdown:
+        _, c_off, r_off = mjx_run("off")
+        result |= {"mjx_off_compile_s": c_off, "mjx_off_env_steps_per_s": steps / r_off}
+
+    threads = native_threads or os.cpu_count()
+    t0 = time.perf_counter()
+    nat = rollout_native(m, scs, controller=controller, feedback=feedback, n_steps=n_steps,
+                         record_every=n_steps // 10, nthread=threads)
+    nat_s = time.perf_counter() - t0
+    result |= {"native_closed_loop_threads": threads, "native_closed_loop_run_s": nat_s,
+               "native_closed_loop_env_steps_per_s": steps / nat_s,
+               "native_vs_mjx_max_abs_q": float(np.abs(nat.q - np.asarray(traj.q)).max())}
+
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0 = np.zeros((batch, mujoco.mj_stateSize(m, spec)))
+    d = mujoco.MjData(m)
+    for i in range(batch):
+        d.qpos[:] = q0[i]
+        mujoco.mj_getState(m, d, state0[i], spec)
+    ctrl = np.zeros((batch, n_steps, m.nu))
+    data = [mujoco.MjData(m) for _ in range(threads)]
+    native_rollout.rollout(m, data, state0, ctrl)  # warm the thread pool
+    t0 = time.perf_counter()
+    native_rollout.rollout(m, data, state0, ctrl)
+    open_s = time.perf_counter() - t0
+    result |= {"native_open_loop_threads": threads, "native_open_loop_run_s": open_s,
+               "native_open_loop_env_steps_per_s": steps / open_s}
+    result["ratio_mjx_to_native_open_loop"] = result["mjx_env_steps_per_s"] / (steps / open_s)
+    return result
+
+
+def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") -> list[Row]:
+    from reachset.feedback import brake_feedback
+
+    r = bench_braking(brake_feedback, batch=batch, n_steps=n_steps, controller=controller)
     steps = batch * n_steps
     cap = "n-DOF braking (env-steps)"
-    rows = [Row(cap, "MJX closed loop jit(vmap(scan)), decoupled law", steps, r["mjx_compile_s"],
-                r["mjx_run_s"], f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop")]
+    rows = [Row(cap, f"MJX closed loop jit(vmap(scan)), {controller} law", steps,
+                r["mjx_compile_s"], r["mjx_run_s"],
+                f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop")]
     if "mjx_off_env_steps_per_s" in r:
         rows.append(Row(cap, "MJX, controller off (simulator alone)", steps, r["mjx_off_compile_s"],
                         steps / r["mjx_off_env_steps_per_s"]))
-    rows.append(Row(cap, f"native mujoco.batch closed loop ({r['native_closed_loop_threads']} threads)",
-                    steps, None, r["native_closed_loop_run_s"],
+    rows.append(Row(cap, f"native mujoco.batch closed loop ({r['native_closed_loop_threads']} "
+                    "threads)", steps, None, r["native_closed_loop_run_s"],
                     f"max |q_native - q_mjx| = {r['native_vs_mjx_max_abs_q']:.1e}"))
-    rows.append(Row(cap, f"native mujoco.rollout open loop ({r['native_open_loop_threads']} threads)",
-                    steps, None, r["native_open_loop_run_s"]))
+    rows.append(Row(cap, f"native mujoco.rollout open loop ({r['native_open_loop_threads']} "
+                    "threads)", steps, None, r["native_open_loop_run_s"]))
     return rows

@@ -3,26 +3,87 @@
 Each run: the arm rests at a configuration, is pushed at the end effector (a force impulse),
 oscillates undamped, and the braking controller takes over at the activation time. The runs of
 a batch differ in configuration and push direction (from --seed). Output: a NetCDF file with
-subsampled time series and per-run metrics, and a summary (text or --json).
+subsampled time series, per-run metrics and a per-run status, and a summary (text or --json).
+docs/cli.md documents the command, docs/data.md the file's variables.
 
-NetCDF goes through the project's atomic writer ``sweeps.engine.output.write_netcdf`` (xarray, scipy
-NetCDF-3 engine: h5netcdf would need h5py, which a clean install does not have), with the
-provenance attributes command_line, reachset_version and parameters.
+Every run gets a status (``nbody.braking_metrics``): braked, never_braked, diverged (the state
+left the valid range of ``nbody.lwr4.valid_state``) or at_rest. Statistics are over braked runs
+only (null when there is none). A batch with a diverged run still prints its summary and
+writes its file, then exits with EXIT_DIVERGED (3) and one line on stderr.
+
+Inputs are checked before any compute (exit 2, one line naming the option and its range):
+every number by its range (``sweeps.cli.validate``); the stiffness and joint damping against the
+step-stability limit ``lwr4.MAX_OMEGA_DT`` at the batch's configurations; the push against the
+push certain to leave the valid range (``lwr4.max_push``); the memory the batch would hold
+against ``validate.memory_limit``. The runs are simulated in fixed blocks through the batching
+layer (``sweeps.engine.batching``), so device memory is one block whatever --batch is.
+
+NetCDF goes through the project's atomic writer ``sweeps.engine.output.write_netcdf`` (xarray,
+scipy NetCDF-3 engine), with the provenance attributes command_line, reachset_version and
+parameters.
 """
 
-import json
 import math
-import os
 import shlex
 
 import click
 import numpy as np
 
 from nbody import lwr4
+from nbody.braking_metrics import DIVERGED, STATUS_NAMES, status_attrs, status_counts
 from nbody.controller import CONTROLLERS
+from sweeps.cli.validate import (
+    BoundedFloat,
+    BoundedInt,
+    check_memory,
+    netcdf_path,
+    number,
+    strict_json,
+)
 from sweeps.engine.output import write_netcdf
 
 ENGINES = ("mjx", "native")
+EXIT_DIVERGED = 3  # some run diverged (the summary and file are still written)
+MAX_BATCH = 10**6
+MAX_DURATION = lwr4.MAX_STEPS * lwr4.DT  # s
+MAX_PUSH = 1e4  # N s, the parse-time range; the binding bound is lwr4.max_push per run
+BLOCK_PER_DEVICE = 64  # runs per device and launch (MJX); the native engine steps such blocks too
+_MJX_BYTES_PER_RUN = 64 << 10  # MJX data, scenario and controller state of one run (generous)
+
+
+class ControllerChoice(click.Choice):
+    """--controller: the registered controllers (``nbody.controller.register_controller``),
+    read when the option is parsed or --help is shown, so a registration made after this module
+    was imported is a choice too."""
+
+    def __init__(self):
+        super().__init__((), case_sensitive=True)
+
+    @property
+    def choices(self):
+        return tuple(CONTROLLERS)
+
+    @choices.setter
+    def choices(self, value):  # click.Choice.__init__ assigns it
+        pass
+
+
+class Direction(click.ParamType):
+    """x,y,z: three finite numbers, not all 0."""
+
+    name = "x,y,z"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, np.ndarray):
+            return value
+        try:
+            direction = np.array([float(x) for x in str(value).split(",")])
+        except ValueError:
+            direction = np.zeros(0)
+        if (direction.shape != (3,) or not np.all(np.isfinite(direction))
+                or not np.linalg.norm(direction) > 0):
+            self.fail(f"must be three finite numbers x,y,z, not all 0, got {value!r}", param, ctx)
+        return direction
 
 
 def resolve_feedback():
@@ -40,112 +101,180 @@ def _check(ok, message):
         raise click.UsageError(message)
 
 
+def n_steps_of(p) -> int:
+    return math.ceil(round(p["duration"] / lwr4.DT, 9) / p["record_every"]) * p["record_every"]
+
+
 def _validate(p):
-    _check(p["batch"] >= 1, f"--batch must be >= 1, got {p['batch']}")
-    for name in ("stiffness", "velocity_limit_scale", "duration", "push_duration"):
-        value = p[name]
-        _check(math.isfinite(value) and value > 0,
-               f"--{name.replace('_', '-')} must be positive and finite, got {value}")
-    for name in ("joint_damping", "push", "push_start", "activation_time"):
-        value = p[name]
-        _check(math.isfinite(value) and value >= 0,
-               f"--{name.replace('_', '-')} must be >= 0 and finite, got {value}")
+    """The checks that involve several options (each single option is checked by its type)."""
     _check(p["activation_time"] < p["duration"],
-           f"--activation-time ({p['activation_time']}) must be before --duration ({p['duration']})")
-    _check(p["record_every"] >= 1, f"--record-every must be >= 1, got {p['record_every']}")
-    if p["push_direction"] is not None:
-        try:
-            direction = np.array([float(x) for x in p["push_direction"].split(",")])
-        except ValueError:
-            direction = np.zeros(0)
-        _check(direction.shape == (3,) and np.all(np.isfinite(direction))
-               and np.linalg.norm(direction) > 0,
-               f"--push-direction must be three numbers x,y,z, not all 0, got {p['push_direction']!r}")
-    if p["out"] is not None:
-        _check(p["out"].endswith(".nc"), f"--out must name a .nc file, got {p['out']!r}")
-        folder = os.path.dirname(os.path.abspath(p["out"]))
-        _check(os.path.isdir(folder), f"--out: folder {folder!r} does not exist")
+           f"--activation-time ({number(p['activation_time'])} s) must be before --duration "
+           f"({number(p['duration'])} s)")
+    steps = round(p["duration"] / lwr4.DT)
+    _check(p["record_every"] <= max(1, steps),
+           f"--record-every must lie in [1, {max(1, steps)}] (the run has {steps} steps of "
+           f"{number(lwr4.DT)} s), got {p['record_every']}")
 
 
-def make_scenarios(p):
-    """Scenario leaves (batch axis first) and the step counts for the options p."""
-    import jax
-    import jax.numpy as jnp
-
-    from nbody.simulate import scenario
-
+def draw(p):
+    """(q0 (batch, 7), push (batch, 3)) of the options p."""
     rng = np.random.default_rng(p["seed"])
     n = p["batch"]
     q0 = (np.tile(lwr4.HOME, (n, 1)) if p["configs"] == "home"
           else lwr4.random_configurations(rng, n))
     if p["push_direction"] is not None:
-        direction = np.tile([float(x) for x in p["push_direction"].split(",")], (n, 1))
+        direction = np.tile(p["push_direction"], (n, 1))
     else:
         direction = rng.normal(size=(n, 3))
     push = p["push"] * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    return q0, push, direction
+
+
+def make_scenarios(p):
+    """Scenario leaves (batch axis first, numpy) and the step count for the options p."""
+    from nbody.scenario import Scenario
+
+    q0, push, _ = draw(p)
+    n = p["batch"]
     u_max = lwr4.velocity_limits() * p["velocity_limit_scale"]
-    scs = jax.vmap(lambda q, f: scenario(
-        q, f, stiffness=p["stiffness"], joint_damping=p["joint_damping"], u_max=u_max,
-        activation_time=p["activation_time"], push_start=p["push_start"],
-        push_duration=p["push_duration"]))(jnp.asarray(q0), jnp.asarray(push))
-    n_steps = math.ceil(p["duration"] / lwr4.DT / p["record_every"]) * p["record_every"]
-    return scs, n_steps
+    full = lambda x: np.full((n, lwr4.N_JOINTS), float(x))  # noqa: E731
+    scs = Scenario(q0, push, full(p["stiffness"]), full(p["joint_damping"]),
+                   np.tile(u_max, (n, 1)), np.full(n, p["activation_time"]),
+                   np.full(n, p["push_start"]), np.full(n, p["push_duration"]))
+    return scs, n_steps_of(p)
 
 
-def _check_step_stability(m, scs):
-    """The 1 ms semi-implicit Euler step of an undamped mode is stable only for omega dt < 2;
-    refuse stiffnesses that put the arm's fastest mode (the flange) near that."""
-    import mujoco
-    import scipy.linalg
+def check_valid_range(p):
+    """Refuse (exit 2) inputs certain to leave the valid range, naming the allowed range:
+    the stiffness and damping against the step-stability limit at every configuration, and the
+    push against ``lwr4.max_push`` of every run. Runs on the host before any compile."""
+    q0, _, direction = draw(p)
+    k, c = p["stiffness"], p["joint_damping"]
+    h = lwr4.step_number(q0, k, c)
+    if np.max(h) > lwr4.MAX_OMEGA_DT:
+        k_max = float(np.min(lwr4.max_stable_stiffness(q0, c / k)))
+        if c > 0 and lwr4.fastest_mode(q0, k).max() * lwr4.DT <= lwr4.MAX_OMEGA_DT:
+            d_max = float(np.min(lwr4.max_stable_damping(q0, k)))
+            raise click.BadParameter(
+                f"the arm's fastest mode with {number(c)} Nms/rad at {number(k)} Nm/rad has a "
+                f"step number {number(np.max(h))} > {lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s "
+                f"step diverges); allowed: [0, {number(d_max)}] Nms/rad at this stiffness",
+                param_hint="--joint-damping")
+        raise click.BadParameter(
+            f"the arm's fastest mode at {number(k)} Nm/rad has omega dt = {number(np.max(h))} > "
+            f"{lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s step diverges); allowed: (0, "
+            f"{number(k_max)}] Nm/rad for these configurations", param_hint="--stiffness")
+    if p["push"] > 0:
+        bound = float(np.min(lwr4.max_push(q0, direction, k, p["push_duration"])))
+        if p["push"] > bound:
+            raise click.BadParameter(
+                f"{number(p['push'])} N s is certain to leave the model's valid range "
+                f"(|phi| <= {number(lwr4.PHI_MAX)} rad, |qdot| <= {number(lwr4.QDOT_MAX)} rad/s); "
+                f"allowed: [0, {number(bound)}] N s for these runs at {number(k)} Nm/rad and "
+                f"--push-duration {number(p['push_duration'])} s", param_hint="--push")
 
-    d = mujoco.MjData(m)
-    M = np.zeros((m.nv, m.nv))
-    worst = 0.0
-    for q0, k in zip(np.asarray(scs.q0), np.asarray(scs.stiffness)):
-        d.qpos[:] = q0
-        mujoco.mj_forward(m, d)
-        mujoco.mj_fullM(m, d, M)
-        worst = max(worst, float(np.sqrt(scipy.linalg.eigh(np.diag(k), M, eigvals_only=True).max())))
-    _check(worst * m.opt.timestep < 1.5,
-           f"--stiffness: the fastest mode (omega = {worst:.0f} rad/s) needs omega dt < 1.5 at "
-           f"dt = {m.opt.timestep} s; lower the stiffness")
+
+def memory_estimate(p) -> float:
+    """Bytes the command would hold: per run the metrics (and, with --out, the recorded series
+    and the dataset built from them), plus one block in flight per device."""
+    import jax
+
+    steps = n_steps_of(p)
+    n_rec = steps // p["record_every"]
+    series = n_rec * lwr4.N_JOINTS * 8 * 5  # q, qdot, theta_d, u, phi
+    kept = 256 + (3 * series if p["out"] is not None else 0)  # result, dataset, writer copy
+    devices = len(jax.local_devices())
+    block = BLOCK_PER_DEVICE * devices
+    in_flight = 2 * block * (steps * 5 * 8 + series + _MJX_BYTES_PER_RUN)  # one block ahead
+    return float(p["batch"]) * kept + in_flight
+
+
+def _per_run(controller, feedback, n_steps, record_every, gravity, series):
+    """One run as a function of its Scenario's scalars (for ``batching.evaluate``)."""
+    from nbody.braking_metrics import metrics
+    from nbody.scenario import scenario_from_scalars
+    from nbody.simulate import rollout
+
+    mx = _mjx_model(gravity)
+
+    def one(*scalars):
+        sc = scenario_from_scalars(*scalars)
+        traj = rollout(mx, sc, controller=controller, feedback=feedback, n_steps=n_steps,
+                       record_every=record_every)
+        out = {"metrics": metrics(traj, sc.activation_time, lwr4.DT)}
+        if series:
+            out["series"] = (traj.q, traj.qdot, traj.theta_d, traj.u)
+        return out
+
+    return one
+
+
+_MODELS: dict = {}
+_RUNNERS: dict = {}
+
+
+def _mjx_model(gravity):
+    if gravity not in _MODELS:
+        from nbody.simulate import mjx
+
+        _MODELS[gravity] = mjx.put_model(lwr4.model(gravity))
+    return _MODELS[gravity]
 
 
 def run_batch(p, feedback):
-    """Simulate the batch; returns (scenarios, trajectory, metrics) as numpy."""
+    """Simulate the batch in blocks; returns (scenarios, series or None, metrics) as numpy.
+    series: (q, qdot, theta_d, u), each (batch, n_rec, 7), kept only with --out."""
     import jax
 
-    from nbody.braking_metrics import metrics
+    from nbody.braking_metrics import Metrics, metrics
+    from nbody.scenario import Scenario, scenario_columns
+    from sweeps.engine import batching
 
     scs, n_steps = make_scenarios(p)
-    m = lwr4.model(p["gravity"])
-    _check_step_stability(m, scs)
-    kw = {"controller": p["controller"], "feedback": feedback, "n_steps": n_steps,
-          "record_every": p["record_every"]}
+    series = p["out"] is not None
+    key = (p["controller"], feedback, n_steps, p["record_every"], p["gravity"], series)
     if p["engine"] == "mjx":
-        from nbody.simulate import mjx, rollout_batch
+        if key not in _RUNNERS:  # one function object per shape: batching caches its compile
+            _RUNNERS[key] = _per_run(*key)
+        block = batching.fixed_block(-(-p["batch"] // len(jax.local_devices())),
+                                     BLOCK_PER_DEVICE)
+        out = batching.evaluate(_RUNNERS[key], *scenario_columns(scs), block_per_device=block,
+                                desc="braking runs")
+        return scs, out.get("series"), Metrics(*out["metrics"])
+    from nbody.native import rollout_native
 
-        mx = mjx.put_model(m)
-        traj = jax.jit(lambda s: rollout_batch(mx, s, **kw))(scs)
-    else:
-        from nbody.native import rollout_native
-
-        traj = rollout_native(m, scs, **kw)
-    met = jax.vmap(lambda tr, a: metrics(tr, a, lwr4.DT))(traj, scs.activation_time)
-    as_np = lambda tree: jax.tree.map(np.asarray, tree)
-    return as_np(scs), as_np(traj), as_np(met)
+    one = jax.jit(jax.vmap(lambda tr, a: metrics(tr, a, lwr4.DT)))
+    parts, recorded = [], []
+    for lo in range(0, p["batch"], BLOCK_PER_DEVICE):
+        part = Scenario(*(x[lo:lo + BLOCK_PER_DEVICE] for x in scs))
+        traj = rollout_native(lwr4.model(p["gravity"]), part, controller=p["controller"],
+                              feedback=feedback, n_steps=n_steps,
+                              record_every=p["record_every"])
+        parts.append(jax.tree.map(np.asarray, one(traj, part.activation_time)))
+        if series:
+            recorded.append((traj.q, traj.qdot, traj.theta_d, traj.u))
+    met = Metrics(*(np.concatenate(x) for x in zip(*parts, strict=True)))
+    rec = tuple(np.concatenate(x, axis=0) for x in zip(*recorded, strict=True)) if series else None
+    return scs, rec, met
 
 
 def summary(met) -> dict:
-    """The --json record: runs, never_braked, braking_time {median, p90, max}, max ratio."""
-    bt = met.braking_time
-    braked = bt[np.isfinite(bt)]
-    times = None if braked.size == 0 else {
-        "median": float(np.median(braked)), "p90": float(np.percentile(braked, 90)),
-        "max": float(braked.max())}
-    return {"runs": int(bt.size), "never_braked": int(bt.size - braked.size),
+    """The --json record: runs, counts per status (they sum to runs), never_braked, braking
+    time {median, p90, max} and the largest motor-velocity ratio over braked runs only (null
+    when no run braked), and every run's status."""
+    status = np.asarray(met.status)
+    counts = status_counts(status)
+    braked = status == 0
+    bt = np.asarray(met.braking_time)[braked]
+    times = None if bt.size == 0 else {
+        "median": float(np.median(bt)), "p90": float(np.percentile(bt, 90)),
+        "max": float(bt.max())}
+    ratio = np.asarray(met.max_motor_velocity_ratio)[braked]
+    return {"runs": int(status.size), "status": counts, "never_braked": counts["never_braked"],
+            "diverged": counts["diverged"], "at_rest": counts["at_rest"],
             "braking_time": times,
-            "max_motor_velocity_ratio": float(met.max_motor_velocity_ratio.max())}
+            "max_motor_velocity_ratio": float(ratio.max()) if ratio.size else None,
+            "run_status": [STATUS_NAMES[int(s)] for s in status]}
 
 
 def command_line(p) -> str:
@@ -157,27 +286,32 @@ def command_line(p) -> str:
             args += ["--json"] if value else []
         elif key == "gravity":
             args.append("--gravity" if value else "--no-gravity")
+        elif key == "push_direction" and value is not None:
+            args += [flag, ",".join(repr(float(x)) for x in value)]
         elif value is not None:
             args += [flag, str(value)]
     return shlex.join(args)
 
 
-def dataset(p, feedback, scs, traj, met):
+def dataset(p, feedback, scs, series, met):
     import xarray as xr
 
-    n_rec = traj.q.shape[1]
+    q, qdot, theta_d, u = series
+    n_rec = q.shape[1]
     time = np.arange(n_rec) * p["record_every"] * lwr4.DT
     dims, jdims = ("run", "time", "joint"), ("run", "joint")
     bt = np.where(np.isfinite(met.braking_time), met.braking_time, np.nan)
     data = {
-        "q": (dims, traj.q, {"units": "rad"}),
-        "qdot": (dims, traj.qdot, {"units": "rad/s"}),
-        "theta_d": (dims, traj.theta_d, {"units": "rad", "long_name": "desired motor position"}),
-        "phi": (dims, traj.theta_d - traj.q, {"units": "rad", "long_name": "deflection theta_d - q"}),
-        "u": (dims, traj.u, {"units": "rad/s", "long_name": "motor velocity command"}),
+        "q": (dims, q, {"units": "rad"}),
+        "qdot": (dims, qdot, {"units": "rad/s"}),
+        "theta_d": (dims, theta_d, {"units": "rad", "long_name": "desired motor position"}),
+        "phi": (dims, theta_d - q, {"units": "rad", "long_name": "deflection theta_d - q"}),
+        "u": (dims, u, {"units": "rad/s", "long_name": "motor velocity command"}),
+        "status": ("run", np.asarray(met.status, np.int8), status_attrs()),
         "braking_time": ("run", bt, {"units": "s", "long_name":
                                      "time after activation until all |qdot|, |phi| stay below "
-                                     "1% of their peaks; NaN: never braked"}),
+                                     "1% of their peaks; 0: at rest; NaN: never braked or "
+                                     "diverged (see status)"}),
         "max_deflection": ("run", met.max_deflection, {"units": "rad"}),
         "max_motor_velocity_ratio": ("run", met.max_motor_velocity_ratio, {"units": "1"}),
         "energy_at_activation": ("run", met.energy_at_activation, {"units": "J"}),
@@ -189,62 +323,100 @@ def dataset(p, feedback, scs, traj, met):
         "stiffness": (jdims, scs.stiffness, {"units": "Nm/rad"}),
         "u_max": (jdims, scs.u_max, {"units": "rad/s"}),
     }
-    coords = {"run": np.arange(traj.q.shape[0], dtype=np.int32),
+    coords = {"run": np.arange(q.shape[0], dtype=np.int32),
               "time": ("time", time, {"units": "s"}),
-              "joint": np.arange(1, traj.q.shape[2] + 1, dtype=np.int32), "axis": ["x", "y", "z"]}
+              "joint": np.arange(1, q.shape[2] + 1, dtype=np.int32), "axis": ["x", "y", "z"]}
+    counts = status_counts(met.status)
     attrs = {"engine": p["engine"],
              "feedback": f"{feedback.__module__}.{feedback.__qualname__}",
              "model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
-             "dt": lwr4.DT}
+             "dt": lwr4.DT, **{f"runs_{name}": n for name, n in counts.items()}}
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
-@click.command("brake", short_help="Push the elastic LWR4-like arm and brake it (Sec. IV-C).")
-@click.option("--controller", type=click.Choice(CONTROLLERS), default="decoupled",
-              show_default=True, help="Braking controller.")
-@click.option("--stiffness", type=float, default=lwr4.STIFFNESS, show_default=True,
-              help="Joint stiffness K_J [Nm/rad], all joints.")
-@click.option("--joint-damping", type=float, default=0.0, show_default=True,
-              help="Joint damping D_J [Nms/rad], all joints.")
-@click.option("--velocity-limit-scale", type=float, default=1.0, show_default=True,
-              help="Scale of the LWR4 joint velocity limits (110-204 deg/s).")
-@click.option("--push", type=float, default=3.0, show_default=True,
-              help="End-effector impulse [N s].")
-@click.option("--push-direction", type=str, default=None,
+def _seconds(lo, hi, lo_open=False):
+    return BoundedFloat(lo, hi, lo_open=lo_open)
+
+
+@click.command("brake", short_help="Push the elastic LWR4-like arm and brake it (Sec. IV-C).",
+               epilog=f"Exit status: 0 all runs valid; 2 bad input (nothing run or written); "
+                      f"{EXIT_DIVERGED} some run diverged (summary and file still written, one "
+                      f"line on stderr).")
+@click.option("--controller", type=ControllerChoice(), default="decoupled",
+              show_default=True, help="Braking controller (nbody.controller registry).")
+@click.option("--stiffness", type=BoundedFloat(0.0, 1e6, lo_open=True), default=lwr4.STIFFNESS,
+              show_default=True, help="Joint stiffness K_J [Nm/rad], all joints; at most the "
+              f"step-stability limit omega_max dt <= {lwr4.MAX_OMEGA_DT} (about 520 Nm/rad).")
+@click.option("--joint-damping", type=BoundedFloat(0.0, 1e6), default=0.0, show_default=True,
+              help="Joint damping D_J [Nms/rad], all joints (lowers the step-stability limit).")
+@click.option("--velocity-limit-scale", type=BoundedFloat(1e-3, 1e3), default=1.0,
+              show_default=True, help="Scale of the LWR4 joint velocity limits (110-204 deg/s).")
+@click.option("--push", type=BoundedFloat(0.0, MAX_PUSH), default=3.0, show_default=True,
+              help="End-effector impulse [N s]; a push certain to leave the valid range "
+              "(nbody.lwr4.max_push) is refused.")
+@click.option("--push-direction", type=Direction(), default=None,
               help="Impulse direction x,y,z (world); default: random per run.")
-@click.option("--push-start", type=float, default=0.05, show_default=True, help="[s]")
-@click.option("--push-duration", type=float, default=0.02, show_default=True, help="[s]")
+@click.option("--push-start", type=_seconds(0.0, MAX_DURATION), default=0.05, show_default=True,
+              help="[s]")
+@click.option("--push-duration", type=_seconds(lwr4.DT, MAX_DURATION), default=0.02,
+              show_default=True, help="[s], at least one step")
 @click.option("--configs", type=click.Choice(["random", "home"]), default="random",
               show_default=True, help="Initial configurations: random around home, or home.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--batch", type=int, default=16, show_default=True, help="Number of runs.")
-@click.option("--activation-time", type=float, default=0.5, show_default=True,
-              help="Braking controller on from this time [s].")
-@click.option("--duration", type=float, default=1.5, show_default=True, help="[s]")
-@click.option("--record-every", type=int, default=10, show_default=True,
-              help="Subsampling of the stored time series [steps of 1 ms].")
+@click.option("--seed", type=BoundedInt(0, 2**63 - 1), default=0, show_default=True)
+@click.option("--batch", type=BoundedInt(1, MAX_BATCH), default=16, show_default=True,
+              help="Number of runs (simulated in blocks; memory checked up front).")
+@click.option("--activation-time", type=_seconds(0.0, MAX_DURATION), default=0.5,
+              show_default=True, help="Braking controller on from this time [s].")
+@click.option("--duration", type=_seconds(lwr4.DT, MAX_DURATION), default=1.5, show_default=True,
+              help="[s]")
+@click.option("--record-every", type=BoundedInt(1, lwr4.MAX_STEPS), default=10,
+              show_default=True,
+              help="Subsampling of the stored time series [steps of 1 ms], at most the run's steps.")
 @click.option("--gravity/--no-gravity", default=True, show_default=True,
               help="Gravity (always compensated).")
 @click.option("--engine", type=click.Choice(ENGINES), default="mjx", show_default=True,
               help="mjx: batched MJX; native: the MuJoCo C engine (same results).")
-@click.option("--out", type=str, default=None, help="Write the results to this .nc file.")
+@click.option("--out", type=netcdf_path(), default=None,
+              help="Write the results to this .nc file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def brake(**p):
-    """Push the elastic LWR4-like arm and brake it (Sec. IV-C)."""
+    """Push the elastic LWR4-like arm and brake it (Sec. IV-C).
+
+    Every run gets a status: braked, never_braked, diverged (left the valid range: non-finite,
+    |qdot| > 500 rad/s or |phi| > pi/2) or at_rest. Statistics are over braked runs only.
+    """
     _validate(p)
+    check_memory(memory_estimate(p), f"--batch {p['batch']} of {n_steps_of(p)} steps"
+                 + (f" recorded every {p['record_every']} into --out" if p["out"] else ""),
+                 option="--batch")
+    check_valid_range(p)
     feedback = resolve_feedback()
-    scs, traj, met = run_batch(p, feedback)
+    scs, series, met = run_batch(p, feedback)
     if p["out"] is not None:
-        params = {k: v for k, v in p.items() if k not in ("out", "as_json")}
-        write_netcdf(dataset(p, feedback, scs, traj, met), p["out"], params, command_line(p))
+        params = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                  for k, v in p.items() if k not in ("out", "as_json")}
+        write_netcdf(dataset(p, feedback, scs, series, met), str(p["out"]), params,
+                     command_line(p))
     s = summary(met)
     if p["as_json"]:
-        click.echo(json.dumps(s, indent=2))
-        return
-    bt = s["braking_time"]
-    click.echo(f"{s['runs']} runs, controller {p['controller']}, engine {p['engine']}: "
-               f"{s['never_braked']} never braked")
-    if bt is not None:
-        click.echo(f"braking time [s]: median {bt['median']:.4g}, p90 {bt['p90']:.4g}, "
-                   f"max {bt['max']:.4g}")
-    click.echo(f"max motor velocity ratio {s['max_motor_velocity_ratio']:.6g}")
+        click.echo(strict_json(s, indent=2))
+    else:
+        counts = s["status"]
+        click.echo(f"{s['runs']} runs, controller {p['controller']}, engine {p['engine']}: "
+                   + ", ".join(f"{n} {name.replace('_', ' ')}" for name, n in counts.items()))
+        bt = s["braking_time"]
+        if bt is not None:
+            click.echo(f"braking time [s] of the braked runs: median {bt['median']:.4g}, "
+                       f"p90 {bt['p90']:.4g}, max {bt['max']:.4g}")
+            click.echo(f"max motor velocity ratio of the braked runs "
+                       f"{s['max_motor_velocity_ratio']:.6g}")
+        else:
+            click.echo("no run braked: no braking-time statistics")
+    diverged = int(np.sum(np.asarray(met.status) == DIVERGED))
+    if diverged:
+        click.echo(f"reachset: error: {diverged} of {s['runs']} runs diverged (left the valid "
+                   f"range: non-finite, |qdot| > {number(lwr4.QDOT_MAX)} rad/s or |phi| > "
+                   f"{number(lwr4.PHI_MAX)} rad); they are excluded from the statistics",
+                   err=True)
+        # SystemExit, not click.exceptions.Exit: sweeps.cli.main drops the code cli.main returns
+        raise SystemExit(EXIT_DIVERGED)
