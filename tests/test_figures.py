@@ -1,5 +1,5 @@
 """Figure scripts: each main() writes a non-empty PNG, render finds every figure module, and
-figures/ only draws (no scipy, no home-made integration; docs/cli.md, "Layout": figures/ only draws).
+figures/ only draws (no scipy, no home-made integration; the layout is in docs/cli.md).
 
 Figures whose main takes more than ~10 s here are marked slow; run them with `-m slow`.
 """

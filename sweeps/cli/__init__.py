@@ -13,7 +13,7 @@ from sweeps.engine import xla_env  # (before jax)
 
 xla_env.use_all_cores()
 
-import click
+import click  # noqa: E402
 
 # name -> (module, attribute), in the order `--help` lists them
 COMMANDS = {

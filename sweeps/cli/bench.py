@@ -52,7 +52,8 @@ def bench(only, json_path):
         click.echo(f"running {name} ...", err=True)
         rows += _load(name).run()
     click.echo(f"machine: {platform.processor() or platform.machine()}, "
-               f"{jax.device_count()} JAX device(s) [{jax.default_backend()}], jax {jax.__version__}\n")
+               f"{jax.device_count()} JAX device(s) [{jax.default_backend()}], "
+               f"jax {jax.__version__}\n")
     click.echo(table(rows))
     if json_path:
         from sweeps.engine.output import atomic_path

@@ -33,7 +33,7 @@ class Progress:
             from tqdm import tqdm
 
             self._bar = tqdm(total=self.total, desc=desc, unit=unit, delay=delay, leave=False,
-                             file=self.stream, unit_scale=True, dynamic_ncols=True)
+                             file=self.stream, dynamic_ncols=True)
 
     def __enter__(self):
         return self

@@ -87,7 +87,7 @@ def sets(out, plot_file, cells, sequences, seed, no_raster, **joint_kw):
         fig, axes = plt.subplots(1, ncol, figsize=(5 * ncol, 4.2), squeeze=False)
         result.plot(axes[0, 0])
         if raster is not None:
-            for ax, which in zip(axes[0, 1:], ("reach", "brake")):
+            for ax, which in zip(axes[0, 1:], ("reach", "brake"), strict=True):
                 raster.plot(ax, which=which)
         fig.tight_layout()
         save_figure(fig, plot_file, dpi=130)

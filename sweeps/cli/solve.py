@@ -214,12 +214,12 @@ def record_lines(joint, problem: str, states: np.ndarray, sols, inside=None) -> 
             tpl = _feasible_template(seq, problem, a, d)
             cols = [states[idx[members], 0].tolist(), states[idx[members], 1].tolist(),
                     t_f[members].tolist()] + [durs[members, j].tolist() for j in range(len(seq))]
-            for i, values in zip(idx[members].tolist(), zip(*cols)):
+            for i, values in zip(idx[members].tolist(), zip(*cols, strict=True), strict=True):
                 lines[i] = tpl % values
         for m in np.nonzero(~finite)[0]:  # (a solver defect: keep the line strict JSON)
             i = int(idx[m])
             seq = [int(k) for k in kinds[m] if k != 9]
-            arcs = [(k, float(t)) for k, t in zip(seq, durs[m])]
+            arcs = [(k, float(durs[m, j])) for j, k in enumerate(seq)]
             lines[i] = json.dumps(jsonable({
                 "qdot": q_all[i], "phi": p_all[i], "feasible": True, "t_f": float(t_f[m]),
                 "structure": structure_name(arcs), "switches": max(len(arcs) - 1, 0),

@@ -60,6 +60,8 @@ def check_output_path(path: Path, suffixes: tuple[str, ...], what: str, option: 
     Also usable outside click (e.g. for a path read from a config file: pass the key as
     `option`)."""
     path = Path(path)
+    if not directory and path.is_dir():
+        raise click.BadParameter(f"{str(path)!r} is a folder; give a file name", param_hint=option)
     if suffixes and path.suffix.lower() not in suffixes:
         raise click.BadParameter(
             f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option)
