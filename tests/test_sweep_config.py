@@ -1,4 +1,5 @@
-"""Bad `reachset sweep` configs exit 2 with one line naming the key (through the CLI's main)."""
+"""Bad `reachset sweep` configs exit 2 with one line naming the key (through the CLI's main);
+the pydantic schema tools give the same one-line dotted-key errors."""
 
 import pytest
 
@@ -55,6 +56,17 @@ BAD = [
     ("chunk_size = 10", "chunk_size = 0", "sweep.chunk_size: must be from 1"),
     ('kind = "joint"', 'kind = "planet"', "sweep.kind: must be one of"),
     ('kind = "joint"', "", "sweep.kind: missing"),
+    ("seed = 3", "seed = true", "sweep.seed: must be an integer, got a boolean"),
+    ("seed = 3", 'seed = 3\nformat = "hdf5"', "sweep.format: must be one of zarr, netcdf"),
+    ("seed = 3", 'seed = 3\nout = ""', "sweep.out: must not be empty"),
+    ("seed = 3", "seed = 3\nout = 5", "sweep.out: must be a string, got an integer 5"),
+    ("min = 0.1", 'min = "0.1"', "axes.sqrt_esl.min: must be a number, got a string"),
+    ("min = 0.1", "min = true", "axes.sqrt_esl.min: must be a number, got a boolean"),
+    ("log = true", "log = 1", "axes.sqrt_esl.log: must be a boolean"),
+    ("[0.0, 0.3]", "[0.0, true]", "axes.damping[1]: must be a number"),
+    ('combine = "product"', "combine = 1", "axes.combine: must be a string"),
+    ('combine = "product"', 'combine = "product"\nstiff = 1.0', "axes.stiff: unknown key; "
+     "allowed here: "),
     ('"eps_max"]', '"eps_max", "energy"]', "quantities.compute[2]: unknown quantity"),
     ('"eps_max"]', '"eps_max", "min_time"]', "quantities.min_time: missing"),
     ("[quantities]", "[quantities]\nmin_time = { states = [[0.1, 0.0]] }",
@@ -103,6 +115,35 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, base, old, new, exp
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"config: {expected}" in err, err
     assert not (tmp_path / "o.nc").exists()
+
+
+def test_schema_tools_name_the_dotted_key():
+    """The base model and `validate` that the studies use for their own tables."""
+    from typing import Annotated
+
+    from sweeps.engine.config import ConfigError, StrictModel, between, validate
+
+    class Inner(StrictModel):
+        n: Annotated[int, between(1, 9, "must be from 1 to 9")]
+        x: float = 0.0
+
+    class Table(StrictModel):
+        inner: Inner
+        items: list[Inner] = []
+
+    cases = [({"inner": {"n": 0}}, "study.inner.n", "must be from 1 to 9, got 0"),
+             ({"inner": {"n": 1, "y": 2}}, "study.inner.y", "unknown key; allowed here: n, x"),
+             ({"inner": {"n": 1}, "items": [{"n": 1}, {"n": "2"}]}, "study.items[1].n",
+              "must be an integer, got a string '2'"),
+             ({}, "study.inner", "missing (required)"),
+             ({"inner": {"n": 2, "x": True}}, "study.inner.x",
+              "must be a number, got a boolean True")]
+    for data, key, message in cases:
+        with pytest.raises(ConfigError) as err:
+            validate(Table, data, "study")
+        assert (err.value.key, err.value.message) == (key, message)
+        assert str(err.value) == f"config: {key}: {message}"
+    assert validate(Table, {"inner": {"n": 3, "x": 2}}, "study").inner.x == 2.0
 
 
 def test_not_toml_and_missing_file(tmp_path, capsys):
