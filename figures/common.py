@@ -1,6 +1,6 @@
 """Shared drawing helpers for the figure scripts: backend, labels, titles, saving.
 
-Figures only draw what the library computes (STYLE.md). The one numerical thing done here is
+Figures only draw what the library computes. The one numerical thing done here is
 evaluating the library's exact flow (`reachset.flow.flow`, eq. 17 corrected) at sample times
 along arcs that the library returned, to draw them as polylines.
 """

@@ -14,7 +14,7 @@ import time
 import traceback
 from pathlib import Path
 
-try:  # the XLA CPU flag must be set before jax is imported (MJX figures; ENVIRONMENT.md)
+try:  # the XLA CPU flag must be set before jax is imported (MJX figures; docs/performance.md)
     from sweeps.engine import xla_env  # noqa: F401
 except ImportError:  # pragma: no cover - figures do not require the sweeps package
     pass

@@ -1,4 +1,4 @@
-"""Append the XLA CPU flag that avoids the ~50x MJX-on-CPU slowdown (ENVIRONMENT.md:
+"""Append the XLA CPU flag that avoids the ~50x MJX-on-CPU slowdown (docs/performance.md:
 jax-ml/jax#33761, google-deepmind/mujoco#2957). Importing this module must precede jax."""
 
 import os
@@ -16,8 +16,8 @@ def use_all_cores() -> None:
     """Expose one XLA CPU device per available core, unless XLA_FLAGS already sets a count.
 
     XLA runs one vmapped program on one CPU thread, so a batch only uses every core when it is
-    sharded over several devices (`sweeps.engine.labeller`, `sweeps.engine.solve_batch`). Results do not
-    depend on the device count. Must run before jax is imported; the `reachset` script calls
+    sharded over several devices (`sweeps.engine.batching`). Results do not depend on the
+    device count. Must run before jax is imported; the `reachset` script calls
     it, library users choose for themselves."""
     flags = os.environ.get("XLA_FLAGS", "")
     if DEVICES_FLAG not in flags:
