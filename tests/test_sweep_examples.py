@@ -24,15 +24,16 @@ def _run(tmp_path, cfg: Path, name="out.nc"):
 
 
 def test_every_example_parses():
-    from sweeps.engine import config as sweep_config
-    from sweeps.engine import runner as sweep_engine
+    """Config, study tables and output name of every example (`runner.prepare`: all that is
+    checked before a run); the 1-DOF examples write Zarr stores by default."""
+    from sweeps.engine import runner
+
     names = sorted(p.name for p in EXAMPLES.glob("*.toml"))
     assert {"joint_map.toml", "design_study.toml", "min_time.toml"} <= set(names)
     for path in EXAMPLES.glob("*.toml"):
-        _, doc = sweep_config.read(path)
-        table = sweep_config.sweep_table(doc, tuple(sweep_engine.STUDIES))
-        study = sweep_engine.load_study(table.kind)
-        assert study.size(study.parse(doc)) > 0
+        plan = runner.prepare(path)
+        assert plan.grid.n_points == plan.study.size(plan.spec) > 0
+        assert plan.fmt == ("netcdf" if plan.table.kind == "braking" else "zarr"), path.name
 
 
 def test_joint_map_example_runs(tmp_path):
