@@ -243,7 +243,7 @@ def test_no_reference_outside_the_repository():
 
 
 def test_docs_exist():
-    for name in ("theory.md", "cli.md", "data.md", "performance.md"):
+    for name in ("theory.md", "cli.md", "data.md", "sweeps.md", "guarantees.md", "performance.md"):
         assert (ROOT / "docs" / name).is_file(), name
 
 
