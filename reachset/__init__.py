@@ -1,6 +1,6 @@
 """reachset: reachable and brakable sets of visco-elastic joints (Mansfeld & Haddadin, IROS 2014).
 
-All 1-DOF theory works in the normalized coordinates of ``NOTES.md``: tau = omega t,
+All 1-DOF theory works in the normalized coordinates of ``docs/theory.md``: tau = omega t,
 v = qdot / u_max, p = omega phi / u_max, s = u / u_max, so that eq. (8) reads
 v' = 2D (s - v) + p, p' = s - v with |p| <= sqrt(e_SL) and |s| <= 1.
 

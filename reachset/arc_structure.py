@@ -1,4 +1,4 @@
-"""Naming and unit conversion of time-optimal arc sequences (INTERFACE.md, `reachset solve`)."""
+"""Naming and unit conversion of time-optimal arc sequences (docs/cli.md, `reachset solve`)."""
 
 import numpy as np
 
@@ -10,7 +10,7 @@ _TOKEN = {1: "+max", -1: "-max", 0: "boundary"}
 def compress(kinds, durations, eps: float = 0.0):
     """[(kind, duration)] without empty slots, merging equal neighbours."""
     out = []
-    for k, d in zip(np.asarray(kinds), np.asarray(durations)):
+    for k, d in zip(np.asarray(kinds), np.asarray(durations), strict=True):
         if d <= eps:
             continue
         k = int(round(float(k)))

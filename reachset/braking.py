@@ -9,9 +9,9 @@ closed form. The result is exact up to rounding; the deflection limit is not con
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
+from reachset import roots
 from reachset.flow import flow
 from reachset.switching import locate, switching_margin
 
@@ -37,14 +37,10 @@ def _first_switch(v, p, s1, damping):
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     m0 = switching_margin(v, p, damping)
 
-    def bisect(_, bracket):
-        lo, hi = bracket
-        mid = 0.5 * (lo + hi)
-        m = switching_margin(*flow(v, p, s1, mid, damping), damping)
-        same = m * m0 > 0.0
-        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+    def root_above(tau):
+        return switching_margin(*flow(v, p, s1, tau, damping), damping) * m0 > 0.0
 
-    _, hi = jax.lax.fori_loop(0, _STEPS, bisect, (jnp.zeros_like(h), h))
+    _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)
     return hi
 
 

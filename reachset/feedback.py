@@ -84,8 +84,8 @@ def brake_feedback_limited(v, p, sqrt_esl, damping, dt=0.0):
     at dt follows the plan to O(dt^2) per step; dt = 0: the instantaneous input, s = v on a
     boundary arc). A state just beyond |p| = A is planned from its projection onto the slab;
     a state the sampling pushed just outside B follows the plan for the slab that its own bang
-    arc meets tangentially (B's edge is made of such paths); farther out, where no plan exists, the unconstrained law saturated at the boundary
-    (`brake_feedback`) is returned.
+    arc meets tangentially (B's edge is made of such paths); farther out, where no plan exists,
+    the unconstrained law saturated at the boundary (`brake_feedback`) is returned.
 
     Jit- and vmap-able; one call costs two solves (~3e-4 s of CPU), against ~1e-7 s for the
     closed-form `brake_feedback`, which is exact whenever the limit does not bind.
@@ -103,7 +103,9 @@ def brake_feedback_limited(v, p, sqrt_esl, damping, dt=0.0):
         te = time_to_deflection_extremum(v, p, s, damping)
         return jnp.abs(flow(v, p, s, jnp.where(jnp.isfinite(te), te, 0.0), damping)[1])
 
-    above = lambda e: jnp.where(e >= sqrt_esl, e, jnp.inf)
+    def above(e):
+        return jnp.where(e >= sqrt_esl, e, jnp.inf)
+
     wide = jnp.minimum(above(extremum(1.0)), above(extremum(-1.0))) * (1.0 + 1e-9)
     wide = jnp.where(jnp.isfinite(wide), wide, sqrt_esl * (1.0 + RELAX))
 

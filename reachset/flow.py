@@ -1,8 +1,8 @@
 """Exact flow of eq. (8) under a constant input, and its event times.
 
-In normalized form (NOTES.md) with constant s, the offset w = v - s and the deflection p obey
-w' = -2D w + p, p' = -w. Both w and p (and every linear combination, e.g. v') therefore solve
-the damped oscillator y'' + 2D y' + y = 0, whose solution is
+In normalized form (docs/theory.md, "Normalization") with constant s, the offset w = v - s and
+the deflection p obey w' = -2D w + p, p' = -w. Both w and p (and every linear combination,
+e.g. v') therefore solve the damped oscillator y'' + 2D y' + y = 0, whose solution is
 
     y(t) = exp(-D t) (y0 cos(wd t) + (y0' + D y0) / wd sin(wd t)),   wd = sqrt(1 - D^2)   (17)
 
@@ -13,8 +13,9 @@ All functions are written for one example and are jit- and vmap-able; negative t
 backward in time. An event that never happens is reported as t = +inf.
 """
 
-import jax
 import jax.numpy as jnp
+
+from reachset import roots
 
 _BISECTION_STEPS = 8  # bracket <= pi/wd shrinks to pi/(256 wd) before Newton takes over
 _NEWTON_STEPS = 12  # quadratic from there; linear (halving) only at an exact tangency
@@ -97,26 +98,20 @@ def first_crossing(y0, dy0, level, damping):
     g_lo = jnp.where(in_first, g0, g1)
     dy_0, ddy_0 = _derivative_initial(y0, dy0, damping)
 
-    def bisect(_, bracket):
-        a, b = bracket
-        mid = 0.5 * (a + b)
-        same = (oscillator(y0, dy0, mid, damping) - level) * g_lo > 0.0
-        return jnp.where(same, mid, a), jnp.where(same, b, mid)
+    def root_above(t):
+        return (oscillator(y0, dy0, t, damping) - level) * g_lo > 0.0
 
-    def safeguarded_newton(_, state):
+    def newton(t):
         # y is monotone on the bracket: Newton converges quadratically from inside it; a step
         # that would leave the bracket is replaced by bisection (rtsafe).
-        a, b, t = state
         g = oscillator(y0, dy0, t, damping) - level
         dg = oscillator(dy_0, ddy_0, t, damping)
         same = g * g_lo > 0.0
-        a, b = jnp.where(same, t, a), jnp.where(same, b, t)
         step = t - g / jnp.where(dg == 0.0, 1.0, dg)
-        ok = (dg != 0.0) & (step >= a) & (step <= b)  # a converged step may sit on a or b
-        return a, b, jnp.where(ok, step, 0.5 * (a + b))
+        return same, ~same, step, dg != 0.0  # a converged step may sit on a or b
 
-    lo, hi = jax.lax.fori_loop(0, _BISECTION_STEPS, bisect, (lo, hi))
-    _, _, root = jax.lax.fori_loop(0, _NEWTON_STEPS, safeguarded_newton, (lo, hi, 0.5 * (lo + hi)))
+    lo, hi = roots.bisect(root_above, lo, hi, _BISECTION_STEPS)
+    _, _, root = roots.safeguarded_newton(newton, lo, hi, 0.5 * (lo + hi), _NEWTON_STEPS)
     constant = (y0 == 0.0) & (dy0 == 0.0)
     found = (in_first | in_second) & ~constant
     return jnp.where(found, root, jnp.inf)

@@ -1,7 +1,15 @@
-"""Joint parameters in physical and normalized form (NOTES.md, "Normalization").
+"""Joint parameters in physical and normalized form (docs/theory.md, "Normalization").
 
 A :class:`Joint` is a pytree whose leaves are arrays, so a sweep over joints is a ``vmap`` over
-its leaves and never recompiles. Validation happens in the constructors, on concrete values.
+its leaves and never recompiles. Validation happens in the constructors, on concrete values:
+every error is a ValueError whose message starts with the name of the parameter at fault.
+
+Supported range (docs/guarantees.md): sqrt_esl in SQRT_ESL_RANGE = [1e-3, 1e3] and D in [0, 1).
+Every function of the package is checked on that whole range (tests/test_properties_theory.py);
+outside it some constructions lose accuracy (tangency tests relative to the slab, areas that
+overflow), so the constructors refuse it. Functions called directly with other values are not
+checked. States must be finite (`check_state`); a state outside R or B is reported infeasible
+(t_f = inf, never NaN).
 """
 
 from typing import NamedTuple
@@ -9,19 +17,68 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+SQRT_ESL_RANGE = (1e-3, 1e3)  # supported sqrt(e_SL) = omega phi_max / u_max, both ends included
+DAMPING_RANGE = (0.0, 1.0)  # supported damping ratio D: [0, 1) (underdamped joints)
+
+
+def _fmt(value) -> str:
+    """A number or array for a message: 6 significant digits, never a numpy repr."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        return f"{float(arr):.6g}"
+    bad = arr.ravel()
+    return "[" + ", ".join(f"{float(x):.6g}" for x in bad[:4]) + (", ...]" if bad.size > 4 else "]")
+
+
+def _array(name: str, value) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+
 
 def _check_positive(name: str, value) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _array(name, value)
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ValueError(f"{name} must be positive and finite (0 < {name} < inf), got {value!r}")
+        raise ValueError(f"{name} must be positive and finite (0 < {name} < inf), "
+                         f"got {_fmt(value)}")
     return arr
 
 
-def _check_damping(name: str, value) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+def _check_damping(name: str, value, derived: str = "") -> np.ndarray:
+    arr = _array(name, value)
     if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr >= 1):
-        raise ValueError(f"{name} must lie in [0, 1) (underdamped joints only), got {value!r}")
+        what = f"{name}: {derived}" if derived else name
+        raise ValueError(f"{what} must lie in [0, 1) (underdamped joints only), got {_fmt(arr)}")
     return arr
+
+
+def check_sqrt_esl(value, name: str = "sqrt_esl", derived: str = "") -> np.ndarray:
+    """sqrt_esl as a float64 array, or a ValueError starting with `name` if any value is not in
+    SQRT_ESL_RANGE (for array inputs too: sweeps check their grids with it). `derived` names
+    the quantity when `name` is the physical parameter it comes from."""
+    arr = _array(name, value)
+    lo, hi = SQRT_ESL_RANGE
+    if not np.all(np.isfinite(arr)) or np.any(arr < lo) or np.any(arr > hi):
+        what = f"{name}: {derived}" if derived else name
+        raise ValueError(f"{what} must lie in [{lo:g}, {hi:g}] (the supported range), "
+                         f"got {_fmt(arr)}")
+    return arr
+
+
+def check_damping(value, name: str = "damping") -> np.ndarray:
+    """The damping ratio D as a float64 array, or a ValueError starting with `name`."""
+    return _check_damping(name, value)
+
+
+def check_state(v, p, name: str = "state") -> tuple[np.ndarray, np.ndarray]:
+    """A (normalized or physical) state as float64 arrays; a ValueError starting with `name`
+    if any component is not finite. States outside the sets are valid: the solvers report
+    them infeasible."""
+    v, p = _array(name, v), _array(name, p)
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(p))):
+        raise ValueError(f"{name} must be finite, got ({_fmt(v)}, {_fmt(p)})")
+    return v, p
 
 
 class Joint(NamedTuple):
@@ -41,8 +98,8 @@ class Joint(NamedTuple):
 
     @classmethod
     def normalized(cls, sqrt_esl, damping) -> "Joint":
-        """Joint with omega = 1 and u_max = 1, so phi_max = sqrt_esl (INTERFACE.md)."""
-        a = _check_positive("sqrt_esl", sqrt_esl)
+        """Joint with omega = 1 and u_max = 1, so phi_max = sqrt_esl (docs/theory.md)."""
+        a = check_sqrt_esl(sqrt_esl)
         d = _check_damping("damping", damping)
         one = np.ones(np.broadcast(a, d).shape)
         return cls(jnp.asarray(a * one), jnp.asarray(d * one), jnp.asarray(one), jnp.asarray(one))
@@ -60,18 +117,27 @@ class Joint(NamedTuple):
         if (damping is None) == (joint_damping is None):
             raise ValueError("give exactly one of damping (ratio D) or joint_damping (D_J)")
         if joint_damping is not None:
-            dj = np.asarray(joint_damping, dtype=np.float64)
+            dj = _array("joint_damping", joint_damping)
             if not np.all(np.isfinite(dj)) or np.any(dj < 0):
-                raise ValueError(f"joint_damping must be >= 0 and finite, got {joint_damping!r}")
-            damping = dj / (2.0 * np.sqrt(k * m))
-        d = _check_damping("damping", damping)
-        omega = np.sqrt(k / m)
-        a = omega * phi / u
+                raise ValueError(f"joint_damping must be >= 0 and finite, got {_fmt(dj)}")
+            with np.errstate(all="ignore"):
+                ratio = dj / (2.0 * np.sqrt(k * m))
+            d = _check_damping("joint_damping", ratio,
+                               "the damping ratio D = D_J / (2 sqrt(K_J M))")
+        else:
+            d = _check_damping("damping", damping)
+        with np.errstate(all="ignore"):
+            omega = np.sqrt(k / m)
+            a = omega * phi / u
+        if not np.all(np.isfinite(omega)) or np.any(omega <= 0):
+            raise ValueError("stiffness / inertia must give a finite eigenfrequency omega = "
+                             f"sqrt(K_J / M) > 0, got omega = {_fmt(omega)}")
+        a = check_sqrt_esl(a, "phi_max", "sqrt_esl = omega phi_max / u_max")
         shape = np.broadcast(a, d, omega, u).shape
         b = lambda x: jnp.asarray(np.broadcast_to(x, shape))  # noqa: E731
         return cls(b(a), b(d), b(omega), b(u))
 
-    # --- conversions between physical and normalized units (NOTES.md) -------------------
+    # --- conversions between physical and normalized units (docs/theory.md) ------------
     @property
     def phi_max(self):
         """Maximum deflection [rad]."""

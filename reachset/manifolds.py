@@ -11,7 +11,6 @@ S_b) are clipped too: no optimal trajectory passes there.
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from matplotlib.path import Path
 
 from reachset.flow import flow

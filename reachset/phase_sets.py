@@ -54,7 +54,8 @@ class PhaseSets:
                 for c in curves.reshape(-1, *curves.shape[-2:]):
                     ax.plot(*c.T, color=col, lw=0.5, alpha=0.6)
         labels = ["R and B", "R only (reachable, not brakable)", "B only (brakable, not reachable)"]
-        ax.legend(handles=[Patch(color=c, label=l) for c, l in zip(colours, labels)],
+        handles = [Patch(color=c, label=name) for c, name in zip(colours, labels, strict=True)]
+        ax.legend(handles=handles,
                   loc="upper left", fontsize=7, framealpha=0.8)
         ax.set_xlabel(r"link velocity $\dot q$ [rad/s]")
         ax.set_ylabel(r"deflection $\varphi$ [rad]")

@@ -1,4 +1,4 @@
-"""R subset of B and the eight design regions of Fig. 10 (numbering fixed in NOTES.md).
+"""R subset of B and the eight design regions of Fig. 10 (numbering: docs/theory.md, "Regions").
 
 Containment. Both sets are convex, point-symmetric and span the slab |p| <= A (R only up to
 |p| = min(A, r12)), so each is {(v, p): -g(-p) <= v <= g(p)} with g its right boundary, a graph
@@ -9,15 +9,15 @@ R subset of B iff R's corner on p = -A has qdot <= u_max (`corner_gap`, tested e
 direct test). The paper's worded test in Sec. III-C says ">= u_max": its inequality is reversed.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reachset import roots
 from reachset.closed_forms import brake_case, reach_case, sqrt_esl_r12
 from reachset.flow import flow
-from reachset.sets import reachable_arcs, reachable_right, brakable_right
+from reachset.sets import brakable_right, reachable_arcs, reachable_right
 
-# (reach case, brake case, R subset of B) -> region, NOTES.md table; anything else is 0.
+# (reach case, brake case, R subset of B) -> region, as in docs/theory.md; anything else is 0.
 REGION_TABLE = {
     (3, 2, 0): 1, (3, 2, 1): 2, (2, 2, 0): 3, (2, 2, 1): 4,
     (2, 1, 0): 5, (2, 1, 1): 6, (1, 1, 1): 7, (1, 2, 1): 8,
@@ -86,13 +86,10 @@ def rsubb(damping):
     hi0 = jnp.minimum(sqrt_esl_r12(damping), 1e15)
     lo0 = jnp.asarray(_RSUBB_FLOOR)
 
-    def step(_, bracket):
-        lo, hi = bracket
-        mid = jnp.sqrt(lo * hi)
-        inside = corner_gap(mid, damping) <= 0.0
-        return jnp.where(inside, lo, mid), jnp.where(inside, mid, hi)
+    def root_above(mid):
+        return ~(corner_gap(mid, damping) <= 0.0)
 
-    _, hi = jax.lax.fori_loop(0, _RSUBB_STEPS, step, (lo0, hi0))
+    _, hi = roots.bisect(root_above, lo0, hi0, _RSUBB_STEPS, midpoint=roots.geometric_mean)
     always = corner_gap(lo0, damping) <= 0.0
     never = damping <= 0.0
     return jnp.where(never, jnp.inf, jnp.where(always, 0.0, hi))

@@ -22,7 +22,7 @@ the time at which an admissible trajectory passed through the cell, so it is an 
 the minimum time to reach (or brake from) the best point of that cell.
 
 Everything is written for one rollout and vmapped; joint parameters, horizon and extent are
-traced, only sizes are static. Normalized units throughout (NOTES.md).
+traced, only sizes are static. Normalized units throughout (docs/theory.md).
 """
 
 from enum import IntEnum
@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from reachset import roots
 from reachset.closed_forms import f2, f3, sqrt_esl_b12, sqrt_esl_r12, sqrt_esl_r23
 from reachset.flow import first_zero, flow, oscillator
 from reachset.sets import brakable_boundary, reachable_boundary
@@ -117,8 +118,7 @@ def _hermite_root(g0, m0, g1, m1, steps: int = 8):
     """Root s in [0, 1] of the cubic Hermite interpolant of (g, g') = (g0, m0) at 0 and
     (g1, m1) at 1 (slopes per unit s), g0 <= 0 < g1: safeguarded Newton, arithmetic only."""
 
-    def step(_, c):
-        lo, hi, s = c
+    def probe(s):
         h = (
             ((2 * s - 3) * s * s + 1) * g0
             + ((s - 2) * s + 1) * s * m0
@@ -126,12 +126,10 @@ def _hermite_root(g0, m0, g1, m1, steps: int = 8):
             + (s - 1) * s * s * m1
         )
         dh = 6 * s * (s - 1) * (g0 - g1) + ((3 * s - 4) * s + 1) * m0 + (3 * s - 2) * s * m1
-        lo, hi = jnp.where(h <= 0.0, s, lo), jnp.where(h > 0.0, s, hi)
-        newton = s - h / dh
-        return lo, hi, jnp.where((newton >= lo) & (newton <= hi), newton, 0.5 * (lo + hi))
+        return h <= 0.0, h > 0.0, s - h / dh, True
 
     s0 = jnp.clip(-g0 / (g1 - g0), 0.0, 1.0)
-    return jax.lax.fori_loop(0, steps, step, (jnp.zeros_like(s0), jnp.ones_like(s0), s0))[2]
+    return roots.safeguarded_newton(probe, jnp.zeros_like(s0), jnp.ones_like(s0), s0, steps)[2]
 
 
 def _contact_time(p0, dp0, level, lo, hi, ends, dd):
@@ -151,16 +149,13 @@ def _contact_time(p0, dp0, level, lo, hi, ends, dd):
         sgn * (p_lo - level), sgn * dp_lo * width, sgn * (p_hi - level), sgn * dp_hi * width
     )
 
-    def step(_, c):
-        lo, hi, x = c
+    def probe(x):
         p, dp = _deflection(p0, dp0, x, dd)
         ratio = p / level
-        lo, hi = jnp.where(ratio <= 1.0, x, lo), jnp.where(ratio > 1.0, x, hi)
         newton = x - jnp.log(jnp.maximum(ratio, 1e-300)) * p / dp
-        ok = (ratio > 0.0) & (newton >= lo) & (newton <= hi)
-        return lo, hi, jnp.where(ok, newton, 0.5 * (lo + hi))
+        return ratio <= 1.0, ratio > 1.0, newton, ratio > 0.0
 
-    return jax.lax.fori_loop(0, NEWTON_STEPS, step, (lo, hi, lo + s * width))[2]
+    return roots.safeguarded_newton(probe, lo, hi, lo + s * width, NEWTON_STEPS)[2]
 
 
 def _next_segment(w: _Walker, seq: Sequence) -> _Walker:

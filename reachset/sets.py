@@ -1,6 +1,6 @@
 """Exact reachable and brakable sets (Sec. III-A-2c, III-B-1), built from exact flows.
 
-Both sets are convex and point-symmetric (NOTES.md). Their right-hand boundaries are two
+Both sets are convex and point-symmetric (docs/theory.md). Their right-hand boundaries are two
 constant-input arcs joined where the deflection is zero: the fields f(x, +1) and f(x, -1) are
 parallel exactly on p = 0 (det[f(x,+1), f(x,-1)] = -2p), so switching there gives the envelope of
 all one-switch arcs. The paper's "after hitting x1 = 0" is a slip for "zero deflection".

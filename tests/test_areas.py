@@ -88,7 +88,7 @@ def test_raster_count_and_physical_units():
 
 
 def test_d0_sets_are_mirror_images(computed):
-    """At D = 0 B is the mirror image of R (NOTES.md), so the areas agree."""
+    """At D = 0 B is the mirror image of R (docs/theory.md), so the areas agree."""
     for i, (_, d) in enumerate(EDGES):
         if d == 0.0:
             assert computed[0][i] == pytest.approx(computed[1][i], rel=1e-13)

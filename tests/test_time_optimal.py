@@ -213,11 +213,47 @@ def test_structure_names():
 
 
 def test_batched_equals_looped():
-    a, d = 0.93, 0.16
+    """The batched path (one vmapped jit over the states, then `widen` on the states that need
+    later windows) equals the genuinely unbatched one: a Python loop of single-state jitted
+    calls of the window kernels with the window rule, on states (inside, outside, near the
+    origin) of several cases, including one that needs many windows."""
+    from reachset.time_optimal import (
+        WINDOW_OFFSETS,
+        first_window,
+        later_window,
+        merge_windows,
+        needs_window,
+        reversed_arcs,
+    )
+
+    first, later = jax.jit(first_window), jax.jit(later_window)
+
+    def unbatched(problem, v, p, a, d):
+        sign = -1.0 if problem == "reach" else 1.0  # reaching x = braking (v, -p) with -D
+        sol = first(v, sign * p, a, sign * d)
+        for j0 in WINDOW_OFFSETS:
+            if not bool(needs_window(sol.t_f, j0, sign * d)):
+                break
+            sol = merge_windows(sol, later(v, sign * p, a, sign * d, float(j0)))
+        return reversed_arcs(sol) if problem == "reach" else sol
+
     rng = np.random.default_rng(2)
-    xs = np.array(_inside(np.asarray(brakable_boundary(a, d)), rng, 8))
-    batched = batched_brake(xs[:, 0], xs[:, 1], a, d)
-    for k, x in enumerate(xs):
-        one = SOLVE["brake"](x[0], x[1], a, d)
-        np.testing.assert_allclose(batched.t_f[k], one.t_f, rtol=1e-12)
-        np.testing.assert_allclose(batched.arcs.duration[k], one.arcs.duration, atol=1e-12)
+    cases = [JOINTS["r3,b2"], JOINTS["r2,b1"], JOINTS["r1,b2"], JOINTS["D=0"],
+             EDGES["A=8.3 many half periods"][:2]]
+    windows_used = False
+    for a, d in cases:
+        for problem, boundary in (("brake", brakable_boundary), ("reach", reachable_boundary)):
+            poly = np.asarray(boundary(a, d))
+            xs = np.array(_inside(poly, rng, 3) + [1.3 * poly.max(0), [1e-9, -2e-9]])
+            batched = _BATCHED[problem](xs[:, 0], xs[:, 1], a, d)
+            for k, x in enumerate(xs):
+                one = unbatched(problem, x[0], x[1], a, d)
+                assert bool(one.feasible) == bool(batched.feasible[k]), (problem, a, d, x)
+                np.testing.assert_allclose(batched.t_f[k], float(one.t_f), rtol=1e-12)
+                np.testing.assert_allclose(batched.arcs.duration[k], one.arcs.duration,
+                                           atol=1e-12)
+                used = np.asarray(one.arcs.duration) > 0
+                assert np.array_equal(batched.arcs.kind[k][used], np.asarray(one.arcs.kind)[used])
+            windows_used |= bool(np.nanmax(np.where(batched.feasible, batched.t_f, 0.0))
+                                 > WINDOW_OFFSETS[0] * np.pi / np.sqrt(1 - d * d))
+    assert windows_used  # some state needed a window beyond the first

@@ -1,0 +1,81 @@
+"""Time-optimal reaching and braking with the deflection limit (Sec. II-D, III-A, III-B).
+
+Both problems are one: time reversal plus the mirror p -> -p maps reaching x_d with damping D
+to braking M x_d with damping -D, with the same input signs and boundary arcs in reverse order
+(see `sets`). So everything here is braking to the origin with a signed damping `delta`.
+
+Structure (Pontryagin with a first-order state constraint). On unconstrained arcs the input is
+bang-bang and the switching function's zeros are h = pi/wd apart (eq. 17). A boundary arc
+(u = qdot, holding p = -A; v falls at rate A; |v| <= 1) is entered transversally or tangentially
+and left where the switching function vanishes. Hence every optimal path is
+
+    first arc (s1, 0 <= tau1 <= h)  ->  j half periods  ->  terminal piece,
+
+with the terminal pieces (and their point reflections)
+
+* C_1: the final arc into the origin (family "a");
+* the ride segment p = -A, entered transversally by a -1 arc (family "b");
+* Lambda, the +1 arc that meets p = -A tangentially at (1, -A), then the ride or, at the touch
+  point, the unconstrained remainder (family "c");
+
+and a ride that leaves the boundary at an exit E_k (from which k half periods and a final arc
+reach the origin) or tangentially at (-1, -A). Every candidate is built from exact flows, checked
+against |p| <= A on every arc, and the fastest is returned. The enumeration is tested against the
+exact-discretization LP minimum time in every case (tests/test_time_optimal.py).
+
+Families a and c need the first-arc duration tau1 at which the arc, continued by j half periods,
+meets a terminal trajectory: the roots of a gap function of tau1 on (0, h]. All those root
+problems (both mirrors, every j and s1) are one vectorized array program: a shared grid of
+first-arc flows locates sign changes (`_brackets`, which also finds near-double zeros), and
+Illinois (modified regula falsi, `reachset.roots`) refines them; for delta < 0 the search runs
+along the terminal arc pulled back through the chain instead (`_rooted`).
+
+Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken
+when its whole trajectory respects |p| <= A (it is then optimal for the constrained problem
+too), with up to MAX_HALF half periods. One call enumerates j0..j0+J half periods before the
+terminal piece and K after an exit (static bounds; j0 = 0 by default); `windows` searches the
+further windows up to MAX_HALF for the states that need them. A state that needs more reports
+infeasible.
+
+Modules: `geometry` (half-period chains, arc peaks, the spiral test), `candidates` (the families
+and their arc lists), `solver` (`brake_time_optimal`, `reach_time_optimal`), `windows` (the
+window kernels, merge rule and drivers). The root finders are `reachset.roots`.
+"""
+
+from reachset.time_optimal.candidates import MAX_HALF, MAX_J, MAX_K, n_arcs, n_half
+from reachset.time_optimal.geometry import BANG_MINUS, BANG_PLUS, BOUNDARY, Arcs
+from reachset.time_optimal.solver import (
+    FAMILY_A,
+    FAMILY_B,
+    FAMILY_C,
+    Solution,
+    brake_time_optimal,
+    reach_time_optimal,
+    reversed_arcs,
+)
+from reachset.time_optimal.windows import (
+    DEEP_BLOCK,
+    FAST_COMPILE,
+    MAX_DEPTH,
+    WINDOW_OFFSETS,
+    WINDOW_STEP,
+    batched_brake,
+    batched_reach,
+    brake_time_optimal_windows,
+    first_window,
+    later_window,
+    merge_windows,
+    needs_window,
+    reach_time_optimal_windows,
+    widen,
+    widen_batch,
+)
+
+__all__ = [
+    "BANG_MINUS", "BANG_PLUS", "BOUNDARY", "DEEP_BLOCK", "FAMILY_A", "FAMILY_B", "FAMILY_C",
+    "FAST_COMPILE", "MAX_DEPTH", "MAX_HALF", "MAX_J", "MAX_K", "WINDOW_OFFSETS", "WINDOW_STEP",
+    "Arcs", "Solution", "batched_brake", "batched_reach", "brake_time_optimal",
+    "brake_time_optimal_windows", "first_window", "later_window", "merge_windows", "n_arcs",
+    "n_half", "needs_window", "reach_time_optimal", "reach_time_optimal_windows",
+    "reversed_arcs", "widen", "widen_batch",
+]

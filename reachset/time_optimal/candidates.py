@@ -1,0 +1,391 @@
+"""The candidate families of the time-optimal solver and the arc lists they produce.
+
+* families a and c: the root problems in the first-arc duration tau1 (`_rooted`), one row of a
+  candidate table (`_table`) each, bracketed on a shared grid and refined by Illinois
+  (`reachset.roots`);
+* family b and the exits of the ride on p = -A (`_exits`, `_ride_tail`, `_family_b`);
+* the unconstrained optimum (`_unconstrained`, delta >= 0);
+* the fixed-size arc lists (`_assemble`).
+
+See the package docstring for the structure they enumerate.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachset import roots
+from reachset.braking import brake_unconstrained
+from reachset.flow import flow, time_to_deflection
+from reachset.time_optimal.geometry import (
+    Arcs,
+    _apply,
+    _arc_peak,
+    _chain,
+    _chain_affine,
+    _chain_peak,
+    _consts,
+    _crossing_ok,
+    _on_trajectory,
+    _parity,
+    _spiral,
+    _within,
+)
+
+MAX_J, MAX_K = 3, 2
+MAX_HALF = 24  # half-period slots of a Solution: the unconstrained candidate's structure bound
+_N_UNIFORM = 33  # uniform grid points on [0, h] for the root search ...
+_N_CLUSTER = 31  # ... plus cubically clustered ones near 0 (two crossings within one cell)
+_N_ROOTS = 4  # brackets refined per root problem
+_N_DIPS = 2  # near-double zeros looked for per root problem
+_DIP_STEPS = 4  # parabolic steps towards a local minimum of |gap|
+_REFINE = 10  # Illinois steps from a bracket of <= h/32 (order ~1.44 per step: ~1e-15 from 1e-2)
+_WRAP_MARGIN = 0.25  # a valid crossing has a backward time in [0, h]; wraps sit >= 0.5 off
+
+
+# ---------------------------------------------------------------------------------------------
+# families a and c: root problems in tau1, one row of a candidate table each
+
+
+class Table(NamedTuple):
+    """Root-problem candidates: mirror m, first sign s1 (in the mirrored frame), half periods j,
+    terminal sign sf, and whether the terminal trajectory is Lambda (family c) or C_1 (a)."""
+
+    m: np.ndarray
+    s1: np.ndarray
+    j: np.ndarray
+    sf: np.ndarray
+    lam: np.ndarray
+
+
+def _table(n_j: int, mirrors=(1.0, -1.0), with_c: bool = True, only_s1=None) -> Table:
+    """Family a for both first signs (its mirror images are the same candidates: -C_1^s is
+    C_1^-s), family c for each mirror (Lambda is tied to one side of the slab)."""
+    rows = []
+    for j in range(n_j + 1):
+        for s1 in ((1.0, -1.0) if only_s1 is None else (only_s1,)):
+            rows.append((1.0, s1, j, s1 * (-1.0) ** (j + 1), 0.0))
+    if with_c:
+        for m in mirrors:
+            for j in range(n_j + 1):
+                rows.append((m, -((-1.0) ** j), j, 1.0, 1.0))
+    return Table(*np.asarray(rows, float).T)
+
+
+def _columns(table: Table, j0):
+    """The table's columns as arrays, its half-period counts shifted by j0 (may be traced):
+    the signs that depend on j's parity follow it (a: sf = s1 (-1)^(j+1); c: s1 = -(-1)^j)."""
+    m, s1, j, sf, lam = (jnp.asarray(c) for c in table)
+    j = j + j0
+    s1 = jnp.where(lam == 1.0, -_parity(j), s1)
+    sf = jnp.where(lam == 1.0, 1.0, s1 * _parity(j + 1.0))
+    return m, s1, j, sf, lam
+
+
+def _grid(h):
+    frac = np.linspace(0.0, 1.0, _N_UNIFORM)
+    cluster = np.linspace(0.0, 1.0, _N_CLUSTER + 2)[1:-1] ** 3
+    return jnp.asarray(np.sort(np.concatenate([frac, cluster]))) * h
+
+
+def _brackets(ts, vals, backs, h, gap):
+    """Up to _N_ROOTS brackets (lo, hi, g_lo, g_hi, found) of valid-looking zeros of one gap
+    function sampled at ts.
+
+    Sign changes between samples give one bracket each, except where the gap jumps (the
+    unwrapped angle wraps: backward times near -0.5/wd and (2 pi - 0.5)/wd at the two ends).
+    Two zeros close together (the chain end passing near the terminal trajectory almost
+    tangentially) leave no sign change on the grid: at the _N_DIPS samples where |gap| has its
+    smallest local minima, the minimum is refined by successive parabolic interpolation, and if
+    the gap changes sign there it gives two brackets."""
+    n = ts.shape[0] - 1
+    finite = jnp.isfinite(vals)
+    off = jnp.maximum(-backs, backs - h)  # distance of the backward time from [0, h]
+    change = (vals[:-1] * vals[1:] <= 0) & finite[:-1] & finite[1:]
+    change = change & ~((vals[:-1] == 0) & (jnp.arange(n) == 0))
+    change = change & (jnp.minimum(off[:-1], off[1:]) <= _WRAP_MARGIN)
+
+    sign = jnp.sign(vals)
+    mag = jnp.abs(vals)
+    inner = slice(1, -1)
+    dip = (sign[:-2] == sign[inner]) & (sign[inner] == sign[2:]) & (sign[inner] != 0)
+    dip = dip & (mag[inner] <= mag[:-2]) & (mag[inner] <= mag[2:]) & finite[inner]
+    dip = dip & finite[:-2] & finite[2:] & (off[inner] <= _WRAP_MARGIN)
+    score = jnp.where(dip, mag[inner], jnp.inf)
+    ks = []
+    for _ in range(_N_DIPS):  # the smallest local minima, by repeated argmin (cheap in vmap)
+        ks.append(jnp.argmin(score))
+        score = score.at[ks[-1]].set(jnp.inf)
+    k = jnp.stack(ks) + 1
+    ok_dip = dip[k - 1]
+
+    def lowest(k):
+        sg = sign[k]
+
+        def f(t):
+            return sg * gap(t)
+
+        a, b, c = ts[k - 1], ts[k], ts[k + 1]
+        fa, fb, fc = sg * vals[k - 1], sg * vals[k], sg * vals[k + 1]
+        b, fb = roots.parabolic_minimum(f, a, b, c, fa, fb, fc, _DIP_STEPS)
+        return b, sg * fb
+
+    t_e, g_e = jax.vmap(lowest)(k)
+    crossed = ok_dip & (g_e * vals[k] < 0)
+    lo = jnp.concatenate([ts[:-1], ts[k - 1], t_e])
+    hi = jnp.concatenate([ts[1:], t_e, ts[k + 1]])
+    g_lo = jnp.concatenate([vals[:-1], vals[k - 1], g_e])
+    g_hi = jnp.concatenate([vals[1:], g_e, vals[k + 1]])
+    valid = jnp.concatenate([change, crossed, crossed])
+    rank = jnp.cumsum(valid) - 1
+    pick = jnp.stack([jnp.argmax(valid & (rank == r)) for r in range(_N_ROOTS)])
+    found = jnp.arange(_N_ROOTS) < jnp.sum(valid)
+    return lo[pick], hi[pick], g_lo[pick], g_hi[pick], found
+
+
+class Rooted(NamedTuple):
+    """Per candidate and root: time (inf if inadmissible), tau1, terminal duration."""
+
+    t: jnp.ndarray
+    tau1: jnp.ndarray
+    back: jnp.ndarray
+
+
+def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool = False,
+            j0=0.0) -> Rooted:
+    """Solve the root problems of `table` for the state x; shapes (candidates, _N_ROOTS).
+
+    A root problem asks where the first arc (s1 from the mirrored state, duration tau1 in
+    [0, h]) meets the preimage, under the affine chain of j half periods, of the terminal
+    trajectory (sf into `base`, backward time in [0, h]); the preimage is itself a trajectory,
+    of input (sf - shift) / scale, because the dynamics commute with such maps. Either arc can
+    be the parameter. With delta >= 0 the chain contracts and the first arc is searched
+    (`along_terminal` False). With delta < 0 the chain expands by F2^-j (up to ~1e6), the
+    preimage is tiny, and the first arc sweeps around it faster than any grid resolves; then
+    the terminal arc is the parameter, against the first arc's spiral. The table's j are
+    shifted by j0; chains are checked against |p| <= A over at most n_peak half periods."""
+    _, h, _ = _consts(delta)
+    lam_base = jnp.array([1.0, -sqrt_esl])
+    m, s1, j, sf, lam = _columns(table, j0)
+    base = jnp.where(lam[:, None] == 1.0, lam_base[None, :], jnp.zeros((1, 2)))
+    scale, shift = jax.vmap(lambda s, k: _chain_affine(s, k, delta))(-s1, j)
+    s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
+    base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
+    ts = _grid(h)
+
+    def first_arc(t, c):
+        return m[c] * jnp.stack(flow(x[0], x[1], m[c] * s1[c], t, delta))
+
+    if along_terminal:
+        first_end = jax.vmap(lambda c: first_arc(h, c))(jnp.arange(m.shape[0]))
+        target = jax.vmap(lambda y, s: _spiral(y, s, delta))(first_end, s1)
+
+        def point(t, c):  # on the pulled-back terminal arc, t before its end
+            return jnp.stack(flow(base_pre[c, 0], base_pre[c, 1], s_pre[c], -t, delta))
+
+        def against(y, c):  # (gap, first-arc time left to its end at h)
+            return _on_trajectory(y, s1[c], (target[0][c], target[1][c]), delta)
+
+        def grid_points(c):
+            return jnp.stack(flow(base_pre[c, 0], base_pre[c, 1], s_pre[c], -ts, delta))
+    else:
+        target = jax.vmap(lambda y, s: _spiral(y, s, delta))(base_pre, s_pre)
+        point = first_arc
+
+        def against(y, c):  # (gap, terminal-arc duration)
+            return _on_trajectory(y, s_pre[c], (target[0][c], target[1][c]), delta)
+
+        # The grid shares the two first-arc flows (s = +1, -1 on x) over all candidates.
+        arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(
+            jnp.array([1.0, -1.0]))
+
+        def grid_points(c):
+            return m[c] * jnp.where(m[c] * s1[c] > 0, arcs[0], arcs[1])  # (2, n_t)
+
+    def gap(t, c):
+        return against(point(t, c), c)[0]
+
+    def grid_gap(c):
+        return jax.vmap(lambda y: against(y, c), in_axes=1)(grid_points(c))
+
+    cands = jnp.arange(m.shape[0])
+    vals, backs = jax.vmap(grid_gap)(cands)  # (C, n_t) each
+    lo, hi, g_lo, g_hi, found = jax.vmap(
+        lambda g, b, c: _brackets(ts, g, b, h, lambda t: gap(t, c)))(vals, backs, cands)
+    c_idx = jnp.broadcast_to(cands[:, None], lo.shape)
+
+    def refine_one(a, b, ga, gb, c):
+        t = roots.illinois(lambda t: gap(t, c), a, b, ga, gb, _REFINE)
+        g, other = against(point(t, c), c)
+        ok = _crossing_ok(g, other, h)
+        other = jnp.clip(other, 0.0, h)
+        tau1, back = (h - other, t) if along_terminal else (t, other)
+        y0 = first_arc(tau1, c)
+        y = _apply((scale[c], shift[c]), y0)
+        ok = ok & _within(_arc_peak(x, m[c] * s1[c], tau1, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -s1[c], j[c], n_peak, delta), sqrt_esl)
+        ok = ok & _within(_arc_peak(y, sf[c], back, delta), sqrt_esl)
+        return jnp.where(ok, tau1 + j[c] * h + back, jnp.inf), tau1, back
+
+    def flat(z):
+        return z.reshape(-1)
+
+    t, tau1, back = jax.vmap(refine_one)(flat(lo), flat(hi), flat(g_lo), flat(g_hi), flat(c_idx))
+    t = jnp.where(flat(found), t, jnp.inf)
+    return Rooted(*(z.reshape(lo.shape) for z in (t, tau1, back)))
+
+
+def _rooted_either(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
+    """`_rooted` with the better-conditioned parameter for the sign of delta."""
+    return jax.lax.cond(
+        delta < 0.0,
+        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=True, j0=j0),
+        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=False, j0=j0))
+
+
+# ---------------------------------------------------------------------------------------------
+# assembling arc lists
+
+
+def _tail_len(n_j: int, n_k: int) -> int:
+    return max(n_j + 2, n_k + 1)
+
+
+def n_half(n_j: int = MAX_J) -> int:
+    """Half-period slots of a Solution's arc list."""
+    return max(n_j, MAX_HALF)
+
+
+def n_arcs(n_j: int = MAX_J, n_k: int = MAX_K) -> int:
+    """Length of the arc arrays of a Solution."""
+    return n_half(n_j) + 3 + _tail_len(n_j, n_k)
+
+
+def _assemble(m, s1, j, tau1, mid_kind, mid_dur, ride, tail: Arcs, n_slots: int, h) -> Arcs:
+    """[first arc, j half periods (of n_slots), middle arc, boundary ride, tail], mirrored by m.
+
+    Unused slots have duration 0 (the readers drop them: `arc_structure.compress`)."""
+    i = jnp.arange(1, n_slots + 1, dtype=float)
+    kinds = jnp.concatenate([jnp.stack([s1]), s1 * _parity(i), jnp.stack([mid_kind, 0.0]),
+                             tail.kind])
+    durs = jnp.concatenate([jnp.stack([tau1]), jnp.where(i <= j, h, 0.0),
+                            jnp.stack([mid_dur, ride]), tail.duration])
+    return Arcs(m * kinds, durs)
+
+
+def _bang_bang_arcs(table: Table, r: Rooted, n_j: int, n_len: int, h):
+    """(time, Arcs) of the fastest family-a candidate of a table (for the per-joint tails)."""
+    k = jnp.argmin(r.t.reshape(-1))
+    c, q = k // _N_ROOTS, k % _N_ROOTS
+    t = r.t.reshape(-1)[k]
+    arcs = _assemble(1.0, jnp.asarray(table.s1)[c], jnp.asarray(table.j)[c], r.tau1[c, q],
+                     jnp.asarray(table.sf)[c], r.back[c, q], 0.0, Arcs(jnp.zeros(0), jnp.zeros(0)),
+                     n_j, h)
+    kinds, durs = arcs.kind[:n_j + 2], arcs.duration[:n_j + 2]  # drop the (empty) ride slot
+    pad = n_len - kinds.shape[0]
+    return t, Arcs(jnp.pad(kinds, (0, pad)), jnp.pad(durs, (0, pad)))
+
+
+# ---------------------------------------------------------------------------------------------
+# the ride on p = -A and its exits (per joint, shared by all states)
+
+
+class Exit(NamedTuple):
+    v: jnp.ndarray  # where the ride is left
+    tail_t: jnp.ndarray  # time from there to the origin (inf if this exit does not exist)
+    tail: Arcs
+
+
+def _exits(sqrt_esl, delta, n_j: int, n_k: int):
+    """Exits E_k (k half periods and a final arc after leaving) and the tangential end (-1, -A)."""
+    _, h, f2 = _consts(delta)
+    n_len = _tail_len(n_j, n_k)
+    out = []
+    for k in range(n_k + 1):
+        sf = (-1.0) ** k
+        level = sqrt_esl * (-f2) ** k  # -p(c) on C_1^sf: the mirrored forward flow with -delta
+        tc = time_to_deflection(0.0, 0.0, sf, level, -delta)
+        tc_safe = jnp.where(jnp.isfinite(tc) & (tc <= h), tc, 0.0)
+        c = jnp.stack(flow(0.0, 0.0, sf, -tc_safe, delta))
+        ok = jnp.isfinite(tc) & (tc <= h) & _within(_arc_peak(c, sf, tc_safe, delta), sqrt_esl)
+        z, s = c, sf
+        kinds, durs = [sf], [tc_safe]
+        for _ in range(k):  # backward through k half periods
+            s = -s
+            prev = jnp.stack(flow(z[0], z[1], s, -h, delta))
+            ok = ok & _within(_arc_peak(prev, s, h, delta), sqrt_esl)
+            kinds.insert(0, s)
+            durs.insert(0, h)
+            z = prev
+        ok = ok & (jnp.abs(z[1] + sqrt_esl) <= 1e-7 * (1 + sqrt_esl)) & (jnp.abs(z[0]) <= 1.0)
+        if k >= 1:
+            ok = ok & (kinds[0] == 1.0)  # leaving p = -A upward needs s = +1
+        pad = n_len - len(kinds)
+        tail = Arcs(jnp.asarray(kinds + [0.0] * pad, float),
+                    jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad))
+        out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
+    end = jnp.array([-1.0, -sqrt_esl])
+    table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=-1.0)
+    t_end, arcs_end = _bang_bang_arcs(table, _rooted_either(end, table, sqrt_esl, delta, n_j),
+                                      n_j, n_len, h)
+    out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
+    return out
+
+
+def _ride_tail(vb, exits, sqrt_esl):
+    """Fastest way on from (vb, -A): ride down to an exit at v_e <= vb, then its tail."""
+    ts = jnp.stack([jnp.where(e.v <= vb + 1e-12, (vb - e.v) / sqrt_esl + e.tail_t, jnp.inf)
+                    for e in exits])
+    i = jnp.argmin(ts)
+    rides = jnp.stack([(vb - e.v) / sqrt_esl for e in exits])
+    kinds = jnp.stack([e.tail.kind for e in exits])[i]
+    durs = jnp.stack([e.tail.duration for e in exits])[i]
+    return ts[i], rides[i], Arcs(kinds, durs)
+
+
+def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
+    """Entering the ride transversally: first arc + j half periods (j0..j0+n_j) + a -1 arc
+    reaching p = -A (closed-form event times). Per (mirror, j): time, tau1, ride, tail."""
+    _, h, _ = _consts(delta)
+    ms = jnp.repeat(jnp.array([1.0, -1.0]), n_j + 1)
+    js = jnp.tile(jnp.arange(n_j + 1, dtype=float), 2) + j0
+
+    def one(m, j):
+        xm = m * x
+        s1 = -_parity(j)  # the arc arriving at the ride is -1
+        level = -sqrt_esl / (_parity(j) * jnp.exp(-delta * h * j))  # p = -A after the chain
+        tau1 = time_to_deflection(xm[0], xm[1], s1, level, delta)
+        tau1 = jnp.where(jnp.abs(xm[1] - level) <= 1e-12, 0.0, tau1)
+        ok = jnp.isfinite(tau1) & (tau1 <= h)
+        tau1 = jnp.where(ok, tau1, 0.0)
+        y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta))
+        y = _chain(y0, -s1, j, delta)
+        ok = ok & _within(_arc_peak(xm, s1, tau1, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
+        ok = ok & (jnp.abs(y[0]) <= 1.0 + 1e-12)
+        t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
+        return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
+
+    t, s1, tau1, ride, tail = jax.vmap(one)(ms, js)
+    return ms, js, t, s1, tau1, ride, tail
+
+
+# ---------------------------------------------------------------------------------------------
+# the unconstrained candidate (delta >= 0)
+
+
+def _unconstrained(x, sqrt_esl, delta):
+    """The unconstrained optimum (`braking.brake_unconstrained`) as a candidate: its time if its
+    whole trajectory respects |p| <= A and it has at most MAX_HALF half periods, else inf."""
+    bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0))
+    y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta))
+    y = _chain(y0, -bb.s1, bb.n_half, delta)
+    sf = bb.s1 * _parity(bb.n_half + 1.0)
+    ok = (delta >= 0.0) & jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)
+    ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
+    ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)
+    ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
+    return jnp.where(ok, bb.t_f, jnp.inf), bb
+

@@ -1,0 +1,109 @@
+"""Geometry of the time-optimal paths: half-period chains, arc peaks, and the spiral test of
+whether a state lies on a given constant-input trajectory (for the root problems of
+`candidates`). Everything is for braking with a signed damping `delta` (see the package
+docstring) and is written for one state; normalized units (docs/theory.md).
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from reachset.flow import flow, time_to_deflection_extremum
+
+BANG_PLUS, BANG_MINUS, BOUNDARY = 1, -1, 0
+_TOL = 1e-9
+
+
+class Arcs(NamedTuple):
+    """Fixed-size arc list: kind (+1, -1 or 0 = boundary) and duration (0 = unused slot)."""
+
+    kind: jnp.ndarray
+    duration: jnp.ndarray
+
+
+
+def _consts(delta):
+    wd = jnp.sqrt(1.0 - delta * delta)
+    h = jnp.pi / wd
+    return wd, h, jnp.exp(-delta * h)
+
+
+def _parity(j):
+    """(-1)^j for an integer-valued array."""
+    return 1.0 - 2.0 * jnp.mod(j, 2.0)
+
+
+def _chain_affine(s_first, j, delta):
+    """(scale, shift) of j alternating half-period flows starting with s_first (j may be traced):
+    y -> scale y + shift e_v.
+
+    One half period is affine, P_s(x) = -F2 x + (1 + F2) s e_v, so j of them are
+    (-F2)^j y + (-1)^(j-1) (1 + F2) s_first (1 + F2 + ... + F2^(j-1)) e_v."""
+    _, h, f2 = _consts(delta)
+    j = jnp.asarray(j, float)
+    scale = _parity(j) * jnp.exp(-delta * h * j)
+    ratio = jnp.expm1(-delta * h * j) / jnp.where(delta == 0.0, 1.0, jnp.expm1(-delta * h))
+    geometric = jnp.where(delta == 0.0, j, ratio)
+    return scale, -_parity(j) * (1.0 + f2) * s_first * geometric
+
+
+def _apply(affine, y):
+    scale, shift = affine
+    return jnp.stack([scale * y[0] + shift, scale * y[1]])
+
+
+def _chain(y, s_first, j, delta):
+    """y after j alternating half-period flows starting with s_first (`_chain_affine`)."""
+    return _apply(_chain_affine(s_first, j, delta), y)
+
+
+def _arc_peak(x, s, t, delta):
+    """max |p| along the s-arc from x over [0, t] (endpoints and the interior extremum)."""
+    te = time_to_deflection_extremum(x[0], x[1], s, delta)
+    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta)[1]
+    pt = flow(x[0], x[1], s, t, delta)[1]
+    return jnp.maximum(jnp.maximum(jnp.abs(x[1]), jnp.abs(pt)), jnp.abs(pe))
+
+
+def _within(peak, sqrt_esl):
+    return peak <= sqrt_esl * (1 + _TOL) + _TOL
+
+
+def _chain_peak(y0, s_first, j, n_max: int, delta):
+    """max |p| over the first j (<= n_max) half-period arcs of the chain from y0."""
+    _, h, _ = _consts(delta)
+    i = jnp.arange(n_max, dtype=float)
+    nodes = jax.vmap(lambda k: _chain(y0, s_first, k, delta))(i)
+    signs = s_first * _parity(i)
+    peaks = jax.vmap(lambda y, s: _arc_peak(y, s, h, delta))(nodes, signs)
+    return jnp.max(jnp.where(i < j, peaks, 0.0))
+
+
+def _spiral(y, s, delta):
+    """(log r, theta) of y about the equilibrium (s, 0) in the frame where the s-flow rotates
+    clockwise at rate wd and decays at rate delta (invariant: log r - delta/wd theta)."""
+    wd = jnp.sqrt(1.0 - delta * delta)
+    z1 = y[1]
+    z2 = (delta * y[1] - (y[0] - s)) / wd
+    return 0.5 * jnp.log(z1 * z1 + z2 * z2), jnp.arctan2(z2, z1)
+
+
+def _on_trajectory(y, s, base_spiral, delta):
+    """(signed gap, backward time) of y against the s-trajectory ending at the point whose
+    spiral coordinates are `base_spiral`.
+
+    The gap is continuous except where the unwrapped angle jumps by 2 pi, so a sign change is a
+    crossing only if the gap vanishes there and the backward time lies in [0, pi/wd]: callers
+    check both (`_crossing_ok`)."""
+    wd = jnp.sqrt(1.0 - delta * delta)
+    lr0, th0 = base_spiral
+    lr, th = _spiral(y, s, delta)
+    th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
+    back = (th - th0) / wd
+    return lr - lr0 - delta / wd * (th - th0), back
+
+
+def _crossing_ok(gap, back, h):
+    return (jnp.abs(gap) <= 1e-8) & (back >= -_TOL) & (back <= h + _TOL)
+

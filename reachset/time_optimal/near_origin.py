@@ -1,0 +1,146 @@
+"""Exact braking of states near the origin, in relative precision.
+
+The candidates of `candidates` work in absolute coordinates with absolute tolerances: for a
+state of size eps they lose about 16 + log10(eps) digits, and below eps ~ 1e-10 they return
+times that are far off (pi/wd for eps -> 0). Near the origin the answer is known in structure.
+A state x0 of size eps is braked in a time T ~ sqrt(eps), far below the half period h = pi/wd,
+so the unconstrained optimum has at most one switch (switches are h apart, eq. 17): a first arc
+s1 for tau1, then the final arc -s1 for tau2 into the origin. Where that path keeps |p| <= A it
+is also the constrained optimum (the constraint can only slow the unconstrained optimum).
+
+Equations. In y = v - 2 delta p, eq. (8) reads y' = p, p' = -y - 2 delta p + s, i.e.
+x' = M x + b s with b = e_p. Braking to the origin with the two arcs means
+
+    x0 = s1 (K(T) - 2 K(tau1)),   K(t) = int_0^t exp(-M r) b dr,   T = tau1 + tau2.
+
+exp(-M r) b = (-e(r), e'(r)) with e(r) = exp(delta r) sin(wd r) / wd = sum_{n>=1} U_{n-1}(delta)
+r^n / n!, where U_n are the Chebyshev polynomials of the second kind (delta = cos theta, and
+sin(n theta) / sin(theta) = U_{n-1}(cos theta)). So K and its derivative are power series with
+positive leading terms, K(t) = (-t^2/2, t) + O(t^3): no cancellation, every digit kept for any
+tiny t. To leading order this is the double integrator y'' = s, whose minimum time from (y, p)
+is T = -q + sqrt(2 q^2 - 4 r) with (q, r) = s1 (p, y), s1 = -sign(y + p |p| / 2); Newton on the
+exact equations refines that guess (quadratically, in relative terms).
+
+`near_origin_brake` returns the candidate with its arcs, valid where its time is below
+T_NEAR (the series then converges to rounding in N_SERIES terms) and its path keeps |p| <= A;
+`solver` then takes it over the other candidates, which are unreliable there.
+"""
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachset.flow import flow
+from reachset.time_optimal.geometry import _arc_peak, _within
+
+N_SERIES = 24  # terms of the series: t^25 / 25! < 1e-26 relative at t <= T_NEAR
+T_NEAR = 0.05  # the candidate is used for braking times up to this (normalized)
+_NEWTON = 8  # quadratic from a guess with relative error O(T): 0.05 -> 1e-16 in 4-5 steps
+_RESIDUAL = 1e-12  # relative residual of the equations accepted as a solution
+
+
+class NearOrigin(NamedTuple):
+    ok: jnp.ndarray  # the candidate exists, is exact, and respects |p| <= A
+    t_f: jnp.ndarray
+    s1: jnp.ndarray  # first arc's input; the final arc has -s1
+    tau1: jnp.ndarray
+    tau2: jnp.ndarray
+
+
+def _chebyshev_u(delta, n: int):
+    """U_0(delta) .. U_{n-1}(delta) by the three-term recurrence (|U_m| <= m + 1)."""
+    u = [jnp.ones_like(delta), 2.0 * delta]
+    for _ in range(n - 2):
+        u.append(2.0 * delta * u[-1] - u[-2])
+    return jnp.stack(u[:n])
+
+
+def _horner(coeffs, t):
+    """sum_k coeffs[k] t^k, for a short static coefficient list."""
+    acc = coeffs[-1]
+    for c in coeffs[-2::-1]:
+        acc = acc * t + c
+    return acc
+
+
+def _series(delta):
+    """Coefficient lists of e(t)/t, e'(t), int_0^t e / t^2 and int_0^t e' / t."""
+    u = _chebyshev_u(delta, N_SERIES + 1)
+    inv = np.array([1.0 / math.factorial(k) for k in range(N_SERIES + 3)])
+    e_over_t = [u[n - 1] * inv[n] for n in range(1, N_SERIES + 1)]  # e = sum U_{n-1} t^n / n!
+    de = [u[m] * inv[m] for m in range(N_SERIES)]  # e' = sum U_m t^m / m!
+    int_e = [u[n - 1] * inv[n + 1] for n in range(1, N_SERIES + 1)]  # t^(n+1) / (n+1)!
+    int_de = [u[m] * inv[m + 1] for m in range(N_SERIES)]  # t^(m+1) / (m+1)!
+    return e_over_t, de, int_e, int_de
+
+
+def _k_and_dk(t, series):
+    """K(t) and K'(t) = exp(-M t) b in (y, p) components."""
+    e_over_t, de, int_e, int_de = series
+    k = jnp.stack([-t * t * _horner(int_e, t), t * _horner(int_de, t)])
+    dk = jnp.stack([-t * _horner(e_over_t, t), _horner(de, t)])
+    return k, dk
+
+
+def _two_arc(y, p, s1, series, refine):
+    """(tau1, T, ok) solving (y, p) = s1 (K(T) - 2 K(tau1)): the double-integrator solution,
+    refined by Newton on the exact equations where `refine`."""
+    q, r = s1 * p, s1 * y
+    disc = 2.0 * q * q - 4.0 * r
+    t = -q + jnp.sqrt(jnp.maximum(disc, 0.0))
+    tau1 = jnp.maximum(0.5 * (t - q), 0.0)
+    t = jnp.maximum(t, tau1)
+
+    def residual(tau1, t):
+        k_t, dk_t = _k_and_dk(t, series)
+        k_1, dk_1 = _k_and_dk(tau1, series)
+        f = s1 * (k_t - 2.0 * k_1) - jnp.stack([y, p])
+        return f, s1 * dk_t, -2.0 * s1 * dk_1  # F, dF/dT, dF/dtau1
+
+    def newton(_, st):
+        tau1, t = st
+        f, d_t, d_1 = residual(tau1, t)
+        det = d_1[0] * d_t[1] - d_1[1] * d_t[0]
+        det = jnp.where(det != 0.0, det, 1.0)
+        step1 = (f[0] * d_t[1] - f[1] * d_t[0]) / det
+        step_t = (d_1[0] * f[1] - d_1[1] * f[0]) / det
+        return tau1 - step1, t - step_t
+
+    tau1_n, t_n = jax.lax.fori_loop(0, _NEWTON, newton, (tau1, t))
+    f, _, _ = residual(tau1_n, t_n)
+    scale = jnp.stack([t_n * t_n, t_n])  # sizes of the two components of K
+    converged = jnp.all(jnp.abs(f) <= _RESIDUAL * scale) & jnp.isfinite(t_n)
+    tau1, t = jnp.where(refine, tau1_n, tau1), jnp.where(refine, t_n, t)
+    slack = 1e-12 * t
+    ok = (disc >= 0.0) & (converged | ~refine) & (t > 0.0)
+    ok = ok & (tau1 >= -slack) & (t - tau1 >= -slack)
+    return jnp.clip(tau1, 0.0, t), t, ok
+
+
+def near_origin_brake(x, sqrt_esl, delta) -> NearOrigin:
+    """The two-arc braking of a state near the origin (module docstring); ok = False where the
+    braking time exceeds T_NEAR, no such path exists, or it leaves |p| <= A."""
+    delta = jnp.asarray(delta, float)
+    series = _series(delta)
+    y, p = x[0] - 2.0 * delta * x[1], x[1]
+    # Below |y|, p^2 ~ 1e-200 (T < 1e-100) the double integrator is exact to rounding; it is
+    # solved in coordinates scaled by the exact power of two lam (y lam^2, p lam, T lam), so
+    # that nothing underflows, down to the smallest subnormal state.
+    tiny = jnp.maximum(jnp.abs(y), p * p) < 1e-200
+    lam = jnp.where(tiny, 2.0 ** 333, 1.0)
+    signs = jnp.array([1.0, -1.0])
+    tau1, t, ok = jax.vmap(lambda s: _two_arc(y * lam * lam, p * lam, s, series, ~tiny))(signs)
+    tau1, t = tau1 / lam, t / lam
+    t = jnp.where(ok, t, jnp.inf)
+    i = jnp.argmin(t)
+    s1, tau1, t_f = signs[i], tau1[i], t[i]
+    tau2 = jnp.maximum(t_f - tau1, 0.0)
+    ok = jnp.isfinite(t_f) & (t_f <= T_NEAR)
+    tau1, tau2 = jnp.where(ok, tau1, 0.0), jnp.where(ok, tau2, 0.0)
+    x1 = jnp.stack(flow(x[0], x[1], s1, tau1, delta))
+    ok = ok & _within(_arc_peak(x, s1, tau1, delta), sqrt_esl)
+    ok = ok & _within(_arc_peak(x1, -s1, tau2, delta), sqrt_esl)
+    return NearOrigin(ok, jnp.where(ok, t_f, jnp.inf), s1, tau1, tau2)

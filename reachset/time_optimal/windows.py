@@ -1,0 +1,157 @@
+"""Half-period windows: one definition of the search beyond J half periods.
+
+One solve enumerates j0..j0+J half periods before the terminal piece (`solver`). A state whose
+optimum needs more is solved again in later windows j0 = J+1, 2(J+1), ... up to MAX_HALF half
+periods. The search is made of three pure pieces, for one state or (by broadcasting) many:
+
+* the per-state kernels: `first_window(v, p, sqrt_esl, delta)` (j0 = 0, the plain
+  `brake_time_optimal`) and `later_window(v, p, sqrt_esl, delta, j0)` (j0 traced, chains checked
+  over MAX_HALF half periods: one compile serves every later window);
+* the predicate `needs_window(t_f, j0, delta)`: window j0 can still improve a state whose time
+  so far is t_f iff t_f > j0 h, the least time of any path in that window (each half period
+  takes h = pi/wd); an infeasible state (t_f = inf) always needs it;
+* the merge rule `merge_windows(old, new)`: keep the faster solution.
+
+Two drivers use them, and give the same results:
+
+* `brake_time_optimal_windows`, traced: a while loop over the windows (for callers that vmap
+  over joints as well as states). Under vmap it runs as long as any state of the batch needs a
+  window; a state's result does not depend on the others.
+* `widen_batch`, on the host, over a batch: for each later window it re-solves only the states
+  that need it, with a caller-supplied batched solve (a device batching layer such as
+  `sweeps.engine.batching`). `widen` and `batched_brake` / `batched_reach` are that driver with a
+  plain single-device `jax.jit(jax.vmap(...))` solve, for scripts and tests.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from reachset.time_optimal.candidates import MAX_HALF, MAX_J
+from reachset.time_optimal.solver import Solution, brake_time_optimal, reversed_arcs
+
+WINDOW_STEP = MAX_J + 1  # half periods per window
+MAX_DEPTH = MAX_HALF - MAX_J  # largest window offset j0
+WINDOW_OFFSETS = tuple(range(WINDOW_STEP, MAX_DEPTH + 1, WINDOW_STEP))  # later windows' j0
+
+# The candidate graph is large; XLA's expensive CPU passes cost compile time for little run-time
+# gain, so the batched solvers are compiled without them.
+FAST_COMPILE = {"xla_llvm_disable_expensive_passes": True}
+
+
+def first_window(v, p, sqrt_esl, delta) -> Solution:
+    """Window j0 = 0 of one state: `brake_time_optimal` with its default bounds."""
+    return brake_time_optimal(v, p, sqrt_esl, delta)
+
+
+def later_window(v, p, sqrt_esl, delta, j0) -> Solution:
+    """Window j0 (J+1 half periods from j0 on, j0 may be traced) of one state."""
+    return brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF)
+
+
+def needs_window(t_f, j0, delta):
+    """Whether window j0 can improve a state whose time so far is t_f (broadcasts)."""
+    delta = jnp.asarray(delta, float)
+    return ~(t_f <= j0 * (jnp.pi / jnp.sqrt(1.0 - delta * delta)))
+
+
+def merge_windows(old: Solution, new: Solution) -> Solution:
+    """The faster of two solutions, per state (leading axes of t_f; arcs broadcast)."""
+    better = new.t_f < old.t_f
+
+    def pick(a, b):
+        cond = jnp.reshape(better, jnp.shape(better) + (1,) * (jnp.ndim(a) - jnp.ndim(better)))
+        return jnp.where(cond, a, b)
+
+    return jax.tree_util.tree_map(pick, new, old)
+
+
+def brake_time_optimal_windows(v, p, sqrt_esl, delta) -> Solution:
+    """`brake_time_optimal` with every half-period window up to MAX_HALF, inside one traced
+    function: `first_window`, then `later_window` while `needs_window`, merged by
+    `merge_windows`."""
+    delta = jnp.asarray(delta, float)
+    first = first_window(v, p, sqrt_esl, delta)
+
+    def more(carry):
+        j0, sol = carry
+        return (j0 <= MAX_DEPTH) & needs_window(sol.t_f, j0, delta)
+
+    def window(carry):
+        j0, sol = carry
+        return j0 + float(WINDOW_STEP), merge_windows(sol, later_window(v, p, sqrt_esl, delta, j0))
+
+    return jax.lax.while_loop(more, window, (jnp.asarray(float(WINDOW_OFFSETS[0])), first))[1]
+
+
+def reach_time_optimal_windows(v, p, sqrt_esl, damping) -> Solution:
+    """`reach_time_optimal` with every half-period window (`brake_time_optimal_windows`)."""
+    return reversed_arcs(brake_time_optimal_windows(v, -p, sqrt_esl, -damping))
+
+
+def _rows(x, idx):
+    """x[idx] for a per-state array, x itself for a scalar shared by all states."""
+    return x if np.ndim(x) == 0 else np.asarray(x)[idx]
+
+
+def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
+    """The later windows of a batch of states, on the host: for each j0 in WINDOW_OFFSETS, the
+    states that `needs_window` are re-solved by solve(v, p, sqrt_esl, delta, j0) and merged
+    (`merge_windows`); stops when no state needs a window.
+
+    solution: `first_window` of every state (arrays with a leading state axis). sqrt_esl and
+    delta are scalars (one joint) or per-state arrays; solve receives them the same way (the
+    rows of the states in question) and returns a Solution of arrays for exactly those states,
+    equal to `later_window` vmapped over them. Returns numpy arrays."""
+    sol = jax.tree_util.tree_map(np.array, solution)
+    v, p = np.asarray(v, float), np.asarray(p, float)
+    for j0 in WINDOW_OFFSETS:
+        todo = np.nonzero(np.asarray(needs_window(sol.t_f, j0, delta)))[0]
+        if todo.size == 0:
+            break
+        more = solve(v[todo], p[todo], _rows(sqrt_esl, todo), _rows(delta, todo), float(j0))
+        old = jax.tree_util.tree_map(lambda x, i=todo: x[i], sol)
+        merged = merge_windows(old, jax.tree_util.tree_map(np.asarray, more))
+        for field, new in zip(jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(merged),
+                              strict=True):
+            field[todo] = np.asarray(new)
+    return sol
+
+
+# --- single-device drivers for scripts and tests (sweeps use `sweeps.engine`) ---------------
+
+DEEP_BLOCK = 256  # states per later-window call of `widen`: one compile for any batch size
+
+_first_batch = jax.jit(jax.vmap(first_window, in_axes=(0, 0, None, None)),
+                       compiler_options=FAST_COMPILE)
+_later_batch = jax.jit(jax.vmap(later_window, in_axes=(0, 0, None, None, None)),
+                       compiler_options=FAST_COMPILE)
+
+
+def _later_blocks(v, p, sqrt_esl, delta, j0) -> Solution:
+    """`later_window` over any number of states of one joint, in fixed blocks of DEEP_BLOCK."""
+    n = v.size
+    idx = np.pad(np.arange(n), (0, -n % DEEP_BLOCK), mode="edge")
+    parts = [_later_batch(v[idx[k:k + DEEP_BLOCK]], p[idx[k:k + DEEP_BLOCK]], sqrt_esl, delta,
+                          j0) for k in range(0, idx.size, DEEP_BLOCK)]
+    return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n],
+                                  *parts)
+
+
+def widen(solution: Solution, v, p, sqrt_esl, delta, solver=None) -> Solution:
+    """`widen_batch` for one joint, on one device (solver: a batched `later_window`, default
+    jitted in fixed blocks)."""
+    return widen_batch(solution, v, p, sqrt_esl, delta,
+                       _later_blocks if solver is None else solver)
+
+
+def batched_brake(v, p, sqrt_esl, delta) -> Solution:
+    """brake_time_optimal with every window over a batch of states of one joint, on one device:
+    one jitted pass, then `widen`. Returns numpy arrays."""
+    v, p = np.asarray(v, float), np.asarray(p, float)
+    return widen(_first_batch(v, p, sqrt_esl, delta), v, p, sqrt_esl, delta)
+
+
+def batched_reach(v, p, sqrt_esl, damping) -> Solution:
+    """reach_time_optimal with every window over a batch of states (via batched_brake)."""
+    return reversed_arcs(batched_brake(v, -np.asarray(p, float), sqrt_esl, -damping))
