@@ -93,7 +93,8 @@ problem = ["reach", "brake"]
         assert got.shape == (3, 3) and np.isnan(got[:, 2]).all()  # 30 rad/s: outside both sets
         assert np.isfinite(got[:, :2]).all()
         solve = jax.jit(solve)
-        for i, (k, phi_max) in enumerate(zip([100.0, 400.0, 900.0], [0.05, 0.02, 0.1])):
+        cells = zip([100.0, 400.0, 900.0], [0.05, 0.02, 0.1], strict=True)
+        for i, (k, phi_max) in enumerate(cells):
             j = Joint.physical(k, 1.0, phi_max, 2.0, damping=0.2)
             for s, (qdot, phi) in enumerate(states[:2]):
                 v, p = j.to_normalized_state(qdot, phi)

@@ -139,7 +139,7 @@ def test_two_devices_and_two_processes_equal_one(tmp_path):
     finally:
         for p in procs:
             p.kill()
-    for p, (_, err) in zip(procs, outs):
+    for p, (_, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err[-2000:]
     assert "2 process(es) x 2 device(s)" in outs[0][0]
     assert "process 1: computed 3 blocks" in outs[1][0]  # 7 blocks: 0, 2, 4, 6 and 1, 3, 5

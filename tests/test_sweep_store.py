@@ -79,8 +79,9 @@ def test_blocks_tile_the_grid_in_flat_order(shape, chunk):
         assert lo == end and 0 < hi - lo <= chunk or hi - lo == 1
         assert np.array_equal(flat[region].ravel(), np.arange(lo, hi))
         starts = [s.start or 0 for s in region]
-        assert all(st % c == 0 for st, c in zip(starts, grid.chunks))  # on a chunk boundary
-        assert all(n <= c for n, c in zip(grid.block_shape(k), grid.chunks))
+        # on a chunk boundary
+        assert all(st % c == 0 for st, c in zip(starts, grid.chunks, strict=True))
+        assert all(n <= c for n, c in zip(grid.block_shape(k), grid.chunks, strict=True))
         seen[lo:hi] += 1
         end = hi
     assert end == grid.n_points and np.all(seen == 1)
@@ -343,7 +344,7 @@ def test_concurrent_sweeps_never_both_compute(tmp_path):
                               stderr=subprocess.PIPE, text=True) for _ in range(2)]
     results = [p.communicate(timeout=300) for p in procs]
     computed = 0
-    for p, (out_text, err) in zip(procs, results):
+    for p, (out_text, err) in zip(procs, results, strict=True):
         if p.returncode == 2:
             assert err.count("\n") == 1 and "is being written by another process" in err
         else:

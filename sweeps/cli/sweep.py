@@ -7,11 +7,14 @@ before any process waits for its peers, the config, the output name and the dist
 
 import click
 
+from sweeps.cli import validate
 from sweeps.cli.validate import check_output_path
 from sweeps.engine import config as sweep_config
-from sweeps.engine import runner
+from sweeps.engine import distributed, runner
 from sweeps.engine.runner import run_sweep  # noqa: F401  (the engine's entry point, re-exported)
 from sweeps.engine.store import Store
+
+MAX_INIT_TIMEOUT = 7 * 86400.0  # as reachset map
 
 
 def check_sweep_output(plan: runner.Plan, option: str) -> None:
@@ -42,36 +45,6 @@ def _plan(config, out, fmt) -> runner.Plan:
     return plan
 
 
-def _init_distributed(coordinator, num_processes, process_id) -> None:
-    try:
-        from sweeps.engine import distributed
-    except ImportError:
-        distributed = None
-    if distributed is not None and hasattr(distributed, "initialize"):
-        distributed.initialize(coordinator, num_processes, process_id)
-        return
-    from sweeps.engine import labeller
-
-    try:
-        labeller.init_distributed(coordinator, num_processes, process_id)
-    except (RuntimeError, ValueError) as err:
-        raise click.ClickException(f"--coordinator {coordinator}: could not start process "
-                                   f"{process_id} of {num_processes}: {err}") from None
-
-
-def _check_distributed(coordinator, num_processes, process_id) -> None:
-    try:
-        from sweeps.engine import distributed
-    except ImportError:
-        distributed = None
-    if distributed is not None and hasattr(distributed, "check"):
-        distributed.check(coordinator, num_processes, process_id)
-        return
-    from sweeps.cli.map import _check_distributed as check
-
-    check(coordinator, num_processes, process_id)
-
-
 @click.command("sweep")
 @click.argument("config", type=click.Path(dir_okay=False), metavar="CONFIG.toml")
 @click.option("--out", metavar="F.zarr|F.nc",
@@ -87,16 +60,22 @@ def _check_distributed(coordinator, num_processes, process_id) -> None:
 @click.option("--coordinator", envvar="REACHSET_COORDINATOR", metavar="HOST:PORT",
               help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); "
                    "under srun/mpirun the cluster's own variables are used.")
-@click.option("--num-processes", envvar="REACHSET_NUM_PROCESSES", type=click.IntRange(min=1),
-              default=1, show_default=True, help="Processes in the run.")
-@click.option("--process-id", envvar="REACHSET_PROCESS_ID", type=click.IntRange(min=0),
-              default=0, show_default=True, help="This process, 0 to N-1; process 0 holds the "
-                                                 "output's lock and finishes the store.")
-def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id):
+@click.option("--num-processes", envvar="REACHSET_NUM_PROCESSES",
+              type=validate.BoundedInt(1, distributed.MAX_PROCESSES), default=1,
+              show_default=True, help="Processes in the run (env REACHSET_NUM_PROCESSES).")
+@click.option("--process-id", envvar="REACHSET_PROCESS_ID",
+              type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1), default=0,
+              show_default=True, help="This process, 0 to N-1; process 0 holds the output's "
+                                      "lock and finishes the store (env REACHSET_PROCESS_ID).")
+@click.option("--init-timeout", type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
+              default=distributed.DEFAULT_INIT_TIMEOUT, show_default=True, metavar="SECONDS",
+              help="Multi-process run: exit (status 2) if not every process has joined by then.")
+def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id,
+          init_timeout):
     """Run the parameter study in CONFIG.toml (chunked, resumable, multi-device/-process)."""
-    _check_distributed(coordinator, num_processes, process_id)
+    distributed.check(coordinator, num_processes, process_id)
     plan = _plan(config, out, fmt)  # every config and path error before any compute or wait
-    _init_distributed(coordinator, num_processes, process_id)
+    distributed.initialize(coordinator, num_processes, process_id, init_timeout)
     try:
         click.echo(run_sweep(config, str(plan.out), resume, progress, plan.fmt))
     except (runner.SweepError, sweep_config.ConfigError) as err:

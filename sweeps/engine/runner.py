@@ -32,7 +32,8 @@ Study protocol
   block (`batching.fixed_block(size(spec), block_size(spec))`), so a block's points never depend
   on how the sweep was chunked.
 * ``chunk_size(spec) -> int``: the default points per block (at most).
-* optional ``block_size(spec) -> int``: points per device and launch (default 2^14).
+* optional ``block_size(spec) -> int``: points per device and launch (the study's own choice;
+  the engine never sets it).
 * optional ``variables(spec) -> dict``: name -> (extra_dims tuple, attrs dict).
 * optional ``attrs(spec) -> dict``: extra dataset attributes.
 
@@ -57,31 +58,11 @@ from sweeps.engine import config as sweep_config
 from sweeps.engine import output
 from sweeps.engine.store import Grid, Store, dim_sizes, netcdf_digests
 
-DEFAULT_BLOCK_PER_DEVICE = 1 << 14
 FORMATS = {"zarr": ".zarr", "netcdf": ".nc"}
 
 
 class SweepError(Exception):
     """A sweep that must not run (the CLI prints one line and exits 2)."""
-
-
-def block_per_device_for(n_points: int, study_block: int = DEFAULT_BLOCK_PER_DEVICE) -> int:
-    """Fixed-size launches: the study's block, or the next power of two >= n_points if smaller."""
-    from sweeps.engine import batching
-
-    return batching.fixed_block(n_points, study_block)
-
-
-def evaluate(fn: Callable, *args: np.ndarray, block_per_device: int | None = None,
-             compiler_options: dict | None = None) -> dict:
-    """Transition shim for studies that do not call `sweeps.engine.batching` yet: the study
-    should pass its own `block_per_device`; None gives `block_per_device_for(len(args[0]))`."""
-    from sweeps.engine import batching
-
-    n = int(np.asarray(args[0]).size)
-    block = block_per_device or block_per_device_for(n)
-    return batching.evaluate(fn, *args, block_per_device=block, progress=False,
-                             compiler_options=compiler_options)
 
 
 # --- planning ---------------------------------------------------------------------------------

@@ -105,7 +105,7 @@ class Grid(NamedTuple):
 
     def block_shape(self, k: int) -> tuple:
         _, _, region = self.block(k)
-        return tuple(len(range(*s.indices(n))) for s, n in zip(region, self.shape))
+        return tuple(len(range(*s.indices(n))) for s, n in zip(region, self.shape, strict=True))
 
 
 def block_digest(arrays: dict) -> bytes:
