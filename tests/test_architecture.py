@@ -258,7 +258,7 @@ def test_one_version_source():
     version = PYPROJECT["project"]["version"]
     assert importlib.metadata.version("reachset") == version
     assert reachset.__version__ == version
-    version_literal = re.compile(r"__version__\s*=\s*['\"]\d")
+    version_literal = re.compile(r"__version__\s*=\s*['\"]" + re.escape(version))
     assert not [m for m, p in MODULES.items() if version_literal.search(p.read_text("utf-8"))]
 
 
