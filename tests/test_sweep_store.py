@@ -143,6 +143,45 @@ def test_changed_block_of_a_finished_store_is_redone(tmp_path, reference, capsys
         _same(ds.load(), reference)
 
 
+def test_finished_store_is_unfinished_while_its_blocks_are_redone(tmp_path, reference):
+    cfg = _cfg(tmp_path)
+    out = tmp_path / "s.zarr"
+    assert _run(cfg, "--out", str(out)) == 0
+    _corrupt_zarr(out, "reach_area", 5, 0.5)
+    seen = []
+    summary = runner.run_sweep(str(cfg), str(out), resume=True, progress=False,
+                               after_block=lambda k: seen.append(Store(out).attrs()["complete"]))
+    assert seen == [0] and "1 computed now" in summary
+    assert Store(out).attrs()["complete"] == 1
+    with xr.open_zarr(out) as ds:
+        _same(ds.load(), reference)
+
+
+def test_store_killed_while_created_or_finished(tmp_path, reference):
+    """A kill inside `create` (before the digest array exists) starts the store again; a kill
+    inside `finish` (before the metadata were consolidated) is finished on the next run."""
+    import shutil
+
+    cfg = _cfg(tmp_path)
+    out = tmp_path / "s.zarr"
+
+    def stop(k):
+        raise RuntimeError
+
+    with pytest.raises(RuntimeError):
+        runner.run_sweep(str(cfg), str(out), progress=False, after_block=stop)
+    shutil.rmtree(out / "_blocks")
+    assert "6 computed now" in runner.run_sweep(str(cfg), str(out), progress=False)
+    meta = json.loads((out / "zarr.json").read_text())
+    meta.pop("consolidated_metadata")
+    (out / "zarr.json").write_text(json.dumps(meta))
+    assert "nothing to do" in runner.run_sweep(str(cfg), str(out), progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with xr.open_zarr(out) as ds:
+            _same(ds.load(), reference)
+
+
 def test_changed_block_of_a_finished_netcdf_is_redone(tmp_path, reference, capsys):
     cfg = _cfg(tmp_path)
     out = tmp_path / "s.nc"

@@ -186,6 +186,8 @@ def inspect(plan: Plan, resume: bool) -> str:
     if path.exists() or path.is_symlink():
         attrs = work.attrs() if path.is_dir() else None
         _refuse_other(path, attrs, plan, "store")
+        if not work.created():
+            return "new"  # its creation was killed before the first block: start again
         if attrs.get("complete") and plan.fmt == "zarr":
             bad = [k for k, s in work.verify().items() if s != "ok"]
             if not bad:
@@ -287,12 +289,16 @@ def run_sweep(config, out: str | None = None, resume: bool = False,
         if state == "done":
             if rank == 0 and plan.fmt == "netcdf" and store.path.exists():
                 shutil.rmtree(store.path)  # left by a run killed after its final write
+            if rank == 0 and plan.fmt == "zarr" and not store.consolidated():
+                store.finish({})  # killed while finishing: its metadata are consolidated now
             return (f"{plan.out} is complete for this config ({plan.grid.n_points} points): "
                     "nothing to do")
         _barrier("sweep-inspected")
         if rank == 0:
             output.remove_stale_temporaries(plan.out)
             store.remove_partials()
+            if state == "resume" and (store.attrs() or {}).get("complete"):
+                store.reopen()  # a finished store with changed blocks: unfinished until redone
             if state == "import":
                 _import_netcdf(plan, store)
         _barrier("sweep-prepared")

@@ -162,6 +162,21 @@ class Store:
                 return None
         return self._attrs
 
+    def created(self) -> bool:
+        """Whether `create` ran to its end (its last step makes the digest array)."""
+        try:
+            self._group()[f"{BLOCKS_GROUP}/{DIGEST}"]
+        except Exception:  # noqa: BLE001  (a creation that was killed)
+            return False
+        return True
+
+    def consolidated(self) -> bool:
+        try:
+            meta = json.loads((self.path / "zarr.json").read_text())
+        except (OSError, ValueError):
+            return False
+        return bool(meta.get("consolidated_metadata"))
+
     def grid(self) -> Grid:
         a = self.attrs() or {}
         return Grid(tuple(a["sweep_dims"]), tuple(a["sweep_shape"]), int(a["chunk_size"]))
@@ -276,6 +291,11 @@ class Store:
             arr[region + (slice(None),) * (arr.ndim - len(region))] = value
             arrays[name] = value
         group[f"{BLOCKS_GROUP}/{DIGEST}"][k] = np.frombuffer(block_digest(arrays), np.uint8)
+
+    def reopen(self) -> None:
+        """Mark a finished store unfinished again (before blocks of it are recomputed)."""
+        self._group("r+").attrs["complete"] = 0
+        self._attrs = None
 
     def forget(self, k: int) -> None:
         """Clear block k's digest (it will be recomputed)."""
