@@ -3,7 +3,9 @@ gap (controller time / coupled linearized LP optimum) against stiffness and velo
 
 Reads the output of ``reachset sweep sweeps/examples/braking_study.toml`` (NetCDF; default
 ``figures/data/braking_study.nc``, the run the README quotes). Runs not braked within the
-study's horizon are drawn at the horizon and counted above the boxes.
+study's horizon are drawn at the horizon and counted above the boxes; diverged runs (status
+"diverged", NaN braking time) are left out of the boxes and counted below them. Colours come
+from the controller registry.
 
 ``python -m figures.fig_braking_study [FILE.nc]``
 """
@@ -18,9 +20,15 @@ from figures import common
 
 NAME = "fig_braking_study"
 DEFAULT_DATA = Path(__file__).resolve().parent / "data" / "braking_study.nc"
-COLORS = {"off": "0.55", "damping-injection": "#8c564b", "per-joint": "#ff7f0e",
-          "decoupled": "#1f77b4", "decoupled-balanced": "#2ca02c", "LP bound": "#d62728",
-          "decoupled optimum": "#9ecae1"}
+EXTRA_COLORS = {"LP bound": "#d62728", "decoupled optimum": "#9ecae1"}
+
+
+def colors() -> dict:
+    """Colour of every registered controller (``nbody.controller.register_controller``) and of
+    the two optima."""
+    from nbody.controller import CONTROLLERS, controller
+
+    return {name: controller(name).color for name in CONTROLLERS} | EXTRA_COLORS
 
 
 def load(path):
@@ -63,14 +71,23 @@ def distributions(ax, ds, horizon):
     if "lp_bound" in ds and np.isfinite(ds.lp_bound.values).any():
         names.append("LP bound")
         series.append(ds.lp_bound.values.ravel())
-    clipped = [np.minimum(np.nan_to_num(s, nan=np.inf), horizon) for s in series]
+    n_ctrl = ds.sizes["controller"]
+    # a controller's NaN is a diverged run: left out; an optimum's NaN (not computed) as before
+    clipped = [np.minimum(s[~np.isnan(s)] if i < n_ctrl else np.nan_to_num(s, nan=np.inf),
+                          horizon) for i, s in enumerate(series)]
+    clipped = [c if c.size else np.array([np.nan]) for c in clipped]
+    palette = colors()
     box = ax.boxplot(clipped, whis=(5, 95), showfliers=True, patch_artist=True,
                      flierprops={"markersize": 2, "alpha": 0.4}, medianprops={"color": "k"})
     for patch, name in zip(box["boxes"], names):
-        patch.set_facecolor(COLORS.get(name, "0.8"))
+        patch.set_facecolor(palette.get(name, "0.8"))
         patch.set_alpha(0.8)
     for i, s in enumerate(series, start=1):
-        never = np.mean(~np.isfinite(s))
+        diverged = np.mean(np.isnan(s)) if i <= n_ctrl else 0.0
+        if diverged > 0:
+            ax.text(i, -0.02 * horizon, f"{100 * diverged:.1f}% diverged", ha="center", va="top",
+                    fontsize=6.5, color="#d62728")
+        never = np.mean(np.isposinf(s)) if i <= n_ctrl else np.mean(~np.isfinite(s))
         if never > 0:
             share = f"{100 * never:.0f}" if never >= 0.01 else f"{100 * never:.1f}"
             ax.text(i, horizon * 1.04, f"{share}%\nnot braked", ha="center", va="bottom",
@@ -85,6 +102,7 @@ def distributions(ax, ds, horizon):
 
 
 def gap_against(ax, ds, dim, label, log=True):
+    palette = colors()
     for c in ds.controller.values:
         c = str(c)
         gaps = _flat(ds.gap.sel(controller=c), dim)
@@ -93,9 +111,9 @@ def gap_against(ax, ds, dim, label, log=True):
         q = np.array([_quantiles(g) for g in gaps])
         x = ds[dim].values
         shown = np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan)  # inf median: not braked
-        ax.plot(x, shown, "o-", color=COLORS.get(c), label=c, lw=1.4, ms=4)
+        ax.plot(x, shown, "o-", color=palette.get(c), label=c, lw=1.4, ms=4)
         ax.fill_between(x, np.minimum(q[:, 0], GAP_TOP), np.minimum(q[:, 2], GAP_TOP),
-                        color=COLORS.get(c), alpha=0.15)
+                        color=palette.get(c), alpha=0.15)
     if "decoupled_optimum" in ds and np.isfinite(ds.decoupled_optimum.values).any():
         price = _flat(ds.decoupled_optimum / ds.lp_bound, dim)
         ax.plot(ds[dim].values, [_quantiles(g)[1] for g in price], "s--", color="#6baed6",

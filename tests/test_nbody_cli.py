@@ -1,4 +1,4 @@
-"""`reachset brake`: options, NetCDF output, --json summary, bad input.
+"""`reachset brake`: options, NetCDF output, --json summary, statuses, bad input.
 
 Most tests monkeypatch sweeps.cli.brake.resolve_feedback to the test double (so that the CLI's
 contract is tested apart from the product law); test_product_feedback runs the product law
@@ -16,11 +16,8 @@ import pytest
 import xarray as xr
 
 from sweeps.cli import brake as brake_cmd
-from sweeps.cli import cli, main
+from sweeps.cli import main
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
-
-if "brake" not in cli.commands:  # until sweeps/cli/__init__.py registers it
-    cli.add_command(brake_cmd.brake)
 
 BASE = ["brake", "--batch", "2", "--duration", "0.4", "--activation-time", "0.15",
         "--push", "2", "--seed", "3"]
@@ -31,12 +28,23 @@ def double(monkeypatch):
     monkeypatch.setattr(brake_cmd, "resolve_feedback", lambda: bang_bang_brake_d0)
 
 
+def rc(args) -> int:
+    """The exit status of `reachset ARGS` in-process (a diverged batch raises SystemExit(3))."""
+    try:
+        return main(args)
+    except SystemExit as done:
+        return done.code
+
+
 def test_json_summary_and_netcdf(tmp_path, capsys):
     out = tmp_path / "runs.nc"
     assert main(BASE + ["--engine", "native", "--json", "--out", str(out)]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert set(s) == {"runs", "never_braked", "braking_time", "max_motor_velocity_ratio"}
+    assert set(s) == {"runs", "status", "never_braked", "diverged", "at_rest", "braking_time",
+                      "max_motor_velocity_ratio", "run_status"}
     assert s["runs"] == 2 and s["never_braked"] == 0
+    assert s["status"] == {"braked": 2, "never_braked": 0, "diverged": 0, "at_rest": 0}
+    assert s["run_status"] == ["braked", "braked"]
     assert set(s["braking_time"]) == {"median", "p90", "max"}
     assert 0 < s["max_motor_velocity_ratio"] <= 1.0 + 1e-9
     ds = xr.open_dataset(out)
@@ -50,29 +58,129 @@ def test_json_summary_and_netcdf(tmp_path, capsys):
     assert json.loads(ds.attrs["parameters"])["batch"] == 2
     assert ds.attrs["reachset_version"]
     assert np.allclose(ds.braking_time, [s["braking_time"]["median"]] * 2, atol=0.2)
-    assert [f.name for f in tmp_path.iterdir()] == ["runs.nc"]
+    assert ds.status.dtype == np.int8 and list(ds.status.values) == [0, 0]
+    assert ds.status.attrs["flag_meanings"] == "braked never_braked diverged at_rest"
+    assert list(ds.status.attrs["flag_values"]) == [0, 1, 2, 3]
+    # no temporary left behind (the output's lock file of sweeps.engine.output may stay)
+    assert {f.name for f in tmp_path.iterdir()} - {"runs.nc.lock"} == {"runs.nc"}
 
 
 def test_text_summary(capsys):
     assert main(BASE + ["--engine", "native", "--controller", "off"]) == 0
     out = capsys.readouterr().out
-    assert "2 never braked" in out and "max motor velocity ratio 0" in out
+    assert "0 braked, 2 never braked, 0 diverged, 0 at rest" in out
+    assert "no run braked: no braking-time statistics" in out
+
+
+def test_push_0_is_at_rest(tmp_path, capsys):
+    """An arm at rest is at_rest with braking time 0, not never braked; no statistics."""
+    out = tmp_path / "rest.nc"
+    assert main(BASE + ["--engine", "native", "--push", "0", "--json", "--out", str(out)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["status"] == {"braked": 0, "never_braked": 0, "diverged": 0, "at_rest": 2}
+    assert s["braking_time"] is None and s["max_motor_velocity_ratio"] is None
+    ds = xr.open_dataset(out)
+    assert list(ds.status.values) == [3, 3] and list(ds.braking_time.values) == [0.0, 0.0]
+
+
+@pytest.mark.parametrize("stiffness, push", [(200.0, 100.0), (50.0, 45.0), (400.0, 110.0)])
+def test_diverged_batch_is_reported_and_exits_3(stiffness, push, tmp_path, capsys):
+    """Pushes below the refusal bound that still blow the arm up: every run whose state left the
+    valid range is diverged (checked against the recorded samples themselves), never braked;
+    the statistics are over braked runs only; exit 3 with one line on stderr; strict JSON."""
+    from nbody import lwr4
+
+    out = tmp_path / "d.nc"
+    code = rc(BASE + ["--engine", "native", "--json", "--batch", "3", "--duration", "0.6",
+                      "--activation-time", "0.3", "--stiffness", str(stiffness),
+                      "--push", str(push), "--record-every", "1", "--out", str(out)])
+    captured = capsys.readouterr()
+    s = json.loads(captured.out)  # strict JSON: json.loads would accept NaN, so check the text
+    assert "NaN" not in captured.out and "Infinity" not in captured.out
+    assert sum(s["status"].values()) == s["runs"] == 3
+    ds = xr.open_dataset(out)
+    phi = np.abs(ds.phi.values).max(axis=(1, 2))
+    qdot = np.abs(ds.qdot.values).max(axis=(1, 2))
+    left = ~(np.isfinite(phi) & np.isfinite(qdot)) | (phi > lwr4.PHI_MAX) | (qdot > lwr4.QDOT_MAX)
+    left |= np.isnan(ds.phi.values).any(axis=(1, 2))
+    diverged = ds.status.values == 2
+    assert np.all(diverged[left]), (ds.status.values, phi, qdot)
+    assert np.all(np.isnan(ds.braking_time.values[diverged]))
+    assert s["status"]["diverged"] == int(diverged.sum()) >= 1
+    assert code == 3
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "diverged" in err[0] and err[0].startswith("reachset: error:")
+    braked = ds.status.values == 0
+    if braked.any():
+        assert s["braking_time"]["max"] == pytest.approx(float(ds.braking_time[braked].max()))
+    else:
+        assert s["braking_time"] is None and s["max_motor_velocity_ratio"] is None
 
 
 @pytest.mark.parametrize("args, word", [
     (["--batch", "0"], "--batch"),
+    (["--batch", "10000000"], "--batch"),
     (["--stiffness", "-1"], "--stiffness"),
+    (["--stiffness", "inf"], "--stiffness"),
     (["--activation-time", "2"], "--activation-time"),
     (["--push-direction", "1,2"], "--push-direction"),
+    (["--push-direction", "0,0,0"], "--push-direction"),
     (["--out", "x.txt"], "--out"),
+    (["--out", "."], "--out"),
+    (["--out", "missing/folder/x.nc"], "--out"),
     (["--controller", "fast"], "--controller"),
     (["--duration", "nan"], "--duration"),
+    (["--duration", "1e300"], "--duration"),
+    (["--duration", "0"], "--duration"),
+    (["--record-every", "1000000000"], "--record-every"),
+    (["--record-every", "401"], "--record-every"),
+    (["--seed", "-1"], "--seed"),
+    (["--velocity-limit-scale", "0"], "--velocity-limit-scale"),
+    (["--push-duration", "0"], "--push-duration"),
+    (["--push", "-1"], "--push"),
+    (["--push", "1e3"], "--push"),
+    (["--push", "1e3", "--stiffness", "50"], "--push"),
+    (["--push", "400", "--stiffness", "500"], "--push"),
+    (["--push", "150", "--push-duration", "0.005"], "--push"),
     (["--stiffness", "2000", "--engine", "native"], "--stiffness"),
+    (["--stiffness", "600"], "--stiffness"),
+    (["--joint-damping", "1"], "--joint-damping"),
+    (["--joint-damping", "0.1", "--stiffness", "500"], "--joint-damping"),
+    (["--batch", "1000000", "--record-every", "1", "--out", "big.nc"], "memory"),
 ])
-def test_bad_input_is_one_line_exit_2(args, word, capsys):
+def test_bad_input_is_one_line_exit_2(args, word, capsys, tmp_path, monkeypatch):
+    """Refused before any compute: exit 2, one line naming the option (and its range), nothing
+    written (the command runs in an empty folder, which stays empty)."""
+    monkeypatch.chdir(tmp_path)
     assert main(BASE + args) == 2
-    err = capsys.readouterr().err.strip()
+    captured = capsys.readouterr()
+    err = captured.err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("reachset: error:") and word in err
+    assert captured.out == "" and list(tmp_path.iterdir()) == []
+
+
+def test_refusals_give_the_allowed_range(capsys):
+    assert main(BASE + ["--push", "1e3"]) == 2
+    err = capsys.readouterr().err
+    assert "allowed: [0, " in err and "N s" in err
+    assert main(BASE + ["--stiffness", "600"]) == 2
+    assert "allowed: (0, " in capsys.readouterr().err
+
+
+def test_memory_limit_is_enforced(monkeypatch, capsys, tmp_path):
+    monkeypatch.setenv("REACHSET_MEMORY_LIMIT", "1M")
+    assert main(BASE + ["--batch", "20000", "--out", str(tmp_path / "m.nc")]) == 2
+    err = capsys.readouterr().err
+    assert "--batch" in err and "memory" in err and "limit is 1 MiB" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_help_names_the_exit_status_and_the_controllers(capsys):
+    assert main(["brake", "--help"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "3 some run diverged" in out
+    for name in brake_cmd.CONTROLLERS:
+        assert name in out
 
 
 def test_product_feedback(monkeypatch, tmp_path, capsys):
@@ -100,10 +208,7 @@ def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys; from sweeps import xla_env; from sweeps.cli import cli, main; "
-            "from sweeps import brake_cmd; "
-            "'brake' in cli.commands or cli.add_command(brake_cmd.brake); "
-            "sys.exit(main(sys.argv[1:]))")
+    code = "import sys; from sweeps.cli import main; sys.exit(main(sys.argv[1:]))"
     args = ["brake", "--engine", "native", "--batch", "1", "--duration", "0.05",
             "--activation-time", "0.02", "--json"]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}

@@ -36,9 +36,8 @@ def _spec(config):
 def _compile_seconds(spec) -> float:
     """Wall time of compiling every controller's executable (concurrently, as the study does)."""
     from sweeps.studies import braking as bs
-    t0 = time.perf_counter()
-    bs.compile_runners(spec)
-    return time.perf_counter() - t0
+
+    return bs.compile_runners(spec)
 
 
 def _native_sample(spec, sample: int):
@@ -46,9 +45,11 @@ def _native_sample(spec, sample: int):
     import jax
 
     from nbody import lwr4
+    from nbody.braking_metrics import BRAKED_FRACTION
     from nbody.native import rollout_native
     from reachset.feedback import brake_feedback
     from sweeps.studies import braking as bs
+
     index = np.linspace(0, spec.axes.size() * spec.per_cell - 1, sample).astype(int)
     arrays = bs.scenario_arrays(spec, index)
     scs = bs.scenarios_of(spec, arrays)
@@ -68,8 +69,8 @@ def _native_sample(spec, sample: int):
     for i in range(sample):
         bs.lp_point(ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
                     float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]),
-                    arrays["u_max"][i], 0.01 * float(ref["qdot_peak"][i]),
-                    0.01 * float(ref["phi_peak"][i]), None, spec.horizon, spec.gravity, False)
+                    arrays["u_max"][i], BRAKED_FRACTION * float(ref["qdot_peak"][i]),
+                    BRAKED_FRACTION * float(ref["phi_peak"][i]), None, spec.horizon, spec.gravity, False)
     return native_s, time.perf_counter() - t0
 
 

@@ -3,7 +3,9 @@
 Each point is one scenario of the LWR4-like arm (``nbody.lwr4``): a random configuration around
 HOME, an end-effector push (random direction, magnitude uniform in [push.min, push.max] N s, over
 push_duration from push_start), free undamped oscillation, and braking from activation_time on.
-Every point is braked by each controller in ``controllers`` (batched MJX, ``nbody.simulate``),
+Every point is braked by each controller in ``controllers`` (any registered controller,
+``nbody.controller.register_controller``; default: all of them), by batched MJX
+(``nbody.simulate``) through the one batching layer ``sweeps.engine.batching.evaluate``,
 and the coupled linearized optimum (``nbody.lp_bound``) is computed from the state at
 activation. Axes: stiffness K_J [Nm/rad, all joints], velocity_limit_scale (x the LWR4 limits)
 and joint_damping D_J [Nms/rad], each a number, list or range (``sweeps.engine.config.axis``),
@@ -14,22 +16,31 @@ Braking time (``nbody.braking_metrics.braking_time``): the first time after acti
 which max_i |qdot_i| and max_i |phi_i| stay below 1 % of their peaks. Here the peaks are those
 before activation, i.e. of the push's free oscillation: the same thresholds for every controller
 of a scenario and for the LP's target box (a controller that raises the deflection after
-activation does not get a laxer threshold). inf: not braked within ``horizon``.
-gap = braking time / lp_bound, the measured "slightly suboptimal" of Sec. IV.
+activation does not get a laxer threshold). inf: not braked within ``horizon``; NaN: the run
+diverged (``status``); 0: at rest (nothing to brake). gap = braking time / lp_bound, the
+measured "slightly suboptimal" of Sec. IV.
+
+Status per point and controller (``status``, int8 with flag_values/flag_meanings,
+``nbody.braking_metrics``): braked, never_braked, diverged (left ``nbody.lwr4.valid_state``),
+at_rest; ``status_report`` counts them. A diverged run is never counted as braked, and the
+figure's statistics skip it. Configs certain to diverge are refused: a stiffness (with the
+joint damping) beyond the step-stability limit ``lwr4.MAX_OMEGA_DT``, a push.min beyond
+``lwr4.max_push`` of every sampled scenario.
 
 Reproducibility. A point's randomness comes from ``numpy.random.default_rng([seed, index])``
 (flat point index), so it does not depend on chunking. The simulation runs in fixed-size
-batches of ``scenarios.block`` points aligned to multiples of the block in the flat index: a
-point is always computed in the same batch at the same lane, whatever chunk asked for it (a
-chunk that does not align computes the whole blocks it touches). The LP is plain numpy/scipy
-per point. Hence equal configs give bit-identical datasets for any chunking or resume.
+batches of ``scenarios.block`` points per device aligned to multiples of the block in the flat
+index: a point is always computed in the same batch at the same lane, whatever chunk asked for
+it (a chunk that does not align computes the whole blocks it touches), on any device count. The
+LP is plain numpy/scipy per point. Hence equal configs give bit-identical datasets for any
+chunking, resume or device count.
 
 Cost. One compile per controller (10-20 s each), then about 1.3e5 (off, damping injection) and
 3.5e4 (the three laws) env-steps/s on one CPU core; MJX on CPU keeps about one core busy. The
 LPs (about 5 dense HiGHS solves a point) run in a thread pool (``lp_threads``; HiGHS releases the
 GIL) while the next block is simulated, so on 2 cores they cost little extra wall time. The
 example (5 controllers x 1200 scenarios) took 4.7 min wall, 429 s CPU, on 2 cores (9.6 min
-while other jobs loaded them; README "Braking study").
+while other jobs loaded them; docs/data.md describes the variables).
 """
 
 import math
@@ -39,6 +50,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from nbody import lwr4
+from nbody.braking_metrics import BRAKED_FRACTION, status_attrs, status_counts
+from nbody.controller import CONTROLLERS
 from sweeps.engine.config import (
     NONNEGATIVE,
     POSITIVE,
@@ -51,13 +65,12 @@ from sweeps.engine.config import (
 )
 
 AXES = {"stiffness": POSITIVE, "velocity_limit_scale": POSITIVE, "joint_damping": NONNEGATIVE}
-DEFAULTS = {"stiffness": 200.0, "velocity_limit_scale": 1.0, "joint_damping": 0.0}
-ALL_CONTROLLERS = ("off", "damping-injection", "per-joint", "decoupled", "decoupled-balanced")
+DEFAULTS = {"stiffness": lwr4.STIFFNESS, "velocity_limit_scale": 1.0, "joint_damping": 0.0}
+ALL_CONTROLLERS = CONTROLLERS  # the registry, live: a registered controller is a study choice
 SCENARIO_KEYS = ("per_cell", "push", "push_start", "push_duration", "activation_time",
                  "horizon", "block", "gravity")
 STUDY_KEYS = ("controllers", "lp_bound", "lp_rest_every", "lp_threads")
-MAX_OMEGA_DT = 1.4  # semi-implicit Euler of an undamped mode is stable for omega dt < 2
-MAX_STEPS = 20000
+PUSH_SAMPLE = 32  # scenarios drawn at parse time to check push.min against lwr4.max_push
 
 
 class BrakingSpec(NamedTuple):
@@ -79,35 +92,14 @@ class BrakingSpec(NamedTuple):
 
     @property
     def k_activation(self) -> int:
-        from nbody import lwr4
-
         return round(self.activation_time / lwr4.DT)
 
     @property
     def n_steps(self) -> int:
-        from nbody import lwr4
-
         return self.k_activation + round(self.horizon / lwr4.DT)
 
 
 # --- config ------------------------------------------------------------------------------------
-
-def _fastest_mode_per_sqrt_k() -> float:
-    """max_j omega_j / sqrt(K) of the arm at HOME [rad/s / sqrt(Nm/rad)] (the flange mode; it
-    varies by < 3 % over the configurations the study draws)."""
-    import mujoco
-    import scipy.linalg
-
-    from nbody import lwr4
-
-    m = lwr4.model()
-    d = mujoco.MjData(m)
-    d.qpos[:] = lwr4.HOME
-    mujoco.mj_forward(m, d)
-    M = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, M)
-    return float(np.sqrt(scipy.linalg.eigh(np.eye(m.nv), M, eigvals_only=True).max()))
-
 
 def _scenarios(table: dict) -> dict:
     p = "scenarios"
@@ -139,26 +131,29 @@ def _scenarios(table: dict) -> dict:
         raise ConfigError(f"{p}.activation_time", "must be after the push ends (push_start + "
                           f"push_duration = {out['push_start'] + out['push_duration']:g} s), "
                           f"got {out['activation_time']:g}")
+    if out["push_duration"] < lwr4.DT:
+        raise ConfigError(f"{p}.push_duration", f"must be at least one step ({lwr4.DT:g} s), "
+                          f"got {out['push_duration']!r}")
     for key in ("activation_time", "horizon"):
-        steps = out[key] / 1e-3
+        steps = out[key] / lwr4.DT
         if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            raise ConfigError(f"{p}.{key}", f"must be a whole number of 1 ms steps, got "
-                              f"{out[key]!r}")
-    if round((out["activation_time"] + out["horizon"]) / 1e-3) > MAX_STEPS:
+            raise ConfigError(f"{p}.{key}", f"must be a whole number of {lwr4.DT * 1e3:g} ms "
+                              f"steps, got {out[key]!r}")
+    if round((out["activation_time"] + out["horizon"]) / lwr4.DT) > lwr4.MAX_STEPS:
         raise ConfigError(f"{p}.horizon", f"activation_time + horizon must be at most "
-                          f"{MAX_STEPS * 1e-3:g} s")
+                          f"{lwr4.MAX_STEPS * lwr4.DT:g} s")
     return out
 
 
 def _study(table: dict) -> dict:
     p = "study"
     check_keys(table, STUDY_KEYS, p)
-    controllers = get(table, "controllers", list, p, default=list(ALL_CONTROLLERS), check=bool,
+    controllers = get(table, "controllers", list, p, default=list(CONTROLLERS), check=bool,
                       why="must not be empty")
     for i, c in enumerate(controllers):
-        if c not in ALL_CONTROLLERS:
+        if not isinstance(c, str) or c not in CONTROLLERS:
             raise ConfigError(f"{p}.controllers[{i}]", f"unknown controller {c!r}; choose from "
-                              f"{', '.join(ALL_CONTROLLERS)}")
+                              f"{', '.join(CONTROLLERS)}")
     if len(set(controllers)) != len(controllers):
         raise ConfigError(f"{p}.controllers", "lists a controller twice")
     return {"controllers": tuple(controllers),
@@ -170,17 +165,46 @@ def _study(table: dict) -> dict:
 
 
 def _check_stiffness(axes: Axes) -> None:
-    from nbody import lwr4
+    """Refuse stiffness/damping beyond the step-stability limit (``lwr4.step_number`` at HOME;
+    it varies by < 3 % over the configurations the study draws)."""
+    def values(name):
+        return (np.asarray(axes.values[name], dtype=float) if name in axes.names
+                else np.array([DEFAULTS[name]]))
 
-    if "stiffness" not in axes.names:
+    k, c = values("stiffness"), values("joint_damping")
+    worst_k, worst_c = float(k.max()), float(c.max())
+    h = float(lwr4.step_number(lwr4.HOME, worst_k, worst_c))
+    if h <= lwr4.MAX_OMEGA_DT:
         return
-    k = float(axes.values["stiffness"].max())
-    omega = math.sqrt(k) * _fastest_mode_per_sqrt_k()
-    if omega * lwr4.DT >= MAX_OMEGA_DT:
-        k_max = (MAX_OMEGA_DT / lwr4.DT / _fastest_mode_per_sqrt_k()) ** 2
-        raise ConfigError("axes.stiffness", f"the arm's fastest mode at {k:g} Nm/rad has omega "
-                          f"dt = {omega * lwr4.DT:.2f} with dt = {lwr4.DT} s (at most "
-                          f"{MAX_OMEGA_DT} for the 1 ms step); use stiffness <= {k_max:.0f}")
+    if worst_c > 0 and float(lwr4.step_number(lwr4.HOME, worst_k)) <= lwr4.MAX_OMEGA_DT:
+        d_max = float(lwr4.max_stable_damping(lwr4.HOME, worst_k))
+        raise ConfigError("axes.joint_damping", f"{worst_c:g} Nms/rad at stiffness {worst_k:g} "
+                          f"gives the arm's fastest mode a step number {h:.2f} > "
+                          f"{lwr4.MAX_OMEGA_DT} (the {lwr4.DT:g} s step diverges); use "
+                          f"joint_damping <= {d_max:.3g}")
+    k_max = float(lwr4.max_stable_stiffness(lwr4.HOME, worst_c / worst_k))
+    raise ConfigError("axes.stiffness", f"the arm's fastest mode at {worst_k:g} Nm/rad has omega "
+                      f"dt = {h:.2f} with dt = {lwr4.DT} s (at most {lwr4.MAX_OMEGA_DT} for the "
+                      f"1 ms step); use stiffness <= {k_max:.0f}")
+
+
+def _check_push(spec: "BrakingSpec") -> None:
+    """Refuse a push.min certain to leave the valid range at every scenario: above
+    ``lwr4.max_push`` of each of PUSH_SAMPLE drawn scenarios at every stiffness of the axis."""
+    if spec.push_min <= 0:
+        return
+    index = np.arange(min(PUSH_SAMPLE, spec.axes.size() * spec.per_cell))
+    drawn = [draw(spec.seed, int(i), 1.0, 1.0) for i in index]
+    q0 = np.array([d[0] for d in drawn])
+    direction = np.array([d[1] for d in drawn])
+    ks = (np.asarray(spec.axes.values["stiffness"], dtype=float)
+          if "stiffness" in spec.axes.names else np.array([DEFAULTS["stiffness"]]))
+    bound = max(float(np.max(lwr4.max_push(q0, direction, k, spec.push_duration))) for k in ks)
+    if spec.push_min > bound:
+        raise ConfigError("scenarios.push", f"min = {spec.push_min:g} N s is certain to leave the "
+                          f"model's valid range (|phi| <= {lwr4.PHI_MAX:.4g} rad, |qdot| <= "
+                          f"{lwr4.QDOT_MAX:g} rad/s) at every scenario; allowed: push.min <= "
+                          f"{bound:.4g} N s at push_duration {spec.push_duration:g} s")
 
 
 # --- scenarios ---------------------------------------------------------------------------------
@@ -199,8 +223,6 @@ def _axis_values(spec: BrakingSpec, index: np.ndarray) -> dict:
 
 def draw(seed: int, index: int, push_min: float, push_max: float):
     """(q0 (7,) [rad], push (3,) [N s]) of flat point `index`, from default_rng([seed, index])."""
-    from nbody import lwr4
-
     rng = np.random.default_rng([seed, index])
     q0 = lwr4.random_configurations(rng, 1)[0]
     direction = rng.normal(size=3)
@@ -211,8 +233,6 @@ def draw(seed: int, index: int, push_min: float, push_max: float):
 def scenario_arrays(spec: BrakingSpec, index: np.ndarray) -> dict:
     """numpy inputs of the points `index`: q0, push, stiffness, velocity_limit_scale, u_max,
     joint_damping."""
-    from nbody import lwr4
-
     drawn = [draw(spec.seed, int(i), spec.push_min, spec.push_max) for i in index]
     ax = _axis_values(spec, index)
     return {"q0": np.array([d[0] for d in drawn]), "push": np.array([d[1] for d in drawn]),
@@ -220,44 +240,44 @@ def scenario_arrays(spec: BrakingSpec, index: np.ndarray) -> dict:
 
 
 def scenarios_of(spec_like, arrays: dict):
-    """The batched nbody.simulate.Scenario of `arrays` (see scenario_arrays)."""
-    import jax
-    import jax.numpy as jnp
+    """The batched ``nbody.scenario.Scenario`` (numpy leaves) of `arrays` (see scenario_arrays)."""
+    from nbody.scenario import Scenario
 
-    from nbody.simulate import scenario
-
-    def one(q0, push, k, c, u):
-        return scenario(q0, push, stiffness=k, joint_damping=c, u_max=u,
-                        activation_time=spec_like.activation_time,
-                        push_start=spec_like.push_start, push_duration=spec_like.push_duration)
-
-    return jax.vmap(one)(*(jnp.asarray(arrays[n]) for n in
-                           ("q0", "push", "stiffness", "joint_damping", "u_max")))
+    n = arrays["q0"].shape[0]
+    full = lambda x: np.broadcast_to(np.asarray(x, dtype=float)[:, None],  # noqa: E731
+                                     (n, lwr4.N_JOINTS))
+    return Scenario(np.asarray(arrays["q0"], dtype=float), np.asarray(arrays["push"], dtype=float),
+                    full(arrays["stiffness"]), full(arrays["joint_damping"]),
+                    np.asarray(arrays["u_max"], dtype=float),
+                    np.full(n, float(spec_like.activation_time)),
+                    np.full(n, float(spec_like.push_start)),
+                    np.full(n, float(spec_like.push_duration)))
 
 
 # --- simulation --------------------------------------------------------------------------------
 
 @cache
 def _mjx_model(gravity: bool):
-    from nbody import lwr4
     from nbody.simulate import mjx
 
     return mjx.put_model(lwr4.model(gravity))
 
 
 def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
-    """Per-run results from one Trajectory: braking time against the pre-activation peaks, the
-    peaks, the largest motor-velocity ratio and command excess, and the state at activation."""
+    """Per-run results from one Trajectory: braking time against the pre-activation peaks and
+    the run's status (NaN time if it diverged, 0 at rest), the peaks, the largest
+    motor-velocity ratio and command excess, and the state at activation."""
     import jax.numpy as jnp
 
-    from nbody.braking_metrics import braking_time
+    from nbody.braking_metrics import braking_time, run_status
 
     before = jnp.arange(traj.qdot_peak.shape[0]) < k_activation
     peaks = (jnp.max(jnp.where(before, traj.qdot_peak, 0.0)),
              jnp.max(jnp.where(before, traj.phi_peak, 0.0)))
     at = k_activation // record_every
-    return {"braking_time": braking_time(traj.qdot_peak, traj.phi_peak, k_activation * dt, dt,
-                                         peaks=peaks),
+    settle = braking_time(traj.qdot_peak, traj.phi_peak, k_activation * dt, dt, peaks=peaks)
+    status, time = run_status(settle, traj.qdot_peak, traj.phi_peak, peaks)
+    return {"braking_time": time, "status": status,
             "qdot_peak": peaks[0], "phi_peak": peaks[1],
             "max_motor_velocity_ratio": jnp.max(traj.ratio),
             "max_command_excess": jnp.max(traj.excess),
@@ -266,52 +286,48 @@ def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
 
 
 @cache
-def batch_runner(controller: str, block: int, n_steps: int, k_activation: int, gravity: bool,
-                 damping_gain=None):
-    """The compiled executable Scenario(batch of `block`) -> dict of per-run results (cached, so
-    one compile per controller and study shape). damping_gain None: the tuned gain; "traced":
-    the executable takes zeta as a second argument."""
-    import jax
-
-    from nbody import lwr4
+def point_function(controller: str, n_steps: int, k_activation: int, gravity: bool,
+                   traced_gain: bool = False):
+    """One scenario's run as a function of its Scenario's scalars (``nbody.scenario``), for
+    ``sweeps.engine.batching``; cached, so each (controller, shape) compiles once. With
+    ``traced_gain`` it takes the damping-injection zeta as a last (shared) argument."""
+    from nbody.scenario import N_COLUMNS, scenario_from_scalars
     from nbody.simulate import rollout
     from reachset.feedback import brake_feedback
 
     mx = _mjx_model(gravity)
     record = math.gcd(k_activation, n_steps)
 
-    def one(sc, gain):
+    def one(*args):
+        sc = scenario_from_scalars(*args[:N_COLUMNS])
+        gain = args[N_COLUMNS] if traced_gain else None
         traj = rollout(mx, sc, controller=controller, feedback=brake_feedback, n_steps=n_steps,
                        record_every=record, damping_gain=gain)
         return run_summary(traj, k_activation, record, lwr4.DT)
 
-    float_ = jax.numpy.asarray(0.0).dtype
-    shapes = _scenario_shapes(block, float_)
-    if damping_gain == "traced":
-        return jax.jit(jax.vmap(one, in_axes=(0, None))).lower(
-            shapes, jax.ShapeDtypeStruct((), float_)).compile()
-    return jax.jit(jax.vmap(lambda sc: one(sc, damping_gain))).lower(shapes).compile()
+    return one
 
 
-def _scenario_shapes(block: int, dtype):
-    import jax
-
-    from nbody import lwr4
-    from nbody.simulate import Scenario
-
-    n = lwr4.N_JOINTS
-    dims = {"q0": (n,), "push": (3,), "stiffness": (n,), "joint_damping": (n,), "u_max": (n,),
-            "activation_time": (), "push_start": (), "push_duration": ()}
-    return Scenario(**{k: jax.ShapeDtypeStruct((block, *v), dtype) for k, v in dims.items()})
+def _fn(spec, controller):
+    return point_function(controller, spec.n_steps, spec.k_activation, spec.gravity)
 
 
-def compile_runners(spec: "BrakingSpec") -> dict:
-    """Every controller's executable for the spec's shape, compiled concurrently (XLA compiles
-    release the GIL: on 2 cores the five compiles take about half their sequential time)."""
-    key = (spec.block, spec.n_steps, spec.k_activation, spec.gravity)
+def compile_runners(spec: "BrakingSpec") -> float:
+    """Compile every controller's executable for the spec's block (concurrently: XLA compiles
+    release the GIL, so on 2 cores the five compiles take about half their sequential time);
+    returns the wall time. ``compute`` then finds them in the batching layer's cache."""
+    import time
+
+    from nbody.scenario import N_COLUMNS
+    from sweeps.engine import batching
+
+    t0 = time.perf_counter()
+    cols = [np.float64(0.0)] * N_COLUMNS
     with ThreadPoolExecutor(len(spec.controllers)) as pool:
-        runners = list(pool.map(lambda c: batch_runner(c, *key), spec.controllers))
-    return dict(zip(spec.controllers, runners))
+        list(pool.map(lambda c: batching.compiled(_fn(spec, c), *cols,
+                                                  block_per_device=spec.block),
+                      spec.controllers))
+    return time.perf_counter() - t0
 
 
 # --- LP bound ----------------------------------------------------------------------------------
@@ -330,18 +346,15 @@ def lp_point(q_a, qdot_a, phi_a, stiffness, joint_damping, u_max, tol_qdot, tol_
     """(bound [s], LPs, rest time [s] or nan, decoupled optimum [s]) of one scenario, with M
     from MuJoCo at q_a: the LP to the 1 % box, with `rest` also to exact rest, and the
     decoupled problem's optimum (``nbody.decoupled_time``; nan with joint damping)."""
-    import mujoco
+    from nbody import lp_bound
 
-    from nbody import lp_bound, lwr4
-
-    m = _native_model(gravity)
-    d = mujoco.MjData(m)
-    d.qpos[:] = q_a
-    mujoco.mj_forward(m, d)
-    M = np.zeros((m.nv, m.nv))
-    mujoco.mj_fullM(m, d, M)
-    args = (M, np.full(m.nv, stiffness), np.full(m.nv, joint_damping), u_max, qdot_a, phi_a,
-            lwr4.DT)
+    nan = math.nan
+    if not (np.all(np.isfinite(q_a)) and np.all(np.isfinite(qdot_a))
+            and np.all(np.isfinite(phi_a))):
+        return nan, 0, nan, nan  # the run diverged before activation: no state to bound
+    M = lwr4.mass_matrix(q_a, _native_model(gravity))
+    n = lwr4.N_JOINTS
+    args = (M, np.full(n, stiffness), np.full(n, joint_damping), u_max, qdot_a, phi_a, lwr4.DT)
     stats: dict = {}
     bound = lp_bound.braking_bound(*args, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max,
                                    t_hint=hint, stats=stats)
@@ -351,15 +364,13 @@ def lp_point(q_a, qdot_a, phi_a, stiffness, joint_damping, u_max, tol_qdot, tol_
                                         t_hint=bound if math.isfinite(bound) else None)
     t_dec = math.nan
     if joint_damping == 0.0:
-        t_dec = float(_decoupled_time()(M, np.full(m.nv, stiffness), np.asarray(u_max), qdot_a,
+        t_dec = float(_decoupled_time()(M, np.full(n, stiffness), np.asarray(u_max), qdot_a,
                                         phi_a))
     return bound, stats.get("lps", 0), t_rest, t_dec
 
 
 @cache
 def _native_model(gravity: bool):
-    from nbody import lwr4
-
     return lwr4.model(gravity)
 
 
@@ -375,7 +386,9 @@ class BrakingStudy:
         _check_stiffness(axes)
         sc = _scenarios(table_of(doc, "scenarios", required=False))
         st = _study(table_of(doc, "study", required=False))
-        return BrakingSpec(axes=axes, seed=seed, **sc, **st)
+        spec = BrakingSpec(axes=axes, seed=seed, **sc, **st)
+        _check_push(spec)
+        return spec
 
     def size(self, spec: BrakingSpec) -> int:
         return spec.axes.size() * spec.per_cell
@@ -401,7 +414,9 @@ class BrakingStudy:
         return {
             "braking_time": (c, {"units": "s", "long_name": "time after activation until all "
                                  "|qdot|, |phi| stay below 1% of their pre-activation peaks; "
-                                 "inf: not within the horizon"}),
+                                 "inf: not within the horizon; NaN: diverged; 0: at rest "
+                                 "(see status)"}),
+            "status": (c, status_attrs()),
             "gap": (c, {"units": "1", "long_name": "braking_time / lp_bound"}),
             "max_motor_velocity_ratio": (c, {"units": "1"}),
             "max_command_excess": (c, {"units": "1", "long_name": "max |u_i|/u_max,i - 1 before "
@@ -426,22 +441,30 @@ class BrakingStudy:
         from nbody import damping
 
         return {"model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
-                "dt": 1e-3, "damping_injection_zeta": str(damping.TUNED_ZETA),
+                "dt": lwr4.DT, "damping_injection_zeta": str(damping.TUNED_ZETA),
                 "feedback": "reachset.feedback.brake_feedback",
-                "braked_fraction": 0.01}
+                "braked_fraction": BRAKED_FRACTION}
 
     def compute(self, spec: BrakingSpec, lo: int, hi: int) -> dict:
+        """Results at flat points lo..hi-1. The aligned blocks the range touches are simulated
+        a group at a time (one block per local device, through ``batching.evaluate``); the LPs
+        of a group run in a thread pool while the next group simulates."""
+        import jax
+
         b = spec.block
         first, last = lo // b, -(-hi // b)
+        group = b * len(jax.local_devices())
         parts = []
         with ThreadPoolExecutor(spec.lp_threads) as pool:
-            for k in range(first, last):  # the LPs of block k run while block k + 1 simulates
-                parts.append(self._block(spec, np.arange(k * b, (k + 1) * b), pool))
+            for start in range(first * b, last * b, group):
+                parts.append(self._block(spec, np.arange(start, min(start + group, last * b)),
+                                         pool))
             for p in parts:
                 lp = p.pop("lp")
-                nan = np.full(b, np.nan)
+                n = p["q0"].shape[0]
+                nan = np.full(n, np.nan)
                 bound, solves, rest, dec = (lp.result() if lp else
-                                            (nan, np.zeros(b, np.int32), nan, nan))
+                                            (nan, np.zeros(n, np.int32), nan, nan))
                 p |= {"lp_bound": bound, "lp_solves": solves, "lp_rest": rest,
                       "decoupled_optimum": dec}
         out = {n: np.concatenate([p[n] for p in parts])[lo - first * b:hi - first * b]
@@ -451,25 +474,40 @@ class BrakingStudy:
         return out
 
     def _block(self, spec: BrakingSpec, index: np.ndarray, pool) -> dict:
-        """Simulate one aligned block with every controller and queue its LPs on `pool`."""
-        import jax
+        """Simulate aligned blocks with every controller and queue their LPs on `pool`."""
+        from nbody.scenario import scenario_columns
+        from sweeps.engine import batching
 
         arrays = scenario_arrays(spec, index)
-        scs = scenarios_of(spec, arrays)
-        runners = compile_runners(spec)  # cached after the first block
-        runs = {c: jax.tree.map(np.asarray, runners[c](scs)) for c in spec.controllers}
+        cols = scenario_columns(scenarios_of(spec, arrays))
+        runs = {c: batching.evaluate(_fn(spec, c), *cols, block_per_device=spec.block,
+                                     progress=False)
+                for c in spec.controllers}
         ref = runs[spec.controllers[0]]
-        times = np.stack([runs[c]["braking_time"] for c in spec.controllers], axis=1)
-        out = {"braking_time": times,
-               "max_motor_velocity_ratio": np.stack(
-                   [runs[c]["max_motor_velocity_ratio"] for c in spec.controllers], axis=1),
-               "max_command_excess": np.stack(
-                   [runs[c]["max_command_excess"] for c in spec.controllers], axis=1),
+
+        def stack(name):
+            return np.stack([runs[c][name] for c in spec.controllers], axis=1)
+
+        times = stack("braking_time")
+        out = {"braking_time": times, "status": stack("status").astype(np.int8),
+               "max_motor_velocity_ratio": stack("max_motor_velocity_ratio"),
+               "max_command_excess": stack("max_command_excess"),
                "q0": arrays["q0"], "push": arrays["push"],
                **{n: ref[n] for n in ("q_activation", "qdot_activation", "phi_activation",
                                       "qdot_peak", "phi_peak")}}
         out["lp"] = _LpBlock(spec, index, arrays, ref, times, pool) if spec.lp_bound else None
         return out
+
+
+def status_report(ds) -> str:
+    """One line per controller of a braking-study dataset: runs per status (they sum to the
+    scenarios), e.g. ``decoupled: 1190 braked, 10 never braked, 0 diverged, 0 at rest``."""
+    lines = []
+    for c in ds.controller.values:
+        counts = status_counts(ds.status.sel(controller=c).values)
+        lines.append(f"{c}: " + ", ".join(f"{n} {name.replace('_', ' ')}"
+                                          for name, n in counts.items()))
+    return "\n".join(lines)
 
 
 class _LpBlock:
@@ -478,9 +516,8 @@ class _LpBlock:
     ``lp_rest_every`` (0: none)."""
 
     def __init__(self, spec, index, arrays, ref, times, pool):
-        from nbody.braking_metrics import BRAKED_FRACTION
-
-        hints = times.min(axis=1)  # the fastest controller: the LP search starts there
+        # the fastest controller: the LP search starts there (a diverged run's NaN is no hint)
+        hints = np.where(np.isnan(times), np.inf, times).min(axis=1)
         self.futures = [pool.submit(
             lp_point, ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
             float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]), arrays["u_max"][i],

@@ -1,7 +1,7 @@
 """How far is the arm from its linearization? Replay the LP optimum on the nonlinear arm.
 
-``python -m sweeps.studies.braking_replay STUDY.nc [--sample 60]`` takes evenly spaced scenarios of a
-braking study (``sweeps.studies.braking``) and, at the recorded state at activation:
+``python -m sweeps.studies.braking_replay STUDY.nc [--sample 60]`` takes evenly spaced scenarios
+of a braking study (``sweeps.studies.braking``) and, at the recorded state at activation:
 
 1. recomputes the bound's horizon with the simulator's own step map linearized
    (``lp_bound.plant(..., "euler")``) next to the study's exact ZOH: how much the bound depends on
@@ -25,7 +25,6 @@ import numpy as np
 def replay(path, sample=60, echo=print):
     """[(index, stiffness, scale, N zoh, N euler, linear residual, nonlinear residual)] for
     `sample` points."""
-    import mujoco
     import xarray as xr
 
     from nbody import lp_bound, lwr4
@@ -36,7 +35,6 @@ def replay(path, sample=60, echo=print):
     params = json.loads(ds.attrs["parameters"])
     gravity = params.get("scenarios", {}).get("gravity", True)
     m = lwr4.model(gravity)
-    d = mujoco.MjData(m)
     flat = ds.stack(point=[*(n for n in ds.lp_bound.dims)])
     n = flat.sizes["point"]
     rows = []
@@ -52,10 +50,7 @@ def replay(path, sample=60, echo=print):
         c = float(p.joint_damping) if "joint_damping" in p.coords else 0.0
         scale = float(p.velocity_limit_scale) if "velocity_limit_scale" in p.coords else 1.0
         u_max = scale * lwr4.velocity_limits()
-        d.qpos[:] = q
-        mujoco.mj_forward(m, d)
-        M = np.zeros((m.nv, m.nv))
-        mujoco.mj_fullM(m, d, M)
+        M = lwr4.mass_matrix(q, m)
         tol = np.concatenate([np.full(7, BRAKED_FRACTION * float(p.qdot_peak)),
                               np.full(7, BRAKED_FRACTION * float(p.phi_peak))])
         Ad, Bd = lp_bound.plant(M, np.full(7, k), np.full(7, c), lwr4.DT, "euler")
@@ -76,7 +71,8 @@ def replay(path, sample=60, echo=print):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.braking_replay", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.braking_replay",
+                                     description=__doc__)
     parser.add_argument("study")
     parser.add_argument("--sample", type=int, default=60)
     args = parser.parse_args(argv)

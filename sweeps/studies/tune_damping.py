@@ -1,11 +1,12 @@
 """Tune the damping-injection baseline (``nbody.damping``) once per stiffness: a grid search.
 
-``python -m sweeps.studies.tune_damping [--per-stiffness 64] [--seed 12345]`` draws scenarios exactly as
-the braking study does (``sweeps.studies.braking.draw``: random configuration, push 1-5 N s, LWR4
+``python -m sweeps.studies.tune_damping [--per-stiffness 64] [--seed 12345]`` draws scenarios
+exactly as the braking study does (``sweeps.studies.braking.draw``: random configuration, push 1-5 N s, LWR4
 velocity limits 1x, activation at 0.3 s, 1.5 s horizon), but from its own seed so that the
 baseline is not tuned on the study's scenarios. For every stiffness and every zeta of the grid it
-brakes them all (one compile: zeta is a traced argument) and prints the median and the 90th
-percentile of the braking time (never braked counts as inf); the tuned zeta minimizes the median,
+brakes them all (one compile: zeta is a shared traced argument of ``batching.evaluate``) and
+prints the median and the 90th percentile of the braking time (never braked and diverged count
+as inf); the tuned zeta minimizes the median,
 ties broken by the p90. Paste the result into ``nbody.damping.TUNED_ZETA``.
 """
 
@@ -23,12 +24,12 @@ ZETAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5, 2.0)
 def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, block=128,
          activation_time=0.3, horizon=1.5, push=(1.0, 5.0), echo=print):
     """{stiffness: (best zeta, {zeta: (median, p90)})} of the grid search (module docstring)."""
-    import jax
-    import jax.numpy as jnp
-
     import reachset  # noqa: F401  (float64)
     from nbody import lwr4
+    from nbody.scenario import scenario_columns
+    from sweeps.engine import batching
     from sweeps.studies import braking as bs
+
     shape = bs.BrakingSpec(axes=None, seed=seed, per_cell=per_stiffness, push_min=push[0],
                            push_max=push[1], push_start=0.05, push_duration=0.02,
                            activation_time=activation_time, horizon=horizon, block=block,
@@ -42,16 +43,14 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
     arrays = {"q0": np.array([d[0] for d in draws]), "push": np.array([d[1] for d in draws]),
               "stiffness": k, "joint_damping": np.zeros(n_pad),
               "u_max": np.tile(lwr4.velocity_limits(), (n_pad, 1))}
-    run = bs.batch_runner("damping-injection", block, shape.n_steps, shape.k_activation, True,
-                          "traced")
+    fn = bs.point_function("damping-injection", shape.n_steps, shape.k_activation, True,
+                           traced_gain=True)
+    cols = scenario_columns(bs.scenarios_of(shape, arrays))
     times = {}
     for zeta in zetas:
         t0 = time.perf_counter()
-        parts = [np.asarray(run(bs.scenarios_of(shape, {a: v[s:s + block] for a, v in
-                                                        arrays.items()}),
-                                jnp.asarray(zeta))["braking_time"])
-                 for s in range(0, n_pad, block)]
-        times[zeta] = np.concatenate(parts)[:n]
+        out = batching.evaluate(fn, *cols, block_per_device=block, shared=(np.float64(zeta),))
+        times[zeta] = out["braking_time"][:n]
         echo(f"zeta {zeta:4.2f}: {time.perf_counter() - t0:5.1f} s")
     result = {}
     for j, stiffness in enumerate(stiffnesses):
@@ -59,19 +58,19 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
                 for z, t in times.items()}
         best = min(rows, key=lambda z: rows[z])
         result[stiffness] = (best, rows)
-    del jax
     return result
 
 
 def _median_p90(t):
-    """(median, p90) with inf (never braked) ranked as the slowest value."""
+    """(median, p90) with inf (never braked) and NaN (diverged) ranked as the slowest value."""
     big = np.finfo(float).max / 4
-    q = np.quantile(np.minimum(t, big), (0.5, 0.9))
+    q = np.quantile(np.minimum(np.nan_to_num(t, nan=np.inf), big), (0.5, 0.9))
     return tuple(float(x) if x < big else float("inf") for x in q)
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.tune_damping", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.tune_damping",
+                                     description=__doc__)
     parser.add_argument("--per-stiffness", type=int, default=64)
     parser.add_argument("--seed", type=int, default=12345)
     args = parser.parse_args(argv)
