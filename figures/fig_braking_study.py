@@ -2,7 +2,7 @@
 gap (controller time / coupled linearized LP optimum) against stiffness and velocity limits.
 
 Reads the output of ``reachset sweep sweeps/examples/braking_study.toml`` (NetCDF; default
-``figures/data/braking_study.nc``, the run the README quotes). Runs not braked within the
+``figures/data/braking_study.nc``, the run docs/data.md describes). Runs not braked within the
 study's horizon are drawn at the horizon and counted above the boxes; diverged runs (status
 "diverged", NaN braking time) are left out of the boxes and counted below them. Colours come
 from the controller registry.

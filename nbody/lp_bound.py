@@ -37,7 +37,7 @@ In what sense it is a bound (read before quoting a gap):
   MuJoCo's 1 ms semi-implicit Euler step is not the exact flow (for the flange mode, omega dt
   ~ 1, a 40-step free response differs by 40 %; ``plant(..., "euler")`` is the simulator's map,
   tested against native stepping). A controller on the simulated arm can therefore beat the
-  bound. Measured on the study (README "Braking study"): none did (smallest gap 1.06); the
+  bound. Measured on the study (docs/data.md, braking study): none did (smallest gap 1.06); the
   bound with the simulator's step map differs by -6..+1 steps (mostly 0 or +1); the LP's own
   optimal input, replayed open loop on the nonlinear arm (``replay_native``), does not end in
   the 1 % box (median 4.8x the threshold): an open-loop bang-bang input has no margin.

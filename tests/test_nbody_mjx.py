@@ -95,16 +95,17 @@ def test_motor_velocity_never_exceeds_limit(native_runs, controller):
 def test_decoupled_brakes_and_off_does_not(mjx_decoupled, native_runs):
     act = np.array([0.3, 0.25, 10.0])
     bt = [float(metrics(jax.tree.map(lambda x, i=i: x[i], mjx_decoupled), act[i],
-                        1e-3).braking_time) for i in range(3)]
+                        lwr4.DT).braking_time) for i in range(3)]
     assert np.isfinite(bt[0]) and np.isfinite(bt[1]) and bt[0] < 0.3
     assert np.isinf(bt[2])
     off = native_runs["off"]
-    assert np.isinf(float(metrics(jax.tree.map(lambda x: x[0], off), 0.3, 1e-3).braking_time))
+    assert np.isinf(float(metrics(jax.tree.map(lambda x: x[0], off), 0.3, lwr4.DT).braking_time))
 
 
 def test_xla_flag_in_effect_and_kinematics_timing(model, record_property):
-    """Regression guard: the flag of ENVIRONMENT.md is set before jax is used. The timing of
-    smooth.kinematics on the 7-link chain is measured and reported, never asserted."""
+    """Regression guard: the XLA CPU flag of sweeps.engine.xla_env (docs/cli.md) is set before
+    jax is used. The timing of smooth.kinematics on the 7-link chain is measured and reported,
+    never asserted."""
     from mujoco.mjx._src import smooth
 
     flags = os.environ.get("XLA_FLAGS", "")
@@ -120,4 +121,4 @@ def test_xla_flag_in_effect_and_kinematics_timing(model, record_property):
     ms = (time.perf_counter() - t0) / 20 * 1e3
     record_property("kinematics_ms", ms)
     print(f"\nsmooth.kinematics on the 7-link chain: {ms:.2f} ms per call "
-          "(ENVIRONMENT.md: 1.3 ms with the flag, 55 ms without)")
+          "(sweeps.engine.xla_env: 1.3 ms with the flag, 55 ms without)")
