@@ -2,7 +2,7 @@
 r12 (25), r23 (27), b12 (28) and rsubb (R subset of B, by direct containment).
 
 The same map and drawing as `reachset map --out map.nc --plot map.png` (its default axes);
-the labels come from `sweeps.engine.labeller`, the drawing from `sweeps.cli.map.plot_region_map`.
+the values come from `sweeps.studies.region_map`, the drawing from `sweeps.plots.plot_region_map`.
 """
 
 import time
@@ -11,7 +11,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from figures import common
-from sweeps.cli.map import plot_region_map, region_map
+from sweeps.plots import plot_region_map
+from sweeps.studies.region_map import region_map
 
 NAME = "fig10_regions"
 SQRT_ESL = np.geomspace(0.05, 20.0, 400)
@@ -22,7 +23,7 @@ def main(out_dir="figures"):
     ds = region_map(SQRT_ESL, DAMPING)
     fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
     plot_region_map(ds, ax)
-    ax.set_title("Fig. 10: design regions (NOTES.md numbering)", fontsize=10)
+    ax.set_title("Fig. 10: design regions (numbering of docs/theory.md)", fontsize=10)
     return common.save(fig, out_dir, NAME)
 
 

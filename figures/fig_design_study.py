@@ -20,7 +20,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
 
 from figures import common
 from reachset.regions import REGION_NAMES
-from sweeps.cli.map import REGION_COLORS
+from sweeps.plots import REGION_COLORS
 
 NAME = "fig_design_study"
 CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "examples" / "design_study.toml"

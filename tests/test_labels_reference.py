@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from sweeps.engine import labeller
+from sweeps.studies import region_map as labeller
 from tests.reference import lp, slow_labels
 
 # Coarse grid, values not "nice"; D = 0 is the limit the paper leaves out.

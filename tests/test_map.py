@@ -16,9 +16,10 @@ import pytest
 import xarray as xr
 
 import reachset
-from sweeps.engine import grid
-from sweeps.engine import labeller
 from sweeps.cli import main
+from sweeps.engine import grid
+from sweeps.studies import joint_quantities as jq
+from sweeps.studies import region_map as labeller
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_A = np.geomspace(0.05, 20.0, 23)
@@ -63,7 +64,7 @@ def test_bad_specs_name_the_option_and_the_allowed_range(axis, spec):
     assert message.startswith(axis.option) and axis.allowed in message
 
 
-# --- labeller --------------------------------------------------------------------------------
+# --- the map study (sweeps.studies.region_map) ---------------------------------------------
 
 def test_d0_row_matches_its_analytic_limit():
     """At D = 0: no limit cycle (r12 = inf), r23 = b12 = 1, B is R mirrored by p -> -p so the
@@ -100,7 +101,7 @@ def test_grid_equals_points_equals_looped_single_joints(small_map):
     rng = np.random.default_rng(7)
     i, j = rng.integers(0, SMALL_A.size, 9), rng.integers(0, SMALL_D.size, 9)
     points = labeller.label_points(SMALL_A[i], SMALL_D[j], block_per_device=7)  # 2 blocks
-    single = jax.jit(labeller.point_labels)
+    single = jax.jit(labeller.point_function())
     for k in range(i.size):
         one = single(SMALL_A[i[k]], SMALL_D[j[k]])
         for name in labeller.POINT_FIELDS:
@@ -117,7 +118,7 @@ def test_block_size_and_padding_do_not_change_a_bit(small_map):
 
 def test_region_zero_is_reported_with_its_count():
     with pytest.warns(labeller.RegionZeroWarning, match="2 of 5 points"):
-        labeller._warn_region_zero(np.array([0, 3, 0, 8, 1], np.int8))
+        jq.warn_region_zero({"region": np.array([0, 3, 0, 8, 1], np.int8)})
 
 
 def _python_env(**extra) -> dict:
@@ -130,7 +131,7 @@ _SHARDED = textwrap.dedent("""
     import sys
     import numpy as np
     import jax
-    from sweeps.engine import labeller
+    from sweeps.studies import region_map as labeller
     assert len(jax.local_devices()) == 2, jax.local_devices()
     a, d = np.geomspace(0.05, 20.0, 23), np.linspace(0.0, 0.95, 17)
     out = labeller.label_grid(a, d, block_per_device={block})
@@ -161,6 +162,11 @@ SPECS = ["--sqrt-esl", "0.05:20:23", "--log-sqrt-esl", "--damping", "0:0.95:17",
          "--block-per-device", str(BLOCK)]
 
 
+def _written(folder) -> list:
+    """The files in `folder`, less the outputs' lock files (`sweeps.engine.output.lock_path`)."""
+    return sorted(p.name for p in folder.iterdir() if not p.name.endswith(".lock"))
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -179,7 +185,7 @@ def test_two_processes_write_what_one_process_writes(tmp_path):
     finally:
         for p in procs:
             p.kill()
-    for p, (_, err) in zip(procs, outs):
+    for p, (_, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err[-2000:]
     with xr.open_dataset(tmp_path / "one.nc") as one, xr.open_dataset(tmp_path / "two.nc") as two:
         assert list(one.variables) == list(two.variables)
@@ -187,7 +193,7 @@ def test_two_processes_write_what_one_process_writes(tmp_path):
             assert one[name].dtype == two[name].dtype and one[name].dims == two[name].dims
             np.testing.assert_array_equal(one[name].values, two[name].values)
         assert json.loads(two.attrs["parameters"])["num_processes"] == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["one.nc", "two.nc"]
+    assert _written(tmp_path) == ["one.nc", "two.nc"]
 
 
 def test_map_end_to_end(tmp_path):
@@ -210,7 +216,7 @@ def test_map_end_to_end(tmp_path):
         params = json.loads(ds.attrs["parameters"])
         assert params["sqrt_esl"] == "0.1,0.5,2,7.5" and params["damping"] == "0:0.9:4"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.nc", "m.png"]  # no temp files left
+    assert _written(tmp_path) == ["m.nc", "m.png"]  # no temp files left
 
 
 @pytest.mark.parametrize("args, option", [

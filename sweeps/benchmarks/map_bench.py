@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from sweeps.benchmarks.timing import Row, load_test_reference
-from sweeps.engine.labeller import bench_map
+from sweeps.studies.region_map import bench_map
 
 
 def run(n_side: int = 1000, sample: int = 20) -> list[Row]:
@@ -17,7 +17,8 @@ def run(n_side: int = 1000, sample: int = 20) -> list[Row]:
     try:
         slow = load_test_reference("slow_labels")
         rng = np.random.default_rng(0)
-        pts = zip(np.exp(rng.uniform(np.log(0.05), np.log(5), sample)), rng.uniform(0.02, 0.9, sample))
+        pts = zip(np.exp(rng.uniform(np.log(0.05), np.log(5), sample)),
+                  rng.uniform(0.02, 0.9, sample), strict=True)
         t0 = time.perf_counter()
         for a, d in pts:  # the four labels of one point, the slow way
             slow.sqrt_esl_r12(float(d)), slow.sqrt_esl_r23(float(d)), slow.sqrt_esl_b12(float(d))

@@ -31,14 +31,16 @@ def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
     """Run in a fresh process: compile (timed alone), then the whole sweep into a temp folder."""
     import jax
 
-    from sweeps.engine import runner as sweep_engine
-    from sweeps.studies.joint_quantities import point_function
-    from sweeps.engine.labeller import blocked
-    from sweeps.cli.sweep import run_sweep
+    from sweeps.engine import batching
+    from sweeps.engine.runner import run_sweep
+    from sweeps.studies import joint_quantities as jq
 
     n = n_a * n_d
-    block = sweep_engine.block_per_device_for(n)
-    compile_s = blocked(point_function(("labels", "eps_max", "areas"), False), 4, block).compile_s
+    quantities = ("labels", "eps_max", "areas")
+    block = batching.fixed_block(n, jq.block_per_device(quantities))
+    zero = np.float64(0.0)
+    compile_s = batching.compiled(jq.point_function(quantities, False), zero, zero, zero, zero,
+                                  block_per_device=block).compile_s
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "bench.toml"
         cfg.write_text(CONFIG.format(n_a=n_a, n_d=n_d))
@@ -50,7 +52,7 @@ def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
 
 def _in_subprocess(devices: int, n_a: int, n_d: int, one_core: bool = False) -> dict:
     flags = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}"
-    code = ("from sweeps import xla_env; import json, reachset; "
+    code = ("from sweeps.engine import xla_env; import json, reachset; "
             "from sweeps.benchmarks.sweep_bench import measure; "
             f"print('RESULT', json.dumps(measure({n_a}, {n_d})))")
     root = Path(__file__).resolve().parents[2]
@@ -65,7 +67,8 @@ def _in_subprocess(devices: int, n_a: int, n_d: int, one_core: bool = False) -> 
 def _reference_per_point(sample: int) -> float:
     slow = load_test_reference("slow_labels")
     rng = np.random.default_rng(0)
-    pts = zip(np.exp(rng.uniform(np.log(0.05), np.log(5), sample)), rng.uniform(0.02, 0.9, sample))
+    pts = zip(np.exp(rng.uniform(np.log(0.05), np.log(5), sample)),
+                  rng.uniform(0.02, 0.9, sample), strict=True)
 
     def area(right):
         x, y = np.vstack([right, -right, right[:1]]).T

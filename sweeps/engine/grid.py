@@ -1,4 +1,4 @@
-"""Axis SPECs of `reachset map` (INTERFACE.md): a comma list "0.1,0.5,2" or a range "MIN:MAX:N".
+"""Axis SPECs of `reachset map` (docs/cli.md): a comma list "0.1,0.5,2" or a range "MIN:MAX:N".
 
 A range is linear, or log-spaced with `log=True` (`--log-sqrt-esl`). The coordinates are exactly
 the requested values: list entries are parsed with `float`, and a range has MIN and MAX as its

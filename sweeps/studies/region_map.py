@@ -21,12 +21,21 @@ from sweeps.engine import batching
 from sweeps.studies import joint_quantities as jq
 from sweeps.studies.joint_quantities import RegionZeroWarning
 
+LABELS = tuple(jq.variables(("labels",)))  # reach_case, brake_case, r_subset_b, region
+POINT_FIELDS = LABELS + ("eps_max",)
+CURVES = tuple(jq.variables(("boundaries",)))  # r12, r23, b12, rsubb
 CURVE_BLOCK_PER_DEVICE = 256  # rsubb costs ~80 labels a point, and damping axes are short
 AXIS_ATTRS = {"sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
               "damping": {"long_name": "damping ratio D"}}
 
-__all__ = ["RegionZeroWarning", "bench_map", "bytes_per_point", "boundary_curves", "label_grid",
-           "label_points", "map_variables", "region_map"]
+__all__ = ["CURVES", "LABELS", "POINT_FIELDS", "RegionZeroWarning", "bench_map",
+           "boundary_curves", "bytes_per_point", "label_grid", "label_points", "map_variables",
+           "point_function", "region_map"]
+
+
+def point_function(quantities=None):
+    """The map's per-point function `fn(sqrt_esl, damping) -> dict` (normalized units)."""
+    return jq.grid_function(_split(quantities)[0])
 
 
 def _split(quantities=None) -> tuple[tuple, tuple]:

@@ -1,7 +1,7 @@
 """Slow, independent design-region labels: scipy integration of the set boundaries plus polygon
 containment. Shares no code with `reachset` (numpy and scipy only).
 
-Normalized model (NOTES.md): v' = 2D (s - v) + p, p' = s - v, |s| <= 1, |p| <= A = sqrt(e_SL).
+Normalized model (docs/theory.md): v' = 2D (s - v) + p, p' = s - v, |s| <= 1, |p| <= A = sqrt(e_SL).
 
 * Boundaries in A, each found from event locations of DOP853 trajectories:
   - r23: the largest deflection of the first arc of S_r (from the origin, s = +1, until p' = 0);
@@ -14,7 +14,7 @@ Normalized model (NOTES.md): v' = 2D (s - v) + p, p' = s - v, |s| <= 1, |p| <= A
   s = +1 until p = 0, then s = -1 until p = +A; mirror through the origin.
 * R subset of B: both sets are convex and point-symmetric, so it holds iff every vertex of R's
   right-hand boundary lies in the convex polygon B (point-in-convex-polygon by half planes).
-* Regions: the table of NOTES.md.
+* Regions: the table of docs/theory.md.
 """
 
 import functools
