@@ -1,9 +1,11 @@
 """n-DOF near time-optimal braking (Sec. IV): decoupling, modal input bounds, the controller of
 Fig. 12 and the batched MJX simulation of an elastic LWR4-like arm.
 
-Modules: ``decouple`` (31)-(32), ``bounds`` (33)-(35) and Algorithm 1, ``controller`` (Fig. 12),
-``lwr4`` (the model), ``simulate`` (batched MJX), ``native`` (the C-engine twin),
-``braking_metrics`` (braking time and the other per-run metrics); for the braking study
+Modules: ``decouple`` (31)-(32), ``bounds`` (33)-(35) and Algorithm 1, ``controller`` (Fig. 12
+and the controller registry, ``register_controller``), ``lwr4`` (the model, ``mass_matrix``, DT,
+the step-stability limit and the valid range), ``scenario`` (the types of a run),
+``simulate`` (batched MJX), ``native`` (the C-engine twin), ``braking_metrics`` (braking time,
+run status and the other per-run metrics); for the braking study
 (issue 7) ``damping`` (the damping-injection baseline), ``lp_bound`` (the coupled linearized
 optimum, an exact-ZOH LP) and ``decoupled_time`` (the decoupled problem's own optimum).
 
@@ -24,9 +26,11 @@ from nbody.controller import (
     CONTROLLERS,
     BrakeState,
     Command,
+    Controller,
     brake_command,
     impedance_torque,
     initial_state,
+    register_controller,
 )
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
 
@@ -37,10 +41,11 @@ _mjx_quiet.install()  # before MJX is first imported (nbody.simulate, tests, fig
 # that `import nbody` (e.g. by the CLI's other commands) stays light.
 _LAZY = {
     "Metrics": "nbody.braking_metrics", "braking_time": "nbody.braking_metrics",
-    "metrics": "nbody.braking_metrics",
+    "metrics": "nbody.braking_metrics", "run_status": "nbody.braking_metrics",
+    "STATUS_NAMES": "nbody.braking_metrics",
     "rollout_native": "nbody.native",
-    "Scenario": "nbody.simulate", "Trajectory": "nbody.simulate", "bench_braking": "nbody.simulate",
-    "rollout": "nbody.simulate", "rollout_batch": "nbody.simulate", "scenario": "nbody.simulate",
+    "Scenario": "nbody.scenario", "Trajectory": "nbody.scenario", "scenario": "nbody.scenario",
+    "rollout": "nbody.simulate", "rollout_batch": "nbody.simulate",
 }
 
 
@@ -53,13 +58,14 @@ def __getattr__(name):
 
 __all__ = [
     "CONTROLLERS",
+    "STATUS_NAMES",
     "BrakeState",
     "Command",
+    "Controller",
     "Metrics",
     "Scenario",
     "Trajectory",
     "algorithm1",
-    "bench_braking",
     "brake_command",
     "braking_time",
     "decouple",
@@ -73,6 +79,8 @@ __all__ = [
     "predicted_braking_time",
     "rollout",
     "rollout_batch",
+    "register_controller",
     "rollout_native",
+    "run_status",
     "scenario",
 ]

@@ -31,6 +31,12 @@ Baseline (beyond the paper): "damping-injection" skips steps 1-4 and sends the c
 series-damper law of ``nbody.damping`` (theta_dot_d = -k phi per joint, gain tuned per
 stiffness), the reference against which the braking study measures the laws above.
 
+Registry: the controllers are registered laws (``register_controller(name, law, color=...,
+description=...)``, ``law(Step) -> (u, BrakeState)``); ``CONTROLLERS`` is a live view of the
+names. `reachset brake --controller`, the braking study (``study.controllers`` and its
+default), the figures' colours and the benchmarks read the registry, so adding a controller is
+one registration. ``brake_command`` applies the safety check and clip below to every law.
+
 Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at every step
 (``Command.excess``, from the command before the final clip) and then enforced by a clip, so no
 command ever exceeds the limit, whatever the feedback returns (``Command.ratio``).

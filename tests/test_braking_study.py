@@ -150,6 +150,42 @@ def test_another_seed_gives_other_scenarios(tiny):
     assert not np.array_equal(bs.scenario_arrays(other, np.arange(6))["q0"], out["q0"])
 
 
+def test_statuses_of_a_calm_study(tiny):
+    study, spec, out = tiny
+    from nbody.braking_metrics import status_counts
+
+    assert out["status"].dtype == np.int8 and out["status"].shape == out["braking_time"].shape
+    counts = status_counts(out["status"])
+    assert sum(counts.values()) == out["status"].size and counts["diverged"] == 0
+    np.testing.assert_array_equal(out["status"] == 0, np.isfinite(out["braking_time"]))
+
+
+def test_diverged_scenarios_are_never_braked(tiny):
+    """Pushes below the refusal bound that blow the arm up (the tiny study's shape, so its
+    executables are reused): such runs are diverged with NaN braking time and gap, never
+    braked; the status counts sum to the runs; the LP is skipped where the state at activation
+    is not finite. The reference: the recorded state at activation and the run's peaks."""
+    from nbody import lwr4
+    from nbody.braking_metrics import DIVERGED, status_counts
+
+    study, spec, _ = tiny
+    wild = _spec(TINY.replace("push = { min = 1.0, max = 3.0 }",
+                              "push = { min = 150.0, max = 150.0 }"))
+    out = study.compute(wild, 0, study.size(wild))
+    counts = status_counts(out["status"])
+    assert sum(counts.values()) == out["status"].size and counts["diverged"] >= 1
+    diverged = out["status"] == DIVERGED
+    assert np.all(np.isnan(out["braking_time"][diverged]))
+    assert np.all(np.isnan(out["gap"][diverged]))
+    assert not np.any(diverged & np.isfinite(out["braking_time"]))
+    # a state beyond the range before activation is diverged for every controller
+    left = ((out["qdot_peak"] > lwr4.QDOT_MAX) | (out["phi_peak"] > lwr4.PHI_MAX)
+            | ~np.isfinite(out["qdot_peak"]) | ~np.isfinite(out["phi_peak"]))
+    assert np.all(diverged[left])
+    bad_state = ~np.isfinite(out["q_activation"]).all(axis=1)
+    assert np.all(np.isnan(out["lp_bound"][bad_state]))
+
+
 def test_results_are_consistent(tiny):
     study, spec, out = tiny
     n = study.size(spec)
@@ -204,6 +240,11 @@ BAD = [
     ("push = { min = 1.0, max = 3.0 }", "push = { min = 1.0, top = 3.0 }",
      "scenarios.push.top: unknown key"),
     ("push = { min = 1.0, max = 3.0 }", "push = 0.0", "scenarios.push: the push must not be 0"),
+    ("push = { min = 1.0, max = 3.0 }", "push = { min = 1000.0, max = 1000.0 }",
+     "scenarios.push: min = 1000 N s is certain to leave the model's valid range"),
+    ("block = 4", "push_duration = 0.0001\nblock = 4", "scenarios.push_duration: must be at least"),
+    ("velocity_limit_scale = 1.0", "velocity_limit_scale = 1.0\njoint_damping = 1.0",
+     "axes.joint_damping: 1 Nms/rad at stiffness 400"),
     ("block = 4", "block = 4.5", "scenarios.block: must be an integer"),
     ('"damping-injection"]', '"pid"]', "study.controllers[1]: unknown controller"),
     ('["decoupled", "damping-injection"]', '["decoupled", "decoupled"]',

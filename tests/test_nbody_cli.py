@@ -202,6 +202,36 @@ def test_mjx_engine_equals_native(tmp_path):
     assert np.allclose(da.braking_time, db.braking_time, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
+def test_mjx_engine_reports_divergence_like_native(tmp_path, capsys):
+    """MJX's state itself goes NaN where the C engine resets; both give the same statuses."""
+    args = BASE + ["--push", "100", "--json", "--batch", "3"]
+    assert rc(args + ["--engine", "mjx", "--out", str(tmp_path / "m.nc")]) == 3
+    mjx_status = json.loads(capsys.readouterr().out)["run_status"]
+    assert rc(args + ["--engine", "native"]) == 3
+    assert json.loads(capsys.readouterr().out)["run_status"] == mjx_status
+    assert "diverged" in mjx_status
+    ds = xr.open_dataset(tmp_path / "m.nc")
+    assert np.all(np.isnan(ds.braking_time.values[ds.status.values == 2]))
+
+
+def test_console_script_exits_3_on_divergence(tmp_path):
+    """The installed console script's exit status (not only the in-process SystemExit)."""
+    import subprocess
+    import sys
+
+    code = "import sys; from sweeps.cli import main; sys.exit(main(sys.argv[1:]))"
+    args = ["brake", "--engine", "native", "--batch", "1", "--duration", "0.2",
+            "--activation-time", "0.1", "--push", "100", "--seed", "3", "--json"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                         check=False, timeout=300, cwd=tmp_path, env=env)
+    assert out.returncode == 3, out.stderr
+    assert json.loads(out.stdout)["status"]["diverged"] == 1
+    assert len(out.stderr.strip().splitlines()) == 1 and "diverged" in out.stderr
+    assert list(tmp_path.iterdir()) == []  # no MUJOCO_LOG.TXT either
+
+
 def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
     """MJX prints 'Failed to import warp' on stdout at import; --json output must still parse.
     Runs the product law in a subprocess (the command registered as in sweeps/cli/__init__.py)."""
