@@ -62,7 +62,7 @@ def main(out_dir="figures", data=None):
     ]
     fig, axes = plt.subplots(4, 1, figsize=(7.5, 9.5), sharex=True)
     colors = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728"]
-    for ax, (y, label) in zip(axes, panels):
+    for ax, (y, label) in zip(axes, panels, strict=True):
         for j in range(4):
             ax.plot(t, y[:, j], color=colors[j], lw=1.0, label=f"joint {j + 1}")
         ax.axvline(ACTIVATION, color="k", lw=1.2)

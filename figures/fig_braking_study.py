@@ -79,7 +79,7 @@ def distributions(ax, ds, horizon):
     palette = colors()
     box = ax.boxplot(clipped, whis=(5, 95), showfliers=True, patch_artist=True,
                      flierprops={"markersize": 2, "alpha": 0.4}, medianprops={"color": "k"})
-    for patch, name in zip(box["boxes"], names):
+    for patch, name in zip(box["boxes"], names, strict=True):
         patch.set_facecolor(palette.get(name, "0.8"))
         patch.set_alpha(0.8)
     for i, s in enumerate(series, start=1):

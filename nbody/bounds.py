@@ -18,8 +18,8 @@ attained (one joint at its limit at one vertex). Algorithm 1 enumerates vertices
 are implemented and agree (tests).
 
 Errata of Algorithm 1 (docs/theory.md), resolved: (i) a box in R^n has 2^n vertices, not 2n;
-(ii) the vertices enumerated are those of the candidate *modal* box, and they are mapped to joint space
-by u = Q u_Q: "v_i,Q <- Q v_i" is therefore right if read as the joint-space image of a modal
+(ii) the vertices enumerated are those of the candidate *modal* box, and they are mapped to joint
+space by u = Q u_Q: "v_i,Q <- Q v_i" is therefore right if read as the joint-space image of a modal
 vertex (it is the containment test Q B(c) in Omega, equivalent to B(c) in Q^-1(Omega) = Omega_Q of
 (34)); (iii) the binding joint of a vertex is the one with the largest ratio |u_i| / u_max,i, not
 the largest difference |u_i| - u_max,i (they differ when the u_max,i differ); (iv) k must start

@@ -34,8 +34,8 @@ def status_attrs() -> dict:
     return {"flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8),
             "flag_meanings": " ".join(STATUS_NAMES),
             "long_name": "run status: braked, never braked within the run, diverged (left the "
-                         "valid range: non-finite, |qdot_i| > %g rad/s or |phi_i| > %.4g rad), "
-                         "at rest (nothing to brake)" % (lwr4.QDOT_MAX, lwr4.PHI_MAX)}
+                         f"valid range: non-finite, |qdot_i| > {lwr4.QDOT_MAX:g} rad/s or "
+                         f"|phi_i| > {lwr4.PHI_MAX:.4g} rad), at rest (nothing to brake)"}
 
 
 def status_counts(status) -> dict:

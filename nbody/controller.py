@@ -6,7 +6,8 @@ Each control step (period dt):
 2. Modal state qdot_Q = Q^-1 qdot, phi_Q = Q^-1 phi with phi = theta_d - q, Q^-1 = Q^T K.
 3. Modal input bounds b (Algorithm 1 / closed form, or balanced; ``bounds``).
 4. Per mode, the 1-DOF time-optimal braking feedback on the normalized state
-   v_j = qdot_Q,j / b_j, p_j = omega_j phi_Q,j / b_j (the normalization of docs/theory.md with u_max = b_j):
+   v_j = qdot_Q,j / b_j, p_j = omega_j phi_Q,j / b_j (the normalization of docs/theory.md with
+   u_max = b_j):
    s_j = feedback(v_j, p_j, sqrt_esl, D_j), u_Q,j = b_j s_j.
 5. Retransform u = Q u_Q; the caller integrates theta_d += u dt and sends theta_d to the joint
    impedance controller tau = K_J (theta_d - q) - D_J qdot (+ gravity compensation).
@@ -14,9 +15,9 @@ Each control step (period dt):
 The feedback is injected (``feedback(v, p, sqrt_esl, damping) -> s`` in [-1, 1], scalar, vmap-able;
 the product is ``reachset.feedback.brake_feedback``). It is called with sqrt_esl = inf: no
 deflection limit, as in the experiment (a joint-space limit |phi_i| <= phi_max,i has no exact
-per-mode counterpart, so deflection limits are not handled here). Modal damping ratios are taken from the diagonal of Q^T D_J Q (exact for damping
-proportional to stiffness; D = 0 in the experiment). Note that the 1-DOF model (7) damps the
-deflection rate, the impedance law damps qdot; the feedback sees D_j as if it were (7)'s.
+per-mode counterpart, so deflection limits are not handled here). Modal damping ratios are taken
+from the diagonal of Q^T D_J Q (exact for damping proportional to stiffness; D = 0 in the
+experiment). Note that the 1-DOF model (7) damps the deflection rate, the impedance law damps qdot; the feedback sees D_j as if it were (7)'s.
 
 Sampled-data layer (beyond the paper; ``sampled=False`` switches it off). A bang-bang law held
 over 1 ms steps switches up to a step late and then chatters along the switching curve and around

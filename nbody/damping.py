@@ -24,9 +24,9 @@ between the tuned stiffnesses it is interpolated in log K, and held constant bey
 
 import jax.numpy as jnp
 
-# (stiffness K_J [Nm/rad], zeta): `python -m sweeps.studies.tune_damping` (64 scenarios per stiffness,
-# seed 12345, LWR4 velocity limits 1x, push 1-5 N s, activation 0.3 s, horizon 1.5 s), run on
-# 2026-12-14. Median / p90 braking time [ms] over the zeta grid (inf: not braked in 1.5 s):
+# (stiffness K_J [Nm/rad], zeta): `python -m sweeps.studies.tune_damping` (64 scenarios per
+# stiffness, seed 12345, LWR4 velocity limits 1x, push 1-5 N s, activation 0.3 s, horizon
+# 1.5 s), run on 2026-12-14. Median / p90 braking time [ms] over the zeta grid (inf: not braked in 1.5 s):
 #
 #   K_J   zeta 0.4    0.5         0.6         0.7         0.8         1.0        best
 #    50   1477/inf    1201/1417   1090/1306   959/1191    878/1094    934/1289   0.8
@@ -39,7 +39,7 @@ TUNED_ZETA = ((50.0, 0.8), (100.0, 0.6), (200.0, 0.6), (400.0, 0.6))
 
 def tuned_zeta(stiffness):
     """zeta(K) [-]: the tuned gain, interpolated in log K (constant beyond the table)."""
-    k, z = (jnp.asarray(c) for c in zip(*TUNED_ZETA))
+    k, z = (jnp.asarray(c) for c in zip(*TUNED_ZETA, strict=True))
     return jnp.interp(jnp.log(stiffness), jnp.log(k), z)
 
 

@@ -17,7 +17,8 @@ import jax.scipy.linalg as jsl
 
 
 def decouple(M, K):
-    """M (n, n), K (n, n) -> (Q (n, n), m_q (n,)) with Q^T K Q = I and Q^T M Q = diag(m_q), m_q ascending (fastest mode first).
+    """M (n, n), K (n, n) -> (Q (n, n), m_q (n,)) with Q^T K Q = I and Q^T M Q = diag(m_q),
+    m_q ascending (fastest mode first).
 
     Method: K = L L^T (Cholesky), then the ordinary symmetric eigenproblem
     L^-1 M L^-T = V diag(m_q) V^T (``eigh``) and Q = L^-T V. Both M and K must be symmetric

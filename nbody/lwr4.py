@@ -182,7 +182,7 @@ def fastest_mode(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
     Ms = M.reshape(-1, N_JOINTS, N_JOINTS)
     k = np.broadcast_to(np.asarray(stiffness, dtype=float), M.shape[:-1]).reshape(-1, N_JOINTS)
     w = [np.sqrt(scipy.linalg.eigh(np.diag(ki), Mi, eigvals_only=True).max())
-         for ki, Mi in zip(k, Ms)]
+         for ki, Mi in zip(k, Ms, strict=True)]
     return np.asarray(w).reshape(M.shape[:-2])
 
 
@@ -232,7 +232,7 @@ def push_energy(q, direction, stiffness, push_duration, m: mujoco.MjModel | None
     jac = np.zeros((3, m.nv))
     ee = m.nbody - 1
     out = np.zeros(qs.shape[0])
-    for i, (qi, di, ki) in enumerate(zip(qs, ds, ks)):
+    for i, (qi, di, ki) in enumerate(zip(qs, ds, ks, strict=True)):
         d.qpos[:] = qi
         mujoco.mj_forward(m, d)
         M = np.zeros((m.nv, m.nv))

@@ -78,7 +78,8 @@ def rollout(mx, sc, *, controller, feedback, n_steps, record_every=1, ee_body=No
         u = jnp.where(active, cmd.u, 0.0)
         theta_next = theta_d + u * dt
         tau = impedance_torque(theta_next, q, qdot, sc.stiffness, sc.joint_damping)
-        d_next = _mjx(mjx.step, mx, d.replace(ctrl=tau, xfrc_applied=_push_force(mx, sc, t, ee_body)))
+        push = _push_force(mx, sc, t, ee_body)
+        d_next = _mjx(mjx.step, mx, d.replace(ctrl=tau, xfrc_applied=push))
         out = (jnp.max(jnp.abs(qdot)), jnp.max(jnp.abs(phi)), _energy(M, qdot, phi, sc.stiffness),
                jnp.where(active, cmd.ratio, 0.0), jnp.where(active, cmd.excess, 0.0),
                q, qdot, theta_d, u)

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from nbody import brake_command, damping
-from sweeps.studies import braking as bs
 from sweeps.cli import main
+from sweeps.studies import braking as bs
 from tests.test_nbody_linear import DT, plant, simulate, two_dof
 
 # --- the baseline ------------------------------------------------------------------------------

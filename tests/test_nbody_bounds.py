@@ -74,7 +74,8 @@ def test_algorithm1_as_printed_is_wrong():
 
 @pytest.mark.parametrize("n", [2, 4, 7])
 def test_eq35_holds_for_orthonormal_q(n):
-    """(35): min(u_max)/||u_max|| u_max <= u'_Q,max <= u_max, in the coordinates U = sqrt(kappa) Q."""
+    """(35): min(u_max)/||u_max|| u_max <= u'_Q,max <= u_max, in the coordinates
+    U = sqrt(kappa) Q."""
     rng = np.random.default_rng(20 + n)
     kappa = 200.0
     for _ in range(20):
@@ -84,7 +85,8 @@ def test_eq35_holds_for_orthonormal_q(n):
 
 
 def test_eq35_fails_for_k_orthonormal_q():
-    """For K != kappa I, Q with unit-norm columns (the nearest thing to 'orthonormal') breaks (35)."""
+    """For K != kappa I, Q with unit-norm columns (the nearest thing to 'orthonormal') breaks
+    (35)."""
     rng = np.random.default_rng(7)
     violations = 0
     for _ in range(200):

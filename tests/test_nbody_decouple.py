@@ -86,7 +86,7 @@ def test_modal_simulation_equals_coupled():
         u = rng.uniform(-1, 1, n)
         uq = Qinv @ u
         x = Ad @ x + Bd @ u
-        zq = np.stack([a @ zj + b[:, 0] * uj for (a, b), zj, uj in zip(modal, zq, uq)])
+        zq = np.stack([a @ zj + b[:, 0] * uj for (a, b), zj, uj in zip(modal, zq, uq, strict=True)])
     back = np.concatenate([Q @ zq[:, 0], Q @ zq[:, 1]])
     assert np.allclose(back, x, rtol=0, atol=1e-10 * np.abs(x).max())
     assert np.allclose(modal_frequencies(jnp.asarray(m_q)) ** 2, 1.0 / m_q)

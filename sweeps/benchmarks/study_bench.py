@@ -70,7 +70,8 @@ def _native_sample(spec, sample: int):
         bs.lp_point(ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
                     float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]),
                     arrays["u_max"][i], BRAKED_FRACTION * float(ref["qdot_peak"][i]),
-                    BRAKED_FRACTION * float(ref["phi_peak"][i]), None, spec.horizon, spec.gravity, False)
+                    BRAKED_FRACTION * float(ref["phi_peak"][i]), None, spec.horizon,
+                    spec.gravity, False)
     return native_s, time.perf_counter() - t0
 
 

@@ -149,6 +149,7 @@ def check_valid_range(p):
     the stiffness and damping against the step-stability limit at every configuration, and the
     push against ``lwr4.max_push`` of every run. Runs on the host before any compile."""
     q0, _, direction = draw(p)
+    q0 = np.unique(q0, axis=0)  # --configs home: one configuration
     k, c = p["stiffness"], p["joint_damping"]
     h = lwr4.step_number(q0, k, c)
     if np.max(h) > lwr4.MAX_OMEGA_DT:
@@ -165,7 +166,9 @@ def check_valid_range(p):
             f"{lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s step diverges); allowed: (0, "
             f"{number(k_max)}] Nm/rad for these configurations", param_hint="--stiffness")
     if p["push"] > 0:
-        bound = float(np.min(lwr4.max_push(q0, direction, k, p["push_duration"])))
+        q0, direction = draw(p)[::2]
+        pairs = np.unique(np.concatenate([q0, direction], axis=1), axis=0)
+        bound = float(np.min(lwr4.max_push(pairs[:, :7], pairs[:, 7:], k, p["push_duration"])))
         if p["push"] > bound:
             raise click.BadParameter(
                 f"{number(p['push'])} N s is certain to leave the model's valid range "
@@ -371,7 +374,8 @@ def _seconds(lo, hi, lo_open=False):
               help="[s]")
 @click.option("--record-every", type=BoundedInt(1, lwr4.MAX_STEPS), default=10,
               show_default=True,
-              help="Subsampling of the stored time series [steps of 1 ms], at most the run's steps.")
+              help="Subsampling of the stored time series [steps of 1 ms], at most the run's "
+              "steps.")
 @click.option("--gravity/--no-gravity", default=True, show_default=True,
               help="Gravity (always compensated).")
 @click.option("--engine", type=click.Choice(ENGINES), default="mjx", show_default=True,

@@ -427,7 +427,8 @@ class BrakingStudy:
                              "computed; see study.lp_rest_every)"}),
             "decoupled_optimum": ((), {"units": "s", "long_name": "exact-rest optimum of the "
                                        "paper's decoupled problem at activation (modal box of "
-                                       "Algorithm 1, per-mode time-optimal; nbody.decoupled_time)"}),
+                                       "Algorithm 1, per-mode time-optimal; "
+                                       "nbody.decoupled_time)"}),
             "lp_solves": ((), {"units": "1"}),
             "q0": (j, {"units": "rad"}), "push": (("axis",), {"units": "N s"}),
             "q_activation": (j, {"units": "rad"}), "qdot_activation": (j, {"units": "rad/s"}),
@@ -521,7 +522,8 @@ class _LpBlock:
         self.futures = [pool.submit(
             lp_point, ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
             float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]), arrays["u_max"][i],
-            BRAKED_FRACTION * float(ref["qdot_peak"][i]), BRAKED_FRACTION * float(ref["phi_peak"][i]),
+            BRAKED_FRACTION * float(ref["qdot_peak"][i]),
+            BRAKED_FRACTION * float(ref["phi_peak"][i]),
             float(hints[i]), spec.horizon, spec.gravity,
             spec.lp_rest_every > 0 and index[i] % spec.lp_rest_every == 0)
             for i in range(len(hints))]
