@@ -17,7 +17,8 @@ the product is ``reachset.feedback.brake_feedback``). It is called with sqrt_esl
 deflection limit, as in the experiment (a joint-space limit |phi_i| <= phi_max,i has no exact
 per-mode counterpart, so deflection limits are not handled here). Modal damping ratios are taken
 from the diagonal of Q^T D_J Q (exact for damping proportional to stiffness; D = 0 in the
-experiment). Note that the 1-DOF model (7) damps the deflection rate, the impedance law damps qdot; the feedback sees D_j as if it were (7)'s.
+experiment). Note that the 1-DOF model (7) damps the deflection rate, the impedance law damps
+qdot; the feedback sees D_j as if it were (7)'s.
 
 Sampled-data layer (beyond the paper; ``sampled=False`` switches it off). A bang-bang law held
 over 1 ms steps switches up to a step late and then chatters along the switching curve and around

@@ -26,7 +26,8 @@ import jax.numpy as jnp
 
 # (stiffness K_J [Nm/rad], zeta): `python -m sweeps.studies.tune_damping` (64 scenarios per
 # stiffness, seed 12345, LWR4 velocity limits 1x, push 1-5 N s, activation 0.3 s, horizon
-# 1.5 s), run on 2026-12-14. Median / p90 braking time [ms] over the zeta grid (inf: not braked in 1.5 s):
+# 1.5 s), run on 2026-12-14. Median / p90 braking time [ms] over the zeta grid (inf: not braked
+# in 1.5 s):
 #
 #   K_J   zeta 0.4    0.5         0.6         0.7         0.8         1.0        best
 #    50   1477/inf    1201/1417   1090/1306   959/1191    878/1094    934/1289   0.8
