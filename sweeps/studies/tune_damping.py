@@ -5,9 +5,9 @@ exactly as the braking study does (``sweeps.studies.braking.draw``: random confi
 1-5 N s, LWR4 velocity limits 1x, activation at 0.3 s, 1.5 s horizon), but from its own seed so
 that the baseline is not tuned on the study's scenarios. For every stiffness and every zeta of
 the grid it brakes them all (one compile: zeta is a shared traced argument of
-``batching.evaluate``) and prints the median and the 90th percentile of the braking time (never braked and diverged count
-as inf); the tuned zeta minimizes the median,
-ties broken by the p90. Paste the result into ``nbody.damping.TUNED_ZETA``.
+``batching.evaluate``) and prints the median and the 90th percentile of the braking time (never
+braked and diverged count as inf); the tuned zeta minimizes the median, ties broken by the p90.
+Paste the result into ``nbody.damping.TUNED_ZETA``.
 """
 
 import argparse
