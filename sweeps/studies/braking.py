@@ -446,6 +446,11 @@ class BrakingStudy:
                 "feedback": "reachset.feedback.brake_feedback",
                 "braked_fraction": BRAKED_FRACTION}
 
+    def summary(self, spec: BrakingSpec, ds) -> str:
+        """Runs per status and controller of a finished study (``status_report``), for the
+        sweep's closing message."""
+        return status_report(ds)
+
     def compute(self, spec: BrakingSpec, lo: int, hi: int) -> dict:
         """Results at flat points lo..hi-1. The aligned blocks the range touches are simulated
         a group at a time (one block per local device, through ``batching.evaluate``); the LPs
