@@ -87,15 +87,24 @@ def test_fastest_mode_is_the_generalized_eigenvalue(configs):
     assert float(lwr4.step_number(configs[0], 200.0, d_max)) == pytest.approx(lwr4.MAX_OMEGA_DT)
 
 
+FAST = ["off", "decoupled"]  # the default suite; every registered controller in the slow run
+
+
+@pytest.mark.parametrize("controller", [
+    pytest.param(c, marks=() if c in FAST else pytest.mark.slow) for c in CONTROLLERS])
+def test_below_the_step_stability_limit_every_controller_stays_valid(model, configs, controller):
+    """Just below MAX_OMEGA_DT (native MuJoCo) no controller leaves the valid range."""
+    push = np.array([[2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [1.0, 1.0, 1.0]])
+    below = (0.98 * lwr4.MAX_OMEGA_DT / lwr4.DT / lwr4.fastest_mode(configs, 1.0)) ** 2
+    _, met = native(model, configs, stiffness=below, push=push, controller=controller)
+    assert np.all(met.status != DIVERGED)
+
+
 def test_step_stability_limit_against_native_mujoco(model, configs):
-    """Every controller stays in the valid range just below MAX_OMEGA_DT; beyond the
-    integrator's limit omega_max dt = 2 the arm diverges (and is reported so, never braked)."""
+    """Beyond the integrator's limit omega_max dt = 2 the arm diverges (and is reported so,
+    never braked)."""
     push = np.array([[2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [1.0, 1.0, 1.0]])
     per_sqrt_k = lwr4.fastest_mode(configs, 1.0)
-    below = (0.98 * lwr4.MAX_OMEGA_DT / lwr4.DT / per_sqrt_k) ** 2
-    for controller in CONTROLLERS:
-        _, met = native(model, configs, stiffness=below, push=push, controller=controller)
-        assert np.all(met.status != DIVERGED), controller
     beyond = (2.05 / lwr4.DT / per_sqrt_k) ** 2
     _, met = native(model, configs, stiffness=beyond, push=push, controller="decoupled")
     assert np.all(met.status == DIVERGED) and np.all(np.isnan(met.braking_time))
