@@ -89,6 +89,67 @@ def test_blocks_tile_the_grid_in_flat_order(shape, chunk):
 
 # --- the zarr store --------------------------------------------------------------------------
 
+class FakeStudy:
+    """A study without jax: string coordinates, trailing dims, int32/bool/float results, a dim
+    without a coordinate of its own (sizes from the others), and values from the flat index."""
+
+    def parse(self, doc):
+        return doc["sweep"]["seed"]
+
+    def size(self, spec):
+        return 3 * 7
+
+    def dims(self, spec):
+        return ("cell", "replicate")
+
+    def coords(self, spec):
+        return {"cell": ("cell", np.array([10.0, 20.0, 30.0])),
+                "controller": ("controller", np.array(["off", "per-joint"])),
+                "label": ((), "fake")}
+
+    def chunk_size(self, spec):
+        return 5
+
+    def variables(self, spec):
+        return {"time": (("controller",), {"units": "s"}), "flag": ((), {})}
+
+    def attrs(self, spec):
+        return {"about": "a fake study"}
+
+    def compute(self, spec, lo, hi):
+        i = np.arange(lo, hi)
+        return {"time": np.stack([i * 0.5 + spec, -i * 1.0], axis=1),
+                "count": (i * 3).astype(np.int32), "flag": i % 2 == 0}
+
+
+@pytest.mark.parametrize("fmt", ["zarr", "nc"])
+def test_study_protocol_round_trip(tmp_path, monkeypatch, fmt):
+    from sweeps import studies
+
+    monkeypatch.setitem(studies.STUDIES, "fake", "tests.test_sweep_store:FakeStudy")
+    cfg = tmp_path / "f.toml"
+    cfg.write_text('[sweep]\nkind = "fake"\nseed = 2\n')
+    out = tmp_path / f"f.{fmt}"
+    assert "6 blocks" in runner.run_sweep(str(cfg), str(out), progress=False)  # 3 x (5 + 2)
+    ds = _load_any(out)
+    assert ds.time.dims == ("cell", "replicate", "controller") and ds.time.shape == (3, 7, 2)
+    i = np.arange(21).reshape(3, 7)
+    np.testing.assert_array_equal(ds.time.values[..., 0], i * 0.5 + 2)
+    np.testing.assert_array_equal(ds["count"].values, i * 3)
+    assert ds["count"].dtype == np.int32 and ds.flag.dtype == bool
+    assert list(ds.controller.values) == ["off", "per-joint"] and ds.time.attrs["units"] == "s"
+    assert ds.attrs["about"] == "a fake study" and ds.attrs["study"] == "fake"
+    assert "nothing to do" in runner.run_sweep(str(cfg), str(out), progress=False)
+
+
+def _load_any(out: Path) -> xr.Dataset:
+    if out.suffix == ".zarr":
+        with xr.open_zarr(out) as ds:
+            return ds.load()
+    with xr.open_dataset(out) as ds:
+        return ds.load()
+
+
 def test_default_zarr_store_is_written_in_place_and_opens_lazily(tmp_path, reference):
     cfg = _cfg(tmp_path, 'out = "s.zarr"')
     cwd = os.getcwd()

@@ -330,9 +330,13 @@ class Store:
     def to_dataset(self):
         """The whole store in memory, strings as numpy unicode (for NetCDF)."""
         ds = self.open().load()
-        for name in list(ds.variables):
-            if ds[name].dtype.kind in "OT":
-                ds[name] = ds[name].astype(str)
+        strings = {name: (ds[name].dims, np.array(ds[name].values.tolist(), dtype=str))
+                   for name in ds.variables if ds[name].dtype.kind in "OT"}
+        coords = {n: v for n, v in strings.items() if n in ds.coords}
+        ds = ds.assign_coords(coords)
+        for name, value in strings.items():
+            if name not in coords:
+                ds[name] = value
         return ds
 
 
