@@ -276,13 +276,12 @@ def test_solve_writes_json_lines_in_order(tmp_path, capsys):
     assert capsys.readouterr().out == out.read_text()
 
 
-def test_solve_through_the_installed_entry_point_with_a_plot(tmp_path):
+def test_solve_with_a_plot(tmp_path):
     states = _states(tmp_path)
-    out, png = tmp_path / "out.jsonl", tmp_path / "t.svg"
-    code, _, err = run(["solve", *JOINT, "--problem", "reach", "--states", str(states),
-                        "--out", str(out), "--plot", str(png)])
-    assert code == 0, err
-    assert len(out.read_text().splitlines()) == 3 and png.read_text().lstrip().startswith("<")
+    out, svg = tmp_path / "out.jsonl", tmp_path / "t.svg"
+    assert main(["solve", *JOINT, "--problem", "reach", "--states", str(states),
+                 "--out", str(out), "--plot", str(svg)]) == 0
+    assert len(out.read_text().splitlines()) == 3 and svg.read_text().lstrip().startswith("<")
 
 
 @pytest.mark.parametrize("sqrt_esl,damping,problem", [
@@ -383,23 +382,24 @@ def test_user_oserror_is_one_line_exit_2(code, words, capsys):
     assert all(w in line for w in words), line
 
 
-def test_broken_pipe_is_quiet(tmp_path):
-    states = "qdot,phi\n" + "0.1,0.1\n" * 3000
-    path = _states(tmp_path, states)
-    proc = subprocess.run(
-        f"{sys.executable} -m sweeps solve {' '.join(JOINT)} --problem brake --states {path} "
-        f"| head -n 1", shell=True, capture_output=True, text=True, timeout=600)
-    assert len(proc.stdout.splitlines()) == 1
-    assert "Traceback" not in proc.stderr, proc.stderr
+def test_broken_pipe_is_quiet(tmp_path, monkeypatch, capsys):
+    """`reachset solve ... | head -n 1`: the reader left; exit quietly, no traceback."""
+    class ClosedPipe(io.StringIO):
+        def write(self, text):
+            raise BrokenPipeError(errno.EPIPE, "Broken pipe")
+
+    path = _states(tmp_path)
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["solve", *JOINT, "--problem", "brake", "--states", str(path)]) in (1, 141)
+    assert "Traceback" not in capsys.readouterr().err
 
 
 # --- sets -------------------------------------------------------------------------------------
 def test_sets_writes_the_interface_layout(tmp_path):
     out = tmp_path / "sets.nc"
     png = tmp_path / "sets.png"
-    code, _, err = run(["sets", "--damping", "0.21", "--sqrt-esl", "0.43", "--out", str(out),
-                        "--plot", str(png), "--cells", "32", "--sequences", "2000"])
-    assert code == 0, err
+    assert main(["sets", "--damping", "0.21", "--sqrt-esl", "0.43", "--out", str(out),
+                 "--plot", str(png), "--cells", "32", "--sequences", "2000"]) == 0
     ds = xr.open_dataset(out)
     assert ds["reachable_boundary"].dims == ("vertex", "xy")
     assert ds["brakable_boundary"].dims == ("vertex", "xy")

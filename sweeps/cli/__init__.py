@@ -76,6 +76,8 @@ def main(argv=None) -> int:
         cli.main(args=args, prog_name="reachset", standalone_mode=False)
     except click.exceptions.Exit as done:
         return done.exit_code
+    except SystemExit as done:  # click exits 1 itself when stdout is a closed pipe
+        return done.code if isinstance(done.code, int) else 1
     except click.Abort:
         click.echo("reachset: interrupted", err=True)
         return 130

@@ -53,22 +53,27 @@ def _given(**opts) -> str:
     return ", ".join(f"--{k.replace('_', '-')} {number(v)}" for k, v in opts.items())
 
 
-def _log(x: float) -> float:
-    return math.log(x)
-
-
 def _derived(stiffness, inertia, phi_max, u_max, joint_damping) -> dict:
-    """omega, D (if D_J given) and sqrt_esl, computed without intermediate overflow (logs),
-    inf where the true value exceeds the float range and 0 where it underflows."""
+    """omega, D (if D_J given) and sqrt_esl. Each is computed directly (correctly rounded
+    factors, no product K M); where that overflows or underflows, its magnitude comes from
+    logs instead (inf beyond the float range, 0 below it), so the check sees the true value."""
     def exp(x):
         return math.inf if x > 709.78 else math.exp(x)
 
-    log_omega = 0.5 * (_log(stiffness) - _log(inertia))
-    out = {"omega": exp(log_omega),
-           "sqrt_esl": exp(log_omega + _log(phi_max) - _log(u_max))}
+    def pick(direct, log_value):
+        return direct if math.isfinite(direct) and direct > 0 else exp(log_value)
+
+    sk, sm = math.sqrt(stiffness), math.sqrt(inertia)
+    log_omega = 0.5 * (math.log(stiffness) - math.log(inertia))
+    omega = pick(sk / sm, log_omega)
+    out = {"omega": omega,
+           "sqrt_esl": pick(omega * phi_max / u_max,
+                            log_omega + math.log(phi_max) - math.log(u_max))}
     if joint_damping is not None:
-        out["damping"] = 0.0 if joint_damping == 0 else exp(
-            _log(joint_damping) - math.log(2.0) - 0.5 * (_log(stiffness) + _log(inertia)))
+        out["damping"] = 0.0 if joint_damping == 0 else pick(
+            joint_damping / (2.0 * sk * sm),
+            math.log(joint_damping) - math.log(2.0)
+            - 0.5 * (math.log(stiffness) + math.log(inertia)))
     return out
 
 

@@ -245,13 +245,11 @@ def _feasible_template(seq: list[int], problem: str, a: float, d: float) -> str:
 def solve_lines(joint, problem: str, states: np.ndarray, chunk: int | None = None,
                 progress: bool | None = None):
     """Yield the JSON lines of every state, chunk by chunk, in input order."""
-    from sweeps.engine.solve_batch import BLOCK_PER_DEVICE
-
     chunk = chunk or CHUNK_STATES
     n = len(states)
     # one executable for every chunk when there are several (a state's solution does not
     # depend on the block size); one call shaped to the input when it fits one chunk
-    block = BLOCK_PER_DEVICE if n > chunk else None
+    block = _chunk_block(chunk) if n > chunk else None
     poly = None
     with Progress(n, f"solve ({problem})", "states",
                   disable=progress is False or n < 2) as bar:
@@ -262,6 +260,17 @@ def solve_lines(joint, problem: str, states: np.ndarray, chunk: int | None = Non
                 poly = _exact_polygon(joint, problem)
             yield from record_lines(joint, problem, part, sols, inside)
             bar.update(len(part))
+
+
+def _chunk_block(chunk: int) -> int:
+    """States per device and call for chunks of `chunk` states: what the solver picks for
+    one chunk alone (so a small input and its chunks share one executable)."""
+    import jax
+
+    from sweeps.engine.solve_batch import BLOCK_PER_DEVICE, BLOCK_QUANTUM
+
+    per = math.ceil(chunk / jax.local_device_count() / BLOCK_QUANTUM) * BLOCK_QUANTUM
+    return min(per, BLOCK_PER_DEVICE)
 
 
 def solve_states(joint, problem: str, states: np.ndarray) -> list[dict]:
