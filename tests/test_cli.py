@@ -340,7 +340,8 @@ def test_progress_logs_lines_when_not_a_terminal():
     from sweeps.cli.progress import Progress
 
     buf = io.StringIO()
-    with Progress(100, "solve (brake)", "states", delay=0, interval=0, stream=buf) as bar:
+    with Progress(100, "solve (brake)", "states", delay=0, interval=0, stream=buf,
+                  heartbeat=False) as bar:
         for _ in range(4):
             bar.update(25)
     lines = buf.getvalue().splitlines()
@@ -350,6 +351,20 @@ def test_progress_logs_lines_when_not_a_terminal():
     with Progress(100, "x", delay=60, stream=quiet) as bar:  # a short job says nothing
         bar.update(100)
     assert quiet.getvalue() == ""
+
+
+def test_progress_heartbeat_while_one_step_runs_long():
+    import time
+
+    from sweeps.cli.progress import Progress
+
+    buf = io.StringIO()
+    with Progress(10, "solve (reach)", "states", delay=0, interval=0.05, stream=buf) as bar:
+        time.sleep(0.3)  # (a compile)
+        bar.update(10)
+    lines = buf.getvalue().splitlines()
+    assert lines[0].startswith("reachset: solve (reach): 0/10 states (0%)")
+    assert lines[-1].startswith("reachset: solve (reach): 10/10 states done")
 
 
 def test_progress_is_a_bar_on_a_terminal():

@@ -2,6 +2,7 @@
 (a batch job's log), and nothing at all for a job shorter than `delay` seconds."""
 
 import sys
+import threading
 import time
 
 import click
@@ -15,11 +16,12 @@ class Progress:
     On a terminal (stderr is a tty) this is a tqdm bar that appears after `delay` seconds. In
     a log it writes `reachset: solving: 65536/1000000 states (7%), 12 s, about 160 s left` at
     most every `interval` seconds, the first after `delay` seconds, and a last line when done
-    (only if it wrote one before)."""
+    (only if it wrote one before). A heartbeat thread keeps the bar's clock or the log going
+    while a single step (a compile, one long chunk) runs."""
 
     def __init__(self, total: int, desc: str, unit: str = "items", delay: float = 2.0,
                  interval: float = 10.0, stream=None, tty: bool | None = None,
-                 disable: bool = False):
+                 disable: bool = False, heartbeat: bool = True):
         self.total, self.desc, self.unit = int(total), desc, unit
         self.delay, self.interval = delay, interval
         self.stream = sys.stderr if stream is None else stream
@@ -34,6 +36,26 @@ class Progress:
 
             self._bar = tqdm(total=self.total, desc=desc, unit=unit, delay=delay, leave=False,
                              file=self.stream, dynamic_ncols=True)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = None
+        if heartbeat and not disable:  # a line (or a redrawn bar) while one step runs long
+            self._thread = threading.Thread(target=self._beat, daemon=True,
+                                            name="reachset-progress")
+            self._thread.start()
+
+    def _beat(self) -> None:
+        tick = 1.0 if self._bar is not None else max(self.interval, 0.05)
+        while not self._stop.wait(tick):
+            with self._lock:
+                if self._bar is not None:
+                    self._bar.refresh()
+                    continue
+                now = time.monotonic()
+                if now - self.t0 >= self.delay and (
+                        self._last_log is None or now - self._last_log >= self.interval):
+                    self._last_log = now
+                    self._log(self.line(now - self.t0))
 
     def __enter__(self):
         return self
@@ -43,19 +65,20 @@ class Progress:
         return False
 
     def update(self, n: int) -> None:
-        self.done += int(n)
-        if self.disable:
-            return
-        if self._bar is not None:
-            self._bar.update(n)
-            return
-        now = time.monotonic()
-        elapsed = now - self.t0
-        if elapsed < self.delay or self.done >= self.total:
-            return
-        if self._last_log is None or now - self._last_log >= self.interval:
-            self._last_log = now
-            self._log(self.line(elapsed))
+        with self._lock:
+            self.done += int(n)
+            if self.disable:
+                return
+            if self._bar is not None:
+                self._bar.update(n)
+                return
+            now = time.monotonic()
+            elapsed = now - self.t0
+            if elapsed < self.delay or self.done >= self.total:
+                return
+            if self._last_log is None or now - self._last_log >= self.interval:
+                self._last_log = now
+                self._log(self.line(elapsed))
 
     def line(self, elapsed: float) -> str:
         frac = self.done / self.total if self.total else 1.0
@@ -66,6 +89,10 @@ class Progress:
         return text
 
     def close(self, ok: bool = True) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
         if self._bar is not None:
             self._bar.close()
             self._bar = None

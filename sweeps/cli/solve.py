@@ -2,8 +2,9 @@
 
 The CSV is read and checked whole before anything is solved (its size is bounded by the memory
 limit, `sweeps.cli.validate.memory_limit`). The states are then solved in chunks of
-`CHUNK_STATES`, and each chunk's JSON lines are built vectorized from the Solution arrays and
-written at once (streamed), so memory stays bounded and progress is shown for long jobs.
+`CHUNK_STATES` (or more: one solver block per device), and each chunk's JSON lines are built
+vectorized from the Solution arrays and written at once (streamed), so memory stays bounded and
+progress is shown for long jobs.
 
 One JSON line per CSV row, in input order, in physical units:
 
@@ -25,7 +26,8 @@ from sweeps.cli.options import joint_from_options, joint_options
 from sweeps.cli.progress import Progress
 from sweeps.cli.validate import InputPath, OutputPath, jsonable, memory_limit, plot_path
 
-CHUNK_STATES = 1 << 16  # states solved, built and written together
+CHUNK_STATES = 1 << 14  # states solved, built and written together (at least one block
+# of the solver on every device: see `_chunk_states`)
 BYTES_PER_STATE = 16 * 4  # states and their normalized copies, float64, while solving
 MIN_BYTES_PER_ROW = 4  # "0,0\n": a CSV of N bytes holds at most N / 4 rows
 _TOKEN = {1: "+max", -1: "-max", 0: "boundary"}
@@ -245,7 +247,7 @@ def _feasible_template(seq: list[int], problem: str, a: float, d: float) -> str:
 def solve_lines(joint, problem: str, states: np.ndarray, chunk: int | None = None,
                 progress: bool | None = None):
     """Yield the JSON lines of every state, chunk by chunk, in input order."""
-    chunk = chunk or CHUNK_STATES
+    chunk = chunk or _chunk_states()
     n = len(states)
     # one executable for every chunk when there are several (a state's solution does not
     # depend on the block size); one call shaped to the input when it fits one chunk
@@ -260,6 +262,15 @@ def solve_lines(joint, problem: str, states: np.ndarray, chunk: int | None = Non
                 poly = _exact_polygon(joint, problem)
             yield from record_lines(joint, problem, part, sols, inside)
             bar.update(len(part))
+
+
+def _chunk_states() -> int:
+    """CHUNK_STATES, or one full block of the solver on every local device if that is more."""
+    import jax
+
+    from sweeps.engine.solve_batch import BLOCK_PER_DEVICE
+
+    return max(CHUNK_STATES, BLOCK_PER_DEVICE * jax.local_device_count())
 
 
 def _chunk_block(chunk: int) -> int:
