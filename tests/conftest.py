@@ -1,4 +1,5 @@
-"""Strict JAX options for every test: float64 and no silent rank promotion.
+"""Strict JAX options for every test: float64 and no silent rank promotion; a persistent
+compilation cache (`.jax_cache/`).
 
 XLA_FLAGS must be set before jax is imported: without `--xla_cpu_use_fusion_emitters=false`, MJX
 on CPU runs ~50x slower (docs/performance.md). Importing nbody installs the finder that keeps
@@ -6,6 +7,15 @@ MJX's "Failed to import warp" lines quiet, for tests that import MJX directly.
 """
 
 import os
+from pathlib import Path
+
+# JAX's persistent compilation cache, shared by the xdist workers, the subprocesses the tests
+# start (they inherit the variables) and later runs: the solver and MJX compile once per machine
+# instead of once per worker. Set JAX_COMPILATION_CACHE_DIR yourself to move it.
+os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".jax_cache")
+)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 # isort: off
 from sweeps.engine import xla_env  # noqa: F401  (sets XLA_FLAGS before jax is imported)
