@@ -35,7 +35,8 @@ def piece_index(y, damping):
     u1 = (1.0 + f) / f
     # u_k = F2^-(k-1) (u1 + c) - c with c = (1 + F2) / (1 - F2); at D = 0, u_k = 2k.
     c = (1.0 + f) / jnp.where(damping > 0, -jnp.expm1(-damping * h), 1.0)
-    grow = jnp.log((y + c) / (u1 + c)) / jnp.where(damping > 0, damping * h, 1.0)
+    # log1p: c ~ 2 / (pi D) dwarfs y and u1 for D -> 0 (the D = 0 limit is k = floor(y/2) + 1)
+    grow = jnp.log1p((y - u1) / (u1 + c)) / jnp.where(damping > 0, damping * h, 1.0)
     k = jnp.where(damping > 0, jnp.floor(grow) + 2.0, jnp.floor(y / 2.0) + 1.0)
     return jnp.maximum(k, 1.0)
 
@@ -43,9 +44,11 @@ def piece_index(y, damping):
 def piece_map(k, damping):
     """(a_k, b_k) with piece k = a_k * piece 1 + b_k e_y, a_k = F2^-(k-1)."""
     f = f2(damping)
-    a = jnp.exp((k - 1.0) * jnp.pi * damping / jnp.sqrt(1.0 - damping * damping))
-    b = jnp.where(damping > 0, (1.0 + f) * (a - 1.0) / jnp.where(damping > 0, 1.0 - f, 1.0),
-                  2.0 * (k - 1.0))
+    decay = jnp.pi * damping / jnp.sqrt(1.0 - damping * damping)  # -log F2
+    a = jnp.exp((k - 1.0) * decay)
+    # (a - 1) / (1 - F2) with expm1: finite, -> k - 1 as D -> 0 (at D = 0: 2 (k - 1))
+    ratio = jnp.expm1((k - 1.0) * decay) / jnp.where(damping > 0, -jnp.expm1(-decay), 1.0)
+    b = jnp.where(damping > 0, (1.0 + f) * ratio, 2.0 * (k - 1.0))
     return a, b
 
 
