@@ -1,0 +1,179 @@
+"""`sweeps.engine.batching`: equal to a plain per-point loop, independent of the block size, of
+the split into calls and of the device count (2 forced host devices in a subprocess), and the
+solve batches on it equal the single-device reference driver."""
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reachset import time_optimal
+from sweeps.engine import batching, solve_batch
+from sweeps.studies import joint_quantities as jq
+
+ROOT = Path(__file__).resolve().parents[1]
+QUANTITIES = ("labels", "eps_max", "qdot_max", "areas")
+
+
+def _points(n=37, seed=3):
+    rng = np.random.default_rng(seed)
+    return (np.exp(rng.uniform(np.log(0.02), np.log(50.0), n)), rng.uniform(0.0, 0.98, n),
+            rng.uniform(0.5, 20.0, n), rng.uniform(0.1, 3.0, n))
+
+
+def _toy(x, k, scale):
+    """Several dtypes, a trailing axis and a shared argument."""
+    return {"i": (x * 10).astype(jnp.int8), "f": jnp.sin(x) * scale + k,
+            "v": jnp.stack([x, x * x, scale * jnp.cos(x)])}
+
+
+def _loop(fn, *cols, shared=()):
+    single = jax.jit(fn)
+    outs = [single(*(c[i] for c in cols), *shared) for i in range(cols[0].size)]
+    return {name: np.stack([np.asarray(o[name]) for o in outs]) for name in outs[0]}
+
+
+def _assert_equal(got: dict, want: dict):
+    assert set(got) == set(want)
+    for name in want:
+        assert got[name].dtype == want[name].dtype, name
+        assert got[name].shape == want[name].shape, name
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+def test_equals_a_per_point_loop():
+    cols = _points()
+    fn = jq.point_function(QUANTITIES, physical=True)
+    _assert_equal(batching.evaluate(fn, *cols, block_per_device=8), _loop(fn, *cols))
+
+
+def test_shared_arguments_trailing_axes_and_dtypes_equal_the_loop():
+    x = np.linspace(-3.0, 3.0, 23)
+    k = np.arange(23.0)
+    got = batching.evaluate(_toy, x, k, shared=(2.5,), block_per_device=5)
+    _assert_equal(got, _loop(_toy, x, k, shared=(2.5,)))
+    assert got["v"].shape == (23, 3) and got["i"].dtype == np.int8
+
+
+@pytest.mark.parametrize("block", [1, 3, 16, 64, 1 << 12])
+def test_block_size_and_padding_do_not_change_a_bit(block):
+    cols = _points(50)
+    fn = jq.point_function(QUANTITIES, physical=True)
+    _assert_equal(batching.evaluate(fn, *cols, block_per_device=block),
+                  batching.evaluate(fn, *cols, block_per_device=7))
+
+
+def test_split_into_calls_and_generated_columns_do_not_change_a_bit():
+    cols = _points(40)
+    fn = jq.point_function(QUANTITIES, physical=True)
+    whole = batching.evaluate(fn, *cols, block_per_device=16)
+    parts = [batching.evaluate(fn, *(c[lo:lo + 13] for c in cols), block_per_device=16)
+             for lo in range(0, 40, 13)]
+    _assert_equal({k: np.concatenate([p[k] for p in parts]) for k in whole}, whole)
+    ranged = batching.evaluate_range(fn, 40, lambda lo, hi: [c[lo:hi] for c in cols],
+                                     block_per_device=16)
+    _assert_equal(ranged, whole)
+
+
+def test_empty_input_keeps_names_dtypes_and_trailing_shape():
+    got = batching.evaluate(_toy, np.zeros(0), np.zeros(0), shared=(1.0,), block_per_device=4)
+    assert {k: (v.shape, v.dtype) for k, v in got.items()} == {
+        "i": ((0,), np.int8), "f": ((0,), np.float64), "v": ((0, 3), np.float64)}
+
+
+def test_compiled_once_per_function_and_block():
+    fn = jq.point_function(("eps_max",))
+    zero = np.float64(0.0)
+    first = batching.compiled(fn, zero, zero, zero, zero, block_per_device=32)
+    assert batching.compiled(fn, zero, zero, zero, zero, block_per_device=32) is first
+    assert batching.compiled(fn, zero, zero, zero, zero, block_per_device=16) is not first
+    assert first.block == 32 * len(jax.local_devices()) and first.compile_s > 0
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="equal lengths"):
+        batching.evaluate(_toy, np.zeros(3), np.zeros(4), shared=(1.0,), block_per_device=4)
+    with pytest.raises(ValueError, match="block_per_device"):
+        batching.evaluate(_toy, np.zeros(3), np.zeros(3), shared=(1.0,), block_per_device=0)
+
+
+def test_fixed_block_depends_on_the_size_only():
+    assert batching.fixed_block(1, 1 << 14) == batching.MIN_BLOCK_PER_DEVICE
+    assert batching.fixed_block(1000, 1 << 14) == 1024
+    assert batching.fixed_block(10**7, 1 << 14) == 1 << 14
+
+
+def _states(n=24, seed=5):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1.5, 1.5, n), rng.uniform(-0.6, 0.6, n)
+
+
+@pytest.mark.slow  # four compiles of the time-optimal solver: minutes on 2 cores
+@pytest.mark.parametrize("problem, sqrt_esl, damping", [
+    ("brake", 0.43, 0.21),  # 6 of the 24 states need later windows
+    ("reach", 2.5, 0.03)])
+def test_solve_batch_equals_the_single_device_driver(problem, sqrt_esl, damping):
+    """The batching layer's solve (first window + later windows through `widen_batch`) against
+    `batched_brake` / `batched_reach`, the plain jit(vmap) driver of `reachset`."""
+    v, p = _states()
+    got = solve_batch.solve(problem, v, p, sqrt_esl, damping)
+    ref = (time_optimal.batched_brake if problem == "brake" else time_optimal.batched_reach)(
+        v, p, sqrt_esl, damping)
+    for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+_TWO_DEVICES = textwrap.dedent("""
+    import sys
+    import numpy as np
+    import jax
+    from sweeps.engine import batching, solve_batch
+    from sweeps.studies import joint_quantities as jq
+    sys.path.insert(0, {tests!r})
+    from test_batching import QUANTITIES, _points, _states
+    assert len(jax.local_devices()) == {devices}, jax.local_devices()
+    fn = jq.point_function(QUANTITIES, physical=True)
+    out = batching.evaluate(fn, *_points(50), block_per_device=7)
+    v, p = _states()
+    for problem, a, d in (("brake", 0.43, 0.21), ("reach", 2.5, 0.03))[:{problems}]:
+        sol = solve_batch.solve(problem, v, p, a, d, block_per_device=8)
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(sol)):
+            out[f"{{problem}}_{{i}}"] = np.asarray(leaf)
+    np.savez(sys.argv[1], **out)
+""")
+
+
+def _by_device_count(tmp_path, problems: int) -> dict:
+    results = {}
+    for devices in (1, 2):
+        flags = ("--xla_cpu_use_fusion_emitters=false "
+                 f"--xla_force_host_platform_device_count={devices}")
+        env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags)
+        env.pop("JAX_PLATFORMS", None)
+        code = _TWO_DEVICES.format(tests=str(ROOT / "tests"), devices=devices,
+                                   problems=problems)
+        done = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"{devices}.npz")],
+                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        results[devices] = dict(np.load(tmp_path / f"{devices}.npz"))
+    _assert_equal(results[2], results[1])
+    return results
+
+
+@pytest.mark.slow
+def test_solves_on_two_host_devices_equal_one_device(tmp_path):
+    _by_device_count(tmp_path, problems=2)
+
+
+def test_two_host_devices_give_what_one_device_gives(tmp_path):
+    results = _by_device_count(tmp_path, problems=0)
+    # and the in-process default (however many devices this run has) agrees with both
+    fn = jq.point_function(QUANTITIES, physical=True)
+    here = batching.evaluate(fn, *_points(50), block_per_device=7)
+    _assert_equal(here, {k: results[1][k] for k in here})
