@@ -175,6 +175,22 @@ def test_memory_limit_is_enforced(monkeypatch, capsys, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_batches_larger_than_a_block(tmp_path, capsys):
+    """Runs are simulated in blocks of BLOCK_PER_DEVICE; the blocks join seamlessly: the first
+    runs equal those of a one-block batch drawn from the same seed (fixed push direction, so the
+    configurations are the first rows of the same draw)."""
+    n = brake_cmd.BLOCK_PER_DEVICE + 3
+    short = ["brake", "--engine", "native", "--duration", "0.05", "--activation-time", "0.03",
+             "--push-direction", "1,0,0", "--record-every", "5", "--seed", "4"]
+    a, b = tmp_path / "a.nc", tmp_path / "b.nc"
+    assert main(short + ["--batch", str(n), "--out", str(a)]) == 0
+    assert main(short + ["--batch", "2", "--out", str(b)]) == 0
+    da, db = xr.open_dataset(a), xr.open_dataset(b)
+    assert da.sizes["run"] == n and int(da.status.size) == n
+    np.testing.assert_allclose(da.q.values[:2], db.q.values, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(da.q0.values[:2], db.q0.values, rtol=0, atol=0)
+
+
 def test_help_names_the_exit_status_and_the_controllers(capsys):
     assert main(["brake", "--help"]) == 0
     out = " ".join(capsys.readouterr().out.split())
