@@ -116,6 +116,13 @@ class FakeStudy:
     def attrs(self, spec):
         return {"about": "a fake study"}
 
+    def summary(self, spec, ds):
+        return f"count: {int(ds['count'].sum())} in all"
+
+    def failures(self, spec, ds):
+        odd = int((~ds.flag).sum())
+        return f"{odd} of {ds.flag.size} points are odd" if spec == 3 else None
+
     def compute(self, spec, lo, hi):
         i = np.arange(lo, hi)
         return {"time": np.stack([i * 0.5 + spec, -i * 1.0], axis=1),
@@ -130,7 +137,9 @@ def test_study_protocol_round_trip(tmp_path, monkeypatch, fmt):
     cfg = tmp_path / "f.toml"
     cfg.write_text('[sweep]\nkind = "fake"\nseed = 2\n')
     out = tmp_path / f"f.{fmt}"
-    assert "6 blocks" in runner.run_sweep(str(cfg), str(out), progress=False)  # 3 x (5 + 2)
+    message = runner.run_sweep(str(cfg), str(out), progress=False)
+    assert "6 blocks" in message  # 3 x (5 + 2)
+    assert message.endswith(f"\ncount: {3 * sum(range(21))} in all")
     ds = _load_any(out)
     assert ds.time.dims == ("cell", "replicate", "controller") and ds.time.shape == (3, 7, 2)
     i = np.arange(21).reshape(3, 7)
@@ -140,6 +149,21 @@ def test_study_protocol_round_trip(tmp_path, monkeypatch, fmt):
     assert list(ds.controller.values) == ["off", "per-joint"] and ds.time.attrs["units"] == "s"
     assert ds.attrs["about"] == "a fake study" and ds.attrs["study"] == "fake"
     assert "nothing to do" in runner.run_sweep(str(cfg), str(out), progress=False)
+
+
+def test_study_failures_exit_3_with_one_line_and_keep_the_output(tmp_path, monkeypatch,
+                                                                  capsys):
+    from sweeps import studies
+
+    monkeypatch.setitem(studies.STUDIES, "fake", "tests.test_sweep_store:FakeStudy")
+    for seed, rc in ((2, 0), (3, 3)):
+        cfg = tmp_path / f"f{seed}.toml"
+        cfg.write_text(f'[sweep]\nkind = "fake"\nseed = {seed}\n')
+        capsys.readouterr()
+        assert main(["sweep", str(cfg), "--out", str(tmp_path / f"f{seed}.zarr")]) == rc
+        err = capsys.readouterr().err
+        assert err == ("" if rc == 0 else "reachset: error: 10 of 21 points are odd\n")
+        assert Store(tmp_path / f"f{seed}.zarr").attrs()["complete"] == 1
 
 
 def _load_any(out: Path) -> xr.Dataset:

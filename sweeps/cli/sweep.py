@@ -15,6 +15,7 @@ from sweeps.engine.runner import run_sweep  # noqa: F401  (the engine's entry po
 from sweeps.engine.store import Store
 
 MAX_INIT_TIMEOUT = 7 * 86400.0  # as reachset map
+EXIT_FAILURES = 3  # the study's `failures` found something (as `reachset brake` on divergence)
 
 
 def check_sweep_output(plan: runner.Plan, option: str) -> None:
@@ -80,3 +81,9 @@ def sweep(config, out, fmt, resume, progress, coordinator, num_processes, proces
         click.echo(run_sweep(config, str(plan.out), resume, progress, plan.fmt))
     except (runner.SweepError, sweep_config.ConfigError) as err:
         raise click.UsageError(str(err)) from None
+    import jax
+
+    problem = runner.failures(plan) if jax.process_index() == 0 else None
+    if problem:  # the output is written; the exit status says that its results need a look
+        click.echo(f"reachset: error: {problem}", err=True)
+        raise SystemExit(EXIT_FAILURES)  # (sweeps.cli.main drops the code of click's Exit)

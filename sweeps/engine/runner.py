@@ -36,6 +36,11 @@ Study protocol
   the engine never sets it).
 * optional ``variables(spec) -> dict``: name -> (extra_dims tuple, attrs dict).
 * optional ``attrs(spec) -> dict``: extra dataset attributes.
+* optional ``summary(spec, ds) -> str``: lines appended to the closing message of a run that
+  finished the output (`ds`: the finished output, lazily opened), e.g. runs per status.
+* optional ``failures(spec, ds) -> str | None``: one line when the finished results hold
+  something the user must not miss (e.g. diverged runs); the CLI prints it and exits 3 (the
+  output stays written).
 
 Multi-process (`jax.distributed`): process i computes blocks i, i + P, i + 2P, ...; process 0
 creates the store, holds the lock, and after a barrier verifies and finishes the store.
@@ -371,6 +376,35 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
         shutil.rmtree(store.path)
     import jax
 
-    return (f"wrote {plan.out} ({grid.n_points} points in {grid.n_blocks} blocks, "
-            f"{len(todo) + redone} computed now, {n_proc} process(es) x "
-            f"{jax.local_device_count()} device(s))")
+    message = (f"wrote {plan.out} ({grid.n_points} points in {grid.n_blocks} blocks, "
+               f"{len(todo) + redone} computed now, {n_proc} process(es) x "
+               f"{jax.local_device_count()} device(s))")
+    summary = getattr(study, "summary", None)
+    if summary is not None:
+        with open_output(plan) as ds:
+            message += "\n" + summary(spec, ds)
+    return message
+
+
+@contextlib.contextmanager
+def open_output(plan: Plan):
+    """The finished output of `plan` as an xarray Dataset (Zarr: lazily, with dask)."""
+    import xarray as xr
+
+    if plan.fmt == "zarr":
+        ds = Store(plan.out).open()
+    else:
+        ds = xr.open_dataset(plan.out, engine=output.NETCDF_ENGINE)
+    try:
+        yield ds
+    finally:
+        ds.close()
+
+
+def failures(plan: Plan) -> str | None:
+    """The study's `failures` line for the finished output of `plan` (None: nothing to say)."""
+    check = getattr(plan.study, "failures", None)
+    if check is None:
+        return None
+    with open_output(plan) as ds:
+        return check(plan.spec, ds)
