@@ -41,7 +41,7 @@ def test_json_summary_and_netcdf(tmp_path, capsys):
     assert main(BASE + ["--engine", "native", "--json", "--out", str(out)]) == 0
     s = json.loads(capsys.readouterr().out)
     assert set(s) == {"runs", "status", "never_braked", "diverged", "at_rest", "braking_time",
-                      "max_motor_velocity_ratio", "run_status"}
+                      "max_motor_velocity_ratio", "run_status", "run_braking_time"}
     assert s["runs"] == 2 and s["never_braked"] == 0
     assert s["status"] == {"braked": 2, "never_braked": 0, "diverged": 0, "at_rest": 0}
     assert s["run_status"] == ["braked", "braked"]
@@ -70,6 +70,8 @@ def test_text_summary(capsys):
     out = capsys.readouterr().out
     assert "0 braked, 2 never braked, 0 diverged, 0 at rest" in out
     assert "no run braked: no braking-time statistics" in out
+    assert main(BASE + ["--engine", "native", "--push", "0"]) == 0
+    assert "2 runs at rest (nothing moved): braking time 0" in capsys.readouterr().out
 
 
 def test_push_0_is_at_rest(tmp_path, capsys):
@@ -79,6 +81,7 @@ def test_push_0_is_at_rest(tmp_path, capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["status"] == {"braked": 0, "never_braked": 0, "diverged": 0, "at_rest": 2}
     assert s["braking_time"] is None and s["max_motor_velocity_ratio"] is None
+    assert s["run_braking_time"] == [0.0, 0.0] and s["run_status"] == ["at_rest"] * 2
     ds = xr.open_dataset(out)
     assert list(ds.status.values) == [3, 3] and list(ds.braking_time.values) == [0.0, 0.0]
 
@@ -107,6 +110,8 @@ def test_diverged_batch_is_reported_and_exits_3(stiffness, push, tmp_path, capsy
     assert np.all(diverged[left]), (ds.status.values, phi, qdot)
     assert np.all(np.isnan(ds.braking_time.values[diverged]))
     assert s["status"]["diverged"] == int(diverged.sum()) >= 1
+    assert all(t is None for t, st in zip(s["run_braking_time"], s["run_status"], strict=True)
+               if st == "diverged")
     assert code == 3
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "diverged" in err[0] and err[0].startswith("reachset: error:")

@@ -264,7 +264,8 @@ def run_batch(p, feedback):
 def summary(met) -> dict:
     """The --json record: runs, counts per status (they sum to runs), never_braked, braking
     time {median, p90, max} and the largest motor-velocity ratio over braked runs only (null
-    when no run braked), and every run's status."""
+    when no run braked), and every run's status and braking time (0 at rest; null when never
+    braked or diverged)."""
     status = np.asarray(met.status)
     counts = status_counts(status)
     braked = status == 0
@@ -277,7 +278,8 @@ def summary(met) -> dict:
             "diverged": counts["diverged"], "at_rest": counts["at_rest"],
             "braking_time": times,
             "max_motor_velocity_ratio": float(ratio.max()) if ratio.size else None,
-            "run_status": [STATUS_NAMES[int(s)] for s in status]}
+            "run_status": [STATUS_NAMES[int(s)] for s in status],
+            "run_braking_time": np.asarray(met.braking_time, dtype=float)}  # inf, NaN: null
 
 
 def command_line(p) -> str:
@@ -416,6 +418,8 @@ def brake(**p):
                        f"{s['max_motor_velocity_ratio']:.6g}")
         else:
             click.echo("no run braked: no braking-time statistics")
+        if counts["at_rest"]:
+            click.echo(f"{counts['at_rest']} runs at rest (nothing moved): braking time 0")
     diverged = int(np.sum(np.asarray(met.status) == DIVERGED))
     if diverged:
         click.echo(f"reachset: error: {diverged} of {s['runs']} runs diverged (left the valid "
