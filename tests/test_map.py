@@ -226,11 +226,72 @@ def test_map_end_to_end(tmp_path):
     (["--damping", "0.5:0.9:0"], "--damping"),
     (["--sqrt-esl", "0.1,0.5", "--log-sqrt-esl"], "--log-sqrt-esl"),
     (["--num-processes", "2"], "--coordinator"),
+    (["--num-processes", "2", "--coordinator", "localhost:1234", "--process-id", "2"],
+     "--process-id"),
+    (["--num-processes", "2", "--coordinator", "localhost:99999"], "--coordinator"),
+    (["--num-processes", "0"], "--num-processes"),
+    (["--process-id", "-1"], "--process-id"),
+    (["--process-id", "1"], "--process-id"),
+    (["--block-per-device", "0"], "--block-per-device"),
+    (["--block-per-device", str(1 << 30)], "--block-per-device"),
+    (["--block-per-device", "2.5"], "--block-per-device"),
+    (["--init-timeout", "0"], "--init-timeout"),
+    (["--init-timeout", "nan"], "--init-timeout"),
+    (["--init-timeout", "-3"], "--init-timeout"),
+    (["--sqrt-esl", "1:2:100000", "--damping", "0:0.9:100000"], "--sqrt-esl"),
+    (["--sqrt-esl", "1:2:1e3"], "--sqrt-esl"),
+    (["--plot", "{tmp}/m.pngx"], "--plot"),
+    (["--plot", "{tmp}/missing/m.png"], "--plot"),
+    (["--plot", "{tmp}"], "--plot"),
 ])
 def test_bad_input_exits_2_with_one_line(args, option, tmp_path, capsys):
+    args = [a.format(tmp=tmp_path) for a in args]
     code = main(["map", *args, "--out", str(tmp_path / "m.nc")])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and option in err, err
+    assert "np." not in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("out", ["m.txt", "m", "missing/m.nc", "folder.nc"])
+def test_bad_out_is_refused_before_any_compute(out, tmp_path, capsys):
+    (tmp_path / "folder.nc").mkdir()
+    code = main(["map", "--sqrt-esl", "0.1:5:3", "--damping", "0:0.5:2", "--out",
+                 str(tmp_path / out), "--plot", str(tmp_path / "m.png")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--out" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.nc"]
+    assert not list((tmp_path / "folder.nc").iterdir())
+
+
+def test_a_map_beyond_the_memory_limit_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("REACHSET_MEMORY_LIMIT", "1M")  # 1000 x 1000 points: 12 MB of labels
+    code = main(["map", "--sqrt-esl", "0.1:5:1000", "--damping", "0:0.9:1000", "--out",
+                 str(tmp_path / "m.nc")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "1000 x 1000" in err and "limit" in err, err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("process_id", [0, 1])
+def test_a_missing_peer_is_named_and_times_out(process_id, tmp_path):
+    """Process 0 (the coordinator) or 1 (its client) alone: it says on stderr what it waits for
+    (the coordinator and the process count), then exits 2 with one line at --init-timeout."""
+    import time
+
+    address = f"127.0.0.1:{_free_port()}"
+    start = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "sweeps", "map", "--sqrt-esl", "1", "--damping", "0", "--out",
+         str(tmp_path / "m.nc"), "--coordinator", address, "--num-processes", "2",
+         "--process-id", str(process_id), "--init-timeout", "4"],
+        cwd=ROOT, env=_python_env(), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = done.stderr.strip().splitlines()
+    assert any("waiting" in ln and address in ln and "of 2" in ln for ln in lines[:-1]), lines
+    assert lines[-1].startswith("Error:") and address in lines[-1] and "4 s" in lines[-1], lines
+    assert "Traceback" not in done.stderr and "Check failure" not in done.stderr
+    assert time.monotonic() - start < 90
     assert not list(tmp_path.iterdir())
 
 

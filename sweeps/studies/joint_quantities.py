@@ -169,6 +169,19 @@ def _point_function(qs: tuple, options: Options):
     return point
 
 
+def table() -> str:
+    """A Markdown table of every registered variable (for docs/data.md)."""
+    rows = ["| quantity | variable | dtype | units | in map | meaning |",
+            "|---|---|---|---|---|---|"]
+    for q in REGISTRY.values():
+        for v in q.variables_for(Options(True, (), PROBLEMS)):
+            where = ("over damping" if q.damping_only else "yes") if q.in_map else "no"
+            flags = f" ({v.flag_meanings})" if v.flag_meanings else ""
+            rows.append(f"| {q.name} | {v.name} | {v.dtype} | {v.units or ''} | {where} | "
+                        f"{v.long_name}{flags} |")
+    return "\n".join(rows)
+
+
 def map_quantities() -> tuple:
     """The registered quantities of `reachset map`, in registry order."""
     return tuple(q for q in REGISTRY if REGISTRY[q].in_map)
@@ -303,11 +316,13 @@ def _boundaries(j: Joint, _: Options) -> dict:
 register(Quantity(
     "boundaries", _boundaries, doc="the region boundaries in sqrt(e_SL) at the joint's D",
     inputs=("damping",), in_map=True, block_per_device=256, variables=(
-        Variable("r12", "float64", "sqrt(e_SL) of the r1/r2 boundary, eq. (25); inf: none"),
-        Variable("r23", "float64", "sqrt(e_SL) of the r2/r3 boundary, eq. (27)"),
-        Variable("b12", "float64", "sqrt(e_SL) of the b1/b2 boundary, eq. (28); inf: none"),
+        Variable("r12", "float64", "sqrt(e_SL) of the r1/r2 boundary, eq. (25); inf: none",
+                 units="1"),
+        Variable("r23", "float64", "sqrt(e_SL) of the r2/r3 boundary, eq. (27)", units="1"),
+        Variable("b12", "float64", "sqrt(e_SL) of the b1/b2 boundary, eq. (28); inf: none",
+                 units="1"),
         Variable("rsubb", "float64", "smallest sqrt(e_SL) from which R is a subset of B; 0: for "
-                 "every sqrt(e_SL), inf: for none"),
+                 "every sqrt(e_SL), inf: for none", units="1"),
     )))
 
 QUANTITIES = REGISTRY  # `name in QUANTITIES`, `", ".join(QUANTITIES)`: the registered names
