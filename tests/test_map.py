@@ -299,3 +299,43 @@ def test_missing_out_exits_2(capsys):
     assert main(["map", "--sqrt-esl", "1"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--out" in err
+
+
+SLURM_STEP = {"SLURM_JOB_ID": "4242", "SLURM_STEP_ID": "0", "SLURM_NTASKS": "2",
+              "SLURM_STEP_NUM_TASKS": "2", "SLURM_PROCID": "0", "SLURM_LOCALID": "0",
+              "SLURM_STEP_NODELIST": "localhost", "SLURM_NODELIST": "localhost"}
+
+
+def test_cluster_launchers_are_detected(monkeypatch):
+    from sweeps.engine import distributed
+
+    for name in [*SLURM_STEP, "OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK", "SLURM_STEPID",
+                 "SLURM_NPROCS"]:
+        monkeypatch.delenv(name, raising=False)
+    assert distributed.cluster() is None
+    monkeypatch.setenv("SLURM_JOB_ID", "1")
+    monkeypatch.setenv("SLURM_NTASKS", "4")
+    assert distributed.cluster() is None  # a batch script, not an srun step
+    for name, value in SLURM_STEP.items():
+        monkeypatch.setenv(name, value)
+    assert distributed.cluster() == ("SLURM", 2, 0)
+    monkeypatch.setenv("SLURM_STEP_NUM_TASKS", "1")
+    monkeypatch.setenv("SLURM_NTASKS", "1")
+    assert distributed.cluster() is None  # one task: nothing to join
+    monkeypatch.setenv("OMPI_COMM_WORLD_SIZE", "3")
+    monkeypatch.setenv("OMPI_COMM_WORLD_RANK", "2")
+    assert distributed.cluster() == ("Open MPI", 3, 2)
+
+
+def test_an_srun_step_without_its_peers_is_named_and_times_out(tmp_path):
+    """No flags under a (fake) 2-task srun step: jax.distributed.initialize() with no arguments
+    reads SLURM's variables; alone, the task says so and exits 2 at --init-timeout."""
+    done = subprocess.run(
+        [sys.executable, "-m", "sweeps", "map", "--sqrt-esl", "1", "--damping", "0", "--out",
+         str(tmp_path / "m.nc"), "--init-timeout", "4"],
+        cwd=ROOT, env=_python_env(**SLURM_STEP), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = done.stderr.strip().splitlines()
+    assert any("SLURM task 0 of 2: waiting" in ln for ln in lines[:-1]), lines
+    assert lines[-1].startswith("Error:") and "SLURM" in lines[-1], lines
+    assert not list(tmp_path.iterdir())

@@ -61,16 +61,16 @@ def _int_env(*names: str) -> int | None:
     return None
 
 
-def cluster() -> tuple[str, int] | None:
-    """(name, process count) when a cluster launcher started this process with more than one
-    task (SLURM's srun, Open MPI's mpirun), else None."""
+def cluster() -> tuple[str, int, int | None] | None:
+    """(name, process count, this process's rank) when a cluster launcher started this process
+    with more than one task (SLURM's srun, Open MPI's mpirun), else None."""
     slurm_step = "SLURM_STEP_ID" in os.environ or "SLURM_STEPID" in os.environ
     n = _int_env("SLURM_STEP_NUM_TASKS", "SLURM_NTASKS", "SLURM_NPROCS")
     if "SLURM_JOB_ID" in os.environ and slurm_step and n and n > 1:
-        return "SLURM", n
+        return "SLURM", n, _int_env("SLURM_PROCID")
     n = _int_env("OMPI_COMM_WORLD_SIZE")
     if n and n > 1:
-        return "Open MPI", n
+        return "Open MPI", n, _int_env("OMPI_COMM_WORLD_RANK")
     return None
 
 
@@ -100,12 +100,14 @@ def initialize(coordinator: str | None = None, num_processes: int = 1, process_i
     if explicit:
         where = (f"process {process_id} of {num_processes}: waiting for the other "
                  f"{num_processes - 1} process(es) at coordinator {coordinator}")
+        hint = "is every process started with the same --coordinator and --num-processes?"
         kwargs = {"coordinator_address": coordinator, "num_processes": num_processes,
                   "process_id": process_id}
     else:
-        name, n = found
-        where = (f"{name} task of {n}: waiting for all {n} processes at the coordinator that "
-                 f"{name} names")
+        name, n, rank = found
+        where = (f"{name} task {'?' if rank is None else rank} of {n}: waiting for the other "
+                 f"{n - 1} task(s) at the coordinator that {name} names (jax.distributed)")
+        hint = f"does every task of the {name} job step run this command?"
         kwargs = {}
     deadline = max(1, int(timeout_s))
 
@@ -113,8 +115,7 @@ def initialize(coordinator: str | None = None, num_processes: int = 1, process_i
         print(f"{where} (up to {timeout_s:g} s, --init-timeout)", file=sys.stderr, flush=True)
 
     def give_up():
-        print(f"Error: {where}: not all there after {timeout_s:g} s (--init-timeout); is every "
-              "process started with the same --coordinator and --num-processes?",
+        print(f"Error: {where}: not all there after {timeout_s:g} s (--init-timeout); {hint}",
               file=sys.stderr, flush=True)
         os._exit(EXIT_TIMEOUT)  # the native client blocks this thread: nothing else can stop it
 
@@ -135,7 +136,8 @@ def initialize(coordinator: str | None = None, num_processes: int = 1, process_i
             jax.distributed.initialize(**kwargs)
     except (RuntimeError, ValueError) as err:  # a port in use, a bad address
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise click.ClickException(f"{where.split(':')[0]}: could not join the run at "
+        who = where.split(":")[0]
+        raise click.ClickException(f"{who}: could not join the run at "
                                    f"{coordinator or 'the cluster coordinator'}: {first}") from None
     finally:
         for t in timers:
