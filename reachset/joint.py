@@ -4,12 +4,16 @@ A :class:`Joint` is a pytree whose leaves are arrays, so a sweep over joints is 
 its leaves and never recompiles. Validation happens in the constructors, on concrete values:
 every error is a ValueError whose message starts with the name of the parameter at fault.
 
-Supported range (docs/guarantees.md): sqrt_esl in SQRT_ESL_RANGE = [1e-3, 1e3] and D in [0, 1).
-Every function of the package is checked on that whole range (tests/test_properties_theory.py);
-outside it some constructions lose accuracy (tangency tests relative to the slab, areas that
-overflow), so the constructors refuse it. Functions called directly with other values are not
-checked. States must be finite (`check_state`); a state outside R or B is reported infeasible
-(t_f = inf, never NaN).
+Supported range (docs/guarantees.md): sqrt_esl in SQRT_ESL_RANGE = [1e-3, 1e3] and D in
+DAMPING_RANGE = [0, 0.999], both ends included. Every function of the package is checked on that
+whole range (tests/test_properties_theory.py); outside it some constructions lose accuracy, so
+the constructors refuse it: the R polygon's tangency test is relative, so below sqrt_esl ~ 4e-13
+it spans |p| ~ 1e-6; areas overflow near sqrt_esl ~ 1e155; for D > 1 - 1e-6 the backward flow
+that bounds B grows like exp(pi D / wd) and the B polygon is wrong, and from D ~ 0.9999 the
+time-optimal solver misses brakable states. Functions called directly with other values are
+not checked. States must be finite (`check_state`); a state outside R or B is reported
+infeasible (t_f = inf, never NaN), as is one whose optimum needs more than MAX_HALF half
+periods (`reachset.time_optimal`).
 """
 
 from typing import NamedTuple
@@ -18,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 SQRT_ESL_RANGE = (1e-3, 1e3)  # supported sqrt(e_SL) = omega phi_max / u_max, both ends included
-DAMPING_RANGE = (0.0, 1.0)  # supported damping ratio D: [0, 1) (underdamped joints)
+DAMPING_RANGE = (0.0, 0.999)  # supported damping ratio D (underdamped), both ends included
 
 
 def _fmt(value) -> str:
@@ -47,9 +51,11 @@ def _check_positive(name: str, value) -> np.ndarray:
 
 def _check_damping(name: str, value, derived: str = "") -> np.ndarray:
     arr = _array(name, value)
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr >= 1):
+    lo, hi = DAMPING_RANGE
+    if not np.all(np.isfinite(arr)) or np.any(arr < lo) or np.any(arr > hi):
         what = f"{name}: {derived}" if derived else name
-        raise ValueError(f"{what} must lie in [0, 1) (underdamped joints only), got {_fmt(arr)}")
+        raise ValueError(f"{what} must lie in [{lo:g}, {hi:g}] (underdamped joints, the "
+                         f"supported range), got {_fmt(arr)}")
     return arr
 
 
@@ -86,7 +92,7 @@ class Joint(NamedTuple):
 
     Attributes:
         sqrt_esl: energy ratio sqrt(e_SL) = omega phi_max / u_max (dimensionless).
-        damping: damping ratio D = D_J / (2 sqrt(K_J M)), in [0, 1).
+        damping: damping ratio D = D_J / (2 sqrt(K_J M)), in DAMPING_RANGE = [0, 0.999].
         omega: undamped eigenfrequency sqrt(K_J / M) [rad/s]; 1 in normalized form.
         u_max: maximum motor velocity [rad/s]; 1 in normalized form.
     """

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from reachset import closed_forms as cf
 from reachset.areas import brakable_area, reachable_area
 from reachset.feedback import brake_feedback
-from reachset.joint import SQRT_ESL_RANGE, Joint, check_state
+from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE, Joint, check_state
 from reachset.regions import label, rsubb
 from reachset.sets import (
     brakable_boundary,
@@ -43,11 +43,12 @@ FAST = settings(max_examples=6, deadline=None,
 SLOW = settings(max_examples=200, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 
+D_MAX = DAMPING_RANGE[1]
 sqrt_esls = st.one_of(
     st.sampled_from([LO, HI]),
     st.floats(math.log(LO), math.log(HI)).map(math.exp).map(lambda a: min(max(a, LO), HI)),
 )
-dampings = st.one_of(st.sampled_from([0.0, 0.5, 0.9, 0.999]), st.floats(0.0, 0.999))
+dampings = st.one_of(st.sampled_from([0.0, 0.5, 0.9, D_MAX]), st.floats(0.0, D_MAX))
 joints = st.tuples(sqrt_esls, dampings)
 
 
@@ -243,7 +244,7 @@ def test_issue_states_near_origin(problem):
     """The reported cases: (1e-300, 1e-300) and eps (1, 1) for eps = 1e-14 .. 1e-16 (times of
     pi/wd or 2-5x off before), at the joint edges: the double-integrator time to 1e-6."""
     solve = SOLVERS[problem][0]
-    for a, d in ((LO, 0.0), (0.43, 0.21), (HI, 0.999)):
+    for a, d in ((LO, 0.0), (0.43, 0.21), (HI, D_MAX)):
         eps = np.array([1e-300, 1e-16, 1e-15, 1e-14, 1e-12])
         sol = solve(eps, eps, a, d)
         delta, sign = (d, 1.0) if problem == "brake" else (-d, -1.0)
@@ -275,8 +276,9 @@ bad_sqrt_esl = st.one_of(
     st.sampled_from([0.0, -1.0, math.nan, math.inf, -math.inf, 1e-13, 1e155, LO * 0.999,
                      HI * 1.001]),
     st.floats(-1e300, LO, exclude_max=True), st.floats(HI, 1e308, exclude_min=True))
-bad_damping = st.one_of(st.sampled_from([-1e-12, 1.0, 1.5, math.nan, math.inf]),
-                        st.floats(1.0, 1e300), st.floats(-1e300, 0.0, exclude_max=True))
+bad_damping = st.one_of(st.sampled_from([-1e-12, 0.9999, 1.0, 1.5, math.nan, math.inf]),
+                        st.floats(D_MAX, 1e300, exclude_min=True),
+                        st.floats(-1e300, 0.0, exclude_max=True))
 
 
 def _invalid(args):
