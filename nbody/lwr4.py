@@ -25,6 +25,12 @@ model: the joint impedance law tau = K_J (theta_d - q) - D_J qdot is applied as 
 by the controller (controller.impedance_torque), and gravity, when enabled, is compensated
 exactly by body gravcomp (the LWR's model-based gravity compensation), so M(q) qdd + C qdot =
 tau + tau_ext holds as in Sec. IV.
+
+Also here: ``mass_matrix(q)`` (the one host-side M(q)), and the simulation's valid range, which
+the CLI, the braking study and the run status (``nbody.braking_metrics``) share:
+``MAX_OMEGA_DT`` (the step-stability limit, with ``step_number`` for stiffness and damping),
+``PHI_MAX`` and ``QDOT_MAX`` (``valid_state``), ``max_push`` (the push certain to leave the range)
+and ``MAX_STEPS`` (the longest run).
 """
 
 import math
