@@ -5,6 +5,9 @@ x0 is a first arc (sign -sign(margin), 0 < tau_1 <= pi/wd) until S_b is met, k -
 periods, then the final arc along C_1 (see `switching`). tau_1 is the first sign change of the
 switching margin along the first arc, found by bisection; the rest is read off the curve in
 closed form. The result is exact up to rounding; the deflection limit is not considered here.
+Near the origin (braking times up to `near_origin.T_NEAR`) the margin loses its digits, and the
+exact two-arc path of `near_origin` is returned instead, in relative precision: t_f -> 0 as
+the state does.
 """
 
 from typing import NamedTuple
@@ -13,6 +16,7 @@ import jax.numpy as jnp
 
 from reachset import roots
 from reachset.flow import flow
+from reachset.near_origin import near_origin_brake
 from reachset.switching import locate, switching_margin
 
 _STEPS = 64
@@ -57,4 +61,8 @@ def brake_unconstrained(v, p, damping) -> BangBang:
     s1 = jnp.where(on_curve, here.sign, s1)  # a state on C_1 needs the final arc only
     origin = (v == 0.0) & (p == 0.0)
     t_f = jnp.where(origin, 0.0, tau1 + n_half * h + tau_final)
-    return BangBang(s1, tau1, n_half, tau_final, t_f)
+    # near the origin the curve's margin loses its digits: the exact two-arc path instead
+    near = near_origin_brake(v, p, damping)
+    pick = lambda a, b: jnp.where(near.ok & ~origin, a, b)  # noqa: E731
+    return BangBang(pick(near.s1, s1), pick(near.tau1, tau1), pick(0.0, n_half),
+                    pick(near.tau2, tau_final), pick(near.t_f, t_f))

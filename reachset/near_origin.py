@@ -1,8 +1,9 @@
 """Exact braking of states near the origin, in relative precision.
 
-The candidates of `candidates` work in absolute coordinates with absolute tolerances: for a
-state of size eps they lose about 16 + log10(eps) digits, and below eps ~ 1e-10 they return
-times that are far off (pi/wd for eps -> 0). Near the origin the answer is known in structure.
+The closed-form switching curve (`switching`, `braking`) and the candidates of
+`reachset.time_optimal` work in absolute coordinates with absolute tolerances: for a state of
+size eps they lose about 16 + log10(eps) digits, and below eps ~ 1e-10 they return times that
+are far off (pi/wd for eps -> 0). Near the origin the answer is known in structure.
 A state x0 of size eps is braked in a time T ~ sqrt(eps), far below the half period h = pi/wd,
 so the unconstrained optimum has at most one switch (switches are h apart, eq. 17): a first arc
 s1 for tau1, then the final arc -s1 for tau2 into the origin. Where that path keeps |p| <= A it
@@ -21,9 +22,10 @@ tiny t. To leading order this is the double integrator y'' = s, whose minimum ti
 is T = -q + sqrt(2 q^2 - 4 r) with (q, r) = s1 (p, y), s1 = -sign(y + p |p| / 2); Newton on the
 exact equations refines that guess (quadratically, in relative terms).
 
-`near_origin_brake` returns the candidate with its arcs, valid where its time is below
-T_NEAR (the series then converges to rounding in N_SERIES terms) and its path keeps |p| <= A;
-`solver` then takes it over the other candidates, which are unreliable there.
+`near_origin_brake` returns that path, valid where its time is below T_NEAR (the series then
+converges to rounding in N_SERIES terms). `reachset.braking.brake_unconstrained` takes it there;
+`reachset.time_optimal` takes it where its path also keeps |p| <= A (`within_slab`). Both
+problems use it: reaching x with damping D is braking (v, -p) with delta = -D.
 """
 
 import math
@@ -33,8 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from reachset.flow import flow
-from reachset.time_optimal.geometry import _arc_peak, _within
+from reachset.flow import flow, time_to_deflection_extremum
 
 N_SERIES = 24  # terms of the series: t^25 / 25! < 1e-26 relative at t <= T_NEAR
 T_NEAR = 0.05  # the candidate is used for braking times up to this (normalized)
@@ -43,7 +44,7 @@ _RESIDUAL = 1e-12  # relative residual of the equations accepted as a solution
 
 
 class NearOrigin(NamedTuple):
-    ok: jnp.ndarray  # the candidate exists, is exact, and respects |p| <= A
+    ok: jnp.ndarray  # the two-arc path exists, is exact, and takes at most T_NEAR
     t_f: jnp.ndarray
     s1: jnp.ndarray  # first arc's input; the final arc has -s1
     tau1: jnp.ndarray
@@ -120,12 +121,13 @@ def _two_arc(y, p, s1, series, refine):
     return jnp.clip(tau1, 0.0, t), t, ok
 
 
-def near_origin_brake(x, sqrt_esl, delta) -> NearOrigin:
-    """The two-arc braking of a state near the origin (module docstring); ok = False where the
-    braking time exceeds T_NEAR, no such path exists, or it leaves |p| <= A."""
+def near_origin_brake(v, p, delta) -> NearOrigin:
+    """The unconstrained two-arc braking of (v, p) near the origin (module docstring), signed
+    damping delta; ok = False where the braking time exceeds T_NEAR or no such path exists."""
     delta = jnp.asarray(delta, float)
     series = _series(delta)
-    y, p = x[0] - 2.0 * delta * x[1], x[1]
+    v, p = jnp.asarray(v, float), jnp.asarray(p, float)
+    y = v - 2.0 * delta * p
     # Below |y|, p^2 ~ 1e-200 (T < 1e-100) the double integrator is exact to rounding; it is
     # solved in coordinates scaled by the exact power of two lam (y lam^2, p lam, T lam), so
     # that nothing underflows, down to the smallest subnormal state.
@@ -140,7 +142,20 @@ def near_origin_brake(x, sqrt_esl, delta) -> NearOrigin:
     tau2 = jnp.maximum(t_f - tau1, 0.0)
     ok = jnp.isfinite(t_f) & (t_f <= T_NEAR)
     tau1, tau2 = jnp.where(ok, tau1, 0.0), jnp.where(ok, tau2, 0.0)
-    x1 = jnp.stack(flow(x[0], x[1], s1, tau1, delta))
-    ok = ok & _within(_arc_peak(x, s1, tau1, delta), sqrt_esl)
-    ok = ok & _within(_arc_peak(x1, -s1, tau2, delta), sqrt_esl)
     return NearOrigin(ok, jnp.where(ok, t_f, jnp.inf), s1, tau1, tau2)
+
+
+def _arc_peak(x, s, t, delta):
+    """max |p| along the s-arc from x over [0, t] (endpoints and the interior extremum)."""
+    te = time_to_deflection_extremum(x[0], x[1], s, delta)
+    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta)[1]
+    pt = flow(x[0], x[1], s, t, delta)[1]
+    return jnp.maximum(jnp.maximum(jnp.abs(x[1]), jnp.abs(pt)), jnp.abs(pe))
+
+
+def path_peak(v, p, path: NearOrigin, delta):
+    """max |p| along the two arcs of `path` from (v, p)."""
+    x = jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)])
+    x1 = jnp.stack(flow(x[0], x[1], path.s1, path.tau1, delta))
+    return jnp.maximum(_arc_peak(x, path.s1, path.tau1, delta),
+                       _arc_peak(x1, -path.s1, path.tau2, delta))

@@ -1,6 +1,6 @@
 """Property-based tests of the 1-DOF theory over its whole supported range (hypothesis).
 
-Random joints (sqrt_esl log-uniform over SQRT_ESL_RANGE, D in [0, 1) with D = 0 and D near 1
+Random joints (sqrt_esl log-uniform over SQRT_ESL_RANGE, D over DAMPING_RANGE with both ends
 drawn often) and random states never give NaN (or inf where a value exists) in any output, and
 the outputs agree with independent computations: scipy DOP853 replays of the set boundaries and
 of the time-optimal arcs (tests/reference/ode.py), shoelace areas of the polygons, and the
@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from reachset import closed_forms as cf
 from reachset.areas import brakable_area, reachable_area
+from reachset.braking import brake_unconstrained
 from reachset.feedback import brake_feedback
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE, Joint, check_state
 from reachset.regions import label, rsubb
@@ -237,6 +238,27 @@ near_origin = st.tuples(joints, st.sampled_from(["brake", "reach"]), st.floats(0
                         st.floats(-320.0, -6.0))
 test_times_continuous_at_origin, test_times_continuous_at_origin_slow = both(_continuity,
                                                                                near_origin)
+
+
+_unconstrained = jax.jit(brake_unconstrained)
+
+
+def _unconstrained_continuity(args):
+    d, angle, log_eps = args
+    x = 10.0 ** log_eps * np.array([math.cos(angle), math.sin(angle)])
+    sol = _unconstrained(x[0], x[1], d)
+    t_f = float(sol.t_f)
+    t_di = _double_integrator_time(x[0] - 2.0 * d * x[1], x[1])
+    assert np.isfinite(t_f) and float(sol.tau1) >= 0 and float(sol.tau_final) >= 0
+    if np.abs(x).max() < np.finfo(float).tiny:  # XLA flushes subnormal states to the origin
+        assert 0.0 <= t_f <= t_di * (1 + 1e-9)
+    else:
+        assert abs(t_f / t_di - 1.0) <= 5.0 * t_di + 1e-9, (d, x, t_f, t_di)
+
+
+test_unconstrained_continuous_at_origin, test_unconstrained_continuous_at_origin_slow = both(
+    _unconstrained_continuity, st.tuples(dampings, st.floats(0.0, 2 * math.pi),
+                                         st.floats(-320.0, -4.0)), 20)
 
 
 @pytest.mark.parametrize("problem", ["brake", "reach"])

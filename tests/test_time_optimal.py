@@ -257,3 +257,44 @@ def test_batched_equals_looped():
             windows_used |= bool(np.nanmax(np.where(batched.feasible, batched.t_f, 0.0))
                                  > WINDOW_OFFSETS[0] * np.pi / np.sqrt(1 - d * d))
     assert windows_used  # some state needed a window beyond the first
+
+
+def test_widen_batch_with_per_state_joint_columns():
+    """The host-side window driver as a batching layer calls it: every argument a per-state
+    column, the window kernel mapped over a dict of columns (`as_columns` / `from_columns`),
+    padded to a fixed block. It gives what batched_brake gives, at a joint that needs many
+    windows and for two joints in one batch."""
+    from reachset.time_optimal import as_columns, from_columns, later_window, widen_batch
+
+    kernel = jax.jit(jax.vmap(lambda v, p, a, d, j0: as_columns(later_window(v, p, a, d, j0))))
+
+    def solve(v, p, a, d, j0):  # like sweeps.engine.batching.evaluate: fixed blocks of 16
+        n = v.size
+        pad = lambda x: np.pad(np.broadcast_to(x, (n,)), (0, -n % 16), mode="edge")  # noqa: E731
+        cols = kernel(pad(v), pad(p), pad(a), pad(d), pad(np.full(n, j0)))
+        return from_columns({k: np.asarray(c)[:n] for k, c in cols.items()})
+
+    rng = np.random.default_rng(11)
+    joints = [EDGES["A=8.3 many half periods"][:2], JOINTS["r2,b1"]]
+    xs, a_col, d_col = [], [], []
+    for a, d in joints:
+        pts = _inside(np.asarray(brakable_boundary(a, d)), rng, 8 if a > 5 else 4)
+        xs += pts
+        a_col += [a] * len(pts)
+        d_col += [d] * len(pts)
+    xs, a_col, d_col = np.array(xs), np.array(a_col), np.array(d_col)
+    first = [batched_brake(xs[k:k + 1, 0], xs[k:k + 1, 1], a_col[k], d_col[k]) for k in
+             range(len(xs))]
+    ref = jax.tree_util.tree_map(lambda *c: np.concatenate(c), *first)
+    from reachset.time_optimal.windows import _first_batch
+
+    start = jax.tree_util.tree_map(
+        lambda *c: np.concatenate(c),
+        *[_first_batch(xs[k:k + 1, 0], xs[k:k + 1, 1], a_col[k], d_col[k])
+          for k in range(len(xs))])
+    got = widen_batch(start, xs[:, 0], xs[:, 1], a_col, d_col, solve)
+    assert np.array_equal(got.feasible, ref.feasible)
+    np.testing.assert_allclose(got.t_f, ref.t_f, rtol=1e-12)
+    np.testing.assert_allclose(got.arcs.duration, ref.arcs.duration, atol=1e-12)
+    h = np.pi / np.sqrt(1 - joints[0][1] ** 2)
+    assert ref.t_f[:8].max() > 4 * h  # the first joint needed windows beyond J = 3

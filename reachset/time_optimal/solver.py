@@ -5,6 +5,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from reachset.near_origin import near_origin_brake, path_peak
 from reachset.time_optimal.candidates import (
     _N_ROOTS,
     MAX_J,
@@ -21,8 +22,7 @@ from reachset.time_optimal.candidates import (
     _unconstrained,
     n_half,
 )
-from reachset.time_optimal.geometry import Arcs, _consts, _parity
-from reachset.time_optimal.near_origin import near_origin_brake
+from reachset.time_optimal.geometry import Arcs, _consts, _parity, _within
 
 FAMILY_A, FAMILY_B, FAMILY_C = 0, 1, 2
 
@@ -104,7 +104,8 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
 
     t_f = times[k]
     # near the origin the other candidates lose their digits; the exact two-arc path wins there
-    near = near_origin_brake(x, a, delta)
+    near = near_origin_brake(x[0], x[1], delta)
+    near = near._replace(ok=near.ok & _within(path_peak(x[0], x[1], near, delta), a))
     arcs_near = _assemble(1.0, near.s1, 0.0, near.tau1, -near.s1, near.tau2, 0.0, no_tail,
                           slots, h)
     t_f = jnp.where(near.ok, near.t_f, t_f)

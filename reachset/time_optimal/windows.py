@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachset.time_optimal.candidates import MAX_HALF, MAX_J
+from reachset.time_optimal.geometry import Arcs
 from reachset.time_optimal.solver import Solution, brake_time_optimal, reversed_arcs
 
 WINDOW_STEP = MAX_J + 1  # half periods per window
@@ -87,6 +88,18 @@ def brake_time_optimal_windows(v, p, sqrt_esl, delta) -> Solution:
 def reach_time_optimal_windows(v, p, sqrt_esl, damping) -> Solution:
     """`reach_time_optimal` with every half-period window (`brake_time_optimal_windows`)."""
     return reversed_arcs(brake_time_optimal_windows(v, -p, sqrt_esl, -damping))
+
+
+def as_columns(sol: Solution) -> dict:
+    """A Solution as a flat dict of arrays (for batching layers that map dict-valued functions)."""
+    return {"feasible": sol.feasible, "t_f": sol.t_f, "arc_kind": sol.arcs.kind,
+            "arc_duration": sol.arcs.duration, "family": sol.family}
+
+
+def from_columns(cols: dict) -> Solution:
+    """The inverse of `as_columns`."""
+    return Solution(cols["feasible"], cols["t_f"], Arcs(cols["arc_kind"], cols["arc_duration"]),
+                    cols["family"])
 
 
 def _rows(x, idx):
