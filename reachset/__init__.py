@@ -36,7 +36,14 @@ from reachset.flow import (  # noqa: E402
     time_to_velocity,
     time_to_velocity_extremum,
 )
-from reachset.joint import Joint  # noqa: E402
+from reachset.joint import (  # noqa: E402
+    DAMPING_RANGE,
+    SQRT_ESL_RANGE,
+    Joint,
+    check_damping,
+    check_sqrt_esl,
+    check_state,
+)
 
 try:
     __version__ = _metadata.version("reachset")  # the one version source: pyproject.toml
@@ -44,10 +51,15 @@ except _metadata.PackageNotFoundError:  # a source tree that was never installed
     __version__ = "0+unknown"
 
 __all__ = [
+    "DAMPING_RANGE",
+    "SQRT_ESL_RANGE",
     "BrakeCase",
     "Joint",
     "ReachCase",
     "brake_case",
+    "check_damping",
+    "check_sqrt_esl",
+    "check_state",
     "deflection_at_max_velocity",
     "eps_max",
     "f1",

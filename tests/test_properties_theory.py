@@ -22,6 +22,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from reachset import closed_forms as cf
+from reachset import rollouts
 from reachset.areas import brakable_area, reachable_area
 from reachset.braking import brake_unconstrained
 from reachset.feedback import brake_feedback
@@ -135,6 +136,44 @@ def _sets(joint):
 
 
 test_sets_and_areas, test_sets_and_areas_slow = both(_sets, joints)
+
+
+# --- rollouts ----------------------------------------------------------------------------------
+
+
+@jax.jit
+def _rollouts(a, d, key):
+    seqs = jax.vmap(lambda i: rollouts.sample_sequence(key, i, 8, a, d))(jnp.arange(8))
+    horizon = rollouts.default_horizon(a, d)
+    pieces = jax.vmap(lambda s: rollouts.rollout_pieces(s, a, d, horizon, 8))(seqs)
+    samples = jax.vmap(lambda s: rollouts.rollout_states(s, a, d, horizon, 16, 2, 8))(seqs)
+    return seqs.direction, pieces, samples, horizon
+
+
+def _rollout_pieces(args):
+    (a, d), seed = args
+    direction, pieces, samples, horizon = _rollouts(a, d, jax.random.key(seed))
+    pieces = jax.tree_util.tree_map(np.asarray, pieces)
+    live = np.asarray(samples.live)
+    for field in (samples.t, samples.v, samples.p):
+        assert np.all(np.isfinite(np.asarray(field)[live])), (a, d)
+    assert np.all(np.abs(np.asarray(samples.p)[live]) <= a * (1 + 1e-12))
+    assert np.isfinite(float(horizon)) and float(horizon) > 0
+    # every bang piece, replayed by DOP853 (backward in time for B), ends where the next starts
+    scale = max(1.0, a)
+    for r in range(pieces.t0.shape[0]):
+        for k in range(pieces.t0.shape[1] - 1):
+            dt = pieces.t0[r, k + 1] - pieces.t0[r, k]
+            if pieces.kind[r, k] != rollouts.Kind.BANG or dt <= 0 or dt > 50:
+                continue
+            x0 = np.array([pieces.v0[r, k], pieces.p0[r, k]])
+            end = ode.integrate(x0, float(pieces.s[r, k]), float(direction[r]) * dt, d)
+            np.testing.assert_allclose([pieces.v0[r, k + 1], pieces.p0[r, k + 1]], end,
+                                       rtol=1e-7, atol=1e-8 * scale)
+
+
+test_rollouts_replay, test_rollouts_replay_slow = both(
+    _rollout_pieces, st.tuples(joints, st.integers(0, 2 ** 31 - 1)), 4)
 
 
 # --- time-optimal solutions ------------------------------------------------------------------
