@@ -42,6 +42,7 @@ def _closed_loop(a, d, t_end):
     return roll
 
 
+@pytest.mark.slow  # ~1 min: 500 re-planned steps per state; the input law is checked below
 @pytest.mark.parametrize("name", ["b2", pytest.param("D=0", marks=pytest.mark.slow),
                                   pytest.param("heavy", marks=pytest.mark.slow)])
 def test_sampled_loop_brakes_in_t_f_plus_o_dt_within_the_limit(name):
