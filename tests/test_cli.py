@@ -41,14 +41,13 @@ def one_error_line(capsys):
 @pytest.fixture
 def no_compute(monkeypatch):
     """Any solve, set or map computation fails the test: errors must come before compute."""
-    def boom(*a, **k):
-        raise AssertionError("computed before validating")
-    import reachset.phase_sets
+    import sweeps.cli.sets  # (imported before patching, so that it binds the real function)
     import sweeps.engine.solve_batch
 
+    def boom(*a, **k):
+        raise AssertionError("computed before validating")
+
     monkeypatch.setattr(sweeps.engine.solve_batch, "solve", boom)
-    monkeypatch.setattr(reachset.phase_sets, "phase_sets", boom)
-    import sweeps.cli.sets
     monkeypatch.setattr(sweeps.cli.sets, "phase_sets", boom)
 
 

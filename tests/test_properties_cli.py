@@ -137,6 +137,11 @@ def test_valid_joint_gives_finite_strict_info_thorough(args):
     _info_is_finite(args)
 
 
+# States in units of (qdot_max, phi_max): the default suite stays near the sets (a few half
+# periods, the solver's first window: its one compile is shared with tests/test_cli.py); the
+# slow variant goes far outside them (later windows, their own compile).
+NEAR_STATE = st.tuples(st.floats(-0.6, 0.6, allow_nan=False),
+                       st.floats(-1.0, 1.0, allow_nan=False))
 STATE = st.tuples(st.floats(-3, 3, allow_nan=False), st.floats(-1.5, 1.5, allow_nan=False))
 
 
@@ -165,7 +170,7 @@ def _solve_is_finite(args, states, problem):
 
 
 @FEW
-@given(JOINT, st.lists(STATE, min_size=1, max_size=4), st.sampled_from(["reach", "brake"]))
+@given(JOINT, st.lists(NEAR_STATE, min_size=1, max_size=4), st.sampled_from(["reach", "brake"]))
 def test_valid_solve_gives_finite_strict_lines(args, states, problem):
     _solve_is_finite(args, states, problem)
 
