@@ -247,6 +247,21 @@ def test_docs_exist():
         assert (ROOT / "docs" / name).is_file(), name
 
 
+def test_data_doc_names_every_registered_variable():
+    """docs/data.md lists every variable a sweep or the map can write (the quantity registry)."""
+    from sweeps.studies import joint_quantities as jq
+
+    text = (ROOT / "docs" / "data.md").read_text(encoding="utf-8")
+    every = jq.Options(True, (), jq.PROBLEMS)
+    missing = sorted(
+        v.name
+        for q in jq.REGISTRY.values()
+        for v in q.variables_for(every)
+        if f"`{v.name}`" not in text
+    )
+    assert not missing, f"docs/data.md does not describe {missing}"
+
+
 # --- packaging habits ----------------------------------------------------------------------------
 
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
