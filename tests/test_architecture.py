@@ -247,6 +247,52 @@ def test_docs_exist():
         assert (ROOT / "docs" / name).is_file(), name
 
 
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading: lower case, punctuation dropped, spaces to -."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def test_doc_links_resolve():
+    """Every relative link of README.md and docs/*.md points to a file of the repository, and
+    every #anchor to a heading of that file."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    bad = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text(encoding="utf-8")):
+            if re.match(r"[a-z]+://", target):
+                continue
+            name, _, anchor = target.partition("#")
+            path = (page.parent / name).resolve() if name else page
+            if not path.exists():
+                bad.append(f"{page.relative_to(ROOT)}: {target} (no such file)")
+            elif anchor and path.suffix == ".md":
+                headings = re.findall(r"^#+ (.+)$", path.read_text(encoding="utf-8"), re.M)
+                if anchor not in {_slug(h) for h in headings}:
+                    bad.append(f"{page.relative_to(ROOT)}: {target} (no such heading)")
+    assert not bad, "broken links:\n" + "\n".join(bad)
+
+
+def test_ci_runs_the_readme_test_command():
+    """.ci/run runs Quickstart step 2 (install the test extra, then pytest), and lints first."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    command = "python -m pip install -q -e '.[test]' && python -m pytest"
+    assert command in readme
+    ci = [
+        line.strip()
+        for line in (ROOT / ".ci" / "run").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    ]
+    assert "set -euo pipefail" in ci  # every step's failure (pytest's exit 5 too) fails CI
+    steps = [line for line in ci if line.startswith(("python", "ruff"))]
+    assert steps == [
+        "python -m pip install -q -e '.[test]'",
+        "ruff check .",
+        "ruff format --check .",
+        "python -m pytest",
+    ]
+
+
 def test_data_doc_names_every_registered_variable():
     """docs/data.md lists every variable a sweep or the map can write (the quantity registry)."""
     from sweeps.studies import joint_quantities as jq
