@@ -32,7 +32,7 @@ def _boundary(ax, sqrt_esl_of_d, damping, **style):
 def main(out_dir="figures"):
     fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(DAMPINGS)))
-    for damping, color in zip(DAMPINGS, colors):
+    for damping, color in zip(DAMPINGS, colors, strict=True):
         ax.plot(SQRT_ESL, np.asarray(eps_max(SQRT_ESL, damping)), color=color, lw=1.6,
                 label=f"D = {damping:g}")
     d = np.linspace(1e-3, 0.995, 800)

@@ -40,7 +40,7 @@ def _panel(ax, problem, poly):
     ax.pcolormesh(v, p, code, cmap=cmap, vmin=-0.5, vmax=3.5, shading="auto")
     ax.plot(*poly.T, "k", lw=1)
     joint = Joint.normalized(SQRT_ESL, DAMPING)
-    for c, colour in zip(range(3), ["#08519c", "#d94801", "#238b45"]):
+    for c, colour in zip(range(3), ["#08519c", "#d94801", "#238b45"], strict=True):
         idx = np.nonzero(codes == c)[0]
         if idx.size:
             k = idx[len(idx) // 2]

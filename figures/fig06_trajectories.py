@@ -36,7 +36,7 @@ def main(out_dir="figures"):
     require_case(SQRT_ESL, DAMPING, reach="r3", brake="b2")
     joint = Joint.normalized(SQRT_ESL, DAMPING)
     fig, axes = plt.subplots(1, 5, figsize=(17, 3.4), sharey=True)
-    for ax, target in zip(axes[:4], REACH_TARGETS):
+    for ax, target in zip(axes[:4], REACH_TARGETS, strict=True):
         _panel(ax, joint, "reach", target)
     _panel(axes[4], joint, "brake", BRAKE_START)
     axes[0].set_ylabel("normalized velocity / deflection")

@@ -44,7 +44,7 @@ def _panel(ax, letter, damping, expect_subset):
 
 def main(out_dir="figures"):
     fig, axes = plt.subplots(1, 2, figsize=(12.0, 5.4), sharey=True)
-    for ax, (letter, damping, expect) in zip(axes, PANELS):
+    for ax, (letter, damping, expect) in zip(axes, PANELS, strict=True):
         handles, labels = _panel(ax, letter, damping, expect)
     axes[1].set_ylabel("")
     axes[1].tick_params(labelleft=True)

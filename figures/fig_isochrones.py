@@ -38,7 +38,7 @@ def main(out_dir="figures", n_sequences=N_SEQUENCES, n_cells=N_CELLS):
     # a few boundary cells carry loose bounds: scale the colours to the bulk (extend="max")
     t_colour = float(np.nanpercentile(times, 99.9))
     levels = np.arange(0.5, t_max, 0.5)
-    for ax, which in zip(axes, ("reach", "brake")):
+    for ax, which in zip(axes, ("reach", "brake"), strict=True):
         mesh = raster.plot(ax, which=which, levels=levels)
         mesh.set_clim(0.0, t_colour)
         ax.plot(*polygons[which].T, color=edges[which], lw=1.6,
