@@ -45,14 +45,16 @@ def joint_title(sqrt_esl: float, damping: float, what: str = "") -> str:
     return f"{what}\n{joint}" if what else joint
 
 
-def require_case(sqrt_esl: float, damping: float, reach: str | None = None,
-                 brake: str | None = None) -> None:
+def require_case(
+    sqrt_esl: float, damping: float, reach: str | None = None, brake: str | None = None
+) -> None:
     """Fail loudly if the chosen joint does not show the case the figure is about."""
     r, b = cases(sqrt_esl, damping)
     if (reach and r != reach) or (brake and b != brake):
         want = ", ".join(c for c in (reach, brake) if c)
-        raise ValueError(f"joint (sqrt_esl={sqrt_esl}, D={damping}) is in {r}, {b}; "
-                         f"the figure needs {want}")
+        raise ValueError(
+            f"joint (sqrt_esl={sqrt_esl}, D={damping}) is in {r}, {b}; the figure needs {want}"
+        )
 
 
 def sample_pieces(v0: float, p0: float, pieces, damping: float, n: int = 200):
@@ -97,8 +99,9 @@ def fill_polygon(ax, polygon, face, edge, label=None, edge_label=None, lw=1.4, *
     ax.plot(pts[:, 0], pts[:, 1], color=edge, lw=lw, label=edge_label)
 
 
-def deflection_limits(ax, sqrt_esl: float,
-                      label: str | None = r"deflection limit $|p| = \sqrt{e_{SL}}$"):
+def deflection_limits(
+    ax, sqrt_esl: float, label: str | None = r"deflection limit $|p| = \sqrt{e_{SL}}$"
+):
     """Dashed horizontal lines at p = +-sqrt(e_SL)."""
     ax.axhline(sqrt_esl, color=LIMIT, ls="--", lw=1.0, label=label)
     ax.axhline(-sqrt_esl, color=LIMIT, ls="--", lw=1.0)
@@ -112,8 +115,7 @@ def manifold_lines(ax, curves, color, label=None, lw=0.6, alpha=0.8):
     for c in flat:
         if np.all(np.isnan(c[:, 0])):
             continue
-        ax.plot(c[:, 0], c[:, 1], color=color, lw=lw, alpha=alpha,
-                label=label if first else None)
+        ax.plot(c[:, 0], c[:, 1], color=color, lw=lw, alpha=alpha, label=label if first else None)
         first = False
 
 

@@ -33,16 +33,28 @@ def main(out_dir="figures"):
     fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(DAMPINGS)))
     for damping, color in zip(DAMPINGS, colors, strict=True):
-        ax.plot(SQRT_ESL, np.asarray(eps_max(SQRT_ESL, damping)), color=color, lw=1.6,
-                label=f"D = {damping:g}")
+        ax.plot(
+            SQRT_ESL,
+            np.asarray(eps_max(SQRT_ESL, damping)),
+            color=color,
+            lw=1.6,
+            label=f"D = {damping:g}",
+        )
     d = np.linspace(1e-3, 0.995, 800)
-    _boundary(ax, sqrt_esl_r12, d, color="black", lw=1.4, ls="-",
-              label=r"$r_{12}$: r1 | r2, eq. (25)")
-    _boundary(ax, sqrt_esl_r23, d, color="black", lw=1.4, ls="--",
-              label=r"$r_{23}$: r2 | r3, eq. (27)")
+    _boundary(
+        ax, sqrt_esl_r12, d, color="black", lw=1.4, ls="-", label=r"$r_{12}$: r1 | r2, eq. (25)"
+    )
+    _boundary(
+        ax, sqrt_esl_r23, d, color="black", lw=1.4, ls="--", label=r"$r_{23}$: r2 | r3, eq. (27)"
+    )
     halo = [patheffects.withStroke(linewidth=3, foreground="white")]
-    text = {"fontsize": 13, "fontweight": "bold", "ha": "center", "va": "center",
-            "path_effects": halo}
+    text = {
+        "fontsize": 13,
+        "fontweight": "bold",
+        "ha": "center",
+        "va": "center",
+        "path_effects": halo,
+    }
     ax.text(0.2, 1.32, "r3", **text)  # left of r23
     ax.text(1.75, 2.3, "r2", **text)  # between r23 and r12
     ax.text(25.0, 2.9, "r1", **text)  # beyond r12: eps_max is the limit cycle's, eq. (19)

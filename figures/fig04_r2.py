@@ -40,31 +40,70 @@ def main(out_dir="figures"):
 
     fig, (ax, ax_t) = plt.subplots(2, 1, figsize=(7.0, 9.0), height_ratios=(2.2, 1.0))
     common.fill_polygon(
-        ax, reach, common.R_FILL, common.R_LINE, label=r"reachable set $\mathcal{R}$",
-        edge_label="boundary of R")
-    ax.plot(*cycle.T, color=common.R_LINE, ls="-.", lw=0.9, alpha=0.7,
-            label="unconstrained limit cycle (reference)")
+        ax,
+        reach,
+        common.R_FILL,
+        common.R_LINE,
+        label=r"reachable set $\mathcal{R}$",
+        edge_label="boundary of R",
+    )
+    ax.plot(
+        *cycle.T,
+        color=common.R_LINE,
+        ls="-.",
+        lw=0.9,
+        alpha=0.7,
+        label="unconstrained limit cycle (reference)",
+    )
     common.deflection_limits(ax, SQRT_ESL)
-    ax.plot(v[before], p[before], color=common.TRAJ, lw=2.4,
-            label=r"max.-velocity trajectory, $u = +u_{max}$ from $x_{ch}$")
-    ax.plot(v[~before], p[~before], color=common.TRAJ, lw=1.4, ls="--",
-            label="continued to zero deflection")
+    ax.plot(
+        v[before],
+        p[before],
+        color=common.TRAJ,
+        lw=2.4,
+        label=r"max.-velocity trajectory, $u = +u_{max}$ from $x_{ch}$",
+    )
+    ax.plot(
+        v[~before],
+        p[~before],
+        color=common.TRAJ,
+        lw=1.4,
+        ls="--",
+        label="continued to zero deflection",
+    )
     ax.plot(1.0, SQRT_ESL, "s", color="k", ms=6, zorder=5)
-    ax.annotate(r"$x_{ch} = (u_{max}, \varphi_{max})$", (1.0, SQRT_ESL), xytext=(-10, 8),
-                textcoords="offset points", ha="right", fontsize=9)
+    ax.annotate(
+        r"$x_{ch} = (u_{max}, \varphi_{max})$",
+        (1.0, SQRT_ESL),
+        xytext=(-10, 8),
+        textcoords="offset points",
+        ha="right",
+        fontsize=9,
+    )
     ax.plot(v_peak, p_peak, "*", color=common.TRAJ, ms=13, mec="k", mew=0.6, zorder=6)
-    ax.annotate(rf"$\epsilon_{{max}}$ = {v_peak:.3f}  (eq. 22)", (v_peak, p_peak),
-                xytext=(-12, -4), textcoords="offset points", ha="right", va="top", fontsize=9)
+    ax.annotate(
+        rf"$\epsilon_{{max}}$ = {v_peak:.3f}  (eq. 22)",
+        (v_peak, p_peak),
+        xytext=(-12, -4),
+        textcoords="offset points",
+        ha="right",
+        va="top",
+        fontsize=9,
+    )
     common.phase_axes(ax)
     lim = 1.15 * float(np.abs(cycle[:, 0]).max())
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-1.12 * r12, 1.12 * r12)
-    ax.set_title(common.joint_title(
-        SQRT_ESL, DAMPING,
-        rf"Fig. 4: reachable states, case r2 ($r_{{23}}$ = {float(sqrt_esl_r23(DAMPING)):.3f}"
-        rf" $\leq \sqrt{{e_{{SL}}}} <$ $r_{{12}}$ = {r12:.3f})"), fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7.5,
-              framealpha=0.9)
+    ax.set_title(
+        common.joint_title(
+            SQRT_ESL,
+            DAMPING,
+            rf"Fig. 4: reachable states, case r2 ($r_{{23}}$ = {float(sqrt_esl_r23(DAMPING)):.3f}"
+            rf" $\leq \sqrt{{e_{{SL}}}} <$ $r_{{12}}$ = {r12:.3f})",
+        ),
+        fontsize=10,
+    )
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7.5, framealpha=0.9)
 
     ax_t.plot(tau, v, color=common.TRAJ, lw=1.6, label=r"link velocity $v$")
     ax_t.plot(tau, s, color="k", lw=1.2, ls="--", label=r"motor velocity $s = u/u_{max}$")

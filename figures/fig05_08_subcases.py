@@ -49,17 +49,27 @@ def _panel(ax, problem, poly):
             ax.plot(x[:, 0], x[:, 1], color=colour, lw=1.4)
             ax.plot(*pts[k], "o", color=colour, ms=3)
     prefix = "r3," if problem == "reach" else "b2,"
-    names = [prefix + "1 bang-bang", prefix + "2 bang-singular-bang",
-             prefix + ("3 bang-singular-bang-bang" if problem == "reach" else
-                       "3 bang-bang-singular-bang"), "other"]
+    names = [
+        prefix + "1 bang-bang",
+        prefix + "2 bang-singular-bang",
+        prefix
+        + ("3 bang-singular-bang-bang" if problem == "reach" else "3 bang-bang-singular-bang"),
+        "other",
+    ]
     handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(4)]
     ax.legend(handles, names, fontsize=7, loc="upper left")
     for s in (1, -1):
         ax.axhline(s * SQRT_ESL, color="k", ls="--", lw=0.6)
     ax.set_xlabel("normalized link velocity v")
     ax.set_ylabel("normalized deflection p")
-    ax.set_title(joint_title(SQRT_ESL, DAMPING, "reachable set R (Fig. 5)" if problem == "reach"
-                             else "brakable set B (Fig. 8)"), fontsize=9)
+    ax.set_title(
+        joint_title(
+            SQRT_ESL,
+            DAMPING,
+            "reachable set R (Fig. 5)" if problem == "reach" else "brakable set B (Fig. 8)",
+        ),
+        fontsize=9,
+    )
 
 
 def main(out_dir="figures"):

@@ -41,8 +41,10 @@ def main(out_dir="figures"):
     _panel(axes[4], joint, "brake", BRAKE_START)
     axes[0].set_ylabel("normalized velocity / deflection")
     axes[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(joint_title(SQRT_ESL, DAMPING, "time-optimal trajectories (Fig. 6, Fig. 7 lower)"),
-                 fontsize=9)
+    fig.suptitle(
+        joint_title(SQRT_ESL, DAMPING, "time-optimal trajectories (Fig. 6, Fig. 7 lower)"),
+        fontsize=9,
+    )
     fig.tight_layout()
     return save(fig, out_dir, "fig06_trajectories")
 

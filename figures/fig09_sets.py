@@ -25,8 +25,9 @@ def _panel(ax, letter, damping, expect_subset):
     a, d = float(joint.sqrt_esl), float(joint.damping)
     _, _, subset, region = (int(x) for x in label(a, d))
     if bool(subset) != expect_subset:
-        raise ValueError(f"panel {letter}: R subset of B is {bool(subset)}, "
-                         f"expected {expect_subset}")
+        raise ValueError(
+            f"panel {letter}: R subset of B is {bool(subset)}, expected {expect_subset}"
+        )
     phase_sets(joint).plot(ax, manifolds=False)
     # PhaseSets.plot draws R's then B's outline first; name them for the shared legend
     ax.lines[0].set_label(r"boundary of $\mathcal{R}$")
@@ -36,8 +37,10 @@ def _panel(ax, letter, damping, expect_subset):
     labels = [t.get_text() for t in legend.get_texts()] + [ln.get_label() for ln in ax.lines[:2]]
     legend.remove()
     rel = "R is a subset of B" if subset else "neither set contains the other"
-    ax.set_title(f"{letter}) D = {d:g}: {rel} (region {REGION_NAMES[region]})\n"
-                 + common.joint_title(a, d), fontsize=9)
+    ax.set_title(
+        f"{letter}) D = {d:g}: {rel} (region {REGION_NAMES[region]})\n" + common.joint_title(a, d),
+        fontsize=9,
+    )
     ax.grid(True, lw=0.3, alpha=0.5)
     return handles, labels
 
@@ -48,9 +51,12 @@ def main(out_dir="figures"):
         handles, labels = _panel(ax, letter, damping, expect)
     axes[1].set_ylabel("")
     axes[1].tick_params(labelleft=True)
-    fig.suptitle(rf"Fig. 9: reachable and brakable sets, $K_J$ = {STIFFNESS:g} Nm/rad, "
-                 rf"$M$ = {INERTIA:g} kg m$^2$, $\varphi_{{max}}$ = {PHI_MAX:g} rad, "
-                 rf"$u_{{max}}$ = {U_MAX:g} rad/s", fontsize=10)
+    fig.suptitle(
+        rf"Fig. 9: reachable and brakable sets, $K_J$ = {STIFFNESS:g} Nm/rad, "
+        rf"$M$ = {INERTIA:g} kg m$^2$, $\varphi_{{max}}$ = {PHI_MAX:g} rad, "
+        rf"$u_{{max}}$ = {U_MAX:g} rad/s",
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=8, framealpha=0.9)
     return common.save(fig, out_dir, NAME)

@@ -40,9 +40,15 @@ def main(out_dir="figures"):
     U = np.sqrt(KAPPA) * Q  # orthonormal; the modal inputs of the plot are U^T u [rad/s]
     omega = np.asarray(modal_frequencies(m_q))
     b_paper = np.asarray(modal_input_bounds(jnp.asarray(U), jnp.asarray(U_MAX), "paper"))
-    b_bal = np.asarray(modal_input_bounds(jnp.asarray(U), jnp.asarray(U_MAX), "balanced",
-                                          amplitude=jnp.asarray(AMPLITUDE),
-                                          omega=jnp.asarray(omega)))
+    b_bal = np.asarray(
+        modal_input_bounds(
+            jnp.asarray(U),
+            jnp.asarray(U_MAX),
+            "balanced",
+            amplitude=jnp.asarray(AMPLITUDE),
+            omega=jnp.asarray(omega),
+        )
+    )
     omega_box = _box(U_MAX)
     omega_q = omega_box @ U  # rows: u^T U = (U^T u)^T
 
@@ -57,8 +63,12 @@ def main(out_dir="figures"):
     ax1.fill(*omega_q.T, color=common.R_FILL)
     ax1.plot(*omega_q.T, color=common.R_LINE, lw=1.5, label=r"$\Omega_Q = Q^{-1}(\Omega)$ (34)")
     k = b_paper[0] / U_MAX[0]
-    ax1.plot(*_box(b_paper).T, color=common.B_LINE, lw=2.0,
-             label=rf"paper box $k\,u_{{max}}$, k = {k:.3f} (Alg. 1)")
+    ax1.plot(
+        *_box(b_paper).T,
+        color=common.B_LINE,
+        lw=2.0,
+        label=rf"paper box $k\,u_{{max}}$, k = {k:.3f} (Alg. 1)",
+    )
     ax1.plot(*_box(b_bal).T, color="#2ca02c", lw=2.0, ls="--", label="balanced box (example)")
     verts = np.array(list(itertools.product((-1, 1), repeat=2)))
     ax1.plot(*(verts * b_paper).T, "o", color=common.B_LINE, ms=4)
@@ -68,8 +78,12 @@ def main(out_dir="figures"):
 
     ax2.fill(*omega_box.T, color=common.R_FILL)
     ax2.plot(*omega_box.T, color=common.R_LINE, lw=1.5, label=r"$\Omega$")
-    ax2.plot(*(_box(b_paper) @ U.T).T, color=common.B_LINE, lw=2.0,
-             label=r"$\Omega' = Q(\Omega'_Q)$, paper box")
+    ax2.plot(
+        *(_box(b_paper) @ U.T).T,
+        color=common.B_LINE,
+        lw=2.0,
+        label=r"$\Omega' = Q(\Omega'_Q)$, paper box",
+    )
     ax2.plot(*(_box(b_bal) @ U.T).T, color="#2ca02c", lw=2.0, ls="--", label="balanced box, mapped")
     ax2.set_xlabel(r"$u_1$ [rad/s]")
     ax2.set_ylabel(r"$u_2$ [rad/s]")
@@ -81,8 +95,11 @@ def main(out_dir="figures"):
         ax.set_aspect("equal")
         common.phase_axes(ax, normalized=False)
         ax.legend(loc="lower left", fontsize=7.5)
-    fig.suptitle(f"Fig. 11 analog: M = {M.tolist()} kg m$^2$, K = {KAPPA:g} I Nm/rad, "
-                 f"$u_{{max}}$ = {U_MAX.tolist()} rad/s", fontsize=10)
+    fig.suptitle(
+        f"Fig. 11 analog: M = {M.tolist()} kg m$^2$, K = {KAPPA:g} I Nm/rad, "
+        f"$u_{{max}}$ = {U_MAX.tolist()} rad/s",
+        fontsize=10,
+    )
     return common.save(fig, out_dir, NAME)
 
 

@@ -25,10 +25,13 @@ N_SEQUENCES = 200_000
 
 def main(out_dir="figures", n_sequences=N_SEQUENCES, n_cells=N_CELLS):
     common.require_case(SQRT_ESL, DAMPING, reach="r2", brake="b2")
-    raster = rollout_raster_jit(SQRT_ESL, DAMPING, n_cells=tuple(n_cells),
-                                n_sequences=int(n_sequences))
-    polygons = {"reach": np.asarray(reachable_boundary(SQRT_ESL, DAMPING)),
-                "brake": np.asarray(brakable_boundary(SQRT_ESL, DAMPING))}
+    raster = rollout_raster_jit(
+        SQRT_ESL, DAMPING, n_cells=tuple(n_cells), n_sequences=int(n_sequences)
+    )
+    polygons = {
+        "reach": np.asarray(reachable_boundary(SQRT_ESL, DAMPING)),
+        "brake": np.asarray(brakable_boundary(SQRT_ESL, DAMPING)),
+    }
     names = {"reach": r"$\mathcal{R}$", "brake": r"$\mathcal{B}$"}
     edges = {"reach": common.R_LINE, "brake": common.B_LINE}
 
@@ -41,24 +44,40 @@ def main(out_dir="figures", n_sequences=N_SEQUENCES, n_cells=N_CELLS):
     for ax, which in zip(axes, ("reach", "brake"), strict=True):
         mesh = raster.plot(ax, which=which, levels=levels)
         mesh.set_clim(0.0, t_colour)
-        ax.plot(*polygons[which].T, color=edges[which], lw=1.6,
-                label=f"exact boundary of {names[which]}")
+        ax.plot(
+            *polygons[which].T,
+            color=edges[which],
+            lw=1.6,
+            label=f"exact boundary of {names[which]}",
+        )
         common.deflection_limits(ax, SQRT_ESL)
         ax.set_xlabel(common.V_LABEL)
         verb = "reach it from rest" if which == "reach" else "brake it to rest"
-        ax.set_title(f"min. time to {verb} (rollout upper bound)\n"
-                     f"{int(n_sequences):,} exact rollouts, "
-                     f"{n_cells[0]}x{n_cells[1]} cells", fontsize=9)
+        ax.set_title(
+            f"min. time to {verb} (rollout upper bound)\n"
+            f"{int(n_sequences):,} exact rollouts, "
+            f"{n_cells[0]}x{n_cells[1]} cells",
+            fontsize=9,
+        )
         ax.set_ylabel("")
     axes[0].set_ylabel(common.P_LABEL)
     handles = [ln for ax in axes for ln in ax.lines[:2]][:3]  # R edge, limit, B edge
     handles.append(Line2D([], [], color="k", lw=0.6, label=r"isochrone, every $\Delta\tau$ = 0.5"))
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, framealpha=0.9,
-               bbox_to_anchor=(0.45, -0.06))
+    fig.legend(
+        handles=handles,
+        loc="lower center",
+        ncol=4,
+        fontsize=8,
+        framealpha=0.9,
+        bbox_to_anchor=(0.45, -0.06),
+    )
     cbar = fig.colorbar(mesh, ax=axes, shrink=0.9, pad=0.02, extend="max")
     cbar.set_label(r"minimum time $\tau = \omega t$ [-] (normalized)")
-    fig.suptitle(common.joint_title(SQRT_ESL, DAMPING, "Isochrone maps of reaching and braking"),
-                 fontsize=10, y=1.02)
+    fig.suptitle(
+        common.joint_title(SQRT_ESL, DAMPING, "Isochrone maps of reaching and braking"),
+        fontsize=10,
+        y=1.02,
+    )
     return common.save(fig, out_dir, NAME)
 
 

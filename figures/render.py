@@ -26,8 +26,11 @@ NOT_FIGURES = {"common", "render", "__main__"}
 def figure_names(package_dir=PACKAGE_DIR) -> list[str]:
     """Sorted names of the candidate figure modules in figures/ (not yet imported)."""
     modules = pkgutil.iter_modules([str(package_dir)])
-    return sorted(m.name for m in modules
-                  if not m.ispkg and not m.name.startswith("_") and m.name not in NOT_FIGURES)
+    return sorted(
+        m.name
+        for m in modules
+        if not m.ispkg and not m.name.startswith("_") and m.name not in NOT_FIGURES
+    )
 
 
 def render(name: str, out_dir) -> Path | None:
