@@ -239,10 +239,11 @@ def run_batch(p, feedback):
     if p["engine"] == "mjx":
         if key not in _RUNNERS:  # one function object per shape: batching caches its compile
             _RUNNERS[key] = _per_run(*key)
-        block = batching.fixed_block(-(-p["batch"] // len(jax.local_devices())),
-                                     BLOCK_PER_DEVICE)
-        out = batching.evaluate(_RUNNERS[key], *scenario_columns(scs), block_per_device=block,
-                                desc="braking runs")
+        from sweeps.studies.braking import evaluate, lapack_safe_devices
+
+        devices = len(jax.local_devices()) if lapack_safe_devices() else 1
+        block = batching.fixed_block(-(-p["batch"] // devices), BLOCK_PER_DEVICE)
+        out = evaluate(_RUNNERS[key], scenario_columns(scs), block)
         return scs, out.get("series"), Metrics(*out["metrics"])
     from nbody.native import rollout_native
 

@@ -5,7 +5,8 @@ HOME, an end-effector push (random direction, magnitude uniform in [push.min, pu
 push_duration from push_start), free undamped oscillation, and braking from activation_time on.
 Every point is braked by each controller in ``controllers`` (any registered controller,
 ``nbody.controller.register_controller``; default: all of them), by batched MJX
-(``nbody.simulate``) through the one batching layer ``sweeps.engine.batching.evaluate``,
+(``nbody.simulate``) through the one batching layer ``sweeps.engine.batching.evaluate`` (on one
+device where several CPU devices would hang in jaxlib's LAPACK kernels: ``evaluate``),
 and the coupled linearized optimum (``nbody.lp_bound``) is computed from the state at
 activation. Axes: stiffness K_J [Nm/rad, all joints], velocity_limit_scale (x the LWR4 limits)
 and joint_damping D_J [Nms/rad], each a number, list or range (``sweeps.engine.config.axis``),
@@ -312,6 +313,59 @@ def _fn(spec, controller):
     return point_function(controller, spec.n_steps, spec.k_activation, spec.gravity)
 
 
+def lapack_safe_devices() -> bool:
+    """Whether ``batching.evaluate`` may run the braking programs on every local device.
+
+    Not on several CPU devices with jaxlib < 0.11: the controllers' batched eigh/cholesky
+    (jaxlib's LAPACK kernels) split their batch over XLA's intra-op thread pool and wait for the
+    pieces on a pool thread (``ParallelBatchMap``). That pool has one thread per core, and
+    ``xla_env.use_all_cores`` makes one device per core, so with every device inside such a
+    kernel no thread is left to run the pieces: the process hangs at 0 % CPU (seen on the
+    2-core machine: both ``tf_XLAEigen`` threads in ``lapack_dsyevd_ffi`` -> ``ParallelBatchMap``
+    -> ``BlockingCounter::Wait``). jaxlib 0.11 runs the pieces inline."""
+    import jax
+
+    if len(jax.local_devices()) == 1 or jax.default_backend() != "cpu":
+        return True
+    try:
+        major, minor = (int(x) for x in jax.lib.__version__.split(".")[:2])
+    except (AttributeError, ValueError):
+        return False
+    return (major, minor) >= (0, 11)
+
+
+@cache
+def _one_device(fn, n_cols: int, block: int):
+    """fn vmapped and compiled for blocks of `block` points on the default device only."""
+    import jax
+
+    shapes = [jax.ShapeDtypeStruct((block,), np.float64)] * n_cols
+    return jax.jit(jax.vmap(fn)).lower(*shapes).compile()
+
+
+def evaluate(fn, cols, block: int) -> dict:
+    """``batching.evaluate`` of fn over the columns (block points per device), or, where
+    several CPU devices would hang in LAPACK (``lapack_safe_devices``), the same program on one
+    device, block by block (the same executable as batching's one-device one, so the same bits:
+    a point's result depends on the block size only)."""
+    import jax
+
+    from sweeps.engine import batching
+
+    if lapack_safe_devices():
+        return batching.evaluate(fn, *cols, block_per_device=block, progress=False)
+    run = _one_device(fn, len(cols), block)
+    n = len(cols[0])
+    parts = []
+    for lo in range(0, n, block):
+        hi = min(lo + block, n)
+        padded = [np.pad(np.asarray(c, np.float64)[lo:hi], (0, block - (hi - lo)), mode="edge")
+                  for c in cols]
+        out = run(*padded)
+        parts.append(jax.tree.map(lambda x, m=hi - lo: np.asarray(x)[:m], out))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+
+
 def compile_runners(spec: "BrakingSpec") -> float:
     """Compile every controller's executable for the spec's block (concurrently: XLA compiles
     release the GIL, so on 2 cores the five compiles take about half their sequential time);
@@ -323,10 +377,15 @@ def compile_runners(spec: "BrakingSpec") -> float:
 
     t0 = time.perf_counter()
     cols = [np.float64(0.0)] * N_COLUMNS
+
+    def one(c):
+        if lapack_safe_devices():
+            batching.compiled(_fn(spec, c), *cols, block_per_device=spec.block)
+        else:
+            _one_device(_fn(spec, c), N_COLUMNS, spec.block)
+
     with ThreadPoolExecutor(len(spec.controllers)) as pool:
-        list(pool.map(lambda c: batching.compiled(_fn(spec, c), *cols,
-                                                  block_per_device=spec.block),
-                      spec.controllers))
+        list(pool.map(one, spec.controllers))
     return time.perf_counter() - t0
 
 
@@ -459,7 +518,7 @@ class BrakingStudy:
 
         b = spec.block
         first, last = lo // b, -(-hi // b)
-        group = b * len(jax.local_devices())
+        group = b * (len(jax.local_devices()) if lapack_safe_devices() else 1)
         parts = []
         with ThreadPoolExecutor(spec.lp_threads) as pool:
             for start in range(first * b, last * b, group):
@@ -482,13 +541,10 @@ class BrakingStudy:
     def _block(self, spec: BrakingSpec, index: np.ndarray, pool) -> dict:
         """Simulate aligned blocks with every controller and queue their LPs on `pool`."""
         from nbody.scenario import scenario_columns
-        from sweeps.engine import batching
 
         arrays = scenario_arrays(spec, index)
         cols = scenario_columns(scenarios_of(spec, arrays))
-        runs = {c: batching.evaluate(_fn(spec, c), *cols, block_per_device=spec.block,
-                                     progress=False)
-                for c in spec.controllers}
+        runs = {c: evaluate(_fn(spec, c), cols, spec.block) for c in spec.controllers}
         ref = runs[spec.controllers[0]]
 
         def stack(name):

@@ -4,10 +4,10 @@
 exactly as the braking study does (``sweeps.studies.braking.draw``: random configuration, push
 1-5 N s, LWR4 velocity limits 1x, activation at 0.3 s, 1.5 s horizon), but from its own seed so
 that the baseline is not tuned on the study's scenarios. For every stiffness and every zeta of
-the grid it brakes them all (one compile: zeta is a shared traced argument of
-``batching.evaluate``) and prints the median and the 90th percentile of the braking time (never
-braked and diverged count as inf); the tuned zeta minimizes the median, ties broken by the p90.
-Paste the result into ``nbody.damping.TUNED_ZETA``.
+the grid it brakes them all (one compile: zeta is a traced column of
+``sweeps.studies.braking.evaluate``) and prints the median and the 90th percentile of the
+braking time (never braked and diverged count as inf); the tuned zeta minimizes the median,
+ties broken by the p90. Paste the result into ``nbody.damping.TUNED_ZETA``.
 """
 
 import argparse
@@ -27,7 +27,6 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
     import reachset  # noqa: F401  (float64)
     from nbody import lwr4
     from nbody.scenario import scenario_columns
-    from sweeps.engine import batching
     from sweeps.studies import braking as bs
 
     shape = bs.BrakingSpec(axes=None, seed=seed, per_cell=per_stiffness, push_min=push[0],
@@ -49,7 +48,7 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
     times = {}
     for zeta in zetas:
         t0 = time.perf_counter()
-        out = batching.evaluate(fn, *cols, block_per_device=block, shared=(np.float64(zeta),))
+        out = bs.evaluate(fn, [*cols, np.full(n_pad, float(zeta))], block)
         times[zeta] = out["braking_time"][:n]
         echo(f"zeta {zeta:4.2f}: {time.perf_counter() - t0:5.1f} s")
     result = {}
