@@ -81,6 +81,16 @@ def test_split_into_calls_and_generated_columns_do_not_change_a_bit():
     _assert_equal(ranged, whole)
 
 
+def test_fewer_devices_change_no_bit():
+    cols = _points(30)
+    fn = jq.point_function(QUANTITIES, physical=True)
+    one = batching.evaluate(fn, *cols, block_per_device=8, max_devices=1)
+    _assert_equal(one, batching.evaluate(fn, *cols, block_per_device=8))
+    zero = np.float64(0.0)
+    assert len(batching.compiled(fn, zero, zero, zero, zero, block_per_device=8,
+                                 max_devices=1).devices) == 1
+
+
 def test_empty_input_keeps_names_dtypes_and_trailing_shape():
     got = batching.evaluate(_toy, np.zeros(0), np.zeros(0), shared=(1.0,), block_per_device=4)
     assert {k: (v.shape, v.dtype) for k, v in got.items()} == {
@@ -101,6 +111,9 @@ def test_bad_arguments():
         batching.evaluate(_toy, np.zeros(3), np.zeros(4), shared=(1.0,), block_per_device=4)
     with pytest.raises(ValueError, match="block_per_device"):
         batching.evaluate(_toy, np.zeros(3), np.zeros(3), shared=(1.0,), block_per_device=0)
+    with pytest.raises(ValueError, match="max_devices"):
+        batching.evaluate(_toy, np.zeros(3), np.zeros(3), shared=(1.0,), block_per_device=2,
+                          max_devices=0)
 
 
 def test_fixed_block_depends_on_the_size_only():

@@ -132,17 +132,21 @@ def _compile(fn: Callable, col_specs: tuple, shared_specs: tuple, block_per_devi
 
 
 def compiled(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
-             compiler_options: dict | None = None) -> Compiled:
+             compiler_options: dict | None = None, max_devices: int | None = None) -> Compiled:
     """`fn` compiled for blocks of `block_per_device` points on each local device (cached per
     fn, block, argument dtypes and shapes, and options). `cols` are example columns (only their
     dtype matters: `np.float64(0)` will do); `compiler_options` go to `jax.jit` (e.g.
-    `reachset.time_optimal.FAST_COMPILE`). `.compile_s` is the compile time of a fresh entry."""
+    `reachset.time_optimal.FAST_COMPILE`). `.compile_s` is the compile time of a fresh entry.
+    `max_devices`: use only the first local devices (e.g. 1 for a pass over a few points whose
+    compile would cost more than it saves; results do not depend on it)."""
     block_per_device = int(block_per_device)
     if block_per_device < 1:
         raise ValueError(f"block_per_device must be >= 1, got {block_per_device}")
+    if max_devices is not None and max_devices < 1:
+        raise ValueError(f"max_devices must be >= 1 or None, got {max_devices}")
     col_specs = tuple(((), _column(c).dtype.str) for c in cols)
     return _compile(fn, col_specs, tuple(_spec(_shared_value(s)) for s in shared),
-                    block_per_device, tuple(jax.local_devices()),
+                    block_per_device, tuple(jax.local_devices()[:max_devices]),
                     tuple(sorted((compiler_options or {}).items())))
 
 
@@ -173,14 +177,15 @@ def _bar(total: int, n: int, progress: bool | None, desc: str | None):
 
 def evaluate_range(fn: Callable, n: int, inputs: Callable, *, block_per_device: int,
                    shared: Sequence = (), progress: bool | None = None, desc: str | None = None,
-                   compiler_options: dict | None = None, processes: bool = False):
+                   compiler_options: dict | None = None, processes: bool = False,
+                   max_devices: int | None = None):
     """`fn` at points 0..n-1 whose columns `inputs(lo, hi)` gives block by block (a tuple of
     1-D arrays of length hi - lo), e.g. a product grid that is never materialized.
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
     engine = compiled(fn, *first, block_per_device=block_per_device, shared=shared,
-                     compiler_options=compiler_options)
+                      compiler_options=compiler_options, max_devices=max_devices)
     if n == 0:
         leaves = [np.zeros((0, *shape), dtype) for shape, dtype in engine.out_leaves]
         return jax.tree_util.tree_unflatten(engine.out_tree, leaves)
@@ -228,7 +233,8 @@ def evaluate_range(fn: Callable, n: int, inputs: Callable, *, block_per_device: 
 
 def evaluate(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
              progress: bool | None = None, desc: str | None = None,
-             compiler_options: dict | None = None, processes: bool = False):
+             compiler_options: dict | None = None, processes: bool = False,
+             max_devices: int | None = None):
     """`jax.vmap(fn)` over equal-length 1-D columns `cols` on this process's devices.
 
     `fn(*scalars, *shared)` gives one point's outputs (a dict, a NamedTuple: any pytree of
@@ -239,6 +245,7 @@ def evaluate(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
     points into calls. Float columns are float64; integer and bool columns keep their dtype.
     `progress`: None shows a bar for large inputs when stderr is a terminal. `processes=True`:
     split the blocks over the processes of a `jax.distributed` run and all-gather.
+    `max_devices`: only the first local devices (see `compiled`).
     """
     columns = [_column(c) for c in cols]
     if not columns:
@@ -249,4 +256,5 @@ def evaluate(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
             raise ValueError(f"columns need equal lengths, got {n} and {c.size} (column {i})")
     return evaluate_range(fn, n, lambda lo, hi: [c[lo:hi] for c in columns],
                           block_per_device=block_per_device, shared=shared, progress=progress,
-                          desc=desc, compiler_options=compiler_options, processes=processes)
+                          desc=desc, compiler_options=compiler_options, processes=processes,
+                          max_devices=max_devices)

@@ -20,7 +20,10 @@ from sweeps.engine import batching
 
 BLOCK_PER_DEVICE = 8192  # at most this many states per device and call (bounds memory)
 BLOCK_QUANTUM = 512  # block sizes are multiples of this: few distinct shapes, little padding
-WINDOW_BLOCK_PER_DEVICE = 256  # states per device and call of a later window (few states)
+# Later windows: few states (those that need them), so one device and blocks of 256: one compile
+# instead of one per device (the solver's compile is tens of seconds).
+WINDOW_BLOCK_PER_DEVICE = 256
+WINDOW_DEVICES = 1
 PROGRESS_MIN_STATES = 1 << 16
 
 
@@ -38,7 +41,8 @@ def later_windows(v, p, sqrt_esl, delta, j0) -> Solution:
     """Window j0 of the states (v, p) of one joint (the solve of the window driver)."""
     return batching.evaluate(time_optimal.later_window, v, p, shared=(sqrt_esl, delta, j0),
                              block_per_device=WINDOW_BLOCK_PER_DEVICE,
-                             compiler_options=FAST_COMPILE, progress=False)
+                             max_devices=WINDOW_DEVICES, compiler_options=FAST_COMPILE,
+                             progress=False)
 
 
 def solve(problem: str, v, p, sqrt_esl: float, damping: float,
