@@ -34,7 +34,7 @@ def load(data=None) -> xr.Dataset:
     if data is not None:
         with xr.open_dataset(data) as ds:
             return ds.load()
-    from sweeps.cli.sweep import run_sweep
+    from sweeps.engine.runner import run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "design_study.nc"
