@@ -63,8 +63,8 @@ def _event(fn, direction=0.0):
 
 def _first(sol):
     """(time, state, index of the event) of the first event that fired."""
-    hits = [(abs(t[0]), t[0], y[0], i) for i, (t, y) in enumerate(zip(sol.t_events, sol.y_events))
-            if len(t)]
+    events = zip(sol.t_events, sol.y_events, strict=True)
+    hits = [(abs(t[0]), t[0], y[0], i) for i, (t, y) in enumerate(events) if len(t)]
     if not hits:
         raise RuntimeError("no event within the horizon")
     _, t, y, i = min(hits)
