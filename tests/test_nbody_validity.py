@@ -248,3 +248,29 @@ def test_a_registered_controller_is_everywhere(dummy, capsys, tmp_path):
     unregister_controller(dummy)
     assert main(["brake", "--controller", dummy]) == 2
     assert "--controller" in capsys.readouterr().err
+
+
+# --- the one-device fallback of the braking programs -------------------------------------------
+
+def _eig_point(a, b, c):
+    """A per-point LAPACK program (batched eigh and cholesky under vmap), as in the controllers."""
+    m = jnp.array([[2.0 + a, b, 0.0], [b, 3.0, c], [0.0, c, 4.0 + a * a]])
+    return {"w": jnp.linalg.eigh(m)[0], "l": jnp.linalg.cholesky(m)[2, 2]}
+
+
+def test_one_device_fallback_equals_the_batching_layer(monkeypatch):
+    """sweeps.studies.braking.evaluate on its one-device path (taken on several CPU devices with
+    jaxlib < 0.11) gives the bits of batching.evaluate at the same block size."""
+    from sweeps.engine import batching
+    from sweeps.studies import braking as bs
+
+    rng = np.random.default_rng(0)
+    cols = [rng.uniform(0, 1, 37) for _ in range(3)]
+    ref = batching.evaluate(_eig_point, *cols, block_per_device=16, progress=False)
+    monkeypatch.setattr(bs, "lapack_safe_devices", lambda: False)
+    out = bs.evaluate(_eig_point, cols, 16)
+    for name in ref:
+        np.testing.assert_array_equal(out[name], ref[name])
+    monkeypatch.undo()
+    if len(jax.local_devices()) == 1:
+        assert bs.lapack_safe_devices()
