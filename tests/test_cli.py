@@ -120,6 +120,14 @@ def test_bad_joint_input_is_one_line_and_exit_2(args, name, capsys):
       "--u-max", "1e-100"], ["--phi-max", "--u-max"], "sqrt_esl = omega phi_max/u_max = inf"),
     (["--stiffness", "1", "--inertia", "1", "--damping", "0.1", "--phi-max", "1e-300",
       "--u-max", "1e300"], ["--phi-max", "--u-max"], "sqrt_esl = omega phi_max/u_max = 0"),
+    # ... or leaves the supported range of the theory (reachset.joint.SQRT_ESL_RANGE, D range)
+    (["--stiffness", "4", "--inertia", "1", "--damping", "0.1", "--phi-max", "1e4",
+      "--u-max", "2"], ["--phi-max", "--u-max", "supported range"], "sqrt_esl = omega "
+     "phi_max/u_max = 10000 with --stiffness 4, --inertia 1, --phi-max 10000, --u-max 2"),
+    (["--stiffness", "1", "--inertia", "1", "--damping", "0.1", "--phi-max", "1e-4",
+      "--u-max", "1"], ["--phi-max"], "= 0.0001 with"),
+    (["--stiffness", "1", "--inertia", "4", "--joint-damping", "3.9992", *PHYS],
+     ["--joint-damping", "[0, 0.999]"], "D = D_J/(2 sqrt(K_J M)) = 0.9998 with"),
 ])
 def test_overflowing_physical_joint_names_the_options_and_the_derived_value(
         args, names, derived, capsys):
@@ -135,7 +143,7 @@ def test_joint_damping_message_as_documented(capsys):
                  *PHYS]) == 2
     assert one_error_line(capsys) == (
         "reachset: error: --joint-damping: gives D = D_J/(2 sqrt(K_J M)) = 500 with "
-        "--stiffness 1, --inertia 1; D must lie in [0, 1)")
+        "--stiffness 1, --inertia 1; D must lie in [0, 0.999]")
 
 
 def test_joint_damping_where_k_times_m_overflows_is_computed_exactly(capsys):
@@ -147,7 +155,7 @@ def test_joint_damping_where_k_times_m_overflows_is_computed_exactly(capsys):
 
 def test_bad_input_through_the_installed_entry_point():
     code, _, err = run(["info", "--damping", "1.5", "--sqrt-esl", "1"])
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "[0, 1)" in err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "[0, 0.999]" in err
 
 
 # --- output paths, before any compute --------------------------------------------------------

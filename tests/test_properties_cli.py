@@ -201,7 +201,7 @@ def invalid_joint(draw):
         args[i + 1] = draw(BAD_NUMBER)
         return args, name
     if kind == "damping":
-        d = draw(st.one_of(st.floats(1.0, 1e300), st.floats(max_value=-1e-300)))
+        d = draw(st.one_of(st.floats(0.9991, 1e300), st.floats(max_value=-1e-300)))
         return ["--sqrt-esl", "1", "--damping", g(d)], "--damping"
     e_k = draw(st.floats(-300, 300))
     e_m = draw(st.floats(-300, 300))
@@ -211,16 +211,17 @@ def invalid_joint(draw):
                 "--u-max", "1", "--damping", "0.1"], "--stiffness"
     assume(abs(e_k - e_m) / 2 < 149)
     k, m = 10.0 ** e_k, 10.0 ** e_m
-    if kind == "d_from_dj":  # D_J >= 2 sqrt(K M): D >= 1
-        factor = draw(log_uniform(0.0, 300.0))
+    if kind == "d_from_dj":  # D_J > 0.999 * 2 sqrt(K M): D beyond the supported range
+        factor = draw(log_uniform(-0.0002, 300.0))
         dj = 2 * math.sqrt(k) * math.sqrt(m) * factor
         assume(math.isfinite(dj) and dj > 0)
         omega = math.sqrt(k) / math.sqrt(m)
         return ["--stiffness", g(k), "--inertia", g(m), "--phi-max", g(1.0 / omega), "--u-max",
                 "1", "--joint-damping", g(dj)], "--joint-damping"
-    # sqrt_esl = omega phi_max / u_max not a positive float
+    # sqrt_esl = omega phi_max / u_max outside the supported range (1e-3, 1e3), or beyond the
+    # float range altogether
     omega = math.sqrt(k) / math.sqrt(m)
-    e_a = draw(st.one_of(st.floats(309, 600), st.floats(-700, -330)))
+    e_a = draw(st.one_of(st.floats(3.01, 600), st.floats(-700, -3.01)))
     e_u = draw(st.floats(-300, 300))
     e_phi = e_a + e_u - math.log10(omega)
     assume(-307 < e_phi < 308)

@@ -7,7 +7,8 @@ is checked while click parses it (finite, in range). The derived quantities of t
 form (omega, D, sqrt_esl) are then checked too: finite and in the supported range, with a
 message that names the options the user gave and the derived value, e.g.
 
-    --joint-damping: gives D = 500 with --stiffness 1, --inertia 1; D must lie in [0, 1)
+    --joint-damping: gives D = D_J/(2 sqrt(K_J M)) = 500 with --stiffness 1, --inertia 1; D must
+    lie in [0, 0.999]
 """
 
 import math
@@ -16,22 +17,29 @@ import re
 import click
 
 from reachset import Joint
+from reachset import joint as _joint
 from sweeps.cli.validate import BoundedFloat, number
 
+# The theory's supported ranges (reachset.joint, docs/guarantees.md), both ends included.
+SQRT_ESL_RANGE = getattr(_joint, "SQRT_ESL_RANGE", (0.0, math.inf))
+DAMPING_RANGE = getattr(_joint, "DAMPING_RANGE", (0.0, 1.0))
+
 POSITIVE = BoundedFloat(0.0, math.inf, lo_open=True)
-DAMPING_RATIO = BoundedFloat(0.0, 1.0, hi_open=True)
+DAMPING_RATIO = BoundedFloat(*DAMPING_RANGE, hi_open=DAMPING_RANGE[1] >= 1.0)
+SQRT_ESL = BoundedFloat(*SQRT_ESL_RANGE, lo_open=SQRT_ESL_RANGE[0] <= 0.0)
 NONNEGATIVE = BoundedFloat(0.0, math.inf)
 
 JOINT_OPTIONS = [
     click.option("--stiffness", type=POSITIVE, help="K_J [Nm/rad] (physical form)."),
     click.option("--inertia", type=POSITIVE, help="M [kg m^2] (physical form)."),
-    click.option("--damping", type=DAMPING_RATIO, help="Damping ratio D in [0, 1)."),
+    click.option("--damping", type=DAMPING_RATIO,
+                 help=f"Damping ratio D in {DAMPING_RATIO.range_text()}."),
     click.option("--joint-damping", type=NONNEGATIVE,
                  help="D_J [Nms/rad] (physical form, instead of --damping)."),
     click.option("--phi-max", type=POSITIVE, help="Maximum deflection [rad] (physical form)."),
     click.option("--u-max", type=POSITIVE, help="Maximum motor velocity [rad/s] (physical form)."),
-    click.option("--sqrt-esl", type=POSITIVE,
-                 help="sqrt(e_SL) (normalized form, with --damping)."),
+    click.option("--sqrt-esl", type=SQRT_ESL,
+                 help=f"sqrt(e_SL) in {SQRT_ESL.range_text()} (normalized form, with --damping)."),
 ]
 
 DEFAULT_NORMALIZED = {"sqrt_esl": 1.5, "damping": 0.1}
@@ -130,16 +138,17 @@ def _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping) 
             f"[{number(lo)}, {number(hi)}] rad/s")
     if joint_damping is not None:
         d = derived["damping"]
-        if not (math.isfinite(d) and 0 <= d < 1):
+        if not DAMPING_RATIO.contains(d):
             raise click.UsageError(
                 f"--joint-damping: gives D = D_J/(2 sqrt(K_J M)) = {number(d)} with "
-                f"{_given(stiffness=stiffness, inertia=inertia)}; D must lie in [0, 1)")
+                f"{_given(stiffness=stiffness, inertia=inertia)}; D must lie in "
+                f"{DAMPING_RATIO.range_text()}")
         damping = d
     all_given = _given(stiffness=stiffness, inertia=inertia, phi_max=phi_max, u_max=u_max)
-    if not (math.isfinite(a) and a > 0):
+    if not SQRT_ESL.contains(a):
         raise click.UsageError(
             f"--phi-max, --u-max: give sqrt_esl = omega phi_max/u_max = {number(a)} with "
-            f"{all_given}; sqrt_esl must be finite and positive")
+            f"{all_given}; sqrt_esl must lie in {SQRT_ESL.range_text()} (the supported range)")
     if not u_max * (1.0 + a) <= SCALE_MAX:
         raise click.UsageError(
             f"--u-max: gives a maximum joint velocity u_max (1 + sqrt_esl) = "

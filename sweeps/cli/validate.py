@@ -234,6 +234,17 @@ class BoundedFloat(click.ParamType):
     def __init__(self, lo: float = -math.inf, hi: float = math.inf, lo_open=False, hi_open=False):
         self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
 
+    def range_text(self) -> str:
+        """'[0, 0.999]', '(0, inf)': the interval as messages print it."""
+        return self._range()
+
+    def contains(self, x) -> bool:
+        """Whether `x` is a finite number in the interval."""
+        x = float(x)
+        below = x <= self.lo if self.lo_open else x < self.lo
+        above = x >= self.hi if self.hi_open else x > self.hi
+        return math.isfinite(x) and not below and not above
+
     def _range(self) -> str:
         lo = "(" if self.lo_open or math.isinf(self.lo) else "["
         hi = ")" if self.hi_open or math.isinf(self.hi) else "]"
