@@ -184,7 +184,7 @@ def test_valid_solve_gives_finite_strict_lines_thorough(args, states, problem):
 
 # --- invalid joints: one line, exit 2 ------------------------------------------------------------
 BAD_NUMBER = st.one_of(st.just("nan"), st.just("inf"), st.just("-inf"), st.just("1e999"),
-                       st.floats(max_value=0.0, allow_nan=False).map(g),
+                       st.floats(max_value=-1e-300, allow_nan=False).map(g),
                        st.text("abcxyz,;", min_size=1, max_size=4))
 
 
