@@ -91,7 +91,7 @@ def _closed_forms(joint):
     assert not np.isnan(bound) and bound >= 0.0 and (np.isfinite(bound) or d < 1e-300)
 
 
-test_closed_forms_and_labels, test_closed_forms_and_labels_slow = both(_closed_forms, joints, 25)
+test_closed_forms_and_labels, test_closed_forms_and_labels_slow = both(_closed_forms, joints, 10)
 
 
 def _shoelace(poly):

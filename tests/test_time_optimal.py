@@ -262,8 +262,9 @@ def test_batched_equals_looped():
 def test_widen_batch_with_per_state_joint_columns():
     """The host-side window driver as a batching layer calls it: every argument a per-state
     column, the window kernel mapped over a dict of columns (`as_columns` / `from_columns`),
-    padded to a fixed block. It gives what batched_brake gives, at a joint that needs many
-    windows and for two joints in one batch."""
+    padded to a fixed block. It gives what batched_brake gives, for two joints and both signs
+    of the damping in one batch: reaching at a joint that needs many windows (braking (v, -p)
+    with -D) and braking at another."""
     from reachset.time_optimal import as_columns, from_columns, later_window, widen_batch
 
     kernel = jax.jit(jax.vmap(lambda v, p, a, d, j0: as_columns(later_window(v, p, a, d, j0))))
@@ -274,14 +275,14 @@ def test_widen_batch_with_per_state_joint_columns():
         cols = kernel(pad(v), pad(p), pad(a), pad(d), pad(np.full(n, j0)))
         return from_columns({k: np.asarray(c)[:n] for k, c in cols.items()})
 
-    rng = np.random.default_rng(11)
     joints = [EDGES["A=8.3 many half periods"][:2], JOINTS["r2,b1"]]
     xs, a_col, d_col = [], [], []
-    for a, d in joints:
-        pts = _inside(np.asarray(brakable_boundary(a, d)), rng, 8 if a > 5 else 4)
-        xs += pts
+    for (a, d), n, sign in zip(joints, (12, 4), (-1.0, 1.0), strict=True):
+        boundary = reachable_boundary if sign < 0 else brakable_boundary
+        pts = _inside(np.asarray(boundary(a, d)), np.random.default_rng(8), n)
+        xs += [(v, sign * p) for v, p in pts]
         a_col += [a] * len(pts)
-        d_col += [d] * len(pts)
+        d_col += [sign * d] * len(pts)
     xs, a_col, d_col = np.array(xs), np.array(a_col), np.array(d_col)
     first = [batched_brake(xs[k:k + 1, 0], xs[k:k + 1, 1], a_col[k], d_col[k]) for k in
              range(len(xs))]
@@ -296,5 +297,5 @@ def test_widen_batch_with_per_state_joint_columns():
     assert np.array_equal(got.feasible, ref.feasible)
     np.testing.assert_allclose(got.t_f, ref.t_f, rtol=1e-12)
     np.testing.assert_allclose(got.arcs.duration, ref.arcs.duration, atol=1e-12)
-    h = np.pi / np.sqrt(1 - joints[0][1] ** 2)
-    assert ref.t_f[:8].max() > 4 * h  # the first joint needed windows beyond J = 3
+    # some states needed windows beyond J = 3 (slower or infeasible in the first)
+    assert np.any((got.t_f < start.t_f) | (got.feasible & ~start.feasible))
