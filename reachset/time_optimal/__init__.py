@@ -37,6 +37,9 @@ terminal piece and K after an exit (static bounds; j0 = 0 by default); `windows`
 further windows up to MAX_HALF for the states that need them. A state that needs more reports
 infeasible.
 
+Near the origin the candidates lose their digits (absolute tolerances); there the exact two-arc
+path of `reachset.near_origin` is taken, so t_f -> 0 continuously as the state does.
+
 Modules: `geometry` (half-period chains, arc peaks, the spiral test), `candidates` (the families
 and their arc lists), `solver` (`brake_time_optimal`, `reach_time_optimal`), `windows` (the
 window kernels, merge rule and drivers). The root finders are `reachset.roots`.

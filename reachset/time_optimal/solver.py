@@ -39,7 +39,9 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     """Time-optimal braking of (v, p) to the origin under |p| <= sqrt_esl, signed damping delta.
 
     Returns the fastest admissible candidate; feasible = False (t_f = inf) if none exists
-    within the structure bounds, which happens exactly outside B (up to those bounds).
+    within the structure bounds, which happens exactly outside B (up to those bounds). A state
+    braked within `near_origin.T_NEAR` by the unconstrained two-arc path, inside the slab, gets
+    that exact path (`reachset.near_origin`, relative precision: t_f -> 0 with the state).
 
     The enumeration covers j0..j0+n_j half periods before the terminal piece (j0 may be
     traced; n_peak >= j0 + n_j, static, bounds the chain checks). `windows` widens the
