@@ -34,6 +34,11 @@ from nbody.controller import (
 )
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
 
+# The constructor `scenario` shares its name with its module nbody.scenario: bound here, after
+# the module is imported, so that `nbody.scenario` is the function (as before the types moved)
+# and `import nbody.scenario` / `from nbody.scenario import Scenario` still reach the module.
+from nbody.scenario import Scenario, Trajectory, scenario  # noqa: E402  (isort: skip)
+
 _precision.apply()  # float64 whichever of reachset, nbody, sweeps is imported first
 _mjx_quiet.install()  # before MJX is first imported (nbody.simulate, tests, figures)
 
@@ -44,7 +49,6 @@ _LAZY = {
     "metrics": "nbody.braking_metrics", "run_status": "nbody.braking_metrics",
     "STATUS_NAMES": "nbody.braking_metrics",
     "rollout_native": "nbody.native",
-    "Scenario": "nbody.scenario", "Trajectory": "nbody.scenario", "scenario": "nbody.scenario",
     "rollout": "nbody.simulate", "rollout_batch": "nbody.simulate",
 }
 
