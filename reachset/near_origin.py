@@ -92,8 +92,7 @@ def _two_arc(y, p, s1, series, refine):
     q, r = s1 * p, s1 * y
     disc = 2.0 * q * q - 4.0 * r
     t = -q + jnp.sqrt(jnp.maximum(disc, 0.0))
-    tau1 = jnp.maximum(0.5 * (t - q), 0.0)
-    t = jnp.maximum(t, tau1)
+    tau1 = 0.5 * (t - q)  # tau1 < 0 or tau1 > T: this s1 has no path (checked below)
 
     def residual(tau1, t):
         k_t, dk_t = _k_and_dk(t, series)
@@ -127,14 +126,22 @@ def near_origin_brake(v, p, delta) -> NearOrigin:
     delta = jnp.asarray(delta, float)
     series = _series(delta)
     v, p = jnp.asarray(v, float), jnp.asarray(p, float)
-    y = v - 2.0 * delta * p
-    # Below |y|, p^2 ~ 1e-200 (T < 1e-100) the double integrator is exact to rounding; it is
-    # solved in coordinates scaled by the exact power of two lam (y lam^2, p lam, T lam), so
-    # that nothing underflows, down to the smallest subnormal state.
-    tiny = jnp.maximum(jnp.abs(y), p * p) < 1e-200
-    lam = jnp.where(tiny, 2.0 ** 333, 1.0)
+    # Below sqrt|y|, |p| ~ 1e-100 (T < 1e-100) the double integrator is exact to rounding; it
+    # is solved in coordinates scaled by an exact power of two lam ~ 1 / max(sqrt|y|, |p|)
+    # (y lam^2, p lam, T lam are then O(1)), so that nothing underflows (p^2 would). y itself
+    # is formed from the state scaled by mu = 2^500 (exact), so that it is never subnormal
+    # (XLA flushes subnormals to zero). Elsewhere mu = lam = 1 and nothing changes.
+    small = jnp.maximum(jnp.abs(v), jnp.abs(p)) < 1e-100
+    mu, root_mu = jnp.where(small, 2.0 ** 500, 1.0), jnp.where(small, 2.0 ** 250, 1.0)
+    v_mu, p_mu = v * mu, p * mu
+    y_mu = v_mu - 2.0 * delta * p_mu
+    size = jnp.maximum(jnp.sqrt(jnp.abs(y_mu)) / root_mu, jnp.abs(p_mu) / mu)
+    tiny = size < 1e-100
+    lam = jnp.where(tiny, jnp.exp2(-jnp.round(jnp.log2(jnp.where(tiny, size, 1.0)))), 1.0)
+    lam = jnp.where(size > 0.0, lam, 1.0)
+    y_s, p_s = (y_mu * (lam / mu)) * lam, p_mu * (lam / mu)
     signs = jnp.array([1.0, -1.0])
-    tau1, t, ok = jax.vmap(lambda s: _two_arc(y * lam * lam, p * lam, s, series, ~tiny))(signs)
+    tau1, t, ok = jax.vmap(lambda s: _two_arc(y_s, p_s, s, series, ~tiny))(signs)
     tau1, t = tau1 / lam, t / lam
     t = jnp.where(ok, t, jnp.inf)
     i = jnp.argmin(t)

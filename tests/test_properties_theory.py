@@ -241,10 +241,15 @@ test_time_optimal_replays, test_time_optimal_replays_slow = both(_time_optimal, 
 
 
 def _double_integrator_time(y, p):
-    """Minimum time of y'' = s, |s| <= 1, from (y, p) to rest (the model near the origin)."""
+    """Minimum time of y'' = s, |s| <= 1, from (y, p) to rest (the model near the origin);
+    in units of sigma = max(sqrt|y|, |p|), since T(sigma^2 y, sigma p) = sigma T(y, p)."""
+    sigma = max(math.sqrt(abs(y)), abs(p))
+    if sigma == 0.0:
+        return 0.0
+    y, p = y / sigma / sigma, p / sigma
     if y + p * abs(p) / 2 > 0:
-        return p + 2.0 * math.sqrt(y + p * p / 2)
-    return -p + 2.0 * math.sqrt(-y + p * p / 2)
+        return sigma * (p + 2.0 * math.sqrt(y + p * p / 2))
+    return sigma * (-p + 2.0 * math.sqrt(-y + p * p / 2))
 
 
 def _continuity(args):
@@ -252,17 +257,18 @@ def _continuity(args):
     eps = 10.0 ** log_eps
     solve = SOLVERS[problem][0]
     x = eps * np.array([math.cos(angle), math.sin(angle)])
+    x = np.where(np.abs(x) < np.finfo(float).tiny, 0.0, x)  # XLA flushes subnormals to zero
     sol = solve(np.array([x[0]]), np.array([x[1]]), a, d)
     t_f = float(sol.t_f[0])
     assert bool(sol.feasible[0]) and np.isfinite(t_f), (problem, a, d, x)
+    if not np.any(x):
+        assert t_f == 0.0
+        return
     # reaching x is braking (v, -p) with damping -D; near the origin both are the double
     # integrator in y = v - 2 delta p, with relative corrections O(t)
     delta, p = (d, x[1]) if problem == "brake" else (-d, -x[1])
     y = x[0] - 2.0 * delta * p
     t_di = _double_integrator_time(y, p)
-    if np.abs(x).max() < np.finfo(float).tiny:  # XLA flushes subnormal states to the origin
-        assert 0.0 <= t_f <= t_di * (1 + 1e-9)
-        return
     # where the double integrator's path stays well inside the slab it is the answer, with
     # relative corrections O(t); its peak |p| is |p| plus the first arc's duration
     first = 0.5 * (t_di - abs(p)) + abs(p)
@@ -285,14 +291,13 @@ _unconstrained = jax.jit(brake_unconstrained)
 def _unconstrained_continuity(args):
     d, angle, log_eps = args
     x = 10.0 ** log_eps * np.array([math.cos(angle), math.sin(angle)])
+    x = np.where(np.abs(x) < np.finfo(float).tiny, 0.0, x)  # XLA flushes subnormals to zero
+    assume(np.any(x != 0.0))
     sol = _unconstrained(x[0], x[1], d)
     t_f = float(sol.t_f)
     t_di = _double_integrator_time(x[0] - 2.0 * d * x[1], x[1])
     assert np.isfinite(t_f) and float(sol.tau1) >= 0 and float(sol.tau_final) >= 0
-    if np.abs(x).max() < np.finfo(float).tiny:  # XLA flushes subnormal states to the origin
-        assert 0.0 <= t_f <= t_di * (1 + 1e-9)
-    else:
-        assert abs(t_f / t_di - 1.0) <= 5.0 * t_di + 1e-9, (d, x, t_f, t_di)
+    assert abs(t_f / t_di - 1.0) <= 5.0 * t_di + 1e-9, (d, x, t_f, t_di)
 
 
 test_unconstrained_continuous_at_origin, test_unconstrained_continuous_at_origin_slow = both(
