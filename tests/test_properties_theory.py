@@ -237,7 +237,7 @@ def _time_optimal(args):
 
 states = st.tuples(joints, st.sampled_from(["brake", "reach"]), st.integers(0, 10 ** 6),
                    st.one_of(st.floats(0.01, 0.97), st.floats(1.04, 1.5)))
-test_time_optimal_replays, test_time_optimal_replays_slow = both(_time_optimal, states)
+test_time_optimal_replays, test_time_optimal_replays_slow = both(_time_optimal, states, 4)
 
 
 def _double_integrator_time(y, p):
