@@ -60,6 +60,17 @@ class Metrics(NamedTuple):
     max_command_excess: jnp.ndarray
 
 
+def settle_step(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACTION, peaks=None):
+    """The step from which the run stays braked (``braking_time`` = settle_step dt -
+    activation_time); n_steps if it never settles. Same arguments as ``braking_time``."""
+    n = qdot_peak.shape[-1]
+    k = jnp.arange(n)
+    ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
+    above = (qdot_peak >= fraction * ref_qdot) | (phi_peak >= fraction * ref_phi)
+    above = above | (k * dt < activation_time)
+    return jnp.max(jnp.where(above, k, -1)) + 1
+
+
 def braking_time(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACTION, peaks=None):
     """First time after activation [s] from which max_i |qdot_i| and max_i |phi_i| both stay
     below ``fraction`` of their peaks over the whole run (push included); inf if the last sample

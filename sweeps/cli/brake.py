@@ -30,7 +30,7 @@ import click
 import numpy as np
 
 from nbody import lwr4
-from nbody.braking_metrics import DIVERGED, STATUS_NAMES, status_attrs, status_counts
+from nbody.braking_metrics import BRAKED, DIVERGED, STATUS_NAMES, status_attrs, status_counts
 from nbody.controller import CONTROLLERS
 from sweeps.cli.validate import (
     BoundedFloat,
@@ -194,7 +194,7 @@ def memory_estimate(p) -> float:
 
 def _per_run(controller, feedback, n_steps, record_every, gravity, series):
     """One run as a function of its Scenario's scalars (for ``batching.evaluate``)."""
-    from nbody.braking_metrics import metrics
+    from nbody.braking_metrics import metrics, settle_step
     from nbody.scenario import scenario_from_scalars
     from nbody.simulate import rollout
 
@@ -204,7 +204,8 @@ def _per_run(controller, feedback, n_steps, record_every, gravity, series):
         sc = scenario_from_scalars(*scalars)
         traj = rollout(mx, sc, controller=controller, feedback=feedback, n_steps=n_steps,
                        record_every=record_every)
-        out = {"metrics": metrics(traj, sc.activation_time, lwr4.DT)}
+        out = {"metrics": metrics(traj, sc.activation_time, lwr4.DT),
+               "settle": settle_step(traj.qdot_peak, traj.phi_peak, sc.activation_time, lwr4.DT)}
         if series:
             out["series"] = (traj.q, traj.qdot, traj.theta_d, traj.u)
         return out
@@ -244,10 +245,16 @@ def run_batch(p, feedback):
         devices = len(jax.local_devices()) if lapack_safe_devices() else 1
         block = batching.fixed_block(-(-p["batch"] // devices), BLOCK_PER_DEVICE)
         out = evaluate(_RUNNERS[key], scenario_columns(scs), block)
-        return scs, out.get("series"), Metrics(*out["metrics"])
+        met = Metrics(*out["metrics"])
+        # a braked run's time as the host computes it (settle step * DT - activation, float64),
+        # not as XLA fused it inside the program: the same bits as the engine-agnostic metrics
+        braked = met.status == BRAKED
+        host = out["settle"] * lwr4.DT - scs.activation_time
+        met = met._replace(braking_time=np.where(braked, host, met.braking_time))
+        return scs, out.get("series"), met
     from nbody.native import rollout_native
 
-    one = jax.jit(jax.vmap(lambda tr, a: metrics(tr, a, lwr4.DT)))
+    one = jax.vmap(lambda tr, a: metrics(tr, a, lwr4.DT))  # eager, op by op, as always
     parts, recorded = [], []
     for lo in range(0, p["batch"], BLOCK_PER_DEVICE):
         part = Scenario(*(x[lo:lo + BLOCK_PER_DEVICE] for x in scs))
