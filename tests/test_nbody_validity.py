@@ -259,8 +259,9 @@ def _eig_point(a, b, c):
 
 
 def test_one_device_fallback_equals_the_batching_layer(monkeypatch):
-    """sweeps.studies.braking.evaluate on its one-device path (taken on several CPU devices with
-    jaxlib < 0.11) gives the bits of batching.evaluate at the same block size."""
+    """sweeps.studies.braking.evaluate on one device (its path on several CPU devices with
+    jaxlib < 0.11: batching's max_devices=1) gives the bits of batching.evaluate on every device
+    at the same block size."""
     from sweeps.engine import batching
     from sweeps.studies import braking as bs
 

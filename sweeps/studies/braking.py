@@ -334,36 +334,18 @@ def lapack_safe_devices() -> bool:
     return (major, minor) >= (0, 11)
 
 
-@cache
-def _one_device(fn, n_cols: int, block: int):
-    """fn vmapped and compiled for blocks of `block` points on the default device only."""
-    import jax
-
-    shapes = [jax.ShapeDtypeStruct((block,), np.float64)] * n_cols
-    return jax.jit(jax.vmap(fn)).lower(*shapes).compile()
+def _max_devices():
+    return None if lapack_safe_devices() else 1
 
 
 def evaluate(fn, cols, block: int) -> dict:
-    """``batching.evaluate`` of fn over the columns (block points per device), or, where
-    several CPU devices would hang in LAPACK (``lapack_safe_devices``), the same program on one
-    device, block by block (the same executable as batching's one-device one, so the same bits:
-    a point's result depends on the block size only)."""
-    import jax
-
+    """``batching.evaluate`` of fn over the columns, `block` points per device, on every local
+    device, or on one where several CPU devices would hang in LAPACK (``lapack_safe_devices``).
+    A point's result depends on the block size only, so both give the same bits."""
     from sweeps.engine import batching
 
-    if lapack_safe_devices():
-        return batching.evaluate(fn, *cols, block_per_device=block, progress=False)
-    run = _one_device(fn, len(cols), block)
-    n = len(cols[0])
-    parts = []
-    for lo in range(0, n, block):
-        hi = min(lo + block, n)
-        padded = [np.pad(np.asarray(c, np.float64)[lo:hi], (0, block - (hi - lo)), mode="edge")
-                  for c in cols]
-        out = run(*padded)
-        parts.append(jax.tree.map(lambda x, m=hi - lo: np.asarray(x)[:m], out))
-    return jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    return batching.evaluate(fn, *cols, block_per_device=block, progress=False,
+                             max_devices=_max_devices())
 
 
 def compile_runners(spec: "BrakingSpec") -> float:
@@ -379,10 +361,8 @@ def compile_runners(spec: "BrakingSpec") -> float:
     cols = [np.float64(0.0)] * N_COLUMNS
 
     def one(c):
-        if lapack_safe_devices():
-            batching.compiled(_fn(spec, c), *cols, block_per_device=spec.block)
-        else:
-            _one_device(_fn(spec, c), N_COLUMNS, spec.block)
+        batching.compiled(_fn(spec, c), *cols, block_per_device=spec.block,
+                          max_devices=_max_devices())
 
     with ThreadPoolExecutor(len(spec.controllers)) as pool:
         list(pool.map(one, spec.controllers))
