@@ -39,7 +39,7 @@ from reachset.sets import brakable_boundary, reachable_boundary
 
 N_SEGMENTS = 4  # segments per sequence: at most 3 boundary arcs
 N_PIECES = 20  # event windows per rollout: one per bang arc plus two per contact
-NEWTON_STEPS = 16  # Newton on ln p: 1e-14 on rollouts of every case up to D = 0.97 (12: 1e-7)
+NEWTON_STEPS = 20  # Newton on ln p: 1e-14 on rollouts of every case up to D = 0.999 (16: 1e-6 there)
 # shares of the families (bang-bang, ride-leave, ride-push, random), see `sample_sequence`
 WEIGHTS_BANG_BANG = (0.5, 0.15, 0.15, 0.2)
 WEIGHTS_BOUNDARY = (0.3, 0.25, 0.25, 0.2)
@@ -139,8 +139,8 @@ def _contact_time(p0, dp0, level, lo, hi, ends, dd):
     start (good also at a tangential contact, where p' = 0 at an end). Then Newton on
     ln(p / level), which is concave where p has the sign of the level (ln cos is concave), so
     the iterates approach the root from below without overshoot, also where p grows like
-    exp(D t) (backward in time, D near 1); a step that leaves the bracket is replaced by
-    bisection.
+    exp(D t) (backward in time, D near 1); below half the level, Newton on p - level;
+    a step that leaves the bracket is replaced by bisection (`roots.safeguarded_newton`).
     """
     sgn = jnp.sign(level)
     (p_lo, dp_lo), (p_hi, dp_hi) = ends
@@ -152,8 +152,14 @@ def _contact_time(p0, dp0, level, lo, hi, ends, dd):
     def probe(x):
         p, dp = _deflection(p0, dp0, x, dd)
         ratio = p / level
-        newton = x - jnp.log(jnp.maximum(ratio, 1e-300)) * p / dp
-        return ratio <= 1.0, ratio > 1.0, newton, ratio > 0.0
+        # far below the level (p / level < 1/2, ln undefined or steep), plain Newton on
+        # p - level: p is monotone on the bracket, and ln-Newton from a tiny p, or bisection
+        # from a wide bracket (pi/wd ~ 70 at D = 0.999) to an early contact, would take more
+        # steps than there are
+        near = ratio >= 0.5
+        log_step = jnp.log(jnp.maximum(ratio, 1e-300)) * p / dp
+        newton = x - jnp.where(near, log_step, (p - level) / jnp.where(dp != 0.0, dp, 1.0))
+        return ratio <= 1.0, ratio > 1.0, newton, near | (dp != 0.0)
 
     return roots.safeguarded_newton(probe, lo, hi, lo + s * width, NEWTON_STEPS)[2]
 

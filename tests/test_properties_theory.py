@@ -275,8 +275,9 @@ def _continuity(args):
     if first + abs(p) <= 0.5 * a:
         assert t_f <= 3.0 * math.sqrt(eps) * (1 + 2 * d) + 3 * eps
         assert abs(t_f / t_di - 1.0) <= 5.0 * t_di + 1e-9, (problem, a, d, x, t_f, t_di)
-    else:  # the slab binds: a ride at |p| = A; no faster than without the slab
-        assert t_f >= t_di * (1 - 1e-9)
+    else:  # the slab binds: a ride at |p| = A; no faster than without the slab (whose time
+        # is the double integrator's up to O(t) relative)
+        assert t_f >= t_di * (1 - 5.0 * t_di - 1e-9)
 
 
 near_origin = st.tuples(joints, st.sampled_from(["brake", "reach"]), st.floats(0.0, 2 * math.pi),
