@@ -39,12 +39,15 @@ compute = ["qdot_max"]
 
 BAD = [
     # (replace this, with this, expected key in the message)
-    ("min = 0.1", "min = -1", "axes.sqrt_esl.min: must be > 0"),
+    ("min = 0.1", "min = -1", "axes.sqrt_esl.min: must be in [0.001, 1000]"),
+    ("min = 0.1", "min = 1e-4", "axes.sqrt_esl.min: must be in [0.001, 1000]"),
+    ("max = 5.0", "max = 2e3", "axes.sqrt_esl.max: must be in [0.001, 1000]"),
     ("n = 4", "n = 0", "axes.sqrt_esl.n: must be from 1"),
     ("n = 4", 'n = "4"', "axes.sqrt_esl.n: must be an integer"),
     ("max = 5.0", "max = 0.05", "axes.sqrt_esl.max: must be above min"),
     ("log = true", "log = true, step = 2", "axes.sqrt_esl.step: unknown key"),
-    ("[0.0, 0.3]", "[0.0, 1.0]", "axes.damping[1]: must be in [0, 1)"),
+    ("[0.0, 0.3]", "[0.0, 1.0]", "axes.damping[1]: must be in [0, 0.999]"),
+    ("[0.0, 0.3]", "[0.0, 0.9995]", "axes.damping[1]: must be in [0, 0.999]"),
     ("log = true", 'random = "uniform"', 'axes.sqrt_esl.random: random axes need combine = "zip"'),
     ("log = true", 'random = "normal"', "axes.sqrt_esl.random: must be"),
     ("[0.0, 0.3]", "[0.3, 0.0]", "axes.damping: values of a product axis must be strictly"),
@@ -82,6 +85,10 @@ BAD_PHYSICAL = [
     ("joint_damping = 2.0", "joint_damping = 2.0\ndamping = 0.1", "joint.damping: give exactly"),
     ("joint_damping = 2.0", "joint_damping = 30.0", "joint.joint_damping: gives a damping ratio"),
     ("u_max = 2.0", "", "joint.u_max: missing"),
+    # derived sqrt(e_SL) = sqrt(K/M) phi_max / u_max at the corners of the stiffness axis
+    ("phi_max = 0.05", "phi_max = 1e-5", "joint.phi_max: gives sqrt(e_SL)"),
+    ("phi_max = 0.05", "phi_max = 80.0", "joint.phi_max: gives sqrt(e_SL)"),
+    ("max = 1000.0", "max = 1e12", "joint.phi_max: gives sqrt(e_SL)"),
     ("phi_max = 0.05", "phi_max = [0.05]", "joint.phi_max: must be a single number"),
 ]
 

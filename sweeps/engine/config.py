@@ -35,6 +35,8 @@ import numpy as np
 import pydantic
 from pydantic import AfterValidator, ConfigDict, Field
 
+from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
+
 MAX_POINTS = 10**9
 MAX_AXIS = 10**8
 DEFAULT_SEED = 0
@@ -232,6 +234,10 @@ class Bounds(NamedTuple):
 POSITIVE = Bounds(lambda x: 0.0 < x < math.inf, "must be > 0 and finite")
 DAMPING = Bounds(lambda x: 0.0 <= x < 1.0, "must be in [0, 1)")
 NONNEGATIVE = Bounds(lambda x: 0.0 <= x < math.inf, "must be >= 0 and finite")
+# The theory's supported ranges (reachset.joint; docs/guarantees.md), for normalized joints.
+_A, _D = SQRT_ESL_RANGE, DAMPING_RANGE
+SUPPORTED_SQRT_ESL = Bounds(lambda x: _A[0] <= x <= _A[1], f"must be in [{_A[0]:g}, {_A[1]:g}]")
+SUPPORTED_DAMPING = Bounds(lambda x: _D[0] <= x <= _D[1], f"must be in [{_D[0]:g}, {_D[1]:g}]")
 
 
 class AxisRange(StrictModel):
@@ -430,7 +436,8 @@ def config_hash(doc: dict) -> str:
     return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:16]
 
 
-__all__ = ["AxisRange", "Axes", "Bounds", "ConfigError", "DAMPING", "DEFAULT_SEED", "Field",
+__all__ = ["SUPPORTED_DAMPING", "SUPPORTED_SQRT_ESL",
+           "AxisRange", "Axes", "Bounds", "ConfigError", "DAMPING", "DEFAULT_SEED", "Field",
            "NONNEGATIVE", "Number", "POSITIVE", "StrictModel", "SweepSection", "SweepTable",
            "axes_model", "axis", "between", "check_keys", "check_value", "config_error", "get",
            "parse_axes", "read", "sweep_table", "table_of", "validate", "where"]

@@ -6,12 +6,16 @@ exact end points (`np.linspace` and `np.geomspace` pin both ends). Every axis is
 increasing. Bad input is a `click.UsageError` naming the option and the allowed form and range.
 """
 
-import math
 from collections.abc import Callable
 from typing import NamedTuple, NoReturn
 
 import click
 import numpy as np
+
+from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
+
+_A_LO, _A_HI = SQRT_ESL_RANGE
+_D_LO, _D_HI = DAMPING_RANGE
 
 MAX_AXIS_POINTS = 10**8
 
@@ -24,8 +28,11 @@ class Axis(NamedTuple):
     valid: Callable[[float], bool]
 
 
-SQRT_ESL = Axis("--sqrt-esl", "sqrt(e_SL) > 0 and finite", lambda x: 0.0 < x < math.inf)
-DAMPING = Axis("--damping", "D in [0, 1)", lambda x: 0.0 <= x < 1.0)
+# The supported ranges of the theory (reachset.SQRT_ESL_RANGE, DAMPING_RANGE; docs/guarantees.md):
+# outside them some constructions lose accuracy, so a grid may not reach beyond them either.
+SQRT_ESL = Axis("--sqrt-esl", f"sqrt(e_SL) in [{_A_LO:g}, {_A_HI:g}]",
+                lambda x: _A_LO <= x <= _A_HI)
+DAMPING = Axis("--damping", f"D in [{_D_LO:g}, {_D_HI:g}]", lambda x: _D_LO <= x <= _D_HI)
 
 FORMS = "a comma list like 0.1,0.5,2 or MIN:MAX:N"
 

@@ -20,12 +20,14 @@ from typing import NamedTuple
 
 import numpy as np
 
+from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
 from sweeps.engine import batching
 from sweeps.engine.config import (
-    DAMPING,
     DEFAULT_SEED,
     NONNEGATIVE,
     POSITIVE,
+    SUPPORTED_DAMPING,
+    SUPPORTED_SQRT_ESL,
     Axes,
     ConfigError,
     axis,
@@ -37,8 +39,8 @@ from sweeps.engine.config import (
 from sweeps.studies import joint_quantities as jq
 from sweeps.studies.joint_quantities import PROBLEMS
 
-NORMALIZED = {"sqrt_esl": POSITIVE, "damping": DAMPING}
-PHYSICAL = {"stiffness": POSITIVE, "inertia": POSITIVE, "damping": DAMPING,
+NORMALIZED = {"sqrt_esl": SUPPORTED_SQRT_ESL, "damping": SUPPORTED_DAMPING}
+PHYSICAL = {"stiffness": POSITIVE, "inertia": POSITIVE, "damping": SUPPORTED_DAMPING,
             "joint_damping": NONNEGATIVE, "phi_max": POSITIVE, "u_max": POSITIVE}
 ALL_PARAMS = NORMALIZED | PHYSICAL
 MAX_STATES = 64
@@ -131,23 +133,56 @@ def _options(spec: JointSpec) -> jq.Options:
     return jq.Options(spec.physical, spec.states, spec.problems)
 
 
-def _check_damping_ratio(spec: JointSpec) -> None:
-    """With joint_damping the ratio D = D_J / (2 sqrt(K_J M)) must stay below 1 at every point."""
-    if not spec.physical or "damping" in spec.axes.names or "damping" in spec.fixed:
-        return
-    ext = {n: (v.min(), v.max()) for n, v in spec.axes.values.items()}
-
-    def get_(n, i):
-        return ext[n][i] if n in ext else spec.fixed[n]
-
+def _check_supported(spec: JointSpec) -> None:
+    """Every point's derived sqrt_esl and D lie in the theory's supported ranges
+    (reachset.joint.SQRT_ESL_RANGE, DAMPING_RANGE). Both are monotone in each physical parameter,
+    so a product sweep attains its extremes at the corners of the axis box; a zip sweep's points
+    are all checked."""
+    if not spec.physical:
+        return  # normalized axes and values are checked against the ranges when parsed
     if spec.axes.combine == "zip":
-        d = _normalize(spec, 0, spec.axes.size())[1].max()
+        a, d, omega = _derived(spec, spec.axes.points(0, spec.axes.size()), spec.axes.size())
     else:
-        d = get_("joint_damping", 1) / (2 * np.sqrt(get_("stiffness", 0) * get_("inertia", 0)))
-    if d >= 1.0:
-        key = "axes.joint_damping" if "joint_damping" in ext else "joint.joint_damping"
-        raise ConfigError(key, f"gives a damping ratio D = D_J / (2 sqrt(K_J M)) up to {d:.4g}; "
-                          "the theory needs D < 1")
+        names = list(spec.axes.names)
+        ext = [(spec.axes.values[n].min(), spec.axes.values[n].max()) for n in names]
+        corners = np.array(np.meshgrid(*ext, indexing="ij")).reshape(len(names), -1)
+        pts = dict(zip(names, corners, strict=True))
+        a, d, omega = _derived(spec, pts, corners.shape[1])
+    with np.errstate(all="ignore"):
+        if not np.all(np.isfinite(omega)) or not np.all(omega > 0):
+            raise ConfigError(_key(spec, "stiffness"), "stiffness / inertia give a non-finite "
+                              "eigenfrequency omega = sqrt(K_J / M) at some point")
+    a_lo, a_hi = SQRT_ESL_RANGE
+    if not (np.all(np.isfinite(a)) and a.min() >= a_lo and a.max() <= a_hi):
+        raise ConfigError(_key(spec, "phi_max"),
+                          f"gives sqrt(e_SL) = omega phi_max / u_max from {np.nanmin(a):.6g} "
+                          f"to {np.nanmax(a):.6g}; the supported range is "
+                          f"[{a_lo:g}, {a_hi:g}]")
+    d_lo, d_hi = DAMPING_RANGE
+    if not (np.all(np.isfinite(d)) and d.min() >= d_lo and d.max() <= d_hi):
+        name = "damping" if "damping" in spec.axes.names or "damping" in spec.fixed else \
+            "joint_damping"
+        raise ConfigError(_key(spec, name),
+                          f"gives a damping ratio D = D_J / (2 sqrt(K_J M)) up to "
+                          f"{np.nanmax(d):.6g}; the supported range is [{d_lo:g}, {d_hi:g}]")
+
+
+def _key(spec: JointSpec, name: str) -> str:
+    return f"axes.{name}" if name in spec.axes.names else f"joint.{name}"
+
+
+def _derived(spec: JointSpec, pts: dict, n: int):
+    """(sqrt_esl, D, omega) of physical points given as columns `pts` (fixed values filled in)."""
+
+    def val(name):
+        return pts[name] if name in pts else np.full(n, spec.fixed[name])
+
+    k, m, phi, u = val("stiffness"), val("inertia"), val("phi_max"), val("u_max")
+    with np.errstate(all="ignore"):
+        omega = np.sqrt(k / m)
+        has_ratio = "damping" in pts or "damping" in spec.fixed
+        d = val("damping") if has_ratio else val("joint_damping") / (2.0 * np.sqrt(k * m))
+        return omega * phi / u, d, omega
 
 
 def _normalize(spec: JointSpec, lo: int, hi: int):
@@ -160,11 +195,8 @@ def _normalize(spec: JointSpec, lo: int, hi: int):
     if not spec.physical:
         one = np.ones(hi - lo)
         return val("sqrt_esl"), val("damping"), one, one
-    k, m, phi, u = val("stiffness"), val("inertia"), val("phi_max"), val("u_max")
-    omega = np.sqrt(k / m)
-    has_ratio = "damping" in pts or "damping" in spec.fixed
-    d = val("damping") if has_ratio else val("joint_damping") / (2.0 * np.sqrt(k * m))
-    return omega * phi / u, d, omega, u
+    a, d, omega = _derived(spec, pts, hi - lo)
+    return a, d, omega, val("u_max")
 
 
 class JointStudy:
@@ -181,7 +213,7 @@ class JointStudy:
         physical = _mode(set(axes.names) | set(fixed))
         quantities, states, problems = _quantities(doc, physical)
         spec = JointSpec(axes, fixed, physical, quantities, states, problems)
-        _check_damping_ratio(spec)
+        _check_supported(spec)
         return spec
 
     def size(self, spec: JointSpec) -> int:
