@@ -166,6 +166,7 @@ def test_feasible_exactly_inside_the_exact_sets():
             assert not np.any(sol.feasible[outer]), (problem, a, d)
 
 
+@pytest.mark.slow  # the two drivers share one kernel set; ~60 s each on 2 cores
 def test_windows_in_one_traced_function_equal_widen():
     """reach_time_optimal_windows (a while loop over windows, for vmapping over joints too)
     gives what batched_reach's host-side widen gives, at a joint that needs many windows."""
@@ -259,6 +260,7 @@ def test_batched_equals_looped():
     assert windows_used  # some state needed a window beyond the first
 
 
+@pytest.mark.slow  # the two drivers share one kernel set; ~60 s each on 2 cores
 def test_widen_batch_with_per_state_joint_columns():
     """The host-side window driver as a batching layer calls it: every argument a per-state
     column, the window kernel mapped over a dict of columns (`as_columns` / `from_columns`),
