@@ -30,8 +30,10 @@ def simulate():
     from reachset.feedback import brake_feedback
 
     push = PUSH * np.array([1.0, 1.0, 0.0]) / np.sqrt(2.0)
-    sc = jax.tree.map(lambda x: x[None], scenario(
-        lwr4.HOME, push, activation_time=ACTIVATION, push_duration=PUSH_DURATION))
+    sc = jax.tree.map(
+        lambda x: x[None],
+        scenario(lwr4.HOME, push, activation_time=ACTIVATION, push_duration=PUSH_DURATION),
+    )
     n = round(DURATION / lwr4.DT)
     tr = rollout_native(lwr4.model(), sc, controller=CONTROLLER, feedback=brake_feedback, n_steps=n)
     bt = float(metrics(jax.tree.map(lambda x: x[0], tr), ACTIVATION, lwr4.DT).braking_time)
@@ -47,8 +49,14 @@ def from_file(path):
     p = json.loads(ds.attrs["parameters"])
     global ACTIVATION
     ACTIVATION = p["activation_time"]
-    return (ds.time.values, ds.q.values, ds.theta_d.values, ds.qdot.values,
-            float(ds.braking_time), p["controller"])
+    return (
+        ds.time.values,
+        ds.q.values,
+        ds.theta_d.values,
+        ds.qdot.values,
+        float(ds.braking_time),
+        p["controller"],
+    )
 
 
 def main(out_dir="figures", data=None):
@@ -73,11 +81,16 @@ def main(out_dir="figures", data=None):
             ax.axvline(ACTIVATION + bt, color="0.4", lw=0.8, ls=":")
     axes[0].legend(loc="upper right", ncol=4, fontsize=8)
     axes[-1].set_xlabel("time t [s]")
-    braked = f"braked (1% of peak) {1e3 * bt:.0f} ms after activation" if np.isfinite(bt) \
+    braked = (
+        f"braked (1% of peak) {1e3 * bt:.0f} ms after activation"
+        if np.isfinite(bt)
         else "not braked within the run"
-    axes[0].set_title(f"Fig. 13 analog: LWR4-like arm, K = 200 Nm/rad, D = 0, controller "
-                      f"'{controller}'\nactivation at {ACTIVATION:g} s (black), {braked} (dotted)",
-                      fontsize=9.5)
+    )
+    axes[0].set_title(
+        f"Fig. 13 analog: LWR4-like arm, K = 200 Nm/rad, D = 0, controller "
+        f"'{controller}'\nactivation at {ACTIVATION:g} s (black), {braked} (dotted)",
+        fontsize=9.5,
+    )
     return common.save(fig, out_dir, NAME)
 
 

@@ -38,8 +38,9 @@ def load(path):
 
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path}: run `reachset sweep sweeps/examples/braking_study.toml "
-                                f"--out {path}` first")
+        raise FileNotFoundError(
+            f"{path}: run `reachset sweep sweeps/examples/braking_study.toml --out {path}` first"
+        )
     with xr.open_dataset(path) as ds:
         ds = ds.load()
     horizon = json.loads(ds.attrs["parameters"])["scenarios"].get("horizon", 1.5)
@@ -73,31 +74,50 @@ def distributions(ax, ds, horizon):
         series.append(ds.lp_bound.values.ravel())
     n_ctrl = ds.sizes["controller"]
     # a controller's NaN is a diverged run: left out; an optimum's NaN (not computed) as before
-    clipped = [np.minimum(s[~np.isnan(s)] if i < n_ctrl else np.nan_to_num(s, nan=np.inf),
-                          horizon) for i, s in enumerate(series)]
+    clipped = [
+        np.minimum(s[~np.isnan(s)] if i < n_ctrl else np.nan_to_num(s, nan=np.inf), horizon)
+        for i, s in enumerate(series)
+    ]
     clipped = [c if c.size else np.array([np.nan]) for c in clipped]
     palette = colors()
-    box = ax.boxplot(clipped, whis=(5, 95), showfliers=True, patch_artist=True,
-                     flierprops={"markersize": 2, "alpha": 0.4}, medianprops={"color": "k"})
+    box = ax.boxplot(
+        clipped,
+        whis=(5, 95),
+        showfliers=True,
+        patch_artist=True,
+        flierprops={"markersize": 2, "alpha": 0.4},
+        medianprops={"color": "k"},
+    )
     for patch, name in zip(box["boxes"], names, strict=True):
         patch.set_facecolor(palette.get(name, "0.8"))
         patch.set_alpha(0.8)
     for i, s in enumerate(series, start=1):
         diverged = np.mean(np.isnan(s)) if i <= n_ctrl else 0.0
         if diverged > 0:
-            ax.text(i, -0.02 * horizon, f"{100 * diverged:.1f}% diverged", ha="center", va="top",
-                    fontsize=6.5, color="#d62728")
+            ax.text(
+                i,
+                -0.02 * horizon,
+                f"{100 * diverged:.1f}% diverged",
+                ha="center",
+                va="top",
+                fontsize=6.5,
+                color="#d62728",
+            )
         never = np.mean(np.isposinf(s)) if i <= n_ctrl else np.mean(~np.isfinite(s))
         if never > 0:
             share = f"{100 * never:.0f}" if never >= 0.01 else f"{100 * never:.1f}"
-            ax.text(i, horizon * 1.04, f"{share}%\nnot braked", ha="center", va="bottom",
-                    fontsize=7)
+            ax.text(
+                i, horizon * 1.04, f"{share}%\nnot braked", ha="center", va="bottom", fontsize=7
+            )
     ax.axhline(horizon, color=common.LIMIT, ls="--", lw=0.8)
     ax.set_xticks(range(1, len(names) + 1), names, rotation=20, fontsize=8)
     ax.set_ylabel("braking time after activation [s]")
     ax.set_ylim(0, horizon * 1.22)
-    ax.set_title(f"(a) distributions over {ds.braking_time[..., 0].size} scenarios "
-                 "(box 25-75 %, whiskers 5-95 %)", fontsize=9)
+    ax.set_title(
+        f"(a) distributions over {ds.braking_time[..., 0].size} scenarios "
+        "(box 25-75 %, whiskers 5-95 %)",
+        fontsize=9,
+    )
     ax.grid(True, axis="y", lw=0.3, alpha=0.5)
 
 
@@ -112,12 +132,24 @@ def gap_against(ax, ds, dim, label, log=True):
         x = ds[dim].values
         shown = np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan)  # inf median: not braked
         ax.plot(x, shown, "o-", color=palette.get(c), label=c, lw=1.4, ms=4)
-        ax.fill_between(x, np.minimum(q[:, 0], GAP_TOP), np.minimum(q[:, 2], GAP_TOP),
-                        color=palette.get(c), alpha=0.15)
+        ax.fill_between(
+            x,
+            np.minimum(q[:, 0], GAP_TOP),
+            np.minimum(q[:, 2], GAP_TOP),
+            color=palette.get(c),
+            alpha=0.15,
+        )
     if "decoupled_optimum" in ds and np.isfinite(ds.decoupled_optimum.values).any():
         price = _flat(ds.decoupled_optimum / ds.lp_bound, dim)
-        ax.plot(ds[dim].values, [_quantiles(g)[1] for g in price], "s--", color="#6baed6",
-                lw=1.2, ms=4, label="decoupled optimum (price of decoupling)")
+        ax.plot(
+            ds[dim].values,
+            [_quantiles(g)[1] for g in price],
+            "s--",
+            color="#6baed6",
+            lw=1.2,
+            ms=4,
+            label="decoupled optimum (price of decoupling)",
+        )
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_ylim(0.9, GAP_TOP)
     if log:
@@ -140,11 +172,14 @@ def main(out_dir="figures", data=None):
     if "velocity_limit_scale" in ds.gap.dims:
         gap_against(axes[2], ds, "velocity_limit_scale", "velocity limits [x LWR4]")
         axes[2].set_title("(c) gap against velocity limits: median, band 25-75 %", fontsize=9)
-    axes[1].legend(fontsize=7, loc="upper right", title="(median not drawn where inf)",
-                   title_fontsize=6.5)
-    fig.suptitle("Braking study: LWR4-like arm, random configurations and pushes, D = 0; "
-                 "gap against the coupled linearized optimum (exact-ZOH LP at activation)",
-                 fontsize=10)
+    axes[1].legend(
+        fontsize=7, loc="upper right", title="(median not drawn where inf)", title_fontsize=6.5
+    )
+    fig.suptitle(
+        "Braking study: LWR4-like arm, random configurations and pushes, D = 0; "
+        "gap against the coupled linearized optimum (exact-ZOH LP at activation)",
+        fontsize=10,
+    )
     fig.tight_layout()
     return common.save(fig, out_dir, NAME)
 

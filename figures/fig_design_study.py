@@ -50,8 +50,15 @@ def _plane(ax, ds):
     ax.pcolormesh(k, phi, region, cmap=CMAP, norm=NORM, shading="nearest")
     for r in np.unique(region):
         rows, cols = np.nonzero(region == r)
-        ax.text(k[int(np.median(cols))], phi[int(np.median(rows))], REGION_NAMES[r],
-                ha="center", va="center", fontsize=9, weight="bold")
+        ax.text(
+            k[int(np.median(cols))],
+            phi[int(np.median(rows))],
+            REGION_NAMES[r],
+            ha="center",
+            va="center",
+            fontsize=9,
+            weight="bold",
+        )
     return k, phi
 
 
@@ -64,8 +71,10 @@ def _log_axes(ax, ylabel=r"$\varphi_{max}$ [rad]"):
 
 def _slice_title(what):
     s = SLICE
-    return (f"{what}\n$M$ = {s['inertia']:g} kg m$^2$, $D_J$ = {s['joint_damping']:g} Nms/rad, "
-            f"$u_{{max}}$ = {s['u_max']:g} rad/s")
+    return (
+        f"{what}\n$M$ = {s['inertia']:g} kg m$^2$, $D_J$ = {s['joint_damping']:g} Nms/rad, "
+        f"$u_{{max}}$ = {s['u_max']:g} rad/s"
+    )
 
 
 def _shares(ax, ds):
@@ -73,8 +82,12 @@ def _shares(ax, ds):
     k = ds.stiffness.values
     share = np.stack([(region == r).mean(axis=1) for r in range(9)])
     present = [r for r in range(9) if share[r].any()]
-    ax.stackplot(k, share[present], colors=[REGION_COLORS[r] for r in present],
-                 labels=[REGION_NAMES[r] for r in present])
+    ax.stackplot(
+        k,
+        share[present],
+        colors=[REGION_COLORS[r] for r in present],
+        labels=[REGION_NAMES[r] for r in present],
+    )
     ax.set_xscale("log")
     ax.set_xlim(k[0], k[-1])
     ax.set_ylim(0, 1)
@@ -100,18 +113,26 @@ def figure(ds: xr.Dataset):
     axes[0, 0].set_title(_slice_title("(a) design region"), fontsize=9)
     cut = ds.sel(SLICE)
     qmax = cut.qdot_max.transpose("phi_max", "stiffness").values
-    mesh = axes[0, 1].pcolormesh(cut.stiffness, cut.phi_max, qmax, shading="nearest",
-                                 cmap="viridis", norm=LogNorm())
-    lines = axes[0, 1].contour(cut.stiffness, cut.phi_max, qmax, levels=[2.5, 3, 4, 6, 10, 20],
-                               colors="white", linewidths=0.8)
+    mesh = axes[0, 1].pcolormesh(
+        cut.stiffness, cut.phi_max, qmax, shading="nearest", cmap="viridis", norm=LogNorm()
+    )
+    lines = axes[0, 1].contour(
+        cut.stiffness,
+        cut.phi_max,
+        qmax,
+        levels=[2.5, 3, 4, 6, 10, 20],
+        colors="white",
+        linewidths=0.8,
+    )
     axes[0, 1].clabel(lines, fmt="%g", fontsize=7)
     fig.colorbar(mesh, ax=axes[0, 1], label=r"$\dot q_{max}$ [rad/s]")
     _log_axes(axes[0, 1])
     axes[0, 1].set_title(_slice_title(r"(b) maximum link velocity $\dot q_{max}$"), fontsize=9)
     _shares(axes[1, 0], ds)
     _normalized(axes[1, 1], ds)
-    fig.suptitle("Design study: realistic elastic joints (sweeps/examples/design_study.toml)",
-                 fontsize=11)
+    fig.suptitle(
+        "Design study: realistic elastic joints (sweeps/examples/design_study.toml)", fontsize=11
+    )
     return fig
 
 

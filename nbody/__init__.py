@@ -19,6 +19,7 @@ must be set before jax is imported (``sweeps.engine.xla_env``).
 # isort: off
 from reachset import _precision  # first: the float64 policy before any nbody module runs
 from nbody import _mjx_quiet
+
 # isort: on
 from nbody import lwr4
 from nbody.bounds import algorithm1, modal_input_bounds, predicted_braking_time
@@ -45,11 +46,14 @@ _mjx_quiet.install()  # before MJX is first imported (nbody.simulate, tests, fig
 # The simulation modules import MJX (slow, and it prints to stdout); they load on first use, so
 # that `import nbody` (e.g. by the CLI's other commands) stays light.
 _LAZY = {
-    "Metrics": "nbody.braking_metrics", "braking_time": "nbody.braking_metrics",
-    "metrics": "nbody.braking_metrics", "run_status": "nbody.braking_metrics",
+    "Metrics": "nbody.braking_metrics",
+    "braking_time": "nbody.braking_metrics",
+    "metrics": "nbody.braking_metrics",
+    "run_status": "nbody.braking_metrics",
     "STATUS_NAMES": "nbody.braking_metrics",
     "rollout_native": "nbody.native",
-    "rollout": "nbody.simulate", "rollout_batch": "nbody.simulate",
+    "rollout": "nbody.simulate",
+    "rollout_batch": "nbody.simulate",
 }
 
 
@@ -59,6 +63,7 @@ def __getattr__(name):
 
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'nbody' has no attribute {name!r}")
+
 
 __all__ = [
     "CONTROLLERS",

@@ -31,11 +31,13 @@ REST_PHI = 1e-6  # rad
 
 def status_attrs() -> dict:
     """CF flag attributes of a status variable (int8)."""
-    return {"flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8),
-            "flag_meanings": " ".join(STATUS_NAMES),
-            "long_name": "run status: braked, never braked within the run, diverged (left the "
-                         f"valid range: non-finite, |qdot_i| > {lwr4.QDOT_MAX:g} rad/s or "
-                         f"|phi_i| > {lwr4.PHI_MAX:.4g} rad), at rest (nothing to brake)"}
+    return {
+        "flag_values": np.arange(len(STATUS_NAMES), dtype=np.int8),
+        "flag_meanings": " ".join(STATUS_NAMES),
+        "long_name": "run status: braked, never braked within the run, diverged (left the "
+        f"valid range: non-finite, |qdot_i| > {lwr4.QDOT_MAX:g} rad/s or "
+        f"|phi_i| > {lwr4.PHI_MAX:.4g} rad), at rest (nothing to brake)",
+    }
 
 
 def status_counts(status) -> dict:
@@ -101,8 +103,11 @@ def run_status(settle_time, qdot_peak, phi_peak, peaks=None):
     valid = jnp.all(lwr4.valid_state(qdot_peak, phi_peak, jnp))
     ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
     rest = (ref_qdot <= REST_QDOT) & (ref_phi <= REST_PHI)
-    status = jnp.where(~valid, DIVERGED, jnp.where(
-        rest, AT_REST, jnp.where(jnp.isfinite(settle_time), BRAKED, NEVER_BRAKED)))
+    status = jnp.where(
+        ~valid,
+        DIVERGED,
+        jnp.where(rest, AT_REST, jnp.where(jnp.isfinite(settle_time), BRAKED, NEVER_BRAKED)),
+    )
     time = jnp.where(~valid, jnp.nan, jnp.where(rest, 0.0, settle_time))
     return status.astype(jnp.int8), time
 
@@ -112,5 +117,12 @@ def metrics(traj, activation_time, dt) -> Metrics:
     k_act = jnp.clip(jnp.round(activation_time / dt).astype(int), 0, traj.energy.shape[-1] - 1)
     settle = braking_time(traj.qdot_peak, traj.phi_peak, activation_time, dt)
     status, time = run_status(settle, traj.qdot_peak, traj.phi_peak)
-    return Metrics(time, status, jnp.max(traj.phi_peak), jnp.max(traj.ratio), traj.energy[k_act],
-                   traj.energy[-1], jnp.max(traj.excess))
+    return Metrics(
+        time,
+        status,
+        jnp.max(traj.phi_peak),
+        jnp.max(traj.ratio),
+        traj.energy[k_act],
+        traj.energy[-1],
+        jnp.max(traj.excess),
+    )

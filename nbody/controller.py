@@ -165,8 +165,11 @@ def _balanced_reference(state, Q, K, b_now):
     """
     W = (state.q_ref.T @ K @ Q) ** 2
     ref = jnp.where(state.anchored, W.T @ state.b_ref, b_now)
-    new = BrakeState(jnp.where(state.anchored, state.q_ref, Q),
-                     jnp.where(state.anchored, state.b_ref, b_now), jnp.asarray(True))
+    new = BrakeState(
+        jnp.where(state.anchored, state.q_ref, Q),
+        jnp.where(state.anchored, state.b_ref, b_now),
+        jnp.asarray(True),
+    )
     return ref, new
 
 
@@ -204,8 +207,9 @@ class Controller(NamedTuple):
 _REGISTRY: dict[str, Controller] = {}
 
 
-def register_controller(name: str, law: Callable, *, color: str = "0.3",
-                        description: str = "") -> Controller:
+def register_controller(
+    name: str, law: Callable, *, color: str = "0.3", description: str = ""
+) -> Controller:
     """Add a controller: the one registration that `reachset brake` (its --controller
     choices), the braking study (study.controllers and its default), the figures' colour table
     and the benchmarks pick up. Re-registering a name replaces it."""
@@ -284,8 +288,14 @@ def _decoupled_law(balanced: bool):
             b = _bounds.modal_input_bounds(Q, st.u_max, "paper")
         else:
             amplitude = jnp.hypot(qdot_q, omega * phi_q)
-            b_now = _bounds.modal_input_bounds(Q, st.u_max, "balanced", amplitude=amplitude,
-                                               omega=omega, dt=st.dt if st.sampled else 0.0)
+            b_now = _bounds.modal_input_bounds(
+                Q,
+                st.u_max,
+                "balanced",
+                amplitude=amplitude,
+                omega=omega,
+                dt=st.dt if st.sampled else 0.0,
+            )
             ref, state = _balanced_reference(state, Q, K, b_now)
             b = _bounds.scaled_box_factor(Q, st.u_max, ref) * ref
         c_q = jnp.diagonal(Q.T @ jnp.diag(st.joint_damping) @ Q)
@@ -297,21 +307,52 @@ def _decoupled_law(balanced: bool):
 
 
 # Registration order is the order of the CLI's choices and of the study's default list.
-register_controller("off", _off, color="0.55",
-                    description="no braking: theta_d held (the free oscillation)")
-register_controller("damping-injection", _damping_injection, color="#8c564b",
-                    description="classical baseline: theta_dot_d = -k phi per joint "
-                                "(nbody.damping, gain tuned per stiffness)")
-register_controller("per-joint", _per_joint, color="#ff7f0e",
-                    description="the 1-DOF law per joint with M_ii (no decoupling)")
-register_controller("decoupled", _decoupled_law(False), color="#1f77b4",
-                    description="Fig. 12: decoupled modes, paper box of Algorithm 1")
-register_controller("decoupled-balanced", _decoupled_law(True), color="#2ca02c",
-                    description="Fig. 12 with balanced modal bounds anchored at activation")
+register_controller(
+    "off", _off, color="0.55", description="no braking: theta_d held (the free oscillation)"
+)
+register_controller(
+    "damping-injection",
+    _damping_injection,
+    color="#8c564b",
+    description="classical baseline: theta_dot_d = -k phi per joint "
+    "(nbody.damping, gain tuned per stiffness)",
+)
+register_controller(
+    "per-joint",
+    _per_joint,
+    color="#ff7f0e",
+    description="the 1-DOF law per joint with M_ii (no decoupling)",
+)
+register_controller(
+    "decoupled",
+    _decoupled_law(False),
+    color="#1f77b4",
+    description="Fig. 12: decoupled modes, paper box of Algorithm 1",
+)
+register_controller(
+    "decoupled-balanced",
+    _decoupled_law(True),
+    color="#2ca02c",
+    description="Fig. 12 with balanced modal bounds anchored at activation",
+)
 
 
-def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, u_max, dt,
-                  state=None, *, sampled=True, discretization="euler", damping_gain=None):
+def brake_command(
+    controller,
+    feedback,
+    M,
+    qdot,
+    phi,
+    stiffness,
+    joint_damping,
+    u_max,
+    dt,
+    state=None,
+    *,
+    sampled=True,
+    discretization="euler",
+    damping_gain=None,
+):
     """The controller's motor velocity command for one step (Fig. 12).
 
     Args:
@@ -339,8 +380,22 @@ def brake_command(controller, feedback, M, qdot, phi, stiffness, joint_damping, 
     law = _lookup(controller).law
     n = qdot.shape[0]
     state = initial_state(n) if state is None else state
-    u, state = law(Step(feedback, M, qdot, phi, stiffness, joint_damping, u_max, dt, state,
-                        sampled, discretization, damping_gain))
+    u, state = law(
+        Step(
+            feedback,
+            M,
+            qdot,
+            phi,
+            stiffness,
+            joint_damping,
+            u_max,
+            dt,
+            state,
+            sampled,
+            discretization,
+            damping_gain,
+        )
+    )
     excess = jnp.max(jnp.abs(u) / u_max) - 1.0
     u = jnp.clip(u, -u_max, u_max)
     return Command(u, jnp.max(jnp.abs(u) / u_max), excess), state

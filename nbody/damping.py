@@ -38,6 +38,7 @@ import jax.numpy as jnp
 # (zeta 0.1-0.3 and 1.2-2.0 were worse at every stiffness.)
 TUNED_ZETA = ((50.0, 0.8), (100.0, 0.6), (200.0, 0.6), (400.0, 0.6))
 
+
 def tuned_zeta(stiffness):
     """zeta(K) [-]: the tuned gain, interpolated in log K (constant beyond the table)."""
     k, z = (jnp.asarray(c) for c in zip(*TUNED_ZETA, strict=True))

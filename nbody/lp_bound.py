@@ -111,7 +111,7 @@ class Condensed:
 
     def rows(self, N):
         """(F (nx, N nu), a (nx,)) with x_N = F u + a, u = (u_0, ..., u_{N-1}) stacked."""
-        F = self.impulse[N - 1::-1].transpose(1, 0, 2).reshape(self.free.shape[1], N * self.nu)
+        F = self.impulse[N - 1 :: -1].transpose(1, 0, 2).reshape(self.free.shape[1], N * self.nu)
         return F, self.free[N]
 
 
@@ -154,9 +154,15 @@ def _gauge_lp(cond, N, u_max, tol):
     if eq.any():
         kw |= {"A_eq": np.hstack([F[eq], a[eq, None]]), "b_eq": np.zeros(eq.sum())}
     if ub.any():
-        kw |= {"A_ub": np.vstack([np.hstack([F[ub], (a[ub] - half[ub])[:, None]]),
-                                  np.hstack([-F[ub], (-a[ub] - half[ub])[:, None]])]),
-               "b_ub": np.zeros(2 * ub.sum())}
+        kw |= {
+            "A_ub": np.vstack(
+                [
+                    np.hstack([F[ub], (a[ub] - half[ub])[:, None]]),
+                    np.hstack([-F[ub], (-a[ub] - half[ub])[:, None]]),
+                ]
+            ),
+            "b_ub": np.zeros(2 * ub.sum()),
+        }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", scipy.optimize.OptimizeWarning)
         res = scipy.optimize.linprog(cost, bounds=bounds, method="highs", **kw)
@@ -213,8 +219,22 @@ def min_steps(Ad, Bd, x0, u_max, tol, n_max, n_hint=None, stats=None):
     return hi
 
 
-def braking_bound(M, stiffness, joint_damping, u_max, qdot, phi, dt, *, tol_qdot=0.0,
-                  tol_phi=0.0, t_max=3.0, t_hint=None, stats=None, discretization="zoh"):
+def braking_bound(
+    M,
+    stiffness,
+    joint_damping,
+    u_max,
+    qdot,
+    phi,
+    dt,
+    *,
+    tol_qdot=0.0,
+    tol_phi=0.0,
+    t_max=3.0,
+    t_hint=None,
+    stats=None,
+    discretization="zoh",
+):
     """Minimum time [s] to bring (qdot, phi) into |qdot_i| <= tol_qdot, |phi_i| <= tol_phi
     (exact rest for 0) on the arm frozen at M, by the exact-ZOH LP (or the simulator's step
     map, ``plant``); inf beyond t_max."""

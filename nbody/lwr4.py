@@ -175,8 +175,12 @@ def valid_state(qdot_peak, phi_peak, xp=np):
     """Whether a step is inside the valid range: finite, max_i |qdot_i| <= QDOT_MAX and
     max_i |phi_i| <= PHI_MAX (NaN compares False, so a non-finite state is invalid).
     Works on the full-rate envelopes of ``simulate.Trajectory``; ``xp``: numpy or jax.numpy."""
-    return (qdot_peak <= QDOT_MAX) & (phi_peak <= PHI_MAX) & xp.isfinite(qdot_peak) & xp.isfinite(
-        phi_peak)
+    return (
+        (qdot_peak <= QDOT_MAX)
+        & (phi_peak <= PHI_MAX)
+        & xp.isfinite(qdot_peak)
+        & xp.isfinite(phi_peak)
+    )
 
 
 def fastest_mode(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
@@ -187,8 +191,10 @@ def fastest_mode(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
     M = mass_matrix(q, m)
     Ms = M.reshape(-1, N_JOINTS, N_JOINTS)
     k = np.broadcast_to(np.asarray(stiffness, dtype=float), M.shape[:-1]).reshape(-1, N_JOINTS)
-    w = [np.sqrt(scipy.linalg.eigh(np.diag(ki), Mi, eigvals_only=True).max())
-         for ki, Mi in zip(k, Ms, strict=True)]
+    w = [
+        np.sqrt(scipy.linalg.eigh(np.diag(ki), Mi, eigvals_only=True).max())
+        for ki, Mi in zip(k, Ms, strict=True)
+    ]
     return np.asarray(w).reshape(M.shape[:-2])
 
 
@@ -206,8 +212,7 @@ def step_number(q, stiffness, joint_damping=0.0, m: mujoco.MjModel | None = None
     return fastest_mode(q, stiffness, m) * DT * np.sqrt(1.0 + 2.0 * r / DT)
 
 
-def max_stable_stiffness(q, joint_damping_ratio=0.0,
-                         m: mujoco.MjModel | None = None) -> np.ndarray:
+def max_stable_stiffness(q, joint_damping_ratio=0.0, m: mujoco.MjModel | None = None) -> np.ndarray:
     """The largest uniform stiffness [Nm/rad] with ``step_number`` <= MAX_OMEGA_DT at q (..., 7),
     for joint damping D = joint_damping_ratio * K (0: undamped)."""
     scale = 1.0 + 2.0 * joint_damping_ratio / DT
@@ -247,7 +252,7 @@ def push_energy(q, direction, stiffness, push_duration, m: mujoco.MjModel | None
         m_q, Q = scipy.linalg.eigh(M, np.diag(ki))  # M Q = K Q diag(m_q), Q^T K Q = I (31)
         omega = 1.0 / np.sqrt(m_q)
         impulse = Q.T @ (jac.T @ (di / np.linalg.norm(di)))
-        out[i] = np.sum(impulse**2 / (2.0 * m_q) * np.sinc(omega * push_duration / 2 / np.pi)**2)
+        out[i] = np.sum(impulse**2 / (2.0 * m_q) * np.sinc(omega * push_duration / 2 / np.pi) ** 2)
     return out.reshape(q.shape[:-1])
 
 

@@ -31,8 +31,19 @@ def _dense_m(m, packed):
     return dense + np.tril(dense, -1).transpose(0, 2, 1)
 
 
-def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, record_every=1,
-                   ee_body=None, sampled=True, discretization="euler", nthread=0) -> Trajectory:
+def rollout_native(
+    m,
+    scenarios: Scenario,
+    *,
+    controller,
+    feedback,
+    n_steps,
+    record_every=1,
+    ee_body=None,
+    sampled=True,
+    discretization="euler",
+    nthread=0,
+) -> Trajectory:
     """Simulate a batch of runs (Scenario leaves with a leading batch axis) natively.
 
     Returns a Trajectory of numpy arrays with the layout of ``simulate.rollout_batch``.
@@ -42,9 +53,24 @@ def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, rec
     sc = Scenario(*(np.asarray(x, dtype=float) for x in scenarios))
     nsim, nv, dt = sc.q0.shape[0], m.nv, m.opt.timestep
     ee_body = m.nbody - 1 if ee_body is None else ee_body
-    command = jax.jit(jax.vmap(lambda M, qdot, phi, k, c, u, mem: brake_command(
-        controller, feedback, M, qdot, phi, k, c, u, dt, mem, sampled=sampled,
-        discretization=discretization)))
+    command = jax.jit(
+        jax.vmap(
+            lambda M, qdot, phi, k, c, u, mem: brake_command(
+                controller,
+                feedback,
+                M,
+                qdot,
+                phi,
+                k,
+                c,
+                u,
+                dt,
+                mem,
+                sampled=sampled,
+                discretization=discretization,
+            )
+        )
+    )
     memory = jax.vmap(lambda _: initial_state(m.nv))(jnp.arange(nsim))
     batch = mj_batch.Batch(m, nsim=nsim, nthread=nthread)
     qpos, qvel, packed_m = batch.bind("qpos"), batch.bind("qvel"), batch.bind("M")
@@ -54,8 +80,9 @@ def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, rec
     batch.forward()
     theta_d = sc.q0.copy()
     n_rec = n_steps // record_every
-    env = {k: np.zeros((nsim, n_steps))
-           for k in ("qdot_peak", "phi_peak", "energy", "ratio", "excess")}
+    env = {
+        k: np.zeros((nsim, n_steps)) for k in ("qdot_peak", "phi_peak", "energy", "ratio", "excess")
+    }
     rec = {k: np.zeros((nsim, n_rec, nv)) for k in ("q", "qdot", "theta_d", "u")}
     bad = [int(getattr(mujoco.mjtWarning, f"mjWARN_BAD{x}")) for x in ("QPOS", "QVEL", "QACC")]
     dead = np.zeros(nsim, dtype=bool)  # reset by the engine after a divergence
@@ -70,19 +97,28 @@ def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, rec
             M = _dense_m(m, packed_m)
             phi = theta_d - q
             cmd, new_memory = command(
-                jnp.asarray(M), jnp.asarray(qdot), jnp.asarray(phi), jnp.asarray(sc.stiffness),
-                jnp.asarray(sc.joint_damping), jnp.asarray(sc.u_max), memory)
+                jnp.asarray(M),
+                jnp.asarray(qdot),
+                jnp.asarray(phi),
+                jnp.asarray(sc.stiffness),
+                jnp.asarray(sc.joint_damping),
+                jnp.asarray(sc.u_max),
+                memory,
+            )
             u, ratio, excess = (np.asarray(x) for x in cmd)
             active = (t >= sc.activation_time)[:, None]
             live = jnp.asarray(active[:, 0])
             memory = jax.tree.map(
                 lambda a, b, live=live: jnp.where(live.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-                new_memory, memory)
+                new_memory,
+                memory,
+            )
             u = np.where(active, u, 0.0)
             env["qdot_peak"][:, k] = np.abs(qdot).max(axis=1)
             env["phi_peak"][:, k] = np.abs(phi).max(axis=1)
             env["energy"][:, k] = 0.5 * np.einsum("bi,bij,bj->b", qdot, M, qdot) + 0.5 * np.sum(
-                sc.stiffness * phi * phi, axis=1)
+                sc.stiffness * phi * phi, axis=1
+            )
             env["ratio"][:, k] = np.where(active[:, 0], ratio, 0.0)
             env["excess"][:, k] = np.where(active[:, 0], excess, 0.0)
             if dead.any():
@@ -100,5 +136,14 @@ def rollout_native(m, scenarios: Scenario, *, controller, feedback, n_steps, rec
             dead |= (batch.warning[:, bad, 0] > 0).any(axis=1)
     finally:
         mujoco.set_mju_user_warning(previous)
-    return Trajectory(env["qdot_peak"], env["phi_peak"], env["energy"], env["ratio"],
-                      env["excess"], rec["q"], rec["qdot"], rec["theta_d"], rec["u"])
+    return Trajectory(
+        env["qdot_peak"],
+        env["phi_peak"],
+        env["energy"],
+        env["ratio"],
+        env["excess"],
+        rec["q"],
+        rec["qdot"],
+        rec["theta_d"],
+        rec["u"],
+    )

@@ -52,23 +52,45 @@ class Trajectory(NamedTuple):
     u: jnp.ndarray
 
 
-def scenario(q0, push, *, stiffness=lwr4.STIFFNESS, joint_damping=0.0, u_max=None,
-             activation_time=0.5, push_start=0.05, push_duration=0.02) -> Scenario:
+def scenario(
+    q0,
+    push,
+    *,
+    stiffness=lwr4.STIFFNESS,
+    joint_damping=0.0,
+    u_max=None,
+    activation_time=0.5,
+    push_start=0.05,
+    push_duration=0.02,
+) -> Scenario:
     """A Scenario with LWR4 defaults (K_J = 200 Nm/rad, D = 0, LWR4 velocity limits)."""
     n = lwr4.N_JOINTS
     u_max = lwr4.velocity_limits() if u_max is None else u_max
     full = lambda x: jnp.broadcast_to(jnp.asarray(x, dtype=float), (n,))  # noqa: E731
-    return Scenario(jnp.asarray(q0, dtype=float), jnp.asarray(push, dtype=float),
-                    full(stiffness), full(joint_damping), full(u_max),
-                    jnp.asarray(activation_time, dtype=float), jnp.asarray(push_start, dtype=float),
-                    jnp.asarray(push_duration, dtype=float))
+    return Scenario(
+        jnp.asarray(q0, dtype=float),
+        jnp.asarray(push, dtype=float),
+        full(stiffness),
+        full(joint_damping),
+        full(u_max),
+        jnp.asarray(activation_time, dtype=float),
+        jnp.asarray(push_start, dtype=float),
+        jnp.asarray(push_duration, dtype=float),
+    )
 
 
 # Scenario <-> the scalar columns of the batching layer (``sweeps.engine.batching.evaluate``
 # vmaps a function of scalars): each (n,)-leaf becomes n columns, in field order.
-_FIELD_SIZES = (("q0", lwr4.N_JOINTS), ("push", 3), ("stiffness", lwr4.N_JOINTS),
-                ("joint_damping", lwr4.N_JOINTS), ("u_max", lwr4.N_JOINTS),
-                ("activation_time", 0), ("push_start", 0), ("push_duration", 0))
+_FIELD_SIZES = (
+    ("q0", lwr4.N_JOINTS),
+    ("push", 3),
+    ("stiffness", lwr4.N_JOINTS),
+    ("joint_damping", lwr4.N_JOINTS),
+    ("u_max", lwr4.N_JOINTS),
+    ("activation_time", 0),
+    ("push_start", 0),
+    ("push_duration", 0),
+)
 N_COLUMNS = sum(max(1, size) for _, size in _FIELD_SIZES)
 
 
@@ -93,6 +115,6 @@ def scenario_from_scalars(*scalars) -> Scenario:
             leaves[name] = jnp.asarray(scalars[at])
             at += 1
         else:
-            leaves[name] = jnp.stack(scalars[at:at + size])
+            leaves[name] = jnp.stack(scalars[at : at + size])
             at += size
     return Scenario(**leaves)

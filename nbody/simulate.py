@@ -51,8 +51,19 @@ def _energy(M, qdot, phi, stiffness):
     return 0.5 * qdot @ (M @ qdot) + 0.5 * jnp.sum(stiffness * phi * phi)
 
 
-def rollout(mx, sc, *, controller, feedback, n_steps, record_every=1, ee_body=None,
-            sampled=True, discretization="euler", damping_gain=None) -> Trajectory:
+def rollout(
+    mx,
+    sc,
+    *,
+    controller,
+    feedback,
+    n_steps,
+    record_every=1,
+    ee_body=None,
+    sampled=True,
+    discretization="euler",
+    damping_gain=None,
+) -> Trajectory:
     """Simulate one run for n_steps steps (n_steps a multiple of record_every).
 
     damping_gain: passed to ``brake_command`` (zeta of "damping-injection", may be traced)."""
@@ -69,10 +80,21 @@ def rollout(mx, sc, *, controller, feedback, n_steps, record_every=1, ee_body=No
         q, qdot = d.qpos, d.qvel
         M = _mjx(mjx.full_m, mx, d)
         phi = theta_d - q
-        cmd, new_memory = brake_command(controller, feedback, M, qdot, phi, sc.stiffness,
-                                        sc.joint_damping, sc.u_max, dt, memory, sampled=sampled,
-                                        discretization=discretization,
-                                        damping_gain=damping_gain)
+        cmd, new_memory = brake_command(
+            controller,
+            feedback,
+            M,
+            qdot,
+            phi,
+            sc.stiffness,
+            sc.joint_damping,
+            sc.u_max,
+            dt,
+            memory,
+            sampled=sampled,
+            discretization=discretization,
+            damping_gain=damping_gain,
+        )
         active = t >= sc.activation_time
         memory = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_memory, memory)
         u = jnp.where(active, cmd.u, 0.0)
@@ -80,9 +102,17 @@ def rollout(mx, sc, *, controller, feedback, n_steps, record_every=1, ee_body=No
         tau = impedance_torque(theta_next, q, qdot, sc.stiffness, sc.joint_damping)
         push = _push_force(mx, sc, t, ee_body)
         d_next = _mjx(mjx.step, mx, d.replace(ctrl=tau, xfrc_applied=push))
-        out = (jnp.max(jnp.abs(qdot)), jnp.max(jnp.abs(phi)), _energy(M, qdot, phi, sc.stiffness),
-               jnp.where(active, cmd.ratio, 0.0), jnp.where(active, cmd.excess, 0.0),
-               q, qdot, theta_d, u)
+        out = (
+            jnp.max(jnp.abs(qdot)),
+            jnp.max(jnp.abs(phi)),
+            _energy(M, qdot, phi, sc.stiffness),
+            jnp.where(active, cmd.ratio, 0.0),
+            jnp.where(active, cmd.excess, 0.0),
+            q,
+            qdot,
+            theta_d,
+            u,
+        )
         return (d_next, theta_next, memory), out
 
     def block(carry, k0):

@@ -34,12 +34,18 @@ def sub_case(problem: str, sqrt_esl: float, damping: float, arcs) -> str | None:
     """r3,1-3 (reach, case r3) or b2,1-3 (brake, case b2) from the structure; None otherwise."""
     name = structure_name(arcs)
     if problem == "reach" and int(reach_case(sqrt_esl, damping)) == 3:
-        table = {"bang-singular": "r3,2", "bang-singular-bang": "r3,2",
-                 "bang-singular-bang-bang": "r3,3"}
+        table = {
+            "bang-singular": "r3,2",
+            "bang-singular-bang": "r3,2",
+            "bang-singular-bang-bang": "r3,3",
+        }
         return "r3,1" if "singular" not in name else table.get(name, "r3,other")
     if problem == "brake" and int(brake_case(sqrt_esl, damping)) == 2:
-        table = {"singular-bang": "b2,2", "bang-singular-bang": "b2,2",
-                 "bang-bang-singular-bang": "b2,3"}
+        table = {
+            "singular-bang": "b2,2",
+            "bang-singular-bang": "b2,2",
+            "bang-bang-singular-bang": "b2,3",
+        }
         return "b2,1" if "singular" not in name else table.get(name, "b2,other")
     return None
 
@@ -49,8 +55,11 @@ def to_record(joint, problem: str, qdot: float, phi: float, solution) -> dict:
     rec = {"qdot": float(qdot), "phi": float(phi)}
     if not bool(solution.feasible):
         where = "reachable set R" if problem == "reach" else "brakable set B"
-        return rec | {"feasible": False, "t_f": None,
-                      "reason": f"state is outside the {where} of this joint"}
+        return rec | {
+            "feasible": False,
+            "t_f": None,
+            "reason": f"state is outside the {where} of this joint",
+        }
     arcs = compress(solution.arcs.kind, solution.arcs.duration)
     to_s = lambda t: float(joint.to_physical_time(t))  # noqa: E731
     a, d = float(joint.sqrt_esl), float(joint.damping)

@@ -64,5 +64,10 @@ def brake_unconstrained(v, p, damping) -> BangBang:
     # near the origin the curve's margin loses its digits: the exact two-arc path instead
     near = near_origin_brake(v, p, damping)
     pick = lambda a, b: jnp.where(near.ok & ~origin, a, b)  # noqa: E731
-    return BangBang(pick(near.s1, s1), pick(near.tau1, tau1), pick(0.0, n_half),
-                    pick(near.tau2, tau_final), pick(near.t_f, t_f))
+    return BangBang(
+        pick(near.s1, s1),
+        pick(near.tau1, tau1),
+        pick(0.0, n_half),
+        pick(near.tau2, tau_final),
+        pick(near.t_f, t_f),
+    )

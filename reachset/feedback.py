@@ -66,8 +66,12 @@ def plan_input(v, p, kinds, durations, damping, dt):
         x = jnp.where(ride, jnp.stack([x[0] + x[1] * dur, x[1]]), bang)
         return (x, t0 + dur, acc, first), None
 
-    init = (jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)]), jnp.zeros(()),
-            jnp.zeros(()), jnp.full((), jnp.nan))
+    init = (
+        jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)]),
+        jnp.zeros(()),
+        jnp.zeros(()),
+        jnp.full((), jnp.nan),
+    )
     (_, _, acc, first), _ = jax.lax.scan(arc, init, (kinds, durations))
     first = jnp.where(jnp.isnan(first), 0.0, first)
     return jnp.where(dt > 0, acc / jnp.where(dt > 0, dt, 1.0), first)
@@ -95,6 +99,7 @@ def brake_feedback_limited(v, p, sqrt_esl, damping, dt=0.0):
     # A sampled loop entering a boundary arc overshoots |p| = A by O(dt^2); such a state is
     # outside the slab (so outside B), and is planned from its projection onto the slab.
     p_in = jnp.clip(p, -sqrt_esl, sqrt_esl)
+
     # A state pushed out of B by the sampling lies just beyond a path that meets |p| = A
     # tangentially (at the p-extremum of a bang arc, where v = s = +-1: B's edge). It is planned
     # in the slab that its own arc meets tangentially, the smaller of the +1 and -1 arcs'
@@ -113,8 +118,9 @@ def brake_feedback_limited(v, p, sqrt_esl, damping, dt=0.0):
         sol = brake_time_optimal(v, x_p, slab, damping)
         return sol.feasible, plan_input(v, x_p, sol.arcs.kind, sol.arcs.duration, damping, dt)
 
-    ok, planned = jax.vmap(plan)(jnp.stack([p_in, jnp.asarray(p, float)]),
-                                 jnp.stack([jnp.asarray(sqrt_esl, float), wide]))
+    ok, planned = jax.vmap(plan)(
+        jnp.stack([p_in, jnp.asarray(p, float)]), jnp.stack([jnp.asarray(sqrt_esl, float), wide])
+    )
     fallback = brake_feedback(v, p, sqrt_esl, damping)
     s = jnp.where(ok[0], planned[0], jnp.where(ok[1], planned[1], fallback))
     return jnp.clip(s, -1.0, 1.0)

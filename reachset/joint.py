@@ -44,8 +44,9 @@ def _array(name: str, value) -> np.ndarray:
 def _check_positive(name: str, value) -> np.ndarray:
     arr = _array(name, value)
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ValueError(f"{name} must be positive and finite (0 < {name} < inf), "
-                         f"got {_fmt(value)}")
+        raise ValueError(
+            f"{name} must be positive and finite (0 < {name} < inf), got {_fmt(value)}"
+        )
     return arr
 
 
@@ -54,8 +55,10 @@ def _check_damping(name: str, value, derived: str = "") -> np.ndarray:
     lo, hi = DAMPING_RANGE
     if not np.all(np.isfinite(arr)) or np.any(arr < lo) or np.any(arr > hi):
         what = f"{name}: {derived}" if derived else name
-        raise ValueError(f"{what} must lie in [{lo:g}, {hi:g}] (underdamped joints, the "
-                         f"supported range), got {_fmt(arr)}")
+        raise ValueError(
+            f"{what} must lie in [{lo:g}, {hi:g}] (underdamped joints, the "
+            f"supported range), got {_fmt(arr)}"
+        )
     return arr
 
 
@@ -67,8 +70,9 @@ def check_sqrt_esl(value, name: str = "sqrt_esl", derived: str = "") -> np.ndarr
     lo, hi = SQRT_ESL_RANGE
     if not np.all(np.isfinite(arr)) or np.any(arr < lo) or np.any(arr > hi):
         what = f"{name}: {derived}" if derived else name
-        raise ValueError(f"{what} must lie in [{lo:g}, {hi:g}] (the supported range), "
-                         f"got {_fmt(arr)}")
+        raise ValueError(
+            f"{what} must lie in [{lo:g}, {hi:g}] (the supported range), got {_fmt(arr)}"
+        )
     return arr
 
 
@@ -128,16 +132,19 @@ class Joint(NamedTuple):
                 raise ValueError(f"joint_damping must be >= 0 and finite, got {_fmt(dj)}")
             with np.errstate(all="ignore"):
                 ratio = dj / (2.0 * np.sqrt(k * m))
-            d = _check_damping("joint_damping", ratio,
-                               "the damping ratio D = D_J / (2 sqrt(K_J M))")
+            d = _check_damping(
+                "joint_damping", ratio, "the damping ratio D = D_J / (2 sqrt(K_J M))"
+            )
         else:
             d = _check_damping("damping", damping)
         with np.errstate(all="ignore"):
             omega = np.sqrt(k / m)
             a = omega * phi / u
         if not np.all(np.isfinite(omega)) or np.any(omega <= 0):
-            raise ValueError("stiffness / inertia must give a finite eigenfrequency omega = "
-                             f"sqrt(K_J / M) > 0, got omega = {_fmt(omega)}")
+            raise ValueError(
+                "stiffness / inertia must give a finite eigenfrequency omega = "
+                f"sqrt(K_J / M) > 0, got omega = {_fmt(omega)}"
+            )
         a = check_sqrt_esl(a, "phi_max", "sqrt_esl = omega phi_max / u_max")
         shape = np.broadcast(a, d, omega, u).shape
         b = lambda x: jnp.asarray(np.broadcast_to(x, shape))  # noqa: E731

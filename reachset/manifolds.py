@@ -39,8 +39,9 @@ def _curves(damping, direction, n_curves: int, n: int):
     return jnp.stack([family(1.0), family(-1.0)])
 
 
-def switching_manifold(sqrt_esl, damping, kind: str = "reach", n_curves: int | None = None,
-                       n: int = N_PER_CURVE) -> np.ndarray:
+def switching_manifold(
+    sqrt_esl, damping, kind: str = "reach", n_curves: int | None = None, n: int = N_PER_CURVE
+) -> np.ndarray:
     """S_r (kind="reach") or S_b (kind="brake") as an array (sign, curve, point, xy) in
     normalized (v, p), NaN where |p| > sqrt(e_SL). By default it holds as many curves as it takes
     to cover the set: until a curve lies wholly outside it, or S_r's curves come within 1e-4 of

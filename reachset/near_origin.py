@@ -132,7 +132,7 @@ def near_origin_brake(v, p, delta) -> NearOrigin:
     # is formed from the state scaled by mu = 2^500 (exact), so that it is never subnormal
     # (XLA flushes subnormals to zero). Elsewhere mu = lam = 1 and nothing changes.
     small = jnp.maximum(jnp.abs(v), jnp.abs(p)) < 1e-100
-    mu, root_mu = jnp.where(small, 2.0 ** 500, 1.0), jnp.where(small, 2.0 ** 250, 1.0)
+    mu, root_mu = jnp.where(small, 2.0**500, 1.0), jnp.where(small, 2.0**250, 1.0)
     v_mu, p_mu = v * mu, p * mu
     y_mu = v_mu - 2.0 * delta * p_mu
     size = jnp.maximum(jnp.sqrt(jnp.abs(y_mu)) / root_mu, jnp.abs(p_mu) / mu)
@@ -164,5 +164,6 @@ def path_peak(v, p, path: NearOrigin, delta):
     """max |p| along the two arcs of `path` from (v, p)."""
     x = jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)])
     x1 = jnp.stack(flow(x[0], x[1], path.s1, path.tau1, delta))
-    return jnp.maximum(_arc_peak(x, path.s1, path.tau1, delta),
-                       _arc_peak(x1, -path.s1, path.tau2, delta))
+    return jnp.maximum(
+        _arc_peak(x, path.s1, path.tau1, delta), _arc_peak(x1, -path.s1, path.tau2, delta)
+    )

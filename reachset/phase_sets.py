@@ -34,8 +34,9 @@ class PhaseSets:
         """Fig. 9 style: R and B overlaid, with R and B, R only and B only coloured."""
         pts = np.concatenate([self.reachable, self.brakable])
         lo, hi = pts.min(0) * 1.05, pts.max(0) * 1.05
-        gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], resolution),
-                             np.linspace(lo[1], hi[1], resolution))
+        gx, gy = np.meshgrid(
+            np.linspace(lo[0], hi[0], resolution), np.linspace(lo[1], hi[1], resolution)
+        )
         grid = np.column_stack([gx.ravel(), gy.ravel()])
         in_r = Path(self.reachable).contains_points(grid).reshape(gx.shape)
         in_b = Path(self.brakable).contains_points(grid).reshape(gx.shape)
@@ -45,8 +46,9 @@ class PhaseSets:
         from matplotlib.patches import Patch
 
         colours = ["#6baed6", "#74c476", "#fb6a4a"]
-        ax.pcolormesh(gx, gy, code, cmap=ListedColormap(colours), vmin=-0.5, vmax=2.5,
-                      shading="auto")
+        ax.pcolormesh(
+            gx, gy, code, cmap=ListedColormap(colours), vmin=-0.5, vmax=2.5, shading="auto"
+        )
         ax.plot(*self.reachable.T, color="#08519c", lw=1.2)
         ax.plot(*self.brakable.T, color="#a50f15", lw=1.2)
         if manifolds:
@@ -55,8 +57,7 @@ class PhaseSets:
                     ax.plot(*c.T, color=col, lw=0.5, alpha=0.6)
         labels = ["R and B", "R only (reachable, not brakable)", "B only (brakable, not reachable)"]
         handles = [Patch(color=c, label=name) for c, name in zip(colours, labels, strict=True)]
-        ax.legend(handles=handles,
-                  loc="upper left", fontsize=7, framealpha=0.8)
+        ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.8)
         ax.set_xlabel(r"link velocity $\dot q$ [rad/s]")
         ax.set_ylabel(r"deflection $\varphi$ [rad]")
         a, d = float(self.joint.sqrt_esl), float(self.joint.damping)

@@ -19,8 +19,14 @@ from reachset.sets import brakable_right, reachable_arcs, reachable_right
 
 # (reach case, brake case, R subset of B) -> region, as in docs/theory.md; anything else is 0.
 REGION_TABLE = {
-    (3, 2, 0): 1, (3, 2, 1): 2, (2, 2, 0): 3, (2, 2, 1): 4,
-    (2, 1, 0): 5, (2, 1, 1): 6, (1, 1, 1): 7, (1, 2, 1): 8,
+    (3, 2, 0): 1,
+    (3, 2, 1): 2,
+    (2, 2, 0): 3,
+    (2, 2, 1): 4,
+    (2, 1, 0): 5,
+    (2, 1, 1): 6,
+    (1, 1, 1): 7,
+    (1, 2, 1): 8,
 }
 REGION_NAMES = ["none", "I", "II", "III", "IV", "V", "VI", "VII", "VIII"]
 

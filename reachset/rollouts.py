@@ -39,7 +39,9 @@ from reachset.sets import brakable_boundary, reachable_boundary
 
 N_SEGMENTS = 4  # segments per sequence: at most 3 boundary arcs
 N_PIECES = 20  # event windows per rollout: one per bang arc plus two per contact
-NEWTON_STEPS = 20  # Newton on ln p: 1e-14 on rollouts of every case up to D = 0.999 (16: 1e-6 there)
+NEWTON_STEPS = (
+    20  # Newton on ln p: 1e-14 on rollouts of every case up to D = 0.999 (16: 1e-6 there)
+)
 # shares of the families (bang-bang, ride-leave, ride-push, random), see `sample_sequence`
 WEIGHTS_BANG_BANG = (0.5, 0.15, 0.15, 0.2)
 WEIGHTS_BOUNDARY = (0.3, 0.25, 0.25, 0.2)

@@ -63,8 +63,9 @@ def illinois(g, a, b, ga, gb, steps: int):
     def step(_, st):
         a, b, ga, gb = st
         denom = gb - ga
-        c = jnp.where(denom != 0.0, b - gb * (b - a) / jnp.where(denom != 0.0, denom, 1.0),
-                      0.5 * (a + b))
+        c = jnp.where(
+            denom != 0.0, b - gb * (b - a) / jnp.where(denom != 0.0, denom, 1.0), 0.5 * (a + b)
+        )
         c = jnp.clip(c, jnp.minimum(a, b), jnp.maximum(a, b))
         gc = g(c)
         flip = gc * gb < 0.0
@@ -90,7 +91,9 @@ def parabolic_minimum(f, a, b, c, fa, fb, fc, steps: int):
         a, fa, b, fb, c, fc = (
             jnp.where(left & better | ~left & ~better, a, jnp.where(left, t, b)),
             jnp.where(left & better | ~left & ~better, fa, jnp.where(left, ft, fb)),
-            jnp.where(better, t, b), jnp.where(better, ft, fb),
+            jnp.where(better, t, b),
+            jnp.where(better, ft, fb),
             jnp.where(left & better, b, jnp.where(~left & ~better, t, c)),
-            jnp.where(left & better, fb, jnp.where(~left & ~better, ft, fc)))
+            jnp.where(left & better, fb, jnp.where(~left & ~better, ft, fc)),
+        )
     return b, fb

@@ -78,10 +78,12 @@ def sample_arcs(arcs: Arcs, n: int = N_PER_ARC) -> jnp.ndarray:
     """(2n, 2) states along arc 1 (without its end, which starts arc 2) then arc 2 (with both
     ends), in the direction of the flow (clockwise)."""
     first = jax.vmap(lambda t: jnp.stack(flow(*arcs.start, arcs.s1, t, arcs.damping)))(
-        arc_times(arcs.t1, arcs.damping, n, endpoint=False))
+        arc_times(arcs.t1, arcs.damping, n, endpoint=False)
+    )
     joint = flow(*arcs.start, arcs.s1, arcs.t1, arcs.damping)
     second = jax.vmap(lambda t: jnp.stack(flow(*joint, -arcs.s1, t, arcs.damping)))(
-        arc_times(arcs.t2, arcs.damping, n))
+        arc_times(arcs.t2, arcs.damping, n)
+    )
     return jnp.concatenate([first, second])
 
 

@@ -13,14 +13,27 @@ import xarray as xr
 from reachset.regions import REGION_NAMES
 
 # One colour per region 0-8: 0 (none of the eight) dark so that it stands out.
-REGION_COLORS = ["#3a3a3a", "#e9a3a0", "#f5cfa0", "#c8b4e3", "#a7c6ea",
-                 "#9fd6a4", "#dcedb0", "#8ccfcb", "#f0e09a"]
+REGION_COLORS = [
+    "#3a3a3a",
+    "#e9a3a0",
+    "#f5cfa0",
+    "#c8b4e3",
+    "#a7c6ea",
+    "#9fd6a4",
+    "#dcedb0",
+    "#8ccfcb",
+    "#f0e09a",
+]
 CURVE_STYLES = {
     "r12": {"color": "black", "ls": "-", "label": r"$r_{12}$, eq. (25)"},
     "r23": {"color": "black", "ls": "--", "label": r"$r_{23}$, eq. (27)"},
     "b12": {"color": "black", "ls": "-.", "label": r"$b_{12}$, eq. (28)"},
-    "rsubb": {"color": "#8b1a1a", "ls": ":", "lw": 2.2,
-              "label": r"rsubb ($\mathcal{R}\subset\mathcal{B}$ right of it)"},
+    "rsubb": {
+        "color": "#8b1a1a",
+        "ls": ":",
+        "lw": 2.2,
+        "label": r"rsubb ($\mathcal{R}\subset\mathcal{B}$ right of it)",
+    },
 }
 
 
@@ -64,8 +77,15 @@ def plot_region_map(ds: xr.Dataset, ax, legend: bool = True):
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
     a, d = ds.sqrt_esl.values, ds.damping.values
-    ax.pcolormesh(a, d, ds.region.values.T, shading="nearest", rasterized=True,
-                  cmap=ListedColormap(REGION_COLORS), norm=BoundaryNorm(np.arange(-0.5, 9.5), 9))
+    ax.pcolormesh(
+        a,
+        d,
+        ds.region.values.T,
+        shading="nearest",
+        rasterized=True,
+        cmap=ListedColormap(REGION_COLORS),
+        norm=BoundaryNorm(np.arange(-0.5, 9.5), 9),
+    )
     for name, style in CURVE_STYLES.items():
         x, y = ds[name].values, d
         if name == "rsubb":
@@ -74,16 +94,32 @@ def plot_region_map(ds: xr.Dataset, ax, legend: bool = True):
         ax.plot(np.where(ok, x, np.nan), y, **({"lw": 1.5} | style))
     halo = [patheffects.withStroke(linewidth=3, foreground="white")]
     for r, (x, y) in _label_spots(ds).items():
-        ax.text(x, y, REGION_NAMES[r] if r else "0", ha="center", va="center", fontsize=12,
-                fontweight="bold", color="black" if r else "white", path_effects=halo if r else [])
+        ax.text(
+            x,
+            y,
+            REGION_NAMES[r] if r else "0",
+            ha="center",
+            va="center",
+            fontsize=12,
+            fontweight="bold",
+            color="black" if r else "white",
+            path_effects=halo if r else [],
+        )
     ax.set_xscale("log")
     ax.set_xlim(a[0], a[-1])
     ax.set_ylim(d[0], d[-1])
     ax.set_xlabel(r"$\sqrt{e_{SL}}$")
     ax.set_ylabel(r"damping ratio $D$")
     if legend:
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=4, fontsize=8,
-                  frameon=False, handlelength=2.6, columnspacing=1.2)
+        ax.legend(
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.13),
+            ncols=4,
+            fontsize=8,
+            frameon=False,
+            handlelength=2.6,
+            columnspacing=1.2,
+        )
     return ax
 
 

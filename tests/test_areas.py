@@ -39,8 +39,10 @@ def _richardson(make, n: int) -> float:
 @pytest.fixture(scope="module")
 def computed():
     a, d = np.array(EDGES).T
-    return (np.asarray(jax.jit(jax.vmap(areas.reachable_area))(a, d)),
-            np.asarray(jax.jit(jax.vmap(areas.brakable_area))(a, d)))
+    return (
+        np.asarray(jax.jit(jax.vmap(areas.reachable_area))(a, d)),
+        np.asarray(jax.jit(jax.vmap(areas.brakable_area))(a, d)),
+    )
 
 
 def test_edges_cover_every_case():

@@ -23,14 +23,21 @@ QUANTITIES = ("labels", "eps_max", "qdot_max", "areas")
 
 def _points(n=37, seed=3):
     rng = np.random.default_rng(seed)
-    return (np.exp(rng.uniform(np.log(0.02), np.log(50.0), n)), rng.uniform(0.0, 0.98, n),
-            rng.uniform(0.5, 20.0, n), rng.uniform(0.1, 3.0, n))
+    return (
+        np.exp(rng.uniform(np.log(0.02), np.log(50.0), n)),
+        rng.uniform(0.0, 0.98, n),
+        rng.uniform(0.5, 20.0, n),
+        rng.uniform(0.1, 3.0, n),
+    )
 
 
 def _toy(x, k, scale):
     """Several dtypes, a trailing axis and a shared argument."""
-    return {"i": (x * 10).astype(jnp.int8), "f": jnp.sin(x) * scale + k,
-            "v": jnp.stack([x, x * x, scale * jnp.cos(x)])}
+    return {
+        "i": (x * 10).astype(jnp.int8),
+        "f": jnp.sin(x) * scale + k,
+        "v": jnp.stack([x, x * x, scale * jnp.cos(x)]),
+    }
 
 
 def _loop(fn, *cols, shared=()):
@@ -65,19 +72,24 @@ def test_shared_arguments_trailing_axes_and_dtypes_equal_the_loop():
 def test_block_size_and_padding_do_not_change_a_bit(block):
     cols = _points(50)
     fn = jq.point_function(QUANTITIES, physical=True)
-    _assert_equal(batching.evaluate(fn, *cols, block_per_device=block),
-                  batching.evaluate(fn, *cols, block_per_device=7))
+    _assert_equal(
+        batching.evaluate(fn, *cols, block_per_device=block),
+        batching.evaluate(fn, *cols, block_per_device=7),
+    )
 
 
 def test_split_into_calls_and_generated_columns_do_not_change_a_bit():
     cols = _points(40)
     fn = jq.point_function(QUANTITIES, physical=True)
     whole = batching.evaluate(fn, *cols, block_per_device=16)
-    parts = [batching.evaluate(fn, *(c[lo:lo + 13] for c in cols), block_per_device=16)
-             for lo in range(0, 40, 13)]
+    parts = [
+        batching.evaluate(fn, *(c[lo : lo + 13] for c in cols), block_per_device=16)
+        for lo in range(0, 40, 13)
+    ]
     _assert_equal({k: np.concatenate([p[k] for p in parts]) for k in whole}, whole)
-    ranged = batching.evaluate_range(fn, 40, lambda lo, hi: [c[lo:hi] for c in cols],
-                                     block_per_device=16)
+    ranged = batching.evaluate_range(
+        fn, 40, lambda lo, hi: [c[lo:hi] for c in cols], block_per_device=16
+    )
     _assert_equal(ranged, whole)
 
 
@@ -87,14 +99,21 @@ def test_fewer_devices_change_no_bit():
     one = batching.evaluate(fn, *cols, block_per_device=8, max_devices=1)
     _assert_equal(one, batching.evaluate(fn, *cols, block_per_device=8))
     zero = np.float64(0.0)
-    assert len(batching.compiled(fn, zero, zero, zero, zero, block_per_device=8,
-                                 max_devices=1).devices) == 1
+    assert (
+        len(
+            batching.compiled(fn, zero, zero, zero, zero, block_per_device=8, max_devices=1).devices
+        )
+        == 1
+    )
 
 
 def test_empty_input_keeps_names_dtypes_and_trailing_shape():
     got = batching.evaluate(_toy, np.zeros(0), np.zeros(0), shared=(1.0,), block_per_device=4)
     assert {k: (v.shape, v.dtype) for k, v in got.items()} == {
-        "i": ((0,), np.int8), "f": ((0,), np.float64), "v": ((0, 3), np.float64)}
+        "i": ((0,), np.int8),
+        "f": ((0,), np.float64),
+        "v": ((0, 3), np.float64),
+    }
 
 
 def test_compiled_once_per_function_and_block():
@@ -112,8 +131,9 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="block_per_device"):
         batching.evaluate(_toy, np.zeros(3), np.zeros(3), shared=(1.0,), block_per_device=0)
     with pytest.raises(ValueError, match="max_devices"):
-        batching.evaluate(_toy, np.zeros(3), np.zeros(3), shared=(1.0,), block_per_device=2,
-                          max_devices=0)
+        batching.evaluate(
+            _toy, np.zeros(3), np.zeros(3), shared=(1.0,), block_per_device=2, max_devices=0
+        )
 
 
 def test_fixed_block_depends_on_the_size_only():
@@ -128,16 +148,21 @@ def _states(n=24, seed=5):
 
 
 @pytest.mark.slow  # four compiles of the time-optimal solver: minutes on 2 cores
-@pytest.mark.parametrize("problem, sqrt_esl, damping", [
-    ("brake", 0.43, 0.21),  # 6 of the 24 states need later windows
-    ("reach", 2.5, 0.03)])
+@pytest.mark.parametrize(
+    "problem, sqrt_esl, damping",
+    [
+        ("brake", 0.43, 0.21),  # 6 of the 24 states need later windows
+        ("reach", 2.5, 0.03),
+    ],
+)
 def test_solve_batch_equals_the_single_device_driver(problem, sqrt_esl, damping):
     """The batching layer's solve (first window + later windows through `widen_batch`) against
     `batched_brake` / `batched_reach`, the plain jit(vmap) driver of `reachset`."""
     v, p = _states()
     got = solve_batch.solve(problem, v, p, sqrt_esl, damping)
     ref = (time_optimal.batched_brake if problem == "brake" else time_optimal.batched_reach)(
-        v, p, sqrt_esl, damping)
+        v, p, sqrt_esl, damping
+    )
     for a, b in zip(jax.tree_util.tree_leaves(got), jax.tree_util.tree_leaves(ref), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
@@ -165,14 +190,20 @@ _TWO_DEVICES = textwrap.dedent("""
 def _by_device_count(tmp_path, problems: int) -> dict:
     results = {}
     for devices in (1, 2):
-        flags = ("--xla_cpu_use_fusion_emitters=false "
-                 f"--xla_force_host_platform_device_count={devices}")
+        flags = (
+            f"--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count={devices}"
+        )
         env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags)
         env.pop("JAX_PLATFORMS", None)
-        code = _TWO_DEVICES.format(tests=str(ROOT / "tests"), devices=devices,
-                                   problems=problems)
-        done = subprocess.run([sys.executable, "-c", code, str(tmp_path / f"{devices}.npz")],
-                              cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+        code = _TWO_DEVICES.format(tests=str(ROOT / "tests"), devices=devices, problems=problems)
+        done = subprocess.run(
+            [sys.executable, "-c", code, str(tmp_path / f"{devices}.npz")],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
         assert done.returncode == 0, done.stderr[-2000:]
         results[devices] = dict(np.load(tmp_path / f"{devices}.npz"))
     _assert_equal(results[2], results[1])

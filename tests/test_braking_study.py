@@ -33,11 +33,21 @@ def test_damping_injection_command_is_the_law_and_clipped():
     omega = jnp.sqrt(k / jnp.diagonal(M))
     zeta = float(damping.tuned_zeta(200.0))
     phi = jnp.array([1e-4, -2e-4])
-    cmd, _ = brake_command("damping-injection", None, M, jnp.zeros(2), phi, k, jnp.zeros(2),
-                           u_max, DT)
+    cmd, _ = brake_command(
+        "damping-injection", None, M, jnp.zeros(2), phi, k, jnp.zeros(2), u_max, DT
+    )
     np.testing.assert_allclose(cmd.u, -2.0 * zeta * omega * phi, rtol=1e-12)
-    big, _ = brake_command("damping-injection", None, M, jnp.zeros(2), jnp.array([0.5, -0.5]), k,
-                           jnp.zeros(2), u_max, DT)
+    big, _ = brake_command(
+        "damping-injection",
+        None,
+        M,
+        jnp.zeros(2),
+        jnp.array([0.5, -0.5]),
+        k,
+        jnp.zeros(2),
+        u_max,
+        DT,
+    )
     np.testing.assert_array_equal(big.u, [-1.0, 1.0])
     assert float(big.ratio) == 1.0 and float(big.excess) <= 0.0
 
@@ -60,7 +70,8 @@ def test_damping_injection_brakes_the_linear_two_dof_without_adding_energy():
     xs, _, ratios = simulate("damping-injection", M, K, u_max, x0, 1500)
     assert ratios.max() <= 1.0
     energy = 0.5 * np.einsum("ti,ij,tj->t", xs[:, :n], M, xs[:, :n]) + 0.5 * np.einsum(
-        "ti,ij,tj->t", xs[:, n:], K, xs[:, n:])
+        "ti,ij,tj->t", xs[:, n:], K, xs[:, n:]
+    )
     assert np.all(np.diff(energy) <= 1e-12 * energy[0])
     assert np.abs(xs[-1]).max() < 0.01 * np.abs(x0).max()
 
@@ -71,9 +82,17 @@ def test_damping_injection_is_a_passive_continuous_law():
     M, K, u_max, _ = two_dof()
     for _ in range(50):
         phi = rng.normal(size=2) * 0.05
-        cmd, _ = brake_command("damping-injection", None, jnp.asarray(M), jnp.zeros(2),
-                               jnp.asarray(phi), jnp.asarray(np.diag(K)), jnp.zeros(2),
-                               jnp.asarray(u_max), DT)
+        cmd, _ = brake_command(
+            "damping-injection",
+            None,
+            jnp.asarray(M),
+            jnp.zeros(2),
+            jnp.asarray(phi),
+            jnp.asarray(np.diag(K)),
+            jnp.zeros(2),
+            jnp.asarray(u_max),
+            DT,
+        )
         assert float((K @ phi) @ np.asarray(cmd.u)) <= 0.0
 
 
@@ -169,8 +188,9 @@ def test_diverged_scenarios_are_never_braked(tiny):
     from nbody.braking_metrics import DIVERGED, status_counts
 
     study, spec, _ = tiny
-    wild = _spec(TINY.replace("push = { min = 1.0, max = 3.0 }",
-                              "push = { min = 150.0, max = 150.0 }"))
+    wild = _spec(
+        TINY.replace("push = { min = 1.0, max = 3.0 }", "push = { min = 150.0, max = 150.0 }")
+    )
     out = study.compute(wild, 0, study.size(wild))
     counts = status_counts(out["status"])
     assert sum(counts.values()) == out["status"].size and counts["diverged"] >= 1
@@ -179,8 +199,12 @@ def test_diverged_scenarios_are_never_braked(tiny):
     assert np.all(np.isnan(out["gap"][diverged]))
     assert not np.any(diverged & np.isfinite(out["braking_time"]))
     # a state beyond the range before activation is diverged for every controller
-    left = ((out["qdot_peak"] > lwr4.QDOT_MAX) | (out["phi_peak"] > lwr4.PHI_MAX)
-            | ~np.isfinite(out["qdot_peak"]) | ~np.isfinite(out["phi_peak"]))
+    left = (
+        (out["qdot_peak"] > lwr4.QDOT_MAX)
+        | (out["phi_peak"] > lwr4.PHI_MAX)
+        | ~np.isfinite(out["qdot_peak"])
+        | ~np.isfinite(out["phi_peak"])
+    )
     assert np.all(diverged[left])
     bad_state = ~np.isfinite(out["q_activation"]).all(axis=1)
     assert np.all(np.isnan(out["lp_bound"][bad_state]))
@@ -215,8 +239,12 @@ def test_sweep_cli_end_to_end_and_figure(tiny, tmp_path, capsys):
     nc = tmp_path / "b.nc"
     assert main(["sweep", str(cfg), "--out", str(nc), "--no-progress"]) == 0
     with xr.open_dataset(nc) as ds:
-        assert ds.braking_time.dims == ("stiffness", "velocity_limit_scale", "replicate",
-                                        "controller")
+        assert ds.braking_time.dims == (
+            "stiffness",
+            "velocity_limit_scale",
+            "replicate",
+            "controller",
+        )
         assert list(ds.controller.values) == ["decoupled", "damping-injection"]
         np.testing.assert_array_equal(ds.braking_time.values.reshape(6, 2), out["braking_time"])
         np.testing.assert_array_equal(ds.lp_bound.values.ravel(), out["lp_bound"])
@@ -226,35 +254,56 @@ def test_sweep_cli_end_to_end_and_figure(tiny, tmp_path, capsys):
     assert path.name == "fig_braking_study.png" and path.read_bytes().startswith(b"\x89PNG")
 
 
-GOOD = TINY.replace("chunk_size = 4", "chunk_size = 4\nout = \"x.nc\"")
+GOOD = TINY.replace("chunk_size = 4", 'chunk_size = 4\nout = "x.nc"')
 
 BAD = [
     ("per_cell = 3", "per_cell = 0", "scenarios.per_cell: must be from 1"),
     ("per_cell = 3", "per_cells = 3", "scenarios.per_cells: unknown key"),
     ("horizon = 0.25", "horizon = 0.2505", "scenarios.horizon: must be a whole number of 1 ms"),
     ("horizon = 0.25", "horizon = -1.0", "scenarios.horizon: must be > 0"),
-    ("activation_time = 0.1", "activation_time = 0.06",
-     "scenarios.activation_time: must be after the push ends"),
-    ("push = { min = 1.0, max = 3.0 }", "push = { min = 3.0, max = 1.0 }",
-     "scenarios.push.max: must be >= push.min"),
-    ("push = { min = 1.0, max = 3.0 }", "push = { min = 1.0, top = 3.0 }",
-     "scenarios.push.top: unknown key"),
+    (
+        "activation_time = 0.1",
+        "activation_time = 0.06",
+        "scenarios.activation_time: must be after the push ends",
+    ),
+    (
+        "push = { min = 1.0, max = 3.0 }",
+        "push = { min = 3.0, max = 1.0 }",
+        "scenarios.push.max: must be >= push.min",
+    ),
+    (
+        "push = { min = 1.0, max = 3.0 }",
+        "push = { min = 1.0, top = 3.0 }",
+        "scenarios.push.top: unknown key",
+    ),
     ("push = { min = 1.0, max = 3.0 }", "push = 0.0", "scenarios.push: the push must not be 0"),
-    ("push = { min = 1.0, max = 3.0 }", "push = { min = 1000.0, max = 1000.0 }",
-     "scenarios.push: min = 1000 N s is certain to leave the model's valid range"),
+    (
+        "push = { min = 1.0, max = 3.0 }",
+        "push = { min = 1000.0, max = 1000.0 }",
+        "scenarios.push: min = 1000 N s is certain to leave the model's valid range",
+    ),
     ("block = 4", "push_duration = 0.0001\nblock = 4", "scenarios.push_duration: must be at least"),
-    ("velocity_limit_scale = 1.0", "velocity_limit_scale = 1.0\njoint_damping = 1.0",
-     "axes.joint_damping: 1 Nms/rad at stiffness 400"),
+    (
+        "velocity_limit_scale = 1.0",
+        "velocity_limit_scale = 1.0\njoint_damping = 1.0",
+        "axes.joint_damping: 1 Nms/rad at stiffness 400",
+    ),
     ("block = 4", "block = 4.5", "scenarios.block: must be an integer"),
     ('"damping-injection"]', '"pid"]', "study.controllers[1]: unknown controller"),
-    ('["decoupled", "damping-injection"]', '["decoupled", "decoupled"]',
-     "study.controllers: lists a controller twice"),
+    (
+        '["decoupled", "damping-injection"]',
+        '["decoupled", "decoupled"]',
+        "study.controllers: lists a controller twice",
+    ),
     ("lp_threads = 2", 'lp_threads = "2"', "study.lp_threads: must be an integer"),
     ("lp_threads = 2", "lp_bound = 1", "study.lp_bound: must be a boolean"),
     ("[100.0, 400.0]", "[100.0, 1000.0]", "axes.stiffness: the arm's fastest mode"),
     ("[100.0, 400.0]", "[400.0, 100.0]", "axes.stiffness: values of a product axis"),
-    ("velocity_limit_scale = 1.0", "velocity_limit_scale = -1.0",
-     "axes.velocity_limit_scale: must be > 0"),
+    (
+        "velocity_limit_scale = 1.0",
+        "velocity_limit_scale = -1.0",
+        "axes.velocity_limit_scale: must be > 0",
+    ),
     ("velocity_limit_scale = 1.0", "inertia = 1.0", "axes.inertia: unknown key"),
     ("[study]", "[joint]\n[study]", "joint: unknown key"),
 ]

@@ -19,15 +19,18 @@ PHYS = ["--phi-max", "1", "--u-max", "1"]
 
 
 def run(args):
-    proc = subprocess.run([sys.executable, "-m", "sweeps", *args], capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sweeps", *args], capture_output=True, text=True, timeout=600
+    )
     return proc.returncode, proc.stdout, proc.stderr
 
 
 def strict_loads(text):
     """json.loads that refuses NaN and Infinity (Python's json accepts them by default)."""
+
     def refuse(name):
         raise ValueError(f"not strict JSON: {name}")
+
     return json.loads(text, parse_constant=refuse)
 
 
@@ -55,8 +58,19 @@ def no_compute(monkeypatch):
 def test_info_json_has_the_interface_keys(capsys):
     assert main(["info", "--json", "--damping", "0.083", "--sqrt-esl", "2.9"]) == 0
     out = strict_loads(capsys.readouterr().out)
-    for key in ("omega", "damping", "sqrt_esl", "reach_case", "brake_case", "r_subset_b",
-                "region", "region_name", "qdot_max", "eps_max", "boundaries"):
+    for key in (
+        "omega",
+        "damping",
+        "sqrt_esl",
+        "reach_case",
+        "brake_case",
+        "r_subset_b",
+        "region",
+        "region_name",
+        "qdot_max",
+        "eps_max",
+        "boundaries",
+    ):
         assert key in out
     assert set(out["boundaries"]) == {"r12", "r23", "b12", "rsubb"}
     assert out["reach_case"] == "r2" and out["brake_case"] == "b1"
@@ -64,8 +78,25 @@ def test_info_json_has_the_interface_keys(capsys):
 
 
 def test_info_physical_units_and_d0_null_boundary(capsys):
-    assert main(["info", "--json", "--stiffness", "210", "--inertia", "0.7", "--joint-damping",
-                 "0", "--phi-max", "0.05", "--u-max", "1.9"]) == 0
+    assert (
+        main(
+            [
+                "info",
+                "--json",
+                "--stiffness",
+                "210",
+                "--inertia",
+                "0.7",
+                "--joint-damping",
+                "0",
+                "--phi-max",
+                "0.05",
+                "--u-max",
+                "1.9",
+            ]
+        )
+        == 0
+    )
     out = strict_loads(capsys.readouterr().out)
     omega = np.sqrt(210 / 0.7)
     assert out["omega"] == pytest.approx(omega)
@@ -76,61 +107,158 @@ def test_info_physical_units_and_d0_null_boundary(capsys):
 
 def test_info_text_prints_short_numbers(capsys):
     # 0.15 * 1 / 1 round trips to 0.15000000000000002 through sqrt_esl u_max / omega
-    assert main(["info", "--stiffness", "3", "--inertia", "3", "--phi-max", "0.15", "--u-max",
-                 "1", "--damping", "0.1"]) == 0
+    assert (
+        main(
+            [
+                "info",
+                "--stiffness",
+                "3",
+                "--inertia",
+                "3",
+                "--phi-max",
+                "0.15",
+                "--u-max",
+                "1",
+                "--damping",
+                "0.1",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "phi_max = 0.15 rad" in out
     assert "0000000" not in out and "np." not in out
 
 
-@pytest.mark.parametrize("args,name", [
-    (["--damping", "1.0", "--sqrt-esl", "1"], "--damping"),
-    (["--damping", "-0.1", "--sqrt-esl", "1"], "--damping"),
-    (["--damping", "0.1", "--sqrt-esl", "0"], "--sqrt-esl"),
-    (["--damping", "0.1", "--sqrt-esl", "nan"], "--sqrt-esl"),
-    (["--damping", "0.1", "--sqrt-esl", "inf"], "--sqrt-esl"),
-    (["--stiffness", "-3", "--inertia", "1", "--damping", "0.1", *PHYS], "--stiffness"),
-    (["--stiffness", "3", "--inertia", "inf", "--damping", "0.1", *PHYS], "--inertia"),
-    (["--stiffness", "3", "--inertia", "1", "--damping", "0.1", "--phi-max", "1"], "--u-max"),
-    (["--stiffness", "3", "--inertia", "1", "--joint-damping", "-1", *PHYS], "--joint-damping"),
-    (["--damping", "zero"], "--damping"),
-    (["--sqrt-esl", "1", "--stiffness", "1"], "--sqrt-esl"),
-    (["--stiffness", "3", "--inertia", "1", *PHYS], "--joint-damping"),
-])
+@pytest.mark.parametrize(
+    "args,name",
+    [
+        (["--damping", "1.0", "--sqrt-esl", "1"], "--damping"),
+        (["--damping", "-0.1", "--sqrt-esl", "1"], "--damping"),
+        (["--damping", "0.1", "--sqrt-esl", "0"], "--sqrt-esl"),
+        (["--damping", "0.1", "--sqrt-esl", "nan"], "--sqrt-esl"),
+        (["--damping", "0.1", "--sqrt-esl", "inf"], "--sqrt-esl"),
+        (["--stiffness", "-3", "--inertia", "1", "--damping", "0.1", *PHYS], "--stiffness"),
+        (["--stiffness", "3", "--inertia", "inf", "--damping", "0.1", *PHYS], "--inertia"),
+        (["--stiffness", "3", "--inertia", "1", "--damping", "0.1", "--phi-max", "1"], "--u-max"),
+        (["--stiffness", "3", "--inertia", "1", "--joint-damping", "-1", *PHYS], "--joint-damping"),
+        (["--damping", "zero"], "--damping"),
+        (["--sqrt-esl", "1", "--stiffness", "1"], "--sqrt-esl"),
+        (["--stiffness", "3", "--inertia", "1", *PHYS], "--joint-damping"),
+    ],
+)
 def test_bad_joint_input_is_one_line_and_exit_2(args, name, capsys):
     assert main(["info", *args]) == 2
     assert name in one_error_line(capsys)
 
 
-@pytest.mark.parametrize("args,names,derived", [
-    # omega = sqrt(K/M) overflows / underflows
-    (["--stiffness", "1e300", "--inertia", "1e-300", "--damping", "0.1", *PHYS],
-     ["--stiffness", "--inertia"], "omega = sqrt(K_J/M) = 1e+300"),
-    (["--stiffness", "1e-300", "--inertia", "1e300", "--damping", "0.1", *PHYS],
-     ["--stiffness", "--inertia"], "omega = sqrt(K_J/M) = 1e-300"),
-    # D = D_J / (2 sqrt(K M)) out of [0, 1), also where K M overflows
-    (["--stiffness", "1", "--inertia", "1", "--joint-damping", "1000", *PHYS],
-     ["--joint-damping", "--stiffness 1", "--inertia 1"], "D = D_J/(2 sqrt(K_J M)) = 500"),
-    (["--stiffness", "1e200", "--inertia", "1e200", "--joint-damping", "1e201", *PHYS],
-     ["--joint-damping"], "= 5 with"),
-    (["--stiffness", "1e-200", "--inertia", "1e-200", "--joint-damping", "1e-10", *PHYS],
-     ["--joint-damping"], "= 5e+189 with"),
-    # sqrt_esl = omega phi_max / u_max overflows / underflows
-    (["--stiffness", "1e100", "--inertia", "1e-100", "--damping", "0.1", "--phi-max", "1e200",
-      "--u-max", "1e-100"], ["--phi-max", "--u-max"], "sqrt_esl = omega phi_max/u_max = inf"),
-    (["--stiffness", "1", "--inertia", "1", "--damping", "0.1", "--phi-max", "1e-300",
-      "--u-max", "1e300"], ["--phi-max", "--u-max"], "sqrt_esl = omega phi_max/u_max = 0"),
-    # ... or leaves the supported range of the theory (reachset.joint.SQRT_ESL_RANGE, D range)
-    (["--stiffness", "4", "--inertia", "1", "--damping", "0.1", "--phi-max", "1e4",
-      "--u-max", "2"], ["--phi-max", "--u-max", "supported range"], "sqrt_esl = omega "
-     "phi_max/u_max = 10000 with --stiffness 4, --inertia 1, --phi-max 10000, --u-max 2"),
-    (["--stiffness", "1", "--inertia", "1", "--damping", "0.1", "--phi-max", "1e-4",
-      "--u-max", "1"], ["--phi-max"], "= 0.0001 with"),
-    (["--stiffness", "1", "--inertia", "4", "--joint-damping", "3.9992", *PHYS],
-     ["--joint-damping", "[0, 0.999]"], "D = D_J/(2 sqrt(K_J M)) = 0.9998 with"),
-])
+@pytest.mark.parametrize(
+    "args,names,derived",
+    [
+        # omega = sqrt(K/M) overflows / underflows
+        (
+            ["--stiffness", "1e300", "--inertia", "1e-300", "--damping", "0.1", *PHYS],
+            ["--stiffness", "--inertia"],
+            "omega = sqrt(K_J/M) = 1e+300",
+        ),
+        (
+            ["--stiffness", "1e-300", "--inertia", "1e300", "--damping", "0.1", *PHYS],
+            ["--stiffness", "--inertia"],
+            "omega = sqrt(K_J/M) = 1e-300",
+        ),
+        # D = D_J / (2 sqrt(K M)) out of [0, 1), also where K M overflows
+        (
+            ["--stiffness", "1", "--inertia", "1", "--joint-damping", "1000", *PHYS],
+            ["--joint-damping", "--stiffness 1", "--inertia 1"],
+            "D = D_J/(2 sqrt(K_J M)) = 500",
+        ),
+        (
+            ["--stiffness", "1e200", "--inertia", "1e200", "--joint-damping", "1e201", *PHYS],
+            ["--joint-damping"],
+            "= 5 with",
+        ),
+        (
+            ["--stiffness", "1e-200", "--inertia", "1e-200", "--joint-damping", "1e-10", *PHYS],
+            ["--joint-damping"],
+            "= 5e+189 with",
+        ),
+        # sqrt_esl = omega phi_max / u_max overflows / underflows
+        (
+            [
+                "--stiffness",
+                "1e100",
+                "--inertia",
+                "1e-100",
+                "--damping",
+                "0.1",
+                "--phi-max",
+                "1e200",
+                "--u-max",
+                "1e-100",
+            ],
+            ["--phi-max", "--u-max"],
+            "sqrt_esl = omega phi_max/u_max = inf",
+        ),
+        (
+            [
+                "--stiffness",
+                "1",
+                "--inertia",
+                "1",
+                "--damping",
+                "0.1",
+                "--phi-max",
+                "1e-300",
+                "--u-max",
+                "1e300",
+            ],
+            ["--phi-max", "--u-max"],
+            "sqrt_esl = omega phi_max/u_max = 0",
+        ),
+        # ... or leaves the supported range of the theory (reachset.joint.SQRT_ESL_RANGE, D range)
+        (
+            [
+                "--stiffness",
+                "4",
+                "--inertia",
+                "1",
+                "--damping",
+                "0.1",
+                "--phi-max",
+                "1e4",
+                "--u-max",
+                "2",
+            ],
+            ["--phi-max", "--u-max", "supported range"],
+            "sqrt_esl = omega "
+            "phi_max/u_max = 10000 with --stiffness 4, --inertia 1, --phi-max 10000, --u-max 2",
+        ),
+        (
+            [
+                "--stiffness",
+                "1",
+                "--inertia",
+                "1",
+                "--damping",
+                "0.1",
+                "--phi-max",
+                "1e-4",
+                "--u-max",
+                "1",
+            ],
+            ["--phi-max"],
+            "= 0.0001 with",
+        ),
+        (
+            ["--stiffness", "1", "--inertia", "4", "--joint-damping", "3.9992", *PHYS],
+            ["--joint-damping", "[0, 0.999]"],
+            "D = D_J/(2 sqrt(K_J M)) = 0.9998 with",
+        ),
+    ],
+)
 def test_overflowing_physical_joint_names_the_options_and_the_derived_value(
-        args, names, derived, capsys):
+    args, names, derived, capsys
+):
     assert main(["info", "--json", *args]) == 2
     line = one_error_line(capsys)
     assert all(n in line for n in names), line
@@ -139,17 +267,36 @@ def test_overflowing_physical_joint_names_the_options_and_the_derived_value(
 
 
 def test_joint_damping_message_as_documented(capsys):
-    assert main(["info", "--stiffness", "1", "--inertia", "1", "--joint-damping", "1000",
-                 *PHYS]) == 2
+    assert (
+        main(["info", "--stiffness", "1", "--inertia", "1", "--joint-damping", "1000", *PHYS]) == 2
+    )
     assert one_error_line(capsys) == (
         "reachset: error: --joint-damping: gives D = D_J/(2 sqrt(K_J M)) = 500 with "
-        "--stiffness 1, --inertia 1; D must lie in [0, 0.999]")
+        "--stiffness 1, --inertia 1; D must lie in [0, 0.999]"
+    )
 
 
 def test_joint_damping_where_k_times_m_overflows_is_computed_exactly(capsys):
     # D = 1e300 / (2 sqrt(1e300 1e300)) = 0.5, not 0 (K M overflows in floats)
-    assert main(["info", "--json", "--stiffness", "1e300", "--inertia", "1e300",
-                 "--joint-damping", "1e300", "--phi-max", "1", "--u-max", "1"]) == 0
+    assert (
+        main(
+            [
+                "info",
+                "--json",
+                "--stiffness",
+                "1e300",
+                "--inertia",
+                "1e300",
+                "--joint-damping",
+                "1e300",
+                "--phi-max",
+                "1",
+                "--u-max",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert strict_loads(capsys.readouterr().out)["damping"] == pytest.approx(0.5)
 
 
@@ -172,16 +319,20 @@ JOINT = ["--damping", "0.21", "--sqrt-esl", "0.43"]
 
 
 @pytest.mark.parametrize("command", ["solve", "sets"])
-@pytest.mark.parametrize("option,value,words", [
-    ("--plot", "{tmp}/p.pnx", ["--plot", "must end in", ".png"]),
-    ("--plot", "{tmp}/p", ["--plot", "must end in"]),
-    ("--plot", "{tmp}/missing/p.png", ["--plot", "does not exist"]),
-    ("--plot", "{tmp}", ["--plot", "folder"]),
-    ("--out", "{tmp}/missing/o.nc", ["--out", "does not exist"]),
-    ("--out", "{tmp}", ["--out", "folder"]),
-])
-def test_bad_output_path_is_one_line_before_compute(command, option, value, words, tmp_path,
-                                                     capsys, no_compute):
+@pytest.mark.parametrize(
+    "option,value,words",
+    [
+        ("--plot", "{tmp}/p.pnx", ["--plot", "must end in", ".png"]),
+        ("--plot", "{tmp}/p", ["--plot", "must end in"]),
+        ("--plot", "{tmp}/missing/p.png", ["--plot", "does not exist"]),
+        ("--plot", "{tmp}", ["--plot", "folder"]),
+        ("--out", "{tmp}/missing/o.nc", ["--out", "does not exist"]),
+        ("--out", "{tmp}", ["--out", "folder"]),
+    ],
+)
+def test_bad_output_path_is_one_line_before_compute(
+    command, option, value, words, tmp_path, capsys, no_compute
+):
     states = _states(tmp_path)
     before = sorted(p.name for p in tmp_path.iterdir())
     args = [command, *JOINT, option, value.format(tmp=tmp_path)]
@@ -197,6 +348,7 @@ def test_bad_output_path_is_one_line_before_compute(command, option, value, word
 
 def test_unwritable_folder_is_one_line(tmp_path, capsys, no_compute):
     import os
+
     if os.geteuid() == 0:
         pytest.skip("root writes anywhere")
     ro = tmp_path / "ro"
@@ -218,13 +370,17 @@ def test_bench_json_path_checked_first(tmp_path, capsys):
     assert ".json" in one_error_line(capsys)
 
 
-@pytest.mark.parametrize("value,words", [
-    ("{tmp}/none.csv", ["--states", "does not exist"]),
-    ("{tmp}", ["--states", "folder"]),
-])
+@pytest.mark.parametrize(
+    "value,words",
+    [
+        ("{tmp}/none.csv", ["--states", "does not exist"]),
+        ("{tmp}", ["--states", "folder"]),
+    ],
+)
 def test_bad_states_path(value, words, tmp_path, capsys, no_compute):
-    assert main(["solve", *JOINT, "--problem", "reach", "--states",
-                 value.format(tmp=tmp_path)]) == 2
+    assert (
+        main(["solve", *JOINT, "--problem", "reach", "--states", value.format(tmp=tmp_path)]) == 2
+    )
     line = one_error_line(capsys)
     assert all(w in line for w in words), line
 
@@ -238,19 +394,22 @@ def test_states_csv_bounded_by_the_memory_limit(tmp_path, capsys, monkeypatch, n
 
 
 # --- CSV contents -----------------------------------------------------------------------------
-@pytest.mark.parametrize("text,words", [
-    ("x,y\n1,2\n", ["qdot,phi"]),
-    ("", ["qdot,phi"]),
-    ("qdot,phi\n", ["no data rows"]),
-    ("qdot,phi\n1,2\n3,4,5\n", ["line 3", "3 fields", "header has 2"]),
-    ("qdot,phi\n1,2\n3\n", ["line 3", "1 fields"]),
-    ("qdot,phi\n1,2\n3,abc\n", ["line 3", "numbers", "abc"]),
-    ("qdot,phi\n1,2\n\n3,inf\n", ["line 4", "finite"]),
-    ("qdot,phi\n1,2\n3,nan\n", ["line 3", "finite"]),
-    (b"qdot,phi\n1,2\n0.5,0.\xe91\n", ["line 3", "UTF-8", "0xe9", "s.csv"]),
-    (b"\xff\xfeq\x00d\x00", ["line 1", "UTF-8", "0xff"]),  # UTF-16
-    (b"qdot,phi\n1,2\x00\n", ["line 2"]),
-])
+@pytest.mark.parametrize(
+    "text,words",
+    [
+        ("x,y\n1,2\n", ["qdot,phi"]),
+        ("", ["qdot,phi"]),
+        ("qdot,phi\n", ["no data rows"]),
+        ("qdot,phi\n1,2\n3,4,5\n", ["line 3", "3 fields", "header has 2"]),
+        ("qdot,phi\n1,2\n3\n", ["line 3", "1 fields"]),
+        ("qdot,phi\n1,2\n3,abc\n", ["line 3", "numbers", "abc"]),
+        ("qdot,phi\n1,2\n\n3,inf\n", ["line 4", "finite"]),
+        ("qdot,phi\n1,2\n3,nan\n", ["line 3", "finite"]),
+        (b"qdot,phi\n1,2\n0.5,0.\xe91\n", ["line 3", "UTF-8", "0xe9", "s.csv"]),
+        (b"\xff\xfeq\x00d\x00", ["line 1", "UTF-8", "0xff"]),  # UTF-16
+        (b"qdot,phi\n1,2\x00\n", ["line 2"]),
+    ],
+)
 def test_bad_csv_is_one_line_naming_the_line(text, words, tmp_path, capsys, no_compute):
     states = _states(tmp_path, text)
     assert main(["solve", *JOINT, "--problem", "reach", "--states", str(states)]) == 2
@@ -269,13 +428,20 @@ def test_csv_accepts_bom_blank_lines_spaces_and_column_order(tmp_path):
 def test_solve_writes_json_lines_in_order(tmp_path, capsys):
     states = _states(tmp_path)
     out = tmp_path / "out.jsonl"
-    assert main(["solve", *JOINT, "--problem", "brake", "--states", str(states),
-                 "--out", str(out)]) == 0
+    assert (
+        main(["solve", *JOINT, "--problem", "brake", "--states", str(states), "--out", str(out)])
+        == 0
+    )
     rows = [strict_loads(line) for line in out.read_text().splitlines()]
     assert [r["qdot"] for r in rows] == [0.6, 0.2, 5.0]
     assert rows[0]["feasible"] and rows[0]["arcs"][0]["u"] == "boundary"
-    assert rows[2] == {"qdot": 5.0, "phi": 0.0, "feasible": False, "t_f": None,
-                       "reason": rows[2]["reason"]}
+    assert rows[2] == {
+        "qdot": 5.0,
+        "phi": 0.0,
+        "feasible": False,
+        "t_f": None,
+        "reason": rows[2]["reason"],
+    }
     assert sum(a["duration"] for a in rows[1]["arcs"]) == pytest.approx(rows[1]["t_f"])
     assert [p.name for p in tmp_path.iterdir() if ".tmp" in p.name] == []
     # stdout gives the same lines
@@ -286,14 +452,35 @@ def test_solve_writes_json_lines_in_order(tmp_path, capsys):
 def test_solve_with_a_plot(tmp_path):
     states = _states(tmp_path)
     out, svg = tmp_path / "out.jsonl", tmp_path / "t.svg"
-    assert main(["solve", *JOINT, "--problem", "reach", "--states", str(states),
-                 "--out", str(out), "--plot", str(svg)]) == 0
+    assert (
+        main(
+            [
+                "solve",
+                *JOINT,
+                "--problem",
+                "reach",
+                "--states",
+                str(states),
+                "--out",
+                str(out),
+                "--plot",
+                str(svg),
+            ]
+        )
+        == 0
+    )
     assert len(out.read_text().splitlines()) == 3 and svg.read_text().lstrip().startswith("<")
 
 
-@pytest.mark.parametrize("sqrt_esl,damping,problem", [
-    (0.43, 0.21, "brake"), (2.9, 0.083, "reach"), (0.15, 0.0, "brake"), (1.2, 0.6, "reach"),
-])
+@pytest.mark.parametrize(
+    "sqrt_esl,damping,problem",
+    [
+        (0.43, 0.21, "brake"),
+        (2.9, 0.083, "reach"),
+        (0.15, 0.0, "brake"),
+        (1.2, 0.6, "reach"),
+    ],
+)
 def test_vectorized_records_equal_the_per_row_reference(sqrt_esl, damping, problem):
     """record_lines is text-identical to json.dumps(arc_structure.to_record(...)), the per-row
     implementation, including the origin, states outside, and physical units."""
@@ -334,9 +521,28 @@ def test_chunked_solve_equals_one_call():
 def test_states_beyond_float_range_are_outside(tmp_path, capsys):
     # phi / (u_max / omega) overflows: the state is outside R, and the line is strict JSON
     states = _states(tmp_path, "qdot,phi\n1e308,1e308\n0.001,0\n")
-    assert main(["solve", "--stiffness", "1e4", "--inertia", "1e-4", "--phi-max", "1e-5",
-                 "--u-max", "1e-2", "--damping", "0.2", "--problem", "reach",
-                 "--states", str(states)]) == 0
+    assert (
+        main(
+            [
+                "solve",
+                "--stiffness",
+                "1e4",
+                "--inertia",
+                "1e-4",
+                "--phi-max",
+                "1e-5",
+                "--u-max",
+                "1e-2",
+                "--damping",
+                "0.2",
+                "--problem",
+                "reach",
+                "--states",
+                str(states),
+            ]
+        )
+        == 0
+    )
     rows = [strict_loads(line) for line in capsys.readouterr().out.splitlines()]
     assert rows[0]["feasible"] is False and "outside" in rows[0]["reason"]
     assert rows[1]["feasible"] is True
@@ -347,8 +553,9 @@ def test_progress_logs_lines_when_not_a_terminal():
     from sweeps.cli.progress import Progress
 
     buf = io.StringIO()
-    with Progress(100, "solve (brake)", "states", delay=0, interval=0, stream=buf,
-                  heartbeat=False) as bar:
+    with Progress(
+        100, "solve (brake)", "states", delay=0, interval=0, stream=buf, heartbeat=False
+    ) as bar:
         for _ in range(4):
             bar.update(25)
     lines = buf.getvalue().splitlines()
@@ -384,10 +591,13 @@ def test_progress_is_a_bar_on_a_terminal():
 
 
 # --- main: user OSErrors are one line ------------------------------------------------------------
-@pytest.mark.parametrize("code,words", [
-    (errno.ENOSPC, ["out.nc", "No space left"]),
-    (errno.EACCES, ["out.nc", "Permission denied"]),
-])
+@pytest.mark.parametrize(
+    "code,words",
+    [
+        (errno.ENOSPC, ["out.nc", "No space left"]),
+        (errno.EACCES, ["out.nc", "Permission denied"]),
+    ],
+)
 def test_user_oserror_is_one_line_exit_2(code, words, capsys):
     import os
 
@@ -406,6 +616,7 @@ def test_user_oserror_is_one_line_exit_2(code, words, capsys):
 
 def test_broken_pipe_is_quiet(tmp_path, monkeypatch, capsys):
     """`reachset solve ... | head -n 1`: the reader left; exit quietly, no traceback."""
+
     class ClosedPipe(io.StringIO):
         def write(self, text):
             raise BrokenPipeError(errno.EPIPE, "Broken pipe")
@@ -420,8 +631,26 @@ def test_broken_pipe_is_quiet(tmp_path, monkeypatch, capsys):
 def test_sets_writes_the_interface_layout(tmp_path):
     out = tmp_path / "sets.nc"
     png = tmp_path / "sets.png"
-    assert main(["sets", "--damping", "0.21", "--sqrt-esl", "0.43", "--out", str(out),
-                 "--plot", str(png), "--cells", "32", "--sequences", "2000"]) == 0
+    assert (
+        main(
+            [
+                "sets",
+                "--damping",
+                "0.21",
+                "--sqrt-esl",
+                "0.43",
+                "--out",
+                str(out),
+                "--plot",
+                str(png),
+                "--cells",
+                "32",
+                "--sequences",
+                "2000",
+            ]
+        )
+        == 0
+    )
     ds = xr.open_dataset(out)
     assert ds["reachable_boundary"].dims == ("vertex", "xy")
     assert ds["brakable_boundary"].dims == ("vertex", "xy")

@@ -32,7 +32,7 @@ def test_eq19_limit_cycle_velocity_by_half_period_bang_bang(damping):
 def test_eq19_diverges_without_damping():
     half = np.pi
     x, s = np.zeros(2), 1.0
-    for k in range(12):
+    for _ in range(12):
         x = ode.integrate(x, s, half, 0.0)
         s = -s
     # Undamped half-period bang-bang gains 2 u_max per half period: no limit cycle.
@@ -45,11 +45,13 @@ def test_eq19_diverges_without_damping():
 @pytest.mark.parametrize("sqrt_esl", [0.05, 0.61, 3.7])
 def test_eq22_eq24_from_the_charged_state(damping, sqrt_esl):
     """From x_ch = (u_max, phi_max) with u = +u_max: peak velocity (22) and its deflection (24)."""
-    peak, state = ode.arc_max([1.0, sqrt_esl], 1.0, damping, np.pi / _wd(damping),
-                              key=lambda y: y[0])
+    peak, state = ode.arc_max(
+        [1.0, sqrt_esl], 1.0, damping, np.pi / _wd(damping), key=lambda y: y[0]
+    )
     assert peak == pytest.approx(float(rs.qdot_max_deflection(sqrt_esl, damping)), rel=1e-9)
     assert state[1] == pytest.approx(
-        float(rs.deflection_at_max_velocity(sqrt_esl, damping)), abs=1e-6 * sqrt_esl)
+        float(rs.deflection_at_max_velocity(sqrt_esl, damping)), abs=1e-6 * sqrt_esl
+    )
 
 
 @pytest.mark.parametrize("damping", DAMPINGS)
@@ -60,8 +62,9 @@ def test_eq27_max_deflection_of_first_forward_arc(damping):
 
 @pytest.mark.parametrize("damping", DAMPINGS)
 def test_eq28_max_deflection_of_first_backward_arc(damping):
-    peak, _ = ode.arc_max([0.0, 0.0], 1.0, damping, -np.pi / _wd(damping),
-                          key=lambda y: np.abs(y[1]))
+    peak, _ = ode.arc_max(
+        [0.0, 0.0], 1.0, damping, -np.pi / _wd(damping), key=lambda y: np.abs(y[1])
+    )
     assert peak == pytest.approx(float(rs.sqrt_esl_b12(damping)), rel=1e-9)
 
 
@@ -69,8 +72,9 @@ def test_f1_is_f3_squared_and_r12_is_where_velocities_meet():
     d = np.linspace(0.01, 0.99, 50)
     np.testing.assert_allclose(rs.f1(d), rs.f3(d) ** 2, rtol=1e-12)
     r12 = rs.sqrt_esl_r12(d)
-    np.testing.assert_allclose(rs.qdot_max_deflection(r12, d), rs.qdot_max_limit_cycle(d),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        rs.qdot_max_deflection(r12, d), rs.qdot_max_limit_cycle(d), rtol=1e-12
+    )
 
 
 def test_eps_max_is_the_smaller_bound_and_cases_follow_boundaries():
@@ -86,8 +90,15 @@ def test_eps_max_is_the_smaller_bound_and_cases_follow_boundaries():
 def test_limits_have_no_nan():
     d = np.concatenate([[0.0, 1e-12, 1e-6], np.linspace(0, 0.999, 200), [1 - 1e-9, 1 - 1e-15]])
     a = np.geomspace(1e-3, 1e3, d.size)
-    for fn in (rs.f1, rs.f2, rs.f3, rs.qdot_max_limit_cycle, rs.sqrt_esl_r12, rs.sqrt_esl_r23,
-               rs.sqrt_esl_b12):
+    for fn in (
+        rs.f1,
+        rs.f2,
+        rs.f3,
+        rs.qdot_max_limit_cycle,
+        rs.sqrt_esl_r12,
+        rs.sqrt_esl_r23,
+        rs.sqrt_esl_b12,
+    ):
         assert not np.any(np.isnan(fn(d))), fn.__name__
     for fn in (rs.eps_max, rs.qdot_max_deflection, rs.deflection_at_max_velocity):
         assert not np.any(np.isnan(fn(a, d))), fn.__name__

@@ -43,15 +43,21 @@ def _closed_loop(a, d, t_end):
 
 
 @pytest.mark.slow  # ~1 min: 500 re-planned steps per state; the input law is checked below
-@pytest.mark.parametrize("name", ["b2", pytest.param("D=0", marks=pytest.mark.slow),
-                                  pytest.param("heavy", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "b2",
+        pytest.param("D=0", marks=pytest.mark.slow),
+        pytest.param("heavy", marks=pytest.mark.slow),
+    ],
+)
 def test_sampled_loop_brakes_in_t_f_plus_o_dt_within_the_limit(name):
     a, d = JOINTS[name]
     states = _inside(a, d, 5, zlib.crc32(name.encode()))
     t_f = batched_brake(states[:, 0], states[:, 1], a, d).t_f
     roll = _closed_loop(a, d, float(np.max(t_f)) + 3.0)
     radius = 5 * DT
-    for x0, tf in zip(states, t_f):
+    for x0, tf in zip(states, t_f, strict=False):
         xs, us = map(np.asarray, roll(jnp.asarray(x0)))
         assert np.all(np.abs(us) <= 1.0)
         # The held input overshoots a boundary arc's entry by O(dt^2) only.

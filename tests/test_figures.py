@@ -87,8 +87,19 @@ def _sources():
 
 
 FORBIDDEN_MODULES = {"scipy", "diffrax", "torchdiffeq", "sympy"}
-FORBIDDEN_CALLS = {"solve_ivp", "odeint", "ode", "RK45", "DOP853", "cumtrapz",
-                   "cumulative_trapezoid", "trapezoid", "trapz", "quad", "expm"}
+FORBIDDEN_CALLS = {
+    "solve_ivp",
+    "odeint",
+    "ode",
+    "RK45",
+    "DOP853",
+    "cumtrapz",
+    "cumulative_trapezoid",
+    "trapezoid",
+    "trapz",
+    "quad",
+    "expm",
+}
 
 
 @pytest.mark.parametrize("path", _sources(), ids=lambda p: p.name)

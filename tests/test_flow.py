@@ -14,8 +14,12 @@ DAMPINGS = [0.0, 0.02, 0.3, 0.71, 0.95, 0.99]
 def _random_cases(seed, n):
     rng = np.random.default_rng(seed)
     return [
-        (rng.uniform(-3, 3), rng.uniform(-2, 2), rng.choice([-1.0, 1.0, rng.uniform(-1, 1)]),
-         rng.uniform(-4, 12))
+        (
+            rng.uniform(-3, 3),
+            rng.uniform(-2, 2),
+            rng.choice([-1.0, 1.0, rng.uniform(-1, 1)]),
+            rng.uniform(-4, 12),
+        )
         for _ in range(n)
     ]
 
@@ -41,7 +45,7 @@ def test_flow_vmap_equals_loop():
     cases = np.array(_random_cases(7, 50))
     d = np.linspace(0, 0.99, 50)
     batched = jax.jit(jax.vmap(flow))(*cases.T, d)
-    looped = [flow(*c, di) for c, di in zip(cases, d)]
+    looped = [flow(*c, di) for c, di in zip(cases, d, strict=False)]
     np.testing.assert_allclose(np.stack(batched, 1), np.array(looped), rtol=1e-13, atol=1e-14)
 
 
@@ -60,7 +64,7 @@ def test_time_to_deflection_matches_events(damping):
         level = rng.uniform(-2, 2)
         got = float(time_to_deflection(v, p, s, level, damping))
         horizon = 3 * np.pi / np.sqrt(1 - damping**2)
-        ref = ode.first_event([v, p], s, damping, lambda x: x[1] - level, horizon)
+        ref = ode.first_event([v, p], s, damping, lambda x: x[1] - level, horizon)  # noqa: B023 (called before the loop moves on)
         if np.isinf(ref):
             assert np.isinf(got), (v, p, s, level, got)
         else:
@@ -76,7 +80,7 @@ def test_time_to_velocity_matches_events(damping):
         level = rng.uniform(-2, 2)
         got = float(time_to_velocity(v, p, s, level, damping))
         horizon = 3 * np.pi / np.sqrt(1 - damping**2)
-        ref = ode.first_event([v, p], s, damping, lambda x: x[0] - level, horizon)
+        ref = ode.first_event([v, p], s, damping, lambda x: x[0] - level, horizon)  # noqa: B023 (called before the loop moves on)
         if np.isinf(ref):
             assert np.isinf(got), (v, p, s, level, got)
         else:
@@ -89,8 +93,13 @@ def test_time_to_velocity_extremum_matches_events(damping):
     for _ in range(6):
         v, p, s = rng.uniform(-2, 2), rng.uniform(-1, 1), rng.choice([-1.0, 1.0])
         got = float(time_to_velocity_extremum(v, p, s, damping))
-        ref = ode.first_event([v, p], s, damping,
-                              lambda x: 2 * damping * (s - x[0]) + x[1], 10 * np.pi)
+        ref = ode.first_event(
+            [v, p],
+            s,
+            damping,
+            lambda x: 2 * damping * (s - x[0]) + x[1],  # noqa: B023
+            10 * np.pi,
+        )
         assert got == pytest.approx(ref, abs=1e-8)
 
 
@@ -135,7 +144,7 @@ def test_time_to_deflection_extremum_matches_events(damping):
     for _ in range(6):
         v, p, s = rng.uniform(-2, 2), rng.uniform(-1, 1), rng.choice([-1.0, 1.0])
         got = float(time_to_deflection_extremum(v, p, s, damping))
-        ref = ode.first_event([v, p], s, damping, lambda x: s - x[0], 10 * np.pi)
+        ref = ode.first_event([v, p], s, damping, lambda x: s - x[0], 10 * np.pi)  # noqa: B023 (called before the loop moves on)
         # The reference locates a zero of a signal decaying like exp(-D t) with absolute
         # tolerance ~1e-13, so its time error grows like 1e-13 / slope ~ 1e-12 exp(D t).
         assert got == pytest.approx(ref, abs=1e-8 + 1e-12 * np.exp(damping * ref))

@@ -50,8 +50,9 @@ def test_eps_max_is_the_largest_velocity_of_the_slow_reachable_set(fast):
     labels, _ = fast
     for i, a in enumerate(SQRT_ESL[::2]):
         for j, d in enumerate(DAMPING[::2]):
-            assert labels["eps_max"][2 * i, 2 * j] == pytest.approx(slow_labels.eps_max(a, d),
-                                                                    rel=1e-5)
+            assert labels["eps_max"][2 * i, 2 * j] == pytest.approx(
+                slow_labels.eps_max(a, d), rel=1e-5
+            )
 
 
 def test_closed_form_boundaries_agree_with_slow_event_location(fast):
@@ -83,8 +84,10 @@ LP_TOL = 2e-3  # the LP supports are within ~3e-4 of the exact ones at dt = 0.04
 
 def _lp_subset(a, d, horizon, dt):
     """R subset of B judged by LP support functions, and the largest h_R - h_B seen."""
-    excess = max(lp.support_reachable(a, d, x, horizon, dt)
-                 - lp.support_brakable(a, d, x, horizon, dt) for x in DIRECTIONS)
+    excess = max(
+        lp.support_reachable(a, d, x, horizon, dt) - lp.support_brakable(a, d, x, horizon, dt)
+        for x in DIRECTIONS
+    )
     return excess <= LP_TOL, excess
 
 
@@ -105,8 +108,9 @@ def test_fast_containment_agrees_with_lp_support_functions(a, d, horizon, dt):
     assert fast == subset
 
 
-@pytest.mark.parametrize("a, d", [(0.23, 0.043), (0.61, 0.14), (1.9, 0.043), (0.23, 0.41),
-                                  (0.95, 0.25), (1.9, 0.25)])
+@pytest.mark.parametrize(
+    "a, d", [(0.23, 0.043), (0.61, 0.14), (1.9, 0.043), (0.23, 0.41), (0.95, 0.25), (1.9, 0.25)]
+)
 def test_worded_test_of_sec_3c_has_its_inequality_reversed(a, d):
     """Sec. III-C: "R subset of B if R's boundary meets p = -phi_max at qdot >= u_max". On the
     slow reference sets (below r12, where R's corner lies on p = -A) containment holds exactly

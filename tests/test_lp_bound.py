@@ -28,8 +28,9 @@ NO_LIMIT = 1e6  # sqrt(e_SL) far beyond any deflection reached: the limit is ina
 def one_dof_reference_steps(m, k, u_max, qdot, phi, dt=DT, t_max=2.0):
     """Steps of the normalized reference LP (v = qdot/u, p = omega phi/u, tau = omega t)."""
     omega = math.sqrt(k / m)
-    t = ref.min_time_brake((qdot / u_max, omega * phi / u_max), NO_LIMIT, 0.0, omega * dt,
-                           omega * t_max)
+    t = ref.min_time_brake(
+        (qdot / u_max, omega * phi / u_max), NO_LIMIT, 0.0, omega * dt, omega * t_max
+    )
     return round(t / (omega * dt))
 
 
@@ -44,8 +45,9 @@ ONE_DOF = [  # (M [kg m^2], K [Nm/rad], u_max [rad/s], qdot [rad/s], phi [rad])
 def test_one_dof_matches_reference_lp_and_exact_time(m, k, u, qdot, phi):
     from reachset.braking import brake_unconstrained
 
-    t = lp_bound.braking_bound(np.array([[m]]), [k], [0.0], np.array([u]), np.array([qdot]),
-                               np.array([phi]), DT, t_max=2.0)
+    t = lp_bound.braking_bound(
+        np.array([[m]]), [k], [0.0], np.array([u]), np.array([qdot]), np.array([phi]), DT, t_max=2.0
+    )
     n_ref = one_dof_reference_steps(m, k, u, qdot, phi)
     assert abs(round(t / DT) - n_ref) <= 1, (t, n_ref)  # HiGHS tolerance decides the margin
     omega = math.sqrt(k / m)
@@ -65,8 +67,9 @@ def test_diagonal_arm_is_the_slowest_joint():
     assert abs(round(t / DT) - max(per_joint)) <= 1, (t, per_joint)
 
 
-@pytest.mark.parametrize("case", [two_dof, pytest.param(lwr4_home, marks=pytest.mark.slow)],
-                         ids=["2-DOF", "LWR4 home"])
+@pytest.mark.parametrize(
+    "case", [two_dof, pytest.param(lwr4_home, marks=pytest.mark.slow)], ids=["2-DOF", "LWR4 home"]
+)
 def test_coupled_rest_matches_state_space_lp(case):
     M, K, u_max, x0 = case()
     n = M.shape[0]
@@ -81,6 +84,7 @@ def test_zoh_plant_is_the_exact_flow():
     u = np.array([0.7, -1.1])
     Ad, Bd = lp_bound.plant(M, np.diag(K), np.array([0.5, 0.0]), 0.01)
     A, B = lp_bound.linear_model(M, np.diag(K), np.array([0.5, 0.0]))
+
     def f(x):
         return A @ x + B @ u
 
@@ -115,10 +119,16 @@ def test_box_target_is_earlier_and_its_search_is_exhaustive():
 def test_start_inside_the_target_and_out_of_reach():
     M, K, u_max, x0 = two_dof()
     n = M.shape[0]
-    assert lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, 1e-4 * x0[:n], x0[n:], DT,
-                                  tol_qdot=1.0, tol_phi=1.0) == 0.0
-    assert lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT,
-                                  t_max=0.05) == math.inf
+    assert (
+        lp_bound.braking_bound(
+            M, np.diag(K), np.zeros(n), u_max, 1e-4 * x0[:n], x0[n:], DT, tol_qdot=1.0, tol_phi=1.0
+        )
+        == 0.0
+    )
+    assert (
+        lp_bound.braking_bound(M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT, t_max=0.05)
+        == math.inf
+    )
 
 
 def test_decoupled_optimum_is_the_decoupled_law_on_the_linear_plant_and_above_the_lp():
@@ -133,9 +143,15 @@ def test_decoupled_optimum_is_the_decoupled_law_on_the_linear_plant_and_above_th
 
     M, K, u_max, x0 = two_dof()
     n = M.shape[0]
-    t_dec = float(decoupled_braking_time(jnp.asarray(M), jnp.asarray(np.diag(K)),
-                                         jnp.asarray(u_max), jnp.asarray(x0[:n]),
-                                         jnp.asarray(x0[n:])))
+    t_dec = float(
+        decoupled_braking_time(
+            jnp.asarray(M),
+            jnp.asarray(np.diag(K)),
+            jnp.asarray(u_max),
+            jnp.asarray(x0[:n]),
+            jnp.asarray(x0[n:]),
+        )
+    )
     xs, _, _ = simulate("decoupled", M, K, u_max, x0, 1500)
     t_law = rest_step(xs, np.abs(x0).max()) * DT
     assert t_dec - DT <= t_law <= t_dec + 3 * DT, (t_law, t_dec)

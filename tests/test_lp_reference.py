@@ -101,7 +101,7 @@ def test_brakable_is_mirrored_reachable_d0(direction):
 def test_reachable_monotone_in_horizon():
     # the origin is an equilibrium for s = 0, so R_N grows with N (LP tol 1e-7)
     values = [support_reachable(0.5, 0.2, (0.6, 0.8), h, 0.02) for h in (0.5, 1.0, 2.0, 4.0)]
-    assert all(b >= a - 1e-7 for a, b in zip(values, values[1:]))
+    assert all(b >= a - 1e-7 for a, b in zip(values, values[1:], strict=False))
 
 
 def _max_velocity_limit_cycle(damping):

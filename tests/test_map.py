@@ -29,11 +29,13 @@ BLOCK = 60  # 391 points: 7 blocks, so 2 processes get 4 and 3 (the last one pad
 
 @pytest.fixture(scope="module")
 def small_map():
-    return labeller.label_grid(SMALL_A, SMALL_D, block_per_device=BLOCK), \
-        labeller.boundary_curves(SMALL_D)
+    return labeller.label_grid(SMALL_A, SMALL_D, block_per_device=BLOCK), labeller.boundary_curves(
+        SMALL_D
+    )
 
 
 # --- SPECs -----------------------------------------------------------------------------------
+
 
 def test_list_spec_is_exact():
     values = grid.parse_axis("0.1, 0.5,2", grid.SQRT_ESL)
@@ -50,13 +52,26 @@ def test_range_specs_hit_both_ends_exactly(n):
         np.testing.assert_array_equal(values, ref)
 
 
-@pytest.mark.parametrize("axis, spec", [
-    (grid.SQRT_ESL, "0"), (grid.SQRT_ESL, "-1:2:3"), (grid.SQRT_ESL, "inf"),
-    (grid.SQRT_ESL, "nan,1"), (grid.SQRT_ESL, "abc"), (grid.SQRT_ESL, "1:2"),
-    (grid.SQRT_ESL, "1:2:0"), (grid.SQRT_ESL, "1:2:2.5"), (grid.SQRT_ESL, "2:1:3"),
-    (grid.SQRT_ESL, "0.5,0.1"), (grid.SQRT_ESL, "1:2:1"), (grid.DAMPING, "1"),
-    (grid.DAMPING, "-0.1,0.5"), (grid.DAMPING, "0:1:5"), (grid.DAMPING, "0.2,0.2"),
-])
+@pytest.mark.parametrize(
+    "axis, spec",
+    [
+        (grid.SQRT_ESL, "0"),
+        (grid.SQRT_ESL, "-1:2:3"),
+        (grid.SQRT_ESL, "inf"),
+        (grid.SQRT_ESL, "nan,1"),
+        (grid.SQRT_ESL, "abc"),
+        (grid.SQRT_ESL, "1:2"),
+        (grid.SQRT_ESL, "1:2:0"),
+        (grid.SQRT_ESL, "1:2:2.5"),
+        (grid.SQRT_ESL, "2:1:3"),
+        (grid.SQRT_ESL, "0.5,0.1"),
+        (grid.SQRT_ESL, "1:2:1"),
+        (grid.DAMPING, "1"),
+        (grid.DAMPING, "-0.1,0.5"),
+        (grid.DAMPING, "0:1:5"),
+        (grid.DAMPING, "0.2,0.2"),
+    ],
+)
 def test_bad_specs_name_the_option_and_the_allowed_range(axis, spec):
     with pytest.raises(click.UsageError) as err:
         grid.parse_axis(spec, axis)
@@ -65,6 +80,7 @@ def test_bad_specs_name_the_option_and_the_allowed_range(axis, spec):
 
 
 # --- the map study (sweeps.studies.region_map) ---------------------------------------------
+
 
 def test_d0_row_matches_its_analytic_limit():
     """At D = 0: no limit cycle (r12 = inf), r23 = b12 = 1, B is R mirrored by p -> -p so the
@@ -78,8 +94,12 @@ def test_d0_row_matches_its_analytic_limit():
     np.testing.assert_array_equal(out["region"][:, 0], np.where(below, 1, 5))  # I and V
     np.testing.assert_allclose(out["eps_max"][:, 0], 1.0 + a, rtol=1e-14)
     curves = labeller.boundary_curves([0.0])
-    assert {k: float(v[0]) for k, v in curves.items()} == {"r12": np.inf, "r23": 1.0, "b12": 1.0,
-                                                          "rsubb": np.inf}
+    assert {k: float(v[0]) for k, v in curves.items()} == {
+        "r12": np.inf,
+        "r23": 1.0,
+        "b12": 1.0,
+        "rsubb": np.inf,
+    }
 
 
 def test_edges_give_no_nan_and_valid_labels():
@@ -142,10 +162,15 @@ _SHARDED = textwrap.dedent("""
 
 def test_sharded_over_two_host_devices_equals_unsharded(small_map, tmp_path):
     flags = "--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count=2"
-    result = subprocess.run([sys.executable, "-c", _SHARDED.format(block=BLOCK // 2),
-                             str(tmp_path / "sharded.npz")], check=False, cwd=ROOT,
-                            capture_output=True, text=True, timeout=300,
-                            env=_python_env(XLA_FLAGS=flags))
+    result = subprocess.run(
+        [sys.executable, "-c", _SHARDED.format(block=BLOCK // 2), str(tmp_path / "sharded.npz")],
+        check=False,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=_python_env(XLA_FLAGS=flags),
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     sharded = np.load(tmp_path / "sharded.npz")
     labels, curves = small_map
@@ -158,8 +183,15 @@ def test_sharded_over_two_host_devices_equals_unsharded(small_map, tmp_path):
 
 # --- the command -----------------------------------------------------------------------------
 
-SPECS = ["--sqrt-esl", "0.05:20:23", "--log-sqrt-esl", "--damping", "0:0.95:17",
-         "--block-per-device", str(BLOCK)]
+SPECS = [
+    "--sqrt-esl",
+    "0.05:20:23",
+    "--log-sqrt-esl",
+    "--damping",
+    "0:0.95:17",
+    "--block-per-device",
+    str(BLOCK),
+]
 
 
 def _written(folder) -> list:
@@ -176,10 +208,28 @@ def _free_port() -> int:
 def test_two_processes_write_what_one_process_writes(tmp_path):
     assert main(["map", *SPECS, "--out", str(tmp_path / "one.nc")]) == 0
     dist = ["--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2"]
-    procs = [subprocess.Popen([sys.executable, "-m", "sweeps", "map", *SPECS, "--out",
-                               str(tmp_path / "two.nc"), *dist, "--process-id", str(i)],
-                              cwd=ROOT, env=_python_env(), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sweeps",
+                "map",
+                *SPECS,
+                "--out",
+                str(tmp_path / "two.nc"),
+                *dist,
+                "--process-id",
+                str(i),
+            ],
+            cwd=ROOT,
+            env=_python_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in (0, 1)
+    ]
     try:
         outs = [p.communicate(timeout=180) for p in procs]
     finally:
@@ -198,8 +248,22 @@ def test_two_processes_write_what_one_process_writes(tmp_path):
 
 def test_map_end_to_end(tmp_path):
     out, png = tmp_path / "m.nc", tmp_path / "m.png"
-    assert main(["map", "--sqrt-esl", "0.1,0.5,2,7.5", "--damping", "0:0.9:4", "--out", str(out),
-                 "--plot", str(png)]) == 0
+    assert (
+        main(
+            [
+                "map",
+                "--sqrt-esl",
+                "0.1,0.5,2,7.5",
+                "--damping",
+                "0:0.9:4",
+                "--out",
+                str(out),
+                "--plot",
+                str(png),
+            ]
+        )
+        == 0
+    )
     with xr.open_dataset(out) as ds:
         assert ds.region.dims == ("sqrt_esl", "damping")
         assert ds.sqrt_esl.values.tolist() == [0.1, 0.5, 2.0, 7.5]
@@ -219,31 +283,36 @@ def test_map_end_to_end(tmp_path):
     assert _written(tmp_path) == ["m.nc", "m.png"]  # no temp files left
 
 
-@pytest.mark.parametrize("args, option", [
-    (["--sqrt-esl", "0,1"], "--sqrt-esl"),
-    (["--sqrt-esl", "1:0.5:3"], "--sqrt-esl"),
-    (["--damping", "0:1:5"], "--damping"),
-    (["--damping", "0.5:0.9:0"], "--damping"),
-    (["--sqrt-esl", "0.1,0.5", "--log-sqrt-esl"], "--log-sqrt-esl"),
-    (["--num-processes", "2"], "--coordinator"),
-    (["--num-processes", "2", "--coordinator", "localhost:1234", "--process-id", "2"],
-     "--process-id"),
-    (["--num-processes", "2", "--coordinator", "localhost:99999"], "--coordinator"),
-    (["--num-processes", "0"], "--num-processes"),
-    (["--process-id", "-1"], "--process-id"),
-    (["--process-id", "1"], "--process-id"),
-    (["--block-per-device", "0"], "--block-per-device"),
-    (["--block-per-device", str(1 << 30)], "--block-per-device"),
-    (["--block-per-device", "2.5"], "--block-per-device"),
-    (["--init-timeout", "0"], "--init-timeout"),
-    (["--init-timeout", "nan"], "--init-timeout"),
-    (["--init-timeout", "-3"], "--init-timeout"),
-    (["--sqrt-esl", "1:2:100000", "--damping", "0:0.9:100000"], "--sqrt-esl"),
-    (["--sqrt-esl", "1:2:1e3"], "--sqrt-esl"),
-    (["--plot", "{tmp}/m.pngx"], "--plot"),
-    (["--plot", "{tmp}/missing/m.png"], "--plot"),
-    (["--plot", "{tmp}"], "--plot"),
-])
+@pytest.mark.parametrize(
+    "args, option",
+    [
+        (["--sqrt-esl", "0,1"], "--sqrt-esl"),
+        (["--sqrt-esl", "1:0.5:3"], "--sqrt-esl"),
+        (["--damping", "0:1:5"], "--damping"),
+        (["--damping", "0.5:0.9:0"], "--damping"),
+        (["--sqrt-esl", "0.1,0.5", "--log-sqrt-esl"], "--log-sqrt-esl"),
+        (["--num-processes", "2"], "--coordinator"),
+        (
+            ["--num-processes", "2", "--coordinator", "localhost:1234", "--process-id", "2"],
+            "--process-id",
+        ),
+        (["--num-processes", "2", "--coordinator", "localhost:99999"], "--coordinator"),
+        (["--num-processes", "0"], "--num-processes"),
+        (["--process-id", "-1"], "--process-id"),
+        (["--process-id", "1"], "--process-id"),
+        (["--block-per-device", "0"], "--block-per-device"),
+        (["--block-per-device", str(1 << 30)], "--block-per-device"),
+        (["--block-per-device", "2.5"], "--block-per-device"),
+        (["--init-timeout", "0"], "--init-timeout"),
+        (["--init-timeout", "nan"], "--init-timeout"),
+        (["--init-timeout", "-3"], "--init-timeout"),
+        (["--sqrt-esl", "1:2:100000", "--damping", "0:0.9:100000"], "--sqrt-esl"),
+        (["--sqrt-esl", "1:2:1e3"], "--sqrt-esl"),
+        (["--plot", "{tmp}/m.pngx"], "--plot"),
+        (["--plot", "{tmp}/missing/m.png"], "--plot"),
+        (["--plot", "{tmp}"], "--plot"),
+    ],
+)
 def test_bad_input_exits_2_with_one_line(args, option, tmp_path, capsys):
     args = [a.format(tmp=tmp_path) for a in args]
     code = main(["map", *args, "--out", str(tmp_path / "m.nc")])
@@ -256,8 +325,19 @@ def test_bad_input_exits_2_with_one_line(args, option, tmp_path, capsys):
 @pytest.mark.parametrize("out", ["m.txt", "m", "missing/m.nc", "folder.nc"])
 def test_bad_out_is_refused_before_any_compute(out, tmp_path, capsys):
     (tmp_path / "folder.nc").mkdir()
-    code = main(["map", "--sqrt-esl", "0.1:5:3", "--damping", "0:0.5:2", "--out",
-                 str(tmp_path / out), "--plot", str(tmp_path / "m.png")])
+    code = main(
+        [
+            "map",
+            "--sqrt-esl",
+            "0.1:5:3",
+            "--damping",
+            "0:0.5:2",
+            "--out",
+            str(tmp_path / out),
+            "--plot",
+            str(tmp_path / "m.png"),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "--out" in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["folder.nc"]
@@ -266,8 +346,17 @@ def test_bad_out_is_refused_before_any_compute(out, tmp_path, capsys):
 
 def test_a_map_beyond_the_memory_limit_is_refused(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("REACHSET_MEMORY_LIMIT", "1M")  # 1000 x 1000 points: 12 MB of labels
-    code = main(["map", "--sqrt-esl", "0.1:5:1000", "--damping", "0:0.9:1000", "--out",
-                 str(tmp_path / "m.nc")])
+    code = main(
+        [
+            "map",
+            "--sqrt-esl",
+            "0.1:5:1000",
+            "--damping",
+            "0:0.9:1000",
+            "--out",
+            str(tmp_path / "m.nc"),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "1000 x 1000" in err and "limit" in err, err
     assert not list(tmp_path.iterdir())
@@ -282,10 +371,32 @@ def test_a_missing_peer_is_named_and_times_out(process_id, tmp_path):
     address = f"127.0.0.1:{_free_port()}"
     start = time.monotonic()
     done = subprocess.run(
-        [sys.executable, "-m", "sweeps", "map", "--sqrt-esl", "1", "--damping", "0", "--out",
-         str(tmp_path / "m.nc"), "--coordinator", address, "--num-processes", "2",
-         "--process-id", str(process_id), "--init-timeout", "4"],
-        cwd=ROOT, env=_python_env(), capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "sweeps",
+            "map",
+            "--sqrt-esl",
+            "1",
+            "--damping",
+            "0",
+            "--out",
+            str(tmp_path / "m.nc"),
+            "--coordinator",
+            address,
+            "--num-processes",
+            "2",
+            "--process-id",
+            str(process_id),
+            "--init-timeout",
+            "4",
+        ],
+        cwd=ROOT,
+        env=_python_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2, done.stderr[-2000:]
     lines = done.stderr.strip().splitlines()
     assert any("waiting" in ln and address in ln and "of 2" in ln for ln in lines[:-1]), lines
@@ -301,16 +412,28 @@ def test_missing_out_exits_2(capsys):
     assert err.count("\n") == 1 and "--out" in err
 
 
-SLURM_STEP = {"SLURM_JOB_ID": "4242", "SLURM_STEP_ID": "0", "SLURM_NTASKS": "2",
-              "SLURM_STEP_NUM_TASKS": "2", "SLURM_PROCID": "0", "SLURM_LOCALID": "0",
-              "SLURM_STEP_NODELIST": "localhost", "SLURM_NODELIST": "localhost"}
+SLURM_STEP = {
+    "SLURM_JOB_ID": "4242",
+    "SLURM_STEP_ID": "0",
+    "SLURM_NTASKS": "2",
+    "SLURM_STEP_NUM_TASKS": "2",
+    "SLURM_PROCID": "0",
+    "SLURM_LOCALID": "0",
+    "SLURM_STEP_NODELIST": "localhost",
+    "SLURM_NODELIST": "localhost",
+}
 
 
 def test_cluster_launchers_are_detected(monkeypatch):
     from sweeps.engine import distributed
 
-    for name in [*SLURM_STEP, "OMPI_COMM_WORLD_SIZE", "OMPI_COMM_WORLD_RANK", "SLURM_STEPID",
-                 "SLURM_NPROCS"]:
+    for name in [
+        *SLURM_STEP,
+        "OMPI_COMM_WORLD_SIZE",
+        "OMPI_COMM_WORLD_RANK",
+        "SLURM_STEPID",
+        "SLURM_NPROCS",
+    ]:
         monkeypatch.delenv(name, raising=False)
     assert distributed.cluster() is None
     monkeypatch.setenv("SLURM_JOB_ID", "1")
@@ -331,9 +454,26 @@ def test_an_srun_step_without_its_peers_is_named_and_times_out(tmp_path):
     """No flags under a (fake) 2-task srun step: jax.distributed.initialize() with no arguments
     reads SLURM's variables; alone, the task says so and exits 2 at --init-timeout."""
     done = subprocess.run(
-        [sys.executable, "-m", "sweeps", "map", "--sqrt-esl", "1", "--damping", "0", "--out",
-         str(tmp_path / "m.nc"), "--init-timeout", "4"],
-        cwd=ROOT, env=_python_env(**SLURM_STEP), capture_output=True, text=True, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "sweeps",
+            "map",
+            "--sqrt-esl",
+            "1",
+            "--damping",
+            "0",
+            "--out",
+            str(tmp_path / "m.nc"),
+            "--init-timeout",
+            "4",
+        ],
+        cwd=ROOT,
+        env=_python_env(**SLURM_STEP),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2, done.stderr[-2000:]
     lines = done.stderr.strip().splitlines()
     assert any("SLURM task 0 of 2: waiting" in ln for ln in lines[:-1]), lines

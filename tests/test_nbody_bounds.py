@@ -121,8 +121,9 @@ def _balanced_case(rng, n):
 @pytest.mark.parametrize("n, dt", [(2, 0.0), (3, 0.0), (7, 0.0), (7, 1e-3)])
 def test_balanced_never_worse_and_admissible(n, dt):
     rng = np.random.default_rng(30 + n)
-    bal = jax.jit(lambda Q, u, R, w: modal_input_bounds(Q, u, "balanced", amplitude=R, omega=w,
-                                                        dt=dt))
+    bal = jax.jit(
+        lambda Q, u, R, w: modal_input_bounds(Q, u, "balanced", amplitude=R, omega=w, dt=dt)
+    )
     for _ in range(30):
         Q, omega, u_max, R = _balanced_case(rng, n)
         b_p = np.asarray(modal_input_bounds(jnp.asarray(Q), jnp.asarray(u_max)))
@@ -141,14 +142,26 @@ def test_balanced_is_optimal_by_lp():
     for _ in range(10):
         Q, omega, u_max, R = _balanced_case(rng, 4)
         R = np.maximum(R, 1e-3)
-        b = np.asarray(modal_input_bounds(jnp.asarray(Q), jnp.asarray(u_max), "balanced",
-                                          amplitude=jnp.asarray(R), omega=jnp.asarray(omega)))
+        b = np.asarray(
+            modal_input_bounds(
+                jnp.asarray(Q),
+                jnp.asarray(u_max),
+                "balanced",
+                amplitude=jnp.asarray(R),
+                omega=jnp.asarray(omega),
+            )
+        )
         T = float(predicted_braking_time(R, b, omega))
 
         def feasible(T, Q=Q, R=R, omega=omega, u_max=u_max):
             need = R / np.array([float(inscribed_radius(w * T)) for w in omega])
-            res = scipy.optimize.linprog(np.zeros(4), A_ub=np.abs(Q), b_ub=u_max,
-                                         bounds=[(x, None) for x in need], method="highs")
+            res = scipy.optimize.linprog(
+                np.zeros(4),
+                A_ub=np.abs(Q),
+                b_ub=u_max,
+                bounds=[(x, None) for x in need],
+                method="highs",
+            )
             return res.status == 0
 
         assert feasible(T * 1.0001) and not feasible(T * 0.999)
@@ -158,8 +171,11 @@ def test_joint_load_is_vertex_max():
     rng = np.random.default_rng(50)
     Q, _, u_max, _ = random_case(rng, 5)
     c = rng.uniform(0.1, 1.0, 5)
-    assert np.isclose(float(joint_load(jnp.asarray(Q), jnp.asarray(u_max), jnp.asarray(c))),
-                      (np.abs(vertices(c) @ Q.T) / u_max).max(), rtol=1e-12)
+    assert np.isclose(
+        float(joint_load(jnp.asarray(Q), jnp.asarray(u_max), jnp.asarray(c))),
+        (np.abs(vertices(c) @ Q.T) / u_max).max(),
+        rtol=1e-12,
+    )
 
 
 def test_anchor_follows_modes_not_indices():
@@ -172,8 +188,9 @@ def test_anchor_follows_modes_not_indices():
     b_ref = rng.uniform(0.1, 1.0, 5)
     perm, signs = rng.permutation(5), rng.choice([-1.0, 1.0], 5)
     state = BrakeState(jnp.asarray(Q), jnp.asarray(b_ref), jnp.asarray(True))
-    ref, new = _balanced_reference(state, jnp.asarray(Q[:, perm] * signs), jnp.asarray(K),
-                                   jnp.zeros(5))
+    ref, new = _balanced_reference(
+        state, jnp.asarray(Q[:, perm] * signs), jnp.asarray(K), jnp.zeros(5)
+    )
     assert np.allclose(ref, b_ref[perm], rtol=1e-10)
     assert np.array_equal(np.asarray(new.b_ref), b_ref)
     unset = BrakeState(jnp.eye(5), jnp.ones(5), jnp.asarray(False))

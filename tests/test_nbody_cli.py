@@ -19,8 +19,19 @@ from sweeps.cli import brake as brake_cmd
 from sweeps.cli import main
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
 
-BASE = ["brake", "--batch", "2", "--duration", "0.4", "--activation-time", "0.15",
-        "--push", "2", "--seed", "3"]
+BASE = [
+    "brake",
+    "--batch",
+    "2",
+    "--duration",
+    "0.4",
+    "--activation-time",
+    "0.15",
+    "--push",
+    "2",
+    "--seed",
+    "3",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -40,8 +51,17 @@ def test_json_summary_and_netcdf(tmp_path, capsys):
     out = tmp_path / "runs.nc"
     assert main(BASE + ["--engine", "native", "--json", "--out", str(out)]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert set(s) == {"runs", "status", "never_braked", "diverged", "at_rest", "braking_time",
-                      "max_motor_velocity_ratio", "run_status", "run_braking_time"}
+    assert set(s) == {
+        "runs",
+        "status",
+        "never_braked",
+        "diverged",
+        "at_rest",
+        "braking_time",
+        "max_motor_velocity_ratio",
+        "run_status",
+        "run_braking_time",
+    }
     assert s["runs"] == 2 and s["never_braked"] == 0
     assert s["status"] == {"braked": 2, "never_braked": 0, "diverged": 0, "at_rest": 0}
     assert s["run_status"] == ["braked", "braked"]
@@ -94,9 +114,28 @@ def test_diverged_batch_is_reported_and_exits_3(stiffness, push, tmp_path, capsy
     from nbody import lwr4
 
     out = tmp_path / "d.nc"
-    code = rc(BASE + ["--engine", "native", "--json", "--batch", "3", "--duration", "0.6",
-                      "--activation-time", "0.3", "--stiffness", str(stiffness),
-                      "--push", str(push), "--record-every", "1", "--out", str(out)])
+    code = rc(
+        BASE
+        + [
+            "--engine",
+            "native",
+            "--json",
+            "--batch",
+            "3",
+            "--duration",
+            "0.6",
+            "--activation-time",
+            "0.3",
+            "--stiffness",
+            str(stiffness),
+            "--push",
+            str(push),
+            "--record-every",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
     captured = capsys.readouterr()
     s = json.loads(captured.out)  # strict JSON: json.loads would accept NaN, so check the text
     assert "NaN" not in captured.out and "Infinity" not in captured.out
@@ -110,8 +149,11 @@ def test_diverged_batch_is_reported_and_exits_3(stiffness, push, tmp_path, capsy
     assert np.all(diverged[left]), (ds.status.values, phi, qdot)
     assert np.all(np.isnan(ds.braking_time.values[diverged]))
     assert s["status"]["diverged"] == int(diverged.sum()) >= 1
-    assert all(t is None for t, st in zip(s["run_braking_time"], s["run_status"], strict=True)
-               if st == "diverged")
+    assert all(
+        t is None
+        for t, st in zip(s["run_braking_time"], s["run_status"], strict=True)
+        if st == "diverged"
+    )
     assert code == 3
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "diverged" in err[0] and err[0].startswith("reachset: error:")
@@ -122,37 +164,40 @@ def test_diverged_batch_is_reported_and_exits_3(stiffness, push, tmp_path, capsy
         assert s["braking_time"] is None and s["max_motor_velocity_ratio"] is None
 
 
-@pytest.mark.parametrize("args, word", [
-    (["--batch", "0"], "--batch"),
-    (["--batch", "10000000"], "--batch"),
-    (["--stiffness", "-1"], "--stiffness"),
-    (["--stiffness", "inf"], "--stiffness"),
-    (["--activation-time", "2"], "--activation-time"),
-    (["--push-direction", "1,2"], "--push-direction"),
-    (["--push-direction", "0,0,0"], "--push-direction"),
-    (["--out", "x.txt"], "--out"),
-    (["--out", "."], "--out"),
-    (["--out", "missing/folder/x.nc"], "--out"),
-    (["--controller", "fast"], "--controller"),
-    (["--duration", "nan"], "--duration"),
-    (["--duration", "1e300"], "--duration"),
-    (["--duration", "0"], "--duration"),
-    (["--record-every", "1000000000"], "--record-every"),
-    (["--record-every", "401"], "--record-every"),
-    (["--seed", "-1"], "--seed"),
-    (["--velocity-limit-scale", "0"], "--velocity-limit-scale"),
-    (["--push-duration", "0"], "--push-duration"),
-    (["--push", "-1"], "--push"),
-    (["--push", "1e3"], "--push"),
-    (["--push", "1e3", "--stiffness", "50"], "--push"),
-    (["--push", "400", "--stiffness", "500"], "--push"),
-    (["--push", "150", "--push-duration", "0.005"], "--push"),
-    (["--stiffness", "2000", "--engine", "native"], "--stiffness"),
-    (["--stiffness", "600"], "--stiffness"),
-    (["--joint-damping", "1"], "--joint-damping"),
-    (["--joint-damping", "0.1", "--stiffness", "500"], "--joint-damping"),
-    (["--batch", "1000000", "--record-every", "1", "--out", "big.nc"], "memory"),
-])
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["--batch", "0"], "--batch"),
+        (["--batch", "10000000"], "--batch"),
+        (["--stiffness", "-1"], "--stiffness"),
+        (["--stiffness", "inf"], "--stiffness"),
+        (["--activation-time", "2"], "--activation-time"),
+        (["--push-direction", "1,2"], "--push-direction"),
+        (["--push-direction", "0,0,0"], "--push-direction"),
+        (["--out", "x.txt"], "--out"),
+        (["--out", "."], "--out"),
+        (["--out", "missing/folder/x.nc"], "--out"),
+        (["--controller", "fast"], "--controller"),
+        (["--duration", "nan"], "--duration"),
+        (["--duration", "1e300"], "--duration"),
+        (["--duration", "0"], "--duration"),
+        (["--record-every", "1000000000"], "--record-every"),
+        (["--record-every", "401"], "--record-every"),
+        (["--seed", "-1"], "--seed"),
+        (["--velocity-limit-scale", "0"], "--velocity-limit-scale"),
+        (["--push-duration", "0"], "--push-duration"),
+        (["--push", "-1"], "--push"),
+        (["--push", "1e3"], "--push"),
+        (["--push", "1e3", "--stiffness", "50"], "--push"),
+        (["--push", "400", "--stiffness", "500"], "--push"),
+        (["--push", "150", "--push-duration", "0.005"], "--push"),
+        (["--stiffness", "2000", "--engine", "native"], "--stiffness"),
+        (["--stiffness", "600"], "--stiffness"),
+        (["--joint-damping", "1"], "--joint-damping"),
+        (["--joint-damping", "0.1", "--stiffness", "500"], "--joint-damping"),
+        (["--batch", "1000000", "--record-every", "1", "--out", "big.nc"], "memory"),
+    ],
+)
 def test_bad_input_is_one_line_exit_2(args, word, capsys, tmp_path, monkeypatch):
     """Refused before any compute: exit 2, one line naming the option (and its range), nothing
     written (the command runs in an empty folder, which stays empty)."""
@@ -185,8 +230,21 @@ def test_batches_larger_than_a_block(tmp_path, capsys):
     runs equal those of a one-block batch drawn from the same seed (fixed push direction, so the
     configurations are the first rows of the same draw)."""
     n = brake_cmd.BLOCK_PER_DEVICE + 3
-    short = ["brake", "--engine", "native", "--duration", "0.05", "--activation-time", "0.03",
-             "--push-direction", "1,0,0", "--record-every", "5", "--seed", "4"]
+    short = [
+        "brake",
+        "--engine",
+        "native",
+        "--duration",
+        "0.05",
+        "--activation-time",
+        "0.03",
+        "--push-direction",
+        "1,0,0",
+        "--record-every",
+        "5",
+        "--seed",
+        "4",
+    ]
     a, b = tmp_path / "a.nc", tmp_path / "b.nc"
     assert main(short + ["--batch", str(n), "--out", str(a)]) == 0
     assert main(short + ["--batch", "2", "--out", str(b)]) == 0
@@ -242,11 +300,32 @@ def test_console_script_exits_3_on_divergence(tmp_path):
     import sys
 
     code = "import sys; from sweeps.cli import main; sys.exit(main(sys.argv[1:]))"
-    args = ["brake", "--engine", "native", "--batch", "1", "--duration", "0.2",
-            "--activation-time", "0.1", "--push", "100", "--seed", "3", "--json"]
+    args = [
+        "brake",
+        "--engine",
+        "native",
+        "--batch",
+        "1",
+        "--duration",
+        "0.2",
+        "--activation-time",
+        "0.1",
+        "--push",
+        "100",
+        "--seed",
+        "3",
+        "--json",
+    ]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
-    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                         check=False, timeout=300, cwd=tmp_path, env=env)
+    out = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+        cwd=tmp_path,
+        env=env,
+    )
     assert out.returncode == 3, out.stderr
     assert json.loads(out.stdout)["status"]["diverged"] == 1
     assert len(out.stderr.strip().splitlines()) == 1 and "diverged" in out.stderr
@@ -260,10 +339,27 @@ def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
     import sys
 
     code = "import sys; from sweeps.cli import main; sys.exit(main(sys.argv[1:]))"
-    args = ["brake", "--engine", "native", "--batch", "1", "--duration", "0.05",
-            "--activation-time", "0.02", "--json"]
+    args = [
+        "brake",
+        "--engine",
+        "native",
+        "--batch",
+        "1",
+        "--duration",
+        "0.05",
+        "--activation-time",
+        "0.02",
+        "--json",
+    ]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
-    out = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                         check=False, timeout=300, cwd=tmp_path, env=env)
+    out = subprocess.run(
+        [sys.executable, "-c", code, *args],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+        cwd=tmp_path,
+        env=env,
+    )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["runs"] == 1

@@ -32,8 +32,9 @@ def test_k_orthonormal_and_diagonalizing(n):
         assert np.all(np.diff(m_q) >= 0)
         # eq. (31): M Q = K Q M_Q
         assert np.allclose(M @ Q, K @ Q @ np.diag(m_q), atol=1e-10 * np.abs(M @ Q).max())
-        assert np.allclose(np.asarray(modal_inverse(jnp.asarray(Q), jnp.asarray(K))) @ Q,
-                           np.eye(n), atol=1e-10)
+        assert np.allclose(
+            np.asarray(modal_inverse(jnp.asarray(Q), jnp.asarray(K))) @ Q, np.eye(n), atol=1e-10
+        )
         # independent reference: scipy's generalized symmetric eigensolver
         assert np.allclose(m_q, scipy.linalg.eigh(M, K, eigvals_only=True), rtol=1e-10)
 
@@ -79,8 +80,9 @@ def test_modal_simulation_equals_coupled():
     Ad, Bd = _zoh(A, B, dt)
     x = np.concatenate([rng.normal(size=n), rng.normal(size=n) * 0.01])
     z = [np.concatenate([Qinv @ x[:n], Qinv @ x[n:]])]  # modal state
-    modal = [_zoh(np.array([[0.0, 1.0 / mj], [-1.0, 0.0]]), np.array([[0.0], [1.0]]), dt)
-             for mj in m_q]
+    modal = [
+        _zoh(np.array([[0.0, 1.0 / mj], [-1.0, 0.0]]), np.array([[0.0], [1.0]]), dt) for mj in m_q
+    ]
     zq = np.stack([z[0][:n], z[0][n:]], axis=1)  # (n, 2): (qdot_Q, phi_Q)
     for _ in range(steps):
         u = rng.uniform(-1, 1, n)

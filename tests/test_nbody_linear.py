@@ -41,9 +41,21 @@ def plant(M, K, dt=DT):
 def simulate(controller, M, K, u_max, x0, steps, feedback=bang_bang_brake_d0):
     n = M.shape[0]
     Ad, Bd = plant(M, K)
-    cmd = jax.jit(lambda qd, ph, mem: brake_command(controller, feedback, jnp.asarray(M), qd, ph,
-                                               jnp.asarray(np.diag(K)), jnp.zeros(n),
-                                               jnp.asarray(u_max), DT, mem, discretization="zoh"))
+    cmd = jax.jit(
+        lambda qd, ph, mem: brake_command(
+            controller,
+            feedback,
+            jnp.asarray(M),
+            qd,
+            ph,
+            jnp.asarray(np.diag(K)),
+            jnp.zeros(n),
+            jnp.asarray(u_max),
+            DT,
+            mem,
+            discretization="zoh",
+        )
+    )
     xs, us, ratios = [x0], [], []
     x = x0
     mem = None
@@ -67,8 +79,14 @@ def _linprog(a_eq, bounds):
     c, b_eq = np.zeros(a_eq.shape[1]), np.zeros(a_eq.shape[0])
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "Unrecognized options", scipy.optimize.OptimizeWarning)
-        res = scipy.optimize.linprog(c, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm",
-                                     options={"presolve": False, "run_crossover": "off"})
+        res = scipy.optimize.linprog(
+            c,
+            A_eq=a_eq,
+            b_eq=b_eq,
+            bounds=bounds,
+            method="highs-ipm",
+            options={"presolve": False, "run_crossover": "off"},
+        )
     if res.status in (0, 2):
         return res
     return scipy.optimize.linprog(c, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ds")
@@ -120,8 +138,9 @@ def lwr4_home():
     mujoco.mj_forward(m, d)
     M = np.zeros((7, 7))
     mujoco.mj_fullM(m, d, M)
-    x0 = np.concatenate([np.linalg.solve(M, np.array([1.0, 1.5, 0.4, 0.8, 0.05, 0.05, 0.01])),
-                         np.zeros(7)])
+    x0 = np.concatenate(
+        [np.linalg.solve(M, np.array([1.0, 1.5, 0.4, 0.8, 0.05, 0.05, 0.01])), np.zeros(7)]
+    )
     return M, np.diag(np.full(7, 200.0)), lwr4.velocity_limits(), x0
 
 
@@ -177,8 +196,10 @@ def test_lp_minimum_time_is_a_lower_bound_two_dof(controller):
     if controller == "per-joint":  # no decoupling: coupled modes need not come to rest
         k_ctrl = k_ctrl if k_ctrl < 1500 else np.inf
     k_lp = lp_min_steps(M, K, u_max, x0, 1500)
-    print(f"\n2-DOF {controller}: controller {k_ctrl * DT:.3f} s, LP minimum {k_lp * DT:.3f} s, "
-          f"ratio {k_ctrl / k_lp:.3f}")
+    print(
+        f"\n2-DOF {controller}: controller {k_ctrl * DT:.3f} s, LP minimum {k_lp * DT:.3f} s, "
+        f"ratio {k_ctrl / k_lp:.3f}"
+    )
     assert k_lp <= k_ctrl
 
 
@@ -189,6 +210,8 @@ def test_lp_minimum_time_is_a_lower_bound_lwr4(controller):
     xs, _, _ = simulate(controller, M, K, u_max, x0, 1200)
     k_ctrl = rest_step(xs, np.abs(x0).max())
     k_lp = lp_min_steps(M, K, u_max, x0, 1200)
-    print(f"\nLWR4 frozen {controller}: controller {k_ctrl * DT:.3f} s, LP {k_lp * DT:.3f} s, "
-          f"ratio {k_ctrl / k_lp:.3f}")
+    print(
+        f"\nLWR4 frozen {controller}: controller {k_ctrl * DT:.3f} s, LP {k_lp * DT:.3f} s, "
+        f"ratio {k_ctrl / k_lp:.3f}"
+    )
     assert k_lp <= k_ctrl

@@ -33,8 +33,12 @@ def _scenarios():
     stiffness = np.array([200.0, 300.0, 150.0])  # runs differ in K_J and velocity limits too
     u_max = lwr4.velocity_limits() * np.array([[1.0], [0.8], [1.2]])
     return jax.vmap(lambda q, p, a, k, u: scenario(q, p, activation_time=a, stiffness=k, u_max=u))(
-        jnp.asarray(qs), jnp.asarray(push), jnp.asarray(act), jnp.asarray(stiffness),
-        jnp.asarray(u_max))
+        jnp.asarray(qs),
+        jnp.asarray(push),
+        jnp.asarray(act),
+        jnp.asarray(stiffness),
+        jnp.asarray(u_max),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -45,15 +49,22 @@ def model():
 @pytest.fixture(scope="module")
 def mjx_decoupled(model):
     mx = mjx.put_model(model)
-    run = jax.jit(lambda s: rollout_batch(mx, s, controller="decoupled",
-                                          feedback=bang_bang_brake_d0, n_steps=N_STEPS))
+    run = jax.jit(
+        lambda s: rollout_batch(
+            mx, s, controller="decoupled", feedback=bang_bang_brake_d0, n_steps=N_STEPS
+        )
+    )
     return jax.block_until_ready(run(_scenarios()))
 
 
 @pytest.fixture(scope="module")
 def native_runs(model):
-    return {c: rollout_native(model, _scenarios(), controller=c, feedback=bang_bang_brake_d0,
-                              n_steps=N_STEPS) for c in CONTROLLERS}
+    return {
+        c: rollout_native(
+            model, _scenarios(), controller=c, feedback=bang_bang_brake_d0, n_steps=N_STEPS
+        )
+        for c in CONTROLLERS
+    }
 
 
 def test_mjx_matches_native(mjx_decoupled, native_runs):
@@ -94,8 +105,12 @@ def test_motor_velocity_never_exceeds_limit(native_runs, controller):
 
 def test_decoupled_brakes_and_off_does_not(mjx_decoupled, native_runs):
     act = np.array([0.3, 0.25, 10.0])
-    bt = [float(metrics(jax.tree.map(lambda x, i=i: x[i], mjx_decoupled), act[i],
-                        lwr4.DT).braking_time) for i in range(3)]
+    bt = [
+        float(
+            metrics(jax.tree.map(lambda x, i=i: x[i], mjx_decoupled), act[i], lwr4.DT).braking_time
+        )
+        for i in range(3)
+    ]
     assert np.isfinite(bt[0]) and np.isfinite(bt[1]) and bt[0] < 0.3
     assert np.isinf(bt[2])
     off = native_runs["off"]
@@ -120,5 +135,7 @@ def test_xla_flag_in_effect_and_kinematics_timing(model, record_property):
             jax.block_until_ready(kin(d))
     ms = (time.perf_counter() - t0) / 20 * 1e3
     record_property("kinematics_ms", ms)
-    print(f"\nsmooth.kinematics on the 7-link chain: {ms:.2f} ms per call "
-          "(sweeps.engine.xla_env: 1.3 ms with the flag, 55 ms without)")
+    print(
+        f"\nsmooth.kinematics on the 7-link chain: {ms:.2f} ms per call "
+        "(sweeps.engine.xla_env: 1.3 ms with the flag, 55 ms without)"
+    )

@@ -43,20 +43,47 @@ def configs():
     return lwr4.random_configurations(np.random.default_rng(7), 3)
 
 
-def native(model, q0, *, stiffness, push, controller="off", joint_damping=0.0, n_steps=500,
-           push_duration=0.02, activation=0.3):
-    scs = jax.vmap(lambda q, p, k, c: scenario(q, p, stiffness=k, joint_damping=c,
-                                               activation_time=activation,
-                                               push_duration=push_duration))(
-        jnp.asarray(q0), jnp.asarray(push), jnp.asarray(np.broadcast_to(stiffness, len(q0))),
-        jnp.asarray(np.broadcast_to(joint_damping, len(q0))))
-    traj = rollout_native(model, scs, controller=controller, feedback=bang_bang_brake_d0,
-                          n_steps=n_steps, record_every=10)
+def native(
+    model,
+    q0,
+    *,
+    stiffness,
+    push,
+    controller="off",
+    joint_damping=0.0,
+    n_steps=500,
+    push_duration=0.02,
+    activation=0.3,
+):
+    scs = jax.vmap(
+        lambda q, p, k, c: scenario(
+            q,
+            p,
+            stiffness=k,
+            joint_damping=c,
+            activation_time=activation,
+            push_duration=push_duration,
+        )
+    )(
+        jnp.asarray(q0),
+        jnp.asarray(push),
+        jnp.asarray(np.broadcast_to(stiffness, len(q0))),
+        jnp.asarray(np.broadcast_to(joint_damping, len(q0))),
+    )
+    traj = rollout_native(
+        model,
+        scs,
+        controller=controller,
+        feedback=bang_bang_brake_d0,
+        n_steps=n_steps,
+        record_every=10,
+    )
     met = jax.vmap(lambda tr: metrics(tr, activation, lwr4.DT))(jax.tree.map(jnp.asarray, traj))
     return traj, jax.tree.map(np.asarray, met)
 
 
 # --- the model ---------------------------------------------------------------------------------
+
 
 def test_mass_matrix_equals_mujoco_mulm(model, configs):
     """lwr4.mass_matrix (mj_fullM) column by column against M e_i from mj_mulM, batched too."""
@@ -90,8 +117,10 @@ def test_fastest_mode_is_the_generalized_eigenvalue(configs):
 FAST = ["off", "decoupled"]  # the default suite; every registered controller in the slow run
 
 
-@pytest.mark.parametrize("controller", [
-    pytest.param(c, marks=() if c in FAST else pytest.mark.slow) for c in CONTROLLERS])
+@pytest.mark.parametrize(
+    "controller",
+    [pytest.param(c, marks=() if c in FAST else pytest.mark.slow) for c in CONTROLLERS],
+)
 def test_below_the_step_stability_limit_every_controller_stays_valid(model, configs, controller):
     """Just below MAX_OMEGA_DT (native MuJoCo) no controller leaves the valid range."""
     push = np.array([[2.0, 0.0, 0.0], [0.0, 2.0, 0.0], [1.0, 1.0, 1.0]])
@@ -124,10 +153,10 @@ def test_damping_lowers_the_step_limit_as_derived(model, configs):
     assert np.all(lwr4.max_stable_damping(configs, k) < 0.95 * d_theory)  # the margin
 
 
-@pytest.mark.parametrize("stiffness, duration", [(50.0, 0.02), (200.0, 0.02), (200.0, 0.1),
-                                                 (450.0, 0.05)])
-def test_pushes_beyond_the_refusal_bound_leave_the_valid_range(model, configs, stiffness,
-                                                               duration):
+@pytest.mark.parametrize(
+    "stiffness, duration", [(50.0, 0.02), (200.0, 0.02), (200.0, 0.1), (450.0, 0.05)]
+)
+def test_pushes_beyond_the_refusal_bound_leave_the_valid_range(model, configs, stiffness, duration):
     """lwr4.max_push: a push 10 % beyond it leaves the valid range in native MuJoCo, and the
     run is diverged; the energy per unit push is the linearized one (independent check: the
     energy the native arm holds right after a short push)."""
@@ -135,12 +164,25 @@ def test_pushes_beyond_the_refusal_bound_leave_the_valid_range(model, configs, s
     d = rng.normal(size=(3, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     bound = lwr4.max_push(configs, d, stiffness, duration)
-    traj, met = native(model, configs, stiffness=stiffness, push=1.1 * bound[:, None] * d,
-                       push_duration=duration, activation=0.5)
+    traj, met = native(
+        model,
+        configs,
+        stiffness=stiffness,
+        push=1.1 * bound[:, None] * d,
+        push_duration=duration,
+        activation=0.5,
+    )
     assert np.all(met.status == DIVERGED), met.status
     small = 0.05 * bound[:, None] * d  # linear regime
-    traj, _ = native(model, configs, stiffness=stiffness, push=small, push_duration=duration,
-                     n_steps=200, activation=0.5)
+    traj, _ = native(
+        model,
+        configs,
+        stiffness=stiffness,
+        push=small,
+        push_duration=duration,
+        n_steps=200,
+        activation=0.5,
+    )
     k_end = round((0.05 + duration) / lwr4.DT) + 5
     e_lin = lwr4.push_energy(configs, d, stiffness, duration) * np.sum(small**2, axis=1)
     np.testing.assert_allclose(traj.energy[:, k_end], e_lin, rtol=0.15)
@@ -148,11 +190,12 @@ def test_pushes_beyond_the_refusal_bound_leave_the_valid_range(model, configs, s
 
 # --- the status --------------------------------------------------------------------------------
 
+
 def _numpy_status(qdot_peak, phi_peak, k_act, fraction=0.01):
     """The status rule re-implemented with numpy loops (the reference)."""
     valid = np.isfinite(qdot_peak) & np.isfinite(phi_peak)
-    valid &= (np.nan_to_num(qdot_peak, nan=np.inf) <= lwr4.QDOT_MAX)
-    valid &= (np.nan_to_num(phi_peak, nan=np.inf) <= lwr4.PHI_MAX)
+    valid &= np.nan_to_num(qdot_peak, nan=np.inf) <= lwr4.QDOT_MAX
+    valid &= np.nan_to_num(phi_peak, nan=np.inf) <= lwr4.PHI_MAX
     if not valid.all():
         return DIVERGED, np.nan
     rq, rp = qdot_peak.max(), phi_peak.max()
@@ -167,8 +210,13 @@ def _numpy_status(qdot_peak, phi_peak, k_act, fraction=0.01):
     return BRAKED, (last + 1) * lwr4.DT - k_act * lwr4.DT
 
 
-envelope = st.lists(st.one_of(st.floats(0.0, 2.0), st.just(0.0), st.just(np.nan),
-                              st.just(np.inf), st.floats(400.0, 1e4)), min_size=12, max_size=12)
+envelope = st.lists(
+    st.one_of(
+        st.floats(0.0, 2.0), st.just(0.0), st.just(np.nan), st.just(np.inf), st.floats(400.0, 1e4)
+    ),
+    min_size=12,
+    max_size=12,
+)
 
 
 @settings(max_examples=150, deadline=None)
@@ -206,6 +254,7 @@ def test_native_reset_is_reported_as_nan(model, configs):
 
 # --- the registry ------------------------------------------------------------------------------
 
+
 @pytest.fixture
 def dummy():
     def law(step):
@@ -226,8 +275,17 @@ def test_a_registered_controller_is_everywhere(dummy, capsys, tmp_path):
     from sweeps.cli import main
     from sweeps.studies import braking as bs
 
-    cmd, _ = brake_command(dummy, None, jnp.eye(2), jnp.zeros(2), jnp.array([0.1, -0.1]),
-                           jnp.full(2, 200.0), jnp.zeros(2), jnp.ones(2), lwr4.DT)
+    cmd, _ = brake_command(
+        dummy,
+        None,
+        jnp.eye(2),
+        jnp.zeros(2),
+        jnp.array([0.1, -0.1]),
+        jnp.full(2, 200.0),
+        jnp.zeros(2),
+        jnp.ones(2),
+        lwr4.DT,
+    )
     np.testing.assert_allclose(cmd.u, [-0.5, 0.5])
     assert dummy in CONTROLLERS and dummy in bs.ALL_CONTROLLERS
     assert fig_braking_study.colors()[dummy] == "#123456"
@@ -236,8 +294,25 @@ def test_a_registered_controller_is_everywhere(dummy, capsys, tmp_path):
     brake_cmd_rf = brake_cmd.resolve_feedback
     brake_cmd.resolve_feedback = lambda: bang_bang_brake_d0
     try:
-        assert main(["brake", "--controller", dummy, "--engine", "native", "--batch", "1",
-                     "--duration", "0.1", "--activation-time", "0.08", "--json"]) == 0
+        assert (
+            main(
+                [
+                    "brake",
+                    "--controller",
+                    dummy,
+                    "--engine",
+                    "native",
+                    "--batch",
+                    "1",
+                    "--duration",
+                    "0.1",
+                    "--activation-time",
+                    "0.08",
+                    "--json",
+                ]
+            )
+            == 0
+        )
     finally:
         brake_cmd.resolve_feedback = brake_cmd_rf
     assert json.loads(capsys.readouterr().out)["runs"] == 1
@@ -251,6 +326,7 @@ def test_a_registered_controller_is_everywhere(dummy, capsys, tmp_path):
 
 
 # --- the one-device fallback of the braking programs -------------------------------------------
+
 
 def _eig_point(a, b, c):
     """A per-point LAPACK program (batched eigh and cholesky under vmap), as in the controllers."""

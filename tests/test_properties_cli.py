@@ -29,9 +29,11 @@ from sweeps.cli.validate import PLOT_SUFFIXES
 
 # Exit-2 properties cost milliseconds per example; valid ones run the library (info: ~0.3 s,
 # solve: ~0.5 s after one compile shared with tests/test_cli.py), so they take fewer.
-FAST = settings(max_examples=40, deadline=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])
+FAST = settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 INFO = settings(FAST, max_examples=10)
 FEW = settings(FAST, max_examples=5)
 SLOW = settings(FAST, max_examples=300)
@@ -49,6 +51,7 @@ def call(args):
 def strict_loads(text):
     def refuse(name):
         raise AssertionError(f"not strict JSON: {name}")
+
     return json.loads(text, parse_constant=refuse)
 
 
@@ -77,7 +80,7 @@ def g(x: float) -> str:
 
 # --- strategies ---------------------------------------------------------------------------
 def log_uniform(lo_exp, hi_exp):
-    return st.floats(lo_exp, hi_exp, allow_nan=False).map(lambda e: float(10.0 ** e))
+    return st.floats(lo_exp, hi_exp, allow_nan=False).map(lambda e: float(10.0**e))
 
 
 DAMPING = st.floats(0.0, 0.95, allow_nan=False)
@@ -94,8 +97,16 @@ def physical_joint(draw):
     a, d = draw(SQRT_ESL), draw(DAMPING)
     stiffness = omega * omega * inertia
     phi_max = a * u_max / omega
-    args = ["--stiffness", g(stiffness), "--inertia", g(inertia), "--phi-max", g(phi_max),
-            "--u-max", g(u_max)]
+    args = [
+        "--stiffness",
+        g(stiffness),
+        "--inertia",
+        g(inertia),
+        "--phi-max",
+        g(phi_max),
+        "--u-max",
+        g(u_max),
+    ]
     if draw(st.booleans()):
         args += ["--damping", g(d)]
     else:
@@ -140,8 +151,7 @@ def test_valid_joint_gives_finite_strict_info_thorough(args):
 # States in units of (qdot_max, phi_max): the default suite stays near the sets (a few half
 # periods, the solver's first window: its one compile is shared with tests/test_cli.py); the
 # slow variant goes far outside them (later windows, their own compile).
-NEAR_STATE = st.tuples(st.floats(-0.6, 0.6, allow_nan=False),
-                       st.floats(-1.0, 1.0, allow_nan=False))
+NEAR_STATE = st.tuples(st.floats(-0.6, 0.6, allow_nan=False), st.floats(-1.0, 1.0, allow_nan=False))
 STATE = st.tuples(st.floats(-3, 3, allow_nan=False), st.floats(-1.5, 1.5, allow_nan=False))
 
 
@@ -152,8 +162,9 @@ def _solve_is_finite(args, states, problem):
         info = strict_loads(out)
         scale_q, scale_phi = info["qdot_max"], info["phi_max"]
         path = Path(tmp) / "s.csv"
-        path.write_text("qdot,phi\n" + "".join(f"{g(q * scale_q)},{g(p * scale_phi)}\n"
-                                               for q, p in states))
+        path.write_text(
+            "qdot,phi\n" + "".join(f"{g(q * scale_q)},{g(p * scale_phi)}\n" for q, p in states)
+        )
         code, out, err = call(["solve", *args, "--problem", problem, "--states", path])
         assert code == 0, err
     rows = [strict_loads(line) for line in out.splitlines()]
@@ -183,9 +194,14 @@ def test_valid_solve_gives_finite_strict_lines_thorough(args, states, problem):
 
 
 # --- invalid joints: one line, exit 2 ------------------------------------------------------------
-BAD_NUMBER = st.one_of(st.just("nan"), st.just("inf"), st.just("-inf"), st.just("1e999"),
-                       st.floats(max_value=-1e-300, allow_nan=False).map(g),
-                       st.text("abcxyz,;", min_size=1, max_size=4))
+BAD_NUMBER = st.one_of(
+    st.just("nan"),
+    st.just("inf"),
+    st.just("-inf"),
+    st.just("1e999"),
+    st.floats(max_value=-1e-300, allow_nan=False).map(g),
+    st.text("abcxyz,;", min_size=1, max_size=4),
+)
 
 
 @st.composite
@@ -207,17 +223,37 @@ def invalid_joint(draw):
     e_m = draw(st.floats(-300, 300))
     if kind == "omega":  # sqrt(K / M) beyond 1e150 either way
         assume(abs(e_k - e_m) / 2 > 150.5)
-        return ["--stiffness", g(10.0 ** e_k), "--inertia", g(10.0 ** e_m), "--phi-max", "1",
-                "--u-max", "1", "--damping", "0.1"], "--stiffness"
+        return [
+            "--stiffness",
+            g(10.0**e_k),
+            "--inertia",
+            g(10.0**e_m),
+            "--phi-max",
+            "1",
+            "--u-max",
+            "1",
+            "--damping",
+            "0.1",
+        ], "--stiffness"
     assume(abs(e_k - e_m) / 2 < 149)
-    k, m = 10.0 ** e_k, 10.0 ** e_m
+    k, m = 10.0**e_k, 10.0**e_m
     if kind == "d_from_dj":  # D_J > 0.999 * 2 sqrt(K M): D beyond the supported range
         factor = draw(log_uniform(-0.0002, 300.0))
         dj = 2 * math.sqrt(k) * math.sqrt(m) * factor
         assume(math.isfinite(dj) and dj > 0)
         omega = math.sqrt(k) / math.sqrt(m)
-        return ["--stiffness", g(k), "--inertia", g(m), "--phi-max", g(1.0 / omega), "--u-max",
-                "1", "--joint-damping", g(dj)], "--joint-damping"
+        return [
+            "--stiffness",
+            g(k),
+            "--inertia",
+            g(m),
+            "--phi-max",
+            g(1.0 / omega),
+            "--u-max",
+            "1",
+            "--joint-damping",
+            g(dj),
+        ], "--joint-damping"
     # sqrt_esl = omega phi_max / u_max outside the supported range (1e-3, 1e3), or beyond the
     # float range altogether
     omega = math.sqrt(k) / math.sqrt(m)
@@ -225,8 +261,18 @@ def invalid_joint(draw):
     e_u = draw(st.floats(-300, 300))
     e_phi = e_a + e_u - math.log10(omega)
     assume(-307 < e_phi < 308)
-    return ["--stiffness", g(k), "--inertia", g(m), "--phi-max", g(10.0 ** e_phi), "--u-max",
-            g(10.0 ** e_u), "--damping", "0.2"], "--phi-max"
+    return [
+        "--stiffness",
+        g(k),
+        "--inertia",
+        g(m),
+        "--phi-max",
+        g(10.0**e_phi),
+        "--u-max",
+        g(10.0**e_u),
+        "--damping",
+        "0.2",
+    ], "--phi-max"
 
 
 def _invalid_joint_is_one_line(case, command):
@@ -240,8 +286,13 @@ def _invalid_joint_is_one_line(case, command):
             states.write_text("qdot,phi\n0.1,0.1\n")
             extra = ["--problem", "brake", "--states", states, "--out", Path(tmp) / "o.jsonl"]
         before = sorted(os.listdir(tmp))
-        line = assert_one_error_line(*call([command, *args, *extra, "--json"]
-                                           if command == "info" else [command, *args, *extra]))
+        line = assert_one_error_line(
+            *call(
+                [command, *args, *extra, "--json"]
+                if command == "info"
+                else [command, *args, *extra]
+            )
+        )
         assert sorted(os.listdir(tmp)) == before
     assert name in line, line
     assert "Infinity" not in line and "NaN" not in line
@@ -261,8 +312,12 @@ def test_invalid_joint_is_one_line_exit_2_thorough(case, command):
 
 
 # --- invalid paths -------------------------------------------------------------------------
-SUFFIX = st.one_of(st.text("abcdefghijklmnopqrstuvwxyz0123456789", min_size=0, max_size=5)
-                   .map(lambda s: "." + s if s else ""), st.sampled_from(PLOT_SUFFIXES))
+SUFFIX = st.one_of(
+    st.text("abcdefghijklmnopqrstuvwxyz0123456789", min_size=0, max_size=5).map(
+        lambda s: "." + s if s else ""
+    ),
+    st.sampled_from(PLOT_SUFFIXES),
+)
 NAME = st.text("abcdefghijklmnopqrstuvwxyz_-", min_size=1, max_size=8)
 
 
@@ -348,9 +403,23 @@ def _bad_csv_is_one_line(case):
         states.write_bytes(data)
         out = Path(tmp) / "o.jsonl"
         before = sorted(os.listdir(tmp))
-        line = assert_one_error_line(*call(["solve", "--sqrt-esl", "0.5", "--damping", "0.2",
-                                            "--problem", "brake", "--states", states,
-                                            "--out", out]))
+        line = assert_one_error_line(
+            *call(
+                [
+                    "solve",
+                    "--sqrt-esl",
+                    "0.5",
+                    "--damping",
+                    "0.2",
+                    "--problem",
+                    "brake",
+                    "--states",
+                    states,
+                    "--out",
+                    out,
+                ]
+            )
+        )
         assert sorted(os.listdir(tmp)) == before
     assert "--states" in line and "states.csv" in line and f"line {line_no}:" in line, line
 

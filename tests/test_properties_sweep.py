@@ -94,8 +94,11 @@ def _check_kills(reference, fmt: str, kills: list[int]) -> None:
         summary = runner.run_sweep(str(cfg), str(out), resume=True, progress=False)
         assert "wrote" in summary or "nothing to do" in summary
         _assert_equal(out, reference)
-        assert sorted(p.name for p in Path(tmp).iterdir()) == ["c.toml", f"s.{fmt}",
-                                                                 f"s.{fmt}.lock"]
+        assert sorted(p.name for p in Path(tmp).iterdir()) == [
+            "c.toml",
+            f"s.{fmt}",
+            f"s.{fmt}.lock",
+        ]
 
 
 kill_lists = st.lists(st.integers(0, N_BLOCKS - 1), min_size=1, max_size=3)
@@ -185,16 +188,18 @@ def _check_corruption(reference, fmt, partial, change, capsys):
 
 @FAST
 @given(fmt=st.sampled_from(["zarr", "nc"]), partial=st.booleans(), change=corruptions())
-def test_resume_after_random_corruption_equals_uninterrupted(reference, capsys, fmt, partial,
-                                                             change):
+def test_resume_after_random_corruption_equals_uninterrupted(
+    reference, capsys, fmt, partial, change
+):
     _check_corruption(reference, fmt, partial, change, capsys)
 
 
 @pytest.mark.slow
 @MANY
 @given(fmt=st.sampled_from(["zarr", "nc"]), partial=st.booleans(), change=corruptions())
-def test_resume_after_random_corruption_equals_uninterrupted_many(reference, capsys, fmt,
-                                                                  partial, change):
+def test_resume_after_random_corruption_equals_uninterrupted_many(
+    reference, capsys, fmt, partial, change
+):
     _check_corruption(reference, fmt, partial, change, capsys)
 
 
@@ -214,8 +219,11 @@ def test_second_sweep_on_a_running_output_is_refused(reference, tmp_path, capsys
             paused.set()
             assert go.wait(120)
 
-    a = threading.Thread(target=lambda: summary.append(
-        runner.run_sweep(str(cfg), str(out), progress=False, after_block=hook)))
+    a = threading.Thread(
+        target=lambda: summary.append(
+            runner.run_sweep(str(cfg), str(out), progress=False, after_block=hook)
+        )
+    )
     a.start()
     try:
         assert paused.wait(120)

@@ -40,10 +40,16 @@ from reachset.time_optimal import batched_brake, batched_reach
 from tests.reference import ode
 
 LO, HI = SQRT_ESL_RANGE
-FAST = settings(max_examples=6, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-SLOW = settings(max_examples=200, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+FAST = settings(
+    max_examples=6,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
+SLOW = settings(
+    max_examples=200,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 
 D_MAX = DAMPING_RANGE[1]
 sqrt_esls = st.one_of(
@@ -68,18 +74,23 @@ def both(prop, strategy, fast_examples=None):
 def _closed_forms(joint):
     a, d = joint
     finite = {
-        "f1": cf.f1(d), "f2": cf.f2(d), "f3": cf.f3(d),
+        "f1": cf.f1(d),
+        "f2": cf.f2(d),
+        "f3": cf.f3(d),
         "qdot_max_deflection": cf.qdot_max_deflection(a, d),
         "deflection_at_max_velocity": cf.deflection_at_max_velocity(a, d),
-        "eps_max": cf.eps_max(a, d), "sqrt_esl_r23": cf.sqrt_esl_r23(d),
+        "eps_max": cf.eps_max(a, d),
+        "sqrt_esl_r23": cf.sqrt_esl_r23(d),
     }
     for name, value in finite.items():
         assert np.isfinite(float(value)), (name, a, d)
     # documented +inf: no limit cycle at D = 0 (and its size ~ 2 / (pi D) overflows below
     # D ~ 1e-308); no b1 region only within ~1e-5 of D = 1
-    infinite_where_documented = {"qdot_max_limit_cycle": cf.qdot_max_limit_cycle(d),
-                                 "sqrt_esl_r12": cf.sqrt_esl_r12(d),
-                                 "sqrt_esl_b12": cf.sqrt_esl_b12(d)}
+    infinite_where_documented = {
+        "qdot_max_limit_cycle": cf.qdot_max_limit_cycle(d),
+        "sqrt_esl_r12": cf.sqrt_esl_r12(d),
+        "sqrt_esl_b12": cf.sqrt_esl_b12(d),
+    }
     for name, value in infinite_where_documented.items():
         v = float(value)
         assert not np.isnan(v) and v > 0, (name, a, d)
@@ -112,8 +123,10 @@ def _sets(joint):
     a, d = joint
     r12 = float(cf.sqrt_esl_r12(d))
     height = {"R": min(a, r12), "B": a}
-    polys = {"R": np.asarray(reachable_boundary(a, d, 512)),
-             "B": np.asarray(brakable_boundary(a, d, 512))}
+    polys = {
+        "R": np.asarray(reachable_boundary(a, d, 512)),
+        "B": np.asarray(brakable_boundary(a, d, 512)),
+    }
     areas = {"R": float(reachable_area(a, d)), "B": float(brakable_area(a, d))}
     for key, poly in polys.items():
         assert np.all(np.isfinite(poly)), (key, a, d)
@@ -124,10 +137,14 @@ def _sets(joint):
         assert areas[key] == pytest.approx(_shoelace(poly), rel=1e-4), (key, a, d)
     # independent replay of the boundary arcs (R with D; B: the mirror p -> -p of the arcs
     # with -D): switch on p = 0, corner on p = -height, where the sampled boundary ends too
-    rights = {"R": np.asarray(reachable_right(a, d, 512)),
-              "B": np.asarray(brakable_right(a, d, 512))[::-1] * np.array([1.0, -1.0])}
-    for key, arcs, damping in (("R", reachable_arcs(a, d), d),
-                               ("B", deflection_bounded_arcs(a, -d), -d)):
+    rights = {
+        "R": np.asarray(reachable_right(a, d, 512)),
+        "B": np.asarray(brakable_right(a, d, 512))[::-1] * np.array([1.0, -1.0]),
+    }
+    for key, arcs, damping in (
+        ("R", reachable_arcs(a, d), d),
+        ("B", deflection_bounded_arcs(a, -d), -d),
+    ):
         mid, end = _replay_arcs(arcs, damping)
         scale = max(1.0, height[key])
         assert abs(mid[1]) <= 1e-8 * scale, (key, a, d, mid)
@@ -168,18 +185,22 @@ def _rollout_pieces(args):
                 continue
             x0 = np.array([pieces.v0[r, k], pieces.p0[r, k]])
             end = ode.integrate(x0, float(pieces.s[r, k]), float(direction[r]) * dt, d)
-            np.testing.assert_allclose([pieces.v0[r, k + 1], pieces.p0[r, k + 1]], end,
-                                       rtol=1e-7, atol=1e-8 * scale)
+            np.testing.assert_allclose(
+                [pieces.v0[r, k + 1], pieces.p0[r, k + 1]], end, rtol=1e-7, atol=1e-8 * scale
+            )
 
 
 test_rollouts_replay, test_rollouts_replay_slow = both(
-    _rollout_pieces, st.tuples(joints, st.integers(0, 2 ** 31 - 1)), 4)
+    _rollout_pieces, st.tuples(joints, st.integers(0, 2**31 - 1)), 4
+)
 
 
 # --- time-optimal solutions ------------------------------------------------------------------
 
-SOLVERS = {"brake": (batched_brake, brakable_boundary),
-           "reach": (batched_reach, reachable_boundary)}
+SOLVERS = {
+    "brake": (batched_brake, brakable_boundary),
+    "reach": (batched_reach, reachable_boundary),
+}
 
 
 def _replay(x0, arcs, damping, scale):
@@ -191,8 +212,15 @@ def _replay(x0, arcs, damping, scale):
         if kind == 0:
             x = np.array([x[0] + x[1] * dur, x[1]])
         else:
-            sol = solve_ivp(ode.rhs(damping, float(kind)), (0.0, dur), x, method="DOP853",
-                            rtol=1e-12, atol=1e-14 * scale, t_eval=np.linspace(0, dur, 40))
+            sol = solve_ivp(
+                ode.rhs(damping, float(kind)),
+                (0.0, dur),
+                x,
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-14 * scale,
+                t_eval=np.linspace(0, dur, 40),
+            )
             peak = max(peak, np.abs(sol.y[1]).max())
             x = sol.y[:, -1]
     return x, peak
@@ -231,12 +259,22 @@ def _time_optimal(args):
     scale = max(1e-300, np.abs(x).max())
     end, peak = _replay(start, arcs, d, scale)
     assert np.abs(end - goal).max() <= 1e-6 * max(1.0, a) * min(1.0, 1e3 * scale) + 1e-12, (
-        problem, a, d, x, arcs, end)
+        problem,
+        a,
+        d,
+        x,
+        arcs,
+        end,
+    )
     assert peak <= a * (1 + 1e-7) + 1e-9
 
 
-states = st.tuples(joints, st.sampled_from(["brake", "reach"]), st.integers(0, 10 ** 6),
-                   st.one_of(st.floats(0.01, 0.97), st.floats(1.04, 1.5)))
+states = st.tuples(
+    joints,
+    st.sampled_from(["brake", "reach"]),
+    st.integers(0, 10**6),
+    st.one_of(st.floats(0.01, 0.97), st.floats(1.04, 1.5)),
+)
 test_time_optimal_replays, test_time_optimal_replays_slow = both(_time_optimal, states, 4)
 
 
@@ -254,7 +292,7 @@ def _double_integrator_time(y, p):
 
 def _continuity(args):
     (a, d), problem, angle, log_eps = args
-    eps = 10.0 ** log_eps
+    eps = 10.0**log_eps
     solve = SOLVERS[problem][0]
     x = eps * np.array([math.cos(angle), math.sin(angle)])
     x = np.where(np.abs(x) < np.finfo(float).tiny, 0.0, x)  # XLA flushes subnormals to zero
@@ -280,10 +318,15 @@ def _continuity(args):
         assert t_f >= t_di * (1 - 5.0 * t_di - 1e-9)
 
 
-near_origin = st.tuples(joints, st.sampled_from(["brake", "reach"]), st.floats(0.0, 2 * math.pi),
-                        st.floats(-320.0, -6.0))
-test_times_continuous_at_origin, test_times_continuous_at_origin_slow = both(_continuity,
-                                                                               near_origin)
+near_origin = st.tuples(
+    joints,
+    st.sampled_from(["brake", "reach"]),
+    st.floats(0.0, 2 * math.pi),
+    st.floats(-320.0, -6.0),
+)
+test_times_continuous_at_origin, test_times_continuous_at_origin_slow = both(
+    _continuity, near_origin
+)
 
 
 _unconstrained = jax.jit(brake_unconstrained)
@@ -291,7 +334,7 @@ _unconstrained = jax.jit(brake_unconstrained)
 
 def _unconstrained_continuity(args):
     d, angle, log_eps = args
-    x = 10.0 ** log_eps * np.array([math.cos(angle), math.sin(angle)])
+    x = 10.0**log_eps * np.array([math.cos(angle), math.sin(angle)])
     x = np.where(np.abs(x) < np.finfo(float).tiny, 0.0, x)  # XLA flushes subnormals to zero
     assume(np.any(x != 0.0))
     sol = _unconstrained(x[0], x[1], d)
@@ -302,8 +345,10 @@ def _unconstrained_continuity(args):
 
 
 test_unconstrained_continuous_at_origin, test_unconstrained_continuous_at_origin_slow = both(
-    _unconstrained_continuity, st.tuples(dampings, st.floats(0.0, 2 * math.pi),
-                                         st.floats(-320.0, -4.0)), 20)
+    _unconstrained_continuity,
+    st.tuples(dampings, st.floats(0.0, 2 * math.pi), st.floats(-320.0, -4.0)),
+    20,
+)
 
 
 @pytest.mark.parametrize("problem", ["brake", "reach"])
@@ -327,25 +372,31 @@ _feedback = jax.jit(jax.vmap(brake_feedback, in_axes=(0, 0, None, None, None)))
 
 def _feedback_finite(args):
     (a, d), scale = args
-    rng = np.random.default_rng(int(1e6 * a * (1 + d)) % 2 ** 32)
-    v, p = rng.uniform(-1, 1, (2, 64)) * np.array([[10.0 ** scale], [min(a, 10.0 ** scale)]])
+    rng = np.random.default_rng(int(1e6 * a * (1 + d)) % 2**32)
+    v, p = rng.uniform(-1, 1, (2, 64)) * np.array([[10.0**scale], [min(a, 10.0**scale)]])
     s = np.asarray(_feedback(jnp.asarray(v), jnp.asarray(p), a, d, 0.01))
     assert np.all(np.isfinite(s)) and np.all(np.abs(s) <= 1.0)
 
 
 test_feedback_finite, test_feedback_finite_slow = both(
-    _feedback_finite, st.tuples(joints, st.floats(-300.0, 3.0)))
+    _feedback_finite, st.tuples(joints, st.floats(-300.0, 3.0))
+)
 
 
 # --- invalid parameters ------------------------------------------------------------------------
 
 bad_sqrt_esl = st.one_of(
-    st.sampled_from([0.0, -1.0, math.nan, math.inf, -math.inf, 1e-13, 1e155, LO * 0.999,
-                     HI * 1.001]),
-    st.floats(-1e300, LO, exclude_max=True), st.floats(HI, 1e308, exclude_min=True))
-bad_damping = st.one_of(st.sampled_from([-1e-12, 0.9999, 1.0, 1.5, math.nan, math.inf]),
-                        st.floats(D_MAX, 1e300, exclude_min=True),
-                        st.floats(-1e300, 0.0, exclude_max=True))
+    st.sampled_from(
+        [0.0, -1.0, math.nan, math.inf, -math.inf, 1e-13, 1e155, LO * 0.999, HI * 1.001]
+    ),
+    st.floats(-1e300, LO, exclude_max=True),
+    st.floats(HI, 1e308, exclude_min=True),
+)
+bad_damping = st.one_of(
+    st.sampled_from([-1e-12, 0.9999, 1.0, 1.5, math.nan, math.inf]),
+    st.floats(D_MAX, 1e300, exclude_min=True),
+    st.floats(-1e300, 0.0, exclude_max=True),
+)
 
 
 def _invalid(args):
@@ -365,14 +416,20 @@ def _invalid(args):
 
 
 physical_bad = st.one_of(
-    st.tuples(st.sampled_from(["stiffness", "inertia", "phi_max", "u_max"]),
-              st.sampled_from([0.0, -2.0, math.nan, math.inf])),
+    st.tuples(
+        st.sampled_from(["stiffness", "inertia", "phi_max", "u_max"]),
+        st.sampled_from([0.0, -2.0, math.nan, math.inf]),
+    ),
     st.tuples(st.just("phi_max"), st.sampled_from([1e-9, 1e6])),  # sqrt_esl out of range
 )
-invalid = st.one_of(st.tuples(st.just("sqrt_esl"), bad_sqrt_esl),
-                    st.tuples(st.just("damping"), bad_damping), physical_bad)
-test_invalid_parameters_name_the_parameter, test_invalid_parameters_slow = both(_invalid, invalid,
-                                                                               40)
+invalid = st.one_of(
+    st.tuples(st.just("sqrt_esl"), bad_sqrt_esl),
+    st.tuples(st.just("damping"), bad_damping),
+    physical_bad,
+)
+test_invalid_parameters_name_the_parameter, test_invalid_parameters_slow = both(
+    _invalid, invalid, 40
+)
 
 
 def test_physical_messages_name_the_derived_quantity():

@@ -15,9 +15,15 @@ D_AXIS = jnp.linspace(0.0, 0.985, 24)
 
 @pytest.fixture(scope="module")
 def gaps():
-    f = jax.jit(jax.vmap(jax.vmap(
-        lambda a, d: (regions.containment_gap_direct(a, d, 256), regions.corner_gap(a, d)),
-        (0, None)), (None, 0)))
+    f = jax.jit(
+        jax.vmap(
+            jax.vmap(
+                lambda a, d: (regions.containment_gap_direct(a, d, 256), regions.corner_gap(a, d)),
+                (0, None),
+            ),
+            (None, 0),
+        )
+    )
     direct, corner = f(A_AXIS, D_AXIS)
     return np.asarray(direct), np.asarray(corner)
 
@@ -38,10 +44,14 @@ def test_rsubb_separates_the_containment_grid(gaps):
     bound = np.asarray(jax.vmap(regions.rsubb)(D_AXIS))
     inside = gaps[0] <= 1e-12
     a = np.asarray(A_AXIS)[None, :]
-    far = np.abs(np.log(a / np.where(np.isfinite(bound), np.maximum(bound, 1e-300), 1.0)[:, None])) > 1e-3
+    far = (
+        np.abs(np.log(a / np.where(np.isfinite(bound), np.maximum(bound, 1e-300), 1.0)[:, None]))
+        > 1e-3
+    )
     expected = a >= bound[:, None]
-    np.testing.assert_array_equal(inside[far | ~np.isfinite(bound)[:, None]],
-                                  expected[far | ~np.isfinite(bound)[:, None]])
+    np.testing.assert_array_equal(
+        inside[far | ~np.isfinite(bound)[:, None]], expected[far | ~np.isfinite(bound)[:, None]]
+    )
     assert np.isinf(bound[0])  # D = 0: never nested
 
 
@@ -49,7 +59,11 @@ def test_rsubb_is_a_root_of_the_corner_gap():
     for d in [0.013, 0.09, 0.2, 0.26]:
         b = float(regions.rsubb(d))
         assert 0 < b < float(rs.sqrt_esl_r12(d))
-        assert float(regions.corner_gap(b * (1 + 1e-7), d)) <= 0 < float(regions.corner_gap(b * (1 - 1e-7), d))
+        assert (
+            float(regions.corner_gap(b * (1 + 1e-7), d))
+            <= 0
+            < float(regions.corner_gap(b * (1 - 1e-7), d))
+        )
 
 
 def test_only_the_eight_regions_occur():
@@ -61,8 +75,16 @@ def test_only_the_eight_regions_occur():
 
 
 def test_region_table_matches_notes():
-    expected = {1: (3, 2, 0), 2: (3, 2, 1), 3: (2, 2, 0), 4: (2, 2, 1), 5: (2, 1, 0), 6: (2, 1, 1),
-                7: (1, 1, 1), 8: (1, 2, 1)}
+    expected = {
+        1: (3, 2, 0),
+        2: (3, 2, 1),
+        3: (2, 2, 0),
+        4: (2, 2, 1),
+        5: (2, 1, 0),
+        6: (2, 1, 1),
+        7: (1, 1, 1),
+        8: (1, 2, 1),
+    }
     for reg, (r, b, s) in expected.items():
         assert int(regions.region(r, b, jnp.asarray(bool(s)))) == reg
     assert int(regions.region(3, 1, jnp.asarray(True))) == 0

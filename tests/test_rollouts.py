@@ -394,7 +394,7 @@ def test_plot_draws_both_fields(rasters):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2)
-    for ax, which in zip(axes, SETS):
+    for ax, which in zip(axes, SETS, strict=False):
         mesh = rasters["r3-b2"].plot(ax, which=which)
         assert mesh.get_array().count() == np.isfinite(_times(rasters["r3-b2"], which)).sum()
     plt.close(fig)

@@ -17,7 +17,9 @@ JOINTS = {
     "D=0": (0.77, 0.0),
     "D near 1": (0.58, 0.93),
 }
-DIRECTIONS = [np.array([np.cos(t), np.sin(t)]) for t in np.linspace(0, 2 * np.pi, 16, endpoint=False) + 0.1]
+DIRECTIONS = [
+    np.array([np.cos(t), np.sin(t)]) for t in np.linspace(0, 2 * np.pi, 16, endpoint=False) + 0.1
+]
 
 
 def test_joints_cover_every_case():
@@ -51,8 +53,16 @@ def _support(poly, n=180):
     return (poly @ dirs.T).max(0)
 
 
-EDGE_JOINTS = [(1e-3, 0.0), (1e3, 0.0), (1e-3, 0.999), (1e3, 0.999), (0.7, 0.999), (2.2, 0.5),
-               (1e3, 0.02), (0.05, 0.3)]
+EDGE_JOINTS = [
+    (1e-3, 0.0),
+    (1e3, 0.0),
+    (1e-3, 0.999),
+    (1e3, 0.999),
+    (0.7, 0.999),
+    (2.2, 0.5),
+    (1e3, 0.02),
+    (0.05, 0.3),
+]
 
 
 @pytest.mark.parametrize("a,d", list(JOINTS.values()) + EDGE_JOINTS)
@@ -108,8 +118,9 @@ def test_r1_boundary_is_the_limit_cycle():
     t = np.linspace(0, np.pi / np.sqrt(1 - d * d), 400)
     from scipy.integrate import solve_ivp
 
-    arc = solve_ivp(ode.rhs(d, 1.0), (0, t[-1]), [-c, 0.0], t_eval=t, method="DOP853",
-                    rtol=1e-12, atol=1e-12).y.T
+    arc = solve_ivp(
+        ode.rhs(d, 1.0), (0, t[-1]), [-c, 0.0], t_eval=t, method="DOP853", rtol=1e-12, atol=1e-12
+    ).y.T
     cycle = np.concatenate([arc, -arc])
     poly = np.asarray(reachable_boundary(a, d))
     np.testing.assert_allclose(_support(poly), _support(cycle), atol=2e-4)
@@ -120,5 +131,6 @@ def test_batched_polygons_equal_looped():
     d = np.array([0.0, 0.2, 0.6])
     batched = jax.jit(jax.vmap(lambda x, y: reachable_boundary(x, y, 64)))(a, d)
     for k in range(3):
-        np.testing.assert_allclose(batched[k], reachable_boundary(a[k], d[k], 64), rtol=1e-12,
-                                   atol=1e-13)
+        np.testing.assert_allclose(
+            batched[k], reachable_boundary(a[k], d[k], 64), rtol=1e-12, atol=1e-13
+        )

@@ -76,8 +76,12 @@ def test_labels_and_eps_max_match_per_point_loop(normalized):
         for d in ds.damping.values:
             at = ds.sel(sqrt_esl=a, damping=d)
             r, b, s, reg = (int(x) for x in label(a, d))
-            assert (int(at.reach_case), int(at.brake_case), int(at.r_subset_b),
-                    int(at.region)) == (r, b, s, reg)
+            assert (int(at.reach_case), int(at.brake_case), int(at.r_subset_b), int(at.region)) == (
+                r,
+                b,
+                s,
+                reg,
+            )
             assert float(at.eps_max) == pytest.approx(float(eps_max(a, d)), rel=1e-15)
     assert set(np.unique(ds.region.values)) >= {1, 2, 3, 5, 7}  # a map, not a constant
 
@@ -116,13 +120,19 @@ def test_physical_zip_sweep(tmp_path):
     with xr.open_dataset(out) as ds:
         assert ds.qdot_max.dims == ("point",) and ds.sizes["point"] == 4
         for i in range(4):
-            j = Joint.physical(float(ds.stiffness[i]), 0.5, float(ds.phi_max[i]), 2.0,
-                               joint_damping=float(ds.joint_damping[i]))
+            j = Joint.physical(
+                float(ds.stiffness[i]),
+                0.5,
+                float(ds.phi_max[i]),
+                2.0,
+                joint_damping=float(ds.joint_damping[i]),
+            )
             assert float(ds.sqrt_esl[i]) == pytest.approx(float(j.sqrt_esl), rel=1e-14)
             eps = float(closed_forms.eps_max(j.sqrt_esl, j.damping))
             assert float(ds.qdot_max[i]) == pytest.approx(2.0 * eps, rel=1e-14)
-            poly = np.column_stack(j.to_physical_state(*sets.reachable_boundary(
-                j.sqrt_esl, j.damping, 4096).T))
+            poly = np.column_stack(
+                j.to_physical_state(*sets.reachable_boundary(j.sqrt_esl, j.damping, 4096).T)
+            )
             assert float(ds.reach_area_phys[i]) == pytest.approx(_shoelace(poly), rel=1e-6)
 
 
@@ -134,8 +144,7 @@ def test_rerun_is_noop_and_mismatched_resume_is_refused(normalized, tmp_path, ca
     assert rc == 0 and "nothing to do" in capsys.readouterr().out
     assert os.stat(out).st_mtime_ns == stamp
     # the same output path with another config: exit 2, nothing touched
-    rc, _ = sweep(tmp, NORMALIZED.format(chunk=7).replace("n = 13", "n = 14"), "out.nc",
-                  "--resume")
+    rc, _ = sweep(tmp, NORMALIZED.format(chunk=7).replace("n = 13", "n = 14"), "out.nc", "--resume")
     err = capsys.readouterr().err
     assert rc == 2 and "different config" in err and err.count("\n") == 1
     assert os.stat(out).st_mtime_ns == stamp

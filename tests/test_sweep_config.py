@@ -68,12 +68,18 @@ BAD = [
     ("log = true", "log = 1", "axes.sqrt_esl.log: must be a boolean"),
     ("[0.0, 0.3]", "[0.0, true]", "axes.damping[1]: must be a number"),
     ('combine = "product"', "combine = 1", "axes.combine: must be a string"),
-    ('combine = "product"', 'combine = "product"\nstiff = 1.0', "axes.stiff: unknown key; "
-     "allowed here: "),
+    (
+        'combine = "product"',
+        'combine = "product"\nstiff = 1.0',
+        "axes.stiff: unknown key; allowed here: ",
+    ),
     ('"eps_max"]', '"eps_max", "energy"]', "quantities.compute[2]: unknown quantity"),
     ('"eps_max"]', '"eps_max", "min_time"]', "quantities.min_time: missing"),
-    ("[quantities]", "[quantities]\nmin_time = { states = [[0.1, 0.0]] }",
-     'quantities.min_time: given but "min_time" is not'),
+    (
+        "[quantities]",
+        "[quantities]\nmin_time = { states = [[0.1, 0.0]] }",
+        'quantities.min_time: given but "min_time" is not',
+    ),
     ("[quantities]", "[extra]\n[quantities]", "extra: unknown key"),
     ("[axes]", "[joint]\nsqrt_esl = 1.0\n[axes]", "joint.sqrt_esl: is also an axis"),
     ("damping = [0.0, 0.3]", "stiffness = [1.0]", "joint.sqrt_esl: normalized sqrt_esl cannot"),
@@ -92,11 +98,14 @@ BAD_PHYSICAL = [
     ("phi_max = 0.05", "phi_max = [0.05]", "joint.phi_max: must be a single number"),
 ]
 
-MIN_TIME = GOOD.replace('"eps_max"]', '"eps_max", "min_time"]') + """
+MIN_TIME = (
+    GOOD.replace('"eps_max"]', '"eps_max", "min_time"]')
+    + """
 [quantities.min_time]
 states = [[0.5, 0.1]]
 problem = "reach"
 """
+)
 
 BAD_MIN_TIME = [
     ('"reach"', '"stop"', "quantities.min_time.problem: must be"),
@@ -112,9 +121,12 @@ def _run(tmp_path, capsys, text):
     return rc, capsys.readouterr().err
 
 
-@pytest.mark.parametrize("base, old, new, expected",
-                         [(GOOD, *b) for b in BAD] + [(PHYSICAL, *b) for b in BAD_PHYSICAL]
-                         + [(MIN_TIME, *b) for b in BAD_MIN_TIME])
+@pytest.mark.parametrize(
+    "base, old, new, expected",
+    [(GOOD, *b) for b in BAD]
+    + [(PHYSICAL, *b) for b in BAD_PHYSICAL]
+    + [(MIN_TIME, *b) for b in BAD_MIN_TIME],
+)
 def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, base, old, new, expected):
     assert old in base
     rc, err = _run(tmp_path, capsys, base.replace(old, new, 1))
@@ -138,13 +150,17 @@ def test_schema_tools_name_the_dotted_key():
         inner: Inner
         items: list[Inner] = []
 
-    cases = [({"inner": {"n": 0}}, "study.inner.n", "must be from 1 to 9, got 0"),
-             ({"inner": {"n": 1, "y": 2}}, "study.inner.y", "unknown key; allowed here: n, x"),
-             ({"inner": {"n": 1}, "items": [{"n": 1}, {"n": "2"}]}, "study.items[1].n",
-              "must be an integer, got a string '2'"),
-             ({}, "study.inner", "missing (required)"),
-             ({"inner": {"n": 2, "x": True}}, "study.inner.x",
-              "must be a number, got a boolean True")]
+    cases = [
+        ({"inner": {"n": 0}}, "study.inner.n", "must be from 1 to 9, got 0"),
+        ({"inner": {"n": 1, "y": 2}}, "study.inner.y", "unknown key; allowed here: n, x"),
+        (
+            {"inner": {"n": 1}, "items": [{"n": 1}, {"n": "2"}]},
+            "study.items[1].n",
+            "must be an integer, got a string '2'",
+        ),
+        ({}, "study.inner", "missing (required)"),
+        ({"inner": {"n": 2, "x": True}}, "study.inner.x", "must be a number, got a boolean True"),
+    ]
     for data, key, message in cases:
         with pytest.raises(ConfigError) as err:
             validate(Table, data, "study")

@@ -87,8 +87,10 @@ problem = ["reach", "brake"]
     ds = _run(tmp_path, cfg)
     doc = tomllib.loads(text)
     states = doc["quantities"]["min_time"]["states"]
-    for problem, solve in (("reach", time_optimal.reach_time_optimal),
-                           ("brake", time_optimal.brake_time_optimal)):
+    for problem, solve in (
+        ("reach", time_optimal.reach_time_optimal),
+        ("brake", time_optimal.brake_time_optimal),
+    ):
         got = ds[f"min_time_{problem}"].values
         assert got.shape == (3, 3) and np.isnan(got[:, 2]).all()  # 30 rad/s: outside both sets
         assert np.isfinite(got[:, :2]).all()

@@ -50,28 +50,44 @@ compute = ["labels", "eps_max", "qdot_max", "areas"]
 
 
 def _env(devices: int = 1) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(ROOT),
-               XLA_FLAGS=f"{FLAG} --xla_force_host_platform_device_count={devices}")
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(ROOT),
+        XLA_FLAGS=f"{FLAG} --xla_force_host_platform_device_count={devices}",
+    )
     env.pop("JAX_PLATFORMS", None)
     return env
 
 
 def _cmd(cfg, out, *extra):
-    return [sys.executable, "-m", "sweeps", "sweep", str(cfg), "--out", str(out), "--no-progress",
-            *extra]
+    return [
+        sys.executable,
+        "-m",
+        "sweeps",
+        "sweep",
+        str(cfg),
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def _chunks(store: Path) -> int:
     """Blocks whose digest is written (one zarr chunk file each under _blocks/sha256)."""
     folder = store / "_blocks" / "sha256" / "c"
-    return sum(1 for p in folder.iterdir() if not p.name.endswith(".partial")) if folder.is_dir() \
+    return (
+        sum(1 for p in folder.iterdir() if not p.name.endswith(".partial"))
+        if folder.is_dir()
         else 0
+    )
 
 
 def _kill_after(cmd, folder: Path, at_least: int, timeout: float = 240.0) -> int:
     """Start `cmd`, SIGKILL it once `at_least` blocks are stored; returns how many were."""
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     deadline = time.monotonic() + timeout
     try:
         while _chunks(folder) < at_least:
@@ -102,17 +118,36 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert 1 <= first < 12 and not zarr.open_group(out).attrs["complete"]
     second = _kill_after(_cmd(cfg, out, "--resume"), out, first + 2)  # killed again
     assert second < 12 and not zarr.open_group(out).attrs["complete"]
-    done = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
-                          capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        _cmd(cfg, out, "--resume"),
+        check=False,
+        cwd=ROOT,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert f"{12 - second} computed now" in done.stdout
-    again = subprocess.run(_cmd(cfg, out, "--resume"), check=False, cwd=ROOT, env=_env(),
-                           capture_output=True, text=True, timeout=300)
+    again = subprocess.run(
+        _cmd(cfg, out, "--resume"),
+        check=False,
+        cwd=ROOT,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert again.returncode == 0 and "nothing to do" in again.stdout
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "straight.nc"), "--no-progress"]) == 0
     _assert_same(out, tmp_path / "straight.nc")
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "killed.zarr", "killed.zarr.lock", "long.toml", "straight.nc", "straight.nc.lock"]
+        "killed.zarr",
+        "killed.zarr.lock",
+        "long.toml",
+        "straight.nc",
+        "straight.nc.lock",
+    ]
     assert not list(out.rglob("*.partial"))
 
 
@@ -126,14 +161,29 @@ def test_two_devices_and_two_processes_equal_one(tmp_path):
     cfg = tmp_path / "small.toml"
     cfg.write_text(SMALL)
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "one.nc"), "--no-progress"]) == 0
-    two_dev = subprocess.run(_cmd(cfg, tmp_path / "dev2.nc"), check=False, cwd=ROOT,
-                             env=_env(2), capture_output=True, text=True, timeout=300)
+    two_dev = subprocess.run(
+        _cmd(cfg, tmp_path / "dev2.nc"),
+        check=False,
+        cwd=ROOT,
+        env=_env(2),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert two_dev.returncode == 0, two_dev.stderr[-2000:]
     assert "2 device(s)" in two_dev.stdout
     dist = ["--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2"]
-    procs = [subprocess.Popen(_cmd(cfg, tmp_path / "proc2.zarr", *dist, "--process-id", str(i)),
-                              cwd=ROOT, env=_env(2), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    procs = [
+        subprocess.Popen(
+            _cmd(cfg, tmp_path / "proc2.zarr", *dist, "--process-id", str(i)),
+            cwd=ROOT,
+            env=_env(2),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in (0, 1)
+    ]
     try:
         outs = [p.communicate(timeout=240) for p in procs]
     finally:

@@ -65,9 +65,20 @@ def reference(tmp_path_factory):
 
 # --- the grid --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("shape, chunk", [((11, 5), 12), ((11, 5), 3), ((11, 5), 1000),
-                                          ((4, 3, 100), 256), ((4, 3, 100), 512), ((7,), 3),
-                                          ((2, 3, 4, 5), 7), ((2, 3, 4, 5), 1)])
+
+@pytest.mark.parametrize(
+    "shape, chunk",
+    [
+        ((11, 5), 12),
+        ((11, 5), 3),
+        ((11, 5), 1000),
+        ((4, 3, 100), 256),
+        ((4, 3, 100), 512),
+        ((7,), 3),
+        ((2, 3, 4, 5), 7),
+        ((2, 3, 4, 5), 1),
+    ],
+)
 def test_blocks_tile_the_grid_in_flat_order(shape, chunk):
     """Brute force: blocks are contiguous flat ranges covering every point once, each exactly
     its region of the C-ordered array, at most chunk_size points, equal to the zarr chunks."""
@@ -89,6 +100,7 @@ def test_blocks_tile_the_grid_in_flat_order(shape, chunk):
 
 # --- the zarr store --------------------------------------------------------------------------
 
+
 class FakeStudy:
     """A study without jax: string coordinates, trailing dims, int32/bool/float results, a dim
     without a coordinate of its own (sizes from the others), and values from the flat index."""
@@ -103,9 +115,11 @@ class FakeStudy:
         return ("cell", "replicate")
 
     def coords(self, spec):
-        return {"cell": ("cell", np.array([10.0, 20.0, 30.0])),
-                "controller": ("controller", np.array(["off", "per-joint"])),
-                "label": ((), "fake")}
+        return {
+            "cell": ("cell", np.array([10.0, 20.0, 30.0])),
+            "controller": ("controller", np.array(["off", "per-joint"])),
+            "label": ((), "fake"),
+        }
 
     def chunk_size(self, spec):
         return 5
@@ -125,8 +139,11 @@ class FakeStudy:
 
     def compute(self, spec, lo, hi):
         i = np.arange(lo, hi)
-        return {"time": np.stack([i * 0.5 + spec, -i * 1.0], axis=1),
-                "count": (i * 3).astype(np.int32), "flag": i % 2 == 0}
+        return {
+            "time": np.stack([i * 0.5 + spec, -i * 1.0], axis=1),
+            "count": (i * 3).astype(np.int32),
+            "flag": i % 2 == 0,
+        }
 
 
 @pytest.mark.parametrize("fmt", ["zarr", "nc"])
@@ -151,8 +168,7 @@ def test_study_protocol_round_trip(tmp_path, monkeypatch, fmt):
     assert "nothing to do" in runner.run_sweep(str(cfg), str(out), progress=False)
 
 
-def test_study_failures_exit_3_with_one_line_and_keep_the_output(tmp_path, monkeypatch,
-                                                                  capsys):
+def test_study_failures_exit_3_with_one_line_and_keep_the_output(tmp_path, monkeypatch, capsys):
     from sweeps import studies
 
     monkeypatch.setitem(studies.STUDIES, "fake", "tests.test_sweep_store:FakeStudy")
@@ -234,8 +250,13 @@ def test_finished_store_is_unfinished_while_its_blocks_are_redone(tmp_path, refe
     assert _run(cfg, "--out", str(out)) == 0
     _corrupt_zarr(out, "reach_area", 5, 0.5)
     seen = []
-    summary = runner.run_sweep(str(cfg), str(out), resume=True, progress=False,
-                               after_block=lambda k: seen.append(Store(out).attrs()["complete"]))
+    summary = runner.run_sweep(
+        str(cfg),
+        str(out),
+        resume=True,
+        progress=False,
+        after_block=lambda k: seen.append(Store(out).attrs()["complete"]),
+    )
     assert seen == [0] and "1 computed now" in summary
     assert Store(out).attrs()["complete"] == 1
     with xr.open_zarr(out) as ds:
@@ -287,12 +308,14 @@ def test_changed_block_of_a_finished_netcdf_is_redone(tmp_path, reference, capsy
 
 # --- config hash and version -----------------------------------------------------------------
 
+
 @pytest.mark.parametrize("fmt", ["zarr", "nc"])
 def test_other_config_is_refused_whatever_is_left(tmp_path, capsys, fmt):
     cfg = _cfg(tmp_path)
     other = _cfg(tmp_path, name="other.toml", text=CONFIG.replace("n = 11", "n = 12"))
     out = tmp_path / f"s.{fmt}"
     assert _run(cfg, "--out", str(out)) == 0
+
     def stamps():  # the lock file holds the note of the last holder; all else stays
         return {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.suffix != ".lock"}
 
@@ -354,9 +377,13 @@ with output.output_lock(sys.argv[1]):
 
 
 def _holder(path: Path):
-    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(path)], cwd=ROOT,
-                            stdout=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    )
     assert proc.stdout.readline().strip() == "held"
     return proc
 
@@ -416,6 +443,7 @@ def test_sweep_removes_stale_temporaries(tmp_path, reference):
 
 # --- bad output names: refused before any compute, nothing left -----------------------------
 
+
 def _bad_outputs(tmp_path):
     (tmp_path / "adir.nc").mkdir()
     (tmp_path / "plain.zarr").mkdir()
@@ -453,7 +481,8 @@ def test_bad_output_is_refused_before_any_compute(tmp_path, capsys, monkeypatch,
         assert where in err, (name, err)
         (tmp_path / "c.toml").unlink()
         assert sorted(str(p) for p in tmp_path.rglob("*")) == [
-            p for p in before if not p.endswith("c.toml")], name
+            p for p in before if not p.endswith("c.toml")
+        ], name
 
 
 def test_concurrent_sweeps_never_both_compute(tmp_path):
@@ -462,10 +491,23 @@ def test_concurrent_sweeps_never_both_compute(tmp_path):
     cfg = _cfg(tmp_path)
     out = tmp_path / "s.zarr"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    cmd = [sys.executable, "-m", "sweeps", "sweep", str(cfg), "--out", str(out), "--resume",
-           "--no-progress"]
-    procs = [subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sweeps",
+        "sweep",
+        str(cfg),
+        "--out",
+        str(out),
+        "--resume",
+        "--no-progress",
+    ]
+    procs = [
+        subprocess.Popen(
+            cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(2)
+    ]
     results = [p.communicate(timeout=300) for p in procs]
     computed = 0
     for p, (out_text, err) in zip(procs, results, strict=True):

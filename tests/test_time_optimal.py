@@ -18,6 +18,7 @@ _BATCHED = {"brake": batched_brake, "reach": batched_reach}
 
 def _one(problem):
     """Single-state solve through the shared batched compile (one XLA compile per module)."""
+
     def solve(v, p, a, d):
         sol = _BATCHED[problem](np.array([v]), np.array([p]), a, d)
         return jax.tree_util.tree_map(lambda x: x[0], sol)
@@ -58,8 +59,15 @@ def _replay(x0, arcs, damping, sqrt_esl):
             t = np.linspace(0, dur, 50)
             from scipy.integrate import solve_ivp
 
-            sol = solve_ivp(ode.rhs(damping, float(kind)), (0, max(dur, 1e-300)), x,
-                            method="DOP853", rtol=1e-12, atol=1e-13, t_eval=t)
+            sol = solve_ivp(
+                ode.rhs(damping, float(kind)),
+                (0, max(dur, 1e-300)),
+                x,
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-13,
+                t_eval=t,
+            )
             peak = max(peak, np.abs(sol.y[1]).max())
             x = sol.y[:, -1]
     return x, peak
@@ -239,8 +247,13 @@ def test_batched_equals_looped():
         return reversed_arcs(sol) if problem == "reach" else sol
 
     rng = np.random.default_rng(2)
-    cases = [JOINTS["r3,b2"], JOINTS["r2,b1"], JOINTS["r1,b2"], JOINTS["D=0"],
-             EDGES["A=8.3 many half periods"][:2]]
+    cases = [
+        JOINTS["r3,b2"],
+        JOINTS["r2,b1"],
+        JOINTS["r1,b2"],
+        JOINTS["D=0"],
+        EDGES["A=8.3 many half periods"][:2],
+    ]
     windows_used = False
     for a, d in cases:
         for problem, boundary in (("brake", brakable_boundary), ("reach", reachable_boundary)):
@@ -251,12 +264,13 @@ def test_batched_equals_looped():
                 one = unbatched(problem, x[0], x[1], a, d)
                 assert bool(one.feasible) == bool(batched.feasible[k]), (problem, a, d, x)
                 np.testing.assert_allclose(batched.t_f[k], float(one.t_f), rtol=1e-12)
-                np.testing.assert_allclose(batched.arcs.duration[k], one.arcs.duration,
-                                           atol=1e-12)
+                np.testing.assert_allclose(batched.arcs.duration[k], one.arcs.duration, atol=1e-12)
                 used = np.asarray(one.arcs.duration) > 0
                 assert np.array_equal(batched.arcs.kind[k][used], np.asarray(one.arcs.kind)[used])
-            windows_used |= bool(np.nanmax(np.where(batched.feasible, batched.t_f, 0.0))
-                                 > WINDOW_OFFSETS[0] * np.pi / np.sqrt(1 - d * d))
+            windows_used |= bool(
+                np.nanmax(np.where(batched.feasible, batched.t_f, 0.0))
+                > WINDOW_OFFSETS[0] * np.pi / np.sqrt(1 - d * d)
+            )
     assert windows_used  # some state needed a window beyond the first
 
 
@@ -286,15 +300,20 @@ def test_widen_batch_with_per_state_joint_columns():
         a_col += [a] * len(pts)
         d_col += [sign * d] * len(pts)
     xs, a_col, d_col = np.array(xs), np.array(a_col), np.array(d_col)
-    first = [batched_brake(xs[k:k + 1, 0], xs[k:k + 1, 1], a_col[k], d_col[k]) for k in
-             range(len(xs))]
+    first = [
+        batched_brake(xs[k : k + 1, 0], xs[k : k + 1, 1], a_col[k], d_col[k])
+        for k in range(len(xs))
+    ]
     ref = jax.tree_util.tree_map(lambda *c: np.concatenate(c), *first)
     from reachset.time_optimal.windows import _first_batch
 
     start = jax.tree_util.tree_map(
         lambda *c: np.concatenate(c),
-        *[_first_batch(xs[k:k + 1, 0], xs[k:k + 1, 1], a_col[k], d_col[k])
-          for k in range(len(xs))])
+        *[
+            _first_batch(xs[k : k + 1, 0], xs[k : k + 1, 1], a_col[k], d_col[k])
+            for k in range(len(xs))
+        ],
+    )
     got = widen_batch(start, xs[:, 0], xs[:, 1], a_col, d_col, solve)
     assert np.array_equal(got.feasible, ref.feasible)
     np.testing.assert_allclose(got.t_f, ref.t_f, rtol=1e-12)

@@ -65,7 +65,7 @@ def _table(n_j: int, mirrors=(1.0, -1.0), with_c: bool = True, only_s1=None) -> 
     C_1^-s), family c for each mirror (Lambda is tied to one side of the slab)."""
     rows = []
     for j in range(n_j + 1):
-        for s1 in ((1.0, -1.0) if only_s1 is None else (only_s1,)):
+        for s1 in (1.0, -1.0) if only_s1 is None else (only_s1,):
             rows.append((1.0, s1, j, s1 * (-1.0) ** (j + 1), 0.0))
     if with_c:
         for m in mirrors:
@@ -153,8 +153,9 @@ class Rooted(NamedTuple):
     back: jnp.ndarray
 
 
-def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool = False,
-            j0=0.0) -> Rooted:
+def _rooted(
+    x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool = False, j0=0.0
+) -> Rooted:
     """Solve the root problems of `table` for the state x; shapes (candidates, _N_ROOTS).
 
     A root problem asks where the first arc (s1 from the mirrored state, duration tau1 in
@@ -198,8 +199,7 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool 
             return _on_trajectory(y, s_pre[c], (target[0][c], target[1][c]), delta)
 
         # The grid shares the two first-arc flows (s = +1, -1 on x) over all candidates.
-        arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(
-            jnp.array([1.0, -1.0]))
+        arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(jnp.array([1.0, -1.0]))
 
         def grid_points(c):
             return m[c] * jnp.where(m[c] * s1[c] > 0, arcs[0], arcs[1])  # (2, n_t)
@@ -213,7 +213,8 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool 
     cands = jnp.arange(m.shape[0])
     vals, backs = jax.vmap(grid_gap)(cands)  # (C, n_t) each
     lo, hi, g_lo, g_hi, found = jax.vmap(
-        lambda g, b, c: _brackets(ts, g, b, h, lambda t: gap(t, c)))(vals, backs, cands)
+        lambda g, b, c: _brackets(ts, g, b, h, lambda t: gap(t, c))
+    )(vals, backs, cands)
     c_idx = jnp.broadcast_to(cands[:, None], lo.shape)
 
     def refine_one(a, b, ga, gb, c):
@@ -242,7 +243,8 @@ def _rooted_either(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Roo
     return jax.lax.cond(
         delta < 0.0,
         lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=True, j0=j0),
-        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=False, j0=j0))
+        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=False, j0=j0),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -268,10 +270,12 @@ def _assemble(m, s1, j, tau1, mid_kind, mid_dur, ride, tail: Arcs, n_slots: int,
 
     Unused slots have duration 0 (the readers drop them: `arc_structure.compress`)."""
     i = jnp.arange(1, n_slots + 1, dtype=float)
-    kinds = jnp.concatenate([jnp.stack([s1]), s1 * _parity(i), jnp.stack([mid_kind, 0.0]),
-                             tail.kind])
-    durs = jnp.concatenate([jnp.stack([tau1]), jnp.where(i <= j, h, 0.0),
-                            jnp.stack([mid_dur, ride]), tail.duration])
+    kinds = jnp.concatenate(
+        [jnp.stack([s1]), s1 * _parity(i), jnp.stack([mid_kind, 0.0]), tail.kind]
+    )
+    durs = jnp.concatenate(
+        [jnp.stack([tau1]), jnp.where(i <= j, h, 0.0), jnp.stack([mid_dur, ride]), tail.duration]
+    )
     return Arcs(m * kinds, durs)
 
 
@@ -280,10 +284,19 @@ def _bang_bang_arcs(table: Table, r: Rooted, n_j: int, n_len: int, h):
     k = jnp.argmin(r.t.reshape(-1))
     c, q = k // _N_ROOTS, k % _N_ROOTS
     t = r.t.reshape(-1)[k]
-    arcs = _assemble(1.0, jnp.asarray(table.s1)[c], jnp.asarray(table.j)[c], r.tau1[c, q],
-                     jnp.asarray(table.sf)[c], r.back[c, q], 0.0, Arcs(jnp.zeros(0), jnp.zeros(0)),
-                     n_j, h)
-    kinds, durs = arcs.kind[:n_j + 2], arcs.duration[:n_j + 2]  # drop the (empty) ride slot
+    arcs = _assemble(
+        1.0,
+        jnp.asarray(table.s1)[c],
+        jnp.asarray(table.j)[c],
+        r.tau1[c, q],
+        jnp.asarray(table.sf)[c],
+        r.back[c, q],
+        0.0,
+        Arcs(jnp.zeros(0), jnp.zeros(0)),
+        n_j,
+        h,
+    )
+    kinds, durs = arcs.kind[: n_j + 2], arcs.duration[: n_j + 2]  # drop the (empty) ride slot
     pad = n_len - kinds.shape[0]
     return t, Arcs(jnp.pad(kinds, (0, pad)), jnp.pad(durs, (0, pad)))
 
@@ -323,21 +336,25 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int):
         if k >= 1:
             ok = ok & (kinds[0] == 1.0)  # leaving p = -A upward needs s = +1
         pad = n_len - len(kinds)
-        tail = Arcs(jnp.asarray(kinds + [0.0] * pad, float),
-                    jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad))
+        tail = Arcs(
+            jnp.asarray(kinds + [0.0] * pad, float),
+            jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad),
+        )
         out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
     end = jnp.array([-1.0, -sqrt_esl])
     table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=-1.0)
-    t_end, arcs_end = _bang_bang_arcs(table, _rooted_either(end, table, sqrt_esl, delta, n_j),
-                                      n_j, n_len, h)
+    t_end, arcs_end = _bang_bang_arcs(
+        table, _rooted_either(end, table, sqrt_esl, delta, n_j), n_j, n_len, h
+    )
     out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
     return out
 
 
 def _ride_tail(vb, exits, sqrt_esl):
     """Fastest way on from (vb, -A): ride down to an exit at v_e <= vb, then its tail."""
-    ts = jnp.stack([jnp.where(e.v <= vb + 1e-12, (vb - e.v) / sqrt_esl + e.tail_t, jnp.inf)
-                    for e in exits])
+    ts = jnp.stack(
+        [jnp.where(e.v <= vb + 1e-12, (vb - e.v) / sqrt_esl + e.tail_t, jnp.inf) for e in exits]
+    )
     i = jnp.argmin(ts)
     rides = jnp.stack([(vb - e.v) / sqrt_esl for e in exits])
     kinds = jnp.stack([e.tail.kind for e in exits])[i]
@@ -388,4 +405,3 @@ def _unconstrained(x, sqrt_esl, delta):
     ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)
     ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
     return jnp.where(ok, bb.t_f, jnp.inf), bb
-

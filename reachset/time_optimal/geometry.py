@@ -22,7 +22,6 @@ class Arcs(NamedTuple):
     duration: jnp.ndarray
 
 
-
 def _consts(delta):
     wd = jnp.sqrt(1.0 - delta * delta)
     h = jnp.pi / wd
@@ -106,4 +105,3 @@ def _on_trajectory(y, s, base_spiral, delta):
 
 def _crossing_ok(gap, back, h):
     return (jnp.abs(gap) <= 1e-8) & (back >= -_TOL) & (back <= h + _TOL)
-

@@ -34,8 +34,9 @@ class Solution(NamedTuple):
     family: jnp.ndarray  # 0 a (bang-bang), 1 b (transversal ride), 2 c (via Lambda), -1 none
 
 
-def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0,
-                       n_peak: int | None = None) -> Solution:
+def brake_time_optimal(
+    v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0, n_peak: int | None = None
+) -> Solution:
     """Time-optimal braking of (v, p) to the origin under |p| <= sqrt_esl, signed damping delta.
 
     Returns the fastest admissible candidate; feasible = False (t_f = inf) if none exists
@@ -59,14 +60,16 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     exits = _exits(a, delta, n_j, n_k)
     touch_table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=1.0)
     touch_t, touch_arcs = _bang_bang_arcs(
-        touch_table, _rooted_either(jnp.array([1.0, -a]), touch_table, a, delta, n_j), n_j,
-        n_len, h)
+        touch_table, _rooted_either(jnp.array([1.0, -a]), touch_table, a, delta, n_j), n_j, n_len, h
+    )
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     end_t = jnp.minimum(ride1_t, touch_t)
     end_ride = jnp.where(use_touch, 0.0, ride1)
-    end_tail = Arcs(jnp.where(use_touch, touch_arcs.kind, ride1_arcs.kind),
-                    jnp.where(use_touch, touch_arcs.duration, ride1_arcs.duration))
+    end_tail = Arcs(
+        jnp.where(use_touch, touch_arcs.kind, ride1_arcs.kind),
+        jnp.where(use_touch, touch_arcs.duration, ride1_arcs.duration),
+    )
 
     # families a and c
     table = _table(n_j)
@@ -87,32 +90,59 @@ def brake_time_optimal(v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K
     kb = jnp.clip(k - n_ac, 0, t_b.shape[0] - 1)
     is_c = lam[c, 0] == 1.0
     arcs_ac = _assemble(
-        cm[c], cs1[c], cj[c], r.tau1[c, q], jnp.where(is_c, 1.0, csf[c]), r.back[c, q],
+        cm[c],
+        cs1[c],
+        cj[c],
+        r.tau1[c, q],
+        jnp.where(is_c, 1.0, csf[c]),
+        r.back[c, q],
         jnp.where(is_c, end_ride, 0.0),
         Arcs(jnp.where(is_c, end_tail.kind, 0.0), jnp.where(is_c, end_tail.duration, 0.0)),
-        slots, h)
-    arcs_b = _assemble(mb[kb], s1b[kb], jb[kb], tau1b[kb], 0.0, 0.0, rideb[kb],
-                       Arcs(tailb.kind[kb], tailb.duration[kb]), slots, h)
-    arcs_u = _assemble(1.0, bb.s1, bb.n_half, bb.tau1, bb.s1 * _parity(bb.n_half + 1.0),
-                       bb.tau_final, 0.0, no_tail, slots, h)
+        slots,
+        h,
+    )
+    arcs_b = _assemble(
+        mb[kb],
+        s1b[kb],
+        jb[kb],
+        tau1b[kb],
+        0.0,
+        0.0,
+        rideb[kb],
+        Arcs(tailb.kind[kb], tailb.duration[kb]),
+        slots,
+        h,
+    )
+    arcs_u = _assemble(
+        1.0,
+        bb.s1,
+        bb.n_half,
+        bb.tau1,
+        bb.s1 * _parity(bb.n_half + 1.0),
+        bb.tau_final,
+        0.0,
+        no_tail,
+        slots,
+        h,
+    )
     which = jnp.where(k < n_ac, 0, jnp.where(k < n_ac + t_b.shape[0], 1, 2))
 
     def pick(f):
         return jnp.where(which == 0, f(arcs_ac), jnp.where(which == 1, f(arcs_b), f(arcs_u)))
 
     arcs = Arcs(pick(lambda s: s.kind), pick(lambda s: s.duration))
-    family = jnp.where(which == 1, FAMILY_B,
-                       jnp.where((which == 0) & is_c, FAMILY_C, FAMILY_A))
+    family = jnp.where(which == 1, FAMILY_B, jnp.where((which == 0) & is_c, FAMILY_C, FAMILY_A))
 
     t_f = times[k]
     # near the origin the other candidates lose their digits; the exact two-arc path wins there
     near = near_origin_brake(x[0], x[1], delta)
     near = near._replace(ok=near.ok & _within(path_peak(x[0], x[1], near, delta), a))
-    arcs_near = _assemble(1.0, near.s1, 0.0, near.tau1, -near.s1, near.tau2, 0.0, no_tail,
-                          slots, h)
+    arcs_near = _assemble(1.0, near.s1, 0.0, near.tau1, -near.s1, near.tau2, 0.0, no_tail, slots, h)
     t_f = jnp.where(near.ok, near.t_f, t_f)
-    arcs = Arcs(jnp.where(near.ok, arcs_near.kind, arcs.kind),
-                jnp.where(near.ok, arcs_near.duration, arcs.duration))
+    arcs = Arcs(
+        jnp.where(near.ok, arcs_near.kind, arcs.kind),
+        jnp.where(near.ok, arcs_near.duration, arcs.duration),
+    )
     family = jnp.where(near.ok, FAMILY_A, family)
     at_origin = (x[0] == 0) & (x[1] == 0)
     feasible = jnp.isfinite(t_f) | at_origin
@@ -128,8 +158,9 @@ def reversed_arcs(sol: Solution) -> Solution:
     return sol._replace(arcs=Arcs(sol.arcs.kind[..., ::-1], sol.arcs.duration[..., ::-1]))
 
 
-def reach_time_optimal(v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0,
-                       n_peak: int | None = None) -> Solution:
+def reach_time_optimal(
+    v, p, sqrt_esl, damping, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0, n_peak: int | None = None
+) -> Solution:
     """Time-optimal reaching of (v, p) from the origin: braking of (v, -p) with damping -D,
     arcs in reverse order (boundary arcs stay boundary arcs, on the mirrored side)."""
     return reversed_arcs(brake_time_optimal(v, -p, sqrt_esl, -damping, n_j, n_k, j0, n_peak))

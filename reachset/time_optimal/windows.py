@@ -92,14 +92,20 @@ def reach_time_optimal_windows(v, p, sqrt_esl, damping) -> Solution:
 
 def as_columns(sol: Solution) -> dict:
     """A Solution as a flat dict of arrays (for batching layers that map dict-valued functions)."""
-    return {"feasible": sol.feasible, "t_f": sol.t_f, "arc_kind": sol.arcs.kind,
-            "arc_duration": sol.arcs.duration, "family": sol.family}
+    return {
+        "feasible": sol.feasible,
+        "t_f": sol.t_f,
+        "arc_kind": sol.arcs.kind,
+        "arc_duration": sol.arcs.duration,
+        "family": sol.family,
+    }
 
 
 def from_columns(cols: dict) -> Solution:
     """The inverse of `as_columns`."""
-    return Solution(cols["feasible"], cols["t_f"], Arcs(cols["arc_kind"], cols["arc_duration"]),
-                    cols["family"])
+    return Solution(
+        cols["feasible"], cols["t_f"], Arcs(cols["arc_kind"], cols["arc_duration"]), cols["family"]
+    )
 
 
 def _rows(x, idx):
@@ -125,8 +131,9 @@ def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
         more = solve(v[todo], p[todo], _rows(sqrt_esl, todo), _rows(delta, todo), float(j0))
         old = jax.tree_util.tree_map(lambda x, i=todo: x[i], sol)
         merged = merge_windows(old, jax.tree_util.tree_map(np.asarray, more))
-        for field, new in zip(jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(merged),
-                              strict=True):
+        for field, new in zip(
+            jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(merged), strict=True
+        ):
             field[todo] = np.asarray(new)
     return sol
 
@@ -135,27 +142,29 @@ def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
 
 DEEP_BLOCK = 256  # states per later-window call of `widen`: one compile for any batch size
 
-_first_batch = jax.jit(jax.vmap(first_window, in_axes=(0, 0, None, None)),
-                       compiler_options=FAST_COMPILE)
-_later_batch = jax.jit(jax.vmap(later_window, in_axes=(0, 0, None, None, None)),
-                       compiler_options=FAST_COMPILE)
+_first_batch = jax.jit(
+    jax.vmap(first_window, in_axes=(0, 0, None, None)), compiler_options=FAST_COMPILE
+)
+_later_batch = jax.jit(
+    jax.vmap(later_window, in_axes=(0, 0, None, None, None)), compiler_options=FAST_COMPILE
+)
 
 
 def _later_blocks(v, p, sqrt_esl, delta, j0) -> Solution:
     """`later_window` over any number of states of one joint, in fixed blocks of DEEP_BLOCK."""
     n = v.size
     idx = np.pad(np.arange(n), (0, -n % DEEP_BLOCK), mode="edge")
-    parts = [_later_batch(v[idx[k:k + DEEP_BLOCK]], p[idx[k:k + DEEP_BLOCK]], sqrt_esl, delta,
-                          j0) for k in range(0, idx.size, DEEP_BLOCK)]
-    return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n],
-                                  *parts)
+    parts = [
+        _later_batch(v[idx[k : k + DEEP_BLOCK]], p[idx[k : k + DEEP_BLOCK]], sqrt_esl, delta, j0)
+        for k in range(0, idx.size, DEEP_BLOCK)
+    ]
+    return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *parts)
 
 
 def widen(solution: Solution, v, p, sqrt_esl, delta, solver=None) -> Solution:
     """`widen_batch` for one joint, on one device (solver: a batched `later_window`, default
     jitted in fixed blocks)."""
-    return widen_batch(solution, v, p, sqrt_esl, delta,
-                       _later_blocks if solver is None else solver)
+    return widen_batch(solution, v, p, sqrt_esl, delta, _later_blocks if solver is None else solver)
 
 
 def batched_brake(v, p, sqrt_esl, delta) -> Solution:

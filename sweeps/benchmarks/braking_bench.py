@@ -58,18 +58,39 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
     batched_brake(pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)
     one_s = time.perf_counter() - t0
     devices = jax.local_device_count()
-    rows = [Row(cap, f"reachset solver, boundary arcs (b2), sharded over {devices} device(s)",
-                len(pts), first_s - run_s, run_s, f"{np.mean(sol.feasible):.4f} feasible"),
-            Row(cap, "reachset solver, one device (batched_brake)", len(pts), None, one_s,
-                "single run, after its compile")]
+    rows = [
+        Row(
+            cap,
+            f"reachset solver, boundary arcs (b2), sharded over {devices} device(s)",
+            len(pts),
+            first_s - run_s,
+            run_s,
+            f"{np.mean(sol.feasible):.4f} feasible",
+        ),
+        Row(
+            cap,
+            "reachset solver, one device (batched_brake)",
+            len(pts),
+            None,
+            one_s,
+            "single run, after its compile",
+        ),
+    ]
     try:
         lp = load_test_reference("lp")
         t0 = time.perf_counter()
         for x in pts[:lp_sample]:
             lp.min_time_brake(x, sqrt_esl, DAMPING, 0.01, 40.0)
         per = (time.perf_counter() - t0) / lp_sample
-        rows.append(Row(cap, "LP min-time bisection per state, HiGHS (extrapolated)", len(pts),
-                        None, per * len(pts)))
+        rows.append(
+            Row(
+                cap,
+                "LP min-time bisection per state, HiGHS (extrapolated)",
+                len(pts),
+                None,
+                per * len(pts),
+            )
+        )
     except ImportError:
         pass
     return rows
@@ -80,11 +101,15 @@ def _limited_feedback_row(rng, n: int = 2000, sqrt_esl: float = 0.43):
 
     pts = _states_in_b(rng, n, sqrt_esl)
     law = jax.vmap(lambda v, p: brake_feedback_limited(v, p, sqrt_esl, DAMPING, 0.01))
-    c_s, r_s, _ = compile_and_time(law, jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]),
-                                   repeats=3)
-    return Row("braking feedback kappa(x), deflection limit active",
-               "reachset jit(vmap(brake_feedback_limited)), one device", len(pts), c_s, r_s,
-               "re-plans the constrained optimum per call")
+    c_s, r_s, _ = compile_and_time(law, jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1]), repeats=3)
+    return Row(
+        "braking feedback kappa(x), deflection limit active",
+        "reachset jit(vmap(brake_feedback_limited)), one device",
+        len(pts),
+        c_s,
+        r_s,
+        "re-plans the constrained optimum per call",
+    )
 
 
 def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4) -> list[Row]:
@@ -97,16 +122,33 @@ def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4)
     rows = [Row(cap, "reachset batched exact solution (unconstrained)", n_solve, c_s, r_s)]
     try:
         per = _lp_per_state(states[:lp_sample], DAMPING)
-        rows.append(Row(cap, "LP min-time bisection per state, HiGHS (extrapolated)", n_solve,
-                        None, per * n_solve))
+        rows.append(
+            Row(
+                cap,
+                "LP min-time bisection per state, HiGHS (extrapolated)",
+                n_solve,
+                None,
+                per * n_solve,
+            )
+        )
     except ImportError:
-        rows.append(Row(cap, "LP baseline needs the repository's tests/ folder", n_solve, None,
-                        float("nan")))
+        rows.append(
+            Row(
+                cap, "LP baseline needs the repository's tests/ folder", n_solve, None, float("nan")
+            )
+        )
     rows += _constrained_rows(rng)
     rows.append(_limited_feedback_row(rng))
     big = rng.uniform(-3, 3, size=(n_feedback, 2))
     feedback = jax.vmap(lambda v, p: brake_feedback(v, p, jnp.inf, DAMPING))
     c_f, r_f, _ = compile_and_time(feedback, jnp.asarray(big[:, 0]), jnp.asarray(big[:, 1]))
-    rows.append(Row("braking feedback kappa(x), no deflection limit",
-                    "reachset jit(vmap(brake_feedback))", n_feedback, c_f, r_f))
+    rows.append(
+        Row(
+            "braking feedback kappa(x), no deflection limit",
+            "reachset jit(vmap(brake_feedback))",
+            n_feedback,
+            c_f,
+            r_f,
+        )
+    )
     return rows

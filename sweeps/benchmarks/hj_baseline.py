@@ -37,10 +37,17 @@ def brakable_max_velocity(hj, sqrt_esl, damping, n_grid=201, horizon=8.0, v_half
     target = jnp.linalg.norm(x, axis=-1) - radius
     obstacle = jnp.abs(x[..., 1]) - sqrt_esl
     settings = hj.SolverSettings.with_accuracy(
-        "very_high", hamiltonian_postprocessor=hj.solver.backwards_reachable_tube,
-        value_postprocessor=hj.solver.static_obstacle(obstacle))
-    values = hj.solve(settings, _joint_dynamics(hj, damping), grid,
-                      jnp.array([0.0, -horizon]), jnp.maximum(target, obstacle),
-                      progress_bar=False)
+        "very_high",
+        hamiltonian_postprocessor=hj.solver.backwards_reachable_tube,
+        value_postprocessor=hj.solver.static_obstacle(obstacle),
+    )
+    values = hj.solve(
+        settings,
+        _joint_dynamics(hj, damping),
+        grid,
+        jnp.array([0.0, -horizon]),
+        jnp.maximum(target, obstacle),
+        progress_bar=False,
+    )
     inside = np.asarray(values[-1]) <= 0
     return float(np.asarray(x[..., 0])[inside].max())

@@ -19,8 +19,17 @@ def _timed(fn, *args):
     return out, time.perf_counter() - t0
 
 
-def bench_braking(feedback, *, batch=256, n_steps=1000, controller="decoupled", seed=0,
-                  native_threads=0, gravity=True, breakdown=True) -> dict:
+def bench_braking(
+    feedback,
+    *,
+    batch=256,
+    n_steps=1000,
+    controller="decoupled",
+    seed=0,
+    native_threads=0,
+    gravity=True,
+    breakdown=True,
+) -> dict:
     """Closed-loop batched MJX braking (7 DOF, 1 kHz) vs native MuJoCo, in one process.
 
     Measures env-steps/s (batch * n_steps / wall time of a warm run; compile time apart) of:
@@ -49,12 +58,25 @@ def bench_braking(feedback, *, batch=256, n_steps=1000, controller="decoupled", 
     push = rng.normal(size=(batch, 3)) * 2.0
     scs = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
     steps = batch * n_steps
-    result = {"batch": batch, "n_steps": n_steps, "controller": controller,
-              "dtype": str(jnp.asarray(1.0).dtype), "cpu_count": os.cpu_count()}
+    result = {
+        "batch": batch,
+        "n_steps": n_steps,
+        "controller": controller,
+        "dtype": str(jnp.asarray(1.0).dtype),
+        "cpu_count": os.cpu_count(),
+    }
 
     def mjx_run(name):
-        run = jax.jit(lambda s: rollout_batch(mx, s, controller=name, feedback=feedback,
-                                              n_steps=n_steps, record_every=n_steps // 10))
+        run = jax.jit(
+            lambda s: rollout_batch(
+                mx,
+                s,
+                controller=name,
+                feedback=feedback,
+                n_steps=n_steps,
+                record_every=n_steps // 10,
+            )
+        )
         t0 = time.perf_counter()
         compiled = run.lower(scs).compile()
         compile_s = time.perf_counter() - t0
@@ -70,12 +92,22 @@ def bench_braking(feedback, *, batch=256, n_steps=1000, controller="decoupled", 
 
     threads = native_threads or os.cpu_count()
     t0 = time.perf_counter()
-    nat = rollout_native(m, scs, controller=controller, feedback=feedback, n_steps=n_steps,
-                         record_every=n_steps // 10, nthread=threads)
+    nat = rollout_native(
+        m,
+        scs,
+        controller=controller,
+        feedback=feedback,
+        n_steps=n_steps,
+        record_every=n_steps // 10,
+        nthread=threads,
+    )
     nat_s = time.perf_counter() - t0
-    result |= {"native_closed_loop_threads": threads, "native_closed_loop_run_s": nat_s,
-               "native_closed_loop_env_steps_per_s": steps / nat_s,
-               "native_vs_mjx_max_abs_q": float(np.abs(nat.q - np.asarray(traj.q)).max())}
+    result |= {
+        "native_closed_loop_threads": threads,
+        "native_closed_loop_run_s": nat_s,
+        "native_closed_loop_env_steps_per_s": steps / nat_s,
+        "native_vs_mjx_max_abs_q": float(np.abs(nat.q - np.asarray(traj.q)).max()),
+    }
 
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     state0 = np.zeros((batch, mujoco.mj_stateSize(m, spec)))
@@ -89,8 +121,11 @@ def bench_braking(feedback, *, batch=256, n_steps=1000, controller="decoupled", 
     t0 = time.perf_counter()
     native_rollout.rollout(m, data, state0, ctrl)
     open_s = time.perf_counter() - t0
-    result |= {"native_open_loop_threads": threads, "native_open_loop_run_s": open_s,
-               "native_open_loop_env_steps_per_s": steps / open_s}
+    result |= {
+        "native_open_loop_threads": threads,
+        "native_open_loop_run_s": open_s,
+        "native_open_loop_env_steps_per_s": steps / open_s,
+    }
     result["ratio_mjx_to_native_open_loop"] = result["mjx_env_steps_per_s"] / (steps / open_s)
     return result
 
@@ -101,15 +136,43 @@ def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") ->
     r = bench_braking(brake_feedback, batch=batch, n_steps=n_steps, controller=controller)
     steps = batch * n_steps
     cap = "n-DOF braking (env-steps)"
-    rows = [Row(cap, f"MJX closed loop jit(vmap(scan)), {controller} law", steps,
-                r["mjx_compile_s"], r["mjx_run_s"],
-                f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop")]
+    rows = [
+        Row(
+            cap,
+            f"MJX closed loop jit(vmap(scan)), {controller} law",
+            steps,
+            r["mjx_compile_s"],
+            r["mjx_run_s"],
+            f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop",
+        )
+    ]
     if "mjx_off_env_steps_per_s" in r:
-        rows.append(Row(cap, "MJX, controller off (simulator alone)", steps, r["mjx_off_compile_s"],
-                        steps / r["mjx_off_env_steps_per_s"]))
-    rows.append(Row(cap, f"native mujoco.batch closed loop ({r['native_closed_loop_threads']} "
-                    "threads)", steps, None, r["native_closed_loop_run_s"],
-                    f"max |q_native - q_mjx| = {r['native_vs_mjx_max_abs_q']:.1e}"))
-    rows.append(Row(cap, f"native mujoco.rollout open loop ({r['native_open_loop_threads']} "
-                    "threads)", steps, None, r["native_open_loop_run_s"]))
+        rows.append(
+            Row(
+                cap,
+                "MJX, controller off (simulator alone)",
+                steps,
+                r["mjx_off_compile_s"],
+                steps / r["mjx_off_env_steps_per_s"],
+            )
+        )
+    rows.append(
+        Row(
+            cap,
+            f"native mujoco.batch closed loop ({r['native_closed_loop_threads']} threads)",
+            steps,
+            None,
+            r["native_closed_loop_run_s"],
+            f"max |q_native - q_mjx| = {r['native_vs_mjx_max_abs_q']:.1e}",
+        )
+    )
+    rows.append(
+        Row(
+            cap,
+            f"native mujoco.rollout open loop ({r['native_open_loop_threads']} threads)",
+            steps,
+            None,
+            r["native_open_loop_run_s"],
+        )
+    )
     return rows

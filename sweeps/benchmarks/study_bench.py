@@ -58,20 +58,31 @@ def _native_sample(spec, sample: int):
     native_s, ref = 0.0, None
     for c in spec.controllers:
         t0 = time.perf_counter()
-        traj = rollout_native(m, scs, controller=c, feedback=brake_feedback,
-                              n_steps=spec.n_steps, record_every=record)
+        traj = rollout_native(
+            m, scs, controller=c, feedback=brake_feedback, n_steps=spec.n_steps, record_every=record
+        )
         native_s += time.perf_counter() - t0
         if ref is None:
             ref = jax.vmap(lambda tr: bs.run_summary(tr, spec.k_activation, record, lwr4.DT))(
-                jax.tree.map(np.asarray, traj))
+                jax.tree.map(np.asarray, traj)
+            )
             ref = jax.tree.map(np.asarray, ref)
     t0 = time.perf_counter()
     for i in range(sample):
-        bs.lp_point(ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
-                    float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]),
-                    arrays["u_max"][i], BRAKED_FRACTION * float(ref["qdot_peak"][i]),
-                    BRAKED_FRACTION * float(ref["phi_peak"][i]), None, spec.horizon,
-                    spec.gravity, False)
+        bs.lp_point(
+            ref["q_activation"][i],
+            ref["qdot_activation"][i],
+            ref["phi_activation"][i],
+            float(arrays["stiffness"][i]),
+            float(arrays["joint_damping"][i]),
+            arrays["u_max"][i],
+            BRAKED_FRACTION * float(ref["qdot_peak"][i]),
+            BRAKED_FRACTION * float(ref["phi_peak"][i]),
+            None,
+            spec.horizon,
+            spec.gravity,
+            False,
+        )
     return native_s, time.perf_counter() - t0
 
 
@@ -94,12 +105,26 @@ def run(config=EXAMPLE, sample: int = 16) -> list[Row]:
     scale = n / sample
     cap = f"braking study ({len(spec.controllers)} controllers x {n} scenarios + LP bound)"
     within = "within" if study_s + compile_s <= TARGET_S else "OVER"
-    rows = [Row(cap, "reachset BrakingStudy (batched MJX, LPs in threads)", runs, compile_s,
-                study_s, f"{within} the {TARGET_S:.0f} s target incl. compile; "
-                f"{finite.mean():.0%} of gaps finite, min gap {np.nanmin(gap):.3f}"),
-            Row(cap, f"native mujoco.batch closed loop + sequential LPs (extrapolated from "
-                f"{sample})", runs, None, scale * (native_s + lp_s),
-                f"of which LPs {scale * lp_s:.0f} s"),
-            Row(cap, f"LP bounds alone, sequential (extrapolated from {sample})", n, None,
-                scale * lp_s)]
+    rows = [
+        Row(
+            cap,
+            "reachset BrakingStudy (batched MJX, LPs in threads)",
+            runs,
+            compile_s,
+            study_s,
+            f"{within} the {TARGET_S:.0f} s target incl. compile; "
+            f"{finite.mean():.0%} of gaps finite, min gap {np.nanmin(gap):.3f}",
+        ),
+        Row(
+            cap,
+            f"native mujoco.batch closed loop + sequential LPs (extrapolated from {sample})",
+            runs,
+            None,
+            scale * (native_s + lp_s),
+            f"of which LPs {scale * lp_s:.0f} s",
+        ),
+        Row(
+            cap, f"LP bounds alone, sequential (extrapolated from {sample})", n, None, scale * lp_s
+        ),
+    ]
     return rows

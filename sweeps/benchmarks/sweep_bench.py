@@ -39,8 +39,9 @@ def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
     quantities = ("labels", "eps_max", "areas")
     block = batching.fixed_block(n, jq.block_per_device(quantities))
     zero = np.float64(0.0)
-    compile_s = batching.compiled(jq.point_function(quantities, False), zero, zero, zero, zero,
-                                  block_per_device=block).compile_s
+    compile_s = batching.compiled(
+        jq.point_function(quantities, False), zero, zero, zero, zero, block_per_device=block
+    ).compile_s
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "bench.toml"
         cfg.write_text(CONFIG.format(n_a=n_a, n_d=n_d))
@@ -52,23 +53,35 @@ def measure(n_a: int = 1000, n_d: int = 1000) -> dict:
 
 def _in_subprocess(devices: int, n_a: int, n_d: int, one_core: bool = False) -> dict:
     flags = os.environ.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={devices}"
-    code = ("from sweeps.engine import xla_env; import json, reachset; "
-            "from sweeps.benchmarks.sweep_bench import measure; "
-            f"print('RESULT', json.dumps(measure({n_a}, {n_d})))")
+    code = (
+        "from sweeps.engine import xla_env; import json, reachset; "
+        "from sweeps.benchmarks.sweep_bench import measure; "
+        f"print('RESULT', json.dumps(measure({n_a}, {n_d})))"
+    )
     root = Path(__file__).resolve().parents[2]
     env = dict(os.environ, XLA_FLAGS=flags.strip(), PYTHONPATH=str(root))
     pin = (lambda: os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})) if one_core else None
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=env, cwd=root, check=True, preexec_fn=pin)
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=root,
+        check=True,
+        preexec_fn=pin,
+    )
     line = [ln for ln in done.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def _reference_per_point(sample: int) -> float:
     slow = load_test_reference("slow_labels")
     rng = np.random.default_rng(0)
-    pts = zip(np.exp(rng.uniform(np.log(0.05), np.log(5), sample)),
-                  rng.uniform(0.02, 0.9, sample), strict=True)
+    pts = zip(
+        np.exp(rng.uniform(np.log(0.05), np.log(5), sample)),
+        rng.uniform(0.02, 0.9, sample),
+        strict=True,
+    )
 
     def area(right):
         x, y = np.vstack([right, -right, right[:1]]).T
@@ -89,15 +102,36 @@ def run(n_a: int = 1000, n_d: int = 1000, sample: int = 10) -> list[Row]:
     for devices, one_core in ((2, False), (1, False), (1, True)):
         r = _in_subprocess(devices, n_a, n_d, one_core)
         where = "pinned to 1 core" if one_core else f"{len(os.sched_getaffinity(0))} cores"
-        rows.append(Row("1-DOF sweep (labels, eps_max, areas)",
-                        f"reachset sweep, {r['devices']} host device(s), {where}", r["n"],
-                        r["compile_s"], r["run_s"], "chunk writes and merge included"))
+        rows.append(
+            Row(
+                "1-DOF sweep (labels, eps_max, areas)",
+                f"reachset sweep, {r['devices']} host device(s), {where}",
+                r["n"],
+                r["compile_s"],
+                r["run_s"],
+                "chunk writes and merge included",
+            )
+        )
     try:
         per = _reference_per_point(sample)
-        rows.append(Row("1-DOF sweep (labels, eps_max, areas)",
-                        "scipy per-point reference (extrapolated)", n_a * n_d, None,
-                        per * n_a * n_d, f"{sample} points timed"))
+        rows.append(
+            Row(
+                "1-DOF sweep (labels, eps_max, areas)",
+                "scipy per-point reference (extrapolated)",
+                n_a * n_d,
+                None,
+                per * n_a * n_d,
+                f"{sample} points timed",
+            )
+        )
     except (ImportError, FileNotFoundError) as err:
-        rows.append(Row("1-DOF sweep (labels, eps_max, areas)", f"reference unavailable ({err})",
-                        n_a * n_d, None, float("nan")))
+        rows.append(
+            Row(
+                "1-DOF sweep (labels, eps_max, areas)",
+                f"reference unavailable ({err})",
+                n_a * n_d,
+                None,
+                float("nan"),
+            )
+        )
     return rows

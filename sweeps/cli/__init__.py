@@ -28,9 +28,23 @@ COMMANDS = {
 
 # OSErrors a user causes on output or input (full disk, permissions, a path that vanished):
 # one line and exit 2. Any other OSError is a bug and keeps its traceback.
-USER_OS_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS,
-                  errno.ENOENT, errno.ENOTDIR, errno.EISDIR, errno.EEXIST, errno.ENAMETOOLONG,
-                  errno.EFBIG, errno.EMFILE, errno.ENFILE, errno.ELOOP, errno.EIO}
+USER_OS_ERRORS = {
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EROFS,
+    errno.ENOENT,
+    errno.ENOTDIR,
+    errno.EISDIR,
+    errno.EEXIST,
+    errno.ENAMETOOLONG,
+    errno.EFBIG,
+    errno.EMFILE,
+    errno.ENFILE,
+    errno.ELOOP,
+    errno.EIO,
+}
 
 
 class LazyGroup(click.Group):
@@ -70,6 +84,7 @@ def main(argv=None) -> int:
     import shlex
 
     from sweeps.engine import output
+
     args = sys.argv[1:] if argv is None else list(argv)
     output.COMMAND_LINE = shlex.join(["reachset", *args])
     try:
@@ -92,8 +107,9 @@ def main(argv=None) -> int:
         where = f"{err.filename}: " if err.filename else ""
         return _error(f"{where}{err.strerror or err}")
     except MemoryError:
-        return _error("out of memory; make the problem smaller or set REACHSET_MEMORY_LIMIT "
-                      "(see docs/cli.md)")
+        return _error(
+            "out of memory; make the problem smaller or set REACHSET_MEMORY_LIMIT (see docs/cli.md)"
+        )
     return 0
 
 

@@ -26,22 +26,35 @@ def _fmt(x, unit="s"):
 
 
 def table(rows) -> str:
-    lines = ["| capability | method | items | compile | run (median) | items/s | ratio | note |",
-             "|---|---|---:|---:|---:|---:|---:|---|"]
+    lines = [
+        "| capability | method | items | compile | run (median) | items/s | ratio | note |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+    ]
     base = {}
     for r in rows:
         base.setdefault(r.capability, r.run_s)
         ratio = r.run_s / base[r.capability] if base[r.capability] else float("nan")
-        lines.append(f"| {r.capability} | {r.method} | {r.items:,} | {_fmt(r.compile_s)} | "
-                     f"{_fmt(r.run_s)} | {r.rate:.3g} | {ratio:.3g}x | {r.note} |")
+        lines.append(
+            f"| {r.capability} | {r.method} | {r.items:,} | {_fmt(r.compile_s)} | "
+            f"{_fmt(r.run_s)} | {r.rate:.3g} | {ratio:.3g}x | {r.note} |"
+        )
     return "\n".join(lines)
 
 
 @click.command("bench")
-@click.option("--only", type=click.Choice(BENCHES), multiple=True,
-              help="Run only these benchmarks (repeatable). Default: all.")
-@click.option("--json", "json_path", type=OutputPath((".json",), "a JSON file"),
-              metavar="FILE.json", help="Also write the rows as JSON (strict: null for n/a).")
+@click.option(
+    "--only",
+    type=click.Choice(BENCHES),
+    multiple=True,
+    help="Run only these benchmarks (repeatable). Default: all.",
+)
+@click.option(
+    "--json",
+    "json_path",
+    type=OutputPath((".json",), "a JSON file"),
+    metavar="FILE.json",
+    help="Also write the rows as JSON (strict: null for n/a).",
+)
 def bench(only, json_path):
     """Time each capability side by side with its named baseline (medians; compile apart).
 
@@ -51,9 +64,11 @@ def bench(only, json_path):
     for name in only or BENCHES:
         click.echo(f"running {name} ...", err=True)
         rows += _load(name).run()
-    click.echo(f"machine: {platform.processor() or platform.machine()}, "
-               f"{jax.device_count()} JAX device(s) [{jax.default_backend()}], "
-               f"jax {jax.__version__}\n")
+    click.echo(
+        f"machine: {platform.processor() or platform.machine()}, "
+        f"{jax.device_count()} JAX device(s) [{jax.default_backend()}], "
+        f"jax {jax.__version__}\n"
+    )
     click.echo(table(rows))
     if json_path:
         from sweeps.engine.output import atomic_path

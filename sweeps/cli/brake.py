@@ -80,8 +80,11 @@ class Direction(click.ParamType):
             direction = np.array([float(x) for x in str(value).split(",")])
         except ValueError:
             direction = np.zeros(0)
-        if (direction.shape != (3,) or not np.all(np.isfinite(direction))
-                or not np.linalg.norm(direction) > 0):
+        if (
+            direction.shape != (3,)
+            or not np.all(np.isfinite(direction))
+            or not np.linalg.norm(direction) > 0
+        ):
             self.fail(f"must be three finite numbers x,y,z, not all 0, got {value!r}", param, ctx)
         return direction
 
@@ -92,7 +95,8 @@ def resolve_feedback():
         from reachset.feedback import brake_feedback
     except ImportError:
         raise click.ClickException(
-            "the 1-DOF braking law reachset.feedback.brake_feedback is not available yet") from None
+            "the 1-DOF braking law reachset.feedback.brake_feedback is not available yet"
+        ) from None
     return brake_feedback
 
 
@@ -107,21 +111,26 @@ def n_steps_of(p) -> int:
 
 def _validate(p):
     """The checks that involve several options (each single option is checked by its type)."""
-    _check(p["activation_time"] < p["duration"],
-           f"--activation-time ({number(p['activation_time'])} s) must be before --duration "
-           f"({number(p['duration'])} s)")
+    _check(
+        p["activation_time"] < p["duration"],
+        f"--activation-time ({number(p['activation_time'])} s) must be before --duration "
+        f"({number(p['duration'])} s)",
+    )
     steps = round(p["duration"] / lwr4.DT)
-    _check(p["record_every"] <= max(1, steps),
-           f"--record-every must lie in [1, {max(1, steps)}] (the run has {steps} steps of "
-           f"{number(lwr4.DT)} s), got {p['record_every']}")
+    _check(
+        p["record_every"] <= max(1, steps),
+        f"--record-every must lie in [1, {max(1, steps)}] (the run has {steps} steps of "
+        f"{number(lwr4.DT)} s), got {p['record_every']}",
+    )
 
 
 def draw(p):
     """(q0 (batch, 7), push (batch, 3)) of the options p."""
     rng = np.random.default_rng(p["seed"])
     n = p["batch"]
-    q0 = (np.tile(lwr4.HOME, (n, 1)) if p["configs"] == "home"
-          else lwr4.random_configurations(rng, n))
+    q0 = (
+        np.tile(lwr4.HOME, (n, 1)) if p["configs"] == "home" else lwr4.random_configurations(rng, n)
+    )
     if p["push_direction"] is not None:
         direction = np.tile(p["push_direction"], (n, 1))
     else:
@@ -138,9 +147,16 @@ def make_scenarios(p):
     n = p["batch"]
     u_max = lwr4.velocity_limits() * p["velocity_limit_scale"]
     full = lambda x: np.full((n, lwr4.N_JOINTS), float(x))  # noqa: E731
-    scs = Scenario(q0, push, full(p["stiffness"]), full(p["joint_damping"]),
-                   np.tile(u_max, (n, 1)), np.full(n, p["activation_time"]),
-                   np.full(n, p["push_start"]), np.full(n, p["push_duration"]))
+    scs = Scenario(
+        q0,
+        push,
+        full(p["stiffness"]),
+        full(p["joint_damping"]),
+        np.tile(u_max, (n, 1)),
+        np.full(n, p["activation_time"]),
+        np.full(n, p["push_start"]),
+        np.full(n, p["push_duration"]),
+    )
     return scs, n_steps_of(p)
 
 
@@ -160,11 +176,14 @@ def check_valid_range(p):
                 f"the arm's fastest mode with {number(c)} Nms/rad at {number(k)} Nm/rad has a "
                 f"step number {number(np.max(h))} > {lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s "
                 f"step diverges); allowed: [0, {number(d_max)}] Nms/rad at this stiffness",
-                param_hint="--joint-damping")
+                param_hint="--joint-damping",
+            )
         raise click.BadParameter(
             f"the arm's fastest mode at {number(k)} Nm/rad has omega dt = {number(np.max(h))} > "
             f"{lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s step diverges); allowed: (0, "
-            f"{number(k_max)}] Nm/rad for these configurations", param_hint="--stiffness")
+            f"{number(k_max)}] Nm/rad for these configurations",
+            param_hint="--stiffness",
+        )
     if p["push"] > 0:
         q0, direction = draw(p)[::2]
         pairs = np.unique(np.concatenate([q0, direction], axis=1), axis=0)
@@ -174,7 +193,9 @@ def check_valid_range(p):
                 f"{number(p['push'])} N s is certain to leave the model's valid range "
                 f"(|phi| <= {number(lwr4.PHI_MAX)} rad, |qdot| <= {number(lwr4.QDOT_MAX)} rad/s); "
                 f"allowed: [0, {number(bound)}] N s for these runs at {number(k)} Nm/rad and "
-                f"--push-duration {number(p['push_duration'])} s", param_hint="--push")
+                f"--push-duration {number(p['push_duration'])} s",
+                param_hint="--push",
+            )
 
 
 def memory_estimate(p) -> float:
@@ -202,10 +223,18 @@ def _per_run(controller, feedback, n_steps, record_every, gravity, series):
 
     def one(*scalars):
         sc = scenario_from_scalars(*scalars)
-        traj = rollout(mx, sc, controller=controller, feedback=feedback, n_steps=n_steps,
-                       record_every=record_every)
-        out = {"metrics": metrics(traj, sc.activation_time, lwr4.DT),
-               "settle": settle_step(traj.qdot_peak, traj.phi_peak, sc.activation_time, lwr4.DT)}
+        traj = rollout(
+            mx,
+            sc,
+            controller=controller,
+            feedback=feedback,
+            n_steps=n_steps,
+            record_every=record_every,
+        )
+        out = {
+            "metrics": metrics(traj, sc.activation_time, lwr4.DT),
+            "settle": settle_step(traj.qdot_peak, traj.phi_peak, sc.activation_time, lwr4.DT),
+        }
         if series:
             out["series"] = (traj.q, traj.qdot, traj.theta_d, traj.u)
         return out
@@ -257,10 +286,15 @@ def run_batch(p, feedback):
     one = jax.vmap(lambda tr, a: metrics(tr, a, lwr4.DT))  # eager, op by op, as always
     parts, recorded = [], []
     for lo in range(0, p["batch"], BLOCK_PER_DEVICE):
-        part = Scenario(*(x[lo:lo + BLOCK_PER_DEVICE] for x in scs))
-        traj = rollout_native(lwr4.model(p["gravity"]), part, controller=p["controller"],
-                              feedback=feedback, n_steps=n_steps,
-                              record_every=p["record_every"])
+        part = Scenario(*(x[lo : lo + BLOCK_PER_DEVICE] for x in scs))
+        traj = rollout_native(
+            lwr4.model(p["gravity"]),
+            part,
+            controller=p["controller"],
+            feedback=feedback,
+            n_steps=n_steps,
+            record_every=p["record_every"],
+        )
         parts.append(jax.tree.map(np.asarray, one(traj, part.activation_time)))
         if series:
             recorded.append((traj.q, traj.qdot, traj.theta_d, traj.u))
@@ -278,16 +312,27 @@ def summary(met) -> dict:
     counts = status_counts(status)
     braked = status == 0
     bt = np.asarray(met.braking_time)[braked]
-    times = None if bt.size == 0 else {
-        "median": float(np.median(bt)), "p90": float(np.percentile(bt, 90)),
-        "max": float(bt.max())}
+    times = (
+        None
+        if bt.size == 0
+        else {
+            "median": float(np.median(bt)),
+            "p90": float(np.percentile(bt, 90)),
+            "max": float(bt.max()),
+        }
+    )
     ratio = np.asarray(met.max_motor_velocity_ratio)[braked]
-    return {"runs": int(status.size), "status": counts, "never_braked": counts["never_braked"],
-            "diverged": counts["diverged"], "at_rest": counts["at_rest"],
-            "braking_time": times,
-            "max_motor_velocity_ratio": float(ratio.max()) if ratio.size else None,
-            "run_status": [STATUS_NAMES[int(s)] for s in status],
-            "run_braking_time": np.asarray(met.braking_time, dtype=float)}  # inf, NaN: null
+    return {
+        "runs": int(status.size),
+        "status": counts,
+        "never_braked": counts["never_braked"],
+        "diverged": counts["diverged"],
+        "at_rest": counts["at_rest"],
+        "braking_time": times,
+        "max_motor_velocity_ratio": float(ratio.max()) if ratio.size else None,
+        "run_status": [STATUS_NAMES[int(s)] for s in status],
+        "run_braking_time": np.asarray(met.braking_time, dtype=float),
+    }  # inf, NaN: null
 
 
 def command_line(p) -> str:
@@ -321,29 +366,47 @@ def dataset(p, feedback, scs, series, met):
         "phi": (dims, theta_d - q, {"units": "rad", "long_name": "deflection theta_d - q"}),
         "u": (dims, u, {"units": "rad/s", "long_name": "motor velocity command"}),
         "status": ("run", np.asarray(met.status, np.int8), status_attrs()),
-        "braking_time": ("run", bt, {"units": "s", "long_name":
-                                     "time after activation until all |qdot|, |phi| stay below "
-                                     "1% of their peaks; 0: at rest; NaN: never braked or "
-                                     "diverged (see status)"}),
+        "braking_time": (
+            "run",
+            bt,
+            {
+                "units": "s",
+                "long_name": "time after activation until all |qdot|, |phi| stay below "
+                "1% of their peaks; 0: at rest; NaN: never braked or "
+                "diverged (see status)",
+            },
+        ),
         "max_deflection": ("run", met.max_deflection, {"units": "rad"}),
         "max_motor_velocity_ratio": ("run", met.max_motor_velocity_ratio, {"units": "1"}),
         "energy_at_activation": ("run", met.energy_at_activation, {"units": "J"}),
         "energy_final": ("run", met.energy_final, {"units": "J"}),
-        "max_command_excess": ("run", met.max_command_excess, {"units": "1", "long_name":
-                               "max |u_i|/u_max,i - 1 before the safety clip (<= 0: bounds held)"}),
+        "max_command_excess": (
+            "run",
+            met.max_command_excess,
+            {
+                "units": "1",
+                "long_name": "max |u_i|/u_max,i - 1 before the safety clip (<= 0: bounds held)",
+            },
+        ),
         "q0": (jdims, scs.q0, {"units": "rad"}),
         "push": (("run", "axis"), scs.push, {"units": "N s", "long_name": "end-effector impulse"}),
         "stiffness": (jdims, scs.stiffness, {"units": "Nm/rad"}),
         "u_max": (jdims, scs.u_max, {"units": "rad/s"}),
     }
-    coords = {"run": np.arange(q.shape[0], dtype=np.int32),
-              "time": ("time", time, {"units": "s"}),
-              "joint": np.arange(1, q.shape[2] + 1, dtype=np.int32), "axis": ["x", "y", "z"]}
+    coords = {
+        "run": np.arange(q.shape[0], dtype=np.int32),
+        "time": ("time", time, {"units": "s"}),
+        "joint": np.arange(1, q.shape[2] + 1, dtype=np.int32),
+        "axis": ["x", "y", "z"],
+    }
     counts = status_counts(met.status)
-    attrs = {"engine": p["engine"],
-             "feedback": f"{feedback.__module__}.{feedback.__qualname__}",
-             "model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
-             "dt": lwr4.DT, **{f"runs_{name}": n for name, n in counts.items()}}
+    attrs = {
+        "engine": p["engine"],
+        "feedback": f"{feedback.__module__}.{feedback.__qualname__}",
+        "model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
+        "dt": lwr4.DT,
+        **{f"runs_{name}": n for name, n in counts.items()},
+    }
     return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
@@ -351,47 +414,109 @@ def _seconds(lo, hi, lo_open=False):
     return BoundedFloat(lo, hi, lo_open=lo_open)
 
 
-@click.command("brake", short_help="Push the elastic LWR4-like arm and brake it (Sec. IV-C).",
-               epilog=f"Exit status: 0 all runs valid; 2 bad input (nothing run or written); "
-                      f"{EXIT_DIVERGED} some run diverged (summary and file still written, one "
-                      f"line on stderr).")
-@click.option("--controller", type=ControllerChoice(), default="decoupled",
-              show_default=True, help="Braking controller (nbody.controller registry).")
-@click.option("--stiffness", type=BoundedFloat(0.0, 1e6, lo_open=True), default=lwr4.STIFFNESS,
-              show_default=True, help="Joint stiffness K_J [Nm/rad], all joints; at most the "
-              f"step-stability limit omega_max dt <= {lwr4.MAX_OMEGA_DT} (about 520 Nm/rad).")
-@click.option("--joint-damping", type=BoundedFloat(0.0, 1e6), default=0.0, show_default=True,
-              help="Joint damping D_J [Nms/rad], all joints (lowers the step-stability limit).")
-@click.option("--velocity-limit-scale", type=BoundedFloat(1e-3, 1e3), default=1.0,
-              show_default=True, help="Scale of the LWR4 joint velocity limits (110-204 deg/s).")
-@click.option("--push", type=BoundedFloat(0.0, MAX_PUSH), default=3.0, show_default=True,
-              help="End-effector impulse [N s]; a push certain to leave the valid range "
-              "(nbody.lwr4.max_push) is refused.")
-@click.option("--push-direction", type=Direction(), default=None,
-              help="Impulse direction x,y,z (world); default: random per run.")
-@click.option("--push-start", type=_seconds(0.0, MAX_DURATION), default=0.05, show_default=True,
-              help="[s]")
-@click.option("--push-duration", type=_seconds(lwr4.DT, MAX_DURATION), default=0.02,
-              show_default=True, help="[s], at least one step")
-@click.option("--configs", type=click.Choice(["random", "home"]), default="random",
-              show_default=True, help="Initial configurations: random around home, or home.")
+@click.command(
+    "brake",
+    short_help="Push the elastic LWR4-like arm and brake it (Sec. IV-C).",
+    epilog=f"Exit status: 0 all runs valid; 2 bad input (nothing run or written); "
+    f"{EXIT_DIVERGED} some run diverged (summary and file still written, one "
+    f"line on stderr).",
+)
+@click.option(
+    "--controller",
+    type=ControllerChoice(),
+    default="decoupled",
+    show_default=True,
+    help="Braking controller (nbody.controller registry).",
+)
+@click.option(
+    "--stiffness",
+    type=BoundedFloat(0.0, 1e6, lo_open=True),
+    default=lwr4.STIFFNESS,
+    show_default=True,
+    help="Joint stiffness K_J [Nm/rad], all joints; at most the "
+    f"step-stability limit omega_max dt <= {lwr4.MAX_OMEGA_DT} (about 520 Nm/rad).",
+)
+@click.option(
+    "--joint-damping",
+    type=BoundedFloat(0.0, 1e6),
+    default=0.0,
+    show_default=True,
+    help="Joint damping D_J [Nms/rad], all joints (lowers the step-stability limit).",
+)
+@click.option(
+    "--velocity-limit-scale",
+    type=BoundedFloat(1e-3, 1e3),
+    default=1.0,
+    show_default=True,
+    help="Scale of the LWR4 joint velocity limits (110-204 deg/s).",
+)
+@click.option(
+    "--push",
+    type=BoundedFloat(0.0, MAX_PUSH),
+    default=3.0,
+    show_default=True,
+    help="End-effector impulse [N s]; a push certain to leave the valid range "
+    "(nbody.lwr4.max_push) is refused.",
+)
+@click.option(
+    "--push-direction",
+    type=Direction(),
+    default=None,
+    help="Impulse direction x,y,z (world); default: random per run.",
+)
+@click.option(
+    "--push-start", type=_seconds(0.0, MAX_DURATION), default=0.05, show_default=True, help="[s]"
+)
+@click.option(
+    "--push-duration",
+    type=_seconds(lwr4.DT, MAX_DURATION),
+    default=0.02,
+    show_default=True,
+    help="[s], at least one step",
+)
+@click.option(
+    "--configs",
+    type=click.Choice(["random", "home"]),
+    default="random",
+    show_default=True,
+    help="Initial configurations: random around home, or home.",
+)
 @click.option("--seed", type=BoundedInt(0, 2**63 - 1), default=0, show_default=True)
-@click.option("--batch", type=BoundedInt(1, MAX_BATCH), default=16, show_default=True,
-              help="Number of runs (simulated in blocks; memory checked up front).")
-@click.option("--activation-time", type=_seconds(0.0, MAX_DURATION), default=0.5,
-              show_default=True, help="Braking controller on from this time [s].")
-@click.option("--duration", type=_seconds(lwr4.DT, MAX_DURATION), default=1.5, show_default=True,
-              help="[s]")
-@click.option("--record-every", type=BoundedInt(1, lwr4.MAX_STEPS), default=10,
-              show_default=True,
-              help="Subsampling of the stored time series [steps of 1 ms], at most the run's "
-              "steps.")
-@click.option("--gravity/--no-gravity", default=True, show_default=True,
-              help="Gravity (always compensated).")
-@click.option("--engine", type=click.Choice(ENGINES), default="mjx", show_default=True,
-              help="mjx: batched MJX; native: the MuJoCo C engine (same results).")
-@click.option("--out", type=netcdf_path(), default=None,
-              help="Write the results to this .nc file.")
+@click.option(
+    "--batch",
+    type=BoundedInt(1, MAX_BATCH),
+    default=16,
+    show_default=True,
+    help="Number of runs (simulated in blocks; memory checked up front).",
+)
+@click.option(
+    "--activation-time",
+    type=_seconds(0.0, MAX_DURATION),
+    default=0.5,
+    show_default=True,
+    help="Braking controller on from this time [s].",
+)
+@click.option(
+    "--duration", type=_seconds(lwr4.DT, MAX_DURATION), default=1.5, show_default=True, help="[s]"
+)
+@click.option(
+    "--record-every",
+    type=BoundedInt(1, lwr4.MAX_STEPS),
+    default=10,
+    show_default=True,
+    help="Subsampling of the stored time series [steps of 1 ms], at most the run's steps.",
+)
+@click.option(
+    "--gravity/--no-gravity", default=True, show_default=True, help="Gravity (always compensated)."
+)
+@click.option(
+    "--engine",
+    type=click.Choice(ENGINES),
+    default="mjx",
+    show_default=True,
+    help="mjx: batched MJX; native: the MuJoCo C engine (same results).",
+)
+@click.option("--out", type=netcdf_path(), default=None, help="Write the results to this .nc file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def brake(**p):
     """Push the elastic LWR4-like arm and brake it (Sec. IV-C).
@@ -400,39 +525,51 @@ def brake(**p):
     |qdot| > 500 rad/s or |phi| > pi/2) or at_rest. Statistics are over braked runs only.
     """
     _validate(p)
-    check_memory(memory_estimate(p), f"--batch {p['batch']} of {n_steps_of(p)} steps"
-                 + (f" recorded every {p['record_every']} into --out" if p["out"] else ""),
-                 option="--batch")
+    check_memory(
+        memory_estimate(p),
+        f"--batch {p['batch']} of {n_steps_of(p)} steps"
+        + (f" recorded every {p['record_every']} into --out" if p["out"] else ""),
+        option="--batch",
+    )
     check_valid_range(p)
     feedback = resolve_feedback()
     scs, series, met = run_batch(p, feedback)
     if p["out"] is not None:
-        params = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                  for k, v in p.items() if k not in ("out", "as_json")}
-        write_netcdf(dataset(p, feedback, scs, series, met), str(p["out"]), params,
-                     command_line(p))
+        params = {
+            k: (v.tolist() if isinstance(v, np.ndarray) else v)
+            for k, v in p.items()
+            if k not in ("out", "as_json")
+        }
+        write_netcdf(dataset(p, feedback, scs, series, met), str(p["out"]), params, command_line(p))
     s = summary(met)
     if p["as_json"]:
         click.echo(strict_json(s, indent=2))
     else:
         counts = s["status"]
-        click.echo(f"{s['runs']} runs, controller {p['controller']}, engine {p['engine']}: "
-                   + ", ".join(f"{n} {name.replace('_', ' ')}" for name, n in counts.items()))
+        click.echo(
+            f"{s['runs']} runs, controller {p['controller']}, engine {p['engine']}: "
+            + ", ".join(f"{n} {name.replace('_', ' ')}" for name, n in counts.items())
+        )
         bt = s["braking_time"]
         if bt is not None:
-            click.echo(f"braking time [s] of the braked runs: median {bt['median']:.4g}, "
-                       f"p90 {bt['p90']:.4g}, max {bt['max']:.4g}")
-            click.echo(f"max motor velocity ratio of the braked runs "
-                       f"{s['max_motor_velocity_ratio']:.6g}")
+            click.echo(
+                f"braking time [s] of the braked runs: median {bt['median']:.4g}, "
+                f"p90 {bt['p90']:.4g}, max {bt['max']:.4g}"
+            )
+            click.echo(
+                f"max motor velocity ratio of the braked runs {s['max_motor_velocity_ratio']:.6g}"
+            )
         else:
             click.echo("no run braked: no braking-time statistics")
         if counts["at_rest"]:
             click.echo(f"{counts['at_rest']} runs at rest (nothing moved): braking time 0")
     diverged = int(np.sum(np.asarray(met.status) == DIVERGED))
     if diverged:
-        click.echo(f"reachset: error: {diverged} of {s['runs']} runs diverged (left the valid "
-                   f"range: non-finite, |qdot| > {number(lwr4.QDOT_MAX)} rad/s or |phi| > "
-                   f"{number(lwr4.PHI_MAX)} rad); they are excluded from the statistics",
-                   err=True)
+        click.echo(
+            f"reachset: error: {diverged} of {s['runs']} runs diverged (left the valid "
+            f"range: non-finite, |qdot| > {number(lwr4.QDOT_MAX)} rad/s or |phi| > "
+            f"{number(lwr4.PHI_MAX)} rad); they are excluded from the statistics",
+            err=True,
+        )
         # SystemExit, not click.exceptions.Exit: sweeps.cli.main drops the code cli.main returns
         raise SystemExit(EXIT_DIVERGED)

@@ -53,8 +53,10 @@ def summary_text(summary: dict) -> str:
         f"reach case {summary['reach_case']}, brake case {summary['brake_case']}",
     ]
     if "region" in summary:
-        lines.append(f"design region {summary['region_name']} (R subset of B: "
-                     f"{'yes' if summary['r_subset_b'] else 'no'})")
+        lines.append(
+            f"design region {summary['region_name']} (R subset of B: "
+            f"{'yes' if summary['r_subset_b'] else 'no'})"
+        )
     lines += [
         f"qdot_max = {fmt(summary['qdot_max'])} rad/s (eps_max = {fmt(summary['eps_max'])})",
         f"boundaries at this D: r12 = {fmt(b['r12'])}, r23 = {fmt(b['r23'])}, "

@@ -40,46 +40,104 @@ def _check_size(a: np.ndarray, d: np.ndarray, processes: int) -> None:
 
     n = a.size * d.size
     if n > MAX_POINTS:
-        raise click.UsageError(f"--sqrt-esl and --damping give {n} points ({a.size} x {d.size}); "
-                               f"at most {MAX_POINTS} are allowed")
+        raise click.UsageError(
+            f"--sqrt-esl and --damping give {n} points ({a.size} x {d.size}); "
+            f"at most {MAX_POINTS} are allowed"
+        )
     copies = 2 if processes > 1 else 1
-    validate.check_memory(n * region_map.bytes_per_point() * copies,
-                          f"a {a.size} x {d.size} map (--sqrt-esl x --damping)")
+    validate.check_memory(
+        n * region_map.bytes_per_point() * copies,
+        f"a {a.size} x {d.size} map (--sqrt-esl x --damping)",
+    )
 
 
 @click.command("map")
-@click.option("--log-sqrt-esl", is_flag=True, is_eager=True,
-              help="Space a MIN:MAX:N sqrt(e_SL) range geometrically.")
-@click.option("--sqrt-esl", "sqrt_esl", metavar="SPEC",
-              callback=_axis(grid.SQRT_ESL, "log_sqrt_esl"),
-              help=f"sqrt(e_SL) axis: a list 0.1,0.5,2 or MIN:MAX:N, each > 0. "
-                   f"[default: {DEFAULT_SQRT_ESL}, log-spaced]")
-@click.option("--damping", "damping", metavar="SPEC", default=DEFAULT_DAMPING,
-              show_default=True, callback=_axis(grid.DAMPING),
-              help="Damping axis: a list or MIN:MAX:N, each in [0, 1).")
-@click.option("--out", required=True, type=validate.OutputPath((".nc",), "a NetCDF map"),
-              metavar="FILE.nc", help="NetCDF output (written atomically).")
-@click.option("--plot", type=validate.plot_path(), metavar="FILE.png",
-              help="Also draw the map in the style of Fig. 10 (png, pdf, svg, ...).")
-@click.option("--block-per-device", type=validate.BoundedInt(1, MAX_BLOCK_PER_DEVICE),
-              metavar="N",
-              help="Points per device and block: bounds memory; results do not depend on it. "
-                   "[default: 65536 on CPU, 2^20 on accelerators]")
-@click.option("--coordinator", envvar="REACHSET_COORDINATOR", metavar="HOST:PORT",
-              help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); under "
-                   "srun/mpirun the cluster's own variables are used.")
-@click.option("--num-processes", envvar="REACHSET_NUM_PROCESSES",
-              type=validate.BoundedInt(1, distributed.MAX_PROCESSES), default=1,
-              show_default=True, help="Processes in the run (env REACHSET_NUM_PROCESSES).")
-@click.option("--process-id", envvar="REACHSET_PROCESS_ID",
-              type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1), default=0,
-              show_default=True,
-              help="This process, 0 to N-1; process 0 writes (env REACHSET_PROCESS_ID).")
-@click.option("--init-timeout", type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
-              default=distributed.DEFAULT_INIT_TIMEOUT, show_default=True, metavar="SECONDS",
-              help="Multi-process run: exit (status 2) if not every process has joined by then.")
-def map_command(log_sqrt_esl, sqrt_esl, damping, out, plot, block_per_device, coordinator,
-                num_processes, process_id, init_timeout):
+@click.option(
+    "--log-sqrt-esl",
+    is_flag=True,
+    is_eager=True,
+    help="Space a MIN:MAX:N sqrt(e_SL) range geometrically.",
+)
+@click.option(
+    "--sqrt-esl",
+    "sqrt_esl",
+    metavar="SPEC",
+    callback=_axis(grid.SQRT_ESL, "log_sqrt_esl"),
+    help=f"sqrt(e_SL) axis: a list 0.1,0.5,2 or MIN:MAX:N, each > 0. "
+    f"[default: {DEFAULT_SQRT_ESL}, log-spaced]",
+)
+@click.option(
+    "--damping",
+    "damping",
+    metavar="SPEC",
+    default=DEFAULT_DAMPING,
+    show_default=True,
+    callback=_axis(grid.DAMPING),
+    help="Damping axis: a list or MIN:MAX:N, each in [0, 1).",
+)
+@click.option(
+    "--out",
+    required=True,
+    type=validate.OutputPath((".nc",), "a NetCDF map"),
+    metavar="FILE.nc",
+    help="NetCDF output (written atomically).",
+)
+@click.option(
+    "--plot",
+    type=validate.plot_path(),
+    metavar="FILE.png",
+    help="Also draw the map in the style of Fig. 10 (png, pdf, svg, ...).",
+)
+@click.option(
+    "--block-per-device",
+    type=validate.BoundedInt(1, MAX_BLOCK_PER_DEVICE),
+    metavar="N",
+    help="Points per device and block: bounds memory; results do not depend on it. "
+    "[default: 65536 on CPU, 2^20 on accelerators]",
+)
+@click.option(
+    "--coordinator",
+    envvar="REACHSET_COORDINATOR",
+    metavar="HOST:PORT",
+    help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); under "
+    "srun/mpirun the cluster's own variables are used.",
+)
+@click.option(
+    "--num-processes",
+    envvar="REACHSET_NUM_PROCESSES",
+    type=validate.BoundedInt(1, distributed.MAX_PROCESSES),
+    default=1,
+    show_default=True,
+    help="Processes in the run (env REACHSET_NUM_PROCESSES).",
+)
+@click.option(
+    "--process-id",
+    envvar="REACHSET_PROCESS_ID",
+    type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1),
+    default=0,
+    show_default=True,
+    help="This process, 0 to N-1; process 0 writes (env REACHSET_PROCESS_ID).",
+)
+@click.option(
+    "--init-timeout",
+    type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
+    default=distributed.DEFAULT_INIT_TIMEOUT,
+    show_default=True,
+    metavar="SECONDS",
+    help="Multi-process run: exit (status 2) if not every process has joined by then.",
+)
+def map_command(
+    log_sqrt_esl,
+    sqrt_esl,
+    damping,
+    out,
+    plot,
+    block_per_device,
+    coordinator,
+    num_processes,
+    process_id,
+    init_timeout,
+):
     """Label a (sqrt(e_SL), D) grid: cases, R subset of B, regions I-VIII, eps_max."""
     if sqrt_esl is None:
         sqrt_esl = (DEFAULT_SQRT_ESL, grid.parse_axis(DEFAULT_SQRT_ESL, grid.SQRT_ESL, log=True))
@@ -97,9 +155,13 @@ def map_command(log_sqrt_esl, sqrt_esl, damping, out, plot, block_per_device, co
     ds = region_map(a, d, block_per_device)
     if jax.process_index() != 0:
         return
-    params = {"sqrt_esl": a_spec, "damping": d_spec, "log_sqrt_esl": log_sqrt_esl,
-              "block_per_device": block_per_device or batching.default_block_per_device(),
-              "num_processes": jax.process_count()}
+    params = {
+        "sqrt_esl": a_spec,
+        "damping": d_spec,
+        "log_sqrt_esl": log_sqrt_esl,
+        "block_per_device": block_per_device or batching.default_block_per_device(),
+        "num_processes": jax.process_count(),
+    }
     output.write_netcdf(ds, out, params)
     if plot is not None:
         output.save_figure(region_map_figure(ds), plot, dpi=200)

@@ -32,14 +32,21 @@ NONNEGATIVE = BoundedFloat(0.0, math.inf)
 JOINT_OPTIONS = [
     click.option("--stiffness", type=POSITIVE, help="K_J [Nm/rad] (physical form)."),
     click.option("--inertia", type=POSITIVE, help="M [kg m^2] (physical form)."),
-    click.option("--damping", type=DAMPING_RATIO,
-                 help=f"Damping ratio D in {DAMPING_RATIO.range_text()}."),
-    click.option("--joint-damping", type=NONNEGATIVE,
-                 help="D_J [Nms/rad] (physical form, instead of --damping)."),
+    click.option(
+        "--damping", type=DAMPING_RATIO, help=f"Damping ratio D in {DAMPING_RATIO.range_text()}."
+    ),
+    click.option(
+        "--joint-damping",
+        type=NONNEGATIVE,
+        help="D_J [Nms/rad] (physical form, instead of --damping).",
+    ),
     click.option("--phi-max", type=POSITIVE, help="Maximum deflection [rad] (physical form)."),
     click.option("--u-max", type=POSITIVE, help="Maximum motor velocity [rad/s] (physical form)."),
-    click.option("--sqrt-esl", type=SQRT_ESL,
-                 help=f"sqrt(e_SL) in {SQRT_ESL.range_text()} (normalized form, with --damping)."),
+    click.option(
+        "--sqrt-esl",
+        type=SQRT_ESL,
+        help=f"sqrt(e_SL) in {SQRT_ESL.range_text()} (normalized form, with --damping).",
+    ),
 ]
 
 DEFAULT_NORMALIZED = {"sqrt_esl": 1.5, "damping": 0.1}
@@ -65,6 +72,7 @@ def _derived(stiffness, inertia, phi_max, u_max, joint_damping) -> dict:
     """omega, D (if D_J given) and sqrt_esl. Each is computed directly (correctly rounded
     factors, no product K M); where that overflows or underflows, its magnitude comes from
     logs instead (inf beyond the float range, 0 below it), so the check sees the true value."""
+
     def exp(x):
         return math.inf if x > 709.78 else math.exp(x)
 
@@ -74,14 +82,21 @@ def _derived(stiffness, inertia, phi_max, u_max, joint_damping) -> dict:
     sk, sm = math.sqrt(stiffness), math.sqrt(inertia)
     log_omega = 0.5 * (math.log(stiffness) - math.log(inertia))
     omega = pick(sk / sm, log_omega)
-    out = {"omega": omega,
-           "sqrt_esl": pick(omega * phi_max / u_max,
-                            log_omega + math.log(phi_max) - math.log(u_max))}
+    out = {
+        "omega": omega,
+        "sqrt_esl": pick(omega * phi_max / u_max, log_omega + math.log(phi_max) - math.log(u_max)),
+    }
     if joint_damping is not None:
-        out["damping"] = 0.0 if joint_damping == 0 else pick(
-            joint_damping / (2.0 * sk * sm),
-            math.log(joint_damping) - math.log(2.0)
-            - 0.5 * (math.log(stiffness) + math.log(inertia)))
+        out["damping"] = (
+            0.0
+            if joint_damping == 0
+            else pick(
+                joint_damping / (2.0 * sk * sm),
+                math.log(joint_damping)
+                - math.log(2.0)
+                - 0.5 * (math.log(stiffness) + math.log(inertia)),
+            )
+        )
     return out
 
 
@@ -101,14 +116,19 @@ def _plain(text: str) -> str:
 
 def joint_from_options(stiffness, inertia, damping, joint_damping, phi_max, u_max, sqrt_esl):
     """Build the joint; any inconsistency is a click.UsageError naming the option(s)."""
-    physical = {"--stiffness": stiffness, "--inertia": inertia, "--phi-max": phi_max,
-                "--u-max": u_max}
+    physical = {
+        "--stiffness": stiffness,
+        "--inertia": inertia,
+        "--phi-max": phi_max,
+        "--u-max": u_max,
+    }
     given = [k for k, v in physical.items() if v is not None]
     if sqrt_esl is not None or not given and joint_damping is None:
         if given or joint_damping is not None:
             raise click.UsageError(
                 "--sqrt-esl (normalized form) cannot be combined with "
-                + ", ".join(given + (["--joint-damping"] if joint_damping is not None else [])))
+                + ", ".join(given + (["--joint-damping"] if joint_damping is not None else []))
+            )
         a = DEFAULT_NORMALIZED["sqrt_esl"] if sqrt_esl is None else sqrt_esl
         d = DEFAULT_NORMALIZED["damping"] if damping is None else damping
         try:
@@ -124,8 +144,12 @@ def joint_from_options(stiffness, inertia, damping, joint_damping, phi_max, u_ma
 
 
 def _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping) -> Joint:
-    for name, value in [("--stiffness", stiffness), ("--inertia", inertia),
-                        ("--phi-max", phi_max), ("--u-max", u_max)]:
+    for name, value in [
+        ("--stiffness", stiffness),
+        ("--inertia", inertia),
+        ("--phi-max", phi_max),
+        ("--u-max", u_max),
+    ]:
         if not (math.isfinite(value) and value > 0):  # (the click type checks this already)
             raise click.UsageError(f"{name} must be finite and positive, got {number(value)}")
     derived = _derived(stiffness, inertia, phi_max, u_max, joint_damping)
@@ -135,25 +159,29 @@ def _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping) 
         raise click.UsageError(
             f"--stiffness, --inertia: give omega = sqrt(K_J/M) = {number(omega)} with "
             f"{_given(stiffness=stiffness, inertia=inertia)}; omega must lie in "
-            f"[{number(lo)}, {number(hi)}] rad/s")
+            f"[{number(lo)}, {number(hi)}] rad/s"
+        )
     if joint_damping is not None:
         d = derived["damping"]
         if not DAMPING_RATIO.contains(d):
             raise click.UsageError(
                 f"--joint-damping: gives D = D_J/(2 sqrt(K_J M)) = {number(d)} with "
                 f"{_given(stiffness=stiffness, inertia=inertia)}; D must lie in "
-                f"{DAMPING_RATIO.range_text()}")
+                f"{DAMPING_RATIO.range_text()}"
+            )
         damping = d
     all_given = _given(stiffness=stiffness, inertia=inertia, phi_max=phi_max, u_max=u_max)
     if not SQRT_ESL.contains(a):
         raise click.UsageError(
             f"--phi-max, --u-max: give sqrt_esl = omega phi_max/u_max = {number(a)} with "
-            f"{all_given}; sqrt_esl must lie in {SQRT_ESL.range_text()} (the supported range)")
+            f"{all_given}; sqrt_esl must lie in {SQRT_ESL.range_text()} (the supported range)"
+        )
     if not u_max * (1.0 + a) <= SCALE_MAX:
         raise click.UsageError(
             f"--u-max: gives a maximum joint velocity u_max (1 + sqrt_esl) = "
             f"{number(u_max * (1.0 + a))} with {all_given}; it must be at most "
-            f"{number(SCALE_MAX)}")
+            f"{number(SCALE_MAX)}"
+        )
     try:
         joint = Joint.physical(stiffness, inertia, phi_max, u_max, damping=damping)
     except ValueError as err:
@@ -161,25 +189,32 @@ def _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping) 
         if msg.startswith("sqrt_esl"):  # the supported range of the theory (reachset.Joint)
             raise click.UsageError(
                 f"--phi-max, --u-max: give sqrt_esl = omega phi_max/u_max = {number(a)} with "
-                f"{all_given}; {msg}") from None
+                f"{all_given}; {msg}"
+            ) from None
         raise click.UsageError(_cli_name(msg)) from None
-    fields = {k: float(v) for k, v in joint._asdict().items()} | {
-        "phi_max": float(joint.phi_max)}
+    fields = {k: float(v) for k, v in joint._asdict().items()} | {"phi_max": float(joint.phi_max)}
     bad = [k for k, v in fields.items() if not math.isfinite(v)]
     if bad:  # the library's formulas overflowed where ours did not
         raise click.UsageError(
             f"{all_given}: give {', '.join(f'{k} = {number(fields[k])}' for k in bad)}; "
-            f"every derived quantity must be finite")
+            f"every derived quantity must be finite"
+        )
     return joint
 
 
 def _cli_name(message: str) -> str:
     """Rename API parameter names to their CLI spelling in a validation message."""
-    for api, cli in [("joint_damping", "--joint-damping"), ("sqrt_esl", "--sqrt-esl"),
-                     ("phi_max", "--phi-max"), ("u_max", "--u-max"), ("damping", "--damping"),
-                     ("stiffness", "--stiffness"), ("inertia", "--inertia")]:
+    for api, cli in [
+        ("joint_damping", "--joint-damping"),
+        ("sqrt_esl", "--sqrt-esl"),
+        ("phi_max", "--phi-max"),
+        ("u_max", "--u-max"),
+        ("damping", "--damping"),
+        ("stiffness", "--stiffness"),
+        ("inertia", "--inertia"),
+    ]:
         if message.startswith(api + " "):
-            return cli + message[len(api):]
+            return cli + message[len(api) :]
     return message
 
 

@@ -19,9 +19,18 @@ class Progress:
     (only if it wrote one before). A heartbeat thread keeps the bar's clock or the log going
     while a single step (a compile, one long chunk) runs."""
 
-    def __init__(self, total: int, desc: str, unit: str = "items", delay: float = 2.0,
-                 interval: float = 10.0, stream=None, tty: bool | None = None,
-                 disable: bool = False, heartbeat: bool = True):
+    def __init__(
+        self,
+        total: int,
+        desc: str,
+        unit: str = "items",
+        delay: float = 2.0,
+        interval: float = 10.0,
+        stream=None,
+        tty: bool | None = None,
+        disable: bool = False,
+        heartbeat: bool = True,
+    ):
         self.total, self.desc, self.unit = int(total), desc, unit
         self.delay, self.interval = delay, interval
         self.stream = sys.stderr if stream is None else stream
@@ -34,14 +43,22 @@ class Progress:
         if self.tty and not disable:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=self.total, desc=desc, unit=unit, delay=delay, leave=False,
-                             file=self.stream, dynamic_ncols=True)
+            self._bar = tqdm(
+                total=self.total,
+                desc=desc,
+                unit=unit,
+                delay=delay,
+                leave=False,
+                file=self.stream,
+                dynamic_ncols=True,
+            )
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = None
         if heartbeat and not disable:  # a line (or a redrawn bar) while one step runs long
-            self._thread = threading.Thread(target=self._beat, daemon=True,
-                                            name="reachset-progress")
+            self._thread = threading.Thread(
+                target=self._beat, daemon=True, name="reachset-progress"
+            )
             self._thread.start()
 
     def _beat(self) -> None:
@@ -53,7 +70,8 @@ class Progress:
                     continue
                 now = time.monotonic()
                 if now - self.t0 >= self.delay and (
-                        self._last_log is None or now - self._last_log >= self.interval):
+                    self._last_log is None or now - self._last_log >= self.interval
+                ):
                     self._last_log = now
                     self._log(self.line(now - self.t0))
 
@@ -82,8 +100,10 @@ class Progress:
 
     def line(self, elapsed: float) -> str:
         frac = self.done / self.total if self.total else 1.0
-        text = (f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} "
-                f"({100 * frac:.0f}%), {elapsed:.0f} s")
+        text = (
+            f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} "
+            f"({100 * frac:.0f}%), {elapsed:.0f} s"
+        )
         if 0 < frac < 1:
             text += f", about {number(round(elapsed * (1 - frac) / frac))} s left"
         return text
@@ -97,8 +117,10 @@ class Progress:
             self._bar.close()
             self._bar = None
         elif ok and not self.disable and self._last_log is not None:
-            self._log(f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} done in "
-                      f"{time.monotonic() - self.t0:.0f} s")
+            self._log(
+                f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} done in "
+                f"{time.monotonic() - self.t0:.0f} s"
+            )
             self._last_log = None
 
     def _log(self, text: str) -> None:

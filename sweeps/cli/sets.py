@@ -47,21 +47,39 @@ def raster_dataset(joint, raster) -> xr.Dataset:
         coords={"qdot": np.asarray(qdot), "phi": np.asarray(phi)},
     )
     for name in ("min_time_reach", "min_time_brake"):
-        ds[name].attrs.update(units="s", description="upper bound on the minimum time found by "
-                              "rollouts (NaN outside the set)")
+        ds[name].attrs.update(
+            units="s",
+            description="upper bound on the minimum time found by rollouts (NaN outside the set)",
+        )
     return ds
 
 
 @click.command("sets")
 @joint_options
-@click.option("--out", type=netcdf_path(), required=True, metavar="FILE.nc",
-              help="NetCDF file to write.")
-@click.option("--plot", "plot_file", type=plot_path(), metavar="FILE.png",
-              help="Plot of Fig. 9 (.png, .pdf, .svg, ...).")
-@click.option("--cells", type=click.IntRange(16, 4096), default=256, show_default=True,
-              help="Raster cells per axis.")
-@click.option("--sequences", type=click.IntRange(1000, 10_000_000), default=200_000,
-              show_default=True, help="Rollouts (half forward, half backward).")
+@click.option(
+    "--out", type=netcdf_path(), required=True, metavar="FILE.nc", help="NetCDF file to write."
+)
+@click.option(
+    "--plot",
+    "plot_file",
+    type=plot_path(),
+    metavar="FILE.png",
+    help="Plot of Fig. 9 (.png, .pdf, .svg, ...).",
+)
+@click.option(
+    "--cells",
+    type=click.IntRange(16, 4096),
+    default=256,
+    show_default=True,
+    help="Raster cells per axis.",
+)
+@click.option(
+    "--sequences",
+    type=click.IntRange(1000, 10_000_000),
+    default=200_000,
+    show_default=True,
+    help="Rollouts (half forward, half backward).",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Rollout PRNG seed.")
 @click.option("--no-raster", is_flag=True, help="Skip the rollout rasters.")
 def sets(out, plot_file, cells, sequences, seed, no_raster, **joint_kw):
@@ -72,10 +90,15 @@ def sets(out, plot_file, cells, sequences, seed, no_raster, **joint_kw):
     if not no_raster:
         from reachset.rollouts import rollout_raster_jit
 
-        raster = rollout_raster_jit(joint.sqrt_esl, joint.damping, n_cells=(cells, cells),
-                                    n_sequences=sequences, seed=seed)
-    params = joint_params(joint) | {"cells": cells, "sequences": sequences, "seed": seed,
-                                    "raster": not no_raster}
+        raster = rollout_raster_jit(
+            joint.sqrt_esl, joint.damping, n_cells=(cells, cells), n_sequences=sequences, seed=seed
+        )
+    params = joint_params(joint) | {
+        "cells": cells,
+        "sequences": sequences,
+        "seed": seed,
+        "raster": not no_raster,
+    }
     write_netcdf(sets_dataset(result, raster), out, params)
     if plot_file:
         import matplotlib

@@ -32,8 +32,10 @@ BYTES_PER_STATE = 16 * 4  # states and their normalized copies, float64, while s
 MIN_BYTES_PER_ROW = 4  # "0,0\n": a CSV of N bytes holds at most N / 4 rows
 _TOKEN = {1: "+max", -1: "-max", 0: "boundary"}
 OUTSIDE_REASON = "state is outside the {where} of this joint"
-STRUCTURE_BOUND_REASON = ("state is inside the {where} but needs more than {n} half periods "
-                          "(the solver's structure bound)")
+STRUCTURE_BOUND_REASON = (
+    "state is inside the {where} but needs more than {n} half periods "
+    "(the solver's structure bound)"
+)
 
 
 def max_csv_bytes() -> int:
@@ -53,7 +55,8 @@ def _decoded_lines(f, path):
         except UnicodeDecodeError as err:
             raise click.UsageError(
                 f"--states: {path}: line {lineno}: byte 0x{raw[err.start]:02x} at column "
-                f"{err.start + 1} is not UTF-8 text; save the file as UTF-8 (or ASCII)") from None
+                f"{err.start + 1} is not UTF-8 text; save the file as UTF-8 (or ASCII)"
+            ) from None
 
 
 def read_states(path) -> np.ndarray:
@@ -76,7 +79,8 @@ def read_states(path) -> np.ndarray:
                 names = [h.strip().lower() for h in header] if header else []
                 if "qdot" not in names or "phi" not in names:
                     raise click.UsageError(
-                        f"{where}: the CSV needs a header line with the columns qdot,phi")
+                        f"{where}: the CSV needs a header line with the columns qdot,phi"
+                    )
                 iq, ip, width = names.index("qdot"), names.index("phi"), len(names)
                 for row in reader:
                     if len(row) != width:
@@ -84,16 +88,19 @@ def read_states(path) -> np.ndarray:
                             continue  # a blank line
                         raise click.UsageError(
                             f"{where}: line {reader.line_num}: {len(row)} fields, the header "
-                            f"has {width}")
+                            f"has {width}"
+                        )
                     try:
                         q, p = float(row[iq]), float(row[ip])
                     except ValueError:
                         raise click.UsageError(
                             f"{where}: line {reader.line_num}: qdot and phi must be numbers, got "
-                            f"{row[iq].strip()!r}, {row[ip].strip()!r}") from None
+                            f"{row[iq].strip()!r}, {row[ip].strip()!r}"
+                        ) from None
                     if not (math.isfinite(q) and math.isfinite(p)):
                         raise click.UsageError(
-                            f"{where}: line {reader.line_num}: qdot and phi must be finite")
+                            f"{where}: line {reader.line_num}: qdot and phi must be finite"
+                        )
                     values.append(q)
                     values.append(p)
             except csv.Error as err:
@@ -133,12 +140,19 @@ def solve_chunk(joint, problem: str, states: np.ndarray, block_per_device=None, 
     from sweeps.engine.solve_batch import solve as solve_batch
 
     with np.errstate(over="ignore", invalid="ignore"):
-        v, p = (np.asarray(z, np.float64)
-                for z in joint.to_normalized_state(states[:, 0], states[:, 1]))
+        v, p = (
+            np.asarray(z, np.float64) for z in joint.to_normalized_state(states[:, 0], states[:, 1])
+        )
     finite = np.isfinite(v) & np.isfinite(p)
-    sols = solve_batch(problem, np.where(finite, v, 0.0), np.where(finite, p, 0.0),
-                       float(joint.sqrt_esl), float(joint.damping),
-                       block_per_device=block_per_device, progress=False)
+    sols = solve_batch(
+        problem,
+        np.where(finite, v, 0.0),
+        np.where(finite, p, 0.0),
+        float(joint.sqrt_esl),
+        float(joint.damping),
+        block_per_device=block_per_device,
+        progress=False,
+    )
     feasible = np.asarray(sols.feasible, bool) & finite
     sols = sols._replace(feasible=feasible)
     inside = np.zeros(len(states), bool)
@@ -190,23 +204,28 @@ def record_lines(joint, problem: str, states: np.ndarray, sols, inside=None) -> 
     inside = np.zeros(n, bool) if inside is None else np.asarray(inside, bool)
 
     where = _where(problem)
-    for mask, reason in [(~feasible & ~inside, OUTSIDE_REASON.format(where=where)),
-                         (~feasible & inside,
-                          STRUCTURE_BOUND_REASON.format(where=where, n=MAX_HALF))]:
-        tpl = ('{"qdot": %r, "phi": %r, "feasible": false, "t_f": null, "reason": '
-               + _lit(reason) + "}")
+    for mask, reason in [
+        (~feasible & ~inside, OUTSIDE_REASON.format(where=where)),
+        (~feasible & inside, STRUCTURE_BOUND_REASON.format(where=where, n=MAX_HALF)),
+    ]:
+        tpl = (
+            '{"qdot": %r, "phi": %r, "feasible": false, "t_f": null, "reason": '
+            + _lit(reason)
+            + "}"
+        )
         for i in np.nonzero(mask)[0].tolist():
             lines[i] = tpl % (q_all[i], p_all[i])
 
     idx = np.nonzero(feasible)[0]
     if idx.size:
-        kinds, durs, n_runs = _merged_arcs(np.asarray(sols.arcs.kind)[idx],
-                                           np.asarray(sols.arcs.duration)[idx])
+        kinds, durs, n_runs = _merged_arcs(
+            np.asarray(sols.arcs.kind)[idx], np.asarray(sols.arcs.duration)[idx]
+        )
         t_f = np.asarray(sols.t_f, np.float64)[idx] / omega
         durs = durs / omega
         finite = np.isfinite(t_f) & np.all(np.isfinite(durs), 1)
         width = int(n_runs.max(initial=0))
-        keys, group = np.unique(kinds[:, :max(width, 1)], axis=0, return_inverse=True)
+        keys, group = np.unique(kinds[:, : max(width, 1)], axis=0, return_inverse=True)
         group = group.reshape(-1)
         for g, key in enumerate(keys):
             members = np.nonzero((group == g) & finite)[0]
@@ -214,19 +233,32 @@ def record_lines(joint, problem: str, states: np.ndarray, sols, inside=None) -> 
                 continue
             seq = [int(k) for k in key if k != 9]
             tpl = _feasible_template(seq, problem, a, d)
-            cols = [states[idx[members], 0].tolist(), states[idx[members], 1].tolist(),
-                    t_f[members].tolist()] + [durs[members, j].tolist() for j in range(len(seq))]
+            cols = [
+                states[idx[members], 0].tolist(),
+                states[idx[members], 1].tolist(),
+                t_f[members].tolist(),
+            ] + [durs[members, j].tolist() for j in range(len(seq))]
             for i, values in zip(idx[members].tolist(), zip(*cols, strict=True), strict=True):
                 lines[i] = tpl % values
         for m in np.nonzero(~finite)[0]:  # (a solver defect: keep the line strict JSON)
             i = int(idx[m])
             seq = [int(k) for k in kinds[m] if k != 9]
             arcs = [(k, float(durs[m, j])) for j, k in enumerate(seq)]
-            lines[i] = json.dumps(jsonable({
-                "qdot": q_all[i], "phi": p_all[i], "feasible": True, "t_f": float(t_f[m]),
-                "structure": structure_name(arcs), "switches": max(len(arcs) - 1, 0),
-                "sub_case": sub_case(problem, a, d, arcs),
-                "arcs": [{"u": _TOKEN[k], "duration": t} for k, t in arcs]}), allow_nan=False)
+            lines[i] = json.dumps(
+                jsonable(
+                    {
+                        "qdot": q_all[i],
+                        "phi": p_all[i],
+                        "feasible": True,
+                        "t_f": float(t_f[m]),
+                        "structure": structure_name(arcs),
+                        "switches": max(len(arcs) - 1, 0),
+                        "sub_case": sub_case(problem, a, d, arcs),
+                        "arcs": [{"u": _TOKEN[k], "duration": t} for k, t in arcs],
+                    }
+                ),
+                allow_nan=False,
+            )
     return lines
 
 
@@ -238,14 +270,22 @@ def _lit(x) -> str:
 def _feasible_template(seq: list[int], problem: str, a: float, d: float) -> str:
     arcs = [(k, 1.0) for k in seq]
     arc_parts = ", ".join('{"u": ' + _lit(_TOKEN[k]) + ', "duration": %r}' for k in seq)
-    return ('{"qdot": %r, "phi": %r, "feasible": true, "t_f": %r, "structure": '
-            + _lit(structure_name(arcs)) + ', "switches": ' + str(max(len(seq) - 1, 0))
-            + ', "sub_case": ' + _lit(sub_case(problem, a, d, arcs))
-            + ', "arcs": [' + arc_parts + "]}")
+    return (
+        '{"qdot": %r, "phi": %r, "feasible": true, "t_f": %r, "structure": '
+        + _lit(structure_name(arcs))
+        + ', "switches": '
+        + str(max(len(seq) - 1, 0))
+        + ', "sub_case": '
+        + _lit(sub_case(problem, a, d, arcs))
+        + ', "arcs": ['
+        + arc_parts
+        + "]}"
+    )
 
 
-def solve_lines(joint, problem: str, states: np.ndarray, chunk: int | None = None,
-                progress: bool | None = None):
+def solve_lines(
+    joint, problem: str, states: np.ndarray, chunk: int | None = None, progress: bool | None = None
+):
     """Yield the JSON lines of every state, chunk by chunk, in input order."""
     chunk = chunk or _chunk_states()
     n = len(states)
@@ -253,10 +293,9 @@ def solve_lines(joint, problem: str, states: np.ndarray, chunk: int | None = Non
     # depend on the block size); one call shaped to the input when it fits one chunk
     block = _chunk_block(chunk) if n > chunk else None
     poly = None
-    with Progress(n, f"solve ({problem})", "states",
-                  disable=progress is False or n < 2) as bar:
+    with Progress(n, f"solve ({problem})", "states", disable=progress is False or n < 2) as bar:
         for lo in range(0, n, chunk):
-            part = states[lo:lo + chunk]
+            part = states[lo : lo + chunk]
             sols, inside = solve_chunk(joint, problem, part, block, poly)
             if inside.any() and poly is None:
                 poly = _exact_polygon(joint, problem)
@@ -325,15 +364,33 @@ PLOT_ROWS = 20
 
 @click.command("solve")
 @joint_options
-@click.option("--problem", type=click.Choice(["reach", "brake"]), required=True,
-              help="reach: the CSV rows are targets; brake: they are initial states.")
-@click.option("--states", "states_path", required=True, metavar="FILE.csv",
-              type=InputPath(what="a states CSV", max_bytes=max_csv_bytes),
-              help="CSV with header qdot,phi (physical units; UTF-8, a BOM is fine).")
-@click.option("--out", type=OutputPath((), "a JSON Lines file"), metavar="FILE.jsonl",
-              help="JSON Lines output (default stdout).")
-@click.option("--plot", "plot_file", type=plot_path(), metavar="FILE.png",
-              help=f"Plot of the trajectories (first {PLOT_ROWS} rows; .png, .pdf, .svg, ...).")
+@click.option(
+    "--problem",
+    type=click.Choice(["reach", "brake"]),
+    required=True,
+    help="reach: the CSV rows are targets; brake: they are initial states.",
+)
+@click.option(
+    "--states",
+    "states_path",
+    required=True,
+    metavar="FILE.csv",
+    type=InputPath(what="a states CSV", max_bytes=max_csv_bytes),
+    help="CSV with header qdot,phi (physical units; UTF-8, a BOM is fine).",
+)
+@click.option(
+    "--out",
+    type=OutputPath((), "a JSON Lines file"),
+    metavar="FILE.jsonl",
+    help="JSON Lines output (default stdout).",
+)
+@click.option(
+    "--plot",
+    "plot_file",
+    type=plot_path(),
+    metavar="FILE.png",
+    help=f"Plot of the trajectories (first {PLOT_ROWS} rows; .png, .pdf, .svg, ...).",
+)
 def solve(problem, states_path, out, plot_file, **joint_kw):
     """Time-optimal reaching or braking, one JSON line per CSV row."""
     joint = joint_from_options(**joint_kw)

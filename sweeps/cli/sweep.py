@@ -26,12 +26,16 @@ def check_sweep_output(plan: runner.Plan, option: str) -> None:
         return
     if path.is_dir():
         if not Store(path).exists():
-            raise click.BadParameter(f"{str(path)!r} is a folder that holds no Zarr store; give "
-                                     "a new name or a sweep store", param_hint=option)
+            raise click.BadParameter(
+                f"{str(path)!r} is a folder that holds no Zarr store; give "
+                "a new name or a sweep store",
+                param_hint=option,
+            )
         return
     if path.exists() or path.is_symlink():
-        raise click.BadParameter(f"{str(path)!r} is a file; a Zarr store is a folder",
-                                 param_hint=option)
+        raise click.BadParameter(
+            f"{str(path)!r} is a file; a Zarr store is a folder", param_hint=option
+        )
     check_output_path(path, (".zarr",), "a Zarr sweep store", option)
 
 
@@ -48,31 +52,64 @@ def _plan(config, out, fmt) -> runner.Plan:
 
 @click.command("sweep")
 @click.argument("config", type=click.Path(dir_okay=False), metavar="CONFIG.toml")
-@click.option("--out", metavar="F.zarr|F.nc",
-              help="Output [default: sweep.out of the config]: a Zarr store F.zarr (written "
-                   "block by block in place) or a NetCDF file F.nc (small sweeps).")
-@click.option("--format", "fmt", type=click.Choice(list(runner.FORMATS)), default=None,
-              help="Output format [default: sweep.format of the config, else from the suffix "
-                   "of the output name].")
-@click.option("--resume", is_flag=True, help="Continue an interrupted run of the same config "
-                                             "(blocks that fail their checksum are redone).")
-@click.option("--progress/--no-progress", default=None,
-              help="Progress bar with rate and ETA [default: when stderr is a terminal].")
-@click.option("--coordinator", envvar="REACHSET_COORDINATOR", metavar="HOST:PORT",
-              help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); "
-                   "under srun/mpirun the cluster's own variables are used.")
-@click.option("--num-processes", envvar="REACHSET_NUM_PROCESSES",
-              type=validate.BoundedInt(1, distributed.MAX_PROCESSES), default=1,
-              show_default=True, help="Processes in the run (env REACHSET_NUM_PROCESSES).")
-@click.option("--process-id", envvar="REACHSET_PROCESS_ID",
-              type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1), default=0,
-              show_default=True, help="This process, 0 to N-1; process 0 holds the output's "
-                                      "lock and finishes the store (env REACHSET_PROCESS_ID).")
-@click.option("--init-timeout", type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
-              default=distributed.DEFAULT_INIT_TIMEOUT, show_default=True, metavar="SECONDS",
-              help="Multi-process run: exit (status 2) if not every process has joined by then.")
-def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id,
-          init_timeout):
+@click.option(
+    "--out",
+    metavar="F.zarr|F.nc",
+    help="Output [default: sweep.out of the config]: a Zarr store F.zarr (written "
+    "block by block in place) or a NetCDF file F.nc (small sweeps).",
+)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(list(runner.FORMATS)),
+    default=None,
+    help="Output format [default: sweep.format of the config, else from the suffix "
+    "of the output name].",
+)
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue an interrupted run of the same config "
+    "(blocks that fail their checksum are redone).",
+)
+@click.option(
+    "--progress/--no-progress",
+    default=None,
+    help="Progress bar with rate and ETA [default: when stderr is a terminal].",
+)
+@click.option(
+    "--coordinator",
+    envvar="REACHSET_COORDINATOR",
+    metavar="HOST:PORT",
+    help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); "
+    "under srun/mpirun the cluster's own variables are used.",
+)
+@click.option(
+    "--num-processes",
+    envvar="REACHSET_NUM_PROCESSES",
+    type=validate.BoundedInt(1, distributed.MAX_PROCESSES),
+    default=1,
+    show_default=True,
+    help="Processes in the run (env REACHSET_NUM_PROCESSES).",
+)
+@click.option(
+    "--process-id",
+    envvar="REACHSET_PROCESS_ID",
+    type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1),
+    default=0,
+    show_default=True,
+    help="This process, 0 to N-1; process 0 holds the output's "
+    "lock and finishes the store (env REACHSET_PROCESS_ID).",
+)
+@click.option(
+    "--init-timeout",
+    type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
+    default=distributed.DEFAULT_INIT_TIMEOUT,
+    show_default=True,
+    metavar="SECONDS",
+    help="Multi-process run: exit (status 2) if not every process has joined by then.",
+)
+def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id, init_timeout):
     """Run the parameter study in CONFIG.toml (chunked, resumable, multi-device/-process)."""
     distributed.check(coordinator, num_processes, process_id)
     plan = _plan(config, out, fmt)  # every config and path error before any compute or wait

@@ -45,16 +45,19 @@ class OutputPath(click.ParamType):
         if isinstance(value, Path):
             value = str(value)
         if not isinstance(value, str) or not value.strip():
-            raise click.BadParameter("needs a file name, got an empty value",
-                                     param_hint=_option_name(param))
+            raise click.BadParameter(
+                "needs a file name, got an empty value", param_hint=_option_name(param)
+            )
         path = Path(os.path.expanduser(value))
-        check_output_path(path, self.suffixes, self.what, _option_name(param),
-                          directory=self.directory)
+        check_output_path(
+            path, self.suffixes, self.what, _option_name(param), directory=self.directory
+        )
         return path
 
 
-def check_output_path(path: Path, suffixes: tuple[str, ...], what: str, option: str,
-                      directory: bool = False) -> None:
+def check_output_path(
+    path: Path, suffixes: tuple[str, ...], what: str, option: str, directory: bool = False
+) -> None:
     """Raise click.BadParameter naming `option` unless `path` can be written as `what`.
 
     Also usable outside click (e.g. for a path read from a config file: pass the key as
@@ -64,11 +67,11 @@ def check_output_path(path: Path, suffixes: tuple[str, ...], what: str, option: 
         raise click.BadParameter(f"{str(path)!r} is a folder; give a file name", param_hint=option)
     if suffixes and path.suffix.lower() not in suffixes:
         raise click.BadParameter(
-            f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option)
+            f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option
+        )
     if directory:
         if path.exists() and not path.is_dir():
-            raise click.BadParameter(f"{str(path)!r} exists and is not a folder",
-                                     param_hint=option)
+            raise click.BadParameter(f"{str(path)!r} exists and is not a folder", param_hint=option)
     elif path.is_dir():
         raise click.BadParameter(f"{str(path)!r} is a folder; give a file name", param_hint=option)
     elif path.exists() and not os.access(path, os.W_OK):
@@ -106,8 +109,7 @@ class InputPath(click.ParamType):
 
     name = "path"
 
-    def __init__(self, suffixes: tuple[str, ...] = (), what: str = "file",
-                 max_bytes=None):
+    def __init__(self, suffixes: tuple[str, ...] = (), what: str = "file", max_bytes=None):
         self.suffixes = tuple(s.lower() for s in suffixes)
         self.what = what
         self.max_bytes = max_bytes
@@ -124,13 +126,15 @@ class InputPath(click.ParamType):
         return path
 
 
-def check_input_path(path: Path, suffixes: tuple[str, ...], what: str, option: str,
-                     max_bytes: int | None = None) -> None:
+def check_input_path(
+    path: Path, suffixes: tuple[str, ...], what: str, option: str, max_bytes: int | None = None
+) -> None:
     """Raise click.BadParameter naming `option` unless `path` is a readable `what`."""
     path = Path(path)
     if suffixes and path.suffix.lower() not in suffixes:
         raise click.BadParameter(
-            f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option)
+            f"{what} must end in {', '.join(suffixes)}, got {str(path)!r}", param_hint=option
+        )
     if not path.exists():
         raise click.BadParameter(f"{str(path)!r} does not exist", param_hint=option)
     if path.is_dir():
@@ -142,7 +146,9 @@ def check_input_path(path: Path, suffixes: tuple[str, ...], what: str, option: s
         if size > max_bytes:
             raise click.BadParameter(
                 f"{str(path)!r} is {format_bytes(size)}; the limit is {format_bytes(max_bytes)} "
-                f"(split the file)", param_hint=option)
+                f"(split the file)",
+                param_hint=option,
+            )
 
 
 def format_bytes(n: float) -> str:
@@ -164,7 +170,8 @@ def memory_limit() -> int:
             return parse_bytes(env)
         except ValueError:
             raise click.UsageError(
-                f"REACHSET_MEMORY_LIMIT must be a size such as 4G, got {env!r}") from None
+                f"REACHSET_MEMORY_LIMIT must be a size such as 4G, got {env!r}"
+            ) from None
     available = None
     try:
         with open("/proc/meminfo") as f:
@@ -195,14 +202,17 @@ def parse_bytes(text: str) -> int:
     return int(x)
 
 
-def check_memory(nbytes: float, what: str, option: str | None = None,
-                 limit: int | None = None) -> None:
+def check_memory(
+    nbytes: float, what: str, option: str | None = None, limit: int | None = None
+) -> None:
     """Refuse, before any compute, a plan that would hold more than `limit` bytes (default
     `memory_limit()`); the message names the option, the estimate and the limit."""
     limit = memory_limit() if limit is None else limit
     if not math.isfinite(float(nbytes)) or nbytes > limit:
-        msg = (f"{what} would need about {format_bytes(nbytes)} of memory; the limit is "
-               f"{format_bytes(limit)} (set REACHSET_MEMORY_LIMIT to change it)")
+        msg = (
+            f"{what} would need about {format_bytes(nbytes)} of memory; the limit is "
+            f"{format_bytes(limit)} (set REACHSET_MEMORY_LIMIT to change it)"
+        )
         if option:
             raise click.BadParameter(msg, param_hint=option)
         raise click.UsageError(msg)

@@ -56,8 +56,10 @@ def fixed_block(n_points: int, block_per_device: int) -> int:
     """`block_per_device`, or the next power of two >= n_points if that is smaller (at least
     MIN_BLOCK_PER_DEVICE): a small study is not padded to a large block. Depends on the study's
     size only, never on its chunking, devices or processes."""
-    return max(MIN_BLOCK_PER_DEVICE,
-               min(int(block_per_device), 1 << max(0, int(n_points) - 1).bit_length()))
+    return max(
+        MIN_BLOCK_PER_DEVICE,
+        min(int(block_per_device), 1 << max(0, int(n_points) - 1).bit_length()),
+    )
 
 
 class Compiled(NamedTuple):
@@ -79,9 +81,12 @@ class Compiled(NamedTuple):
     def launch(self, cols: Sequence[np.ndarray], shared_on: Sequence[tuple]) -> list:
         """Run one block (`cols` of length `block`) asynchronously: the per-device outputs."""
         b = self.block_per_device
-        return [run(*(jax.device_put(c[i * b:(i + 1) * b], dev) for c in cols), *shared)
-                for i, (dev, run, shared) in enumerate(zip(self.devices, self.executables,
-                                                           shared_on, strict=True))]
+        return [
+            run(*(jax.device_put(c[i * b : (i + 1) * b], dev) for c in cols), *shared)
+            for i, (dev, run, shared) in enumerate(
+                zip(self.devices, self.executables, shared_on, strict=True)
+            )
+        ]
 
     def put_shared(self, shared: Sequence) -> list[tuple]:
         """The shared arguments placed once on every device."""
@@ -106,17 +111,24 @@ def _shared_value(x):
 
 
 @cache
-def _compile(fn: Callable, col_specs: tuple, shared_specs: tuple, block_per_device: int,
-             devices: tuple, compiler_options: tuple) -> Compiled:
+def _compile(
+    fn: Callable,
+    col_specs: tuple,
+    shared_specs: tuple,
+    block_per_device: int,
+    devices: tuple,
+    compiler_options: tuple,
+) -> Compiled:
     in_axes = (0,) * len(col_specs) + (None,) * len(shared_specs)
     batched = jax.vmap(fn, in_axes=in_axes)
     jitted = jax.jit(batched, compiler_options=dict(compiler_options) or None)
 
     def structs(device):
         put = {} if device is None else {"sharding": SingleDeviceSharding(device)}
-        return ([jax.ShapeDtypeStruct((block_per_device, *shape), np.dtype(dt), **put)
-                 for shape, dt in col_specs]
-                + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs])
+        return [
+            jax.ShapeDtypeStruct((block_per_device, *shape), np.dtype(dt), **put)
+            for shape, dt in col_specs
+        ] + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs]
 
     start = time.perf_counter()
     lowered = [jitted.lower(*structs(device)) for device in devices]
@@ -127,12 +139,24 @@ def _compile(fn: Callable, col_specs: tuple, shared_specs: tuple, block_per_devi
     compile_s = time.perf_counter() - start
     out = jax.eval_shape(batched, *structs(None))
     leaves, tree = jax.tree_util.tree_flatten(out)
-    return Compiled(executables, devices, block_per_device, compile_s, tree,
-                    tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves))
+    return Compiled(
+        executables,
+        devices,
+        block_per_device,
+        compile_s,
+        tree,
+        tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves),
+    )
 
 
-def compiled(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
-             compiler_options: dict | None = None, max_devices: int | None = None) -> Compiled:
+def compiled(
+    fn: Callable,
+    *cols,
+    block_per_device: int,
+    shared: Sequence = (),
+    compiler_options: dict | None = None,
+    max_devices: int | None = None,
+) -> Compiled:
     """`fn` compiled for blocks of `block_per_device` points on each local device (cached per
     fn, block, argument dtypes and shapes, and options). `cols` are example columns (only their
     dtype matters: `np.float64(0)` will do); `compiler_options` go to `jax.jit` (e.g.
@@ -145,9 +169,14 @@ def compiled(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
     if max_devices is not None and max_devices < 1:
         raise ValueError(f"max_devices must be >= 1 or None, got {max_devices}")
     col_specs = tuple(((), _column(c).dtype.str) for c in cols)
-    return _compile(fn, col_specs, tuple(_spec(_shared_value(s)) for s in shared),
-                    block_per_device, tuple(jax.local_devices()[:max_devices]),
-                    tuple(sorted((compiler_options or {}).items())))
+    return _compile(
+        fn,
+        col_specs,
+        tuple(_spec(_shared_value(s)) for s in shared),
+        block_per_device,
+        tuple(jax.local_devices()[:max_devices]),
+        tuple(sorted((compiler_options or {}).items())),
+    )
 
 
 def clear_cache() -> None:
@@ -171,21 +200,42 @@ def _bar(total: int, n: int, progress: bool | None, desc: str | None):
         disable = None if n >= PROGRESS_MIN_POINTS else True  # None: only if stderr is a tty
     else:
         disable = not progress
-    return tqdm(total=total, unit="pt", unit_scale=True, desc=desc or "evaluating",
-                disable=disable, leave=False)
+    return tqdm(
+        total=total,
+        unit="pt",
+        unit_scale=True,
+        desc=desc or "evaluating",
+        disable=disable,
+        leave=False,
+    )
 
 
-def evaluate_range(fn: Callable, n: int, inputs: Callable, *, block_per_device: int,
-                   shared: Sequence = (), progress: bool | None = None, desc: str | None = None,
-                   compiler_options: dict | None = None, processes: bool = False,
-                   max_devices: int | None = None):
+def evaluate_range(
+    fn: Callable,
+    n: int,
+    inputs: Callable,
+    *,
+    block_per_device: int,
+    shared: Sequence = (),
+    progress: bool | None = None,
+    desc: str | None = None,
+    compiler_options: dict | None = None,
+    processes: bool = False,
+    max_devices: int | None = None,
+):
     """`fn` at points 0..n-1 whose columns `inputs(lo, hi)` gives block by block (a tuple of
     1-D arrays of length hi - lo), e.g. a product grid that is never materialized.
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
-    engine = compiled(fn, *first, block_per_device=block_per_device, shared=shared,
-                      compiler_options=compiler_options, max_devices=max_devices)
+    engine = compiled(
+        fn,
+        *first,
+        block_per_device=block_per_device,
+        shared=shared,
+        compiler_options=compiler_options,
+        max_devices=max_devices,
+    )
     if n == 0:
         leaves = [np.zeros((0, *shape), dtype) for shape, dtype in engine.out_leaves]
         return jax.tree_util.tree_unflatten(engine.out_tree, leaves)
@@ -209,7 +259,7 @@ def evaluate_range(fn: Callable, n: int, inputs: Callable, *, block_per_device: 
             if z <= a:
                 break
             for dest, leaf in zip(local, jax.tree_util.tree_leaves(out), strict=True):
-                dest[at + i * b: at + i * b + (z - a)] = np.asarray(leaf)[:z - a]
+                dest[at + i * b : at + i * b + (z - a)] = np.asarray(leaf)[: z - a]
         bar.update(hi - lo)
 
     pending = None
@@ -226,15 +276,24 @@ def evaluate_range(fn: Callable, n: int, inputs: Callable, *, block_per_device: 
     if gather:
         from jax.experimental import multihost_utils
 
-        local = [np.asarray(multihost_utils.process_allgather(x)).reshape(-1, *x.shape[1:])[:n]
-                 for x in local]
+        local = [
+            np.asarray(multihost_utils.process_allgather(x)).reshape(-1, *x.shape[1:])[:n]
+            for x in local
+        ]
     return jax.tree_util.tree_unflatten(engine.out_tree, local)
 
 
-def evaluate(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
-             progress: bool | None = None, desc: str | None = None,
-             compiler_options: dict | None = None, processes: bool = False,
-             max_devices: int | None = None):
+def evaluate(
+    fn: Callable,
+    *cols,
+    block_per_device: int,
+    shared: Sequence = (),
+    progress: bool | None = None,
+    desc: str | None = None,
+    compiler_options: dict | None = None,
+    processes: bool = False,
+    max_devices: int | None = None,
+):
     """`jax.vmap(fn)` over equal-length 1-D columns `cols` on this process's devices.
 
     `fn(*scalars, *shared)` gives one point's outputs (a dict, a NamedTuple: any pytree of
@@ -254,7 +313,15 @@ def evaluate(fn: Callable, *cols, block_per_device: int, shared: Sequence = (),
     for i, c in enumerate(columns):
         if c.size != n:
             raise ValueError(f"columns need equal lengths, got {n} and {c.size} (column {i})")
-    return evaluate_range(fn, n, lambda lo, hi: [c[lo:hi] for c in columns],
-                          block_per_device=block_per_device, shared=shared, progress=progress,
-                          desc=desc, compiler_options=compiler_options, processes=processes,
-                          max_devices=max_devices)
+    return evaluate_range(
+        fn,
+        n,
+        lambda lo, hi: [c[lo:hi] for c in columns],
+        block_per_device=block_per_device,
+        shared=shared,
+        progress=progress,
+        desc=desc,
+        compiler_options=compiler_options,
+        processes=processes,
+        max_devices=max_devices,
+    )

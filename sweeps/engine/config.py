@@ -59,11 +59,18 @@ def join(prefix: str, key: str) -> str:
 
 
 def _type_name(value) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
 
 
 # --- schema tools ------------------------------------------------------------------------------
+
 
 class StrictModel(pydantic.BaseModel):
     """Base of every config table: unknown keys rejected, types as TOML gives them."""
@@ -87,10 +94,17 @@ def where(test, why: str):
     return AfterValidator(check)
 
 
-_EXPECTED = {"int_type": "an integer", "float_type": "a number", "bool_type": "a boolean",
-             "string_type": "a string", "list_type": "an array", "dict_type": "a table",
-             "model_type": "a table", "model_attributes_type": "a table",
-             "tuple_type": "an array"}
+_EXPECTED = {
+    "int_type": "an integer",
+    "float_type": "a number",
+    "bool_type": "a boolean",
+    "string_type": "a string",
+    "list_type": "an array",
+    "dict_type": "a table",
+    "model_type": "a table",
+    "model_attributes_type": "a table",
+    "tuple_type": "an array",
+}
 
 
 def _location(prefix: str, loc) -> str:
@@ -132,8 +146,9 @@ def config_error(err: pydantic.ValidationError, prefix: str = "", model=None) ->
     if kind == "extra_forbidden":
         parent = _model_at(model, loc[:-1]) if model is not None else None
         allowed = sorted(parent.model_fields) if parent is not None else []
-        return ConfigError(key, "unknown key" + (f"; allowed here: {', '.join(allowed)}"
-                                                 if allowed else ""))
+        return ConfigError(
+            key, "unknown key" + (f"; allowed here: {', '.join(allowed)}" if allowed else "")
+        )
     if kind in _EXPECTED:
         return ConfigError(key, f"must be {_EXPECTED[kind]}, got {_type_name(value)} {value!r}")
     cause = first.get("ctx", {}).get("error")
@@ -143,8 +158,7 @@ def config_error(err: pydantic.ValidationError, prefix: str = "", model=None) ->
 def validate(model, data, prefix: str = ""):
     """`model.model_validate(data)`, errors as one dotted-key `ConfigError`."""
     if not isinstance(data, dict):
-        raise ConfigError(prefix or "config", f"must be a table, got {_type_name(data)} "
-                                              f"{data!r}")
+        raise ConfigError(prefix or "config", f"must be a table, got {_type_name(data)} {data!r}")
     try:
         return model.model_validate(data)
     except pydantic.ValidationError as err:
@@ -169,12 +183,14 @@ Number = float  # under StrictModel: an int or a float, never a boolean or a str
 
 # --- older helpers (studies that have not moved to models) ----------------------------------
 
+
 def check_keys(table: dict, allowed, prefix: str = "") -> None:
     """Reject any key of `table` outside `allowed` (the error lists the allowed ones)."""
     for key in table:
         if key not in allowed:
-            raise ConfigError(join(prefix, key),
-                              f"unknown key; allowed here: {', '.join(sorted(allowed))}")
+            raise ConfigError(
+                join(prefix, key), f"unknown key; allowed here: {', '.join(sorted(allowed))}"
+            )
 
 
 _KINDS = {int: int, float: float, bool: bool, str: str, list: list, dict: dict}
@@ -191,8 +207,9 @@ def _annotation(kind):
     return _KINDS.get(kind, kind)
 
 
-def get(table: dict, key: str, kind, prefix: str = "", default: Any = ..., check=None,
-        why: str = ""):
+def get(
+    table: dict, key: str, kind, prefix: str = "", default: Any = ..., check=None, why: str = ""
+):
     """table[key] checked to be of `kind` (a type, tuple of types, or "number"), then by
     `check(value) -> bool` (message `why`). Missing: `default`, or an error if none is given."""
     where_ = join(prefix, key)
@@ -206,8 +223,9 @@ def get(table: dict, key: str, kind, prefix: str = "", default: Any = ..., check
     except pydantic.ValidationError:
         names = kind if isinstance(kind, tuple) else (kind,)
         expected = " or ".join("a number" if k == "number" else _type_name(k()) for k in names)
-        raise ConfigError(where_, f"must be {expected}, got {_type_name(table[key])} "
-                                  f"{table[key]!r}") from None
+        raise ConfigError(
+            where_, f"must be {expected}, got {_type_name(table[key])} {table[key]!r}"
+        ) from None
     if kind == "number":
         value = float(value)
     if check is not None and not check(value):
@@ -223,6 +241,7 @@ def table_of(doc: dict, key: str, prefix: str = "", required: bool = True) -> di
 
 
 # --- axes ------------------------------------------------------------------------------------
+
 
 class Bounds(NamedTuple):
     """Allowed values of an axis: `valid(x)` and the words for it ("must be > 0")."""
@@ -248,8 +267,9 @@ class AxisRange(StrictModel):
     max: Number
     n: Annotated[int, between(1, MAX_AXIS, f"must be from 1 to {MAX_AXIS}")]
     log: bool = False
-    random: Annotated[str | None, where(lambda k: k is None or k in RANDOM,
-                                        'must be "uniform" or "log-uniform"')] = None
+    random: Annotated[
+        str | None, where(lambda k: k is None or k in RANDOM, 'must be "uniform" or "log-uniform"')
+    ] = None
 
 
 def _bounded(value: float, bounds: Bounds, key: str) -> float:
@@ -304,8 +324,11 @@ def axis(value, bounds: Bounds, key: str, seed: int | None = None) -> np.ndarray
         return values
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return np.asarray([_bounded(float(value), bounds, key)])
-    raise ConfigError(key, f"must be a number, an array or a table {{min, max, n, log}}, got "
-                           f"{_type_name(value)} {value!r}")
+    raise ConfigError(
+        key,
+        f"must be a number, an array or a table {{min, max, n, log}}, got "
+        f"{_type_name(value)} {value!r}",
+    )
 
 
 class Axes(NamedTuple):
@@ -345,10 +368,10 @@ class Axes(NamedTuple):
 def axes_model(names: tuple):
     """The schema of an `[axes]` table whose swept parameters may be `names`."""
     fields = {n: (Any, None) for n in names}
-    combine = Annotated[str, where(lambda c: c in ("product", "zip"),
-                                   'must be "product" or "zip"')]
-    return pydantic.create_model("AxesTable", __base__=StrictModel,
-                                 combine=(combine, "product"), **fields)
+    combine = Annotated[str, where(lambda c: c in ("product", "zip"), 'must be "product" or "zip"')]
+    return pydantic.create_model(
+        "AxesTable", __base__=StrictModel, combine=(combine, "product"), **fields
+    )
 
 
 def parse_axes(table: dict, bounds: dict, prefix: str = "axes", seed: int | None = None) -> Axes:
@@ -361,16 +384,21 @@ def parse_axes(table: dict, bounds: dict, prefix: str = "axes", seed: int | None
     if combine == "product":
         for n in names:
             if isinstance(table[n], dict) and table[n].get("random") is not None:
-                raise ConfigError(join(join(prefix, n), "random"), 'random axes need combine = '
-                                  '"zip"')
+                raise ConfigError(
+                    join(join(prefix, n), "random"), 'random axes need combine = "zip"'
+                )
             if values[n].size > 1 and not np.all(np.diff(values[n]) > 0):
-                raise ConfigError(join(prefix, n), "values of a product axis must be strictly "
-                                                   "increasing")
+                raise ConfigError(
+                    join(prefix, n), "values of a product axis must be strictly increasing"
+                )
     else:
         sizes = {values[n].size for n in names}
         if len(sizes) > 1:
-            raise ConfigError(join(prefix, "combine"), "zip needs axes of equal length, got "
-                              + ", ".join(f"{n}: {values[n].size}" for n in names))
+            raise ConfigError(
+                join(prefix, "combine"),
+                "zip needs axes of equal length, got "
+                + ", ".join(f"{n}: {values[n].size}" for n in names),
+            )
     result = Axes(names, values, combine)
     if result.size() > MAX_POINTS:
         raise ConfigError(prefix, f"{result.size()} points; at most {MAX_POINTS} are allowed")
@@ -379,16 +407,20 @@ def parse_axes(table: dict, bounds: dict, prefix: str = "axes", seed: int | None
 
 # --- the engine's [sweep] table --------------------------------------------------------------
 
+
 class SweepSection(StrictModel):
     """`[sweep]`: which study, its seed, points per block, the output and its format."""
 
     kind: str
     seed: Annotated[int, between(0, 2**31 - 1, "must be from 0 to 2^31 - 1")] = DEFAULT_SEED
-    chunk_size: Annotated[int | None, where(lambda c: c is None or 1 <= c <= 10**8,
-                                            "must be from 1 to 10^8")] = None
+    chunk_size: Annotated[
+        int | None, where(lambda c: c is None or 1 <= c <= 10**8, "must be from 1 to 10^8")
+    ] = None
     out: Annotated[str | None, where(lambda s: s is None or bool(s), "must not be empty")] = None
-    format: Annotated[str | None, where(lambda f: f is None or f in FORMATS,
-                                        f"must be one of {', '.join(FORMATS)}")] = None
+    format: Annotated[
+        str | None,
+        where(lambda f: f is None or f in FORMATS, f"must be one of {', '.join(FORMATS)}"),
+    ] = None
 
 
 class SweepTable(NamedTuple):
@@ -431,13 +463,37 @@ def config_hash(doc: dict) -> str:
     sweep.format): a resumed sweep must have the same one. (The package version is checked
     apart, with its own message: `sweeps.engine.runner`.)"""
     content = {k: v for k, v in doc.items() if k != "sweep"}
-    content["sweep"] = {k: v for k, v in doc.get("sweep", {}).items()
-                        if k not in ("out", "format")}
+    content["sweep"] = {k: v for k, v in doc.get("sweep", {}).items() if k not in ("out", "format")}
     return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:16]
 
 
-__all__ = ["SUPPORTED_DAMPING", "SUPPORTED_SQRT_ESL",
-           "AxisRange", "Axes", "Bounds", "ConfigError", "DAMPING", "DEFAULT_SEED", "Field",
-           "NONNEGATIVE", "Number", "POSITIVE", "StrictModel", "SweepSection", "SweepTable",
-           "axes_model", "axis", "between", "check_keys", "check_value", "config_error", "get",
-           "parse_axes", "read", "sweep_table", "table_of", "validate", "where"]
+__all__ = [
+    "SUPPORTED_DAMPING",
+    "SUPPORTED_SQRT_ESL",
+    "AxisRange",
+    "Axes",
+    "Bounds",
+    "ConfigError",
+    "DAMPING",
+    "DEFAULT_SEED",
+    "Field",
+    "NONNEGATIVE",
+    "Number",
+    "POSITIVE",
+    "StrictModel",
+    "SweepSection",
+    "SweepTable",
+    "axes_model",
+    "axis",
+    "between",
+    "check_keys",
+    "check_value",
+    "config_error",
+    "get",
+    "parse_axes",
+    "read",
+    "sweep_table",
+    "table_of",
+    "validate",
+    "where",
+]

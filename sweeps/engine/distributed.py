@@ -34,8 +34,9 @@ class DistributedError(click.UsageError):
 def check(coordinator: str | None, num_processes: int, process_id: int) -> None:
     """Refuse inconsistent flags (before any compute); names the option."""
     if not 1 <= num_processes <= MAX_PROCESSES:
-        raise DistributedError(f"--num-processes {num_processes}: must be from 1 to "
-                               f"{MAX_PROCESSES}")
+        raise DistributedError(
+            f"--num-processes {num_processes}: must be from 1 to {MAX_PROCESSES}"
+        )
     if process_id < 0:
         raise DistributedError(f"--process-id {process_id}: must be >= 0")
     if num_processes == 1:  # a --coordinator alone (e.g. from the env) is not used
@@ -46,11 +47,13 @@ def check(coordinator: str | None, num_processes: int, process_id: int) -> None:
         raise DistributedError("--num-processes > 1 needs --coordinator HOST:PORT")
     host, _, port = coordinator.rpartition(":")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise DistributedError(f"--coordinator {coordinator!r}: expected HOST:PORT with a port "
-                               "from 1 to 65535")
+        raise DistributedError(
+            f"--coordinator {coordinator!r}: expected HOST:PORT with a port from 1 to 65535"
+        )
     if process_id >= num_processes:
-        raise DistributedError(f"--process-id {process_id}: must be below --num-processes "
-                               f"{num_processes}")
+        raise DistributedError(
+            f"--process-id {process_id}: must be below --num-processes {num_processes}"
+        )
 
 
 def _int_env(*names: str) -> int | None:
@@ -87,8 +90,12 @@ def _restart_backends() -> None:
     batching.clear_cache()
 
 
-def initialize(coordinator: str | None = None, num_processes: int = 1, process_id: int = 0,
-               timeout_s: float = DEFAULT_INIT_TIMEOUT) -> bool:
+def initialize(
+    coordinator: str | None = None,
+    num_processes: int = 1,
+    process_id: int = 0,
+    timeout_s: float = DEFAULT_INIT_TIMEOUT,
+) -> bool:
     """Join the run described by the flags, or by the cluster environment when none is given.
     Returns whether this is a multi-process run. Exits 2 after `timeout_s` without all peers."""
     import jax
@@ -98,15 +105,22 @@ def initialize(coordinator: str | None = None, num_processes: int = 1, process_i
     if not explicit and found is None:
         return False
     if explicit:
-        where = (f"process {process_id} of {num_processes}: waiting for the other "
-                 f"{num_processes - 1} process(es) at coordinator {coordinator}")
+        where = (
+            f"process {process_id} of {num_processes}: waiting for the other "
+            f"{num_processes - 1} process(es) at coordinator {coordinator}"
+        )
         hint = "is every process started with the same --coordinator and --num-processes?"
-        kwargs = {"coordinator_address": coordinator, "num_processes": num_processes,
-                  "process_id": process_id}
+        kwargs = {
+            "coordinator_address": coordinator,
+            "num_processes": num_processes,
+            "process_id": process_id,
+        }
     else:
         name, n, rank = found
-        where = (f"{name} task {'?' if rank is None else rank} of {n}: waiting for the other "
-                 f"{n - 1} task(s) at the coordinator that {name} names (jax.distributed)")
+        where = (
+            f"{name} task {'?' if rank is None else rank} of {n}: waiting for the other "
+            f"{n - 1} task(s) at the coordinator that {name} names (jax.distributed)"
+        )
         hint = f"does every task of the {name} job step run this command?"
         kwargs = {}
     deadline = max(1, int(timeout_s))
@@ -115,12 +129,17 @@ def initialize(coordinator: str | None = None, num_processes: int = 1, process_i
         print(f"{where} (up to {timeout_s:g} s, --init-timeout)", file=sys.stderr, flush=True)
 
     def give_up():
-        print(f"Error: {where}: not all there after {timeout_s:g} s (--init-timeout); {hint}",
-              file=sys.stderr, flush=True)
+        print(
+            f"Error: {where}: not all there after {timeout_s:g} s (--init-timeout); {hint}",
+            file=sys.stderr,
+            flush=True,
+        )
         os._exit(EXIT_TIMEOUT)  # the native client blocks this thread: nothing else can stop it
 
-    timers = [threading.Timer(min(NOTICE_AFTER_S, timeout_s / 2), notice),
-              threading.Timer(timeout_s, give_up)]
+    timers = [
+        threading.Timer(min(NOTICE_AFTER_S, timeout_s / 2), notice),
+        threading.Timer(timeout_s, give_up),
+    ]
     for t in timers:
         t.daemon = True
         t.start()
@@ -137,8 +156,9 @@ def initialize(coordinator: str | None = None, num_processes: int = 1, process_i
     except (RuntimeError, ValueError) as err:  # a port in use, a bad address
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         who = where.split(":")[0]
-        raise click.ClickException(f"{who}: could not join the run at "
-                                   f"{coordinator or 'the cluster coordinator'}: {first}") from None
+        raise click.ClickException(
+            f"{who}: could not join the run at {coordinator or 'the cluster coordinator'}: {first}"
+        ) from None
     finally:
         for t in timers:
             t.cancel()

@@ -30,8 +30,9 @@ class Axis(NamedTuple):
 
 # The supported ranges of the theory (reachset.SQRT_ESL_RANGE, DAMPING_RANGE; docs/guarantees.md):
 # outside them some constructions lose accuracy, so a grid may not reach beyond them either.
-SQRT_ESL = Axis("--sqrt-esl", f"sqrt(e_SL) in [{_A_LO:g}, {_A_HI:g}]",
-                lambda x: _A_LO <= x <= _A_HI)
+SQRT_ESL = Axis(
+    "--sqrt-esl", f"sqrt(e_SL) in [{_A_LO:g}, {_A_HI:g}]", lambda x: _A_LO <= x <= _A_HI
+)
 DAMPING = Axis("--damping", f"D in [{_D_LO:g}, {_D_HI:g}]", lambda x: _D_LO <= x <= _D_HI)
 
 FORMS = "a comma list like 0.1,0.5,2 or MIN:MAX:N"
@@ -91,6 +92,8 @@ def parse_axis(spec: str, axis: Axis, log: bool = False) -> np.ndarray:
     if ":" in spec:
         return _range(axis, spec, log)
     if log:
-        raise click.UsageError(f"--log-sqrt-esl applies to the range form MIN:MAX:N of "
-                               f"{axis.option}, not to the list {spec!r}")
+        raise click.UsageError(
+            f"--log-sqrt-esl applies to the range form MIN:MAX:N of "
+            f"{axis.option}, not to the list {spec!r}"
+        )
     return _list(axis, spec)

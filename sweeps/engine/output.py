@@ -71,8 +71,10 @@ def output_lock(path):
     try:
         lock.acquire()
     except filelock.Timeout:
-        raise OutputBusy(f"{path} is being written by another process ({lock_holder(path)}); "
-                         f"its lock is {lock_path(path)}") from None
+        raise OutputBusy(
+            f"{path} is being written by another process ({lock_holder(path)}); "
+            f"its lock is {lock_path(path)}"
+        ) from None
     try:
         yield
     finally:
@@ -130,8 +132,9 @@ def provenance(parameters: dict, command_line: str | None = None) -> dict:
     }
 
 
-def write_netcdf(dataset, path, parameters: dict, command_line: str | None = None,
-                 lock: bool = True) -> Path:
+def write_netcdf(
+    dataset, path, parameters: dict, command_line: str | None = None, lock: bool = True
+) -> Path:
     """Write an xarray Dataset to NetCDF atomically (`atomic_path`, locked unless the caller
     holds the lock), with `provenance` merged into its attrs."""
     ds = dataset.copy()

@@ -72,6 +72,7 @@ class SweepError(Exception):
 
 # --- planning ---------------------------------------------------------------------------------
 
+
 def output_format(out: str, fmt: str | None, key: str = "--out") -> str:
     """The format: `fmt` if given (the suffix must fit), else from the suffix of `out`."""
     suffix = Path(out).suffix.lower()
@@ -121,30 +122,36 @@ def prepare(config, out: str | None = None, fmt: str | None = None) -> Plan:
     fmt = output_format(out, fmt or table.format, key)
     n = study.size(spec)
     dims = tuple(study.dims(spec))
-    grid = Grid(dims, dim_sizes(dims, study.coords(spec), n), table.chunk_size
-                or study.chunk_size(spec))
-    return Plan(text, doc, table, study, spec, Path(out), fmt, grid,
-                sweep_config.config_hash(doc))
+    grid = Grid(
+        dims, dim_sizes(dims, study.coords(spec), n), table.chunk_size or study.chunk_size(spec)
+    )
+    return Plan(text, doc, table, study, spec, Path(out), fmt, grid, sweep_config.config_hash(doc))
 
 
 # --- the guards -------------------------------------------------------------------------------
 
+
 def _refuse_version(path: Path, attrs: dict) -> None:
     version = attrs.get("reachset_version")
     if version != reachset.__version__:
-        raise SweepError(f"{path} was written by reachset {version}, this is "
-                         f"{reachset.__version__}: a resume would mix results of two versions; "
-                         "use another --out or delete it")
+        raise SweepError(
+            f"{path} was written by reachset {version}, this is "
+            f"{reachset.__version__}: a resume would mix results of two versions; "
+            "use another --out or delete it"
+        )
 
 
 def _refuse_other(path: Path, attrs: dict | None, plan: Plan, what: str) -> None:
     if attrs is None or "config_hash" not in attrs:
-        raise SweepError(f"{path} exists and is not a {what} of reachset sweep; use another "
-                         "--out or delete it")
+        raise SweepError(
+            f"{path} exists and is not a {what} of reachset sweep; use another --out or delete it"
+        )
     if attrs["config_hash"] != plan.config_hash:
-        raise SweepError(f"{path} holds a sweep of a different config (hash "
-                         f"{attrs['config_hash']}, this config {plan.config_hash}); use another "
-                         "--out or delete it")
+        raise SweepError(
+            f"{path} holds a sweep of a different config (hash "
+            f"{attrs['config_hash']}, this config {plan.config_hash}); use another "
+            "--out or delete it"
+        )
 
 
 def _netcdf_attrs(path: Path) -> dict | None:
@@ -183,8 +190,10 @@ def inspect(plan: Plan, resume: bool) -> str:
         if not bad:
             return "done"
         if not resume:
-            raise SweepError(f"{len(bad)} block(s) of {plan.out} fail their checksum (first: "
-                             f"block {bad[0]}); pass --resume to recompute them")
+            raise SweepError(
+                f"{len(bad)} block(s) of {plan.out} fail their checksum (first: "
+                f"block {bad[0]}); pass --resume to recompute them"
+            )
         _refuse_version(plan.out, attrs)
         return "import"
     path = work.path
@@ -198,17 +207,21 @@ def inspect(plan: Plan, resume: bool) -> str:
             if not bad:
                 return "done"
             if not resume:
-                raise SweepError(f"{len(bad)} block(s) of {path} fail their checksum (first: "
-                                 f"block {bad[0]}); pass --resume to recompute them")
+                raise SweepError(
+                    f"{len(bad)} block(s) of {path} fail their checksum (first: "
+                    f"block {bad[0]}); pass --resume to recompute them"
+                )
         elif not resume:
-            raise SweepError(f"{path} holds an unfinished run of this config; pass --resume "
-                             "to continue it")
+            raise SweepError(
+                f"{path} holds an unfinished run of this config; pass --resume to continue it"
+            )
         _refuse_version(path, attrs)
         return "resume"
     return "new"
 
 
 # --- the run ----------------------------------------------------------------------------------
+
 
 def _process() -> tuple[int, int]:
     import jax
@@ -242,9 +255,15 @@ def _warn(message: str) -> None:
 
 def _attrs(plan: Plan) -> dict:
     study_attrs = getattr(plan.study, "attrs", lambda s: {})(plan.spec)
-    return {"config": plan.text, "config_hash": plan.config_hash, "study": plan.table.kind,
-            "seed": plan.table.seed, "n_points": plan.grid.n_points, **study_attrs,
-            **output.provenance(plan.doc)}
+    return {
+        "config": plan.text,
+        "config_hash": plan.config_hash,
+        "study": plan.table.kind,
+        "seed": plan.table.seed,
+        "n_points": plan.grid.n_points,
+        **study_attrs,
+        **output.provenance(plan.doc),
+    }
 
 
 def _import_netcdf(plan: Plan, store: Store) -> None:
@@ -257,8 +276,10 @@ def _import_netcdf(plan: Plan, store: Store) -> None:
     names = json.loads(attrs["block_variables"])
     variables = getattr(plan.study, "variables", lambda s: {})(plan.spec)
     with xr.open_dataset(plan.out, engine=output.NETCDF_ENGINE, mask_and_scale=False) as ds:
-        flat = {n: ds[n].values.reshape(plan.grid.n_points, *ds[n].shape[len(plan.grid.dims):])
-                for n in names}
+        flat = {
+            n: ds[n].values.reshape(plan.grid.n_points, *ds[n].shape[len(plan.grid.dims) :])
+            for n in names
+        }
     store.create(plan.grid, flat, plan.study.coords(plan.spec), variables, _attrs(plan))
     got = netcdf_digests(plan.out, plan.grid, names)
     for k in range(plan.grid.n_blocks):
@@ -266,13 +287,20 @@ def _import_netcdf(plan: Plan, store: Store) -> None:
         if got[k].hex() == recorded[k]:
             store.write_block(k, {n: v[lo:hi] for n, v in flat.items()})
         else:
-            _warn(f"block {k} (points {lo}..{hi - 1}) of {plan.out} fails its checksum; "
-                  "recomputing it")
+            _warn(
+                f"block {k} (points {lo}..{hi - 1}) of {plan.out} fails its checksum; "
+                "recomputing it"
+            )
 
 
-def run_sweep(config, out: str | None = None, resume: bool = False,
-              progress: bool | None = None, fmt: str | None = None,
-              after_block: Callable[[int], None] | None = None) -> str:
+def run_sweep(
+    config,
+    out: str | None = None,
+    resume: bool = False,
+    progress: bool | None = None,
+    fmt: str | None = None,
+    after_block: Callable[[int], None] | None = None,
+) -> str:
     """Run (or continue) the sweep of `config`; returns a one-line summary.
 
     `after_block(k)` is called after each block is stored (tests use it to stop a run at a
@@ -296,8 +324,10 @@ def run_sweep(config, out: str | None = None, resume: bool = False,
                 shutil.rmtree(store.path)  # left by a run killed after its final write
             if rank == 0 and plan.fmt == "zarr" and not store.consolidated():
                 store.finish({})  # killed while finishing: its metadata are consolidated now
-            return (f"{plan.out} is complete for this config ({plan.grid.n_points} points): "
-                    "nothing to do")
+            return (
+                f"{plan.out} is complete for this config ({plan.grid.n_points} points): "
+                "nothing to do"
+            )
         _barrier("sweep-inspected")
         if rank == 0:
             output.remove_stale_temporaries(plan.out)
@@ -323,8 +353,10 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
         for k, s in status.items():
             if s == "bad":
                 lo, hi, _ = grid.block(k)
-                _warn(f"block {k} (points {lo}..{hi - 1}) of {store.path} fails its checksum; "
-                      "recomputing it")
+                _warn(
+                    f"block {k} (points {lo}..{hi - 1}) of {store.path} fails its checksum; "
+                    "recomputing it"
+                )
         todo = [k for k in mine if status[k] != "ok"]
     size = lambda k: grid.block(k)[1] - grid.block(k)[0]  # noqa: E731
     total, left = sum(map(size, mine)), sum(map(size, todo))
@@ -338,8 +370,15 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
         store.create(grid, first[1], study.coords(spec), variables, _attrs(plan))
     _barrier("sweep-created")
     disable = (None if progress is None else not progress) if rank == 0 else True
-    with tqdm(total=total, initial=total - left, unit="pt", unit_scale=True, desc="sweep",
-              disable=disable, dynamic_ncols=True) as bar:
+    with tqdm(
+        total=total,
+        initial=total - left,
+        unit="pt",
+        unit_scale=True,
+        desc="sweep",
+        disable=disable,
+        dynamic_ncols=True,
+    ) as bar:
         for k in todo:
             results = first[1] if first and first[0] == k else compute(k)
             store.write_block(k, results)
@@ -354,8 +393,10 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
         bad = [k for k, s in store.verify().items() if s != "ok"]
         for k in bad:
             lo, hi, _ = grid.block(k)
-            _warn(f"block {k} (points {lo}..{hi - 1}) of {store.path} fails its checksum at "
-                  "the end; recomputing it")
+            _warn(
+                f"block {k} (points {lo}..{hi - 1}) of {store.path} fails its checksum at "
+                "the end; recomputing it"
+            )
             store.write_block(k, compute(k))
         redone += len(bad)
         if not bad:
@@ -368,17 +409,21 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
     else:
         ds = store.to_dataset()
         digests = store.digests()
-        ds.attrs = {k: (json.dumps(v) if isinstance(v, list) else v)
-                    for k, v in {**ds.attrs, **final}.items()}
+        ds.attrs = {
+            k: (json.dumps(v) if isinstance(v, list) else v)
+            for k, v in {**ds.attrs, **final}.items()
+        }
         ds.attrs["block_sha256"] = json.dumps([bytes(d).hex() for d in digests])
         ds.attrs.pop("complete", None)
         output.write_netcdf(ds, plan.out, plan.doc, lock=False)
         shutil.rmtree(store.path)
     import jax
 
-    message = (f"wrote {plan.out} ({grid.n_points} points in {grid.n_blocks} blocks, "
-               f"{len(todo) + redone} computed now, {n_proc} process(es) x "
-               f"{jax.local_device_count()} device(s))")
+    message = (
+        f"wrote {plan.out} ({grid.n_points} points in {grid.n_blocks} blocks, "
+        f"{len(todo) + redone} computed now, {n_proc} process(es) x "
+        f"{jax.local_device_count()} device(s))"
+    )
     summary = getattr(study, "summary", None)
     if summary is not None:
         with open_output(plan) as ds:

@@ -39,14 +39,27 @@ def states_per_device(n: int, devices: int | None = None) -> int:
 
 def later_windows(v, p, sqrt_esl, delta, j0) -> Solution:
     """Window j0 of the states (v, p) of one joint (the solve of the window driver)."""
-    return batching.evaluate(time_optimal.later_window, v, p, shared=(sqrt_esl, delta, j0),
-                             block_per_device=WINDOW_BLOCK_PER_DEVICE,
-                             max_devices=WINDOW_DEVICES, compiler_options=FAST_COMPILE,
-                             progress=False)
+    return batching.evaluate(
+        time_optimal.later_window,
+        v,
+        p,
+        shared=(sqrt_esl, delta, j0),
+        block_per_device=WINDOW_BLOCK_PER_DEVICE,
+        max_devices=WINDOW_DEVICES,
+        compiler_options=FAST_COMPILE,
+        progress=False,
+    )
 
 
-def solve(problem: str, v, p, sqrt_esl: float, damping: float,
-          block_per_device: int | None = None, progress: bool | None = None) -> Solution:
+def solve(
+    problem: str,
+    v,
+    p,
+    sqrt_esl: float,
+    damping: float,
+    block_per_device: int | None = None,
+    progress: bool | None = None,
+) -> Solution:
     """Solve `problem` ("reach" or "brake") for normalized states (v, p) of one joint.
 
     Returns a Solution of numpy arrays with a leading axis over the states, equal to
@@ -59,10 +72,16 @@ def solve(problem: str, v, p, sqrt_esl: float, damping: float,
     a, delta = float(sqrt_esl), float(sign * damping)
     if progress is None:
         progress = v.size >= PROGRESS_MIN_STATES
-    sol = batching.evaluate(time_optimal.first_window, v, sign * p, shared=(a, delta),
-                            block_per_device=block_per_device or states_per_device(v.size),
-                            compiler_options=FAST_COMPILE, progress=progress,
-                            desc=f"solving ({problem})")
+    sol = batching.evaluate(
+        time_optimal.first_window,
+        v,
+        sign * p,
+        shared=(a, delta),
+        block_per_device=block_per_device or states_per_device(v.size),
+        compiler_options=FAST_COMPILE,
+        progress=progress,
+        desc=f"solving ({problem})",
+    )
     # states needing > J half periods: the host-side window driver on the same layer
     sol = time_optimal.widen_batch(sol, v, sign * p, a, delta, later_windows)
     if problem == "reach":

@@ -56,7 +56,7 @@ class Grid(NamedTuple):
     def split(self) -> int:
         """The dim that is cut: the first whose trailing dims hold at most chunk_size points."""
         for j in range(len(self.shape)):
-            if math.prod(self.shape[j + 1:]) <= self.chunk_size:
+            if math.prod(self.shape[j + 1 :]) <= self.chunk_size:
                 return j
         return max(0, len(self.shape) - 1)
 
@@ -66,7 +66,7 @@ class Grid(NamedTuple):
         if not self.shape:
             return 1
         j = self.split
-        return max(1, min(self.shape[j], self.chunk_size // math.prod(self.shape[j + 1:])))
+        return max(1, min(self.shape[j], self.chunk_size // math.prod(self.shape[j + 1 :])))
 
     @property
     def chunks(self) -> tuple:
@@ -74,7 +74,7 @@ class Grid(NamedTuple):
         if not self.shape:
             return ()
         j = self.split
-        return (1,) * j + (self.rows,) + tuple(self.shape[j + 1:])
+        return (1,) * j + (self.rows,) + tuple(self.shape[j + 1 :])
 
     @property
     def _segments(self) -> int:
@@ -84,7 +84,7 @@ class Grid(NamedTuple):
     def n_blocks(self) -> int:
         if not self.shape:
             return 1
-        return math.prod(self.shape[:self.split]) * self._segments
+        return math.prod(self.shape[: self.split]) * self._segments
 
     def block(self, k: int) -> tuple[int, int, tuple]:
         """(lo, hi, region) of block k: flat indices lo..hi-1 and the slices over the dims."""
@@ -96,11 +96,14 @@ class Grid(NamedTuple):
         prefix, seg = divmod(k, self._segments)
         start = seg * rows
         count = min(rows, self.shape[j] - start)
-        trailing = math.prod(self.shape[j + 1:])
+        trailing = math.prod(self.shape[j + 1 :])
         lo = (prefix * self.shape[j] + start) * trailing
         lead = np.unravel_index(prefix, self.shape[:j]) if j else ()
-        region = (tuple(slice(int(i), int(i) + 1) for i in lead) + (slice(start, start + count),)
-                  + (slice(None),) * (len(self.shape) - j - 1))
+        region = (
+            tuple(slice(int(i), int(i) + 1) for i in lead)
+            + (slice(start, start + count),)
+            + (slice(None),) * (len(self.shape) - j - 1)
+        )
         return lo, lo + count * trailing, region
 
     def block_shape(self, k: int) -> tuple:
@@ -113,8 +116,14 @@ def block_digest(arrays: dict) -> bytes:
     h = hashlib.sha256()
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
-        h.update(name.encode() + b"\0" + a.dtype.str.encode() + b"\0"
-                 + json.dumps(a.shape).encode() + b"\0")
+        h.update(
+            name.encode()
+            + b"\0"
+            + a.dtype.str.encode()
+            + b"\0"
+            + json.dumps(a.shape).encode()
+            + b"\0"
+        )
         h.update(a.view(np.uint8).reshape(-1) if a.size else b"")
     return h.digest()
 
@@ -245,27 +254,47 @@ class Store:
             extra, var_attrs = variables.get(name, ((), {}))
             extra = tuple(extra)
             if value.ndim - 1 != len(extra):
-                raise ValueError(f"study result {name!r} has shape {value.shape}, expected "
-                                 f"(points, {', '.join(extra)})")
+                raise ValueError(
+                    f"study result {name!r} has shape {value.shape}, expected "
+                    f"(points, {', '.join(extra)})"
+                )
             shape = grid.shape + value.shape[1:]
             chunks = grid.chunks + value.shape[1:]
-            data[name] = ((*grid.dims, *extra), da.zeros(shape, dtype=value.dtype, chunks=chunks),
-                          var_attrs)
+            data[name] = (
+                (*grid.dims, *extra),
+                da.zeros(shape, dtype=value.dtype, chunks=chunks),
+                var_attrs,
+            )
         coords = {n: _plain(c) for n, c in coords.items()}
-        ds = xr.Dataset(data, coords=coords, attrs={
-            **attrs, "sweep_dims": list(grid.dims), "sweep_shape": list(grid.shape),
-            "chunk_size": grid.chunk_size, "n_blocks": grid.n_blocks,
-            "block_variables": sorted(first), "complete": 0})
+        ds = xr.Dataset(
+            data,
+            coords=coords,
+            attrs={
+                **attrs,
+                "sweep_dims": list(grid.dims),
+                "sweep_shape": list(grid.shape),
+                "chunk_size": grid.chunk_size,
+                "n_blocks": grid.n_blocks,
+                "block_variables": sorted(first),
+                "complete": 0,
+            },
+        )
         if self.path.exists():
             shutil.rmtree(self.path)
         ds.to_zarr(self.path, mode="w-", compute=False, consolidated=False, zarr_format=3)
         self._attrs = None
         group = self._group("r+")
         blocks = group.create_group(BLOCKS_GROUP)
-        blocks.attrs["about"] = ("sha256 of each block's bytes (sweeps.engine.store.block_digest);"
-                                 " zeros: not written")
-        blocks.create_array(DIGEST, shape=(grid.n_blocks, DIGEST_SIZE), dtype="uint8",
-                            chunks=(1, DIGEST_SIZE), fill_value=0)
+        blocks.attrs["about"] = (
+            "sha256 of each block's bytes (sweeps.engine.store.block_digest); zeros: not written"
+        )
+        blocks.create_array(
+            DIGEST,
+            shape=(grid.n_blocks, DIGEST_SIZE),
+            dtype="uint8",
+            chunks=(1, DIGEST_SIZE),
+            fill_value=0,
+        )
 
     def write_block(self, k: int, results: dict, group=None) -> None:
         """Write block k's results (each of shape (hi - lo, *extra)) into its region, then its
@@ -281,12 +310,15 @@ class Store:
         for name in names:
             arr = group[name]
             value = np.asarray(results[name])
-            if value.shape[:1] != (hi - lo,) or value.shape[1:] != arr.shape[len(shape):]:
-                raise ValueError(f"study result {name!r} has shape {value.shape}, expected "
-                                 f"({hi - lo}, {', '.join(map(str, arr.shape[len(shape):]))})")
+            if value.shape[:1] != (hi - lo,) or value.shape[1:] != arr.shape[len(shape) :]:
+                raise ValueError(
+                    f"study result {name!r} has shape {value.shape}, expected "
+                    f"({hi - lo}, {', '.join(map(str, arr.shape[len(shape) :]))})"
+                )
             if value.dtype != arr.dtype:
-                raise ValueError(f"study result {name!r} is {value.dtype}, the store holds "
-                                 f"{arr.dtype}")
+                raise ValueError(
+                    f"study result {name!r} is {value.dtype}, the store holds {arr.dtype}"
+                )
             value = value.reshape(shape + value.shape[1:])
             arr[region + (slice(None),) * (arr.ndim - len(region))] = value
             arrays[name] = value
@@ -330,8 +362,11 @@ class Store:
     def to_dataset(self):
         """The whole store in memory, strings as numpy unicode (for NetCDF)."""
         ds = self.open().load()
-        strings = {name: (ds[name].dims, np.array(ds[name].values.tolist(), dtype=str))
-                   for name in ds.variables if ds[name].dtype.kind in "OT"}
+        strings = {
+            name: (ds[name].dims, np.array(ds[name].values.tolist(), dtype=str))
+            for name in ds.variables
+            if ds[name].dtype.kind in "OT"
+        }
         coords = {n: v for n, v in strings.items() if n in ds.coords}
         ds = ds.assign_coords(coords)
         for name, value in strings.items():

@@ -68,8 +68,16 @@ from sweeps.engine.config import (
 AXES = {"stiffness": POSITIVE, "velocity_limit_scale": POSITIVE, "joint_damping": NONNEGATIVE}
 DEFAULTS = {"stiffness": lwr4.STIFFNESS, "velocity_limit_scale": 1.0, "joint_damping": 0.0}
 ALL_CONTROLLERS = CONTROLLERS  # the registry, live: a registered controller is a study choice
-SCENARIO_KEYS = ("per_cell", "push", "push_start", "push_duration", "activation_time",
-                 "horizon", "block", "gravity")
+SCENARIO_KEYS = (
+    "per_cell",
+    "push",
+    "push_start",
+    "push_duration",
+    "activation_time",
+    "horizon",
+    "block",
+    "gravity",
+)
 STUDY_KEYS = ("controllers", "lp_bound", "lp_rest_every", "lp_threads")
 PUSH_SAMPLE = 32  # scenarios drawn at parse time to check push.min against lwr4.max_push
 
@@ -102,20 +110,37 @@ class BrakingSpec(NamedTuple):
 
 # --- config ------------------------------------------------------------------------------------
 
+
 def _scenarios(table: dict) -> dict:
     p = "scenarios"
     check_keys(table, SCENARIO_KEYS, p)
     pos = {"check": lambda x: 0 < x < math.inf, "why": "must be > 0 and finite"}
     nonneg = {"check": lambda x: 0 <= x < math.inf, "why": "must be >= 0 and finite"}
-    out = {"per_cell": get(table, "per_cell", int, p, default=100, check=lambda n: 1 <= n <= 10**6,
-                           why="must be from 1 to 10^6"),
-           "push_start": get(table, "push_start", "number", p, default=0.05, **nonneg),
-           "push_duration": get(table, "push_duration", "number", p, default=0.02, **pos),
-           "activation_time": get(table, "activation_time", "number", p, default=0.3, **pos),
-           "horizon": get(table, "horizon", "number", p, default=1.5, **pos),
-           "block": get(table, "block", int, p, default=128, check=lambda b: 1 <= b <= 4096,
-                        why="must be from 1 to 4096"),
-           "gravity": get(table, "gravity", bool, p, default=True)}
+    out = {
+        "per_cell": get(
+            table,
+            "per_cell",
+            int,
+            p,
+            default=100,
+            check=lambda n: 1 <= n <= 10**6,
+            why="must be from 1 to 10^6",
+        ),
+        "push_start": get(table, "push_start", "number", p, default=0.05, **nonneg),
+        "push_duration": get(table, "push_duration", "number", p, default=0.02, **pos),
+        "activation_time": get(table, "activation_time", "number", p, default=0.3, **pos),
+        "horizon": get(table, "horizon", "number", p, default=1.5, **pos),
+        "block": get(
+            table,
+            "block",
+            int,
+            p,
+            default=128,
+            check=lambda b: 1 <= b <= 4096,
+            why="must be from 1 to 4096",
+        ),
+        "gravity": get(table, "gravity", bool, p, default=True),
+    }
     push = get(table, "push", (dict, float, int), p, default={"min": 1.0, "max": 5.0})
     if isinstance(push, dict):
         check_keys(push, ("min", "max"), f"{p}.push")
@@ -129,48 +154,86 @@ def _scenarios(table: dict) -> dict:
         raise ConfigError(f"{p}.push", "the push must not be 0 (nothing to brake)")
     out |= {"push_min": lo, "push_max": hi}
     if out["push_start"] + out["push_duration"] > out["activation_time"]:
-        raise ConfigError(f"{p}.activation_time", "must be after the push ends (push_start + "
-                          f"push_duration = {out['push_start'] + out['push_duration']:g} s), "
-                          f"got {out['activation_time']:g}")
+        raise ConfigError(
+            f"{p}.activation_time",
+            "must be after the push ends (push_start + "
+            f"push_duration = {out['push_start'] + out['push_duration']:g} s), "
+            f"got {out['activation_time']:g}",
+        )
     if out["push_duration"] < lwr4.DT:
-        raise ConfigError(f"{p}.push_duration", f"must be at least one step ({lwr4.DT:g} s), "
-                          f"got {out['push_duration']!r}")
+        raise ConfigError(
+            f"{p}.push_duration",
+            f"must be at least one step ({lwr4.DT:g} s), got {out['push_duration']!r}",
+        )
     for key in ("activation_time", "horizon"):
         steps = out[key] / lwr4.DT
         if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            raise ConfigError(f"{p}.{key}", f"must be a whole number of {lwr4.DT * 1e3:g} ms "
-                              f"steps, got {out[key]!r}")
+            raise ConfigError(
+                f"{p}.{key}",
+                f"must be a whole number of {lwr4.DT * 1e3:g} ms steps, got {out[key]!r}",
+            )
     if round((out["activation_time"] + out["horizon"]) / lwr4.DT) > lwr4.MAX_STEPS:
-        raise ConfigError(f"{p}.horizon", f"activation_time + horizon must be at most "
-                          f"{lwr4.MAX_STEPS * lwr4.DT:g} s")
+        raise ConfigError(
+            f"{p}.horizon",
+            f"activation_time + horizon must be at most {lwr4.MAX_STEPS * lwr4.DT:g} s",
+        )
     return out
 
 
 def _study(table: dict) -> dict:
     p = "study"
     check_keys(table, STUDY_KEYS, p)
-    controllers = get(table, "controllers", list, p, default=list(CONTROLLERS), check=bool,
-                      why="must not be empty")
+    controllers = get(
+        table,
+        "controllers",
+        list,
+        p,
+        default=list(CONTROLLERS),
+        check=bool,
+        why="must not be empty",
+    )
     for i, c in enumerate(controllers):
         if not isinstance(c, str) or c not in CONTROLLERS:
-            raise ConfigError(f"{p}.controllers[{i}]", f"unknown controller {c!r}; choose from "
-                              f"{', '.join(CONTROLLERS)}")
+            raise ConfigError(
+                f"{p}.controllers[{i}]",
+                f"unknown controller {c!r}; choose from {', '.join(CONTROLLERS)}",
+            )
     if len(set(controllers)) != len(controllers):
         raise ConfigError(f"{p}.controllers", "lists a controller twice")
-    return {"controllers": tuple(controllers),
-            "lp_bound": get(table, "lp_bound", bool, p, default=True),
-            "lp_rest_every": get(table, "lp_rest_every", int, p, default=0,
-                                 check=lambda n: 0 <= n <= 10**9, why="must be >= 0"),
-            "lp_threads": get(table, "lp_threads", int, p, default=2,
-                              check=lambda n: 1 <= n <= 64, why="must be from 1 to 64")}
+    return {
+        "controllers": tuple(controllers),
+        "lp_bound": get(table, "lp_bound", bool, p, default=True),
+        "lp_rest_every": get(
+            table,
+            "lp_rest_every",
+            int,
+            p,
+            default=0,
+            check=lambda n: 0 <= n <= 10**9,
+            why="must be >= 0",
+        ),
+        "lp_threads": get(
+            table,
+            "lp_threads",
+            int,
+            p,
+            default=2,
+            check=lambda n: 1 <= n <= 64,
+            why="must be from 1 to 64",
+        ),
+    }
 
 
 def _check_stiffness(axes: Axes) -> None:
     """Refuse stiffness/damping beyond the step-stability limit (``lwr4.step_number`` at HOME;
     it varies by < 3 % over the configurations the study draws)."""
+
     def values(name):
-        return (np.asarray(axes.values[name], dtype=float) if name in axes.names
-                else np.array([DEFAULTS[name]]))
+        return (
+            np.asarray(axes.values[name], dtype=float)
+            if name in axes.names
+            else np.array([DEFAULTS[name]])
+        )
 
     k, c = values("stiffness"), values("joint_damping")
     worst_k, worst_c = float(k.max()), float(c.max())
@@ -179,14 +242,20 @@ def _check_stiffness(axes: Axes) -> None:
         return
     if worst_c > 0 and float(lwr4.step_number(lwr4.HOME, worst_k)) <= lwr4.MAX_OMEGA_DT:
         d_max = float(lwr4.max_stable_damping(lwr4.HOME, worst_k))
-        raise ConfigError("axes.joint_damping", f"{worst_c:g} Nms/rad at stiffness {worst_k:g} "
-                          f"gives the arm's fastest mode a step number {h:.2f} > "
-                          f"{lwr4.MAX_OMEGA_DT} (the {lwr4.DT:g} s step diverges); use "
-                          f"joint_damping <= {d_max:.3g}")
+        raise ConfigError(
+            "axes.joint_damping",
+            f"{worst_c:g} Nms/rad at stiffness {worst_k:g} "
+            f"gives the arm's fastest mode a step number {h:.2f} > "
+            f"{lwr4.MAX_OMEGA_DT} (the {lwr4.DT:g} s step diverges); use "
+            f"joint_damping <= {d_max:.3g}",
+        )
     k_max = float(lwr4.max_stable_stiffness(lwr4.HOME, worst_c / worst_k))
-    raise ConfigError("axes.stiffness", f"the arm's fastest mode at {worst_k:g} Nm/rad has omega "
-                      f"dt = {h:.2f} with dt = {lwr4.DT} s (at most {lwr4.MAX_OMEGA_DT} for the "
-                      f"1 ms step); use stiffness <= {k_max:.0f}")
+    raise ConfigError(
+        "axes.stiffness",
+        f"the arm's fastest mode at {worst_k:g} Nm/rad has omega "
+        f"dt = {h:.2f} with dt = {lwr4.DT} s (at most {lwr4.MAX_OMEGA_DT} for the "
+        f"1 ms step); use stiffness <= {k_max:.0f}",
+    )
 
 
 def _check_push(spec: "BrakingSpec") -> None:
@@ -198,17 +267,24 @@ def _check_push(spec: "BrakingSpec") -> None:
     drawn = [draw(spec.seed, int(i), 1.0, 1.0) for i in index]
     q0 = np.array([d[0] for d in drawn])
     direction = np.array([d[1] for d in drawn])
-    ks = (np.asarray(spec.axes.values["stiffness"], dtype=float)
-          if "stiffness" in spec.axes.names else np.array([DEFAULTS["stiffness"]]))
+    ks = (
+        np.asarray(spec.axes.values["stiffness"], dtype=float)
+        if "stiffness" in spec.axes.names
+        else np.array([DEFAULTS["stiffness"]])
+    )
     bound = max(float(np.max(lwr4.max_push(q0, direction, k, spec.push_duration))) for k in ks)
     if spec.push_min > bound:
-        raise ConfigError("scenarios.push", f"min = {spec.push_min:g} N s is certain to leave the "
-                          f"model's valid range (|phi| <= {lwr4.PHI_MAX:.4g} rad, |qdot| <= "
-                          f"{lwr4.QDOT_MAX:g} rad/s) at every scenario; allowed: push.min <= "
-                          f"{bound:.4g} N s at push_duration {spec.push_duration:g} s")
+        raise ConfigError(
+            "scenarios.push",
+            f"min = {spec.push_min:g} N s is certain to leave the "
+            f"model's valid range (|phi| <= {lwr4.PHI_MAX:.4g} rad, |qdot| <= "
+            f"{lwr4.QDOT_MAX:g} rad/s) at every scenario; allowed: push.min <= "
+            f"{bound:.4g} N s at push_duration {spec.push_duration:g} s",
+        )
 
 
 # --- scenarios ---------------------------------------------------------------------------------
+
 
 def _axis_values(spec: BrakingSpec, index: np.ndarray) -> dict:
     """stiffness, velocity_limit_scale, joint_damping at flat points `index` (any order)."""
@@ -236,8 +312,12 @@ def scenario_arrays(spec: BrakingSpec, index: np.ndarray) -> dict:
     joint_damping."""
     drawn = [draw(spec.seed, int(i), spec.push_min, spec.push_max) for i in index]
     ax = _axis_values(spec, index)
-    return {"q0": np.array([d[0] for d in drawn]), "push": np.array([d[1] for d in drawn]),
-            **ax, "u_max": ax["velocity_limit_scale"][:, None] * lwr4.velocity_limits()[None, :]}
+    return {
+        "q0": np.array([d[0] for d in drawn]),
+        "push": np.array([d[1] for d in drawn]),
+        **ax,
+        "u_max": ax["velocity_limit_scale"][:, None] * lwr4.velocity_limits()[None, :],
+    }
 
 
 def scenarios_of(spec_like, arrays: dict):
@@ -245,17 +325,24 @@ def scenarios_of(spec_like, arrays: dict):
     from nbody.scenario import Scenario
 
     n = arrays["q0"].shape[0]
-    full = lambda x: np.broadcast_to(np.asarray(x, dtype=float)[:, None],  # noqa: E731
-                                     (n, lwr4.N_JOINTS))
-    return Scenario(np.asarray(arrays["q0"], dtype=float), np.asarray(arrays["push"], dtype=float),
-                    full(arrays["stiffness"]), full(arrays["joint_damping"]),
-                    np.asarray(arrays["u_max"], dtype=float),
-                    np.full(n, float(spec_like.activation_time)),
-                    np.full(n, float(spec_like.push_start)),
-                    np.full(n, float(spec_like.push_duration)))
+    full = lambda x: np.broadcast_to(  # noqa: E731
+        np.asarray(x, dtype=float)[:, None],
+        (n, lwr4.N_JOINTS),
+    )
+    return Scenario(
+        np.asarray(arrays["q0"], dtype=float),
+        np.asarray(arrays["push"], dtype=float),
+        full(arrays["stiffness"]),
+        full(arrays["joint_damping"]),
+        np.asarray(arrays["u_max"], dtype=float),
+        np.full(n, float(spec_like.activation_time)),
+        np.full(n, float(spec_like.push_start)),
+        np.full(n, float(spec_like.push_duration)),
+    )
 
 
 # --- simulation --------------------------------------------------------------------------------
+
 
 @cache
 def _mjx_model(gravity: bool):
@@ -273,22 +360,30 @@ def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
     from nbody.braking_metrics import braking_time, run_status
 
     before = jnp.arange(traj.qdot_peak.shape[0]) < k_activation
-    peaks = (jnp.max(jnp.where(before, traj.qdot_peak, 0.0)),
-             jnp.max(jnp.where(before, traj.phi_peak, 0.0)))
+    peaks = (
+        jnp.max(jnp.where(before, traj.qdot_peak, 0.0)),
+        jnp.max(jnp.where(before, traj.phi_peak, 0.0)),
+    )
     at = k_activation // record_every
     settle = braking_time(traj.qdot_peak, traj.phi_peak, k_activation * dt, dt, peaks=peaks)
     status, time = run_status(settle, traj.qdot_peak, traj.phi_peak, peaks)
-    return {"braking_time": time, "status": status,
-            "qdot_peak": peaks[0], "phi_peak": peaks[1],
-            "max_motor_velocity_ratio": jnp.max(traj.ratio),
-            "max_command_excess": jnp.max(traj.excess),
-            "q_activation": traj.q[at], "qdot_activation": traj.qdot[at],
-            "phi_activation": traj.theta_d[at] - traj.q[at]}
+    return {
+        "braking_time": time,
+        "status": status,
+        "qdot_peak": peaks[0],
+        "phi_peak": peaks[1],
+        "max_motor_velocity_ratio": jnp.max(traj.ratio),
+        "max_command_excess": jnp.max(traj.excess),
+        "q_activation": traj.q[at],
+        "qdot_activation": traj.qdot[at],
+        "phi_activation": traj.theta_d[at] - traj.q[at],
+    }
 
 
 @cache
-def point_function(controller: str, n_steps: int, k_activation: int, gravity: bool,
-                   traced_gain: bool = False):
+def point_function(
+    controller: str, n_steps: int, k_activation: int, gravity: bool, traced_gain: bool = False
+):
     """One scenario's run as a function of its Scenario's scalars (``nbody.scenario``), for
     ``sweeps.engine.batching``; cached, so each (controller, shape) compiles once. With
     ``traced_gain`` it takes the damping-injection zeta as a last (shared) argument."""
@@ -302,8 +397,15 @@ def point_function(controller: str, n_steps: int, k_activation: int, gravity: bo
     def one(*args):
         sc = scenario_from_scalars(*args[:N_COLUMNS])
         gain = args[N_COLUMNS] if traced_gain else None
-        traj = rollout(mx, sc, controller=controller, feedback=brake_feedback, n_steps=n_steps,
-                       record_every=record, damping_gain=gain)
+        traj = rollout(
+            mx,
+            sc,
+            controller=controller,
+            feedback=brake_feedback,
+            n_steps=n_steps,
+            record_every=record,
+            damping_gain=gain,
+        )
         return run_summary(traj, k_activation, record, lwr4.DT)
 
     return one
@@ -344,8 +446,9 @@ def evaluate(fn, cols, block: int) -> dict:
     A point's result depends on the block size only, so both give the same bits."""
     from sweeps.engine import batching
 
-    return batching.evaluate(fn, *cols, block_per_device=block, progress=False,
-                             max_devices=_max_devices())
+    return batching.evaluate(
+        fn, *cols, block_per_device=block, progress=False, max_devices=_max_devices()
+    )
 
 
 def compile_runners(spec: "BrakingSpec") -> float:
@@ -361,8 +464,9 @@ def compile_runners(spec: "BrakingSpec") -> float:
     cols = [np.float64(0.0)] * N_COLUMNS
 
     def one(c):
-        batching.compiled(_fn(spec, c), *cols, block_per_device=spec.block,
-                          max_devices=_max_devices())
+        batching.compiled(
+            _fn(spec, c), *cols, block_per_device=spec.block, max_devices=_max_devices()
+        )
 
     with ThreadPoolExecutor(len(spec.controllers)) as pool:
         list(pool.map(one, spec.controllers))
@@ -370,6 +474,7 @@ def compile_runners(spec: "BrakingSpec") -> float:
 
 
 # --- LP bound ----------------------------------------------------------------------------------
+
 
 @cache
 def _decoupled_time():
@@ -380,31 +485,45 @@ def _decoupled_time():
     return jax.jit(decoupled_braking_time)
 
 
-def lp_point(q_a, qdot_a, phi_a, stiffness, joint_damping, u_max, tol_qdot, tol_phi, hint,
-             t_max, gravity, rest):
+def lp_point(
+    q_a,
+    qdot_a,
+    phi_a,
+    stiffness,
+    joint_damping,
+    u_max,
+    tol_qdot,
+    tol_phi,
+    hint,
+    t_max,
+    gravity,
+    rest,
+):
     """(bound [s], LPs, rest time [s] or nan, decoupled optimum [s]) of one scenario, with M
     from MuJoCo at q_a: the LP to the 1 % box, with `rest` also to exact rest, and the
     decoupled problem's optimum (``nbody.decoupled_time``; nan with joint damping)."""
     from nbody import lp_bound
 
     nan = math.nan
-    if not (np.all(np.isfinite(q_a)) and np.all(np.isfinite(qdot_a))
-            and np.all(np.isfinite(phi_a))):
+    if not (
+        np.all(np.isfinite(q_a)) and np.all(np.isfinite(qdot_a)) and np.all(np.isfinite(phi_a))
+    ):
         return nan, 0, nan, nan  # the run diverged before activation: no state to bound
     M = lwr4.mass_matrix(q_a, _native_model(gravity))
     n = lwr4.N_JOINTS
     args = (M, np.full(n, stiffness), np.full(n, joint_damping), u_max, qdot_a, phi_a, lwr4.DT)
     stats: dict = {}
-    bound = lp_bound.braking_bound(*args, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max,
-                                   t_hint=hint, stats=stats)
+    bound = lp_bound.braking_bound(
+        *args, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max, t_hint=hint, stats=stats
+    )
     t_rest = math.nan
     if rest:
-        t_rest = lp_bound.braking_bound(*args, t_max=t_max,
-                                        t_hint=bound if math.isfinite(bound) else None)
+        t_rest = lp_bound.braking_bound(
+            *args, t_max=t_max, t_hint=bound if math.isfinite(bound) else None
+        )
     t_dec = math.nan
     if joint_damping == 0.0:
-        t_dec = float(_decoupled_time()(M, np.full(n, stiffness), np.asarray(u_max), qdot_a,
-                                        phi_a))
+        t_dec = float(_decoupled_time()(M, np.full(n, stiffness), np.asarray(u_max), qdot_a, phi_a))
     return bound, stats.get("lps", 0), t_rest, t_dec
 
 
@@ -414,6 +533,7 @@ def _native_model(gravity: bool):
 
 
 # --- the study ---------------------------------------------------------------------------------
+
 
 class BrakingStudy:
     """n-DOF braking scenarios x controllers, with the LP bound (see the module docstring)."""
@@ -440,7 +560,8 @@ class BrakingStudy:
             "replicate": ("replicate", np.arange(spec.per_cell, dtype=np.int32)),
             "controller": ("controller", np.array(spec.controllers)),
             "joint": ("joint", np.arange(1, 8, dtype=np.int32)),
-            "axis": ("axis", np.array(["x", "y", "z"]))}
+            "axis": ("axis", np.array(["x", "y", "z"])),
+        }
 
     def chunk_size(self, spec: BrakingSpec) -> int:
         return 2 * spec.block
@@ -451,39 +572,72 @@ class BrakingStudy:
     def variables(self, spec: BrakingSpec) -> dict:
         c, j = ("controller",), ("joint",)
         return {
-            "braking_time": (c, {"units": "s", "long_name": "time after activation until all "
-                                 "|qdot|, |phi| stay below 1% of their pre-activation peaks; "
-                                 "inf: not within the horizon; NaN: diverged; 0: at rest "
-                                 "(see status)"}),
+            "braking_time": (
+                c,
+                {
+                    "units": "s",
+                    "long_name": "time after activation until all "
+                    "|qdot|, |phi| stay below 1% of their pre-activation peaks; "
+                    "inf: not within the horizon; NaN: diverged; 0: at rest "
+                    "(see status)",
+                },
+            ),
             "status": (c, status_attrs()),
             "gap": (c, {"units": "1", "long_name": "braking_time / lp_bound"}),
             "max_motor_velocity_ratio": (c, {"units": "1"}),
-            "max_command_excess": (c, {"units": "1", "long_name": "max |u_i|/u_max,i - 1 before "
-                                       "the safety clip"}),
-            "lp_bound": ((), {"units": "s", "long_name": "coupled linearized optimum: least time "
-                              "into the 1% box, exact-ZOH LP at activation (nbody.lp_bound)"}),
-            "lp_rest": ((), {"units": "s", "long_name": "the same LP to exact rest (NaN: not "
-                             "computed; see study.lp_rest_every)"}),
-            "decoupled_optimum": ((), {"units": "s", "long_name": "exact-rest optimum of the "
-                                       "paper's decoupled problem at activation (modal box of "
-                                       "Algorithm 1, per-mode time-optimal; "
-                                       "nbody.decoupled_time)"}),
+            "max_command_excess": (
+                c,
+                {"units": "1", "long_name": "max |u_i|/u_max,i - 1 before the safety clip"},
+            ),
+            "lp_bound": (
+                (),
+                {
+                    "units": "s",
+                    "long_name": "coupled linearized optimum: least time "
+                    "into the 1% box, exact-ZOH LP at activation (nbody.lp_bound)",
+                },
+            ),
+            "lp_rest": (
+                (),
+                {
+                    "units": "s",
+                    "long_name": "the same LP to exact rest (NaN: not "
+                    "computed; see study.lp_rest_every)",
+                },
+            ),
+            "decoupled_optimum": (
+                (),
+                {
+                    "units": "s",
+                    "long_name": "exact-rest optimum of the "
+                    "paper's decoupled problem at activation (modal box of "
+                    "Algorithm 1, per-mode time-optimal; "
+                    "nbody.decoupled_time)",
+                },
+            ),
             "lp_solves": ((), {"units": "1"}),
-            "q0": (j, {"units": "rad"}), "push": (("axis",), {"units": "N s"}),
-            "q_activation": (j, {"units": "rad"}), "qdot_activation": (j, {"units": "rad/s"}),
+            "q0": (j, {"units": "rad"}),
+            "push": (("axis",), {"units": "N s"}),
+            "q_activation": (j, {"units": "rad"}),
+            "qdot_activation": (j, {"units": "rad/s"}),
             "phi_activation": (j, {"units": "rad"}),
-            "qdot_peak": ((), {"units": "rad/s", "long_name": "max_i,t |qdot_i| before "
-                               "activation"}),
+            "qdot_peak": (
+                (),
+                {"units": "rad/s", "long_name": "max_i,t |qdot_i| before activation"},
+            ),
             "phi_peak": ((), {"units": "rad", "long_name": "max_i,t |phi_i| before activation"}),
         }
 
     def attrs(self, spec: BrakingSpec) -> dict:
         from nbody import damping
 
-        return {"model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
-                "dt": lwr4.DT, "damping_injection_zeta": str(damping.TUNED_ZETA),
-                "feedback": "reachset.feedback.brake_feedback",
-                "braked_fraction": BRAKED_FRACTION}
+        return {
+            "model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
+            "dt": lwr4.DT,
+            "damping_injection_zeta": str(damping.TUNED_ZETA),
+            "feedback": "reachset.feedback.brake_feedback",
+            "braked_fraction": BRAKED_FRACTION,
+        }
 
     def summary(self, spec: BrakingSpec, ds) -> str:
         """Runs per status and controller of a finished study (``status_report``), for the
@@ -502,18 +656,26 @@ class BrakingStudy:
         parts = []
         with ThreadPoolExecutor(spec.lp_threads) as pool:
             for start in range(first * b, last * b, group):
-                parts.append(self._block(spec, np.arange(start, min(start + group, last * b)),
-                                         pool))
+                parts.append(
+                    self._block(spec, np.arange(start, min(start + group, last * b)), pool)
+                )
             for p in parts:
                 lp = p.pop("lp")
                 n = p["q0"].shape[0]
                 nan = np.full(n, np.nan)
-                bound, solves, rest, dec = (lp.result() if lp else
-                                            (nan, np.zeros(n, np.int32), nan, nan))
-                p |= {"lp_bound": bound, "lp_solves": solves, "lp_rest": rest,
-                      "decoupled_optimum": dec}
-        out = {n: np.concatenate([p[n] for p in parts])[lo - first * b:hi - first * b]
-               for n in parts[0]}
+                bound, solves, rest, dec = (
+                    lp.result() if lp else (nan, np.zeros(n, np.int32), nan, nan)
+                )
+                p |= {
+                    "lp_bound": bound,
+                    "lp_solves": solves,
+                    "lp_rest": rest,
+                    "decoupled_optimum": dec,
+                }
+        out = {
+            n: np.concatenate([p[n] for p in parts])[lo - first * b : hi - first * b]
+            for n in parts[0]
+        }
         with np.errstate(divide="ignore", invalid="ignore"):
             out["gap"] = out["braking_time"] / out["lp_bound"][:, None]
         return out
@@ -531,12 +693,24 @@ class BrakingStudy:
             return np.stack([runs[c][name] for c in spec.controllers], axis=1)
 
         times = stack("braking_time")
-        out = {"braking_time": times, "status": stack("status").astype(np.int8),
-               "max_motor_velocity_ratio": stack("max_motor_velocity_ratio"),
-               "max_command_excess": stack("max_command_excess"),
-               "q0": arrays["q0"], "push": arrays["push"],
-               **{n: ref[n] for n in ("q_activation", "qdot_activation", "phi_activation",
-                                      "qdot_peak", "phi_peak")}}
+        out = {
+            "braking_time": times,
+            "status": stack("status").astype(np.int8),
+            "max_motor_velocity_ratio": stack("max_motor_velocity_ratio"),
+            "max_command_excess": stack("max_command_excess"),
+            "q0": arrays["q0"],
+            "push": arrays["push"],
+            **{
+                n: ref[n]
+                for n in (
+                    "q_activation",
+                    "qdot_activation",
+                    "phi_activation",
+                    "qdot_peak",
+                    "phi_peak",
+                )
+            },
+        }
         out["lp"] = _LpBlock(spec, index, arrays, ref, times, pool) if spec.lp_bound else None
         return out
 
@@ -547,8 +721,9 @@ def status_report(ds) -> str:
     lines = []
     for c in ds.controller.values:
         counts = status_counts(ds.status.sel(controller=c).values)
-        lines.append(f"{c}: " + ", ".join(f"{n} {name.replace('_', ' ')}"
-                                          for name, n in counts.items()))
+        lines.append(
+            f"{c}: " + ", ".join(f"{n} {name.replace('_', ' ')}" for name, n in counts.items())
+        )
     return "\n".join(lines)
 
 
@@ -560,16 +735,30 @@ class _LpBlock:
     def __init__(self, spec, index, arrays, ref, times, pool):
         # the fastest controller: the LP search starts there (a diverged run's NaN is no hint)
         hints = np.where(np.isnan(times), np.inf, times).min(axis=1)
-        self.futures = [pool.submit(
-            lp_point, ref["q_activation"][i], ref["qdot_activation"][i], ref["phi_activation"][i],
-            float(arrays["stiffness"][i]), float(arrays["joint_damping"][i]), arrays["u_max"][i],
-            BRAKED_FRACTION * float(ref["qdot_peak"][i]),
-            BRAKED_FRACTION * float(ref["phi_peak"][i]),
-            float(hints[i]), spec.horizon, spec.gravity,
-            spec.lp_rest_every > 0 and index[i] % spec.lp_rest_every == 0)
-            for i in range(len(hints))]
+        self.futures = [
+            pool.submit(
+                lp_point,
+                ref["q_activation"][i],
+                ref["qdot_activation"][i],
+                ref["phi_activation"][i],
+                float(arrays["stiffness"][i]),
+                float(arrays["joint_damping"][i]),
+                arrays["u_max"][i],
+                BRAKED_FRACTION * float(ref["qdot_peak"][i]),
+                BRAKED_FRACTION * float(ref["phi_peak"][i]),
+                float(hints[i]),
+                spec.horizon,
+                spec.gravity,
+                spec.lp_rest_every > 0 and index[i] % spec.lp_rest_every == 0,
+            )
+            for i in range(len(hints))
+        ]
 
     def result(self):
         res = [f.result() for f in self.futures]
-        return (np.array([r[0] for r in res]), np.array([r[1] for r in res], np.int32),
-                np.array([r[2] for r in res]), np.array([r[3] for r in res]))
+        return (
+            np.array([r[0] for r in res]),
+            np.array([r[1] for r in res], np.int32),
+            np.array([r[2] for r in res]),
+            np.array([r[3] for r in res]),
+        )

@@ -44,15 +44,18 @@ def replay(path, sample=60, echo=print):
         if not np.isfinite(bound) or bound == 0:
             continue
         N = round(bound / lwr4.DT)
-        q, qdot, phi = (p[v].values for v in ("q_activation", "qdot_activation",
-                                               "phi_activation"))
+        q, qdot, phi = (p[v].values for v in ("q_activation", "qdot_activation", "phi_activation"))
         k = float(p.stiffness) if "stiffness" in p.coords else 200.0
         c = float(p.joint_damping) if "joint_damping" in p.coords else 0.0
         scale = float(p.velocity_limit_scale) if "velocity_limit_scale" in p.coords else 1.0
         u_max = scale * lwr4.velocity_limits()
         M = lwr4.mass_matrix(q, m)
-        tol = np.concatenate([np.full(7, BRAKED_FRACTION * float(p.qdot_peak)),
-                              np.full(7, BRAKED_FRACTION * float(p.phi_peak))])
+        tol = np.concatenate(
+            [
+                np.full(7, BRAKED_FRACTION * float(p.qdot_peak)),
+                np.full(7, BRAKED_FRACTION * float(p.phi_peak)),
+            ]
+        )
         Ad, Bd = lp_bound.plant(M, np.full(7, k), np.full(7, c), lwr4.DT, "euler")
         x0 = np.concatenate([qdot, phi])
         n_euler = lp_bound.min_steps(Ad, Bd, x0, u_max, tol, 2 * N + 10, N)
@@ -63,16 +66,28 @@ def replay(path, sample=60, echo=print):
         for u_k in u:
             x_lin = Ad @ x_lin + Bd @ u_k
         x_nl = lp_bound.replay_native(m, q, qdot, phi, u, np.full(7, k), np.full(7, c))[-1]
-        rows.append((int(i), k, scale, N, n_euler, float(np.max(np.abs(x_lin) / tol)),
-                     float(np.max(np.abs(x_nl) / tol))))
-        echo(f"point {i:5d}  K {k:5g}  x{scale:g}  N zoh {N:4d}  euler {n_euler:4d}  "
-             f"linear {rows[-1][5]:.3f}  nonlinear {rows[-1][6]:.3f}")
+        rows.append(
+            (
+                int(i),
+                k,
+                scale,
+                N,
+                n_euler,
+                float(np.max(np.abs(x_lin) / tol)),
+                float(np.max(np.abs(x_nl) / tol)),
+            )
+        )
+        echo(
+            f"point {i:5d}  K {k:5g}  x{scale:g}  N zoh {N:4d}  euler {n_euler:4d}  "
+            f"linear {rows[-1][5]:.3f}  nonlinear {rows[-1][6]:.3f}"
+        )
     return rows
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.braking_replay",
-                                     description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m sweeps.studies.braking_replay", description=__doc__
+    )
     parser.add_argument("study")
     parser.add_argument("--sample", type=int, default=60)
     args = parser.parse_args(argv)
@@ -80,10 +95,12 @@ def main(argv=None):
     nl = np.array([r[6] for r in rows])
     lin = np.array([r[5] for r in rows])
     dn = np.array([r[4] - r[3] for r in rows])
-    print(f"\n{len(rows)} scenarios: N euler - N zoh from {dn.min()} to {dn.max()} steps "
-          f"(mean {dn.mean():+.2f}); linear residual max {lin.max():.3f}; nonlinear residual "
-          f"median {np.median(nl):.2f}, p90 {np.percentile(nl, 90):.2f}, max {nl.max():.2f}; "
-          f"{np.mean(nl <= 1):.0%} within the box (1 = the 1 % threshold)")
+    print(
+        f"\n{len(rows)} scenarios: N euler - N zoh from {dn.min()} to {dn.max()} steps "
+        f"(mean {dn.mean():+.2f}); linear residual max {lin.max():.3f}; nonlinear residual "
+        f"median {np.median(nl):.2f}, p90 {np.percentile(nl, 90):.2f}, max {nl.max():.2f}; "
+        f"{np.mean(nl <= 1):.0%} within the box (1 = the 1 % threshold)"
+    )
     for k in sorted({r[1] for r in rows}):
         sel = np.array([r[6] for r in rows if r[1] == k])
         print(f"  K {k:g}: median {np.median(sel):.2f}, max {sel.max():.2f} ({sel.size})")

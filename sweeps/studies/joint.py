@@ -40,8 +40,14 @@ from sweeps.studies import joint_quantities as jq
 from sweeps.studies.joint_quantities import PROBLEMS
 
 NORMALIZED = {"sqrt_esl": SUPPORTED_SQRT_ESL, "damping": SUPPORTED_DAMPING}
-PHYSICAL = {"stiffness": POSITIVE, "inertia": POSITIVE, "damping": SUPPORTED_DAMPING,
-            "joint_damping": NONNEGATIVE, "phi_max": POSITIVE, "u_max": POSITIVE}
+PHYSICAL = {
+    "stiffness": POSITIVE,
+    "inertia": POSITIVE,
+    "damping": SUPPORTED_DAMPING,
+    "joint_damping": NONNEGATIVE,
+    "phi_max": POSITIVE,
+    "u_max": POSITIVE,
+}
 ALL_PARAMS = NORMALIZED | PHYSICAL
 MAX_STATES = 64
 
@@ -49,7 +55,8 @@ MAX_STATES = 64
 DERIVED_ATTRS = {  # the normalized parameters a physical sweep adds
     "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
     "damping": {"long_name": "damping ratio D"},
-    "omega": {"long_name": "eigenfrequency sqrt(K_J / M)", "units": "rad/s"}}
+    "omega": {"long_name": "eigenfrequency sqrt(K_J / M)", "units": "rad/s"},
+}
 
 
 class JointSpec(NamedTuple):
@@ -65,14 +72,18 @@ def _mode(names: set) -> bool:
     """True for physical parameters; errors name the offending key."""
     physical = names & (set(PHYSICAL) - {"damping"})
     if physical and "sqrt_esl" in names:
-        raise ConfigError("joint.sqrt_esl", "normalized sqrt_esl cannot be mixed with physical "
-                          f"parameters ({', '.join(sorted(physical))})")
-    need = ({"stiffness", "inertia", "phi_max", "u_max"} if physical else {"sqrt_esl", "damping"})
+        raise ConfigError(
+            "joint.sqrt_esl",
+            "normalized sqrt_esl cannot be mixed with physical "
+            f"parameters ({', '.join(sorted(physical))})",
+        )
+    need = {"stiffness", "inertia", "phi_max", "u_max"} if physical else {"sqrt_esl", "damping"}
     for name in sorted(need - names):
         raise ConfigError(f"joint.{name}", "missing: give it in [joint] or on an axis in [axes]")
     if physical and ("damping" in names) == ("joint_damping" in names):
-        raise ConfigError("joint.damping", "give exactly one of damping (ratio D) or "
-                          "joint_damping (D_J, Nms/rad)")
+        raise ConfigError(
+            "joint.damping", "give exactly one of damping (ratio D) or joint_damping (D_J, Nms/rad)"
+        )
     return bool(physical)
 
 
@@ -81,8 +92,12 @@ def _fixed(table: dict, swept: tuple) -> dict:
     for name in table:
         if name in swept:
             raise ConfigError(f"joint.{name}", "is also an axis in [axes]; give it once")
-    return {n: float(axis(v, ALL_PARAMS[n], f"joint.{n}")[0]) if not isinstance(v, (list, dict))
-            else _scalar_only(n) for n, v in table.items()}
+    return {
+        n: float(axis(v, ALL_PARAMS[n], f"joint.{n}")[0])
+        if not isinstance(v, (list, dict))
+        else _scalar_only(n)
+        for n, v in table.items()
+    }
 
 
 def _scalar_only(name):
@@ -95,8 +110,10 @@ def _quantities(doc: dict, physical: bool):
     chosen = get(table, "compute", list, "quantities", check=bool, why="must not be empty")
     for i, q in enumerate(chosen):
         if not isinstance(q, str) or q not in jq.REGISTRY:
-            raise ConfigError(f"quantities.compute[{i}]", f"unknown quantity {q!r}; choose from "
-                              f"{', '.join(jq.names())}")
+            raise ConfigError(
+                f"quantities.compute[{i}]",
+                f"unknown quantity {q!r}; choose from {', '.join(jq.names())}",
+            )
     states, problems = (), ()
     if "min_time" in chosen:
         mt = get(table, "min_time", dict, "quantities")
@@ -106,11 +123,14 @@ def _quantities(doc: dict, physical: bool):
         problems = tuple([problem] if isinstance(problem, str) else problem)
         for p in problems:
             if p not in PROBLEMS:
-                raise ConfigError("quantities.min_time.problem", f'must be "reach", "brake" or '
-                                  f'a list of them, got {p!r}')
+                raise ConfigError(
+                    "quantities.min_time.problem",
+                    f'must be "reach", "brake" or a list of them, got {p!r}',
+                )
     elif "min_time" in table:
-        raise ConfigError("quantities.min_time", 'given but "min_time" is not in '
-                          "quantities.compute")
+        raise ConfigError(
+            "quantities.min_time", 'given but "min_time" is not in quantities.compute'
+        )
     return tuple(dict.fromkeys(chosen)), states, tuple(dict.fromkeys(problems))
 
 
@@ -120,11 +140,15 @@ def _states(value: list) -> tuple:
         raise ConfigError(where, f"must hold 1 to {MAX_STATES} states [qdot, phi]")
     out = []
     for i, s in enumerate(value):
-        ok = (isinstance(s, list) and len(s) == 2
-              and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in s))
+        ok = (
+            isinstance(s, list)
+            and len(s) == 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in s)
+        )
         if not ok or not all(np.isfinite(s)):
-            raise ConfigError(f"{where}[{i}]",
-                              f"must be [qdot, phi], two finite numbers, got {s!r}")
+            raise ConfigError(
+                f"{where}[{i}]", f"must be [qdot, phi], two finite numbers, got {s!r}"
+            )
         out.append((float(s[0]), float(s[1])))
     return tuple(out)
 
@@ -150,21 +174,31 @@ def _check_supported(spec: JointSpec) -> None:
         a, d, omega = _derived(spec, pts, corners.shape[1])
     with np.errstate(all="ignore"):
         if not np.all(np.isfinite(omega)) or not np.all(omega > 0):
-            raise ConfigError(_key(spec, "stiffness"), "stiffness / inertia give a non-finite "
-                              "eigenfrequency omega = sqrt(K_J / M) at some point")
+            raise ConfigError(
+                _key(spec, "stiffness"),
+                "stiffness / inertia give a non-finite "
+                "eigenfrequency omega = sqrt(K_J / M) at some point",
+            )
     a_lo, a_hi = SQRT_ESL_RANGE
     if not (np.all(np.isfinite(a)) and a.min() >= a_lo and a.max() <= a_hi):
-        raise ConfigError(_key(spec, "phi_max"),
-                          f"gives sqrt(e_SL) = omega phi_max / u_max from {np.nanmin(a):.6g} "
-                          f"to {np.nanmax(a):.6g}; the supported range is "
-                          f"[{a_lo:g}, {a_hi:g}]")
+        raise ConfigError(
+            _key(spec, "phi_max"),
+            f"gives sqrt(e_SL) = omega phi_max / u_max from {np.nanmin(a):.6g} "
+            f"to {np.nanmax(a):.6g}; the supported range is "
+            f"[{a_lo:g}, {a_hi:g}]",
+        )
     d_lo, d_hi = DAMPING_RANGE
     if not (np.all(np.isfinite(d)) and d.min() >= d_lo and d.max() <= d_hi):
-        name = "damping" if "damping" in spec.axes.names or "damping" in spec.fixed else \
-            "joint_damping"
-        raise ConfigError(_key(spec, name),
-                          f"gives a damping ratio D = D_J / (2 sqrt(K_J M)) up to "
-                          f"{np.nanmax(d):.6g}; the supported range is [{d_lo:g}, {d_hi:g}]")
+        name = (
+            "damping"
+            if "damping" in spec.axes.names or "damping" in spec.fixed
+            else "joint_damping"
+        )
+        raise ConfigError(
+            _key(spec, name),
+            f"gives a damping ratio D = D_J / (2 sqrt(K_J M)) up to "
+            f"{np.nanmax(d):.6g}; the supported range is [{d_lo:g}, {d_hi:g}]",
+        )
 
 
 def _key(spec: JointSpec, name: str) -> str:
@@ -249,18 +283,26 @@ class JointStudy:
     def attrs(self, spec: JointSpec) -> dict:
         return {"units_mode": "physical" if spec.physical else "normalized"}
 
-    def compute(self, spec: JointSpec, lo: int, hi: int,
-                block_per_device: int | None = None) -> dict:
+    def compute(
+        self, spec: JointSpec, lo: int, hi: int, block_per_device: int | None = None
+    ) -> dict:
         """Results at flat points lo..hi-1 (`block_per_device`: default the sweep's fixed
         block, `block_per_device(spec)`)."""
         a, d, omega, u = _normalize(spec, lo, hi)
         fn = jq.point_function(spec.quantities, spec.physical, spec.states, spec.problems)
-        out = batching.evaluate(fn, a, d, omega, u,
-                                block_per_device=block_per_device or self.block_per_device(spec),
-                                compiler_options=jq.compiler_options(spec.quantities),
-                                progress=False)
+        out = batching.evaluate(
+            fn,
+            a,
+            d,
+            omega,
+            u,
+            block_per_device=block_per_device or self.block_per_device(spec),
+            compiler_options=jq.compiler_options(spec.quantities),
+            progress=False,
+        )
         if spec.physical:  # the normalized parameters of each physical joint, for maps
             derived = {"sqrt_esl": a, "damping": d, "omega": omega}
-            out |= {n: v for n, v in derived.items()
-                    if n not in spec.axes.names and n not in spec.fixed}
+            out |= {
+                n: v for n, v in derived.items() if n not in spec.axes.names and n not in spec.fixed
+            }
         return out

@@ -111,8 +111,9 @@ def register(quantity: Quantity) -> Quantity:
     taken = {v.name for q in REGISTRY.values() for v in q.variables_for(every)}
     mine = {v.name for v in quantity.variables_for(every)}
     if taken & mine:
-        raise ValueError(f"quantity {quantity.name!r}: variable(s) {sorted(taken & mine)} are "
-                         "already registered")
+        raise ValueError(
+            f"quantity {quantity.name!r}: variable(s) {sorted(taken & mine)} are already registered"
+        )
     REGISTRY[quantity.name] = quantity
     return quantity
 
@@ -130,8 +131,9 @@ def variables(quantities, options: Options | None = None) -> dict:
     """name -> Variable of the chosen quantities, in registry order."""
     options = Options() if options is None else options
     chosen = set(quantities)
-    return {v.name: v for q in REGISTRY.values() if q.name in chosen
-            for v in q.variables_for(options)}
+    return {
+        v.name: v for q in REGISTRY.values() if q.name in chosen for v in q.variables_for(options)
+    }
 
 
 def block_per_device(quantities) -> int:
@@ -147,8 +149,7 @@ def compiler_options(quantities) -> dict | None:
     return merged or None
 
 
-def point_function(quantities, physical: bool = False, states: tuple = (),
-                   problems: tuple = ()):
+def point_function(quantities, physical: bool = False, states: tuple = (), problems: tuple = ()):
     """The per-joint function `fn(sqrt_esl, damping, omega, u_max) -> dict` of the chosen
     quantities, each output cast to its registered dtype (cached: one compile per sweep shape).
     `states` are (qdot, phi) pairs in physical units (normalized in normalized mode)."""
@@ -171,14 +172,18 @@ def _point_function(qs: tuple, options: Options):
 
 def table() -> str:
     """A Markdown table of every registered variable (for docs/data.md)."""
-    rows = ["| quantity | variable | dtype | units | in map | meaning |",
-            "|---|---|---|---|---|---|"]
+    rows = [
+        "| quantity | variable | dtype | units | in map | meaning |",
+        "|---|---|---|---|---|---|",
+    ]
     for q in REGISTRY.values():
         for v in q.variables_for(Options(True, (), PROBLEMS)):
             where = ("over damping" if q.damping_only else "yes") if q.in_map else "no"
             flags = f" ({v.flag_meanings})" if v.flag_meanings else ""
-            rows.append(f"| {q.name} | {v.name} | {v.dtype} | {v.units or ''} | {where} | "
-                        f"{v.long_name}{flags} |")
+            rows.append(
+                f"| {q.name} | {v.name} | {v.dtype} | {v.units or ''} | {where} | "
+                f"{v.long_name}{flags} |"
+            )
     return "\n".join(rows)
 
 
@@ -220,9 +225,13 @@ def warn_region_zero(outputs: dict) -> None:
     region = np.asarray(outputs["region"])
     count = int(np.count_nonzero(region == 0))
     if count and jax.process_index() == 0:
-        warnings.warn(f"{count} of {region.size} points have a combination of reach case, brake "
-                      "case and R subset of B outside the eight regions (region 0, "
-                      "docs/theory.md)", RegionZeroWarning, stacklevel=3)
+        warnings.warn(
+            f"{count} of {region.size} points have a combination of reach case, brake "
+            "case and R subset of B outside the eight regions (region 0, "
+            "docs/theory.md)",
+            RegionZeroWarning,
+            stacklevel=3,
+        )
 
 
 def _labels(j: Joint, _: Options) -> dict:
@@ -230,36 +239,82 @@ def _labels(j: Joint, _: Options) -> dict:
     return {"reach_case": r, "brake_case": b, "r_subset_b": s, "region": reg}
 
 
-register(Quantity(
-    "labels", _labels, doc="reaching and braking cases, R subset of B, design region",
-    inputs=("sqrt_esl", "damping"), in_map=True, check=warn_region_zero, variables=(
-        Variable("reach_case", "int8", "reaching case (Sec. III-A)", flag_values=(1, 2, 3),
-                 flag_meanings="r1 r2 r3"),
-        Variable("brake_case", "int8", "braking case (Sec. III-B)", flag_values=(1, 2),
-                 flag_meanings="b1 b2"),
-        Variable("r_subset_b", "int8", "reachable set is a subset of the brakable set (direct "
-                 "containment)", flag_values=(0, 1), flag_meanings="no yes"),
-        Variable("region", "int8", "design region of Fig. 10 (numbering of docs/theory.md), 0: "
-                 "none of the eight", flag_values=tuple(range(9)),
-                 flag_meanings=" ".join(REGION_NAMES)),
-    )))
+register(
+    Quantity(
+        "labels",
+        _labels,
+        doc="reaching and braking cases, R subset of B, design region",
+        inputs=("sqrt_esl", "damping"),
+        in_map=True,
+        check=warn_region_zero,
+        variables=(
+            Variable(
+                "reach_case",
+                "int8",
+                "reaching case (Sec. III-A)",
+                flag_values=(1, 2, 3),
+                flag_meanings="r1 r2 r3",
+            ),
+            Variable(
+                "brake_case",
+                "int8",
+                "braking case (Sec. III-B)",
+                flag_values=(1, 2),
+                flag_meanings="b1 b2",
+            ),
+            Variable(
+                "r_subset_b",
+                "int8",
+                "reachable set is a subset of the brakable set (direct containment)",
+                flag_values=(0, 1),
+                flag_meanings="no yes",
+            ),
+            Variable(
+                "region",
+                "int8",
+                "design region of Fig. 10 (numbering of docs/theory.md), 0: none of the eight",
+                flag_values=tuple(range(9)),
+                flag_meanings=" ".join(REGION_NAMES),
+            ),
+        ),
+    )
+)
 
-register(Quantity(
-    "eps_max", lambda j, _: {"eps_max": closed_forms.eps_max(j.sqrt_esl, j.damping)},
-    doc="maximum velocity increase", inputs=("sqrt_esl", "damping"), in_map=True,
-    variables=(Variable("eps_max", "float64", "maximum velocity increase qdot_max / u_max "
-                        "(eqs. 19 and 22)", units="1"),)))
+register(
+    Quantity(
+        "eps_max",
+        lambda j, _: {"eps_max": closed_forms.eps_max(j.sqrt_esl, j.damping)},
+        doc="maximum velocity increase",
+        inputs=("sqrt_esl", "damping"),
+        in_map=True,
+        variables=(
+            Variable(
+                "eps_max",
+                "float64",
+                "maximum velocity increase qdot_max / u_max (eqs. 19 and 22)",
+                units="1",
+            ),
+        ),
+    )
+)
 
-register(Quantity(
-    "qdot_max", lambda j, _: {"qdot_max": closed_forms.eps_max(j.sqrt_esl, j.damping) * j.u_max},
-    doc="maximum link velocity",
-    variables=(Variable("qdot_max", "float64", "maximum link velocity eps_max * u_max",
-                        units="rad/s"),)))
+register(
+    Quantity(
+        "qdot_max",
+        lambda j, _: {"qdot_max": closed_forms.eps_max(j.sqrt_esl, j.damping) * j.u_max},
+        doc="maximum link velocity",
+        variables=(
+            Variable("qdot_max", "float64", "maximum link velocity eps_max * u_max", units="rad/s"),
+        ),
+    )
+)
 
 
 def _areas(j: Joint, options: Options) -> dict:
-    out = {"reach_area": areas.reachable_area(j.sqrt_esl, j.damping),
-           "brake_area": areas.brakable_area(j.sqrt_esl, j.damping)}
+    out = {
+        "reach_area": areas.reachable_area(j.sqrt_esl, j.damping),
+        "brake_area": areas.brakable_area(j.sqrt_esl, j.damping),
+    }
     if options.physical:
         factor = areas.physical_area_factor(j.omega, j.u_max)
         out["reach_area_phys"] = out["reach_area"] * factor
@@ -267,15 +322,31 @@ def _areas(j: Joint, options: Options) -> dict:
     return out
 
 
-register(Quantity(
-    "areas", _areas, doc="areas of R and B", variables=(
-        Variable("reach_area", "float64", "area of R in normalized (v, p)", units="1"),
-        Variable("brake_area", "float64", "area of B in normalized (v, p)", units="1"),
-        Variable("reach_area_phys", "float64", "area of R in (qdot, phi)", units="rad^2/s",
-                 physical_only=True),
-        Variable("brake_area_phys", "float64", "area of B in (qdot, phi)", units="rad^2/s",
-                 physical_only=True),
-    )))
+register(
+    Quantity(
+        "areas",
+        _areas,
+        doc="areas of R and B",
+        variables=(
+            Variable("reach_area", "float64", "area of R in normalized (v, p)", units="1"),
+            Variable("brake_area", "float64", "area of B in normalized (v, p)", units="1"),
+            Variable(
+                "reach_area_phys",
+                "float64",
+                "area of R in (qdot, phi)",
+                units="rad^2/s",
+                physical_only=True,
+            ),
+            Variable(
+                "brake_area_phys",
+                "float64",
+                "area of B in (qdot, phi)",
+                units="rad^2/s",
+                physical_only=True,
+            ),
+        ),
+    )
+)
 
 
 def _min_time(j: Joint, options: Options) -> dict:
@@ -285,44 +356,83 @@ def _min_time(j: Joint, options: Options) -> dict:
     phi = jnp.asarray([s[1] for s in options.states])
     out = {}
     for problem in options.problems:
-        solve = time_optimal.reach_time_optimal_windows if problem == "reach" else \
-            time_optimal.brake_time_optimal_windows
+        solve = (
+            time_optimal.reach_time_optimal_windows
+            if problem == "reach"
+            else time_optimal.brake_time_optimal_windows
+        )
         sol = jax.vmap(lambda v, p, solve=solve: solve(v, p, j.sqrt_esl, j.damping))(
-            qdot / j.u_max, j.omega * phi / j.u_max)
+            qdot / j.u_max, j.omega * phi / j.u_max
+        )
         out[f"min_time_{problem}"] = jnp.where(sol.feasible, sol.t_f, jnp.nan) / j.omega
     return out
 
 
 _MIN_TIME_VARIABLES = {
-    "reach": Variable("min_time_reach", "float64", "minimum time to reach the state from rest; "
-                      "NaN outside R", units="s (normalized: tau)", extra_dims=("state",)),
-    "brake": Variable("min_time_brake", "float64", "minimum time to brake the state to rest; "
-                      "NaN outside B", units="s (normalized: tau)", extra_dims=("state",)),
+    "reach": Variable(
+        "min_time_reach",
+        "float64",
+        "minimum time to reach the state from rest; NaN outside R",
+        units="s (normalized: tau)",
+        extra_dims=("state",),
+    ),
+    "brake": Variable(
+        "min_time_brake",
+        "float64",
+        "minimum time to brake the state to rest; NaN outside B",
+        units="s (normalized: tau)",
+        extra_dims=("state",),
+    ),
 }
 
-register(Quantity(
-    "min_time", _min_time, doc="minimum times to reach / brake given states",
-    variables=lambda options: tuple(_MIN_TIME_VARIABLES[p] for p in options.problems),
-    block_per_device=256, chunk_size=4096,
-    compiler_options=tuple(sorted(time_optimal.FAST_COMPILE.items()))))
+register(
+    Quantity(
+        "min_time",
+        _min_time,
+        doc="minimum times to reach / brake given states",
+        variables=lambda options: tuple(_MIN_TIME_VARIABLES[p] for p in options.problems),
+        block_per_device=256,
+        chunk_size=4096,
+        compiler_options=tuple(sorted(time_optimal.FAST_COMPILE.items())),
+    )
+)
 
 
 def _boundaries(j: Joint, _: Options) -> dict:
     d = j.damping
-    return {"r12": closed_forms.sqrt_esl_r12(d), "r23": closed_forms.sqrt_esl_r23(d),
-            "b12": closed_forms.sqrt_esl_b12(d), "rsubb": regions.rsubb(d)}
+    return {
+        "r12": closed_forms.sqrt_esl_r12(d),
+        "r23": closed_forms.sqrt_esl_r23(d),
+        "b12": closed_forms.sqrt_esl_b12(d),
+        "rsubb": regions.rsubb(d),
+    }
 
 
-register(Quantity(
-    "boundaries", _boundaries, doc="the region boundaries in sqrt(e_SL) at the joint's D",
-    inputs=("damping",), in_map=True, block_per_device=256, variables=(
-        Variable("r12", "float64", "sqrt(e_SL) of the r1/r2 boundary, eq. (25); inf: none",
-                 units="1"),
-        Variable("r23", "float64", "sqrt(e_SL) of the r2/r3 boundary, eq. (27)", units="1"),
-        Variable("b12", "float64", "sqrt(e_SL) of the b1/b2 boundary, eq. (28); inf: none",
-                 units="1"),
-        Variable("rsubb", "float64", "smallest sqrt(e_SL) from which R is a subset of B; 0: for "
-                 "every sqrt(e_SL), inf: for none", units="1"),
-    )))
+register(
+    Quantity(
+        "boundaries",
+        _boundaries,
+        doc="the region boundaries in sqrt(e_SL) at the joint's D",
+        inputs=("damping",),
+        in_map=True,
+        block_per_device=256,
+        variables=(
+            Variable(
+                "r12", "float64", "sqrt(e_SL) of the r1/r2 boundary, eq. (25); inf: none", units="1"
+            ),
+            Variable("r23", "float64", "sqrt(e_SL) of the r2/r3 boundary, eq. (27)", units="1"),
+            Variable(
+                "b12", "float64", "sqrt(e_SL) of the b1/b2 boundary, eq. (28); inf: none", units="1"
+            ),
+            Variable(
+                "rsubb",
+                "float64",
+                "smallest sqrt(e_SL) from which R is a subset of B; 0: for "
+                "every sqrt(e_SL), inf: for none",
+                units="1",
+            ),
+        ),
+    )
+)
 
 QUANTITIES = REGISTRY  # `name in QUANTITIES`, `", ".join(QUANTITIES)`: the registered names

@@ -21,29 +21,55 @@ STIFFNESSES = (50.0, 100.0, 200.0, 400.0)
 ZETAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2, 1.5, 2.0)
 
 
-def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, block=128,
-         activation_time=0.3, horizon=1.5, push=(1.0, 5.0), echo=print):
+def tune(
+    per_stiffness=64,
+    seed=12345,
+    stiffnesses=STIFFNESSES,
+    zetas=ZETAS,
+    block=128,
+    activation_time=0.3,
+    horizon=1.5,
+    push=(1.0, 5.0),
+    echo=print,
+):
     """{stiffness: (best zeta, {zeta: (median, p90)})} of the grid search (module docstring)."""
     import reachset  # noqa: F401  (float64)
     from nbody import lwr4
     from nbody.scenario import scenario_columns
     from sweeps.studies import braking as bs
 
-    shape = bs.BrakingSpec(axes=None, seed=seed, per_cell=per_stiffness, push_min=push[0],
-                           push_max=push[1], push_start=0.05, push_duration=0.02,
-                           activation_time=activation_time, horizon=horizon, block=block,
-                           gravity=True, controllers=("damping-injection",), lp_bound=False,
-                           lp_rest_every=0, lp_threads=1)
+    shape = bs.BrakingSpec(
+        axes=None,
+        seed=seed,
+        per_cell=per_stiffness,
+        push_min=push[0],
+        push_max=push[1],
+        push_start=0.05,
+        push_duration=0.02,
+        activation_time=activation_time,
+        horizon=horizon,
+        block=block,
+        gravity=True,
+        controllers=("damping-injection",),
+        lp_bound=False,
+        lp_rest_every=0,
+        lp_threads=1,
+    )
     n = per_stiffness * len(stiffnesses)
     n_pad = -(-n // block) * block
     index = np.arange(n_pad)
     draws = [bs.draw(seed, int(i), *push) for i in index]
     k = np.resize(np.repeat(np.asarray(stiffnesses), per_stiffness), n_pad)
-    arrays = {"q0": np.array([d[0] for d in draws]), "push": np.array([d[1] for d in draws]),
-              "stiffness": k, "joint_damping": np.zeros(n_pad),
-              "u_max": np.tile(lwr4.velocity_limits(), (n_pad, 1))}
-    fn = bs.point_function("damping-injection", shape.n_steps, shape.k_activation, True,
-                           traced_gain=True)
+    arrays = {
+        "q0": np.array([d[0] for d in draws]),
+        "push": np.array([d[1] for d in draws]),
+        "stiffness": k,
+        "joint_damping": np.zeros(n_pad),
+        "u_max": np.tile(lwr4.velocity_limits(), (n_pad, 1)),
+    }
+    fn = bs.point_function(
+        "damping-injection", shape.n_steps, shape.k_activation, True, traced_gain=True
+    )
     cols = scenario_columns(bs.scenarios_of(shape, arrays))
     times = {}
     for zeta in zetas:
@@ -53,8 +79,9 @@ def tune(per_stiffness=64, seed=12345, stiffnesses=STIFFNESSES, zetas=ZETAS, blo
         echo(f"zeta {zeta:4.2f}: {time.perf_counter() - t0:5.1f} s")
     result = {}
     for j, stiffness in enumerate(stiffnesses):
-        rows = {z: _median_p90(t[j * per_stiffness:(j + 1) * per_stiffness])
-                for z, t in times.items()}
+        rows = {
+            z: _median_p90(t[j * per_stiffness : (j + 1) * per_stiffness]) for z, t in times.items()
+        }
         best = min(rows, key=lambda z: rows[z])
         result[stiffness] = (best, rows)
     return result
@@ -68,8 +95,9 @@ def _median_p90(t):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m sweeps.studies.tune_damping",
-                                     description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="python -m sweeps.studies.tune_damping", description=__doc__
+    )
     parser.add_argument("--per-stiffness", type=int, default=64)
     parser.add_argument("--seed", type=int, default=12345)
     args = parser.parse_args(argv)

@@ -122,7 +122,11 @@ def _linprog(c, a_eq, b_eq, bounds):
         # run_crossover is a HiGHS option that scipy forwards verbatim (with a warning).
         warnings.filterwarnings("ignore", "Unrecognized options", scipy.optimize.OptimizeWarning)
         res = scipy.optimize.linprog(
-            c, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm",
+            c,
+            A_eq=a_eq,
+            b_eq=b_eq,
+            bounds=bounds,
+            method="highs-ipm",
             options={"presolve": False, "run_crossover": "off"},
         )
     if res.status in (0, 2):

@@ -1,4 +1,5 @@
-"""Independent numerical integration of eq. (8) with scipy (DOP853); shares no code with reachset."""
+"""Independent numerical integration of eq. (8) with scipy (DOP853); shares no code with
+reachset."""
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -24,15 +25,17 @@ def integrate(x0, s, t, damping, **kw):
 
 
 def first_event(x0, s, damping, event, t_max, direction=0.0):
-    """First time in (0, t_max] (or [t_max, 0) backward) at which event(x) crosses 0; inf if none."""
+    """First time in (0, t_max] (or [t_max, 0) backward) at which event(x) crosses 0; inf if
+    none."""
 
     def ev(_, x):
         return event(x)
 
     ev.terminal = True
     ev.direction = direction
-    sol = solve_ivp(rhs(damping, s), (0.0, t_max), x0, method="DOP853", rtol=RTOL, atol=ATOL,
-                    events=ev)
+    sol = solve_ivp(
+        rhs(damping, s), (0.0, t_max), x0, method="DOP853", rtol=RTOL, atol=ATOL, events=ev
+    )
     times = sol.t_events[0]
     times = times[np.abs(times) > 1e-12]
     return float(times[0]) if len(times) else np.inf
@@ -41,8 +44,15 @@ def first_event(x0, s, damping, event, t_max, direction=0.0):
 def arc_max(x0, s, damping, duration, key):
     """Max of key(x) over a constant-input arc, by event location of the extrema of key."""
     t = np.linspace(0.0, duration, 4001)
-    sol = solve_ivp(rhs(damping, s), (0.0, duration), x0, method="DOP853", rtol=RTOL, atol=ATOL,
-                    dense_output=True)
+    sol = solve_ivp(
+        rhs(damping, s),
+        (0.0, duration),
+        x0,
+        method="DOP853",
+        rtol=RTOL,
+        atol=ATOL,
+        dense_output=True,
+    )
     vals = key(sol.sol(t))
     i = int(np.argmax(vals))
     lo, hi = t[max(i - 1, 0)], t[min(i + 1, len(t) - 1)]

@@ -32,8 +32,16 @@ N_PER_ARC = 600  # vertices per arc; chord error ~ r (pi / n)^2 / 8 ~ 3e-6 r
 # far above the rounding of the corners themselves (~1e-14).
 INSIDE_TOL = 1e-12
 
-REGIONS = {(3, 2, 0): 1, (3, 2, 1): 2, (2, 2, 0): 3, (2, 2, 1): 4,
-           (2, 1, 0): 5, (2, 1, 1): 6, (1, 1, 1): 7, (1, 2, 1): 8}
+REGIONS = {
+    (3, 2, 0): 1,
+    (3, 2, 1): 2,
+    (2, 2, 0): 3,
+    (2, 2, 1): 4,
+    (2, 1, 0): 5,
+    (2, 1, 1): 6,
+    (1, 1, 1): 7,
+    (1, 2, 1): 8,
+}
 
 
 def _rhs(damping, s):
@@ -49,8 +57,16 @@ def _arc(x0, s, damping, events, backward=False):
     for ev in events:
         ev.terminal = True
     span = (0.0, -_horizon(damping) if backward else _horizon(damping))
-    return solve_ivp(_rhs(damping, s), span, x0, method="DOP853", rtol=RTOL, atol=ATOL,
-                     events=events, dense_output=True)
+    return solve_ivp(
+        _rhs(damping, s),
+        span,
+        x0,
+        method="DOP853",
+        rtol=RTOL,
+        atol=ATOL,
+        events=events,
+        dense_output=True,
+    )
 
 
 def _event(fn, direction=0.0):
@@ -99,6 +115,7 @@ def _to_extremum(z, s, damping, backward=False):
 
 def _crossing(sol, t_end, level):
     """Time of p = level on a monotone piece [0, t_end] of `sol`, or None if not reached."""
+
     def g(t):
         return float(sol.sol(t)[1]) - level
 
