@@ -12,13 +12,13 @@ import numpy as np
 
 from reachset.regions import REGION_NAMES
 from sweeps.cli import validate
+from sweeps.cli.options import distributed_options
 from sweeps.engine import batching, distributed, grid, output
 
 DEFAULT_SQRT_ESL = "0.05:20:400"  # log-spaced when --sqrt-esl is not given
 DEFAULT_DAMPING = "0:0.95:300"
 MAX_POINTS = 5 * 10**8  # 6 GB of labels; a 1e7-point map needs 120 MB
 MAX_BLOCK_PER_DEVICE = 1 << 24
-MAX_INIT_TIMEOUT = 7 * 86400.0
 
 
 def _axis(axis: grid.Axis, log_option: str | None = None):
@@ -63,7 +63,7 @@ def _check_size(a: np.ndarray, d: np.ndarray, processes: int) -> None:
     "sqrt_esl",
     metavar="SPEC",
     callback=_axis(grid.SQRT_ESL, "log_sqrt_esl"),
-    help=f"sqrt(e_SL) axis: a list 0.1,0.5,2 or MIN:MAX:N, each > 0. "
+    help=f"sqrt(e_SL) axis: a list 0.1,0.5,2 or MIN:MAX:N, each in [1e-3, 1e3]. "
     f"[default: {DEFAULT_SQRT_ESL}, log-spaced]",
 )
 @click.option(
@@ -73,7 +73,7 @@ def _check_size(a: np.ndarray, d: np.ndarray, processes: int) -> None:
     default=DEFAULT_DAMPING,
     show_default=True,
     callback=_axis(grid.DAMPING),
-    help="Damping axis: a list or MIN:MAX:N, each in [0, 1).",
+    help="Damping axis: a list or MIN:MAX:N, each in [0, 0.999].",
 )
 @click.option(
     "--out",
@@ -95,37 +95,7 @@ def _check_size(a: np.ndarray, d: np.ndarray, processes: int) -> None:
     help="Points per device and block: bounds memory; results do not depend on it. "
     "[default: 65536 on CPU, 2^20 on accelerators]",
 )
-@click.option(
-    "--coordinator",
-    envvar="REACHSET_COORDINATOR",
-    metavar="HOST:PORT",
-    help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); under "
-    "srun/mpirun the cluster's own variables are used.",
-)
-@click.option(
-    "--num-processes",
-    envvar="REACHSET_NUM_PROCESSES",
-    type=validate.BoundedInt(1, distributed.MAX_PROCESSES),
-    default=1,
-    show_default=True,
-    help="Processes in the run (env REACHSET_NUM_PROCESSES).",
-)
-@click.option(
-    "--process-id",
-    envvar="REACHSET_PROCESS_ID",
-    type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1),
-    default=0,
-    show_default=True,
-    help="This process, 0 to N-1; process 0 writes (env REACHSET_PROCESS_ID).",
-)
-@click.option(
-    "--init-timeout",
-    type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
-    default=distributed.DEFAULT_INIT_TIMEOUT,
-    show_default=True,
-    metavar="SECONDS",
-    help="Multi-process run: exit (status 2) if not every process has joined by then.",
-)
+@distributed_options(writer="process 0 writes")
 def map_command(
     log_sqrt_esl,
     sqrt_esl,

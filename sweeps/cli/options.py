@@ -18,7 +18,7 @@ import click
 
 from reachset import Joint
 from reachset import joint as _joint
-from sweeps.cli.validate import BoundedFloat, number
+from sweeps.cli.validate import BoundedFloat, BoundedInt, number
 
 # The theory's supported ranges (reachset.joint, docs/guarantees.md), both ends included.
 SQRT_ESL_RANGE = getattr(_joint, "SQRT_ESL_RANGE", (0.0, math.inf))
@@ -221,3 +221,53 @@ def _cli_name(message: str) -> str:
 def joint_params(joint: Joint) -> dict:
     """Plain-float parameters of a single joint, for output attributes."""
     return {k: float(v) for k, v in joint._asdict().items()} | {"phi_max": float(joint.phi_max)}
+
+
+MAX_INIT_TIMEOUT = 7 * 86400.0  # a week: longer waits are a typo, not a cluster queue
+
+
+def distributed_options(writer: str):
+    """The multi-process options of `map` and `sweep` (`sweeps.engine.distributed`); `writer`
+    says in --process-id's help what process 0 does."""
+    from sweeps.engine import distributed
+
+    options = [
+        click.option(
+            "--coordinator",
+            envvar="REACHSET_COORDINATOR",
+            metavar="HOST:PORT",
+            help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); "
+            "under srun/mpirun the cluster's own variables are used.",
+        ),
+        click.option(
+            "--num-processes",
+            envvar="REACHSET_NUM_PROCESSES",
+            type=BoundedInt(1, distributed.MAX_PROCESSES),
+            default=1,
+            show_default=True,
+            help="Processes in the run (env REACHSET_NUM_PROCESSES).",
+        ),
+        click.option(
+            "--process-id",
+            envvar="REACHSET_PROCESS_ID",
+            type=BoundedInt(0, distributed.MAX_PROCESSES - 1),
+            default=0,
+            show_default=True,
+            help=f"This process, 0 to N-1; {writer} (env REACHSET_PROCESS_ID).",
+        ),
+        click.option(
+            "--init-timeout",
+            type=BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
+            default=distributed.DEFAULT_INIT_TIMEOUT,
+            show_default=True,
+            metavar="SECONDS",
+            help="Multi-process run: exit (status 2) if not every process has joined by then.",
+        ),
+    ]
+
+    def decorate(fn):
+        for opt in reversed(options):
+            fn = opt(fn)
+        return fn
+
+    return decorate

@@ -7,14 +7,13 @@ before any process waits for its peers, the config, the output name and the dist
 
 import click
 
-from sweeps.cli import validate
+from sweeps.cli.options import distributed_options
 from sweeps.cli.validate import check_output_path
 from sweeps.engine import config as sweep_config
 from sweeps.engine import distributed, runner
 from sweeps.engine.runner import run_sweep  # noqa: F401  (the engine's entry point, re-exported)
 from sweeps.engine.store import Store
 
-MAX_INIT_TIMEOUT = 7 * 86400.0  # as reachset map
 EXIT_FAILURES = 3  # the study's `failures` found something (as `reachset brake` on divergence)
 
 
@@ -77,38 +76,7 @@ def _plan(config, out, fmt) -> runner.Plan:
     default=None,
     help="Progress bar with rate and ETA [default: when stderr is a terminal].",
 )
-@click.option(
-    "--coordinator",
-    envvar="REACHSET_COORDINATOR",
-    metavar="HOST:PORT",
-    help="Multi-process run: address of process 0 (env REACHSET_COORDINATOR); "
-    "under srun/mpirun the cluster's own variables are used.",
-)
-@click.option(
-    "--num-processes",
-    envvar="REACHSET_NUM_PROCESSES",
-    type=validate.BoundedInt(1, distributed.MAX_PROCESSES),
-    default=1,
-    show_default=True,
-    help="Processes in the run (env REACHSET_NUM_PROCESSES).",
-)
-@click.option(
-    "--process-id",
-    envvar="REACHSET_PROCESS_ID",
-    type=validate.BoundedInt(0, distributed.MAX_PROCESSES - 1),
-    default=0,
-    show_default=True,
-    help="This process, 0 to N-1; process 0 holds the output's "
-    "lock and finishes the store (env REACHSET_PROCESS_ID).",
-)
-@click.option(
-    "--init-timeout",
-    type=validate.BoundedFloat(0, MAX_INIT_TIMEOUT, lo_open=True),
-    default=distributed.DEFAULT_INIT_TIMEOUT,
-    show_default=True,
-    metavar="SECONDS",
-    help="Multi-process run: exit (status 2) if not every process has joined by then.",
-)
+@distributed_options(writer="process 0 holds the output's lock and finishes the store")
 def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id, init_timeout):
     """Run the parameter study in CONFIG.toml (chunked, resumable, multi-device/-process)."""
     distributed.check(coordinator, num_processes, process_id)
