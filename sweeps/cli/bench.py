@@ -8,7 +8,19 @@ import jax
 
 from sweeps.cli.validate import OutputPath, strict_json
 
-BENCHES = ("flow", "sets", "map", "braking", "nbody", "sweep", "study")
+def _discover() -> tuple[str, ...]:
+    """Every `sweeps/benchmarks/<name>_bench.py` is a benchmark: adding one is adding its file."""
+    import pkgutil
+
+    import sweeps.benchmarks as package
+
+    modules = (m.name for m in pkgutil.iter_modules(package.__path__))
+    found = {m.removesuffix("_bench") for m in modules if m.endswith("_bench")}
+    first = ("flow", "sets", "map", "braking", "nbody", "sweep", "study")  # the README's order
+    return tuple(n for n in first if n in found) + tuple(sorted(found - set(first)))
+
+
+BENCHES = _discover()
 
 
 def _load(name):
