@@ -302,6 +302,20 @@ def _to_parameter(intervals_d, x_of) -> tuple:
     return tuple(sorted(out))
 
 
+def _threshold(name, param, b, supported, x_at_b, above, now, value) -> Crossing:
+    """A parameter that moves sqrt(e_SL) only: the property holds on one side of x_at_b
+    (above it if sqrt(e_SL) grows with the parameter), within the supported range."""
+    lo, hi = supported
+    if not math.isfinite(b) or b > SQRT_ESL_RANGE[1]:
+        iv = ()
+    elif b <= SQRT_ESL_RANGE[0]:
+        iv = ((lo, hi),)
+    else:
+        x = min(max(x_at_b, lo), hi)
+        iv = ((x, hi),) if above else ((lo, x),)
+    return Crossing(name, param, iv, supported, now, value)
+
+
 def crossings(joint: Joint) -> dict:
     """{boundary: {parameter: Crossing}} for one joint (see the module docstring)."""
     j = _scalar(joint)
@@ -331,17 +345,8 @@ def crossings(joint: Joint) -> dict:
         now = bool(a0 >= b)
         row = {}
 
-        def threshold(param, lo, hi, x_at_b, above):
-            """Parameters that move sqrt(e_SL) only: the property holds on one side of
-            x_at_b (above if sqrt(e_SL) grows with the parameter)."""
-            if not math.isfinite(b) or b > a_hi:
-                iv = ()
-            elif b <= a_lo:
-                iv = ((lo, hi),)
-            else:
-                x = min(max(x_at_b, lo), hi)
-                iv = ((x, hi),) if above else ((lo, x),)
-            row[param] = Crossing(name, param, iv, (lo, hi), now, p[param])
+        def threshold(param, lo, hi, x_at_b, above, b=b, name=name, now=now, row=row):
+            row[param] = _threshold(name, param, b, (lo, hi), x_at_b, above, now, p[param])
 
         threshold("phi_max", phi0 * a_lo / a0, phi0 * a_hi / a0, phi0 * b / a0, True)
         threshold("u_max", u0 * a0 / a_hi, u0 * a0 / a_lo, u0 * a0 / b if b else math.inf, False)

@@ -10,8 +10,10 @@ Two classes:
   ``damping=D`` instead of ``joint_damping``), or ``Joint.normalized(sqrt_esl, damping)``. It
   holds a JointParams (``.params``) and the physical values it was given, has the same fields
   and conversions, and its methods ``.info()``, ``.sets()``, ``.brake(state)``,
-  ``.reach(state)`` and ``.region`` return the result objects of ``reachset.api``. Validation happens in the constructors, on concrete values:
-every error is a ValueError whose message starts with the name of the parameter at fault.
+  ``.reach(state)`` and ``.region`` return the result objects of ``reachset.api``.
+
+Validation happens in the constructors, on concrete values: every error is a ValueError whose
+message starts with the name of the parameter at fault.
 
 Supported range (docs/guarantees.md): sqrt_esl in SQRT_ESL_RANGE = [1e-3, 1e3] and D in
 DAMPING_RANGE = [0, 0.999], both ends included. Every function of the package is checked on that
@@ -333,9 +335,9 @@ class Joint:
     def __eq__(self, other) -> bool:
         if not isinstance(other, Joint):
             return NotImplemented
-        mine = (*self.params, self.stiffness, self.inertia, self.joint_damping)
-        theirs = (*other.params, other.stiffness, other.inertia, other.joint_damping)
-        return all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(mine, theirs))
+        mine, theirs = self.tree_flatten()[0], other.tree_flatten()[0]
+        leaves = zip((*mine[0], *mine[1:]), (*theirs[0], *theirs[1:]), strict=True)
+        return all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in leaves)
 
     __hash__ = None
 
