@@ -136,10 +136,17 @@ class Region:
         return self.name
 
 
+@jax.jit
+def _labels(sqrt_esl, damping):
+    """(reach case, brake case, R subset of B, region, eps_max) of one joint, one executable
+    (eagerly, these are hundreds of small dispatches)."""
+    return (*regions.label(sqrt_esl, damping), closed_forms.eps_max(sqrt_esl, damping))
+
+
 def region_of(joint: Joint) -> Region:
     """The design region of one joint (`reachset.regions.label`)."""
     a, d = float(_scalar(joint).sqrt_esl), float(joint.damping)
-    r, b, s, reg = (int(x) for x in regions.label(a, d))
+    r, b, s, reg = (int(x) for x in _labels(a, d)[:4])
     return Region(reg, regions.REGION_NAMES[reg], r, b, bool(s))
 
 
@@ -429,36 +436,8 @@ class Info:
         return out
 
     def text(self) -> str:
-        """The human-readable summary (short numbers: 4-6 significant digits)."""
-        j, r = self.joint, self.region
-        n = lambda x: _fmt(x, 6)  # noqa: E731
-        lines = [
-            f"sqrt(e_SL) = {n(j.sqrt_esl)}   D = {n(j.damping)}   omega = {n(j.omega)} rad/s",
-            f"phi_max = {n(j.phi_max)} rad   u_max = {n(j.u_max)} rad/s"
-            + (
-                ""
-                if j.is_normalized
-                else f"   K_J = {n(j.stiffness)} Nm/rad   M = {n(j.inertia)} kg m^2   "
-                f"D_J = {n(j.joint_damping)} Nms/rad"
-            ),
-            f"reach case r{r.reach_case}, brake case b{r.brake_case}",
-            f"design region {r.name} (R subset of B: {'yes' if r.r_subset_b else 'no'})",
-            f"qdot_max = {n(self.qdot_max)} rad/s (eps_max = {n(self.eps_max)})",
-            "boundaries at this D: "
-            + ", ".join(f"{k} = {n(v)}" for k, v in self.boundaries.items()),
-            "",
-            r.describe(),
-            "",
-            "where each boundary lies in the physical parameters (each with the others fixed "
-            "at this joint's values):",
-        ]
-        for b, row in self.crossings.items():
-            holds = next(iter(row.values())).holds_now
-            lines.append(
-                f"- {PROPERTY[b]} ({b}; {'holds' if holds else 'does not hold'} here): "
-                + "; ".join(c.text() for c in row.values())
-            )
-        return "\n".join(lines)
+        """The human-readable summary (`summary_text` of `to_dict`)."""
+        return summary_text(self.to_dict())
 
     __str__ = text
 
@@ -571,6 +550,45 @@ class Info:
         return fig
 
 
+def summary_text(record: dict) -> str:
+    """The text of an `Info.to_dict` record (what `reachset info` prints): short numbers,
+    the region in words, and where each boundary lies in the physical parameters."""
+    n = lambda x: "inf" if x is None else _fmt(x, 6)  # noqa: E731
+    physical = (
+        ""
+        if record.get("normalized", True)
+        else (
+            f"   K_J = {n(record['stiffness'])} Nm/rad   M = {n(record['inertia'])} kg m^2   "
+            f"D_J = {n(record['joint_damping'])} Nms/rad"
+        )
+    )
+    lines = [
+        f"sqrt(e_SL) = {n(record['sqrt_esl'])}   D = {n(record['damping'])}   "
+        f"omega = {n(record['omega'])} rad/s",
+        f"phi_max = {n(record['phi_max'])} rad   u_max = {n(record['u_max'])} rad/s" + physical,
+        f"reach case {record['reach_case']}, brake case {record['brake_case']}",
+        f"design region {record['region_name']} (R subset of B: "
+        f"{'yes' if record['r_subset_b'] else 'no'})",
+        f"qdot_max = {n(record['qdot_max'])} rad/s (eps_max = {n(record['eps_max'])})",
+        "boundaries at this D: "
+        + ", ".join(f"{k} = {n(v)}" for k, v in record["boundaries"].items()),
+    ]
+    if "region_description" in record:
+        lines += ["", record["region_description"]]
+    if record.get("crossings"):
+        lines += [
+            "",
+            "where each boundary lies in the physical parameters (one varied, the others at "
+            "this joint's values):",
+        ]
+        for b, c in record["crossings"].items():
+            lines.append(
+                f"- {b}, {c['property']}; {'holds' if c['holds'] else 'does not hold'} here: "
+                + "; ".join(x["text"] for x in c["parameters"].values())
+            )
+    return "\n".join(lines)
+
+
 def _none_if_nan(x: float):
     return None if math.isnan(x) else x
 
@@ -583,7 +601,7 @@ def info(joint: Joint) -> Info:
     return Info(
         joint=j,
         region=region_of(j),
-        eps_max=float(closed_forms.eps_max(a, d)),
+        eps_max=float(_labels(a, d)[4]),
         boundaries={k: float(v) for k, v in zip(BOUNDARY_NAMES, values, strict=True)},
         crossings=crossings(j),
     )
@@ -975,8 +993,6 @@ def _physical_arcs(joint: Joint, x0, arcs) -> tuple:
 def solve(joint: Joint, problem: str, state) -> Solution:
     """`joint.brake(state)` / `joint.reach(state)`: see :class:`Solution`."""
     from reachset import time_optimal
-    from reachset.arc_structure import compress, structure_name, sub_case
-    from reachset.time_optimal import MAX_HALF
 
     if problem not in ("reach", "brake"):
         raise ValueError(f"problem must be 'reach' or 'brake', got {problem!r}")
@@ -1005,24 +1021,39 @@ def solve(joint: Joint, problem: str, state) -> Solution:
         )
     batched = time_optimal.batched_brake if problem == "brake" else time_optimal.batched_reach
     sol = batched(np.array([v]), np.array([p]), a, d)
-    if not bool(np.asarray(sol.feasible)[0]):
-        if _inside_exact(j, problem, v, p):
+    row = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], sol)
+    inside = not bool(row.feasible) and _inside_exact(j, problem, v, p)
+    return solution_from(j, problem, (qdot, phi), row, inside)
+
+
+def solution_from(joint: Joint, problem: str, state, row, inside: bool = False) -> Solution:
+    """The Solution of one state from the solver's output for it (`row`, a
+    `reachset.time_optimal.Solution` of scalars and arc arrays, normalized units); `inside`:
+    an infeasible state lies inside the exact set (so the structure bound stopped it)."""
+    from reachset.arc_structure import compress, structure_name, sub_case
+    from reachset.time_optimal import MAX_HALF
+
+    qdot, phi = float(state[0]), float(state[1])
+    if not bool(row.feasible):
+        if inside:
             reason = (
                 f"state is inside the {_where(problem)} but needs more than {MAX_HALF} half "
                 "periods (the solver's structure bound)"
             )
         else:
             reason = f"state is outside the {_where(problem)} of this joint"
-        return Solution(**infeasible, reason=reason)
-    arcs = compress(np.asarray(sol.arcs.kind)[0], np.asarray(sol.arcs.duration)[0])
+        return Solution(joint, problem, (qdot, phi), False, math.inf, (), None, None, reason)
+    a, d = float(joint.sqrt_esl), float(joint.damping)
+    arcs = compress(np.asarray(row.arcs.kind), np.asarray(row.arcs.duration))
+    v, p = (float(x) for x in joint.to_normalized_state(qdot, phi))
     x0 = (0.0, 0.0) if problem == "reach" else (v, p)
     return Solution(
-        joint=j,
+        joint=joint,
         problem=problem,
         state=(qdot, phi),
         feasible=True,
-        t_f=float(j.to_physical_time(float(np.asarray(sol.t_f)[0]))),
-        arcs=_physical_arcs(j, x0, arcs),
+        t_f=float(joint.to_physical_time(float(row.t_f))),
+        arcs=_physical_arcs(joint, x0, arcs),
         structure=structure_name(arcs),
         sub_case=sub_case(problem, a, d, arcs),
         reason=None,

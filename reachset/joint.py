@@ -144,7 +144,7 @@ class JointParams(NamedTuple):
             if not np.all(np.isfinite(dj)) or np.any(dj < 0):
                 raise ValueError(f"joint_damping must be >= 0 and finite, got {_fmt(dj)}")
             with np.errstate(all="ignore"):
-                ratio = dj / (2.0 * np.sqrt(k * m))
+                ratio = dj / (2.0 * np.sqrt(k) * np.sqrt(m))  # (no overflow of K M)
             d = _check_damping(
                 "joint_damping", ratio, "the damping ratio D = D_J / (2 sqrt(K_J M))"
             )

@@ -51,7 +51,7 @@ def no_compute(monkeypatch):
         raise AssertionError("computed before validating")
 
     monkeypatch.setattr(sweeps.engine.solve_batch, "solve", boom)
-    monkeypatch.setattr(sweeps.cli.sets, "phase_sets", boom)
+    monkeypatch.setattr(sweeps.cli.sets, "compute_sets", boom)
 
 
 # --- info ----------------------------------------------------------------------------------
@@ -482,12 +482,12 @@ def test_solve_with_a_plot(tmp_path):
     ],
 )
 def test_vectorized_records_equal_the_per_row_reference(sqrt_esl, damping, problem):
-    """record_lines is text-identical to json.dumps(arc_structure.to_record(...)), the per-row
-    implementation, including the origin, states outside, and physical units."""
+    """record_lines gives, row by row, the record of the API's one-state Solution
+    (`reachset.api.solution_from(...).to_record()`, scalar flows per arc), including the
+    origin, states outside, and physical units; the inputs in rad/s agree to 1e-12."""
     import jax
 
-    from reachset import Joint
-    from reachset.arc_structure import to_record
+    from reachset import Joint, api
     from sweeps.cli import solve as S
 
     joint = Joint.physical(7.0, 0.3, sqrt_esl * 1.7 / np.sqrt(7.0 / 0.3), 1.7, damping=damping)
@@ -500,10 +500,18 @@ def test_vectorized_records_equal_the_per_row_reference(sqrt_esl, damping, probl
     lines = S.record_lines(joint, problem, states, sols, inside)
     assert 0.1 < np.mean(sols.feasible) < 0.95
     for i, (q, p) in enumerate(states):
-        ref = to_record(joint, problem, q, p, jax.tree_util.tree_map(lambda a, i=i: a[i], sols))
-        if inside[i]:
-            ref["reason"] = S.STRUCTURE_BOUND_REASON.format(where=S._where(problem), n=24)
-        assert lines[i] == json.dumps(ref), i
+        row = jax.tree_util.tree_map(lambda a, i=i: a[i], sols)
+        ref = api.solution_from(joint, problem, (q, p), row, bool(inside[i])).to_record()
+        got = strict_loads(lines[i])
+        u_got = [(a.pop("u_start"), a.pop("u_end")) for a in got.get("arcs", [])]
+        u_ref = [(a.pop("u_start"), a.pop("u_end")) for a in ref.get("arcs", [])]
+        assert json.dumps(got) == json.dumps(ref), i
+        np.testing.assert_allclose(u_got, u_ref, rtol=1e-12, atol=1e-12 * 1.7)
+        for k, (u0, u1) in zip([a["u"] for a in got.get("arcs", [])], u_got, strict=True):
+            if k != "boundary":  # bang arcs: +-u_max exactly; boundary arcs: |qdot| <= u_max
+                assert u0 == u1 == (1.7 if k == "+max" else -1.7)
+            else:
+                assert max(abs(u0), abs(u1)) <= 1.7 * (1 + 1e-9)
 
 
 def test_chunked_solve_equals_one_call():
@@ -652,11 +660,11 @@ def test_sets_writes_the_interface_layout(tmp_path):
         == 0
     )
     ds = xr.open_dataset(out)
-    assert ds["reachable_boundary"].dims == ("vertex", "xy")
-    assert ds["brakable_boundary"].dims == ("vertex", "xy")
+    for name in ("reachable", "brakable"):
+        assert ds[f"{name}_qdot"].dims == ds[f"{name}_phi"].dims == ("vertex",)
+        assert not np.isnan(ds[f"{name}_qdot"]).any()
     for name in ("reachable_mask", "brakable_mask", "min_time_reach", "min_time_brake"):
         assert ds[name].dims == ("qdot", "phi")
-    assert not np.isnan(ds["reachable_boundary"]).any()
     assert "sets" in ds.attrs["command_line"] and ds.attrs["reachset_version"]
     assert json.loads(ds.attrs["parameters"])["damping"] == pytest.approx(0.21)
     assert png.stat().st_size > 0

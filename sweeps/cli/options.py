@@ -183,7 +183,14 @@ def _physical_joint(stiffness, inertia, phi_max, u_max, damping, joint_damping) 
             f"{number(SCALE_MAX)}"
         )
     try:
-        joint = Joint.physical(stiffness, inertia, phi_max, u_max, damping=damping)
+        joint = Joint.physical(
+            stiffness,
+            inertia,
+            phi_max,
+            u_max,
+            damping=None if joint_damping is not None else damping,
+            joint_damping=joint_damping,
+        )
     except ValueError as err:
         msg = _numbers_in(str(err))
         if msg.startswith("sqrt_esl"):  # the supported range of the theory (reachset.Joint)
@@ -219,8 +226,12 @@ def _cli_name(message: str) -> str:
 
 
 def joint_params(joint: Joint) -> dict:
-    """Plain-float parameters of a single joint, for output attributes."""
-    return {k: float(v) for k, v in joint._asdict().items()} | {"phi_max": float(joint.phi_max)}
+    """Plain-float parameters of a single joint, for output attributes: the normalized ones
+    and, for a physical joint, K_J, M and D_J as given."""
+    out = {k: float(v) for k, v in joint._asdict().items()} | {"phi_max": float(joint.phi_max)}
+    if not joint.is_normalized:
+        out |= joint.physical_parameters()
+    return out
 
 
 MAX_INIT_TIMEOUT = 7 * 86400.0  # a week: longer waits are a typo, not a cluster queue

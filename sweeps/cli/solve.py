@@ -6,11 +6,15 @@ limit, `sweeps.cli.validate.memory_limit`). The states are then solved in chunks
 vectorized from the Solution arrays and written at once (streamed), so memory stays bounded and
 progress is shown for long jobs.
 
-One JSON line per CSV row, in input order, in physical units:
+One JSON line per CSV row, in input order, in physical units (the record of
+`reachset.api.Solution.to_record`, which `reachset.Joint.brake` / `.reach` give for one state):
 
     {"qdot", "phi", "feasible": true, "t_f", "structure", "switches", "sub_case",
-     "arcs": [{"u": "+max" | "-max" | "boundary", "duration"}]}
+     "arcs": [{"u": "+max" | "-max" | "boundary", "duration", "u_start", "u_end"}]}
     {"qdot", "phi", "feasible": false, "t_f": null, "reason"}
+
+u_start and u_end are the motor velocity [rad/s] at the ends of each arc: +-u_max on bang
+arcs, the link velocity qdot on boundary arcs (u = qdot holds the deflection).
 """
 
 import csv
@@ -221,9 +225,11 @@ def record_lines(joint, problem: str, states: np.ndarray, sols, inside=None) -> 
         kinds, durs, n_runs = _merged_arcs(
             np.asarray(sols.arcs.kind)[idx], np.asarray(sols.arcs.duration)[idx]
         )
+        u_start, u_end = arc_inputs(joint, problem, states[idx], kinds, durs)
         t_f = np.asarray(sols.t_f, np.float64)[idx] / omega
         durs = durs / omega
         finite = np.isfinite(t_f) & np.all(np.isfinite(durs), 1)
+        finite &= np.all(np.isfinite(u_start) & np.isfinite(u_end), 1)
         width = int(n_runs.max(initial=0))
         keys, group = np.unique(kinds[:, : max(width, 1)], axis=0, return_inverse=True)
         group = group.reshape(-1)
@@ -237,13 +243,16 @@ def record_lines(joint, problem: str, states: np.ndarray, sols, inside=None) -> 
                 states[idx[members], 0].tolist(),
                 states[idx[members], 1].tolist(),
                 t_f[members].tolist(),
-            ] + [durs[members, j].tolist() for j in range(len(seq))]
+            ]
+            for j in range(len(seq)):
+                cols += [x[members, j].tolist() for x in (durs, u_start, u_end)]
             for i, values in zip(idx[members].tolist(), zip(*cols, strict=True), strict=True):
                 lines[i] = tpl % values
         for m in np.nonzero(~finite)[0]:  # (a solver defect: keep the line strict JSON)
             i = int(idx[m])
             seq = [int(k) for k in kinds[m] if k != 9]
             arcs = [(k, float(durs[m, j])) for j, k in enumerate(seq)]
+            ends = [(float(u_start[m, j]), float(u_end[m, j])) for j in range(len(seq))]
             lines[i] = json.dumps(
                 jsonable(
                     {
@@ -254,12 +263,44 @@ def record_lines(joint, problem: str, states: np.ndarray, sols, inside=None) -> 
                         "structure": structure_name(arcs),
                         "switches": max(len(arcs) - 1, 0),
                         "sub_case": sub_case(problem, a, d, arcs),
-                        "arcs": [{"u": _TOKEN[k], "duration": t} for k, t in arcs],
+                        "arcs": [
+                            {"u": _TOKEN[k], "duration": t, "u_start": u0, "u_end": u1}
+                            for (k, t), (u0, u1) in zip(arcs, ends, strict=True)
+                        ],
                     }
                 ),
                 allow_nan=False,
             )
     return lines
+
+
+def arc_inputs(joint, problem: str, states: np.ndarray, kinds, durations):
+    """The motor velocity [rad/s] at the start and end of every merged arc (kinds padded with 9,
+    normalized durations), for physical states (the start for brake; reach starts at rest):
+    +-u_max on bang arcs, u = qdot on boundary arcs. Vectorized over states, exact flows."""
+    from reachset.flow import flow
+
+    n, width = np.shape(kinds)
+    u_max, d = float(joint.u_max), float(joint.damping)
+    if problem == "reach":
+        v, p = np.zeros(n), np.zeros(n)
+    else:
+        v, p = (
+            np.asarray(z, np.float64) for z in joint.to_normalized_state(states[:, 0], states[:, 1])
+        )
+    u_start, u_end = np.zeros((n, width)), np.zeros((n, width))
+    for j in range(width):
+        k = np.asarray(kinds[:, j], np.float64)
+        tau = np.where(k == 9, 0.0, durations[:, j])
+        bang = np.abs(k) == 1
+        s = np.where(bang, k, 1.0)
+        with np.errstate(all="ignore"):
+            fv, fp = (np.asarray(z) for z in flow(v, p, s, tau, d))
+        v1, p1 = np.where(bang, fv, v + p * tau), np.where(bang, fp, p)
+        u_start[:, j] = np.where(bang, k, v) * u_max
+        u_end[:, j] = np.where(bang, k, v1) * u_max
+        v, p = v1, p1
+    return u_start, u_end
 
 
 def _lit(x) -> str:
@@ -269,7 +310,9 @@ def _lit(x) -> str:
 
 def _feasible_template(seq: list[int], problem: str, a: float, d: float) -> str:
     arcs = [(k, 1.0) for k in seq]
-    arc_parts = ", ".join('{"u": ' + _lit(_TOKEN[k]) + ', "duration": %r}' for k in seq)
+    arc_parts = ", ".join(
+        '{"u": ' + _lit(_TOKEN[k]) + ', "duration": %r, "u_start": %r, "u_end": %r}' for k in seq
+    )
     return (
         '{"qdot": %r, "phi": %r, "feasible": true, "t_f": %r, "structure": '
         + _lit(structure_name(arcs))
