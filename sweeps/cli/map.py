@@ -10,6 +10,7 @@ one exits 2 with one line and writes nothing.
 import click
 import numpy as np
 
+from reachset import api_cf
 from reachset.regions import REGION_NAMES
 from sweeps.cli import validate
 from sweeps.cli.options import distributed_options
@@ -31,6 +32,22 @@ def _axis(axis: grid.Axis, log_option: str | None = None):
         return spec, grid.parse_axis(spec, axis, log=log)
 
     return parse
+
+
+AXIS_UNITS = {"sqrt_esl": "1", "damping": "1"}
+
+
+def cf_map(ds):
+    """The map with CF-1.10 metadata (reachset.api_cf): dimensionless units on the axes and
+    labels (which keep their flag_values/flag_meanings), Conventions."""
+    ds = ds.copy()
+    for name in list(ds.variables):
+        attrs = dict(ds[name].attrs)
+        if "units" not in attrs and (name in AXIS_UNITS or "flag_values" in attrs):
+            attrs["units"] = AXIS_UNITS.get(name, "1")
+        ds[name].attrs = attrs
+    ds.attrs["Conventions"] = api_cf.CONVENTIONS
+    return ds
 
 
 def _check_size(a: np.ndarray, d: np.ndarray, processes: int) -> None:
@@ -122,7 +139,7 @@ def map_command(
     from sweeps.plots import region_map_figure
     from sweeps.studies.region_map import region_map
 
-    ds = region_map(a, d, block_per_device)
+    ds = cf_map(region_map(a, d, block_per_device))
     if jax.process_index() != 0:
         return
     params = {
