@@ -741,11 +741,11 @@ class Sets:
             for ax, which, poly in zip(
                 axes[1:], ("reach", "brake"), (self.reachable, self.brakable), strict=True
             ):
-                _isochrones(ax, f["qdot"], f["phi"], f[f"min_time_{which}"], poly, which)
+                plot_isochrones(ax, f["qdot"], f["phi"], f[f"min_time_{which}"], poly, which)
         return fig
 
 
-def _isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
+def plot_isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
     """A minimum-time field [s] over (qdot, phi) with a colour bar and labelled contours."""
     mesh = ax.pcolormesh(qdot, phi, t.T, cmap="viridis", shading="nearest", rasterized=True)
     ax.figure.colorbar(mesh, ax=ax, label=f"minimum time to {which} [s] (rollout bound)")

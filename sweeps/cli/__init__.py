@@ -24,6 +24,8 @@ COMMANDS = {
     "brake": ("sweeps.cli.brake", "brake"),
     "sweep": ("sweeps.cli.sweep", "sweep"),
     "bench": ("sweeps.cli.bench", "bench"),
+    "plot": ("sweeps.cli.plot", "plot"),
+    "table": ("sweeps.cli.table", "table"),
 }
 
 # OSErrors a user causes on output or input (full disk, permissions, a path that vanished):

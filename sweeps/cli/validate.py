@@ -305,3 +305,43 @@ def jsonable(obj):
 def strict_json(obj, **kw) -> str:
     """Strict JSON (RFC 8259): null where a value does not exist, never NaN or Infinity."""
     return json.dumps(jsonable(obj), allow_nan=False, **kw)
+
+
+class DatasetPath(click.ParamType):
+    """An output of the project to read: a NetCDF file (NETCDF_SUFFIXES) or a Zarr store (a
+    folder ending in .zarr). Checked at parse time (exists, readable, the right kind)."""
+
+    name = "path"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, Path):
+            value = str(value)
+        option = _option_name(param)
+        if not isinstance(value, str) or not value.strip():
+            raise click.BadParameter("needs a file name, got an empty value", param_hint=option)
+        path = Path(os.path.expanduser(value))
+        if path.suffix.lower() == ".zarr":
+            if not path.is_dir():
+                raise click.BadParameter(
+                    f"{str(path)!r} is not a Zarr store (a folder)", param_hint=option
+                )
+            return path
+        check_input_path(path, NETCDF_SUFFIXES, "a NetCDF file or Zarr store", option)
+        return path
+
+
+def open_dataset(path: Path, option: str = "FILE"):
+    """Open a NetCDF file or Zarr store read-only; a file xarray cannot read is a usage error
+    naming it (one line)."""
+    import xarray as xr
+
+    try:
+        if Path(path).suffix.lower() == ".zarr":
+            return xr.open_zarr(path)
+        return xr.open_dataset(path)
+    except Exception as err:  # noqa: BLE001 (any reader error is the file's fault)
+        raise click.BadParameter(
+            f"{str(path)!r} cannot be read as a dataset: "
+            f"{one_line(str(err)) or type(err).__name__}",
+            param_hint=option,
+        ) from None
