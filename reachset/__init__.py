@@ -10,9 +10,10 @@ containment tests need it. ``REACHSET_X64=0`` opts out (see ``reachset._precisio
 
 from importlib import metadata as _metadata
 
-from reachset import _precision
+from reachset import _cache, _precision
 
 _precision.apply()
+_cache.apply()  # JAX's persistent compilation cache in the user cache folder
 
 from reachset.closed_forms import (  # noqa: E402
     BrakeCase,

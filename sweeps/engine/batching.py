@@ -37,6 +37,9 @@ import numpy as np
 from jax.sharding import SingleDeviceSharding
 from tqdm import tqdm
 
+from reachset import _cache
+from sweeps.engine import programs
+
 # Points per device and block on a CPU (~1 MB of inputs, tens of ms of work for the labels) and
 # on an accelerator (needs larger launches to be busy). A caller that knows its cost passes its
 # own: results depend on the block size, so a study fixes it per study, never per chunk.
@@ -121,7 +124,6 @@ def _compile(
 ) -> Compiled:
     in_axes = (0,) * len(col_specs) + (None,) * len(shared_specs)
     batched = jax.vmap(fn, in_axes=in_axes)
-    jitted = jax.jit(batched, compiler_options=dict(compiler_options) or None)
 
     def structs(device):
         put = {} if device is None else {"sharding": SingleDeviceSharding(device)}
@@ -131,22 +133,29 @@ def _compile(
         ] + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs]
 
     start = time.perf_counter()
+    # the traced program: from the disk cache of a previous process, else exported now
+    # (sweeps.engine.programs); every device compiles the same program (its executable comes
+    # from JAX's persistent cache when a previous process compiled it)
+    parts = (col_specs, shared_specs, block_per_device, compiler_options)
+    program, _ = programs.program(fn, batched, structs(None), parts, _cache.programs_folder())
+    options = dict(compiler_options) or None
+    if program is None:  # not exportable (a host callback): traced here, as jax.jit does
+        jitted = jax.jit(batched, compiler_options=options)
+        out = jax.eval_shape(batched, *structs(None))
+        leaves, tree = jax.tree_util.tree_flatten(out)
+        out_leaves = tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves)
+    else:
+        call = program.exported.call
+        jitted = jax.jit(lambda *args: call(*args), compiler_options=options)
+        tree = program.out_tree
+        out_leaves = tuple((a.shape[1:], np.dtype(a.dtype)) for a in program.exported.out_avals)
     lowered = [jitted.lower(*structs(device)) for device in devices]
     # XLA compiles outside the GIL: one thread per device costs the wall time of one compile
     # on an idle machine (the time-optimal solver takes tens of seconds).
     with ThreadPoolExecutor(len(lowered)) as pool:
         executables = tuple(pool.map(lambda low: low.compile(), lowered))
     compile_s = time.perf_counter() - start
-    out = jax.eval_shape(batched, *structs(None))
-    leaves, tree = jax.tree_util.tree_flatten(out)
-    return Compiled(
-        executables,
-        devices,
-        block_per_device,
-        compile_s,
-        tree,
-        tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves),
-    )
+    return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves)
 
 
 def compiled(
