@@ -9,7 +9,8 @@ loaded, not compiled, by the next one. Everything the cache holds is under one f
   ``~/.cache/reachset`` on Linux);
 - ``<folder>/jax``: JAX's executables (``jax_compilation_cache_dir``);
 - ``<folder>/programs``: the traced programs of the batching layer (``sweeps.engine.programs``),
-  so that a second process skips tracing too.
+  so that a second process skips tracing too (``<dir>/reachset-programs`` when JAX's cache
+  folder ``<dir>`` was configured by the user).
 
 Turn it off with ``REACHSET_CACHE=0`` (before the import) or ``reachset --no-cache`` /
 `disable()` (before the first compile). A cache changes no result: a cached program is the one
@@ -51,18 +52,35 @@ def folder() -> Path:
 
 def enabled() -> bool:
     """Whether compiled programs are cached on disk in this process now."""
-    return not _state["disabled"] and bool(jax.config.jax_enable_compilation_cache) and wanted()
+    if _state["disabled"] or not jax.config.jax_enable_compilation_cache:
+        return False
+    try:
+        return wanted()
+    except ValueError:
+        return False
 
 
 def programs_folder() -> Path | None:
-    """Where the batching layer keeps its traced programs, or None when the cache is off."""
-    return folder() / "programs" if enabled() else None
+    """Where the batching layer keeps its traced programs, or None when the cache is off:
+    ``<folder>/programs``, or ``<dir>/reachset-programs`` beside a JAX cache folder ``<dir>``
+    that was configured outside this policy (so that everything stays where the user put it)."""
+    if not enabled():
+        return None
+    jax_dir = jax.config.jax_compilation_cache_dir
+    if jax_dir and Path(jax_dir) != folder() / "jax":
+        return Path(jax_dir) / "reachset-programs"
+    return folder() / "programs"
 
 
 def apply() -> None:
     """Turn JAX's persistent cache on in ``<folder>/jax`` unless ``REACHSET_CACHE=0`` or a cache
-    folder is configured already; every executable is cached, however short its compile."""
-    if not wanted():
+    folder is configured already; every executable is cached, however short its compile.
+    Never raises: an invalid ``REACHSET_CACHE`` leaves the cache off (the CLI refuses it with
+    one line, `wanted()` raises)."""
+    try:
+        if not wanted():
+            return
+    except ValueError:
         return
     if jax.config.jax_compilation_cache_dir is None:
         jax.config.update("jax_compilation_cache_dir", str(folder() / "jax"))

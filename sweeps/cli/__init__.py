@@ -67,9 +67,23 @@ class LazyGroup(click.Group):
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="reachset")
-def cli():
+@click.option(
+    "--no-cache",
+    is_flag=True,
+    help="Do not read or write the compilation cache (REACHSET_CACHE_DIR, default the user "
+    "cache folder; REACHSET_CACHE=0 does the same). Results do not depend on it.",
+)
+def cli(no_cache):
     """Reachable and brakable sets, design regions and time-optimal control of visco-elastic
     joints (Mansfeld & Haddadin, IROS 2014)."""
+    from reachset import _cache
+
+    try:
+        _cache.wanted()
+    except ValueError as err:
+        raise click.UsageError(str(err)) from None
+    if no_cache:
+        _cache.disable()
 
 
 def _error(message: str) -> int:

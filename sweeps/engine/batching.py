@@ -55,6 +55,17 @@ def default_block_per_device() -> int:
     return CPU_BLOCK_PER_DEVICE if cpu else ACCELERATOR_BLOCK_PER_DEVICE
 
 
+def bucket(n_per_device: int, block_per_device: int) -> int:
+    """Points per device of a launch for `n_per_device` points: the smallest power of 4 that
+    holds them (1, 4, 16, ...), at most `block_per_device`. A few fixed shapes, so that calls of
+    any size find their program in the compile caches; a point's result does not depend on the
+    bucket (tested against the unbatched function)."""
+    b = 1
+    while b < n_per_device:
+        b *= 4
+    return max(1, min(b, int(block_per_device)))
+
+
 def fixed_block(n_points: int, block_per_device: int) -> int:
     """`block_per_device`, or the next power of two >= n_points if that is smaller (at least
     MIN_BLOCK_PER_DEVICE): a small study is not padded to a large block. Depends on the study's
@@ -75,6 +86,7 @@ class Compiled(NamedTuple):
     compile_s: float
     out_tree: Any  # pytree structure of fn's output
     out_leaves: tuple  # (trailing shape, numpy dtype) of each output leaf, per point
+    program_cached: bool = False  # the traced program came from the disk cache
 
     @property
     def block(self) -> int:
@@ -137,7 +149,7 @@ def _compile(
     # (sweeps.engine.programs); every device compiles the same program (its executable comes
     # from JAX's persistent cache when a previous process compiled it)
     parts = (col_specs, shared_specs, block_per_device, compiler_options)
-    program, _ = programs.program(fn, batched, structs(None), parts, _cache.programs_folder())
+    program, hit = programs.program(fn, batched, structs(None), parts, _cache.programs_folder())
     options = dict(compiler_options) or None
     if program is None:  # not exportable (a host callback): traced here, as jax.jit does
         jitted = jax.jit(batched, compiler_options=options)
@@ -155,7 +167,7 @@ def _compile(
     with ThreadPoolExecutor(len(lowered)) as pool:
         executables = tuple(pool.map(lambda low: low.compile(), lowered))
     compile_s = time.perf_counter() - start
-    return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves)
+    return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves, hit)
 
 
 def compiled(
@@ -237,6 +249,9 @@ def evaluate_range(
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
+    if not (processes and jax.process_count() > 1):  # fewer points than a block: a bucket
+        devices = len(jax.local_devices()[:max_devices])
+        block_per_device = bucket(math.ceil(n / devices), block_per_device)
     engine = compiled(
         fn,
         *first,

@@ -64,8 +64,10 @@ def _code(h, code: types.CodeType) -> None:
     for c in code.co_consts:
         if isinstance(c, types.CodeType):
             _code(h, c)
+        elif c is Ellipsis:
+            h.update(b"...")
         else:
-            h.update(repr((type(c).__name__, c)).encode())
+            _feed(h, c)  # sets in any order (their repr follows the string hash seed)
 
 
 def _feed(h, x, depth: int = 0) -> None:
@@ -99,7 +101,9 @@ def _feed(h, x, depth: int = 0) -> None:
             _feed(h, k, d)
             _feed(h, x[k], d)
     elif isinstance(x, frozenset | set):
-        h.update(repr(("set", sorted(map(repr, x)))).encode())
+        h.update(repr(("set", len(x))).encode())
+        for item in sorted(x, key=repr):
+            _feed(h, item, d)
     elif isinstance(x, functools.partial):
         h.update(b"partial")
         _feed(h, x.func, d)

@@ -1,0 +1,213 @@
+"""The compilation cache (issue 14): JAX's persistent cache and the batching layer's traced
+programs in the cache folder, on by default, off with ``--no-cache`` / ``REACHSET_CACHE=0``;
+a second process finds every program (each device's executable) in the cache; results with
+and without the cache, and with shape buckets, are the bits of the unbatched function."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import reachset as rs
+from reachset import _cache
+from sweeps.engine import batching, programs
+from sweeps.studies import joint_quantities as jq
+
+ROOT = Path(__file__).resolve().parents[1]
+QUANTITIES = ("labels", "eps_max", "qdot_max", "areas")
+
+# one process: evaluate the registry's quantities on 2 host devices; prints what the cache did
+SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import jax, numpy as np
+    from jax import monitoring
+    from sweeps.engine import batching
+    from sweeps.studies import joint_quantities as jq
+    events = {}
+    monitoring.register_event_listener(lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1))
+    rng = np.random.default_rng(0)
+    a, d = np.exp(rng.uniform(-3, 3, 21)), rng.uniform(0, 0.98, 21)
+    fn = jq.point_function(("labels", "eps_max"))
+    engine = batching.compiled(fn, a, d, a, a, block_per_device=8)
+    out = batching.evaluate(fn, a, d, np.ones(21), np.ones(21), block_per_device=8)
+    print(json.dumps({
+        "devices": jax.local_device_count(),
+        "program_cached": engine.program_cached,
+        "requests": events.get("/jax/compilation_cache/compile_requests_use_cache", 0),
+        "hits": events.get("/jax/compilation_cache/cache_hits", 0),
+        "eps": out["eps_max"].view(np.int64).tolist(),
+        "region": out["region"].tolist(),
+    }))
+    """
+)
+
+
+def _env(cache_dir: Path, **extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env.update(
+        PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]),
+        REACHSET_CACHE_DIR=str(cache_dir),
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        **extra,
+    )
+    return env
+
+
+def _run(env: dict, *args: str) -> dict:
+    done = subprocess.run(
+        [sys.executable, *args], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_second_process_finds_every_program_and_gets_the_same_bits(tmp_path):
+    cache = tmp_path / "cache"
+    first = _run(_env(cache), "-c", SCRIPT)
+    assert first["devices"] == 2 and not first["program_cached"]
+    assert list((cache / "programs").glob("*.pkl")), "the traced program was not saved"
+    assert list((cache / "jax").iterdir()), "JAX's executables were not saved"
+    second = _run(_env(cache), "-c", SCRIPT)
+    assert second["program_cached"]
+    # every compile of the second process (both devices' executables) is a cache hit
+    assert second["requests"] >= 2 and second["hits"] == second["requests"]
+    off = _run(_env(tmp_path / "unused", REACHSET_CACHE="0"), "-c", SCRIPT)
+    assert not (tmp_path / "unused").exists(), "REACHSET_CACHE=0 wrote a cache"
+    assert off["requests"] == 0 and not off["program_cached"]
+    for got in (second, off):
+        assert got["eps"] == first["eps"] and got["region"] == first["region"]
+
+
+def test_no_cache_flag_writes_nothing_and_prints_the_same(tmp_path):
+    cache = tmp_path / "cache"
+    argv = ["-m", "sweeps", "info", "--damping", "0.3", "--sqrt-esl", "2", "--json"]
+    off = _run(_env(cache), "-m", "sweeps", "--no-cache", *argv[2:])
+    assert not cache.exists(), "--no-cache wrote a cache"
+    assert _run(_env(cache), *argv) == off
+    assert list((cache / "jax").iterdir())
+
+
+def test_bad_cache_variable_is_one_line_and_exit_2(tmp_path):
+    env = _env(tmp_path / "c", REACHSET_CACHE="maybe")
+    done = subprocess.run(
+        [sys.executable, "-m", "sweeps", "info", "--damping", "0.3", "--sqrt-esl", "2"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.strip().count("\n") == 0 and "REACHSET_CACHE" in done.stderr
+    assert not (tmp_path / "c").exists()
+
+
+def test_folder_follows_the_variables(monkeypatch, tmp_path):
+    monkeypatch.setenv("REACHSET_CACHE_DIR", str(tmp_path / "x"))
+    assert _cache.folder() == tmp_path / "x"
+    monkeypatch.delenv("REACHSET_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    if sys.platform.startswith("linux"):
+        assert _cache.folder() == tmp_path / "xdg" / "reachset"
+    monkeypatch.setenv("REACHSET_CACHE", "0")
+    assert not _cache.wanted() and _cache.programs_folder() is None
+    monkeypatch.setenv("REACHSET_CACHE", "bad")
+    with pytest.raises(ValueError, match="REACHSET_CACHE"):
+        _cache.wanted()
+
+
+# --- shape buckets ------------------------------------------------------------------------------
+
+
+def test_buckets_are_powers_of_four_up_to_the_block():
+    assert [batching.bucket(n, 1 << 10) for n in (0, 1, 2, 4, 5, 16, 17, 1000, 5000)] == [
+        1,
+        1,
+        4,
+        4,
+        16,
+        16,
+        64,
+        1024,
+        1024,
+    ]
+    assert batching.bucket(70, 48) == 48
+
+
+def _loop(fn, *cols):
+    """The unbatched function, jitted alone, point by point (shares no batching code)."""
+    single = jax.jit(fn)
+    outs = [single(*(c[i] for c in cols)) for i in range(cols[0].size)]
+    return {name: np.stack([np.asarray(o[name]) for o in outs]) for name in outs[0]}
+
+
+@pytest.mark.parametrize("n", [1, 3, 5, 18])
+def test_bucketed_evaluation_equals_the_unbatched_function(n):
+    rng = np.random.default_rng(n)
+    cols = (
+        np.exp(rng.uniform(np.log(0.02), np.log(50.0), n)),
+        rng.uniform(0.0, 0.98, n),
+        rng.uniform(0.5, 20.0, n),
+        rng.uniform(0.1, 3.0, n),
+    )
+    fn = jq.point_function(QUANTITIES, physical=True)
+    got = batching.evaluate(fn, *cols, block_per_device=1 << 12)
+    want = _loop(fn, *cols)
+    assert set(got) == set(want)
+    for name in want:
+        np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+# --- program keys ---------------------------------------------------------------------------------
+
+
+def test_key_follows_the_function_value_and_refuses_foreign_code():
+    a = jq.point_function(("eps_max",))
+    assert programs.key(a, 8) == programs.key(jq.point_function(("eps_max",)), 8)
+    assert programs.key(a, 8) != programs.key(a, 16)
+    assert programs.key(a, 8) != programs.key(jq.point_function(("eps_max",), physical=True), 8)
+    assert programs.key(rs.eps_max, 8) not in (None, programs.key(rs.qdot_max_deflection, 8))
+    assert programs.key(lambda x: x, 8) is None  # code outside reachset/nbody/sweeps
+
+
+def test_a_corrupt_entry_is_a_miss(tmp_path, monkeypatch):
+    fn = jq.point_function(("qdot_max",))
+    cols = (np.array([0.5, 2.0]), np.array([0.1, 0.5]), np.ones(2), np.ones(2))
+    want = _loop(fn, *cols)
+    batching.clear_cache()
+    monkeypatch.setattr(_cache, "programs_folder", lambda: tmp_path)
+    parts = batching.evaluate(fn, *cols, block_per_device=4)
+    for path in tmp_path.glob("*.pkl"):
+        path.write_bytes(b"not a program")
+    batching.clear_cache()
+    again = batching.evaluate(fn, *cols, block_per_device=4)
+    batching.clear_cache()
+    for name in want:
+        np.testing.assert_array_equal(parts[name], want[name])
+        np.testing.assert_array_equal(again[name], want[name])
+
+
+def test_keys_do_not_depend_on_the_string_hash_seed():
+    """Sets in code constants print in hash-seed order: the key must not follow it."""
+    code = (
+        "from sweeps.engine import programs; from reachset import time_optimal; "
+        "from sweeps.studies import joint_quantities as jq; "
+        "print(programs.key(time_optimal.first_window, 1), "
+        "programs.key(jq.point_function(('labels', 'min_time'), states=((0.1, 0.1),), "
+        "problems=('brake',)), 1))"
+    )
+    keys = set()
+    for seed in ("1", "2", "3"):
+        env = {**os.environ, "PYTHONHASHSEED": seed, "PYTHONPATH": str(ROOT)}
+        done = subprocess.run(
+            [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        keys.add(done.stdout.strip())
+    assert len(keys) == 1 and "None" not in next(iter(keys))
