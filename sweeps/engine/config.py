@@ -354,11 +354,12 @@ class Axes(NamedTuple):
             k = k // size
         return {n: out[n] for n in self.names}
 
-    def coords(self) -> dict:
-        """xarray coordinates: one dim per axis (product), or all along `point` (zip)."""
-        if self.combine == "zip":
-            return {n: ("point", self.values[n]) for n in self.names}
-        return {n: (n, self.values[n]) for n in self.names}
+    def coords(self, attrs: dict | None = None) -> dict:
+        """xarray coordinates: one dim per axis (product), or all along `point` (zip), each
+        with its `attrs[name]` (units, long_name) when given."""
+        attrs = attrs or {}
+        dim = (lambda n: "point") if self.combine == "zip" else (lambda n: n)
+        return {n: (dim(n), self.values[n], dict(attrs.get(n, {}))) for n in self.names}
 
     def dims(self) -> tuple:
         return ("point",) if self.combine == "zip" else self.names

@@ -34,6 +34,9 @@ NETCDF_ENGINE = "scipy"
 # The invocation being served; `sweeps.cli.main` sets it (argv may come from a caller, not sys).
 COMMAND_LINE: str | None = None
 NETCDF_FORMAT = "NETCDF3_64BIT"
+# The metadata conventions every output follows: units and long_name on every variable and
+# coordinate, flag_values / flag_meanings on labels (tests/test_sweep_metadata.py for sweeps).
+CONVENTIONS = "CF-1.10"
 
 
 class OutputBusy(click.ClickException):
@@ -123,9 +126,10 @@ def _atomic_path(target: Path):
 
 
 def provenance(parameters: dict, command_line: str | None = None) -> dict:
-    """Attributes every data file carries: the exact command line, the version, the parameters
-    (as JSON, since NetCDF attributes are flat)."""
+    """Attributes every data file carries: `Conventions` (CF-1.10), the exact command line, the
+    version, the parameters (as JSON, since NetCDF attributes are flat)."""
     return {
+        "Conventions": CONVENTIONS,
         "command_line": command_line or COMMAND_LINE or " ".join(sys.argv),
         "reachset_version": reachset.__version__,
         "parameters": json.dumps(parameters, sort_keys=True),

@@ -372,6 +372,9 @@ class Store:
         for name, value in strings.items():
             if name not in coords:
                 ds[name] = value
+        for var in ds.variables.values():  # zarr keeps attributes as JSON: plain ints
+            if "flag_values" in var.attrs:  # CF: flag_values have the variable's type
+                var.attrs["flag_values"] = np.asarray(var.attrs["flag_values"], var.dtype)
         return ds
 
 

@@ -67,6 +67,11 @@ from sweeps.engine.config import (
 
 AXES = {"stiffness": POSITIVE, "velocity_limit_scale": POSITIVE, "joint_damping": NONNEGATIVE}
 DEFAULTS = {"stiffness": lwr4.STIFFNESS, "velocity_limit_scale": 1.0, "joint_damping": 0.0}
+AXIS_ATTRS = {  # CF attributes of the swept parameters
+    "stiffness": {"long_name": "stiffness K_J of every joint", "units": "N m/rad"},
+    "velocity_limit_scale": {"long_name": "scale of the motor velocity limits", "units": "1"},
+    "joint_damping": {"long_name": "joint damping D_J of every joint", "units": "N m s/rad"},
+}
 ALL_CONTROLLERS = CONTROLLERS  # the registry, live: a registered controller is a study choice
 SCENARIO_KEYS = (
     "per_cell",
@@ -556,11 +561,20 @@ class BrakingStudy:
         return (*spec.axes.dims(), "replicate")
 
     def coords(self, spec: BrakingSpec) -> dict:
-        return spec.axes.coords() | {
-            "replicate": ("replicate", np.arange(spec.per_cell, dtype=np.int32)),
-            "controller": ("controller", np.array(spec.controllers)),
-            "joint": ("joint", np.arange(1, 8, dtype=np.int32)),
-            "axis": ("axis", np.array(["x", "y", "z"])),
+        """Every coordinate with its CF units and long_name (strings: long_name only)."""
+        return spec.axes.coords(AXIS_ATTRS) | {
+            "replicate": (
+                "replicate",
+                np.arange(spec.per_cell, dtype=np.int32),
+                {"long_name": "index of the random run within its cell", "units": "1"},
+            ),
+            "controller": ("controller", np.array(spec.controllers), {"long_name": "controller"}),
+            "joint": (
+                "joint",
+                np.arange(1, 8, dtype=np.int32),
+                {"long_name": "joint number, base to tip", "units": "1"},
+            ),
+            "axis": ("axis", np.array(["x", "y", "z"]), {"long_name": "Cartesian axis"}),
         }
 
     def chunk_size(self, spec: BrakingSpec) -> int:

@@ -53,10 +53,36 @@ MAX_STATES = 64
 
 
 DERIVED_ATTRS = {  # the normalized parameters a physical sweep adds
-    "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
-    "damping": {"long_name": "damping ratio D"},
+    "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max", "units": "1"},
+    "damping": {"long_name": "damping ratio D", "units": "1"},
     "omega": {"long_name": "eigenfrequency sqrt(K_J / M)", "units": "rad/s"},
 }
+PARAM_ATTRS = {  # every joint parameter, as an axis or a fixed coordinate (CF attributes)
+    **DERIVED_ATTRS,
+    "stiffness": {"long_name": "joint stiffness K_J", "units": "N m/rad"},
+    "inertia": {"long_name": "link inertia M", "units": "kg m^2"},
+    "joint_damping": {"long_name": "joint damping D_J", "units": "N m s/rad"},
+    "phi_max": {"long_name": "maximum elastic deflection phi_max", "units": "rad"},
+    "u_max": {"long_name": "maximum motor velocity u_max", "units": "rad/s"},
+}
+
+
+def state_attrs(physical: bool) -> dict:
+    """CF attributes of the state coordinates of min_time (physical or normalized units)."""
+    if physical:
+        return {
+            "state": {"long_name": "index of the state in [quantities.min_time]", "units": "1"},
+            "state_qdot": {"long_name": "link velocity qdot of the state", "units": "rad/s"},
+            "state_phi": {"long_name": "elastic deflection phi of the state", "units": "rad"},
+        }
+    return {
+        "state": {"long_name": "index of the state in [quantities.min_time]", "units": "1"},
+        "state_qdot": {"long_name": "normalized link velocity v = qdot / u_max", "units": "1"},
+        "state_phi": {
+            "long_name": "normalized deflection p = omega phi / u_max",
+            "units": "1",
+        },
+    }
 
 
 class JointSpec(NamedTuple):
@@ -257,10 +283,16 @@ class JointStudy:
         return spec.axes.dims()
 
     def coords(self, spec: JointSpec) -> dict:
-        coords = spec.axes.coords() | {n: ((), v) for n, v in spec.fixed.items()}
+        coords = spec.axes.coords(PARAM_ATTRS) | {
+            n: ((), v, PARAM_ATTRS[n]) for n, v in spec.fixed.items()
+        }
         if spec.states:
-            st = np.asarray(spec.states)
-            coords |= {"state_qdot": ("state", st[:, 0]), "state_phi": ("state", st[:, 1])}
+            st, at = np.asarray(spec.states), state_attrs(spec.physical)
+            coords |= {
+                "state": ("state", np.arange(len(st), dtype=np.int32), at["state"]),
+                "state_qdot": ("state", st[:, 0], at["state_qdot"]),
+                "state_phi": ("state", st[:, 1], at["state_phi"]),
+            }
         return coords
 
     def chunk_size(self, spec: JointSpec) -> int:

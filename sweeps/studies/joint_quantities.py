@@ -368,29 +368,32 @@ def _min_time(j: Joint, options: Options) -> dict:
     return out
 
 
-_MIN_TIME_VARIABLES = {
-    "reach": Variable(
-        "min_time_reach",
-        "float64",
-        "minimum time to reach the state from rest; NaN outside R",
-        units="s (normalized: tau)",
-        extra_dims=("state",),
-    ),
-    "brake": Variable(
-        "min_time_brake",
-        "float64",
-        "minimum time to brake the state to rest; NaN outside B",
-        units="s (normalized: tau)",
-        extra_dims=("state",),
-    ),
+_MIN_TIME_TEXT = {
+    "reach": "minimum time to reach the state from rest; NaN outside R",
+    "brake": "minimum time to brake the state to rest; NaN outside B",
 }
+
+
+def _min_time_variables(options: Options) -> tuple:
+    """min_time_reach / min_time_brake: in s (physical mode), or in tau = omega t (normalized,
+    units 1)."""
+    return tuple(
+        Variable(
+            f"min_time_{p}",
+            "float64",
+            _MIN_TIME_TEXT[p] + ("" if options.physical else " (normalized time tau = omega t)"),
+            units="s" if options.physical else "1",
+            extra_dims=("state",),
+        )
+        for p in options.problems
+    )
 
 register(
     Quantity(
         "min_time",
         _min_time,
         doc="minimum times to reach / brake given states",
-        variables=lambda options: tuple(_MIN_TIME_VARIABLES[p] for p in options.problems),
+        variables=_min_time_variables,
         block_per_device=256,
         chunk_size=4096,
         compiler_options=tuple(sorted(time_optimal.FAST_COMPILE.items())),

@@ -26,8 +26,8 @@ POINT_FIELDS = LABELS + ("eps_max",)
 CURVES = tuple(jq.variables(("boundaries",)))  # r12, r23, b12, rsubb
 CURVE_BLOCK_PER_DEVICE = 256  # rsubb costs ~80 labels a point, and damping axes are short
 AXIS_ATTRS = {
-    "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max"},
-    "damping": {"long_name": "damping ratio D"},
+    "sqrt_esl": {"long_name": "sqrt(e_SL) = omega phi_max / u_max", "units": "1"},
+    "damping": {"long_name": "damping ratio D", "units": "1"},
 }
 
 __all__ = [
