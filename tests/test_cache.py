@@ -31,7 +31,9 @@ SCRIPT = textwrap.dedent(
     from sweeps.engine import batching
     from sweeps.studies import joint_quantities as jq
     events = {}
-    monitoring.register_event_listener(lambda name, **kw: events.__setitem__(name, events.get(name, 0) + 1))
+    def count(name, **kw):
+        events[name] = events.get(name, 0) + 1
+    monitoring.register_event_listener(count)
     rng = np.random.default_rng(0)
     a, d = np.exp(rng.uniform(-3, 3, 21)), rng.uniform(0, 0.98, 21)
     fn = jq.point_function(("labels", "eps_max"))
@@ -156,12 +158,34 @@ def test_bucketed_evaluation_equals_the_unbatched_function(n):
         rng.uniform(0.5, 20.0, n),
         rng.uniform(0.1, 3.0, n),
     )
-    fn = jq.point_function(QUANTITIES, physical=True)
-    got = batching.evaluate(fn, *cols, block_per_device=1 << 12)
+    fn = jq.point_function(("labels", "eps_max", "qdot_max"), physical=True)
+    got = batching.evaluate(fn, *cols, block_per_device=1 << 12, bucketed=True)
     want = _loop(fn, *cols)
     assert set(got) == set(want)
     for name in want:
         np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("problem", ["brake", "reach"])
+def test_bucketed_solves_equal_the_solver_on_each_state_alone(problem):
+    """solve_batch pads few states to a bucket; every leaf of each state's solution is the bits
+    of reachset's own single-device driver (`batched_brake` / `batched_reach`, plain
+    jit(vmap), no batching layer) called on that state alone."""
+    from reachset import time_optimal
+    from sweeps.engine import solve_batch
+
+    rng = np.random.default_rng(5)
+    a, d = 1.7, 0.2
+    v, p = rng.uniform(-1.0, 1.0, 5), rng.uniform(-0.5, 0.5, 5)
+    alone = time_optimal.batched_brake if problem == "brake" else time_optimal.batched_reach
+    for n in (1, 3, 5):  # buckets of 1, 4 and 4 states per device
+        sol = solve_batch.solve(problem, v[:n], p[:n], a, d)
+        for i in range(n):
+            one = alone(v[i : i + 1], p[i : i + 1], a, d)
+            got, want = jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(one)
+            for x, y in zip(got, want, strict=True):
+                np.testing.assert_array_equal(np.asarray(x)[i], np.asarray(y)[0])
 
 
 # --- program keys ---------------------------------------------------------------------------------

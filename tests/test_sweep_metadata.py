@@ -132,7 +132,7 @@ def _declared(text: str) -> tuple:
 )
 def test_min_time_coordinates_and_units_follow_the_mode(joint, physical):
     coords, variables = _declared(MIN_TIME.format(joint=joint))
-    for name, (dims, values, attrs) in coords.items():
+    for name, (_, _, attrs) in coords.items():
         assert attrs.get("long_name") and attrs.get("units"), name
     assert coords["state_qdot"][2]["units"] == ("rad/s" if physical else "1")
     assert coords["state_phi"][2]["units"] == ("rad" if physical else "1")
@@ -142,7 +142,7 @@ def test_min_time_coordinates_and_units_follow_the_mode(joint, physical):
 
 def test_braking_study_coordinates_have_cf_attributes():
     coords, variables = _declared(BRAKING)
-    for name, (dims, values, attrs) in coords.items():
+    for name, (_, values, attrs) in coords.items():
         assert attrs.get("long_name"), name
         if np.asarray(values).dtype.kind in "biuf":
             assert attrs.get("units"), name
@@ -150,8 +150,6 @@ def test_braking_study_coordinates_have_cf_attributes():
 
 
 def test_axes_coords_keep_their_attributes():
-    axes = sweep_config.parse_axes(
-        {"damping": [0.0, 0.5]}, {"damping": sweep_config.DAMPING}
-    )
+    axes = sweep_config.parse_axes({"damping": [0.0, 0.5]}, {"damping": sweep_config.DAMPING})
     dims, values, attrs = axes.coords({"damping": {"units": "1"}})["damping"]
     assert dims == "damping" and attrs == {"units": "1"} and list(values) == [0.0, 0.5]

@@ -28,7 +28,14 @@ def commands(work: Path) -> dict[str, list[str]]:
     states = work / "one_state.csv"
     states.write_text("qdot,phi\n0.5,0.1\n")
     return {
-        "reachset solve (1 state)": ["solve", *JOINT, "--problem", "brake", "--states", str(states)],
+        "reachset solve (1 state)": [
+            "solve",
+            *JOINT,
+            "--problem",
+            "brake",
+            "--states",
+            str(states),
+        ],
         "reachset sets": ["sets", *JOINT, "--out", str(work / "sets.nc")],
         "reachset info": ["info", *JOINT],
         "reachset brake --batch 4": ["brake", "--batch", "4", "--json"],

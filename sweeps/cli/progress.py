@@ -30,13 +30,15 @@ class Progress:
         tty: bool | None = None,
         disable: bool = False,
         heartbeat: bool = True,
+        initial: int = 0,
     ):
         self.total, self.desc, self.unit = int(total), desc, unit
+        self.initial = int(initial)  # done before this run (a resumed sweep): not in the rate
         self.delay, self.interval = delay, interval
         self.stream = sys.stderr if stream is None else stream
         self.tty = _isatty(self.stream) if tty is None else tty
         self.disable = disable
-        self.done = 0
+        self.done = self.initial
         self.t0 = time.monotonic()
         self._last_log = None
         self._bar = None
@@ -45,6 +47,7 @@ class Progress:
 
             self._bar = tqdm(
                 total=self.total,
+                initial=self.initial,
                 desc=desc,
                 unit=unit,
                 delay=delay,
@@ -104,8 +107,10 @@ class Progress:
             f"reachset: {self.desc}: {self.done}/{self.total} {self.unit} "
             f"({100 * frac:.0f}%), {elapsed:.0f} s"
         )
-        if 0 < frac < 1:
-            text += f", about {number(round(elapsed * (1 - frac) / frac))} s left"
+        now_done, now_total = self.done - self.initial, self.total - self.initial
+        if 0 < now_done < now_total:
+            left = elapsed * (now_total - now_done) / now_done
+            text += f", about {number(round(left))} s left"
         return text
 
     def close(self, ok: bool = True) -> None:
@@ -125,6 +130,13 @@ class Progress:
 
     def _log(self, text: str) -> None:
         click.echo(text, file=self.stream)
+
+
+def sweep_reporter(total: int, initial: int, disable: bool | None) -> Progress:
+    """The progress of `reachset sweep` (`runner.run_sweep(reporter=...)`): a bar on a
+    terminal, a log line every 10 s otherwise, nothing for a sweep shorter than 2 s.
+    `disable`: True (--no-progress), False (--progress), None (the default: both as above)."""
+    return Progress(total, "sweep", "points", disable=bool(disable), initial=initial)
 
 
 def _isatty(stream) -> bool:

@@ -74,7 +74,8 @@ def _plan(config, out, fmt) -> runner.Plan:
 @click.option(
     "--progress/--no-progress",
     default=None,
-    help="Progress bar with rate and ETA [default: when stderr is a terminal].",
+    help="Progress with rate and ETA on stderr, for sweeps longer than 2 s: a bar on a "
+    "terminal, a log line every 10 s otherwise [default: on; --no-progress: off].",
 )
 @distributed_options(writer="process 0 holds the output's lock and finishes the store")
 def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id, init_timeout):
@@ -83,7 +84,12 @@ def sweep(config, out, fmt, resume, progress, coordinator, num_processes, proces
     plan = _plan(config, out, fmt)  # every config and path error before any compute or wait
     distributed.initialize(coordinator, num_processes, process_id, init_timeout)
     try:
-        click.echo(run_sweep(config, str(plan.out), resume, progress, plan.fmt))
+        from sweeps.cli.progress import sweep_reporter
+
+        report = run_sweep(
+            config, str(plan.out), resume, progress, plan.fmt, reporter=sweep_reporter
+        )
+        click.echo(report)
     except (runner.SweepError, sweep_config.ConfigError) as err:
         raise click.UsageError(str(err)) from None
     import jax

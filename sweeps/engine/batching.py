@@ -46,6 +46,7 @@ from sweeps.engine import programs
 CPU_BLOCK_PER_DEVICE = 1 << 16
 ACCELERATOR_BLOCK_PER_DEVICE = 1 << 20
 MIN_BLOCK_PER_DEVICE = 8
+SMALL_CALL = 16  # bucketed calls of at most this many points run on one device
 PROGRESS_MIN_POINTS = 1 << 22  # progress=None: a bar from about 4e6 points on (if a tty)
 
 
@@ -58,8 +59,7 @@ def default_block_per_device() -> int:
 def bucket(n_per_device: int, block_per_device: int) -> int:
     """Points per device of a launch for `n_per_device` points: the smallest power of 4 that
     holds them (1, 4, 16, ...), at most `block_per_device`. A few fixed shapes, so that calls of
-    any size find their program in the compile caches; a point's result does not depend on the
-    bucket (tested against the unbatched function)."""
+    any size find their program in the compile caches (`evaluate(..., bucketed=True)`)."""
     b = 1
     while b < n_per_device:
         b *= 4
@@ -243,14 +243,19 @@ def evaluate_range(
     compiler_options: dict | None = None,
     processes: bool = False,
     max_devices: int | None = None,
+    bucketed: bool = False,
 ):
     """`fn` at points 0..n-1 whose columns `inputs(lo, hi)` gives block by block (a tuple of
     1-D arrays of length hi - lo), e.g. a product grid that is never materialized.
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
-    if not (processes and jax.process_count() > 1):  # fewer points than a block: a bucket
+    if bucketed and not (processes and jax.process_count() > 1):
+        if int(block_per_device) < 1:
+            raise ValueError(f"block_per_device must be >= 1, got {block_per_device}")
         devices = len(jax.local_devices()[:max_devices])
+        if n <= SMALL_CALL:  # not padded onto every device: one executable to load, not one each
+            devices, max_devices = 1, 1
         block_per_device = bucket(math.ceil(n / devices), block_per_device)
     engine = compiled(
         fn,
@@ -317,6 +322,7 @@ def evaluate(
     compiler_options: dict | None = None,
     processes: bool = False,
     max_devices: int | None = None,
+    bucketed: bool = False,
 ):
     """`jax.vmap(fn)` over equal-length 1-D columns `cols` on this process's devices.
 
@@ -328,7 +334,12 @@ def evaluate(
     points into calls. Float columns are float64; integer and bool columns keep their dtype.
     `progress`: None shows a bar for large inputs when stderr is a terminal. `processes=True`:
     split the blocks over the processes of a `jax.distributed` run and all-gather.
-    `max_devices`: only the first local devices (see `compiled`).
+    `max_devices`: only the first local devices (see `compiled`). `bucketed=True`: fewer
+    points than a block run in the smallest power-of-4 block that holds them (`bucket`), one
+    of a few fixed shapes (and at most SMALL_CALL points on one device), so that a call with
+    few points costs few points and finds its program in the compile caches; only for
+    functions whose per-point results do not depend on the block (the time-optimal solver:
+    tested), since the block then depends on `n`.
     """
     columns = [_column(c) for c in cols]
     if not columns:
@@ -348,4 +359,5 @@ def evaluate(
         compiler_options=compiler_options,
         processes=processes,
         max_devices=max_devices,
+        bucketed=bucketed,
     )

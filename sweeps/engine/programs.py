@@ -123,7 +123,9 @@ def _feed(h, x, depth: int = 0) -> None:
                 h.update(b"empty-cell")
     elif isinstance(x, type | types.BuiltinFunctionType | types.ModuleType):
         name = getattr(x, "__module__", None) or getattr(x, "__name__", "")
-        h.update(repr(("ref", name, getattr(x, "__qualname__", getattr(x, "__name__", "")))).encode())
+        h.update(
+            repr(("ref", name, getattr(x, "__qualname__", getattr(x, "__name__", "")))).encode()
+        )
     elif dataclasses.is_dataclass(x) and _ours(type(x).__module__):
         _feed(h, type(x), d)
         for f in dataclasses.fields(x):

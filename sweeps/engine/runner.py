@@ -300,11 +300,15 @@ def run_sweep(
     progress: bool | None = None,
     fmt: str | None = None,
     after_block: Callable[[int], None] | None = None,
+    reporter: Callable | None = None,
 ) -> str:
     """Run (or continue) the sweep of `config`; returns a one-line summary.
 
     `after_block(k)` is called after each block is stored (tests use it to stop a run at a
-    chosen point). Raises SweepError, ConfigError or output.OutputBusy where it must not run.
+    chosen point). `reporter(total, initial, disable)` makes the progress display (a context
+    manager with `update(n)`; the CLI's is `sweeps.cli.progress.Progress`: a bar on a
+    terminal, log lines otherwise); default a tqdm bar. It is entered before the first block
+    is computed. Raises SweepError, ConfigError or output.OutputBusy where it must not run.
     """
     plan = prepare(config, out, fmt)
     rank, n_proc = _process()
@@ -337,12 +341,24 @@ def run_sweep(
             if state == "import":
                 _import_netcdf(plan, store)
         _barrier("sweep-prepared")
-        return _run(plan, store, state == "new", rank, n_proc, progress, after_block)
+        return _run(plan, store, state == "new", rank, n_proc, progress, after_block, reporter)
 
 
-def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
+def _tqdm(total: int, initial: int, disable: bool | None):
     from tqdm import tqdm
 
+    return tqdm(
+        total=total,
+        initial=initial,
+        unit="pt",
+        unit_scale=True,
+        desc="sweep",
+        disable=disable,
+        dynamic_ncols=True,
+    )
+
+
+def _run(plan, store, fresh, rank, n_proc, progress, after_block, reporter=None) -> str:
     grid, study, spec = plan.grid, plan.study, plan.spec
     variables = getattr(study, "variables", lambda s: {})(spec)
     mine = list(range(rank, grid.n_blocks, n_proc))
@@ -365,20 +381,12 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block) -> str:
         lo, hi, _ = grid.block(k)
         return study.compute(spec, lo, hi)
 
-    first = (todo[0], compute(todo[0])) if fresh and todo else None
-    if fresh and rank == 0:
-        store.create(grid, first[1], study.coords(spec), variables, _attrs(plan))
-    _barrier("sweep-created")
     disable = (None if progress is None else not progress) if rank == 0 else True
-    with tqdm(
-        total=total,
-        initial=total - left,
-        unit="pt",
-        unit_scale=True,
-        desc="sweep",
-        disable=disable,
-        dynamic_ncols=True,
-    ) as bar:
+    with (reporter or _tqdm)(total, total - left, disable) as bar:  # before the first compile
+        first = (todo[0], compute(todo[0])) if fresh and todo else None
+        if fresh and rank == 0:
+            store.create(grid, first[1], study.coords(spec), variables, _attrs(plan))
+        _barrier("sweep-created")
         for k in todo:
             results = first[1] if first and first[0] == k else compute(k)
             store.write_block(k, results)

@@ -388,6 +388,7 @@ def _min_time_variables(options: Options) -> tuple:
         for p in options.problems
     )
 
+
 register(
     Quantity(
         "min_time",
