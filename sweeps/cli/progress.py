@@ -132,11 +132,24 @@ class Progress:
         click.echo(text, file=self.stream)
 
 
+SWEEP_DELAY = 2.0  # s before the first line or the bar appears
+SWEEP_INTERVAL = 10.0  # s between log lines
+
+
 def sweep_reporter(total: int, initial: int, disable: bool | None) -> Progress:
     """The progress of `reachset sweep` (`runner.run_sweep(reporter=...)`): a bar on a
-    terminal, a log line every 10 s otherwise, nothing for a sweep shorter than 2 s.
-    `disable`: True (--no-progress), False (--progress), None (the default: both as above)."""
-    return Progress(total, "sweep", "points", disable=bool(disable), initial=initial)
+    terminal, a log line every SWEEP_INTERVAL s otherwise, nothing for a sweep shorter than
+    SWEEP_DELAY. `disable`: True (--no-progress); False (--progress) and None (the default)
+    both show it."""
+    return Progress(
+        total,
+        "sweep",
+        "points",
+        delay=SWEEP_DELAY,
+        interval=SWEEP_INTERVAL,
+        disable=bool(disable),
+        initial=initial,
+    )
 
 
 def _isatty(stream) -> bool:
