@@ -37,12 +37,16 @@ import numpy as np
 from jax.sharding import SingleDeviceSharding
 from tqdm import tqdm
 
+from reachset import _cache
+from sweeps.engine import programs
+
 # Points per device and block on a CPU (~1 MB of inputs, tens of ms of work for the labels) and
 # on an accelerator (needs larger launches to be busy). A caller that knows its cost passes its
 # own: results depend on the block size, so a study fixes it per study, never per chunk.
 CPU_BLOCK_PER_DEVICE = 1 << 16
 ACCELERATOR_BLOCK_PER_DEVICE = 1 << 20
 MIN_BLOCK_PER_DEVICE = 8
+SMALL_CALL = 16  # bucketed calls of at most this many points run on one device
 PROGRESS_MIN_POINTS = 1 << 22  # progress=None: a bar from about 4e6 points on (if a tty)
 
 
@@ -50,6 +54,16 @@ def default_block_per_device() -> int:
     """CPU_BLOCK_PER_DEVICE on a CPU backend, ACCELERATOR_BLOCK_PER_DEVICE otherwise."""
     cpu = jax.default_backend() == "cpu"
     return CPU_BLOCK_PER_DEVICE if cpu else ACCELERATOR_BLOCK_PER_DEVICE
+
+
+def bucket(n_per_device: int, block_per_device: int) -> int:
+    """Points per device of a launch for `n_per_device` points: the smallest power of 4 that
+    holds them (1, 4, 16, ...), at most `block_per_device`. A few fixed shapes, so that calls of
+    any size find their program in the compile caches (`evaluate(..., bucketed=True)`)."""
+    b = 1
+    while b < n_per_device:
+        b *= 4
+    return max(1, min(b, int(block_per_device)))
 
 
 def fixed_block(n_points: int, block_per_device: int) -> int:
@@ -72,6 +86,7 @@ class Compiled(NamedTuple):
     compile_s: float
     out_tree: Any  # pytree structure of fn's output
     out_leaves: tuple  # (trailing shape, numpy dtype) of each output leaf, per point
+    program_cached: bool = False  # the traced program came from the disk cache
 
     @property
     def block(self) -> int:
@@ -121,7 +136,6 @@ def _compile(
 ) -> Compiled:
     in_axes = (0,) * len(col_specs) + (None,) * len(shared_specs)
     batched = jax.vmap(fn, in_axes=in_axes)
-    jitted = jax.jit(batched, compiler_options=dict(compiler_options) or None)
 
     def structs(device):
         put = {} if device is None else {"sharding": SingleDeviceSharding(device)}
@@ -131,22 +145,29 @@ def _compile(
         ] + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs]
 
     start = time.perf_counter()
+    # the traced program: from the disk cache of a previous process, else exported now
+    # (sweeps.engine.programs); every device compiles the same program (its executable comes
+    # from JAX's persistent cache when a previous process compiled it)
+    parts = (col_specs, shared_specs, block_per_device, compiler_options)
+    program, hit = programs.program(fn, batched, structs(None), parts, _cache.programs_folder())
+    options = dict(compiler_options) or None
+    if program is None:  # not exportable (a host callback): traced here, as jax.jit does
+        jitted = jax.jit(batched, compiler_options=options)
+        out = jax.eval_shape(batched, *structs(None))
+        leaves, tree = jax.tree_util.tree_flatten(out)
+        out_leaves = tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves)
+    else:
+        call = program.exported.call
+        jitted = jax.jit(lambda *args: call(*args), compiler_options=options)
+        tree = program.out_tree
+        out_leaves = tuple((a.shape[1:], np.dtype(a.dtype)) for a in program.exported.out_avals)
     lowered = [jitted.lower(*structs(device)) for device in devices]
     # XLA compiles outside the GIL: one thread per device costs the wall time of one compile
     # on an idle machine (the time-optimal solver takes tens of seconds).
     with ThreadPoolExecutor(len(lowered)) as pool:
         executables = tuple(pool.map(lambda low: low.compile(), lowered))
     compile_s = time.perf_counter() - start
-    out = jax.eval_shape(batched, *structs(None))
-    leaves, tree = jax.tree_util.tree_flatten(out)
-    return Compiled(
-        executables,
-        devices,
-        block_per_device,
-        compile_s,
-        tree,
-        tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves),
-    )
+    return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves, hit)
 
 
 def compiled(
@@ -222,12 +243,20 @@ def evaluate_range(
     compiler_options: dict | None = None,
     processes: bool = False,
     max_devices: int | None = None,
+    bucketed: bool = False,
 ):
     """`fn` at points 0..n-1 whose columns `inputs(lo, hi)` gives block by block (a tuple of
     1-D arrays of length hi - lo), e.g. a product grid that is never materialized.
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
+    if bucketed and not (processes and jax.process_count() > 1):
+        if int(block_per_device) < 1:
+            raise ValueError(f"block_per_device must be >= 1, got {block_per_device}")
+        devices = len(jax.local_devices()[:max_devices])
+        if n <= SMALL_CALL:  # not padded onto every device: one executable to load, not one each
+            devices, max_devices = 1, 1
+        block_per_device = bucket(math.ceil(n / devices), block_per_device)
     engine = compiled(
         fn,
         *first,
@@ -293,6 +322,7 @@ def evaluate(
     compiler_options: dict | None = None,
     processes: bool = False,
     max_devices: int | None = None,
+    bucketed: bool = False,
 ):
     """`jax.vmap(fn)` over equal-length 1-D columns `cols` on this process's devices.
 
@@ -304,7 +334,12 @@ def evaluate(
     points into calls. Float columns are float64; integer and bool columns keep their dtype.
     `progress`: None shows a bar for large inputs when stderr is a terminal. `processes=True`:
     split the blocks over the processes of a `jax.distributed` run and all-gather.
-    `max_devices`: only the first local devices (see `compiled`).
+    `max_devices`: only the first local devices (see `compiled`). `bucketed=True`: fewer
+    points than a block run in the smallest power-of-4 block that holds them (`bucket`), one
+    of a few fixed shapes (and at most SMALL_CALL points on one device), so that a call with
+    few points costs few points and finds its program in the compile caches; only for
+    functions whose per-point results do not depend on the block (the time-optimal solver:
+    tested), since the block then depends on `n`.
     """
     columns = [_column(c) for c in cols]
     if not columns:
@@ -324,4 +359,5 @@ def evaluate(
         compiler_options=compiler_options,
         processes=processes,
         max_devices=max_devices,
+        bucketed=bucketed,
     )
