@@ -42,6 +42,7 @@ _N_ROOTS = 4  # brackets refined per root problem
 _N_DIPS = 2  # near-double zeros looked for per root problem
 _DIP_STEPS = 4  # parabolic steps towards a local minimum of |gap|
 _REFINE = 10  # Illinois steps from a bracket of <= h/32 (order ~1.44 per step: ~1e-15 from 1e-2)
+_N_REFINE = 4  # brackets refined per round, over all rows of a table (docs/performance.md)
 _WRAP_MARGIN = 0.25  # a valid crossing has a backward time in [0, h]; wraps sit >= 0.5 off
 
 
@@ -146,105 +147,191 @@ def _brackets(ts, vals, backs, h, gap):
 
 
 class Rooted(NamedTuple):
-    """Per candidate and root: time (inf if inadmissible), tau1, terminal duration."""
+    """Per candidate (row of the table): the fastest admissible root's time (inf if none),
+    tau1 and terminal duration."""
 
     t: jnp.ndarray
     tau1: jnp.ndarray
     back: jnp.ndarray
 
 
-def _rooted(
-    x, table: Table, sqrt_esl, delta, n_peak: int, along_terminal: bool = False, j0=0.0
-) -> Rooted:
-    """Solve the root problems of `table` for the state x; shapes (candidates, _N_ROOTS).
+class _Problems(NamedTuple):
+    """The root problems of a table for one state, in one parametrization: a point runs along
+    the moving trajectory (from `start` under `s_move`, for time sigma * t) and is measured
+    against the fixed trajectory (input `s_fixed`, spiral coordinates `target` of its end)."""
+
+    m: jnp.ndarray
+    s1: jnp.ndarray
+    j: jnp.ndarray
+    sf: jnp.ndarray
+    scale: jnp.ndarray
+    shift: jnp.ndarray
+    start: jnp.ndarray  # (C, 2)
+    s_move: jnp.ndarray
+    sigma: jnp.ndarray  # +1: along the first arc; -1: back along the terminal arc
+    s_fixed: jnp.ndarray
+    target: tuple
+
+
+def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
+    """Set up the root problems of `table` for the state x (see `_rooted`)."""
+    _, h, _ = _consts(delta)
+    m, s1, j, sf, lam = _columns(table, j0)
+    base = jnp.where(lam[:, None] == 1.0, jnp.array([1.0, -sqrt_esl])[None, :], jnp.zeros((1, 2)))
+    scale, shift = jax.vmap(lambda s, k: _chain_affine(s, k, delta))(-s1, j)
+    s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
+    base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
+    xm = m[:, None] * x[None, :]  # the state in each row's mirrored frame
+    back = delta < 0.0
+    first_end = jax.vmap(lambda y, s: jnp.stack(flow(y[0], y[1], s, h, delta)))(xm, s1)
+    start = jnp.where(back, base_pre, xm)
+    s_move = jnp.where(back, s_pre, s1)
+    s_fixed = jnp.where(back, s1, s_pre)
+    end = jnp.where(back, first_end, base_pre)
+    target = jax.vmap(lambda y, s: _spiral(y, s, delta))(end, s_fixed)
+    sigma = jnp.where(back, -1.0, 1.0)
+    return _Problems(m, s1, j, sf, scale, shift, start, s_move, sigma, s_fixed, target)
+
+
+def _point(pb: _Problems, t, c, delta):
+    y = pb.start[c]
+    # materialized: XLA would otherwise copy the flow's sin, cos and exp into every consumer
+    return jax.lax.optimization_barrier(
+        jnp.stack(flow(y[0], y[1], pb.s_move[c], pb.sigma * t, delta))
+    )
+
+
+def _against(pb: _Problems, y, c, delta):
+    """(gap, time along the fixed trajectory) of the point y in row c."""
+    return _on_trajectory(y, pb.s_fixed[c], (pb.target[0][c], pb.target[1][c]), delta)
+
+
+def _gap(pb: _Problems, t, c, delta):
+    return _against(pb, _point(pb, t, c, delta), c, delta)[0]
+
+
+class Brackets(NamedTuple):
+    """Per row and root slot (C, _N_ROOTS): bracket ends, gap values there, whether found."""
+
+    lo: jnp.ndarray
+    hi: jnp.ndarray
+    g_lo: jnp.ndarray
+    g_hi: jnp.ndarray
+    found: jnp.ndarray
+
+
+def _bracket_all(pb: _Problems, delta) -> Brackets:
+    """The brackets of every row: the gap sampled on `_grid`, then `_brackets`."""
+    _, h, _ = _consts(delta)
+    ts = _grid(h)
+    rows = jnp.arange(pb.m.shape[0])
+    # The flow is linear in (v, p, s): its responses on the grid are computed once (per joint,
+    # not per state and row), and kept apart from the per-state arithmetic, which XLA would
+    # otherwise fuse with them and so re-evaluate their sin, cos and exp for every element.
+    basis = jnp.eye(3)
+    response = jax.lax.optimization_barrier(
+        jax.vmap(lambda e: jnp.stack(flow(e[0], e[1], e[2], pb.sigma * ts, delta)))(basis)
+    )  # (3, 2, n_t)
+
+    def grid_gap(c):
+        y = pb.start[c]
+        pts = y[0] * response[0] + y[1] * response[1] + pb.s_move[c] * response[2]  # (2, n_t)
+        return jax.vmap(lambda y: _against(pb, y, c, delta), in_axes=1)(pts)
+
+    with jax.named_scope("grid"):
+        vals, backs = jax.vmap(grid_gap)(rows)  # (C, n_t) each
+    return Brackets(
+        *jax.vmap(lambda g, b, c: _brackets(ts, g, b, h, lambda t: _gap(pb, t, c, delta)))(
+            vals, backs, rows
+        )
+    )
+
+
+def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c):
+    """One bracket of row c refined by Illinois and checked: (time or inf, tau1, back)."""
+    _, h, _ = _consts(delta)
+    t = roots.illinois(lambda t: _gap(pb, t, c, delta), a, b, ga, gb, _REFINE)
+    g, other = _against(pb, _point(pb, t, c, delta), c, delta)
+    ok = _crossing_ok(g, other, h)
+    other = jnp.clip(other, 0.0, h)
+    back_mode = pb.sigma < 0.0
+    tau1 = jnp.where(back_mode, h - other, t)
+    back = jnp.where(back_mode, t, other)
+    m, s1, j, sf = pb.m[c], pb.s1[c], pb.j[c], pb.sf[c]
+    y0 = m * jnp.stack(flow(x[0], x[1], m * s1, tau1, delta))
+    y = _apply((pb.scale[c], pb.shift[c]), y0)
+    ok = ok & _within(_arc_peak(x, m * s1, tau1, delta), sqrt_esl)
+    ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
+    ok = ok & _within(_arc_peak(y, sf, back, delta), sqrt_esl)
+    return jnp.where(ok, tau1 + j * h + back, jnp.inf), tau1, back
+
+
+def _refine_all(pb: _Problems, br: Brackets, x, sqrt_esl, delta, n_peak: int) -> Rooted:
+    """Refine the found brackets, _N_REFINE at a time in slot order, keeping each row's
+    fastest admissible root (the first of equal ones). One round serves almost every state;
+    a state with more brackets takes more rounds (a while loop: under vmap, as many as the
+    batch's worst state needs)."""
+    n_rows = pb.m.shape[0]
+    flat = [z.reshape(-1) for z in (br.lo, br.hi, br.g_lo, br.g_hi)]
+    found = br.found.reshape(-1)
+    row = jnp.repeat(jnp.arange(n_rows), br.found.shape[1])
+    rank = jnp.cumsum(found) - 1
+    n_found = jnp.sum(found)
+    slots = jnp.arange(_N_REFINE)
+
+    def round_(r):
+        first = r * _N_REFINE
+        idx = jnp.nonzero(found & (rank >= first), size=_N_REFINE, fill_value=0)[0]
+        t, tau1, back = jax.vmap(
+            lambda a, b, ga, gb, c: _refine_slot(pb, x, sqrt_esl, delta, n_peak, a, b, ga, gb, c)
+        )(*(z[idx] for z in flat), row[idx])
+        t = jnp.where(first + slots < n_found, t, jnp.inf)
+        hit = row[idx][:, None] == jnp.arange(n_rows)[None, :]  # (K, C)
+        t_rows = jnp.where(hit, t[:, None], jnp.inf)
+        k = jnp.argmin(t_rows, axis=0)
+        return Rooted(jnp.min(t_rows, axis=0), tau1[k], back[k])
+
+    def more(carry):
+        return carry[0] * _N_REFINE < n_found
+
+    def step(carry):
+        r, best = carry
+        new = round_(r)
+        better = new.t < best.t
+        return r + 1, jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, best)
+
+    none = Rooted(jnp.full(n_rows, jnp.inf), jnp.zeros(n_rows), jnp.zeros(n_rows))
+    return jax.lax.while_loop(more, step, (jnp.asarray(0), none))[1]
+
+
+def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
+    """Solve the root problems of `table` for the state x; per row (candidate), the fastest
+    admissible root.
 
     A root problem asks where the first arc (s1 from the mirrored state, duration tau1 in
     [0, h]) meets the preimage, under the affine chain of j half periods, of the terminal
     trajectory (sf into `base`, backward time in [0, h]); the preimage is itself a trajectory,
     of input (sf - shift) / scale, because the dynamics commute with such maps. Either arc can
-    be the parameter. With delta >= 0 the chain contracts and the first arc is searched
-    (`along_terminal` False). With delta < 0 the chain expands by F2^-j (up to ~1e6), the
-    preimage is tiny, and the first arc sweeps around it faster than any grid resolves; then
-    the terminal arc is the parameter, against the first arc's spiral. The table's j are
-    shifted by j0; chains are checked against |p| <= A over at most n_peak half periods."""
-    _, h, _ = _consts(delta)
-    lam_base = jnp.array([1.0, -sqrt_esl])
-    m, s1, j, sf, lam = _columns(table, j0)
-    base = jnp.where(lam[:, None] == 1.0, lam_base[None, :], jnp.zeros((1, 2)))
-    scale, shift = jax.vmap(lambda s, k: _chain_affine(s, k, delta))(-s1, j)
-    s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
-    base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
-    ts = _grid(h)
-
-    def first_arc(t, c):
-        return m[c] * jnp.stack(flow(x[0], x[1], m[c] * s1[c], t, delta))
-
-    if along_terminal:
-        first_end = jax.vmap(lambda c: first_arc(h, c))(jnp.arange(m.shape[0]))
-        target = jax.vmap(lambda y, s: _spiral(y, s, delta))(first_end, s1)
-
-        def point(t, c):  # on the pulled-back terminal arc, t before its end
-            return jnp.stack(flow(base_pre[c, 0], base_pre[c, 1], s_pre[c], -t, delta))
-
-        def against(y, c):  # (gap, first-arc time left to its end at h)
-            return _on_trajectory(y, s1[c], (target[0][c], target[1][c]), delta)
-
-        def grid_points(c):
-            return jnp.stack(flow(base_pre[c, 0], base_pre[c, 1], s_pre[c], -ts, delta))
-    else:
-        target = jax.vmap(lambda y, s: _spiral(y, s, delta))(base_pre, s_pre)
-        point = first_arc
-
-        def against(y, c):  # (gap, terminal-arc duration)
-            return _on_trajectory(y, s_pre[c], (target[0][c], target[1][c]), delta)
-
-        # The grid shares the two first-arc flows (s = +1, -1 on x) over all candidates.
-        arcs = jax.vmap(lambda s: jnp.stack(flow(x[0], x[1], s, ts, delta)))(jnp.array([1.0, -1.0]))
-
-        def grid_points(c):
-            return m[c] * jnp.where(m[c] * s1[c] > 0, arcs[0], arcs[1])  # (2, n_t)
-
-    def gap(t, c):
-        return against(point(t, c), c)[0]
-
-    def grid_gap(c):
-        return jax.vmap(lambda y: against(y, c), in_axes=1)(grid_points(c))
-
-    cands = jnp.arange(m.shape[0])
-    vals, backs = jax.vmap(grid_gap)(cands)  # (C, n_t) each
-    lo, hi, g_lo, g_hi, found = jax.vmap(
-        lambda g, b, c: _brackets(ts, g, b, h, lambda t: gap(t, c))
-    )(vals, backs, cands)
-    c_idx = jnp.broadcast_to(cands[:, None], lo.shape)
-
-    def refine_one(a, b, ga, gb, c):
-        t = roots.illinois(lambda t: gap(t, c), a, b, ga, gb, _REFINE)
-        g, other = against(point(t, c), c)
-        ok = _crossing_ok(g, other, h)
-        other = jnp.clip(other, 0.0, h)
-        tau1, back = (h - other, t) if along_terminal else (t, other)
-        y0 = first_arc(tau1, c)
-        y = _apply((scale[c], shift[c]), y0)
-        ok = ok & _within(_arc_peak(x, m[c] * s1[c], tau1, delta), sqrt_esl)
-        ok = ok & _within(_chain_peak(y0, -s1[c], j[c], n_peak, delta), sqrt_esl)
-        ok = ok & _within(_arc_peak(y, sf[c], back, delta), sqrt_esl)
-        return jnp.where(ok, tau1 + j[c] * h + back, jnp.inf), tau1, back
-
-    def flat(z):
-        return z.reshape(-1)
-
-    t, tau1, back = jax.vmap(refine_one)(flat(lo), flat(hi), flat(g_lo), flat(g_hi), flat(c_idx))
-    t = jnp.where(flat(found), t, jnp.inf)
-    return Rooted(*(z.reshape(lo.shape) for z in (t, tau1, back)))
+    be the parameter. With delta >= 0 the chain contracts and the first arc is searched. With
+    delta < 0 the chain expands by F2^-j (up to ~1e6), the preimage is tiny, and the first arc
+    sweeps around it faster than any grid resolves; then the terminal arc is the parameter,
+    against the first arc's spiral. Both are one program (`_Problems`: the sign of delta picks
+    the moving and the fixed trajectory per row, no branch). The table's j are shifted by j0;
+    chains are checked against |p| <= A over at most n_peak half periods."""
+    pb = _problems(x, table, sqrt_esl, delta, j0)
+    with jax.named_scope("brackets"):
+        br = _bracket_all(pb, delta)
+    with jax.named_scope("refine"):
+        return _refine_all(pb, br, x, sqrt_esl, delta, n_peak)
 
 
-def _rooted_either(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
-    """`_rooted` with the better-conditioned parameter for the sign of delta."""
-    return jax.lax.cond(
-        delta < 0.0,
-        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=True, j0=j0),
-        lambda: _rooted(x, table, sqrt_esl, delta, n_peak, along_terminal=False, j0=j0),
-    )
+def root_counts(x, table: Table, sqrt_esl, delta, j0=0.0) -> dict:
+    """Debug path: how much root-finding work one state's `_rooted` does, for profiling
+    (docs/performance.md): brackets found (each refined by _REFINE Illinois steps) and the
+    rounds of _N_REFINE refinements they take."""
+    br = _bracket_all(_problems(x, table, sqrt_esl, delta, j0), delta)
+    n = jnp.sum(br.found)
+    return {"brackets": n, "rounds": jnp.maximum(1, -(-n // _N_REFINE)), "rows": table.m.size}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,16 +368,15 @@ def _assemble(m, s1, j, tau1, mid_kind, mid_dur, ride, tail: Arcs, n_slots: int,
 
 def _bang_bang_arcs(table: Table, r: Rooted, n_j: int, n_len: int, h):
     """(time, Arcs) of the fastest family-a candidate of a table (for the per-joint tails)."""
-    k = jnp.argmin(r.t.reshape(-1))
-    c, q = k // _N_ROOTS, k % _N_ROOTS
-    t = r.t.reshape(-1)[k]
+    c = jnp.argmin(r.t)
+    t = r.t[c]
     arcs = _assemble(
         1.0,
         jnp.asarray(table.s1)[c],
         jnp.asarray(table.j)[c],
-        r.tau1[c, q],
+        r.tau1[c],
         jnp.asarray(table.sf)[c],
-        r.back[c, q],
+        r.back[c],
         0.0,
         Arcs(jnp.zeros(0), jnp.zeros(0)),
         n_j,
@@ -344,7 +430,7 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int):
     end = jnp.array([-1.0, -sqrt_esl])
     table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=-1.0)
     t_end, arcs_end = _bang_bang_arcs(
-        table, _rooted_either(end, table, sqrt_esl, delta, n_j), n_j, n_len, h
+        table, _rooted(end, table, sqrt_esl, delta, n_j), n_j, n_len, h
     )
     out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
     return out

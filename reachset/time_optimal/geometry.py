@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from reachset.flow import flow, time_to_deflection_extremum
+from reachset.time_optimal.fast_math import atan2
 
 BANG_PLUS, BANG_MINUS, BOUNDARY = 1, -1, 0
 _TOL = 1e-9
@@ -85,7 +86,7 @@ def _spiral(y, s, delta):
     wd = jnp.sqrt(1.0 - delta * delta)
     z1 = y[1]
     z2 = (delta * y[1] - (y[0] - s)) / wd
-    return 0.5 * jnp.log(z1 * z1 + z2 * z2), jnp.arctan2(z2, z1)
+    return 0.5 * jnp.log(z1 * z1 + z2 * z2), atan2(z2, z1)
 
 
 def _on_trajectory(y, s, base_spiral, delta):

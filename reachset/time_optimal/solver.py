@@ -3,11 +3,11 @@ half periods, and the fastest admissible one as a `Solution` (see the package do
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from reachset.near_origin import near_origin_brake, path_peak
 from reachset.time_optimal.candidates import (
-    _N_ROOTS,
     MAX_J,
     MAX_K,
     _assemble,
@@ -16,7 +16,7 @@ from reachset.time_optimal.candidates import (
     _exits,
     _family_b,
     _ride_tail,
-    _rooted_either,
+    _rooted,
     _table,
     _tail_len,
     _unconstrained,
@@ -57,11 +57,11 @@ def brake_time_optimal(
     n_len, slots = _tail_len(n_j, n_k), n_half(n_j)
     no_tail = Arcs(jnp.zeros(n_len), jnp.zeros(n_len))
 
-    exits = _exits(a, delta, n_j, n_k)
-    touch_table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=1.0)
-    touch_t, touch_arcs = _bang_bang_arcs(
-        touch_table, _rooted_either(jnp.array([1.0, -a]), touch_table, a, delta, n_j), n_j, n_len, h
-    )
+    with jax.named_scope("joint_tails"):  # per joint: shared by all states of a batch
+        exits = _exits(a, delta, n_j, n_k)
+        touch_table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=1.0)
+        touch_r = _rooted(jnp.array([1.0, -a]), touch_table, a, delta, n_j)
+        touch_t, touch_arcs = _bang_bang_arcs(touch_table, touch_r, n_j, n_len, h)
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     end_t = jnp.minimum(ride1_t, touch_t)
@@ -73,29 +73,31 @@ def brake_time_optimal(
 
     # families a and c
     table = _table(n_j)
-    r = _rooted_either(x, table, a, delta, n_peak, j0)
+    with jax.named_scope("families_a_c"):
+        r = _rooted(x, table, a, delta, n_peak, j0)
     cm, cs1, cj, csf, clam = _columns(table, j0)
-    lam = clam[:, None]
-    t_ac = jnp.where(lam == 1.0, r.t + end_t, r.t)
-    t_ac = jnp.where((lam == 1.0) & ~jnp.isfinite(end_t), jnp.inf, t_ac)
+    t_ac = jnp.where(clam == 1.0, r.t + end_t, r.t)
+    t_ac = jnp.where((clam == 1.0) & ~jnp.isfinite(end_t), jnp.inf, t_ac)
     # family b
-    mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
+    with jax.named_scope("family_b"):
+        mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
     # the unconstrained optimum
-    t_u, bb = _unconstrained(x, a, delta)
+    with jax.named_scope("unconstrained"):
+        t_u, bb = _unconstrained(x, a, delta)
 
-    times = jnp.concatenate([t_ac.reshape(-1), t_b, jnp.stack([t_u])])
+    times = jnp.concatenate([t_ac, t_b, jnp.stack([t_u])])
     k = jnp.argmin(times)
     n_ac = t_ac.size
-    c, q = jnp.minimum(k, n_ac - 1) // _N_ROOTS, jnp.minimum(k, n_ac - 1) % _N_ROOTS
+    c = jnp.minimum(k, n_ac - 1)
     kb = jnp.clip(k - n_ac, 0, t_b.shape[0] - 1)
-    is_c = lam[c, 0] == 1.0
+    is_c = clam[c] == 1.0
     arcs_ac = _assemble(
         cm[c],
         cs1[c],
         cj[c],
-        r.tau1[c, q],
+        r.tau1[c],
         jnp.where(is_c, 1.0, csf[c]),
-        r.back[c, q],
+        r.back[c],
         jnp.where(is_c, end_ride, 0.0),
         Arcs(jnp.where(is_c, end_tail.kind, 0.0), jnp.where(is_c, end_tail.duration, 0.0)),
         slots,
@@ -135,8 +137,9 @@ def brake_time_optimal(
 
     t_f = times[k]
     # near the origin the other candidates lose their digits; the exact two-arc path wins there
-    near = near_origin_brake(x[0], x[1], delta)
-    near = near._replace(ok=near.ok & _within(path_peak(x[0], x[1], near, delta), a))
+    with jax.named_scope("near_origin"):
+        near = near_origin_brake(x[0], x[1], delta)
+        near = near._replace(ok=near.ok & _within(path_peak(x[0], x[1], near, delta), a))
     arcs_near = _assemble(1.0, near.s1, 0.0, near.tau1, -near.s1, near.tau2, 0.0, no_tail, slots, h)
     t_f = jnp.where(near.ok, near.t_f, t_f)
     arcs = Arcs(

@@ -1,0 +1,66 @@
+"""A vectorizable float64 arctan2 for the solver's inner loops.
+
+XLA's CPU backend lowers a float64 `atan2` to one scalar libm call per element: about 55 ns
+on the project's machine, against about 1.5 ns for a float64 `exp` (which XLA vectorizes).
+The solver's root problems evaluate the angle of a point about a spiral's centre some
+thousand times per state (`geometry._spiral`), so that call was most of the solver's run time
+(docs/performance.md, "Time-optimal solver"). `atan2` here is the same function written with
+arithmetic only, which XLA fuses and vectorizes: the Cephes `atan` (S. L. Moshier, Cephes Math
+Library, atan.c: reduction to |x| <= 0.66 by atan(x) = pi/4 + atan((x - 1) / (x + 1)), then a
+(4, 5) rational approximation), extended to the four quadrants like C's atan2. Tested against
+numpy's `arctan2` to 2 ulp of pi, signed zeros and infinities included
+(tests/test_time_optimal.py).
+"""
+
+import jax.numpy as jnp
+
+# Cephes atan.c: atan(x) = x + x z P(z) / Q(z), z = x^2, for |x| <= 0.66 (Q monic).
+_P = (
+    -8.750608600031904122785e-1,
+    -1.615753718733365076637e1,
+    -7.500855792314704667340e1,
+    -1.228866684490136173410e2,
+    -6.485021904942025371773e1,
+)
+_Q = (
+    2.485846490142306297962e1,
+    1.650270098316988542046e2,
+    4.328810604912902668951e2,
+    4.853903996359136964868e2,
+    1.945506571482613964425e2,
+)
+_MOREBITS = 6.123233995736765886130e-17  # pi/2 - float64(pi/2)
+_PIO2 = 1.57079632679489661923
+_PIO4 = 0.78539816339744830962
+
+
+def _horner(coeffs, z, monic: bool = False):
+    acc = z + coeffs[0] if monic else jnp.full_like(z, coeffs[0])
+    for c in coeffs[1:]:
+        acc = acc * z + c
+    return acc
+
+
+def _atan_unit(q):
+    """atan(q) for q in [0, 1] (Cephes; q > 0.66 reduced about pi/4)."""
+    upper = q > 0.66
+    x = jnp.where(upper, (q - 1.0) / (q + 1.0), q)
+    z = x * x
+    r = x + x * (z * _horner(_P, z) / _horner(_Q, z, monic=True))
+    return jnp.where(upper, _PIO4 + (r + 0.5 * _MOREBITS), r)
+
+
+def atan2(y, x):
+    """The angle of (x, y) in [-pi, pi], as `numpy.arctan2` (signed zeros, infinities)."""
+    y, x = jnp.asarray(y, float), jnp.asarray(x, float)
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    swap = ay > ax
+    num, den = jnp.where(swap, ax, ay), jnp.where(swap, ay, ax)
+    both_inf = jnp.isinf(num) & jnp.isinf(den)
+    safe = jnp.where((den == 0.0) | both_inf, 1.0, den)
+    q = jnp.where(both_inf, 1.0, jnp.where(den == 0.0, 0.0, num / safe))
+    r = _atan_unit(q)
+    r = jnp.where(swap, (_PIO2 - r) + _MOREBITS, r)
+    r = jnp.where(jnp.signbit(x), (2.0 * _PIO2 - r) + 2.0 * _MOREBITS, r)
+    r = jnp.where(jnp.signbit(y), -r, r)
+    return jnp.where(jnp.isnan(x) | jnp.isnan(y), jnp.nan, r)
