@@ -20,10 +20,10 @@ Everything is normalized (docs/theory.md): states (v, p), sqrt_esl A, damping D 
 delta for braking, as in `reachset.time_optimal`).
 """
 
+import sys
+
 import jax
 import jax.numpy as jnp
-
-import sys
 
 import reachset.flow  # noqa: F401  (the module; `reachset.flow` the attribute is the function)
 from reachset import regions

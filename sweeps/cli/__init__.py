@@ -23,6 +23,7 @@ COMMANDS = {
     "solve": ("sweeps.cli.solve", "solve"),
     "brake": ("sweeps.cli.brake", "brake"),
     "sweep": ("sweeps.cli.sweep", "sweep"),
+    "design": ("sweeps.cli.design", "design"),
     "bench": ("sweeps.cli.bench", "bench"),
 }
 
