@@ -1,0 +1,319 @@
+"""reachset.design and `reachset design`: gradients against central finite differences, optima
+against a dense brute-force sweep, bad input (docs/design.md).
+
+The brute-force reference shares no code with the optimizer: it evaluates the objective with the
+package's plain functions (`reachset.eps_max`, `reachset.areas`) on a dense grid, decides the
+constraints by the exact labels (`reachset.regions.label`: direct case tests and the corner
+criterion of R subset of B), and takes the best admissible grid point. The heavier problems
+(minimum times, two free parameters) are in tests/test_design_slow.py.
+"""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import reachset as rs
+from reachset import areas, regions
+from reachset.design import Problem, implicit, solve
+from reachset.design import quantities as Q
+from sweeps.cli import main
+
+# --- brute force (independent of reachset.design) ---------------------------------------------
+
+
+def physical_to_normalized(k, m, dj, phi, u):
+    """docs/theory.md: omega = sqrt(K/M), D = D_J/(2 sqrt(K M)), sqrt_esl = omega phi / u."""
+    omega = np.sqrt(k / m)
+    return omega * phi / u, dj / (2 * np.sqrt(k * m)), omega
+
+
+@jax.jit
+def _labels(a, d):
+    return jax.vmap(regions.label)(a, d)
+
+
+@jax.jit
+def _reach_area(a, d):
+    return jax.vmap(areas.reachable_area)(a, d)
+
+
+@jax.jit
+def _brake_area(a, d):
+    return jax.vmap(areas.brakable_area)(a, d)
+
+
+def brute_force(fixed, free, objective, sense, checks, n=2001):
+    """Best admissible point of a dense grid (log axes for positive lower bounds).
+
+    checks: list of fn(values: dict of arrays) -> bool array. Returns (best value, best
+    parameters dict, grid steps in log/linear units per free name), or (None, None, steps)."""
+    names = list(free)
+    axes = []
+    for name in names:
+        lo, hi = free[name]
+        axes.append(np.geomspace(lo, hi, n) if lo > 0 else np.linspace(lo, hi, n))
+    mesh = np.meshgrid(*axes, indexing="ij")
+    vals = {k: np.full(mesh[0].shape, float(v)) for k, v in fixed.items()}
+    vals.update(dict(zip(names, mesh, strict=True)))
+    a, d, omega = physical_to_normalized(
+        vals["stiffness"], vals["inertia"], vals["joint-damping"], vals["phi-max"], vals["u-max"]
+    )
+    shape = a.shape
+    a, d, omega = a.ravel(), d.ravel(), omega.ravel()
+    ok = (d <= 0.999) & (a >= 1e-3) & (a <= 1e3)
+    a_s, d_s = np.where(ok, a, 1.0), np.where(ok, d, 0.1)
+    r, b, s, reg = (np.asarray(x) for x in _labels(jnp.asarray(a_s), jnp.asarray(d_s)))
+    u = vals["u-max"].ravel()
+    out = {
+        "a": a,
+        "d": d,
+        "reach": r,
+        "brake": b,
+        "subset": s.astype(bool),
+        "region": reg,
+        "qdot_max": u * np.asarray(rs.eps_max(a_s, d_s)),
+    }
+    if objective in ("reach_area", "brake_area") or any("area" in str(c) for c in checks):
+        factor = u * u / omega
+        out["reach_area"] = np.asarray(_reach_area(jnp.asarray(a_s), jnp.asarray(d_s))) * factor
+        out["brake_area"] = np.asarray(_brake_area(jnp.asarray(a_s), jnp.asarray(d_s))) * factor
+    for name in Q.NAMES:
+        out[name] = vals[name].ravel()
+    for check in checks:
+        ok = ok & check(out)
+    steps = {
+        nm: (math.log(free[nm][1] / free[nm][0]) if free[nm][0] > 0 else free[nm][1] - free[nm][0])
+        / (n - 1)
+        for nm in names
+    }
+    if not ok.any():
+        return None, None, steps
+    obj = out[objective]
+    i = (
+        np.argmax(np.where(ok, obj, -np.inf))
+        if sense == "maximize"
+        else np.argmin(np.where(ok, obj, np.inf))
+    )
+    del shape
+    return float(obj[i]), {nm: float(out[nm][i]) for nm in names}, steps
+
+
+def assert_matches_sweep(design, best, where, steps, sense, rtol=1e-9, cells=1.5):
+    """The optimum equals or beats the sweep's best point, and lies within its grid spacing."""
+    assert design.feasible, design.reason
+    value = design.objective["value"]
+    if sense == "maximize":
+        assert value >= best - rtol * abs(best)
+    else:
+        assert value <= best + rtol * abs(best)
+    for name, x in where.items():
+        lo = design.problem.free[name][0]
+        got = design.optimum[name]
+        dist = abs(math.log(got / x)) if lo > 0 else abs(got - x)
+        assert dist <= cells * steps[name], (name, got, x)
+
+
+# --- gradients ---------------------------------------------------------------------------------
+
+
+def rel_err(g, fd):
+    return abs(g - fd) / max(abs(fd), 1e-3)
+
+
+# (sqrt_esl, D): every reach case and brake case, and both sides of R subset of B
+POINTS = [
+    (0.3, 0.2),  # r3, b2, subset
+    (0.3, 0.05),  # r3, b2, not subset
+    (1.5, 0.1),  # r2, b2 / b1 edge region
+    (2.5, 0.3),  # r2, b1, subset
+    (8.0, 0.25),  # r1, b1
+    (1.0, 0.0),  # D = 0
+    (1.2, 0.95),  # D near 1
+    (0.05, 0.4),  # small sqrt_esl
+    (300.0, 0.6),  # large sqrt_esl
+]
+
+
+def _scalars(x):
+    aa, dd = jnp.exp(x[0]), x[1]
+    m = Q.case_margins(aa, dd)
+    return jnp.stack(
+        [Q.qdot_max(aa, dd), Q.reach_area(aa, dd), Q.brake_area(aa, dd)]
+        + [m[k] for k in ("r1", "r2", "r3", "b1", "b2", "subset")]
+    )
+
+
+_SCALARS = jax.jit(jax.vmap(_scalars))
+_JACOBIAN = jax.jit(jax.vmap(jax.jacrev(_scalars)))  # reverse mode: jax.grad per output
+
+
+@pytest.mark.slow
+def test_closed_form_and_area_gradients_match_finite_differences():
+    """jax.grad of qdot_max, both areas and every case margin (r12, r23, b12, rsubb inside)
+    against central differences in (log sqrt_esl, D) at POINTS (every case, D = 0, D near 1,
+    small and large sqrt_esl); 1e-6 relative."""
+    x = np.array([[math.log(a), d] for a, d in POINTS])
+    jac = np.asarray(_JACOBIAN(jnp.asarray(x)))
+    for i in range(2):
+        h = np.where(x[:, 1] > 0, np.minimum(1e-6, (1 - x[:, 1]) / 10), 1e-6)
+        e = np.zeros_like(x)
+        e[:, i] = h
+        # D = 0 is the edge of the domain: one-sided differences there
+        lo = np.where((x[:, 1] == 0)[:, None] & (i == 1), x, x - e)
+        width = np.where((x[:, 1] == 0) & (i == 1), 1.0, 2.0) * h
+        fd = np.asarray(_SCALARS(jnp.asarray(x + e))) - np.asarray(_SCALARS(jnp.asarray(lo)))
+        fd = fd / width[:, None]
+        for p in range(len(POINTS)):
+            for k in range(fd.shape[1]):
+                if not (np.isfinite(fd[p, k]) and np.isfinite(jac[p, k, i])):
+                    continue
+                if (x[p, 1] == 0) & (i == 1):
+                    assert rel_err(jac[p, k, i], fd[p, k]) <= 1e-4, (POINTS[p], k, i)
+                    continue
+                assert rel_err(jac[p, k, i], fd[p, k]) <= 1e-6, (POINTS[p], k, i)
+
+
+_RSUBB_GRAD = jax.jit(jax.vmap(jax.grad(implicit.rsubb)))
+_RSUBB = jax.jit(jax.vmap(regions.rsubb))
+
+
+@pytest.mark.slow
+def test_rsubb_gradient_by_implicit_differentiation():
+    """d rsubb / dD (IFT on the corner equation) against central differences of the
+    bisection itself (regions.rsubb), from small D to just below its zero (~0.28)."""
+    d = jnp.array([0.02, 0.08, 0.15, 0.25, 0.27])
+    g = np.asarray(_RSUBB_GRAD(d))
+    h = 1e-6 * d
+    fd = (np.asarray(_RSUBB(d + h)) - np.asarray(_RSUBB(d - h))) / (2 * np.asarray(h))
+    for gi, fi in zip(g, fd, strict=True):
+        assert rel_err(gi, fi) <= 1e-6
+
+
+def test_rsubb_ends_are_finite_in_the_margin():
+    """At D = 0 rsubb = inf and above ~0.28 it is 0: the subset margin is -1 and +1 there,
+    with finite (zero) gradients."""
+    margin = jax.jit(jax.vmap(jax.value_and_grad(lambda d: Q.case_margins(1.0, d)["subset"])))
+    m, g = (np.asarray(x) for x in margin(jnp.array([0.0, 0.5])))
+    assert m == pytest.approx([-1 - Q.STRICT, 1 - Q.STRICT])
+    assert np.all(np.isfinite(g))
+
+
+def test_normalization_agrees_with_joint_physical():
+    x = jnp.array([300.0, 0.7, 2.0, 0.1, 2.0])
+    a, d, omega = (float(v) for v in Q.normalized(x))
+    j = rs.Joint.physical(300.0, 0.7, 0.1, 2.0, joint_damping=2.0)
+    assert (a, d, omega) == pytest.approx(
+        (float(j.sqrt_esl), float(j.damping), float(j.omega)), rel=1e-14
+    )
+
+
+# --- optima against the dense sweep -----------------------------------------------------------
+
+USER = {"inertia": 0.8, "joint-damping": 5.0, "phi-max": 0.15, "u-max": 2.5}
+
+
+def test_user_question_r_subset_b_active():
+    """The new user's question: K in 100..2000 maximizing qdot_max with R subset of B. The
+    constraint binds; the optimum beats the 2001-point sweep's best and lies within one cell."""
+    free = {"stiffness": (100.0, 2000.0)}
+    design = solve(Problem.make(USER, free, "qdot_max", "maximize", ["r_subset_b"]))
+    best, where, steps = brute_force(USER, free, "qdot_max", "maximize", [lambda o: o["subset"]])
+    assert_matches_sweep(design, best, where, steps, "maximize")
+    assert "r_subset_b" in design.active
+    assert design.cases["r_subset_b"]
+
+
+def test_json_and_netcdf_outputs(tmp_path):
+    out, plot = tmp_path / "d.nc", tmp_path / "d.png"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main(
+            [
+                "design", "--inertia", "0.8", "--joint-damping", "5", "--phi-max", "0.15",
+                "--u-max", "2.5", "--free", "stiffness=100:2000", "--maximize", "qdot_max",
+                "--require", "r_subset_b", "--json", "--out", str(out), "--plot", str(plot),
+            ]
+        )  # fmt: skip
+    assert rc == 0
+    d = json.loads(buf.getvalue())
+    assert set(d) >= {"optimum", "objective", "normalized", "region", "cases", "active"}
+    assert set(d["optimum"]) == set(Q.NAMES) and d["feasible"] is True
+    assert d["region"] == "IV" and d["active"] == ["r_subset_b"]
+    import xarray as xr
+
+    ds = xr.open_dataset(out)
+    assert ds.attrs["Conventions"] == "CF-1.10"
+    for name in list(ds.data_vars) + list(ds.coords):
+        assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, name
+    assert "flag_meanings" in ds["region"].attrs
+    assert float(ds["stiffness"]) == pytest.approx(d["optimum"]["stiffness"])
+    assert plot.stat().st_size > 1000
+
+
+# --- bad input: one line, exit 2, nothing computed or written ---------------------------------
+
+FREE = ["--free", "stiffness=100:2000"]
+BASE = ["design", "--inertia", "0.8", "--joint-damping", "5", "--phi-max", "0.15", "--u-max", "2.5"]
+
+
+@pytest.mark.parametrize(
+    "extra,needle",
+    [
+        (["--free", "stiff=1:2", "--maximize", "qdot_max"], "--free"),
+        (["--free", "stiffness=2000:100", "--maximize", "qdot_max"], "inverted"),
+        (["--free", "stiffness=5:5", "--maximize", "qdot_max"], "empty"),
+        (["--free", "stiffness=a:b", "--maximize", "qdot_max"], "numbers"),
+        (FREE + ["--maximize", "speed"], "objective"),
+        (FREE + ["--maximize", "qdot_max", "--require", "x>>1"], "parse"),
+        (FREE + ["--maximize", "qdot_max", "--require", "region=IX"], "region"),
+        (FREE + ["--maximize", "qdot_max", "--require", "brake_case=b3"], "brake_case"),
+        (FREE + ["--minimize", "brake_time"], "--state"),
+        (FREE + ["--minimize", "brake_time", "--state", "1,0.3"], "outside"),
+        (FREE + ["--minimize", "brake_time", "--state", "1"], "--state"),
+        (FREE, "--maximize"),
+        (["--free", "inertia=1:2", "--maximize", "qdot_max"], "inertia"),
+    ],
+)  # fmt: skip
+def test_bad_input_is_one_line_exit_2(extra, needle, capsys, tmp_path):
+    out = tmp_path / "x.nc"
+    rc = main(BASE + extra + ["--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not out.exists()
+
+
+def test_entirely_overdamped_bounds_are_refused(capsys):
+    """A box in which every design has D > 0.999 is refused in one line (a partly overdamped
+    box is masked instead: tests/test_design_slow.py)."""
+    rc = main(
+        ["design", "--inertia", "0.8", "--phi-max", "0.15", "--u-max", "2.5", "--stiffness",
+         "100", "--free", "joint-damping=30:40", "--maximize", "qdot_max"]
+    )  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "overdamped" in err and len(err.splitlines()) == 1
+
+
+def test_config_file_is_the_same_problem(tmp_path, capsys):
+    cfg = tmp_path / "d.toml"
+    cfg.write_text(
+        "[design]\n"
+        "fixed = { inertia = 0.8, joint-damping = 5.0, phi-max = 0.15, u-max = 2.5 }\n"
+        "free = { stiffness = [100.0, 2000.0] }\n"
+        'maximize = "qdot_max"\nrequire = ["r_subset_b"]\n'
+    )
+    assert main(["design", str(cfg), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    same = solve(Problem.make(USER, {"stiffness": (100.0, 2000.0)}, "qdot_max", "maximize",
+                              ["r_subset_b"]))  # fmt: skip
+    assert d["optimum"]["stiffness"] == pytest.approx(same.optimum["stiffness"], rel=1e-9)
+    cfg.write_text('[design]\nfree = { stiffness = [100.0, 2000.0] }\nmaximise = "qdot_max"\n')
+    assert main(["design", str(cfg)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1

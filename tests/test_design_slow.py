@@ -1,0 +1,239 @@
+"""Slow checks of reachset.design: minimum-time gradients in every family of the time-optimal
+solver against central differences, and design problems against dense brute-force sweeps
+(tests/test_design.py's `brute_force`, which shares no code with the optimizer) and the LP
+minimum-time reference (tests/reference/lp.py)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from reachset.design import Problem, implicit, solve
+from reachset.sets import brakable_right, reachable_right
+from reachset.time_optimal import batched_brake, batched_reach
+from tests.reference import lp
+from tests.test_design import (
+    USER,
+    assert_matches_sweep,
+    brute_force,
+    physical_to_normalized,
+    rel_err,
+)
+
+pytestmark = pytest.mark.slow
+
+_T = jax.jit(jax.vmap(implicit.min_time, in_axes=(0, 0, None, None)))
+_G = jax.jit(
+    jax.vmap(jax.grad(implicit.min_time, argnums=(0, 1, 2, 3)), in_axes=(0, 0, None, None))
+)
+_COUNTS = jax.jit(jax.vmap(implicit.structure_counts, in_axes=(0, 0, 0, 0, None, None)))
+
+# braking (delta = D) and reaching (delta = -D) joints covering families a, b, c, every case,
+# D = 0, D near 1, small and large sqrt_esl
+JOINTS = [(2.5, 0.3), (0.5, 0.1), (1.5, 0.05), (0.8, 0.6), (3.0, 0.0), (0.2, 0.9), (6.0, 0.2)]
+
+
+@pytest.mark.parametrize("a,d", JOINTS)
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_min_time_gradient_matches_central_differences(a, d, sign):
+    """d t_f / d(v, p, sqrt_esl, delta) by the IFT on the switching-time equations against
+    central differences of the solver, at random states inside B (scaled 0.3-0.98 of the
+    boundary, so near it too); the structure's unknowns equal its equations everywhere."""
+    delta = sign * d
+    rng = np.random.default_rng(int(1000 * a + 100 * d + (sign > 0)))
+    b = (
+        np.asarray(brakable_right(a, delta, 64))
+        if sign > 0
+        else np.asarray(reachable_right(a, d, 64)) * np.array([1.0, -1.0])
+    )
+    idx = rng.integers(0, len(b), 12)
+    s = rng.uniform(0.3, 0.98, 12)
+    v, p = jnp.asarray(b[idx, 0] * s), jnp.asarray(b[idx, 1] * s)
+    t = np.asarray(_T(v, p, a, delta))
+    ok = np.isfinite(t)
+    assert ok.sum() >= 8
+    from reachset.time_optimal import brake_time_optimal_windows
+
+    sol = jax.jit(jax.vmap(brake_time_optimal_windows, in_axes=(0, 0, None, None)))(v, p, a, delta)
+    nu, ne = _COUNTS(sol.arcs.kind, sol.arcs.duration, v, p, a, delta)
+    assert np.all((np.asarray(nu) == np.asarray(ne))[ok])
+    g = _G(v, p, a, delta)
+    eps = 1e-6
+    shifts = [(eps, 0, 0, 0), (0, eps, 0, 0), (0, 0, eps, 0), (0, 0, 0, eps)]
+    for k, (dv, dp, da, dd) in enumerate(shifts):
+        if k == 3 and d == 0.0:
+            continue  # delta = 0 is not an interior point for the reaching/braking split
+        hi = np.asarray(_T(v + dv, p + dp, a + da, delta + dd))
+        lo = np.asarray(_T(v - dv, p - dp, a - da, delta - dd))
+        fd = (hi - lo) / (2 * eps)
+        gk = np.asarray(g[k])
+        for i in np.nonzero(ok & np.isfinite(fd))[0]:
+            assert rel_err(gk[i], fd[i]) <= 1e-6, (a, delta, k, i, gk[i], fd[i])
+
+
+def test_worst_brake_time_gradient_matches_central_differences():
+    from reachset.design import quantities as Q
+
+    f = jax.jit(lambda x: Q.worst_brake_time(x[0], x[1]))
+    g = jax.jit(jax.grad(lambda x: Q.worst_brake_time(x[0], x[1])))
+    for a, d in [(2.5, 0.3), (1.2, 0.35), (0.6, 0.5)]:
+        x = np.array([a, d])
+        gx = np.asarray(g(jnp.asarray(x)))
+        for i in range(2):
+            e = np.zeros(2)
+            e[i] = 1e-6
+            fd = (float(f(jnp.asarray(x + e))) - float(f(jnp.asarray(x - e)))) / 2e-6
+            assert rel_err(gx[i], fd) <= 1e-6, (a, d, i, gx[i], fd)
+
+
+def test_infeasible_problem_is_reported():
+    """qdot_max >= 20 rad/s is out of reach with these bounds (sweep: no admissible point)."""
+    free = {"stiffness": (100.0, 2000.0)}
+    design = solve(Problem.make(USER, free, "qdot_max", "maximize", ["qdot_max>=20"], starts=2))
+    best, _, _ = brute_force(USER, free, "qdot_max", "maximize", [lambda o: o["qdot_max"] >= 20])
+    assert best is None
+    assert not design.feasible
+    assert "qdot_max>=20" in design.reason
+    assert design.to_dict()["optimum"] is None
+
+
+def test_parameter_objective_with_inequality_active():
+    """Minimize phi_max subject to qdot_max >= 6 (K fixed): the inequality binds."""
+    fixed = {"stiffness": 800.0, "inertia": 0.8, "joint-damping": 5.0, "u-max": 2.5}
+    free = {"phi-max": (0.01, 0.5)}
+    design = solve(Problem.make(fixed, free, "phi-max", "minimize", ["qdot_max>=6"]))
+    best, where, steps = brute_force(
+        fixed, free, "phi-max", "minimize", [lambda o: o["qdot_max"] >= 6]
+    )
+    assert_matches_sweep(design, best, where, steps, "minimize")
+    assert "qdot_max>=6" in design.active
+
+
+def test_area_objective_with_brake_case_constraint():
+    """Maximize the area of R over u_max with brake_case=b2 (b2 needs sqrt_esl < b12)."""
+    fixed = {"stiffness": 500.0, "inertia": 0.8, "joint-damping": 3.0, "phi-max": 0.15}
+    free = {"u-max": (0.5, 5.0)}
+    design = solve(Problem.make(fixed, free, "reach_area", "maximize", ["brake_case=b2"]))
+    best, where, steps = brute_force(
+        fixed, free, "reach_area", "maximize", [lambda o: o["brake"] == 2]
+    )
+    assert_matches_sweep(design, best, where, steps, "maximize")
+    assert design.cases["brake"] == "b2"
+
+
+def test_brake_area_with_reach_case_r1_and_upper_inequality():
+    """Maximize B's area over the joint damping with reach_case=r1 and qdot_max <= 12."""
+    fixed = {"stiffness": 400.0, "inertia": 0.5, "phi-max": 0.3, "u-max": 1.0}
+    free = {"joint-damping": (0.5, 20.0)}
+    req = ["reach_case=r1", "qdot_max<=12"]
+    design = solve(Problem.make(fixed, free, "brake_area", "maximize", req))
+    best, where, steps = brute_force(
+        fixed, free, "brake_area", "maximize",
+        [lambda o: o["reach"] == 1, lambda o: o["qdot_max"] <= 12],
+    )  # fmt: skip
+    assert_matches_sweep(design, best, where, steps, "maximize")
+
+
+def test_region_disjunction_two_free_parameters_bound_active():
+    """Maximize qdot_max over stiffness and joint damping in region V or VI (a disjunction:
+    one branch per region); the sweep is 401 x 401."""
+    fixed = {"inertia": 0.8, "phi-max": 0.15, "u-max": 2.5}
+    free = {"stiffness": (100.0, 2000.0), "joint-damping": (0.5, 10.0)}
+    design = solve(Problem.make(fixed, free, "qdot_max", "maximize", ["region=V,VI"]))
+    best, where, steps = brute_force(
+        fixed, free, "qdot_max", "maximize", [lambda o: np.isin(o["region"], [5, 6])], n=401
+    )
+    assert_matches_sweep(design, best, where, steps, "maximize")
+    assert design.region in ("V", "VI")
+    assert any("bound" in a for a in design.active)
+
+
+def test_reach_case_r3_region_constraint_minimize_stiffness():
+    """Minimize K subject to region=II (r3, b2, R subset of B) and qdot_max >= 3.5."""
+    fixed = {"inertia": 0.8, "phi-max": 0.15, "u-max": 2.5, "joint-damping": 8.0}
+    free = {"stiffness": (50.0, 2000.0)}
+    design = solve(
+        Problem.make(fixed, free, "stiffness", "minimize", ["region=II", "qdot_max>=3.5"])
+    )
+    best, where, steps = brute_force(
+        fixed, free, "stiffness", "minimize",
+        [lambda o: o["region"] == 2, lambda o: o["qdot_max"] >= 3.5],
+    )  # fmt: skip
+    if best is None:
+        assert not design.feasible
+    else:
+        assert_matches_sweep(design, best, where, steps, "minimize")
+
+
+def test_partly_overdamped_box_is_masked():
+    fixed = {"inertia": 0.8, "phi-max": 0.15, "u-max": 2.5, "stiffness": 100.0}
+    design = solve(Problem.make(fixed, {"joint-damping": (0.0, 40.0)}, "qdot_max", "minimize"))
+    best, where, steps = brute_force(
+        fixed, {"joint-damping": (0.0, 40.0)}, "qdot_max", "minimize", []
+    )
+    assert design.feasible and design.normalized["D"] <= 0.999 + 1e-9
+    assert_matches_sweep(design, best, where, steps, "minimize")
+    assert any("D <= 0.999" in a for a in design.active)
+
+
+def _time_sweep(fixed, free_name, lo, hi, state, problem, n):
+    ks = np.geomspace(lo, hi, n)
+    vals = {k: np.full(n, float(v)) for k, v in fixed.items()} | {free_name: ks}
+    a, d, omega = physical_to_normalized(
+        vals["stiffness"], vals["inertia"], vals["joint-damping"], vals["phi-max"], vals["u-max"]
+    )
+    u = vals["u-max"]
+    v, p = state[0] / u, omega * state[1] / u
+    solver = batched_brake if problem == "brake" else batched_reach
+    t = np.array(
+        [float(solver(np.array([v[i]]), np.array([p[i]]), a[i], d[i]).t_f[0]) for i in range(n)]
+    )
+    return ks, t / omega, a, d, v, p
+
+
+@pytest.mark.parametrize("problem", ["brake", "reach"])
+def test_min_time_objective_against_sweep_and_lp(problem):
+    """Minimize the braking (reaching) time of a state over the stiffness: the optimum beats a
+    241-point sweep of the package's solver and agrees with the exact-ZOH LP minimum time
+    (HiGHS) at the optimum, within the LP's discretization."""
+    fixed = {"inertia": 0.8, "phi-max": 0.15, "u-max": 2.5, "joint-damping": 5.0}
+    state = (2.0, 0.05)
+    name = f"{problem}_time"
+    design = solve(Problem.make(fixed, {"stiffness": (100.0, 2000.0)}, name, "minimize",
+                                state=state, starts=3))  # fmt: skip
+    ks, t, a, d, v, p = _time_sweep(fixed, "stiffness", 100.0, 2000.0, state, problem, 241)
+    i = int(np.nanargmin(t))
+    best = float(t[i])
+    steps = {"stiffness": math.log(20.0) / 240}
+    assert_matches_sweep(design, best, {"stiffness": ks[i]}, steps, "minimize", rtol=1e-9)
+    a_o, d_o = design.normalized["sqrt_esl"], design.normalized["D"]
+    k = design.optimum["stiffness"]
+    omega = math.sqrt(k / 0.8)
+    x = np.array([state[0] / 2.5, omega * state[1] / 2.5])
+    dt = 0.01
+    ref_fn = lp.min_time_brake if problem == "brake" else lp.min_time_reach
+    ref = ref_fn(x, a_o, d_o, dt, 60.0)
+    tau = design.objective["value"] * omega
+    assert ref - 0.01 * ref - 2 * dt <= tau <= ref + 1e-6, (tau, ref)
+
+
+def test_worst_brake_time_objective_against_sweep():
+    """Minimize worst_brake_time over the stiffness (R subset of B implied): the optimum beats
+    a sweep whose worst case is the max over 256 points of R's exact boundary."""
+    fixed = {"inertia": 0.8, "phi-max": 0.15, "u-max": 2.5, "joint-damping": 5.0}
+    design = solve(Problem.make(fixed, {"stiffness": (100.0, 2000.0)}, "worst_brake_time",
+                                "minimize", starts=3))  # fmt: skip
+    ks = np.geomspace(100.0, 2000.0, 61)
+    best, where = math.inf, None
+    for k in ks:
+        a, d, omega = physical_to_normalized(k, 0.8, 5.0, 0.15, 2.5)
+        r = np.asarray(reachable_right(a, d, 128))
+        t = np.asarray(batched_brake(r[:, 0], r[:, 1], a, d).t_f)
+        w = float(t.max()) / omega
+        if w < best:
+            best, where = w, k
+    assert design.feasible
+    assert design.objective["value"] <= best * (1 + 1e-6)
+    assert abs(math.log(design.optimum["stiffness"] / where)) <= 1.5 * math.log(20.0) / 60
