@@ -29,6 +29,7 @@ class Design:
     unit: np.ndarray | None = None
     program: object = field(default=None, repr=False)
     gradient: np.ndarray | None = None
+    values: dict = field(default_factory=dict)  # inequality quantities at the optimum
 
     @classmethod
     def from_optimum(cls, program, u, f, jac, branch, evaluations, seconds) -> "Design":
@@ -37,7 +38,15 @@ class Design:
         vec = jnp.asarray([x[n] for n in Q.NAMES])
         a, d, _ = (float(v) for v in Q.normalized(vec))
         r, b, s, reg = (int(v) for v in label(a, d))
-        value = float(program.objective_value(vec))
+        value = float(-f[0] if p.sense == "maximize" else f[0])  # F's scaled objective
+        values, i = {}, 0
+        for c in p.constraints:  # the inequality quantities, from their margins
+            if c.kind != "inequality":
+                continue
+            m = float(f[1 + next(j for j, (t, _) in enumerate(program.margins) if t == c.text)])
+            scale = abs(c.bound) if c.bound != 0 else 1.0
+            values[c.text] = c.bound + (1.0 if c.sense == ">=" else -1.0) * m * scale
+            i += 1
         active = []
         for name, ui, (lo, hi) in zip(program.free, u, p.free.values(), strict=True):
             if ui <= ACTIVE_TOL:
@@ -62,6 +71,7 @@ class Design:
             unit=np.asarray(u),
             program=program,
             gradient=np.asarray(jac[0]),
+            values=values,
         )
 
     @classmethod
@@ -220,7 +230,9 @@ class Design:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        land = self.landscape(n if len(self.important()) == 2 else 401)
+        heavy = self.objective["name"] in ("worst_brake_time", "brake_time", "reach_time")
+        n = min(n, 21) if heavy else n
+        land = self.landscape(n if len(self.important()) == 2 else 10 * n)
         names = land["names"]
         name = self.objective["name"]
         unit = Q.OBJECTIVE_UNITS.get(name) or Q.UNITS.get(name, "1")
