@@ -30,6 +30,7 @@ BIG = 1e6  # stand-in (zero gradient) for an infinite objective value, e.g. a st
 FEAS_TOL = 1e-8  # a margin above -FEAS_TOL holds
 ACTIVE_TOL = 1e-6  # a margin or unit coordinate within this of its limit binds
 HEAVY = ("worst_brake_time", *Q.STATE_OBJECTIVES)
+HEAVY_SCREEN = 16  # screened designs of a minimum-time problem (one at a time, see `solve`)
 
 
 class Admissibility(ValueError):
@@ -53,7 +54,8 @@ class Program:
         heavy = {problem.objective} | {
             c.quantity for c in problem.constraints if c.kind == "inequality"
         }
-        options = FAST_COMPILE if heavy & set(HEAVY) else None
+        self.heavy = bool(heavy & set(HEAVY))
+        options = FAST_COMPILE if self.heavy else None
         self.scale = 1.0
         self.bounds = np.array(
             [c.bound for c in problem.constraints if c.kind == "inequality"] or [0.0]
@@ -284,7 +286,11 @@ def solve(problem: Problem, seed: int = 0):
     sobol = scipy.stats.qmc.Sobol(k, scramble=True, seed=seed)
     us = sobol.random_base2(max(int(math.ceil(math.log2(problem.screen))), 1))
     us[0] = 0.5  # the centre of the box is always screened
-    fs = program.screen(us)
+    if program.heavy:  # one compiled function (with its Jacobian) serves screening and SLSQP
+        us = us[:HEAVY_SCREEN]
+        fs = np.array([program.value_jac(u)[0] for u in us])
+    else:
+        fs = program.screen(us)
     finite = np.abs(fs[:, 0]) < BIG
     program.scale = float(np.median(np.abs(fs[finite, 0]))) if finite.any() else 1.0
     program.scale = program.scale if program.scale > 0 else 1.0

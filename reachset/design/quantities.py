@@ -103,21 +103,17 @@ def worst_brake_time(a, d):
     design)."""
     arcs = implicit.reachable_arcs(a, d)
     n = 2 * WORST_SAMPLES
-    coarse = jnp.linspace(0.0, 2.0, n)
+    step = 2.0 / (n - 1)
 
-    def times(sigmas):
+    def one_pass(sigmas, _):  # one traced body for both passes: the solver compiles once
         pts = jax.vmap(lambda s: _r_point(arcs, s))(sigmas)
-        return jax.vmap(lambda x: implicit.brake_time(x[0], x[1], a, d))(pts)
-
-    def one_pass(sigmas, _):
-        t = times(sigmas)
+        t = jax.vmap(lambda x: implicit.brake_time(x[0], x[1], a, d))(pts)
         k = jnp.argmax(jnp.where(jnp.isnan(t), -jnp.inf, t))
-        step = 2.0 / (n - 1)
         centre = jax.lax.stop_gradient(sigmas[k])
         return jnp.clip(jnp.linspace(centre - step, centre + step, n), 0.0, 2.0), t
 
-    fine, _ = one_pass(coarse, None)
-    return jnp.max(times(jax.lax.stop_gradient(fine)))
+    _, ts = jax.lax.scan(one_pass, jnp.linspace(0.0, 2.0, n), None, length=2)
+    return jnp.max(ts[1])
 
 
 def quantity(name: str, params, state=None):
