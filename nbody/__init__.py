@@ -34,6 +34,7 @@ from nbody.controller import (
     register_controller,
 )
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
+from nbody import controller_limited  # registers "decoupled-limited" (issue 16)  # noqa: E402, I001
 
 # The constructor `scenario` shares its name with its module nbody.scenario: bound here, after
 # the module is imported, so that `nbody.scenario` is the function (as before the types moved)

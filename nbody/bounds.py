@@ -57,6 +57,25 @@ The controller (``controller.brake_command``, "decoupled-balanced") computes the
 at activation, and then uses them as the reference of a scaled box (closed form above with
 ref = those bounds), because re-balancing at every step lets the bounds shrink with the
 amplitudes and the modes then decay only geometrically.
+
+Modal deflection bounds (issue 16, beyond the paper: the deflection analogue of Algorithm 1).
+Joint deflection limits |phi_i| <= phi_max,i bound the joint deflections phi = Q phi_Q; in modal
+coordinates they are the polytope {phi_Q: |(Q phi_Q)_i| <= phi_max,i}, the image of a box under
+Q^-1 as Omega_Q is in (34). A modal box {|phi_Q,j| <= c_j} lies inside it iff
+
+    sum_j |Q_ij| c_j <= phi_max,i   for every joint i,                                  (**)
+
+the same condition as (*) with u replaced by phi, so the same closed form gives the largest box
+of a given shape ref: c = k ref, k = min_i phi_max,i / sum_j |Q_ij| ref_j (``deflection_box``).
+Shapes: "paper" (ref = phi_max, modes and joints paired by index as in Algorithm 1) and
+"balanced" (ref = the deflection each mode needs to brake, see ``deflection_need``). In the
+normalization of mode j (u_max = b_j, omega = omega_j) the limit is |p_j| <= sqrt_esl,j with
+
+    sqrt_esl,j = omega_j c_j / b_j                                                      (***)
+
+(``modal_sqrt_esl``), and each mode is braked by the 1-DOF law with that limit
+(``nbody.controller_limited``). docs/nbody.md proves that this keeps every joint within its
+limit under the decoupled model.
 """
 
 import itertools
@@ -163,3 +182,33 @@ def modal_input_bounds(Q, u_max, method="paper", *, amplitude=None, omega=None, 
     _, t_hi = jax.lax.fori_loop(0, _BISECTION_STEPS, bisect, (jnp.zeros_like(t_paper), t_paper))
     b = bounds_at(t_hi)
     return b / joint_load(Q, u_max, b)
+
+
+DEFLECTION_METHODS = ("paper", "balanced")
+
+
+def deflection_box(Q, phi_max, ref=None):
+    """Modal deflection bounds c (n,) of the largest box of shape ref inside the joint limits:
+    c = k ref with k = min_i phi_max,i / sum_j |Q_ij| ref_j, so that (**) holds with one joint
+    at its limit (module docstring). ref: (n,) positive; None: phi_max (the "paper" pairing).
+
+    Q: (n, n) modal matrix of ``decouple`` (phi = Q phi_Q); phi_max: (n,) joint limits [rad].
+    """
+    ref = phi_max if ref is None else ref
+    return scaled_box_factor(Q, phi_max, ref) * ref
+
+
+def deflection_need(amplitude, b, omega):
+    """The modal deflection mode j needs to brake without a limit, (R_j + b_j) / omega_j.
+
+    D = 0, normalized: on an arc with input s = +-1 the state (v - s, p) turns on a circle about
+    (s, 0), so from radius rho = R_j / b_j the first arc reaches |p| <= rho + 1, and later arcs
+    are smaller (each half period shrinks the radius by 2). In modal units phi_Q = b_j p /
+    omega_j this is (R_j + b_j) / omega_j: the shape of the "balanced" deflection box.
+    """
+    return (amplitude + b) / omega
+
+
+def modal_sqrt_esl(c, b, omega):
+    """sqrt_esl,j = omega_j c_j / b_j (***): mode j's deflection limit in its normalization."""
+    return omega * c / b

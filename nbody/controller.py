@@ -191,6 +191,7 @@ class Step(NamedTuple):
     sampled: bool
     discretization: str
     damping_gain: object
+    phi_max: object = None  # (n,) joint deflection limits [rad] ("decoupled-limited"; issue 16)
 
 
 class Controller(NamedTuple):
@@ -352,6 +353,7 @@ def brake_command(
     sampled=True,
     discretization="euler",
     damping_gain=None,
+    phi_max=None,
 ):
     """The controller's motor velocity command for one step (Fig. 12).
 
@@ -365,6 +367,8 @@ def brake_command(
         sampled: apply the sampled-data layer; discretization: its one-step map (static).
         damping_gain: zeta of "damping-injection" (``nbody.damping``; may be traced); None:
             the gain tuned for the stiffness. Ignored by the other controllers.
+        phi_max: (n,) joint deflection limits [rad] of the "decoupled-limited" controllers
+            (``nbody.controller_limited``; may be traced). Ignored by the other controllers.
     Returns:
         (Command(u, ratio), new BrakeState). The caller keeps the new state only for steps in
         which the command is applied.
@@ -394,6 +398,7 @@ def brake_command(
             sampled,
             discretization,
             damping_gain,
+            phi_max,
         )
     )
     excess = jnp.max(jnp.abs(u) / u_max) - 1.0

@@ -43,10 +43,12 @@ def rollout_native(
     sampled=True,
     discretization="euler",
     nthread=0,
+    phi_max=None,
 ) -> Trajectory:
     """Simulate a batch of runs (Scenario leaves with a leading batch axis) natively.
 
     Returns a Trajectory of numpy arrays with the layout of ``simulate.rollout_batch``.
+    phi_max: (n,) deflection limits [rad] of "decoupled-limited" (the same for every run).
     """
     if n_steps % record_every:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
@@ -68,6 +70,7 @@ def rollout_native(
                 mem,
                 sampled=sampled,
                 discretization=discretization,
+                phi_max=None if phi_max is None else jnp.asarray(phi_max, dtype=float),
             )
         )
     )

@@ -63,10 +63,12 @@ def rollout(
     sampled=True,
     discretization="euler",
     damping_gain=None,
+    phi_max=None,
 ) -> Trajectory:
     """Simulate one run for n_steps steps (n_steps a multiple of record_every).
 
-    damping_gain: passed to ``brake_command`` (zeta of "damping-injection", may be traced)."""
+    damping_gain: passed to ``brake_command`` (zeta of "damping-injection", may be traced);
+    phi_max: passed to ``brake_command`` ((n,) deflection limits of "decoupled-limited")."""
     if n_steps % record_every:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({record_every})")
     ee_body = mx.nbody - 1 if ee_body is None else ee_body
@@ -94,6 +96,7 @@ def rollout(
             sampled=sampled,
             discretization=discretization,
             damping_gain=damping_gain,
+            phi_max=phi_max,
         )
         active = t >= sc.activation_time
         memory = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_memory, memory)
