@@ -34,12 +34,12 @@ from nbody.controller import (
     register_controller,
 )
 from nbody.decouple import decouple, modal_frequencies, modal_inverse
-from nbody import controller_limited  # registers "decoupled-limited" (issue 16)  # noqa: E402, I001
 
 # The constructor `scenario` shares its name with its module nbody.scenario: bound here, after
 # the module is imported, so that `nbody.scenario` is the function (as before the types moved)
 # and `import nbody.scenario` / `from nbody.scenario import Scenario` still reach the module.
 from nbody.scenario import Scenario, Trajectory, scenario  # noqa: E402  (isort: skip)
+from nbody import controller_limited  # noqa: E402, F401  (isort: skip) registers "decoupled-limited"
 
 _precision.apply()  # float64 whichever of reachset, nbody, sweeps is imported first
 _mjx_quiet.install()  # before MJX is first imported (nbody.simulate, tests, figures)

@@ -175,7 +175,7 @@ def test_modes_inside_their_b_brake_the_arm_within_every_joint_limit():
             start = np.cumsum(dur, axis=1) - dur
             x0 = np.concatenate([Q @ (b * vp[:, 0]), Q @ (b * vp[:, 1] / omega)])
 
-            def f(t, x, kind=kind, start=start, dur=dur, b=b, K=K, Q=Q):
+            def f(t, x, kind=kind, start=start, dur=dur, b=b, K=K, Q=Q, rhs=rhs):
                 v_now = (Q.T @ K @ x[:n]) / b
                 s = np.array(
                     [_plan_input(kind[j], start[j], dur[j], t, v_now[j]) for j in range(n)]
