@@ -1,4 +1,5 @@
-"""The coupled linearized optimum (issue 7): minimum braking time of the arm frozen at activation.
+"""The coupled linearized optimum (issue 7): minimum braking time of the arm frozen at activation;
+``braking_bound_limited`` (issue 16) adds the joint deflection limits (see its section below).
 
 Model. At the configuration q_a at activation the arm is linearized as in Sec. IV, (29)-(30):
 M = M(q_a) constant, gravity compensated, Coriolis neglected, and the joint impedance law of the
@@ -269,3 +270,122 @@ def replay_native(m, q, qdot, phi, u, stiffness, joint_damping):
         mujoco.mj_step(m, d)
         out.append(np.concatenate([d.qvel, theta - d.qpos]))
     return np.array(out)
+
+
+# --- the bound within joint deflection limits (issue 16, item 3) -------------------------------
+#
+# The coupled optimum that also keeps |phi_i| <= phi_max,i at every step k = 1..N: the same
+# exact-ZOH plant (LIN), in the sparse (non-condensed) form with the states as variables,
+#
+#     x_1 = Ad x_0 + Bd u_0,  x_{k+1} = Ad x_k + Bd u_k,   |u_k,i| <= u_max,i,
+#     |phi_k,i| <= phi_max,i (k = 1..N),   x_N in the target box,
+#
+# so every constraint but the dynamics is a variable bound (HiGHS, feasibility: no objective).
+# The limits hold at the samples; between samples the ZOH flow can exceed them by O(dt^2)
+# where a path rides the limit, as the sampled 1-DOF law does. It is a lower bound of every
+# 1 kHz controller that respects the limits at the samples, on the linear plant, and it is never
+# below the unconstrained bound (more constraints); with phi_max = inf the two coincide.
+# Exact rest is an equilibrium within the limits, so its feasibility is monotone in N and the
+# bisection finds the least N; for the box target, as above, N is feasible and N - 1 is not.
+# The initial state is not constrained (k >= 1): a state already past a limit is braked back
+# within it from the first step if the input allows, else no N is feasible (inf).
+
+
+def limited_feasible(Ad, Bd, x0, u_max, tol, phi_max, N) -> bool:
+    """Whether N steps bring x0 into the target box |x_N| <= tol with |phi_k| <= phi_max at
+    k = 1..N and |u_k| <= u_max (sparse feasibility LP, HiGHS). tol: (2n,), phi_max: (n,)."""
+    import scipy.sparse as sp
+
+    nx, nu = Bd.shape
+    n = nu
+    eye = sp.identity(nx, format="csr")
+    # rows: x_{k+1} - Ad x_k - Bd u_k = 0 (k = 0..N-1, x_0 given); columns: x_1..x_N, u_0..u_N-1
+    states = sp.kron(sp.identity(N), eye) - sp.kron(sp.eye(N, k=-1), sp.csr_matrix(Ad))
+    inputs = -sp.kron(sp.identity(N), sp.csr_matrix(Bd))
+    A_eq = sp.hstack([states, inputs], format="csr")
+    b_eq = np.zeros(N * nx)
+    b_eq[:nx] = Ad @ np.asarray(x0, float)
+    inf = np.full(n, np.inf)
+    x_hi = np.tile(np.concatenate([inf, phi_max]), N)
+    x_hi[-nx:] = np.minimum(x_hi[-nx:], tol)
+    hi = np.concatenate([x_hi, np.tile(u_max, N)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", scipy.optimize.OptimizeWarning)
+        for method in ("highs-ds", "highs-ipm"):  # the simplex; interior point where it stalls
+            res = scipy.optimize.linprog(
+                np.zeros(hi.size),
+                A_eq=A_eq,
+                b_eq=b_eq,
+                bounds=np.stack([-hi, hi], axis=1),
+                method=method,
+            )
+            if res.status in (0, 2):
+                break
+    if res.status not in (0, 2):  # 2: infeasible
+        raise RuntimeError(f"limited LP failed at N = {N} (status {res.status}): {res.message}")
+    return res.status == 0
+
+
+def min_steps_limited(Ad, Bd, x0, u_max, tol, phi_max, n_max, n_hint=None, stats=None):
+    """Least N <= n_max for ``limited_feasible`` (or None): doubling from the hint to a feasible
+    N, then bisection (module note above). ``stats`` (a dict) receives the LP count."""
+    lps = 0
+
+    def ok(N):
+        nonlocal lps
+        lps += 1
+        return limited_feasible(Ad, Bd, x0, u_max, tol, phi_max, N)
+
+    n = Bd.shape[1]
+    if np.all(np.abs(x0) <= tol) and np.all(np.abs(x0[n:]) <= phi_max):
+        return 0
+    lo, hi = 0, None
+    N = int(min(max(n_hint if n_hint is not None else 16, 1), n_max))
+    while hi is None:
+        if ok(N):
+            hi = N
+        else:
+            lo = N
+            if N >= n_max:
+                break
+            N = min(2 * N, n_max)
+    while hi is not None and hi - lo > 1:
+        mid = (lo + hi) // 2
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    if stats is not None:
+        stats["lps"] = lps
+    return hi
+
+
+def braking_bound_limited(
+    M,
+    stiffness,
+    joint_damping,
+    u_max,
+    qdot,
+    phi,
+    dt,
+    phi_max,
+    *,
+    tol_qdot=0.0,
+    tol_phi=0.0,
+    t_max=3.0,
+    t_hint=None,
+    stats=None,
+    discretization="zoh",
+):
+    """``braking_bound`` with the joint deflection limits |phi_i| <= phi_max,i at every step
+    (phi_max: (n,) [rad] or a number for all joints): minimum time [s] on the arm frozen at M,
+    inf if no braking within the limits exists within t_max."""
+    Ad, Bd = plant(M, stiffness, joint_damping, dt, discretization)
+    n = len(qdot)
+    x0 = np.concatenate([qdot, phi])
+    tol = np.concatenate([np.full(n, tol_qdot), np.full(n, tol_phi)])
+    limits = np.broadcast_to(np.asarray(phi_max, float), (n,))
+    n_max = math.floor(t_max / dt + 1e-9)
+    hint = None if t_hint is None or not math.isfinite(t_hint) else max(round(t_hint / dt), 1)
+    N = min_steps_limited(Ad, Bd, x0, np.asarray(u_max, float), tol, limits, n_max, hint, stats)
+    return math.inf if N is None else N * dt

@@ -218,7 +218,7 @@ def test_limited_controller_keeps_the_limits_where_the_paper_law_exceeds_them():
     from reachset.feedback import brake_feedback
 
     rng = np.random.default_rng(7)
-    n, count, dt = 3, 6, 0.01
+    n, count, dt = 3, 6, 0.008
     M = random_spd(rng, n, 10.0) * 4.0
     k = np.array([30.0, 60.0, 45.0])
     _, _, Q, omega = (None, None, *case_q(M, k))

@@ -187,3 +187,69 @@ def test_euler_plant_is_the_simulator_step_for_small_motions():
             assert err < rel, (disc, err)
         else:
             assert err > 0.1, err  # the ZOH is not the simulator's step
+
+
+# --- within joint deflection limits (issue 16, item 3) ----------------------------------------
+
+LIMITED_ONE_DOF = [  # (M, K, u_max, qdot, phi, phi_max): the unconstrained optimum exceeds phi_max
+    (1.0, 200.0, 1.9, 4.0, 0.0, 0.15),  # sqrt_esl = 1.12 (case b1 at D = 0)
+    (1.0, 200.0, 1.9, 3.0, 0.0, 0.12),  # sqrt_esl = 0.89 (case b2)
+    (0.4, 100.0, 2.2, -1.0, 0.02, 0.05),  # sqrt_esl = 0.36 (case b2)
+]
+
+
+def _limited_one_dof(m, k, u, qdot, phi, phi_max):
+    args = (np.array([[m]]), [k], [0.0], np.array([u]), np.array([qdot]), np.array([phi]), DT)
+    t = lp_bound.braking_bound_limited(*args, np.array([phi_max]), t_max=2.0)
+    free = lp_bound.braking_bound(*args, t_max=2.0)
+    assert t >= free + 2 * DT  # the limit binds
+    omega = math.sqrt(k / m)
+    return t, omega, omega * phi_max / u
+
+
+@pytest.mark.parametrize("m, k, u, qdot, phi, phi_max", LIMITED_ONE_DOF)
+def test_limited_one_dof_matches_the_reference_lp_with_the_limit(m, k, u, qdot, phi, phi_max):
+    """n = 1: the reference LP of tests/reference/lp.py (normalized, its own formulation) with
+    the deflection limit sqrt_esl = omega phi_max / u_max gives the same number of steps."""
+    t, omega, a = _limited_one_dof(m, k, u, qdot, phi, phi_max)
+    t_ref = ref.min_time_brake((qdot / u, omega * phi / u), a, 0.0, omega * DT, omega * 2.0)
+    assert abs(round(t / DT) - round(t_ref / (omega * DT))) <= 1, (t, t_ref / omega)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("m, k, u, qdot, phi, phi_max", LIMITED_ONE_DOF)
+def test_limited_one_dof_is_the_exact_constrained_minimum_time(m, k, u, qdot, phi, phi_max):
+    """n = 1: reachset's exact 1-DOF time-optimal braking with the limit (boundary arcs); the
+    discrete optimum is within 2 steps of the continuous one."""
+    from reachset.time_optimal import brake_time_optimal
+
+    t, omega, a = _limited_one_dof(m, k, u, qdot, phi, phi_max)
+    exact = float(brake_time_optimal(qdot / u, omega * phi / u, a, 0.0).t_f) / omega
+    assert abs(t - exact) <= 2 * DT, (t, exact)
+
+
+def test_limited_bound_is_never_below_the_unconstrained_and_equals_it_without_a_binding_limit():
+    M, K, u_max, x0 = two_dof()
+    n = M.shape[0]
+    args = (M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT)
+    free = lp_bound.braking_bound(*args, t_max=1.5)
+    times = [
+        lp_bound.braking_bound_limited(*args, pm, t_max=0.5, t_hint=free)
+        for pm in (10.0, 0.1, 0.07)
+    ]
+    assert times[0] == free  # the limit does not bind: the same optimum
+    assert free < times[1] < times[2]  # tighter limits never brake sooner
+    N = round(times[2] / DT)
+    Ad, Bd = lp_bound.plant(M, np.diag(K), np.zeros(n), DT)
+    limits, rest = np.full(n, 0.07), np.zeros(2 * n)
+    assert lp_bound.limited_feasible(Ad, Bd, x0, u_max, rest, limits, N)
+    assert not lp_bound.limited_feasible(Ad, Bd, x0, u_max, rest, limits, N - 1)
+
+
+def test_limited_bound_of_a_state_that_cannot_be_held_is_inf():
+    """A deflection far past the limit with the motor limit too small to pull it back in one
+    step: no admissible braking at all."""
+    M, K, u_max, x0 = two_dof()
+    n = M.shape[0]
+    args = (M, np.diag(K), np.zeros(n), u_max, x0[:n], x0[n:], DT)
+    assert lp_bound.braking_bound_limited(*args, 1e-4, t_max=0.2) == math.inf
