@@ -228,6 +228,7 @@ def test_limited_one_dof_is_the_exact_constrained_minimum_time(m, k, u, qdot, ph
     assert abs(t - exact) <= 2 * DT, (t, exact)
 
 
+@pytest.mark.slow
 def test_limited_bound_is_never_below_the_unconstrained_and_equals_it_without_a_binding_limit():
     M, K, u_max, x0 = two_dof()
     n = M.shape[0]
