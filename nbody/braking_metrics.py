@@ -13,6 +13,9 @@ Status of a run (``STATUS_NAMES``, stored as int8 with CF ``flag_values``/``flag
   REST_PHI): nothing moved, nothing to brake; braking time 0.
 
 A diverged run is never braked, whatever its envelopes look like after the divergence.
+
+Deflection limits (issue 16): ``deflection_ratio`` is max_i,t |phi_i| / phi_max,i of a run (from
+its full-rate states), ``limit_counts`` counts the runs past a limit (ratio > 1).
 """
 
 from typing import NamedTuple
@@ -126,3 +129,26 @@ def metrics(traj, activation_time, dt) -> Metrics:
         traj.energy[-1],
         jnp.max(traj.excess),
     )
+
+
+# --- deflection limits (issue 16) ---------------------------------------------------------------
+
+
+def deflection_ratio(q, theta_d, phi_max, from_step=0):
+    """max_i,t |phi_i| / phi_max,i of a run from its full-rate states q, theta_d (n_steps, n)
+    (phi = theta_d - q, as ``Trajectory`` records them), over the steps k >= from_step; > 1: a
+    joint went past its limit. phi_max: (n,) [rad] or a number. NaN if a state is not finite."""
+    ratio = jnp.max(jnp.abs(theta_d - q) / phi_max, axis=-1)
+    k = jnp.arange(ratio.shape[-1])
+    worst = jnp.max(jnp.where(k >= from_step, ratio, 0.0))
+    return jnp.where(jnp.all(jnp.isfinite(ratio)), worst, jnp.nan)
+
+
+def limit_counts(ratio) -> dict:
+    """{"exceeded": runs with a ratio > 1, "within": runs <= 1, "undefined": NaN (diverged)}."""
+    ratio = np.asarray(ratio, dtype=float).ravel()
+    return {
+        "exceeded": int(np.sum(ratio > 1.0)),
+        "within": int(np.sum(ratio <= 1.0)),
+        "undefined": int(np.sum(np.isnan(ratio))),
+    }

@@ -30,7 +30,14 @@ import click
 import numpy as np
 
 from nbody import lwr4
-from nbody.braking_metrics import BRAKED, DIVERGED, STATUS_NAMES, status_attrs, status_counts
+from nbody.braking_metrics import (
+    BRAKED,
+    DIVERGED,
+    STATUS_NAMES,
+    limit_counts,
+    status_attrs,
+    status_counts,
+)
 from nbody.controller import CONTROLLERS
 from sweeps.cli.validate import (
     BoundedFloat,
@@ -66,6 +73,32 @@ class ControllerChoice(click.Choice):
     @choices.setter
     def choices(self, value):  # click.Choice.__init__ assigns it
         pass
+
+
+class JointLimits(click.ParamType):
+    """--phi-max PHI[,PHI...]: one deflection limit for every joint or one per joint [rad],
+    each in (0, lwr4.PHI_MAX] (beyond it the model leaves its valid range anyway)."""
+
+    name = "PHI[,PHI...]"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        try:
+            limits = tuple(float(x) for x in str(value).split(","))
+        except ValueError:
+            limits = ()
+        n = lwr4.N_JOINTS
+        if len(limits) not in (1, n) or not all(
+            math.isfinite(x) and 0.0 < x <= lwr4.PHI_MAX for x in limits
+        ):
+            self.fail(
+                f"must be 1 or {n} comma-separated deflection limits in (0, "
+                f"{number(lwr4.PHI_MAX)}] rad, got {value!r}",
+                param,
+                ctx,
+            )
+        return limits if len(limits) == n else limits * n
 
 
 class Direction(click.ParamType):
@@ -209,12 +242,17 @@ def memory_estimate(p) -> float:
     kept = 256 + (3 * series if p["out"] is not None else 0)  # result, dataset, writer copy
     devices = len(jax.local_devices())
     block = BLOCK_PER_DEVICE * devices
-    in_flight = 2 * block * (steps * 5 * 8 + series + _MJX_BYTES_PER_RUN)  # one block ahead
+    full_rate = steps * lwr4.N_JOINTS * 8 * 4 if p.get("phi_max") else 0  # --phi-max records all
+    in_flight = 2 * block * (steps * 5 * 8 + series + full_rate + _MJX_BYTES_PER_RUN)
     return float(p["batch"]) * kept + in_flight
 
 
-def _per_run(controller, feedback, n_steps, record_every, gravity, series):
-    """One run as a function of its Scenario's scalars (for ``batching.evaluate``)."""
+def _per_run(controller, feedback, n_steps, record_every, gravity, series, phi_max=None):
+    """One run as a function of its Scenario's scalars (for ``batching.evaluate``). With
+    phi_max (a tuple, --phi-max) the run is recorded at every step for its deflection ratio
+    and the series are subsampled afterwards (the same steps as record_every)."""
+    import jax.numpy as jnp
+
     from nbody.braking_metrics import metrics, settle_step
     from nbody.scenario import scenario_from_scalars
     from nbody.simulate import rollout
@@ -229,9 +267,14 @@ def _per_run(controller, feedback, n_steps, record_every, gravity, series):
             controller=controller,
             feedback=feedback,
             n_steps=n_steps,
-            record_every=record_every,
+            record_every=record_every if phi_max is None else 1,
+            phi_max=None if phi_max is None else jnp.asarray(phi_max),
         )
-        out = {
+        limits = {}
+        if phi_max is not None:
+            limits = _limit_metrics(traj, sc.activation_time, phi_max)
+            traj = traj._replace(**{f: getattr(traj, f)[::record_every] for f in _SERIES})
+        out = limits | {
             "metrics": metrics(traj, sc.activation_time, lwr4.DT),
             "settle": settle_step(traj.qdot_peak, traj.phi_peak, sc.activation_time, lwr4.DT),
         }
@@ -240,6 +283,23 @@ def _per_run(controller, feedback, n_steps, record_every, gravity, series):
         return out
 
     return one
+
+
+_SERIES = ("q", "qdot", "theta_d", "u")
+
+
+def _limit_metrics(traj, activation_time, phi_max):
+    """max_deflection_ratio over the run and from activation on, of a full-rate Trajectory."""
+    import jax.numpy as jnp
+
+    from nbody.braking_metrics import deflection_ratio
+
+    limits = jnp.asarray(phi_max, dtype=float)
+    k_act = jnp.round(activation_time / lwr4.DT).astype(int)
+    return {
+        "max_deflection_ratio": deflection_ratio(traj.q, traj.theta_d, limits),
+        "braking_deflection_ratio": deflection_ratio(traj.q, traj.theta_d, limits, k_act),
+    }
 
 
 _MODELS: dict = {}
@@ -265,7 +325,15 @@ def run_batch(p, feedback):
 
     scs, n_steps = make_scenarios(p)
     series = p["out"] is not None
-    key = (p["controller"], feedback, n_steps, p["record_every"], p["gravity"], series)
+    key = (
+        p["controller"],
+        feedback,
+        n_steps,
+        p["record_every"],
+        p["gravity"],
+        series,
+        p.get("phi_max"),
+    )
     if p["engine"] == "mjx":
         if key not in _RUNNERS:  # one function object per shape: batching caches its compile
             _RUNNERS[key] = _per_run(*key)
@@ -280,11 +348,13 @@ def run_batch(p, feedback):
         braked = met.status == BRAKED
         host = out["settle"] * lwr4.DT - scs.activation_time
         met = met._replace(braking_time=np.where(braked, host, met.braking_time))
+        _keep_limits(p, out)
         return scs, out.get("series"), met
     from nbody.native import rollout_native
 
     one = jax.vmap(lambda tr, a: metrics(tr, a, lwr4.DT))  # eager, op by op, as always
-    parts, recorded = [], []
+    parts, recorded, limits = [], [], []
+    phi_max = p.get("phi_max")
     for lo in range(0, p["batch"], BLOCK_PER_DEVICE):
         part = Scenario(*(x[lo : lo + BLOCK_PER_DEVICE] for x in scs))
         traj = rollout_native(
@@ -293,17 +363,39 @@ def run_batch(p, feedback):
             controller=p["controller"],
             feedback=feedback,
             n_steps=n_steps,
-            record_every=p["record_every"],
+            record_every=p["record_every"] if phi_max is None else 1,
+            phi_max=phi_max,
         )
+        if phi_max is not None:
+            limits.append(
+                jax.tree.map(
+                    np.asarray,
+                    jax.vmap(lambda tr, a: _limit_metrics(tr, a, phi_max))(
+                        traj, part.activation_time
+                    ),
+                )
+            )
+            traj = traj._replace(**{f: getattr(traj, f)[:, :: p["record_every"]] for f in _SERIES})
         parts.append(jax.tree.map(np.asarray, one(traj, part.activation_time)))
         if series:
             recorded.append((traj.q, traj.qdot, traj.theta_d, traj.u))
     met = Metrics(*(np.concatenate(x) for x in zip(*parts, strict=True)))
     rec = tuple(np.concatenate(x, axis=0) for x in zip(*recorded, strict=True)) if series else None
+    _keep_limits(p, {k: np.concatenate([x[k] for x in limits]) for k in _RATIOS} if limits else {})
     return scs, rec, met
 
 
-def summary(met) -> dict:
+_LIMITS: dict = {}  # the last run_batch's deflection ratios (--phi-max), for summary and dataset
+_RATIOS = ("max_deflection_ratio", "braking_deflection_ratio")
+
+
+def _keep_limits(p, out):
+    _LIMITS.clear()
+    if p.get("phi_max") is not None:
+        _LIMITS.update({k: np.asarray(out[k], float) for k in _RATIOS} | {"phi_max": p["phi_max"]})
+
+
+def summary(met, limits=None) -> dict:
     """The --json record: runs, counts per status (they sum to runs), never_braked, braking
     time {median, p90, max} and the largest motor-velocity ratio over braked runs only (null
     when no run braked), and every run's status and braking time (0 at rest; null when never
@@ -322,6 +414,7 @@ def summary(met) -> dict:
         }
     )
     ratio = np.asarray(met.max_motor_velocity_ratio)[braked]
+    limits = _limits_of(limits)
     return {
         "runs": int(status.size),
         "status": counts,
@@ -330,9 +423,45 @@ def summary(met) -> dict:
         "at_rest": counts["at_rest"],
         "braking_time": times,
         "max_motor_velocity_ratio": float(ratio.max()) if ratio.size else None,
+        **deflection_summary(status, limits),
         "run_status": [STATUS_NAMES[int(s)] for s in status],
         "run_braking_time": np.asarray(met.braking_time, dtype=float),
     }  # inf, NaN: null
+
+
+def deflection_summary(status, limits) -> dict:
+    """The --phi-max fields of the --json record (null without --phi-max): the largest
+    max_i,t |phi_i| / phi_max,i over the valid (not diverged) runs, over the whole run and
+    from activation on, the runs past a limit (ratio > 1) in each, and every run's ratio."""
+    if not limits:
+        return {"max_deflection_ratio": None, "deflection_limit": None}
+    valid = np.asarray(status) != DIVERGED
+    whole, braking = (np.asarray(limits[k], float) for k in ("run", "braking"))
+    return {
+        "max_deflection_ratio": float(whole[valid].max()) if valid.any() else None,
+        "deflection_limit": {
+            "phi_max": [float(x) for x in limits["phi_max"]],
+            "runs_exceeding": limit_counts(whole[valid])["exceeded"],
+            "runs_exceeding_while_braking": limit_counts(braking[valid])["exceeded"],
+            "max_deflection_ratio_while_braking": float(braking[valid].max())
+            if valid.any()
+            else None,
+            "run_max_deflection_ratio": whole,
+        },
+    }
+
+
+def _limits_of(limits):
+    """{"run", "braking", "phi_max"} of an explicit dict, or of the last run_batch (--phi-max)."""
+    if limits is not None:
+        return limits
+    if not _LIMITS:
+        return None
+    return {
+        "run": _LIMITS["max_deflection_ratio"],
+        "braking": _LIMITS["braking_deflection_ratio"],
+        "phi_max": _LIMITS["phi_max"],
+    }
 
 
 def command_line(p) -> str:
@@ -344,7 +473,7 @@ def command_line(p) -> str:
             args += ["--json"] if value else []
         elif key == "gravity":
             args.append("--gravity" if value else "--no-gravity")
-        elif key == "push_direction" and value is not None:
+        elif key in ("push_direction", "phi_max") and value is not None:
             args += [flag, ",".join(repr(float(x)) for x in value)]
         elif value is not None:
             args += [flag, str(value)]
@@ -399,6 +528,12 @@ def dataset(p, feedback, scs, series, met):
         "joint": np.arange(1, q.shape[2] + 1, dtype=np.int32),
         "axis": ["x", "y", "z"],
     }
+    if _LIMITS:
+        ratio = {"units": "1", "long_name": "max_i,t |phi_i| / phi_max,i over the run (> 1: past "
+                 "a limit; NaN: diverged)"}  # fmt: skip
+        data["max_deflection_ratio"] = ("run", _LIMITS["max_deflection_ratio"], ratio)
+        limit = {"units": "rad", "long_name": "joint deflection limit (--phi-max)"}
+        data["phi_max"] = ("joint", np.asarray(_LIMITS["phi_max"], float), limit)
     counts = status_counts(met.status)
     attrs = {
         "engine": p["engine"],
@@ -515,6 +650,14 @@ def _seconds(lo, hi, lo_open=False):
     default="mjx",
     show_default=True,
     help="mjx: batched MJX; native: the MuJoCo C engine (same results).",
+)
+@click.option(
+    "--phi-max",
+    type=JointLimits(),
+    default=None,
+    help="Joint deflection limits [rad]: one for all joints or one per joint, each in (0, pi/2]. "
+    "The limits of the decoupled-limited controllers (default there: pi/2), and the summary "
+    "reports max_deflection_ratio = max_i,t |phi_i|/phi_max,i and the runs past a limit.",
 )
 @click.option("--out", type=netcdf_path(), default=None, help="Write the results to this .nc file.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
