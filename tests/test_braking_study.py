@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from nbody import brake_command, damping
+from nbody.controller_limited import LIMITED
 from sweeps.cli import main
 from sweeps.studies import braking as bs
 from tests.test_nbody_linear import DT, plant, simulate, two_dof
@@ -257,6 +258,12 @@ def test_sweep_cli_end_to_end_and_figure(tiny, tmp_path, capsys):
 GOOD = TINY.replace("chunk_size = 4", 'chunk_size = 4\nout = "x.nc"')
 
 BAD = [
+    (
+        "velocity_limit_scale = 1.0",
+        "velocity_limit_scale = 1.0\nphi_max = 2.0",
+        "axes.phi_max: must be in (0, 1.571] rad",
+    ),
+    ("velocity_limit_scale = 1.0", "velocity_limit_scale = 1.0\nphi_max = 0.0", "axes.phi_max"),
     ("per_cell = 3", "per_cell = 0", "scenarios.per_cell: must be from 1"),
     ("per_cell = 3", "per_cells = 3", "scenarios.per_cells: unknown key"),
     ("horizon = 0.25", "horizon = 0.2505", "scenarios.horizon: must be a whole number of 1 ms"),
@@ -331,7 +338,9 @@ def test_example_config_parses_and_has_1000_scenarios():
     assert study.size(spec) >= 1000
     assert len(spec.axes.values["stiffness"]) >= 3
     assert len(spec.axes.values["velocity_limit_scale"]) >= 3
-    assert set(spec.controllers) == set(bs.ALL_CONTROLLERS) and spec.lp_bound
+    # every controller but the deflection-limited ones (their own example, braking_limits.toml)
+    assert set(spec.controllers) == set(bs.ALL_CONTROLLERS) - set(LIMITED) and spec.lp_bound
+    assert not spec.limits
     assert study.chunk_size(spec) % spec.block == 0
     assert math.isfinite(spec.horizon)
 
@@ -347,3 +356,46 @@ def test_study_bench_rows_on_the_tiny_study(tiny, tmp_path):
     assert [r.items for r in rows] == [12, 12, 6]
     assert rows[0].compile_s is not None and all(r.run_s > 0 for r in rows)
     assert "braking study (2 controllers x 6 scenarios" in rows[0].capability
+
+
+# --- deflection limits (issue 16) -------------------------------------------------------------
+
+
+def test_limits_example_parses_with_a_phi_max_axis_and_every_law():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "sweeps/examples/braking_limits.toml"
+    spec = _spec(path.read_text())
+    assert spec.limits and len(spec.axes.values["phi_max"]) >= 3
+    assert max(spec.axes.values["phi_max"]) <= math.pi / 2
+    assert {"damping-injection", "decoupled", *LIMITED} <= set(spec.controllers)
+    variables = bs.BrakingStudy().variables(spec)
+    for name in ("max_deflection_ratio", "deflection_ratio_activation", "lp_bound_limited"):
+        assert name in variables and "units" in variables[name][1]
+    assert "max_deflection_ratio" not in bs.BrakingStudy().variables(_spec())
+
+
+TINY_LIMITS = (
+    TINY.replace("stiffness = [100.0, 400.0]", "stiffness = 200.0\nphi_max = [0.03, 0.3]")
+    .replace("per_cell = 3", "per_cell = 2")
+    .replace("block = 4", "block = 2")
+    .replace('"damping-injection"]', '"decoupled-limited"]')
+)
+
+
+@pytest.mark.slow
+def test_limits_study_ratios_and_the_limited_bound():
+    """A tiny study with a phi_max axis: the ratio from activation on is at least the ratio at
+    activation (the same step and more), the limited controller stays within the generous limit
+    where the paper's law has room too, and the LP within the limits is never below the LP."""
+    study = bs.BrakingStudy()
+    spec = _spec(TINY_LIMITS)
+    out = study.compute(spec, 0, study.size(spec))
+    ratio, at = out["max_deflection_ratio"], out["deflection_ratio_activation"]
+    assert ratio.shape == (4, 2) and np.all(np.isfinite(ratio))
+    assert np.all(ratio >= at[:, None] * (1 - 1e-12))
+    generous = out["phi_peak"] < 0.3  # the 0.3 rad cell is the second one (points 2, 3)
+    assert np.all(ratio[2:, 1][generous[2:]] <= 1.0 + 1e-2)
+    lim, free = out["lp_bound_limited"], out["lp_bound"]
+    assert np.all(lim[np.isfinite(lim)] >= free[np.isfinite(lim)])
+    np.testing.assert_allclose(out["gap_limited"], out["braking_time"] / lim[:, None])

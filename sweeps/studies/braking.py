@@ -65,8 +65,18 @@ from sweeps.engine.config import (
     table_of,
 )
 
-AXES = {"stiffness": POSITIVE, "velocity_limit_scale": POSITIVE, "joint_damping": NONNEGATIVE}
-DEFAULTS = {"stiffness": lwr4.STIFFNESS, "velocity_limit_scale": 1.0, "joint_damping": 0.0}
+AXES = {
+    "stiffness": POSITIVE,
+    "velocity_limit_scale": POSITIVE,
+    "joint_damping": NONNEGATIVE,
+    "phi_max": POSITIVE,
+}
+DEFAULTS = {
+    "stiffness": lwr4.STIFFNESS,
+    "velocity_limit_scale": 1.0,
+    "joint_damping": 0.0,
+    "phi_max": lwr4.PHI_MAX,
+}
 ALL_CONTROLLERS = CONTROLLERS  # the registry, live: a registered controller is a study choice
 SCENARIO_KEYS = (
     "per_cell",
@@ -106,6 +116,11 @@ class BrakingSpec(NamedTuple):
     @property
     def n_steps(self) -> int:
         return self.k_activation + round(self.horizon / lwr4.DT)
+
+    @property
+    def limits(self) -> bool:
+        """Whether the study has a phi_max axis (deflection limits, issue 16)."""
+        return "phi_max" in self.axes.names
 
 
 # --- config ------------------------------------------------------------------------------------
@@ -258,6 +273,17 @@ def _check_stiffness(axes: Axes) -> None:
     )
 
 
+def _check_limits(axes: Axes) -> None:
+    """phi_max [rad, all joints] must lie in (0, lwr4.PHI_MAX]: beyond it the model is invalid."""
+    if "phi_max" in axes.names:
+        worst = float(np.max(np.asarray(axes.values["phi_max"], dtype=float)))
+        if worst > lwr4.PHI_MAX:
+            raise ConfigError(
+                "axes.phi_max",
+                f"must be in (0, {lwr4.PHI_MAX:.4g}] rad (the model's valid range), got {worst:g}",
+            )
+
+
 def _check_push(spec: "BrakingSpec") -> None:
     """Refuse a push.min certain to leave the valid range at every scenario: above
     ``lwr4.max_push`` of each of PUSH_SAMPLE drawn scenarios at every stiffness of the axis."""
@@ -320,6 +346,14 @@ def scenario_arrays(spec: BrakingSpec, index: np.ndarray) -> dict:
     }
 
 
+def columns(spec: BrakingSpec, arrays: dict) -> list:
+    """The point function's input columns: the Scenario's, then phi_max with a phi_max axis."""
+    from nbody.scenario import scenario_columns
+
+    cols = scenario_columns(scenarios_of(spec, arrays))
+    return cols + [np.asarray(arrays["phi_max"], dtype=float)] if spec.limits else cols
+
+
 def scenarios_of(spec_like, arrays: dict):
     """The batched ``nbody.scenario.Scenario`` (numpy leaves) of `arrays` (see scenario_arrays)."""
     from nbody.scenario import Scenario
@@ -351,13 +385,15 @@ def _mjx_model(gravity: bool):
     return mjx.put_model(lwr4.model(gravity))
 
 
-def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
+def run_summary(traj, k_activation: int, record_every: int, dt: float, phi_max=None) -> dict:
     """Per-run results from one Trajectory: braking time against the pre-activation peaks and
     the run's status (NaN time if it diverged, 0 at rest), the peaks, the largest
-    motor-velocity ratio and command excess, and the state at activation."""
+    motor-velocity ratio and command excess, and the state at activation. With phi_max (a
+    full-rate Trajectory, record_every = 1): max_i |phi_i| / phi_max,i from activation on and at
+    activation."""
     import jax.numpy as jnp
 
-    from nbody.braking_metrics import braking_time, run_status
+    from nbody.braking_metrics import braking_time, deflection_ratio, run_status
 
     before = jnp.arange(traj.qdot_peak.shape[0]) < k_activation
     peaks = (
@@ -377,26 +413,50 @@ def run_summary(traj, k_activation: int, record_every: int, dt: float) -> dict:
         "q_activation": traj.q[at],
         "qdot_activation": traj.qdot[at],
         "phi_activation": traj.theta_d[at] - traj.q[at],
+    } | _limit_summary(traj, k_activation, record_every, phi_max, deflection_ratio)
+
+
+def _limit_summary(traj, k_activation, record_every, phi_max, deflection_ratio) -> dict:
+    if phi_max is None:
+        return {}
+    import jax.numpy as jnp
+
+    if record_every != 1:
+        raise ValueError("deflection ratios need the full-rate states (record_every = 1)")
+    at = jnp.max(jnp.abs(traj.theta_d[k_activation] - traj.q[k_activation]) / phi_max)
+    return {
+        "max_deflection_ratio": deflection_ratio(traj.q, traj.theta_d, phi_max, k_activation),
+        "deflection_ratio_activation": at,
     }
 
 
 @cache
 def point_function(
-    controller: str, n_steps: int, k_activation: int, gravity: bool, traced_gain: bool = False
+    controller: str,
+    n_steps: int,
+    k_activation: int,
+    gravity: bool,
+    traced_gain: bool = False,
+    traced_limits: bool = False,
 ):
     """One scenario's run as a function of its Scenario's scalars (``nbody.scenario``), for
     ``sweeps.engine.batching``; cached, so each (controller, shape) compiles once. With
-    ``traced_gain`` it takes the damping-injection zeta as a last (shared) argument."""
+    ``traced_gain`` it takes the damping-injection zeta as a last (shared) argument; with
+    ``traced_limits`` the deflection limit phi_max [rad, all joints] as the last one, records
+    every step and returns the deflection ratios (``run_summary``)."""
+    import jax.numpy as jnp
+
     from nbody.scenario import N_COLUMNS, scenario_from_scalars
     from nbody.simulate import rollout
     from reachset.feedback import brake_feedback
 
     mx = _mjx_model(gravity)
-    record = math.gcd(k_activation, n_steps)
+    record = 1 if traced_limits else math.gcd(k_activation, n_steps)
 
     def one(*args):
         sc = scenario_from_scalars(*args[:N_COLUMNS])
         gain = args[N_COLUMNS] if traced_gain else None
+        phi_max = jnp.broadcast_to(args[-1], sc.q0.shape) if traced_limits else None
         traj = rollout(
             mx,
             sc,
@@ -405,14 +465,17 @@ def point_function(
             n_steps=n_steps,
             record_every=record,
             damping_gain=gain,
+            phi_max=phi_max,
         )
-        return run_summary(traj, k_activation, record, lwr4.DT)
+        return run_summary(traj, k_activation, record, lwr4.DT, phi_max)
 
     return one
 
 
 def _fn(spec, controller):
-    return point_function(controller, spec.n_steps, spec.k_activation, spec.gravity)
+    return point_function(
+        controller, spec.n_steps, spec.k_activation, spec.gravity, traced_limits=spec.limits
+    )
 
 
 def lapack_safe_devices() -> bool:
@@ -461,7 +524,7 @@ def compile_runners(spec: "BrakingSpec") -> float:
     from sweeps.engine import batching
 
     t0 = time.perf_counter()
-    cols = [np.float64(0.0)] * N_COLUMNS
+    cols = [np.float64(0.0)] * (N_COLUMNS + (1 if spec.limits else 0))
 
     def one(c):
         batching.compiled(
@@ -498,17 +561,20 @@ def lp_point(
     t_max,
     gravity,
     rest,
+    phi_max=None,
 ):
-    """(bound [s], LPs, rest time [s] or nan, decoupled optimum [s]) of one scenario, with M
-    from MuJoCo at q_a: the LP to the 1 % box, with `rest` also to exact rest, and the
-    decoupled problem's optimum (``nbody.decoupled_time``; nan with joint damping)."""
+    """(bound [s], LPs, rest time [s] or nan, decoupled optimum [s], limited bound [s] or nan)
+    of one scenario, with M from MuJoCo at q_a: the LP to the 1 % box, with `rest` also to exact
+    rest, the decoupled problem's optimum (``nbody.decoupled_time``; nan with joint damping)
+    and, with phi_max, the LP to the 1 % box within the deflection limits
+    (``lp_bound.braking_bound_limited``)."""
     from nbody import lp_bound
 
     nan = math.nan
     if not (
         np.all(np.isfinite(q_a)) and np.all(np.isfinite(qdot_a)) and np.all(np.isfinite(phi_a))
     ):
-        return nan, 0, nan, nan  # the run diverged before activation: no state to bound
+        return nan, 0, nan, nan, nan  # the run diverged before activation: no state to bound
     M = lwr4.mass_matrix(q_a, _native_model(gravity))
     n = lwr4.N_JOINTS
     args = (M, np.full(n, stiffness), np.full(n, joint_damping), u_max, qdot_a, phi_a, lwr4.DT)
@@ -524,7 +590,12 @@ def lp_point(
     t_dec = math.nan
     if joint_damping == 0.0:
         t_dec = float(_decoupled_time()(M, np.full(n, stiffness), np.asarray(u_max), qdot_a, phi_a))
-    return bound, stats.get("lps", 0), t_rest, t_dec
+    t_lim = math.nan
+    if phi_max is not None:
+        t_lim = lp_bound.braking_bound_limited(
+            *args, phi_max, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max, t_hint=bound
+        )
+    return bound, stats.get("lps", 0), t_rest, t_dec, t_lim
 
 
 @cache
@@ -543,6 +614,7 @@ class BrakingStudy:
         seed = doc["sweep"].get("seed", 0)
         axes = parse_axes(table_of(doc, "axes", required=False), AXES)
         _check_stiffness(axes)
+        _check_limits(axes)
         sc = _scenarios(table_of(doc, "scenarios", required=False))
         st = _study(table_of(doc, "study", required=False))
         spec = BrakingSpec(axes=axes, seed=seed, **sc, **st)
@@ -626,6 +698,34 @@ class BrakingStudy:
                 {"units": "rad/s", "long_name": "max_i,t |qdot_i| before activation"},
             ),
             "phi_peak": ((), {"units": "rad", "long_name": "max_i,t |phi_i| before activation"}),
+        } | (self._limit_variables() if spec.limits else {})
+
+    @staticmethod
+    def _limit_variables() -> dict:
+        c = ("controller",)
+        return {
+            "max_deflection_ratio": (
+                c,
+                {
+                    "units": "1",
+                    "long_name": "max_i,t |phi_i| / phi_max over the braking (from activation "
+                    "on); > 1: a joint past its limit; NaN: diverged",
+                },
+            ),
+            "deflection_ratio_activation": (
+                (),
+                {"units": "1", "long_name": "max_i |phi_i| / phi_max at activation"},
+            ),
+            "lp_bound_limited": (
+                (),
+                {
+                    "units": "s",
+                    "long_name": "coupled linearized optimum within |phi_i| <= phi_max at every "
+                    "step: least time into the 1% box (nbody.lp_bound.braking_bound_limited); "
+                    "inf: none within the horizon",
+                },
+            ),
+            "gap_limited": (c, {"units": "1", "long_name": "braking_time / lp_bound_limited"}),
         }
 
     def attrs(self, spec: BrakingSpec) -> dict:
@@ -663,8 +763,8 @@ class BrakingStudy:
                 lp = p.pop("lp")
                 n = p["q0"].shape[0]
                 nan = np.full(n, np.nan)
-                bound, solves, rest, dec = (
-                    lp.result() if lp else (nan, np.zeros(n, np.int32), nan, nan)
+                bound, solves, rest, dec, lim = (
+                    lp.result() if lp else (nan, np.zeros(n, np.int32), nan, nan, nan)
                 )
                 p |= {
                     "lp_bound": bound,
@@ -672,20 +772,22 @@ class BrakingStudy:
                     "lp_rest": rest,
                     "decoupled_optimum": dec,
                 }
+                if spec.limits:
+                    p["lp_bound_limited"] = lim
         out = {
             n: np.concatenate([p[n] for p in parts])[lo - first * b : hi - first * b]
             for n in parts[0]
         }
         with np.errstate(divide="ignore", invalid="ignore"):
             out["gap"] = out["braking_time"] / out["lp_bound"][:, None]
+            if spec.limits:
+                out["gap_limited"] = out["braking_time"] / out["lp_bound_limited"][:, None]
         return out
 
     def _block(self, spec: BrakingSpec, index: np.ndarray, pool) -> dict:
         """Simulate aligned blocks with every controller and queue their LPs on `pool`."""
-        from nbody.scenario import scenario_columns
-
         arrays = scenario_arrays(spec, index)
-        cols = scenario_columns(scenarios_of(spec, arrays))
+        cols = columns(spec, arrays)
         runs = {c: evaluate(_fn(spec, c), cols, spec.block) for c in spec.controllers}
         ref = runs[spec.controllers[0]]
 
@@ -711,6 +813,9 @@ class BrakingStudy:
                 )
             },
         }
+        if spec.limits:
+            out["max_deflection_ratio"] = stack("max_deflection_ratio")
+            out["deflection_ratio_activation"] = ref["deflection_ratio_activation"]
         out["lp"] = _LpBlock(spec, index, arrays, ref, times, pool) if spec.lp_bound else None
         return out
 
@@ -750,6 +855,7 @@ class _LpBlock:
                 spec.horizon,
                 spec.gravity,
                 spec.lp_rest_every > 0 and index[i] % spec.lp_rest_every == 0,
+                float(arrays["phi_max"][i]) if spec.limits else None,
             )
             for i in range(len(hints))
         ]
@@ -761,4 +867,5 @@ class _LpBlock:
             np.array([r[1] for r in res], np.int32),
             np.array([r[2] for r in res]),
             np.array([r[3] for r in res]),
+            np.array([r[4] for r in res]),
         )
