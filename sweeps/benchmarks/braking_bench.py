@@ -1,5 +1,7 @@
 """Time-optimal braking (issue 5): batched exact solutions for 1e4 states and the braking
-feedback at 1e7 evaluations, against the LP minimum-time bisection per state (extrapolated)."""
+feedback at 1e7 evaluations, against the LP minimum-time bisection per state (extrapolated);
+the n-DOF controller step within deflection limits (issue 16, "decoupled-limited") against the
+paper's ("decoupled"), on the same arm states."""
 
 import time
 
@@ -151,4 +153,34 @@ def run(n_solve: int = 10_000, n_feedback: int = 10_000_000, lp_sample: int = 4)
             r_f,
         )
     )
+    rows += controller_rows(rng)
+    return rows
+
+
+def controller_rows(rng, n: int = 64, phi_max: float = 0.1) -> list[Row]:
+    """One control step of the 7-DOF arm (``nbody.brake_command``) for n states at HOME, jit(vmap):
+    the deflection-limited law against the paper's, same states, same limits."""
+    from nbody import brake_command, lwr4
+
+    M = jnp.asarray(lwr4.mass_matrix(lwr4.HOME))
+    k = jnp.full(7, lwr4.STIFFNESS)
+    u_max = jnp.asarray(lwr4.velocity_limits())
+    qdot = jnp.asarray(rng.normal(0.0, 0.5, (n, 7)))
+    phi = jnp.asarray(rng.normal(0.0, 0.02, (n, 7)))
+    cap = "n-DOF braking controller step (7-DOF arm, one 1 ms step)"
+    rows = []
+    for name in ("decoupled", "decoupled-limited"):
+
+        def step(qd, ph, name=name):
+            cmd, _ = brake_command(
+                name, brake_feedback, M, qd, ph, k, jnp.zeros(7), u_max, lwr4.DT,
+                phi_max=jnp.full(7, phi_max),
+            )  # fmt: skip
+            return cmd.u
+
+        c_s, r_s, _ = compile_and_time(jax.vmap(step), qdot, phi, repeats=3)
+        note = "paper's law, no deflection limit" if name == "decoupled" else (
+            f"within phi_max = {phi_max:g} rad (brake_feedback_limited per mode)"
+        )  # fmt: skip
+        rows.append(Row(cap, f"{name}, jit(vmap(brake_command))", n, c_s, r_s, note))
     return rows
