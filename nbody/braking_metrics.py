@@ -138,7 +138,10 @@ def deflection_ratio(q, theta_d, phi_max, from_step=0):
     """max_i,t |phi_i| / phi_max,i of a run from its full-rate states q, theta_d (n_steps, n)
     (phi = theta_d - q, as ``Trajectory`` records them), over the steps k >= from_step; > 1: a
     joint went past its limit. phi_max: (n,) [rad] or a number. NaN if a state is not finite."""
-    ratio = jnp.max(jnp.abs(theta_d - q) / phi_max, axis=-1)
+    phi = theta_d - q
+    ratio = jnp.max(
+        jnp.abs(phi) / jnp.broadcast_to(jnp.asarray(phi_max, float), phi.shape), axis=-1
+    )
     k = jnp.arange(ratio.shape[-1])
     worst = jnp.max(jnp.where(k >= from_step, ratio, 0.0))
     return jnp.where(jnp.all(jnp.isfinite(ratio)), worst, jnp.nan)
