@@ -361,17 +361,19 @@ def test_study_bench_rows_on_the_tiny_study(tiny, tmp_path):
 # --- deflection limits (issue 16) -------------------------------------------------------------
 
 
-def test_limits_example_parses_with_a_phi_max_axis_and_every_law():
+@pytest.mark.parametrize("name", ["braking_limits", "braking_limits_controllers"])
+def test_limits_examples_parse_with_a_phi_max_axis(name):
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "sweeps/examples/braking_limits.toml"
+    path = Path(__file__).resolve().parents[1] / f"sweeps/examples/{name}.toml"
     spec = _spec(path.read_text())
     assert spec.limits and len(spec.axes.values["phi_max"]) >= 3
     assert max(spec.axes.values["phi_max"]) <= math.pi / 2
-    assert {"damping-injection", "decoupled", *LIMITED} <= set(spec.controllers)
+    expected = {"damping-injection", "decoupled"} if name == "braking_limits" else set(LIMITED)
+    assert expected <= set(spec.controllers) and "decoupled" in spec.controllers
     variables = bs.BrakingStudy().variables(spec)
-    for name in ("max_deflection_ratio", "deflection_ratio_activation", "lp_bound_limited"):
-        assert name in variables and "units" in variables[name][1]
+    for var in ("max_deflection_ratio", "deflection_ratio_activation", "lp_bound_limited"):
+        assert var in variables and "units" in variables[var][1]
     assert "max_deflection_ratio" not in bs.BrakingStudy().variables(_spec())
 
 
