@@ -24,6 +24,7 @@ COMMANDS = {
     "brake": ("sweeps.cli.brake", "brake"),
     "sweep": ("sweeps.cli.sweep", "sweep"),
     "bench": ("sweeps.cli.bench", "bench"),
+    "explore": ("sweeps.cli.explore", "explore"),
 }
 
 # OSErrors a user causes on output or input (full disk, permissions, a path that vanished):

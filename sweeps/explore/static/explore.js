@@ -1,0 +1,425 @@
+// reachset explore: the page. It only draws what the API computes (the library, in JAX).
+"use strict";
+
+const LABELS = {
+  stiffness: "K_J, stiffness", inertia: "M, link inertia", joint_damping: "D_J, joint damping",
+  phi_max: "phi_max, deflection limit", u_max: "u_max, motor velocity limit",
+  sqrt_esl: "sqrt(e_SL)", damping: "D, damping ratio",
+};
+const MODES = { physical: ["stiffness", "inertia", "joint_damping", "phi_max", "u_max"],
+                normalized: ["sqrt_esl", "damping"] };
+const STEPS = 1000; // slider positions
+const COLORS = { both: "#6baed6", ronly: "#74c476", bonly: "#fb6a4a", R: "#08519c", B: "#a50f15",
+                 sr: "#08306b", sb: "#67000d" };
+const PLOT_CONFIG = { displaylogo: false, responsive: true };
+
+const state = {
+  mode: "normalized", ranges: {}, values: { physical: {}, normalized: {} },
+  view: null, pending: null, inFlight: false, traj: null, regions: null,
+};
+// what tests and users can read: the last drawn parameters and the measured latencies
+window.explorer = { latencies: [], views: 0, state };
+
+const $ = (id) => document.getElementById(id);
+
+function sliderToValue(r, s) {
+  const f = s / STEPS;
+  return r.log ? r.lo * Math.pow(r.hi / r.lo, f) : r.lo + (r.hi - r.lo) * f;
+}
+function valueToSlider(r, x) {
+  if (!(x >= r.lo && x <= r.hi)) return null;
+  const f = r.log ? Math.log(x / r.lo) / Math.log(r.hi / r.lo) : (x - r.lo) / (r.hi - r.lo);
+  return Math.round(f * STEPS);
+}
+// a slider value shown to 6 significant digits (and sent as shown: the field is the truth)
+const show = (x) => String(Number(x.toPrecision(6)));
+
+function buildFields() {
+  for (const [mode, names] of Object.entries(MODES)) {
+    const box = $("fields-" + mode);
+    for (const name of names) {
+      const r = state.ranges[name];
+      const unit = r.unit ? ` [${r.unit}]` : "";
+      const div = document.createElement("div");
+      div.className = "field";
+      div.innerHTML = `<label for="num-${name}">${LABELS[name]}${unit}
+        <code>${r.option}</code></label>
+        <div class="inputs"><input type="range" id="slider-${name}" min="0" max="${STEPS}" step="1">
+        <input type="text" id="num-${name}" inputmode="decimal"></div>
+        <p class="error" id="err-${name}" role="alert"></p>`;
+      box.appendChild(div);
+      const slider = div.querySelector("input[type=range]");
+      const num = div.querySelector("input[type=text]");
+      slider.addEventListener("input", (ev) => {
+        num.value = show(sliderToValue(r, Number(slider.value)));
+        state.values[mode][name] = num.value;
+        request(ev.timeStamp);
+      });
+      num.addEventListener("change", (ev) => {
+        state.values[mode][name] = num.value.trim();
+        const pos = valueToSlider(r, Number(num.value));
+        if (pos !== null) slider.value = pos;
+        request(ev.timeStamp);
+      });
+    }
+  }
+}
+
+function setMode(mode) {
+  state.mode = mode;
+  $("mode-" + mode).checked = true;
+  $("fields-physical").hidden = mode !== "physical";
+  $("fields-normalized").hidden = mode !== "normalized";
+}
+
+function setField(mode, name, value) {
+  state.values[mode][name] = String(value);
+  $("num-" + name).value = String(value);
+  const pos = valueToSlider(state.ranges[name], Number(value));
+  if (pos !== null) $("slider-" + name).value = pos;
+}
+
+function query(extra) {
+  const q = new URLSearchParams({ mode: state.mode });
+  for (const name of MODES[state.mode]) q.set(name, state.values[state.mode][name]);
+  for (const [k, v] of Object.entries(extra || {})) q.set(k, v);
+  return q;
+}
+
+function clearErrors() {
+  for (const el of document.querySelectorAll("#controls .error")) el.textContent = "";
+  for (const el of document.querySelectorAll("input.invalid")) el.classList.remove("invalid");
+}
+
+function showError(body, fallback) {
+  const field = body && body.field;
+  const el = (field && $("err-" + field)) || $(fallback || "error-general");
+  el.textContent = (body && body.error) || "request failed";
+  if (field && $("num-" + field)) $("num-" + field).classList.add("invalid");
+}
+
+function setStatus(text, cls) {
+  const el = $("status");
+  el.textContent = text;
+  el.className = "status " + (cls || "");
+}
+
+// One view request at a time; a newer input replaces the queued one (latest wins).
+function request(t0) {
+  state.pending = { q: query(), t0: t0 === undefined ? performance.now() : t0 };
+  if (!state.inFlight) next();
+}
+
+async function next() {
+  const job = state.pending;
+  if (!job) return;
+  state.pending = null;
+  state.inFlight = true;
+  try {
+    const t1 = performance.now();
+    const res = await fetch("/api/view?" + job.q.toString());
+    const body = await res.json();
+    const t2 = performance.now();
+    if (!res.ok) {
+      if (!state.pending) { clearErrors(); showError(body); }
+    } else if (!state.pending) {
+      clearErrors();
+      await draw(body);
+      await new Promise((ok) => requestAnimationFrame(() => ok()));
+      const t3 = performance.now();
+      window.explorer.latencies.push({
+        total_ms: t3 - job.t0, fetch_ms: t2 - t1, draw_ms: t3 - t2,
+        server_ms: body.compute_ms, queued_ms: t1 - job.t0,
+      });
+    }
+  } catch (err) {
+    showError({ error: "no answer from the explorer: " + err });
+  } finally {
+    state.inFlight = false;
+    if (state.pending) next();
+  }
+}
+
+const fmt = (x) => (x === null || x === undefined ? "none (inf)" :
+  typeof x === "number" ? Number(x.toPrecision(6)).toString() : String(x));
+
+function drawInfo(v) {
+  const s = v.summary, b = s.boundaries, a = v.areas;
+  const rows = [
+    ["omega [rad/s]", s.omega], ["D", s.damping], ["sqrt(e_SL)", s.sqrt_esl],
+    ["u_max [rad/s]", s.u_max], ["phi_max [rad]", s.phi_max],
+    ["qdot_max [rad/s]", s.qdot_max], ["eps_max = qdot_max/u_max", s.eps_max],
+    ["reach case", s.reach_case], ["brake case", s.brake_case],
+    ["region", s.region_name], ["R subset of B", s.r_subset_b ? "yes" : "no"],
+    ["r12 / r23 / b12", `${fmt(b.r12)} / ${fmt(b.r23)} / ${fmt(b.b12)}`],
+    ["rsubb", fmt(b.rsubb)],
+    ["area R / B", `${fmt(a.R)} / ${fmt(a.B)}`],
+    ["area R and B / R only / B only", `${fmt(a.R_and_B)} / ${fmt(a.R_only)} / ${fmt(a.B_only)}`],
+    ["server compute [ms]", v.compute_ms],
+  ];
+  $("info").innerHTML = rows.map(([k, x]) =>
+    `<tr><td>${k}</td><td id="info-${k.split(" ")[0].replace(/[^a-z0-9_]/gi, "")}">${fmt(x)}</td></tr>`).join("");
+  $("region-text").textContent = v.region_text;
+}
+
+function legendSquare(name, color) {
+  return { x: [null], y: [null], type: "scatter", mode: "markers", name,
+           marker: { symbol: "square", size: 12, color }, hoverinfo: "skip" };
+}
+
+function phaseTraces(v) {
+  const traces = [
+    { ...v.overlap, type: "heatmap", name: "overlap", showscale: false, hoverinfo: "skip",
+      zmin: 0, zmax: 2, colorscale: [[0, COLORS.both], [0.333, COLORS.both], [0.333, COLORS.ronly],
+        [0.667, COLORS.ronly], [0.667, COLORS.bonly], [1, COLORS.bonly]] },
+    legendSquare("R and B", COLORS.both), legendSquare("R only", COLORS.ronly),
+    legendSquare("B only", COLORS.bonly),
+    { ...v.reach, type: "scatter", mode: "lines", name: "R boundary", line: { color: COLORS.R, width: 2 } },
+    { ...v.brake, type: "scatter", mode: "lines", name: "B boundary", line: { color: COLORS.B, width: 2 } },
+    { x: v.s_r.x, y: v.s_r.y, type: "scatter", mode: "lines", name: "S_r" + (v.s_r.every > 1 ? ` (every ${v.s_r.every}th curve)` : ""),
+      line: { color: COLORS.sr, width: 0.7 }, opacity: 0.7, hoverinfo: "skip" },
+    { x: v.s_b.x, y: v.s_b.y, type: "scatter", mode: "lines", name: "S_b" + (v.s_b.every > 1 ? ` (every ${v.s_b.every}th curve)` : ""),
+      line: { color: COLORS.sb, width: 0.7, dash: "dot" }, opacity: 0.7, hoverinfo: "skip" },
+  ];
+  const t = state.traj;
+  if (t && t.t) {
+    traces.push({ x: t.qdot, y: t.phi, type: "scatter", mode: "lines", name: `time-optimal ${t.problem}`,
+                  line: { color: "black", width: 2 } });
+  }
+  if (t) {
+    traces.push({ x: [t.record.qdot], y: [t.record.phi], type: "scatter", mode: "markers",
+                  name: "clicked state", marker: { symbol: "x", size: 11, color: "black" } });
+  }
+  return traces;
+}
+
+function limits(phiMax) {
+  return [phiMax, -phiMax].map((y) => ({ type: "line", xref: "paper", x0: 0, x1: 1, y0: y, y1: y,
+    line: { color: "black", width: 1, dash: "dash" } }));
+}
+
+// a heatmap with contour lines on top (plotly's filled contour is several times slower)
+function isoTraces(v, which) {
+  const iso = v.isochrones, poly = which === "reach" ? v.reach : v.brake;
+  return [
+    { x: iso.x, y: iso.y, z: iso[which], type: "heatmap", colorscale: "Viridis", name: "min. time",
+      colorbar: { title: { text: "t [s]" }, thickness: 10 },
+      hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
+    { x: iso.x, y: iso.y, z: iso[which], type: "contour", ncontours: 12, showscale: false,
+      contours: { coloring: "lines" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
+      name: "isochrones" },
+    { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B",
+      line: { color: which === "reach" ? COLORS.R : COLORS.B, width: 2 }, showlegend: false },
+  ];
+}
+
+function axisTitles(x, y) {
+  return { xaxis: { title: { text: x }, zeroline: false }, yaxis: { title: { text: y }, zeroline: false } };
+}
+
+function regionTraces() {
+  const m = state.regions;
+  const lx = m.sqrt_esl.map(Math.log10);
+  const n = m.colors.length;
+  const scale = [];
+  m.colors.forEach((c, i) => { scale.push([i / n, c], [(i + 1) / n, c]); });
+  const traces = [{ x: lx, y: m.damping, z: m.region, type: "heatmap", colorscale: scale,
+                    zmin: -0.5, zmax: n - 0.5, showscale: false, name: "regions",
+                    hovertemplate: "sqrt(e_SL) 10^%{x:.3g}<br>D %{y:.3g}<extra></extra>" }];
+  const dash = { r12: "solid", r23: "dash", b12: "dashdot", rsubb: "dot" };
+  for (const [name, xs] of Object.entries(m.curves)) {
+    traces.push({ x: xs.map((a) => (a > 0 ? Math.log10(a) : null)), y: m.damping, type: "scatter",
+                  mode: "lines", name, line: { color: name === "rsubb" ? "#8b1a1a" : "black",
+                  dash: dash[name], width: 1.5 } });
+  }
+  return traces;
+}
+
+function regionLayout() {
+  const m = state.regions;
+  const ticks = [-3, -2, -1, 0, 1, 2, 3];
+  const annotations = m.labels.map((l) => ({ x: Math.log10(l.sqrt_esl), y: l.damping, text: l.name,
+    showarrow: false, font: { size: 13, color: l.region ? "black" : "white" } }));
+  return { title: { text: "Design regions (Fig. 10)", font: { size: 13 } }, margin: { t: 30, r: 10, b: 40, l: 50 },
+           xaxis: { title: { text: "sqrt(e_SL)" }, tickvals: ticks, ticktext: ticks.map((k) => "1e" + k),
+                    range: [-3, 3] },
+           yaxis: { title: { text: "D" }, range: [0, 1] }, annotations,
+           legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
+}
+
+// The map is drawn once; the joint's marker is an annotation (a cheap relayout per move).
+let regionsDrawn = false;
+async function drawRegions(v) {
+  if (!state.regions) return;
+  const s = v.summary;
+  const marker = { x: Math.log10(s.sqrt_esl), y: s.damping, text: `this joint: ${s.region_name}`,
+    showarrow: true, arrowhead: 2, arrowwidth: 2, ax: 40, ay: -35, bgcolor: "white",
+    bordercolor: "black", font: { size: 12 } };
+  if (!regionsDrawn) {
+    const layout = regionLayout();
+    layout.annotations.push(marker);
+    await Plotly.newPlot("regions", regionTraces(), layout, PLOT_CONFIG);
+    regionsDrawn = true;
+  } else {
+    const k = `annotations[${state.regions.labels.length}]`;
+    await Plotly.relayout("regions", { [k + ".x"]: marker.x, [k + ".y"]: marker.y, [k + ".text"]: marker.text });
+  }
+}
+
+function timeTraces() {
+  const t = state.traj;
+  if (!t || !t.t) return [];
+  return [
+    { x: t.t, y: t.qdot, type: "scatter", mode: "lines", name: "qdot [rad/s]", line: { color: COLORS.R } },
+    { x: t.t, y: t.u, type: "scatter", mode: "lines", name: "u [rad/s]", line: { color: "black", shape: "hv", width: 1 } },
+    { x: t.t, y: t.phi, type: "scatter", mode: "lines", name: "phi [rad]", yaxis: "y2", line: { color: COLORS.B } },
+  ];
+}
+
+function timeLayout(v) {
+  const t = state.traj, phiMax = v.summary.phi_max;
+  const shapes = [phiMax, -phiMax].map((y) => ({ type: "line", xref: "paper", x0: 0, x1: 1, yref: "y2",
+    y0: y, y1: y, line: { color: "black", width: 1, dash: "dash" } }));
+  if (t && t.switch_times) {
+    for (const s of t.switch_times) {
+      shapes.push({ type: "line", yref: "paper", y0: 0, y1: 1, x0: s, x1: s, line: { color: "#999", width: 1, dash: "dot" } });
+    }
+  }
+  const title = t && t.t ? `time-optimal ${t.problem}: t_f = ${fmt(t.record.t_f)} s, ${t.record.structure}`
+    : "click a state in the phase plane";
+  return { title: { text: title, font: { size: 12 } }, margin: { t: 30, r: 10, b: 40, l: 55 }, shapes,
+           xaxis: { title: { text: "t [s]" } },
+           yaxis: { domain: [0.55, 1], title: { text: "qdot, u [rad/s]" } },
+           yaxis2: { domain: [0, 0.45], title: { text: "phi [rad]" } },
+           legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
+}
+
+async function draw(v) {
+  state.view = v;
+  window.explorer.views += 1;
+  window.explorer.params = v.params;
+  $("command").textContent = "reachset info " + v.params.cli;
+  $("export-nc").href = "/api/sets.nc?" + query().toString();
+  drawInfo(v);
+  const phi = v.summary.phi_max;
+  const phaseLayout = { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
+    margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
+    title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
+    legend: { font: { size: 10 } } };
+  const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
+    margin: { t: 30, r: 10, b: 45, l: 60 },
+    title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)`,
+             font: { size: 12 } } });
+  const plots = [
+    ["phase", () => phaseTraces(v), () => phaseLayout],
+    ["iso-reach", () => isoTraces(v, "reach"), () => isoLayout("reach")],
+    ["iso-brake", () => isoTraces(v, "brake"), () => isoLayout("brake")],
+    ["time", () => timeTraces(), () => timeLayout(v)],
+  ];
+  const times = {};
+  for (const [id, traces, layout] of plots) {
+    const t = performance.now();
+    await Plotly.react(id, traces(), layout(), PLOT_CONFIG);
+    times[id] = performance.now() - t;
+  }
+  const t = performance.now();
+  await drawRegions(v);
+  times.regions = performance.now() - t;
+  window.explorer.drawTimes = times;
+}
+
+async function solveState(qdot, phi) {
+  const problem = $("problem").value;
+  $("state-qdot").value = qdot;
+  $("state-phi").value = phi;
+  $("error-state").textContent = "";
+  const q = query({ problem, qdot: $("state-qdot").value, phi: $("state-phi").value });
+  $("record").textContent = "solving...";
+  const res = await fetch("/api/trajectory?" + q.toString());
+  const body = await res.json();
+  if (!res.ok) {
+    $("record").textContent = "";
+    showError(body, "error-state");
+    return;
+  }
+  state.traj = body;
+  window.explorer.trajectory = body;
+  const r = body.record;
+  $("record").textContent = r.feasible
+    ? `t_f = ${fmt(r.t_f)} s, ${r.structure}${r.sub_case ? " (" + r.sub_case + ")" : ""}\n` +
+      r.arcs.map((a) => `${a.u} for ${fmt(a.duration)} s`).join("\n")
+    : `infeasible: ${r.reason}`;
+  if (state.view) await draw(state.view);
+  window.explorer.trajectories = (window.explorer.trajectories || 0) + 1;
+}
+
+function onPhaseClick(ev) {
+  const gd = $("phase"), fl = gd._fullLayout;
+  if (!fl) return;
+  const box = gd.getBoundingClientRect();
+  const px = ev.clientX - box.left - fl._size.l, py = ev.clientY - box.top - fl._size.t;
+  if (px < 0 || py < 0 || px > fl._size.w || py > fl._size.h) return;
+  solveState(show(fl.xaxis.p2c(px)), show(fl.yaxis.p2c(py)));
+}
+
+async function exportPng() {
+  const ids = ["phase", "iso-reach", "iso-brake", "regions", "time"];
+  const w = 700, h = 500, cols = 2;
+  const canvas = document.createElement("canvas");
+  canvas.width = cols * w;
+  canvas.height = Math.ceil(ids.length / cols) * h;
+  const ctx = canvas.getContext("2d");
+  ctx.fillStyle = "white";
+  ctx.fillRect(0, 0, canvas.width, canvas.height);
+  for (const [i, id] of ids.entries()) {
+    const url = await Plotly.toImage(id, { format: "png", width: w, height: h });
+    const img = new Image();
+    await new Promise((ok) => { img.onload = ok; img.src = url; });
+    ctx.drawImage(img, (i % cols) * w, Math.floor(i / cols) * h);
+  }
+  const link = document.createElement("a");
+  link.download = "reachset-explore.png";
+  link.href = canvas.toDataURL("image/png");
+  link.click();
+}
+
+async function watchHealth() {
+  for (;;) {
+    try {
+      const h = await (await fetch("/api/health")).json();
+      if (h.ready) { setStatus("ready", "ready"); window.explorer.ready = true; return; }
+      setStatus(h.stage, "busy");
+    } catch (err) { setStatus("no answer from the explorer", "busy"); }
+    await new Promise((ok) => setTimeout(ok, 1000));
+  }
+}
+
+async function loadRegions() {
+  for (;;) {
+    const res = await fetch("/api/regions");
+    if (res.ok) { state.regions = await res.json(); break; }
+    await new Promise((ok) => setTimeout(ok, 2000));
+  }
+  if (state.view) await draw(state.view);
+}
+
+async function main() {
+  const cfg = await (await fetch("/api/config")).json();
+  state.ranges = cfg.ranges;
+  buildFields();
+  for (const mode of Object.keys(MODES)) {
+    for (const [k, x] of Object.entries(cfg.initial[mode])) setField(mode, k, x);
+  }
+  setMode(cfg.initial.mode);
+  for (const el of document.querySelectorAll("input[name=mode]")) {
+    el.addEventListener("change", (ev) => { setMode(el.value); clearErrors(); request(ev.timeStamp); });
+  }
+  $("phase").addEventListener("click", onPhaseClick);
+  $("solve").addEventListener("click", () => solveState($("state-qdot").value.trim(), $("state-phi").value.trim()));
+  $("export-png").addEventListener("click", exportPng);
+  watchHealth();
+  loadRegions();
+  request();
+}
+
+main();
