@@ -164,19 +164,31 @@ def _width(poly: np.ndarray, p):
     return np.where(ok, np.interp(p, pp, g), np.nan), np.where(ok, np.interp(-p, pp, g), np.nan)
 
 
+def polygon_area(poly: np.ndarray) -> float:
+    """Shoelace area of a closed polygon."""
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1])))
+
+
 def overlap_areas(reach: np.ndarray, brake: np.ndarray) -> dict:
-    """Areas of R and B, R and B, R only and B only (trapezoidal rule over p on the graphs of
-    both right boundaries; same units as the polygons)."""
-    top = max(np.abs(reach[:, 1]).max(), np.abs(brake[:, 1]).max())
-    p = np.linspace(-top, top, AREA_SAMPLES)
+    """Areas of R, B, R and B, R only and B only (same units as the polygons). R and B by the
+    shoelace formula; R and B together by the trapezoidal rule over p of the width
+    min(g_R(p), g_B(p)) + min(g_R(-p), g_B(-p)) on the common slab, with nodes clustered at its
+    ends, where a limit-cycle boundary turns."""
+    top = min(np.abs(reach[:, 1]).max(), np.abs(brake[:, 1]).max())
+    p = top * np.sin(np.linspace(-0.5 * np.pi, 0.5 * np.pi, AREA_SAMPLES))
+    p = np.clip(p, -top, top)
     (gr, gr_m), (gb, gb_m) = _width(reach, p), _width(brake, p)
-    w_r = np.nan_to_num(gr + gr_m)
-    w_b = np.nan_to_num(gb + gb_m)
     w_both = np.clip(np.nan_to_num(np.fmin(gr, gb) + np.fmin(gr_m, gb_m)), 0.0, None)
-    w_both = np.where(np.isnan(gr) | np.isnan(gb), 0.0, w_both)
     both = float(np.trapezoid(w_both, p))
-    area_r, area_b = float(np.trapezoid(w_r, p)), float(np.trapezoid(w_b, p))
-    return {"R": area_r, "B": area_b, "R_and_B": both, "R_only": area_r - both, "B_only": area_b - both}
+    area_r, area_b = polygon_area(reach), polygon_area(brake)
+    return {
+        "R": area_r,
+        "B": area_b,
+        "R_and_B": both,
+        "R_only": max(area_r - both, 0.0),
+        "B_only": max(area_b - both, 0.0),
+    }
 
 
 def overlap_raster(reach: np.ndarray, brake: np.ndarray, n: int = OVERLAP_CELLS) -> dict:
