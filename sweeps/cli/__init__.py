@@ -27,6 +27,7 @@ COMMANDS = {
     "bench": ("sweeps.cli.bench", "bench"),
     "plot": ("sweeps.cli.plot", "plot"),
     "table": ("sweeps.cli.table", "table"),
+    "explore": ("sweeps.cli.explore", "explore"),
 }
 
 # OSErrors a user causes on output or input (full disk, permissions, a path that vanished):
