@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from reachset import api_cf
 from sweeps.cli import cli, main
 
 REGION_NAMES = ["none", "I", "II", "III", "IV", "V", "VI", "VII", "VIII"]
@@ -665,6 +666,9 @@ def test_sets_writes_the_interface_layout(tmp_path):
         assert not np.isnan(ds[f"{name}_qdot"]).any()
     for name in ("reachable_mask", "brakable_mask", "min_time_reach", "min_time_brake"):
         assert ds[name].dims == ("qdot", "phi")
+    assert api_cf.problems(ds) == []  # CF: units and long_name everywhere, flags
+    for name in ds.data_vars:  # xarray's own plot works on every variable
+        ds[name].plot()
     assert "sets" in ds.attrs["command_line"] and ds.attrs["reachset_version"]
     assert json.loads(ds.attrs["parameters"])["damping"] == pytest.approx(0.21)
     assert png.stat().st_size > 0

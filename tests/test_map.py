@@ -16,6 +16,7 @@ import pytest
 import xarray as xr
 
 import reachset
+from reachset import api_cf
 from sweeps.cli import main
 from sweeps.engine import grid
 from sweeps.studies import joint_quantities as jq
@@ -279,8 +280,15 @@ def test_map_end_to_end(tmp_path):
         assert "map" in ds.attrs["command_line"]
         params = json.loads(ds.attrs["parameters"])
         assert params["sqrt_esl"] == "0.1,0.5,2,7.5" and params["damping"] == "0:0.9:4"
+        assert api_cf.problems(ds) == []  # CF: units and long_name everywhere, flags
+        for name in ds.data_vars:  # xarray's own plot works on every variable
+            ds[name].plot()
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert _written(tmp_path) == ["m.nc", "m.png"]  # no temp files left
+    # `reachset plot` draws the map file as Fig. 10; `reachset table` lists its points
+    again = tmp_path / "again.png"
+    assert main(["plot", str(out), "--out", str(again)]) == 0
+    assert again.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.parametrize(
