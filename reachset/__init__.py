@@ -14,6 +14,7 @@ from reachset import _precision
 
 _precision.apply()
 
+from reachset.api import Joint  # noqa: E402  (the physical joint; results: reachset.api)
 from reachset.closed_forms import (  # noqa: E402
     BrakeCase,
     ReachCase,
@@ -39,7 +40,6 @@ from reachset.flow import (  # noqa: E402
 from reachset.joint import (  # noqa: E402
     DAMPING_RANGE,
     SQRT_ESL_RANGE,
-    Joint,
     JointParams,
     check_damping,
     check_sqrt_esl,

@@ -29,7 +29,194 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachset import api_cf, closed_forms, regions
-from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE, Joint, check_state
+from reachset.joint import (
+    DAMPING_RANGE,
+    SQRT_ESL_RANGE,
+    JointParams,
+    check_state,
+)
+from reachset.joint import _fmt as _fmt_array
+
+
+# --- the joint ------------------------------------------------------------------------------
+@jax.tree_util.register_pytree_node_class
+class Joint:
+    """A visco-elastic joint in physical units (``reachset.Joint``), python-control style.
+
+    ``Joint(stiffness=K_J, inertia=M, joint_damping=D_J, phi_max=phi_max, u_max=u_max)`` with
+    K_J [Nm/rad], M [kg m^2], D_J [Nms/rad], phi_max [rad], u_max [rad/s]; ``damping=D`` (the
+    ratio) may replace ``joint_damping``. ``Joint.normalized(sqrt_esl, damping)`` is the
+    normalized joint (omega = u_max = 1, so K_J = M = 1, phi_max = sqrt_esl, D_J = 2 D).
+
+    Every field and conversion of :class:`JointParams` is available (``sqrt_esl``, ``damping``,
+    ``omega``, ``u_max``, ``phi_max``, ``to_normalized_state``, ...), so a Joint goes wherever
+    a JointParams does; it is a pytree too. The results (``reachset.api``):
+
+    * ``.info()``: cases, region, qdot_max and each boundary as the physical value of every
+      parameter at which this joint would cross it (an :class:`reachset.api.Info`);
+    * ``.region``: the design region I-VIII with its meaning in words;
+    * ``.sets()``: R, B, the switching manifolds and (optionally) minimum-time rasters;
+    * ``.brake(state)``, ``.reach(state)``: the time-optimal solution for ``state = (qdot,
+      phi)`` [rad/s, rad], with ``.t_f`` [s] and the arcs.
+
+    Each result has ``.plot()`` and ``.to_xarray()`` (CF metadata). Batches (array-valued
+    parameters) are allowed for the fields and conversions; the result methods need one joint.
+    """
+
+    __slots__ = ("params", "stiffness", "inertia", "joint_damping", "_phi_max", "is_normalized")
+
+    def __init__(
+        self,
+        *,
+        stiffness,
+        inertia,
+        phi_max,
+        u_max,
+        joint_damping=None,
+        damping=None,
+    ):
+        params = JointParams.physical(
+            stiffness, inertia, phi_max, u_max, damping=damping, joint_damping=joint_damping
+        )
+        k, m = np.asarray(stiffness, np.float64), np.asarray(inertia, np.float64)
+        if joint_damping is None:
+            joint_damping = np.asarray(params.damping) * 2.0 * np.sqrt(k) * np.sqrt(m)
+        phi = np.broadcast_to(np.asarray(phi_max, np.float64), np.shape(params.sqrt_esl))
+        self._set(params, k, m, np.asarray(joint_damping, np.float64), phi, False)
+
+    def _set(self, params, k, m, dj, phi, is_normalized):
+        object.__setattr__(self, "params", params)
+        object.__setattr__(self, "_phi_max", phi)
+        object.__setattr__(self, "stiffness", k)
+        object.__setattr__(self, "inertia", m)
+        object.__setattr__(self, "joint_damping", dj)
+        object.__setattr__(self, "is_normalized", bool(is_normalized))
+
+    def __setattr__(self, name, value):
+        raise AttributeError("a Joint is immutable; build a new one")
+
+    @classmethod
+    def _from(cls, params: JointParams, k, m, dj, phi, is_normalized: bool) -> Joint:
+        self = object.__new__(cls)
+        self._set(params, k, m, dj, phi, is_normalized)
+        return self
+
+    @classmethod
+    def normalized(cls, sqrt_esl, damping) -> Joint:
+        """The normalized joint: omega = u_max = 1 (K_J = M = 1), phi_max = sqrt_esl."""
+        params = JointParams.normalized(sqrt_esl, damping)
+        one = np.ones(np.shape(params.sqrt_esl))
+        dj = 2.0 * np.asarray(params.damping)
+        return cls._from(params, one, one, dj, np.asarray(params.sqrt_esl), True)
+
+    @classmethod
+    def physical(
+        cls, stiffness, inertia, phi_max, u_max, damping=None, joint_damping=None
+    ) -> Joint:
+        """The physical constructor with positional arguments (as ``JointParams.physical``)."""
+        return cls(
+            stiffness=stiffness,
+            inertia=inertia,
+            phi_max=phi_max,
+            u_max=u_max,
+            damping=damping,
+            joint_damping=joint_damping,
+        )
+
+    # --- the JointParams interface ----------------------------------------------------------
+    sqrt_esl = property(lambda self: self.params.sqrt_esl, doc="sqrt(e_SL) (dimensionless).")
+    damping = property(lambda self: self.params.damping, doc="damping ratio D.")
+    omega = property(lambda self: self.params.omega, doc="sqrt(K_J / M) [rad/s].")
+    u_max = property(lambda self: self.params.u_max, doc="maximum motor velocity [rad/s].")
+    phi_max = property(
+        lambda self: self._phi_max,
+        doc="maximum deflection [rad] as given (sqrt_esl u_max / omega up to rounding).",
+    )
+
+    def _asdict(self) -> dict:
+        return self.params._asdict()
+
+    def to_normalized_state(self, qdot, phi):
+        """(qdot [rad/s], phi [rad]) -> (v, p)."""
+        return self.params.to_normalized_state(qdot, phi)
+
+    def to_physical_state(self, v, p):
+        """(v, p) -> (qdot [rad/s], phi [rad])."""
+        return self.params.to_physical_state(v, p)
+
+    def to_normalized_time(self, t):
+        """t [s] -> tau = omega t."""
+        return self.params.to_normalized_time(t)
+
+    def to_physical_time(self, tau):
+        """tau -> t [s]."""
+        return self.params.to_physical_time(tau)
+
+    def physical_parameters(self) -> dict:
+        """The five physical parameters of one joint as floats (K_J, M, D_J, phi_max, u_max)."""
+        return {
+            "stiffness": float(self.stiffness),
+            "inertia": float(self.inertia),
+            "joint_damping": float(self.joint_damping),
+            "phi_max": float(self.phi_max),
+            "u_max": float(self.u_max),
+        }
+
+    def tree_flatten(self):
+        leaves = (self.params, self.stiffness, self.inertia, self.joint_damping, self._phi_max)
+        return leaves, self.is_normalized
+
+    @classmethod
+    def tree_unflatten(cls, is_normalized, children):
+        return cls._from(*children, is_normalized)
+
+    def __repr__(self) -> str:
+        try:
+            if self.is_normalized:
+                return (
+                    f"Joint.normalized(sqrt_esl={_fmt_array(self.sqrt_esl)}, "
+                    f"damping={_fmt_array(self.damping)})"
+                )
+            return (
+                "Joint("
+                + ", ".join(f"{k}={_fmt_array(v)}" for k, v in self.physical_parameters().items())
+                + ")"
+            )
+        except TypeError:  # a batch, or traced leaves
+            return f"Joint(batch of shape {np.shape(self.params.sqrt_esl)})"
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Joint):
+            return NotImplemented
+        mine, theirs = self.tree_flatten()[0], other.tree_flatten()[0]
+        leaves = zip((*mine[0], *mine[1:]), (*theirs[0], *theirs[1:]), strict=True)
+        return all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in leaves)
+
+    __hash__ = None
+
+    # --- results (reachset.api) -------------------------------------------------------------
+    def info(self):
+        """Cases, region, qdot_max and the boundaries in every physical parameter."""
+        return info(self)
+
+    @property
+    def region(self):
+        """The design region (I-VIII, 0: none) with its cases and meaning in words."""
+        return region_of(self)
+
+    def sets(self, raster: bool = False, cells: int = 256, sequences: int = 200_000, seed=0):
+        """R, B and the switching manifolds; with ``raster`` also rollout rasters with
+        minimum-time fields (isochrones) on ``cells`` x ``cells`` cells."""
+        return sets(self, raster=raster, cells=cells, sequences=sequences, seed=seed)
+
+    def brake(self, state):
+        """Time-optimal braking of ``state = (qdot [rad/s], phi [rad])`` to rest."""
+        return solve(self, "brake", state)
+
+    def reach(self, state):
+        """Time-optimal reaching of ``state = (qdot [rad/s], phi [rad])`` from rest."""
+        return solve(self, "reach", state)
+
 
 BOUNDARY_NAMES = ("r12", "r23", "b12", "rsubb")
 PARAMETERS = ("phi_max", "u_max", "stiffness", "inertia", "joint_damping")

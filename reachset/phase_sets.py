@@ -9,12 +9,12 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.path import Path
 
-from reachset.joint import Joint
+from reachset.joint import JointParams
 from reachset.manifolds import switching_manifold
 from reachset.sets import N_PER_ARC, brakable_boundary, reachable_boundary
 
 
-def _physical(joint: Joint, pts: np.ndarray) -> np.ndarray:
+def _physical(joint: JointParams, pts: np.ndarray) -> np.ndarray:
     q, phi = joint.to_physical_state(pts[..., 0], pts[..., 1])
     return np.stack([np.asarray(q), np.asarray(phi)], axis=-1)
 
@@ -24,7 +24,7 @@ class PhaseSets:
     """R and B as closed CCW polygons (vertex, xy) and S_r, S_b as (sign, curve, point, xy)
     polylines (NaN where clipped), all in physical units."""
 
-    joint: Joint
+    joint: JointParams  # (or a reachset.Joint: the same fields and conversions)
     reachable: np.ndarray
     brakable: np.ndarray
     s_r: np.ndarray
@@ -65,7 +65,7 @@ class PhaseSets:
         return ax
 
 
-def phase_sets(joint: Joint, n: int = N_PER_ARC) -> PhaseSets:
+def phase_sets(joint: JointParams, n: int = N_PER_ARC) -> PhaseSets:
     """Exact R and B and both switching manifolds of one joint."""
     a, d = float(joint.sqrt_esl), float(joint.damping)
     return PhaseSets(

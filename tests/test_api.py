@@ -42,7 +42,7 @@ def test_physical_keywords_give_the_normalization_of_docs_theory():
         "phi_max": PHI,
         "u_max": U,
     }
-    assert reachset.Joint is Joint and reachset.joint.Joint is Joint
+    assert reachset.Joint is Joint and reachset.joint.Joint is JointParams  # (the old name)
     # the damping ratio instead of D_J; the positional classmethod; the normalized form
     d = float(j.damping)
     by_ratio = Joint(stiffness=K, inertia=M, damping=d, phi_max=PHI, u_max=U)
