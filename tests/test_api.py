@@ -285,3 +285,46 @@ def test_sets_xarray_and_plot():
     for name in ds.data_vars:
         ds[name].plot()
     assert len(s.plot().axes) == 1
+
+
+# --- property: any supported physical joint --------------------------------------------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@st.composite
+def physical_joint(draw):
+    """K_J, M, phi_max, u_max log-uniform and D uniform over [0, 0.99], kept in the supported
+    range of sqrt(e_SL)."""
+    logs = st.floats(-2.0, 2.0, allow_nan=False)
+    k, m, u = (10.0 ** draw(logs) for _ in range(3))
+    a = 10.0 ** draw(st.floats(-1.5, 1.5, allow_nan=False))
+    d = draw(st.floats(0.0, 0.99, allow_nan=False))
+    phi = a * u / math.sqrt(k / m)
+    return Joint(
+        stiffness=k, inertia=m, joint_damping=2 * d * math.sqrt(k * m), phi_max=phi, u_max=u
+    )
+
+
+@settings(max_examples=4)
+@given(physical_joint())
+def test_any_joint_states_its_r23_crossings_at_the_scipy_boundary(j):
+    """phi_max and u_max move sqrt(e_SL) only, so their r23 crossing is where sqrt(e_SL) equals
+    scipy's r23 at this D; the text and JSON hold no NaN and no long float reprs."""
+    info = j.info()
+    a, d = float(j.sqrt_esl), float(j.damping)
+    ref = slow_labels.sqrt_esl_r23(d)
+    phi = info.crossings["r23"]["phi_max"]
+    u = info.crossings["r23"]["u_max"]
+    lo, hi = SQRT_ESL_RANGE_
+    if lo < ref < hi:
+        assert phi.ends() == pytest.approx([float(j.phi_max) * ref / a], rel=1e-6)
+        assert u.ends() == pytest.approx([float(j.u_max) * a / ref], rel=1e-6)
+        if abs(a - ref) > 1e-6 * ref:  # (on the boundary itself either side is right)
+            assert phi.holds_now == (a >= ref)
+    text = info.text()
+    assert "nan" not in text.lower() and "0000000" not in text and "np." not in text
+    assert api_cf.problems(info.to_xarray()) == []
+
+
+SQRT_ESL_RANGE_ = reachset.SQRT_ESL_RANGE
