@@ -106,6 +106,16 @@ def test_info_physical_units_and_d0_null_boundary(capsys):
     assert out["boundaries"]["r12"] is None and out["boundaries"]["rsubb"] is None
 
 
+def test_info_out_writes_the_cf_summary(tmp_path, capsys):
+    out = tmp_path / "info.nc"
+    assert main(["info", "--damping", "0.083", "--sqrt-esl", "2.9", "--out", str(out)]) == 0
+    ds = xr.open_dataset(out)
+    assert api_cf.problems(ds) == []
+    assert int(ds.region) == 5 and list(ds.boundary.values) == ["r12", "r23", "b12", "rsubb"]
+    assert "info" in ds.attrs["command_line"]
+    assert main(["info", "--out", str(tmp_path / "x.txt")]) == 2  # not a NetCDF suffix
+
+
 def test_info_text_prints_short_numbers(capsys):
     # 0.15 * 1 / 1 round trips to 0.15000000000000002 through sqrt_esl u_max / omega
     assert (
