@@ -356,7 +356,7 @@ def boundary_values(damping) -> np.ndarray:
     """(4, n) array of r12, r23, b12, rsubb at the dampings (inf: no boundary)."""
     d = np.atleast_1d(np.asarray(damping, np.float64)).ravel()
     n = d.size
-    padded = np.pad(d, (0, -n % _PAD or (0 if n else _PAD)), mode="edge") if n else np.zeros(_PAD)
+    padded = np.pad(d, (0, -n % _PAD), mode="edge") if n else np.zeros(_PAD)
     out = [
         np.asarray(_boundaries_padded(padded[k : k + _PAD])) for k in range(0, padded.size, _PAD)
     ]
