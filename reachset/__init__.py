@@ -15,6 +15,7 @@ from reachset import _cache, _precision
 _precision.apply()
 _cache.apply()  # JAX's persistent compilation cache in the user cache folder
 
+from reachset.api import Joint  # noqa: E402  (the physical joint; results: reachset.api)
 from reachset.closed_forms import (  # noqa: E402
     BrakeCase,
     ReachCase,
@@ -40,7 +41,6 @@ from reachset.flow import (  # noqa: E402
 from reachset.joint import (  # noqa: E402
     DAMPING_RANGE,
     SQRT_ESL_RANGE,
-    Joint,
     JointParams,
     check_damping,
     check_sqrt_esl,

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from reachset import api_cf
 from sweeps.cli import cli, main
 
 REGION_NAMES = ["none", "I", "II", "III", "IV", "V", "VI", "VII", "VIII"]
@@ -103,6 +104,16 @@ def test_info_physical_units_and_d0_null_boundary(capsys):
     assert out["sqrt_esl"] == pytest.approx(omega * 0.05 / 1.9)
     assert out["qdot_max"] == pytest.approx(1.9 * (1 + omega * 0.05 / 1.9))  # D = 0: 1 + A
     assert out["boundaries"]["r12"] is None and out["boundaries"]["rsubb"] is None
+
+
+def test_info_out_writes_the_cf_summary(tmp_path, capsys):
+    out = tmp_path / "info.nc"
+    assert main(["info", "--damping", "0.083", "--sqrt-esl", "2.9", "--out", str(out)]) == 0
+    ds = xr.open_dataset(out)
+    assert api_cf.problems(ds) == []
+    assert int(ds.region) == 5 and list(ds.boundary.values) == ["r12", "r23", "b12", "rsubb"]
+    assert "info" in ds.attrs["command_line"]
+    assert main(["info", "--out", str(tmp_path / "x.txt")]) == 2  # not a NetCDF suffix
 
 
 def test_info_text_prints_short_numbers(capsys):
@@ -665,6 +676,9 @@ def test_sets_writes_the_interface_layout(tmp_path):
         assert not np.isnan(ds[f"{name}_qdot"]).any()
     for name in ("reachable_mask", "brakable_mask", "min_time_reach", "min_time_brake"):
         assert ds[name].dims == ("qdot", "phi")
+    assert api_cf.problems(ds) == []  # CF: units and long_name everywhere, flags
+    for name in ds.data_vars:  # xarray's own plot works on every variable
+        ds[name].plot()
     assert "sets" in ds.attrs["command_line"] and ds.attrs["reachset_version"]
     assert json.loads(ds.attrs["parameters"])["damping"] == pytest.approx(0.21)
     assert png.stat().st_size > 0
