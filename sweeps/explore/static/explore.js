@@ -124,6 +124,8 @@ async function next() {
       if (!state.pending) { clearErrors(); showError(body); }
     } else if (!state.pending) {
       clearErrors();
+      const traj = state.traj;
+      state.traj = null;  // a trajectory belongs to the joint it was solved for
       await draw(body);
       await new Promise((ok) => requestAnimationFrame(() => ok()));
       const t3 = performance.now();
@@ -131,6 +133,8 @@ async function next() {
         total_ms: t3 - job.t0, fetch_ms: t2 - t1, draw_ms: t3 - t2,
         server_ms: body.compute_ms, queued_ms: t1 - job.t0,
       });
+      // the same state, solved again for the new joint (after the view, outside its latency)
+      if (traj && !state.pending) solveState($("state-qdot").value, $("state-phi").value);
     }
   } catch (err) {
     showError({ error: "no answer from the explorer: " + err });
@@ -199,13 +203,21 @@ function limits(phiMax) {
 }
 
 // a heatmap with contour lines on top (plotly's filled contour is several times slower)
+function phaseLayout(v) {
+  return { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(v.summary.phi_max),
+    margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
+    title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
+    legend: { font: { size: 10 } } };
+}
+
 function isoTraces(v, which) {
   const iso = v.isochrones, poly = which === "reach" ? v.reach : v.brake;
   return [
     { x: iso.x, y: iso.y, z: iso[which], type: "heatmap", colorscale: "Viridis", name: "min. time",
       colorbar: { title: { text: "t [s]" }, thickness: 10 },
       hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
-    { x: iso.x, y: iso.y, z: iso[which], type: "contour", ncontours: 12, showscale: false,
+    // (its own copy of z: plotly's react fails on a contour sharing z with a heatmap)
+    { x: iso.x, y: iso.y, z: iso[which].map((row) => row.slice()), type: "contour", ncontours: 12, showscale: false,
       contours: { coloring: "lines" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
       name: "isochrones" },
     { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B",
@@ -302,16 +314,12 @@ async function draw(v) {
   $("export-nc").href = "/api/sets.nc?" + query().toString();
   drawInfo(v);
   const phi = v.summary.phi_max;
-  const phaseLayout = { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
-    margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
-    title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
-    legend: { font: { size: 10 } } };
   const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
     margin: { t: 30, r: 10, b: 45, l: 60 },
     title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)`,
              font: { size: 12 } } });
   const plots = [
-    ["phase", () => phaseTraces(v), () => phaseLayout],
+    ["phase", () => phaseTraces(v), () => phaseLayout(v)],
     ["iso-reach", () => isoTraces(v, "reach"), () => isoLayout("reach")],
     ["iso-brake", () => isoTraces(v, "brake"), () => isoLayout("brake")],
     ["time", () => timeTraces(), () => timeLayout(v)],
@@ -349,7 +357,10 @@ async function solveState(qdot, phi) {
     ? `t_f = ${fmt(r.t_f)} s, ${r.structure}${r.sub_case ? " (" + r.sub_case + ")" : ""}\n` +
       r.arcs.map((a) => `${a.u} for ${fmt(a.duration)} s`).join("\n")
     : `infeasible: ${r.reason}`;
-  if (state.view) await draw(state.view);
+  if (state.view) {  // only the two plots that show the trajectory
+    await Plotly.react("phase", phaseTraces(state.view), phaseLayout(state.view), PLOT_CONFIG);
+    await Plotly.react("time", timeTraces(), timeLayout(state.view), PLOT_CONFIG);
+  }
   window.explorer.trajectories = (window.explorer.trajectories || 0) + 1;
 }
 

@@ -1,0 +1,49 @@
+"""`reachset explore`: the server's work per slider move (`sweeps.explore.compute.view`, one
+jitted call at fixed sizes plus the host-side JSON values) against computing the same panels
+with the library's eager entry points, as the CLI commands do for one joint
+(`reachset.phase_sets.phase_sets` for R, B, S_r and S_b, `sweeps.studies` labels and
+`reachset info`'s values without jit). The browser's drawing is measured by the browser test
+(tests/test_explore_browser.py), not here."""
+
+import statistics
+import time
+
+import jax
+
+from reachset import Joint
+from reachset.phase_sets import phase_sets
+from reachset.regions import region_summary
+from sweeps.benchmarks.timing import Row
+from sweeps.explore import compute
+
+
+def _median(fn, repeats: int) -> float:
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        runs.append(time.perf_counter() - t0)
+    return statistics.median(runs)
+
+
+def run(repeats: int = 7) -> list[Row]:
+    joint = Joint.normalized(1.5, 0.1)
+    t0 = time.perf_counter()
+    jax.block_until_ready(compute.view_arrays(1.5, 0.1))
+    compile_s = time.perf_counter() - t0
+    compute.view(joint)
+    ours = _median(lambda: compute.view(joint), repeats)
+    arrays = _median(lambda: jax.block_until_ready(compute.view_arrays(1.6, 0.1)), repeats)
+
+    def eager():
+        phase_sets(joint)
+        region_summary(1.5, 0.1)
+
+    eager()
+    baseline = _median(eager, max(1, repeats // 3))
+    cap = "explorer update (one slider move, server side)"
+    return [
+        Row(cap, "sweeps.explore view: one jit, fixed sizes, + JSON values", 1, compile_s, ours),
+        Row(cap, "  of which the jitted call", 1, None, arrays),
+        Row(cap, "eager library calls (phase_sets + region_summary, no isochrones)", 1, None, baseline),
+    ]
