@@ -72,7 +72,10 @@ def test_summary_equals_reachset_info(a, d):
 
 @settings(max_examples=4)
 @given(
-    st.floats(1e2, 1e4), st.floats(0.1, 10.0), st.floats(0.0, 5.0), st.floats(0.01, 0.3),
+    st.floats(1e2, 1e4),
+    st.floats(0.1, 10.0),
+    st.floats(0.0, 5.0),
+    st.floats(0.01, 0.3),
     st.floats(0.5, 3.0),
 )
 def test_summary_equals_reachset_info_physical(k, m, dj, phi, u):
@@ -136,14 +139,18 @@ def test_view_is_physical(client):
     s = phys["summary"]
     norm = client.get(
         "/api/view",
-        params={"mode": "normalized", "sqrt_esl": repr(s["sqrt_esl"]), "damping": repr(s["damping"])},
+        params={
+            "mode": "normalized",
+            "sqrt_esl": repr(s["sqrt_esl"]),
+            "damping": repr(s["damping"]),
+        },
     ).json()
     u, w = s["u_max"], s["omega"]
     np.testing.assert_allclose(np.array(phys["reach"]["x"]), u * np.array(norm["reach"]["x"]))
     np.testing.assert_allclose(np.array(phys["brake"]["y"]), u / w * np.array(norm["brake"]["y"]))
     tp = np.array(phys["isochrones"]["reach"], float)
     tn = np.array(norm["isochrones"]["reach"], float)
-    np.testing.assert_allclose(tp, tn / w)
+    np.testing.assert_allclose(tp, tn / w, rtol=1e-5)  # (both sent to 6 significant digits)
     assert phys["params"]["cli"].startswith("--stiffness 1000.0 --inertia 1.0 --joint-damping")
 
 
@@ -200,7 +207,12 @@ def test_export_is_the_netcdf_of_reachset_sets(client, tmp_path):
     got_path = tmp_path / "got.nc"
     got_path.write_bytes(res.content)
     ref_path = tmp_path / "ref.nc"
-    assert main(["sets", "--sqrt-esl", "1.5", "--damping", "0.1", "--no-raster", "--out", str(ref_path)]) == 0
+    assert (
+        main(
+            ["sets", "--sqrt-esl", "1.5", "--damping", "0.1", "--no-raster", "--out", str(ref_path)]
+        )
+        == 0
+    )
     with xr.open_dataset(got_path) as got, xr.open_dataset(ref_path) as ref:
         xr.testing.assert_identical(got.drop_attrs(), ref.drop_attrs())
         assert got.attrs["parameters"] == ref.attrs["parameters"]
@@ -220,9 +232,7 @@ def _fake_backend(delay: float):
         time.sleep(delay)
         return {"qdot": qdot, "phi": phi, "feasible": False, "t_f": None, "reason": "fake"}
 
-    return app_module.Backend(
-        joint=joint, solve=solve, write_sets=None, ranges={}, initial={}
-    )
+    return app_module.Backend(joint=joint, solve=solve, write_sets=None, ranges={}, initial={})
 
 
 def test_a_slow_request_times_out_and_does_not_block_the_server(monkeypatch):

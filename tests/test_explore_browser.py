@@ -49,7 +49,9 @@ if not Path(CHROMIUM).exists() and not os.environ.get("CI"):
     )
 
 if not os.environ.get("CI"):
-    pytest.importorskip("playwright.sync_api", reason="playwright is missing: pip install -e '.[test]'")
+    pytest.importorskip(
+        "playwright.sync_api", reason="playwright is missing: pip install -e '.[test]'"
+    )
 import playwright.sync_api as playwright_api  # noqa: E402
 
 
@@ -184,6 +186,11 @@ def test_slider_move_draws_the_sets_of_reachset_sets(page, tmp_path, mode, slide
         page.keyboard.press("ArrowRight")  # real input events
     _settled(page, views)
     assert page.evaluate("window.explorer.params")[slider] == float(_field(page, slider))
+    summary = page.evaluate("window.explorer.state.view.summary")
+    marker = page.evaluate("window.explorer.marker")  # the joint marked on the region map
+    assert marker["region"] == summary["region_name"]
+    assert marker["x"] == pytest.approx(np.log10(summary["sqrt_esl"]))
+    assert page.locator("#region-text").inner_text().startswith(f"Region {summary['region_name']}")
     ref = _reference_sets(tmp_path, _cli_args(page, mode))
     for trace, var in (("R boundary", "reachable_boundary"), ("B boundary", "brakable_boundary")):
         drawn = _trace(page, trace)
@@ -201,7 +208,8 @@ def _click_state(page, qdot: float, phi: float):
     x, y = page.evaluate(
         """([x, y]) => { const gd = document.getElementById('phase'), fl = gd._fullLayout;
            const box = gd.getBoundingClientRect();
-           return [box.left + fl._size.l + fl.xaxis.c2p(x), box.top + fl._size.t + fl.yaxis.c2p(y)]; }""",
+           return [box.left + fl._size.l + fl.xaxis.c2p(x),
+                   box.top + fl._size.t + fl.yaxis.c2p(y)]; }""",
         [qdot, phi],
     )
     before = page.evaluate("window.explorer.trajectories || 0")
@@ -221,7 +229,9 @@ def test_clicked_state_has_the_t_f_of_reachset_solve(page, tmp_path, problem):
     csv.write_text(f"qdot,phi\n{rec['qdot']!r},{rec['phi']!r}\n")
     jsonl = tmp_path / "out.jsonl"
     cli = _cli_args(page, "normalized")
-    assert main(["solve", *cli, "--problem", problem, "--states", str(csv), "--out", str(jsonl)]) == 0
+    assert (
+        main(["solve", *cli, "--problem", problem, "--states", str(csv), "--out", str(jsonl)]) == 0
+    )
     ref = json.loads(jsonl.read_text())
     assert rec["t_f"] == pytest.approx(ref["t_f"], rel=1e-12)
     assert [a["u"] for a in rec["arcs"]] == [a["u"] for a in ref["arcs"]]

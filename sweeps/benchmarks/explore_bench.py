@@ -45,5 +45,11 @@ def run(repeats: int = 7) -> list[Row]:
     return [
         Row(cap, "sweeps.explore view: one jit, fixed sizes, + JSON values", 1, compile_s, ours),
         Row(cap, "  of which the jitted call", 1, None, arrays),
-        Row(cap, "eager library calls (phase_sets + region_summary, no isochrones)", 1, None, baseline),
+        Row(
+            cap,
+            "eager library calls (phase_sets + region_summary, no isochrones)",
+            1,
+            None,
+            baseline,
+        ),
     ]

@@ -151,7 +151,11 @@ def initial_params(joint_kw: dict) -> dict:
         dj = joint_kw.get("joint_damping")
         if dj is None:  # given as the ratio D: the panel's slider is D_J
             dj = 2.0 * joint_kw["damping"] * math.sqrt(physical["stiffness"] * physical["inertia"])
-        return {"mode": "physical", "physical": physical | {"joint_damping": dj}, "normalized": normalized}
+        return {
+            "mode": "physical",
+            "physical": physical | {"joint_damping": dj},
+            "normalized": normalized,
+        }
     if joint_kw.get("damping") is not None:
         normalized["damping"] = joint_kw["damping"]
     return {"mode": "normalized", "physical": dict(EXAMPLE_PHYSICAL), "normalized": normalized}
@@ -246,4 +250,3 @@ def explore(port, host, open_browser, **joint_kw):
         timeout_keep_alive=5,
         h11_max_incomplete_event_size=16 * 1024,  # bounds a request's headers
     )
-

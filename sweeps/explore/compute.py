@@ -32,7 +32,7 @@ RASTER_CELLS = 48  # isochrones: rollout raster cells per axis
 RASTER_SEQUENCES = 1024  # rollouts (half reach, half brake): they still cover every cell
 RASTER_STEPS = 64
 RASTER_SUB = 4
-OVERLAP_CELLS = 160  # the R and B / R only / B only raster
+OVERLAP_CELLS = 128  # the R and B / R only / B only raster
 AREA_SAMPLES = 2001
 
 CASE_TEXT = {
@@ -230,7 +230,12 @@ def _polylines(curves: np.ndarray) -> dict:
     shown = curves[:, ::step]
     pad = np.full(shown.shape[:2] + (1, 2), np.nan)
     flat = np.concatenate([shown, pad], axis=2).reshape(-1, 2)
-    return {"x": _list(flat[:, 0]), "y": _list(flat[:, 1]), "every": step, "curves": curves.shape[1]}
+    return {
+        "x": _list(flat[:, 0]),
+        "y": _list(flat[:, 1]),
+        "every": step,
+        "curves": curves.shape[1],
+    }
 
 
 def _list(x) -> list:
@@ -238,8 +243,17 @@ def _list(x) -> list:
     return [float(v) if math.isfinite(v) else None for v in np.asarray(x, float).ravel().tolist()]
 
 
-def _grid(z) -> list:
-    return [_list(row) for row in np.asarray(z, float)]
+def _grid(z, digits: int | None = None) -> list:
+    """Rows of a 2-D field; `digits` significant digits (display-only fields: less to send)."""
+    z = np.asarray(z, float)
+    if digits is None:
+        return [_list(row) for row in z]
+    return [[float(f"{v:.{digits}g}") if math.isfinite(v) else None for v in row] for row in z]
+
+
+def _codes(z) -> list:
+    """Rows of integer codes, None where NaN."""
+    return [[None if math.isnan(v) else int(v) for v in row] for row in np.asarray(z).tolist()]
 
 
 def isochrones(joint, raster) -> dict:
@@ -253,8 +267,8 @@ def isochrones(joint, raster) -> dict:
         "x": _list(q),
         "y": _list(phi),
         # plotly's z is [row = y][column = x]; the raster is indexed [i_v, i_p]
-        "reach": _grid(to_s(raster.min_time_reach).T),
-        "brake": _grid(to_s(raster.min_time_brake).T),
+        "reach": _grid(to_s(raster.min_time_reach).T, digits=6),
+        "brake": _grid(to_s(raster.min_time_brake).T, digits=6),
         "cells": RASTER_CELLS,
         "sequences": RASTER_SEQUENCES,
     }
@@ -278,7 +292,7 @@ def view(joint) -> dict:
         "areas": overlap_areas(reach, brake),
         "reach": {"x": _list(reach[:, 0]), "y": _list(reach[:, 1])},
         "brake": {"x": _list(brake[:, 0]), "y": _list(brake[:, 1])},
-        "overlap": {"x": _list(overlap["x"]), "y": _list(overlap["y"]), "z": _grid(overlap["z"])},
+        "overlap": {"x": _list(overlap["x"]), "y": _list(overlap["y"]), "z": _codes(overlap["z"])},
         "s_r": manifold["reach"],
         "s_b": manifold["brake"],
         "isochrones": isochrones(joint, out["raster"]),

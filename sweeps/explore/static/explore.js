@@ -218,7 +218,7 @@ function isoTraces(v, which) {
       hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
     // (its own copy of z: plotly's react fails on a contour sharing z with a heatmap)
     { x: iso.x, y: iso.y, z: iso[which].map((row) => row.slice()), type: "contour", ncontours: 12, showscale: false,
-      contours: { coloring: "lines" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
+      contours: { coloring: "none" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
       name: "isochrones" },
     { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B",
       line: { color: which === "reach" ? COLORS.R : COLORS.B, width: 2 }, showlegend: false },
@@ -259,23 +259,32 @@ function regionLayout() {
            legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
 }
 
-// The map is drawn once; the joint's marker is an annotation (a cheap relayout per move).
+// The map is drawn once; the joint's marker is an HTML overlay placed with the plot's axes
+// (moving it costs no plotly redraw; the PNG export adds it as an annotation).
 let regionsDrawn = false;
-async function drawRegions(v) {
-  if (!state.regions) return;
-  const s = v.summary;
-  const marker = { x: Math.log10(s.sqrt_esl), y: s.damping, text: `this joint: ${s.region_name}`,
+function markerAnnotation(s) {
+  return { x: Math.log10(s.sqrt_esl), y: s.damping, text: `this joint: ${s.region_name}`,
     showarrow: true, arrowhead: 2, arrowwidth: 2, ax: 40, ay: -35, bgcolor: "white",
     bordercolor: "black", font: { size: 12 } };
+}
+function placeMarker() {
+  const gd = $("regions"), fl = gd._fullLayout, el = $("region-marker"), v = state.view;
+  if (!fl || !v || !fl.xaxis) return;
+  const s = v.summary;
+  el.style.left = `${fl._size.l + fl.xaxis.c2p(Math.log10(s.sqrt_esl))}px`;
+  el.style.top = `${fl._size.t + fl.yaxis.c2p(s.damping)}px`;
+  el.innerHTML = `<span class="star">&#9733;</span> <span class="label">this joint: ${s.region_name}</span>`;
+  el.hidden = false;
+  window.explorer.marker = { x: Math.log10(s.sqrt_esl), y: s.damping, region: s.region_name };
+}
+async function drawRegions(v) {
+  if (!state.regions) return;
   if (!regionsDrawn) {
-    const layout = regionLayout();
-    layout.annotations.push(marker);
-    await Plotly.newPlot("regions", regionTraces(), layout, PLOT_CONFIG);
+    await Plotly.newPlot("regions", regionTraces(), regionLayout(), PLOT_CONFIG);
+    $("regions").on("plotly_afterplot", placeMarker);
     regionsDrawn = true;
-  } else {
-    const k = `annotations[${state.regions.labels.length}]`;
-    await Plotly.relayout("regions", { [k + ".x"]: marker.x, [k + ".y"]: marker.y, [k + ".text"]: marker.text });
   }
+  placeMarker();
 }
 
 function timeTraces() {
@@ -300,9 +309,9 @@ function timeLayout(v) {
   const title = t && t.t ? `time-optimal ${t.problem}: t_f = ${fmt(t.record.t_f)} s, ${t.record.structure}`
     : "click a state in the phase plane";
   return { title: { text: title, font: { size: 12 } }, margin: { t: 30, r: 10, b: 40, l: 55 }, shapes,
-           xaxis: { title: { text: "t [s]" } },
+           xaxis: { title: { text: "t [s]" }, anchor: "y2" },
            yaxis: { domain: [0.55, 1], title: { text: "qdot, u [rad/s]" } },
-           yaxis2: { domain: [0, 0.45], title: { text: "phi [rad]" } },
+           yaxis2: { domain: [0, 0.45], title: { text: "phi [rad]" }, anchor: "x" },
            legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
 }
 
@@ -383,7 +392,13 @@ async function exportPng() {
   ctx.fillStyle = "white";
   ctx.fillRect(0, 0, canvas.width, canvas.height);
   for (const [i, id] of ids.entries()) {
-    const url = await Plotly.toImage(id, { format: "png", width: w, height: h });
+    const gd = $(id);
+    let fig = gd;
+    if (id === "regions" && state.view) {
+      const annotations = [...(gd.layout.annotations || []), markerAnnotation(state.view.summary)];
+      fig = { data: gd.data, layout: { ...gd.layout, annotations } };
+    }
+    const url = await Plotly.toImage(fig, { format: "png", width: w, height: h });
     const img = new Image();
     await new Promise((ok) => { img.onload = ok; img.src = url; });
     ctx.drawImage(img, (i % cols) * w, Math.floor(i / cols) * h);
