@@ -265,3 +265,20 @@ def test_the_command_refuses_bad_options_before_starting(capsys):
     assert main(["explore", "--damping", "1.5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 2 and "--damping" in err
+
+
+def test_the_page_starts_with_the_command_line_joint():
+    kw = dict.fromkeys(("stiffness", "inertia", "damping", "joint_damping", "phi_max", "u_max"))
+    kw |= {"sqrt_esl": None, "stiffness": 1e4, "inertia": 2.0, "damping": 0.05}
+    kw |= {"phi_max": 0.02, "u_max": 2.0}
+    with TestClient(app_module.create_app(make_backend(kw))) as c:
+        cfg = c.get("/api/config").json()
+    assert cfg["initial"]["mode"] == "physical"
+    dj = cfg["initial"]["physical"]["joint_damping"]
+    assert dj == pytest.approx(2 * 0.05 * math.sqrt(1e4 * 2.0))  # D = D_J / (2 sqrt(K M))
+    assert cfg["ranges"]["sqrt_esl"]["lo"] == 1e-3 and cfg["ranges"]["damping"]["hi"] == 0.999
+    kw = dict.fromkeys(kw) | {"sqrt_esl": 3.0, "damping": 0.2}
+    with TestClient(app_module.create_app(make_backend(kw))) as c:
+        cfg = c.get("/api/config").json()
+    assert cfg["initial"]["mode"] == "normalized"
+    assert cfg["initial"]["normalized"] == {"sqrt_esl": 3.0, "damping": 0.2}

@@ -305,7 +305,10 @@ def test_update_latency_is_measured(page):
         "server_ms_median": float(np.median(server)),
         "last_draw_ms": draw,
         "load_average": os.getloadavg(),
+        "moves_ms": lat,
     }
-    print("explore update latency:", json.dumps(report))
+    print(
+        "explore update latency:", json.dumps({k: v for k, v in report.items() if k != "moves_ms"})
+    )
     if os.environ.get("REACHSET_EXPLORE_LATENCY"):
         Path(os.environ["REACHSET_EXPLORE_LATENCY"]).write_text(json.dumps(report, indent=1))
