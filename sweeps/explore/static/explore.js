@@ -324,7 +324,7 @@ async function draw(v) {
   drawInfo(v);
   const phi = v.summary.phi_max;
   const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
-    margin: { t: 30, r: 10, b: 45, l: 60 },
+    margin: { t: 30, r: 10, b: 45, l: 60 }, showlegend: false,
     title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)`,
              font: { size: 12 } } });
   const plots = [
