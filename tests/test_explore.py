@@ -201,6 +201,7 @@ def test_big_requests_are_bounded(client):
     assert client.get("/static/../app.py").status_code == 404
 
 
+@pytest.mark.slow  # two eager phase_sets; the browser test checks the export by default
 def test_export_is_the_netcdf_of_reachset_sets(client, tmp_path):
     res = client.get("/api/sets.nc", params=NORMAL)
     assert res.status_code == 200
