@@ -72,7 +72,10 @@ def test_summary_equals_reachset_info(a, d):
 
 @settings(max_examples=4)
 @given(
-    st.floats(1e2, 1e4), st.floats(0.1, 10.0), st.floats(0.0, 5.0), st.floats(0.01, 0.3),
+    st.floats(1e2, 1e4),
+    st.floats(0.1, 10.0),
+    st.floats(0.0, 5.0),
+    st.floats(0.01, 0.3),
     st.floats(0.5, 3.0),
 )
 def test_summary_equals_reachset_info_physical(k, m, dj, phi, u):
@@ -136,14 +139,18 @@ def test_view_is_physical(client):
     s = phys["summary"]
     norm = client.get(
         "/api/view",
-        params={"mode": "normalized", "sqrt_esl": repr(s["sqrt_esl"]), "damping": repr(s["damping"])},
+        params={
+            "mode": "normalized",
+            "sqrt_esl": repr(s["sqrt_esl"]),
+            "damping": repr(s["damping"]),
+        },
     ).json()
     u, w = s["u_max"], s["omega"]
     np.testing.assert_allclose(np.array(phys["reach"]["x"]), u * np.array(norm["reach"]["x"]))
     np.testing.assert_allclose(np.array(phys["brake"]["y"]), u / w * np.array(norm["brake"]["y"]))
     tp = np.array(phys["isochrones"]["reach"], float)
     tn = np.array(norm["isochrones"]["reach"], float)
-    np.testing.assert_allclose(tp, tn / w)
+    np.testing.assert_allclose(tp, tn / w, rtol=1e-5)  # (both sent to 6 significant digits)
     assert phys["params"]["cli"].startswith("--stiffness 1000.0 --inertia 1.0 --joint-damping")
 
 
@@ -194,13 +201,19 @@ def test_big_requests_are_bounded(client):
     assert client.get("/static/../app.py").status_code == 404
 
 
+@pytest.mark.slow  # two eager phase_sets; the browser test checks the export by default
 def test_export_is_the_netcdf_of_reachset_sets(client, tmp_path):
     res = client.get("/api/sets.nc", params=NORMAL)
     assert res.status_code == 200
     got_path = tmp_path / "got.nc"
     got_path.write_bytes(res.content)
     ref_path = tmp_path / "ref.nc"
-    assert main(["sets", "--sqrt-esl", "1.5", "--damping", "0.1", "--no-raster", "--out", str(ref_path)]) == 0
+    assert (
+        main(
+            ["sets", "--sqrt-esl", "1.5", "--damping", "0.1", "--no-raster", "--out", str(ref_path)]
+        )
+        == 0
+    )
     with xr.open_dataset(got_path) as got, xr.open_dataset(ref_path) as ref:
         xr.testing.assert_identical(got.drop_attrs(), ref.drop_attrs())
         assert got.attrs["parameters"] == ref.attrs["parameters"]
@@ -220,9 +233,7 @@ def _fake_backend(delay: float):
         time.sleep(delay)
         return {"qdot": qdot, "phi": phi, "feasible": False, "t_f": None, "reason": "fake"}
 
-    return app_module.Backend(
-        joint=joint, solve=solve, write_sets=None, ranges={}, initial={}
-    )
+    return app_module.Backend(joint=joint, solve=solve, write_sets=None, ranges={}, initial={})
 
 
 def test_a_slow_request_times_out_and_does_not_block_the_server(monkeypatch):
@@ -255,3 +266,20 @@ def test_the_command_refuses_bad_options_before_starting(capsys):
     assert main(["explore", "--damping", "1.5"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 2 and "--damping" in err
+
+
+def test_the_page_starts_with_the_command_line_joint():
+    kw = dict.fromkeys(("stiffness", "inertia", "damping", "joint_damping", "phi_max", "u_max"))
+    kw |= {"sqrt_esl": None, "stiffness": 1e4, "inertia": 2.0, "damping": 0.05}
+    kw |= {"phi_max": 0.02, "u_max": 2.0}
+    with TestClient(app_module.create_app(make_backend(kw))) as c:
+        cfg = c.get("/api/config").json()
+    assert cfg["initial"]["mode"] == "physical"
+    dj = cfg["initial"]["physical"]["joint_damping"]
+    assert dj == pytest.approx(2 * 0.05 * math.sqrt(1e4 * 2.0))  # D = D_J / (2 sqrt(K M))
+    assert cfg["ranges"]["sqrt_esl"]["lo"] == 1e-3 and cfg["ranges"]["damping"]["hi"] == 0.999
+    kw = dict.fromkeys(kw) | {"sqrt_esl": 3.0, "damping": 0.2}
+    with TestClient(app_module.create_app(make_backend(kw))) as c:
+        cfg = c.get("/api/config").json()
+    assert cfg["initial"]["mode"] == "normalized"
+    assert cfg["initial"]["normalized"] == {"sqrt_esl": 3.0, "damping": 0.2}

@@ -124,6 +124,8 @@ async function next() {
       if (!state.pending) { clearErrors(); showError(body); }
     } else if (!state.pending) {
       clearErrors();
+      const traj = state.traj;
+      state.traj = null;  // a trajectory belongs to the joint it was solved for
       await draw(body);
       await new Promise((ok) => requestAnimationFrame(() => ok()));
       const t3 = performance.now();
@@ -131,6 +133,8 @@ async function next() {
         total_ms: t3 - job.t0, fetch_ms: t2 - t1, draw_ms: t3 - t2,
         server_ms: body.compute_ms, queued_ms: t1 - job.t0,
       });
+      // the same state, solved again for the new joint (after the view, outside its latency)
+      if (traj && !state.pending) solveState($("state-qdot").value, $("state-phi").value);
     }
   } catch (err) {
     showError({ error: "no answer from the explorer: " + err });
@@ -199,14 +203,22 @@ function limits(phiMax) {
 }
 
 // a heatmap with contour lines on top (plotly's filled contour is several times slower)
+function phaseLayout(v) {
+  return { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(v.summary.phi_max),
+    margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
+    title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
+    legend: { font: { size: 10 } } };
+}
+
 function isoTraces(v, which) {
   const iso = v.isochrones, poly = which === "reach" ? v.reach : v.brake;
   return [
     { x: iso.x, y: iso.y, z: iso[which], type: "heatmap", colorscale: "Viridis", name: "min. time",
       colorbar: { title: { text: "t [s]" }, thickness: 10 },
       hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
-    { x: iso.x, y: iso.y, z: iso[which], type: "contour", ncontours: 12, showscale: false,
-      contours: { coloring: "lines" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
+    // (its own copy of z: plotly's react fails on a contour sharing z with a heatmap)
+    { x: iso.x, y: iso.y, z: iso[which].map((row) => row.slice()), type: "contour", ncontours: 12, showscale: false,
+      contours: { coloring: "none" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
       name: "isochrones" },
     { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B",
       line: { color: which === "reach" ? COLORS.R : COLORS.B, width: 2 }, showlegend: false },
@@ -247,23 +259,32 @@ function regionLayout() {
            legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
 }
 
-// The map is drawn once; the joint's marker is an annotation (a cheap relayout per move).
+// The map is drawn once; the joint's marker is an HTML overlay placed with the plot's axes
+// (moving it costs no plotly redraw; the PNG export adds it as an annotation).
 let regionsDrawn = false;
-async function drawRegions(v) {
-  if (!state.regions) return;
-  const s = v.summary;
-  const marker = { x: Math.log10(s.sqrt_esl), y: s.damping, text: `this joint: ${s.region_name}`,
+function markerAnnotation(s) {
+  return { x: Math.log10(s.sqrt_esl), y: s.damping, text: `this joint: ${s.region_name}`,
     showarrow: true, arrowhead: 2, arrowwidth: 2, ax: 40, ay: -35, bgcolor: "white",
     bordercolor: "black", font: { size: 12 } };
+}
+function placeMarker() {
+  const gd = $("regions"), fl = gd._fullLayout, el = $("region-marker"), v = state.view;
+  if (!fl || !v || !fl.xaxis) return;
+  const s = v.summary;
+  el.style.left = `${fl._size.l + fl.xaxis.c2p(Math.log10(s.sqrt_esl))}px`;
+  el.style.top = `${fl._size.t + fl.yaxis.c2p(s.damping)}px`;
+  el.innerHTML = `<span class="star">&#9733;</span> <span class="label">this joint: ${s.region_name}</span>`;
+  el.hidden = false;
+  window.explorer.marker = { x: Math.log10(s.sqrt_esl), y: s.damping, region: s.region_name };
+}
+async function drawRegions(v) {
+  if (!state.regions) return;
   if (!regionsDrawn) {
-    const layout = regionLayout();
-    layout.annotations.push(marker);
-    await Plotly.newPlot("regions", regionTraces(), layout, PLOT_CONFIG);
+    await Plotly.newPlot("regions", regionTraces(), regionLayout(), PLOT_CONFIG);
+    $("regions").on("plotly_afterplot", placeMarker);
     regionsDrawn = true;
-  } else {
-    const k = `annotations[${state.regions.labels.length}]`;
-    await Plotly.relayout("regions", { [k + ".x"]: marker.x, [k + ".y"]: marker.y, [k + ".text"]: marker.text });
   }
+  placeMarker();
 }
 
 function timeTraces() {
@@ -288,9 +309,9 @@ function timeLayout(v) {
   const title = t && t.t ? `time-optimal ${t.problem}: t_f = ${fmt(t.record.t_f)} s, ${t.record.structure}`
     : "click a state in the phase plane";
   return { title: { text: title, font: { size: 12 } }, margin: { t: 30, r: 10, b: 40, l: 55 }, shapes,
-           xaxis: { title: { text: "t [s]" } },
+           xaxis: { title: { text: "t [s]" }, anchor: "y2" },
            yaxis: { domain: [0.55, 1], title: { text: "qdot, u [rad/s]" } },
-           yaxis2: { domain: [0, 0.45], title: { text: "phi [rad]" } },
+           yaxis2: { domain: [0, 0.45], title: { text: "phi [rad]" }, anchor: "x" },
            legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
 }
 
@@ -302,16 +323,12 @@ async function draw(v) {
   $("export-nc").href = "/api/sets.nc?" + query().toString();
   drawInfo(v);
   const phi = v.summary.phi_max;
-  const phaseLayout = { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
-    margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
-    title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
-    legend: { font: { size: 10 } } };
   const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
-    margin: { t: 30, r: 10, b: 45, l: 60 },
+    margin: { t: 30, r: 10, b: 45, l: 60 }, showlegend: false,
     title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)`,
              font: { size: 12 } } });
   const plots = [
-    ["phase", () => phaseTraces(v), () => phaseLayout],
+    ["phase", () => phaseTraces(v), () => phaseLayout(v)],
     ["iso-reach", () => isoTraces(v, "reach"), () => isoLayout("reach")],
     ["iso-brake", () => isoTraces(v, "brake"), () => isoLayout("brake")],
     ["time", () => timeTraces(), () => timeLayout(v)],
@@ -349,7 +366,10 @@ async function solveState(qdot, phi) {
     ? `t_f = ${fmt(r.t_f)} s, ${r.structure}${r.sub_case ? " (" + r.sub_case + ")" : ""}\n` +
       r.arcs.map((a) => `${a.u} for ${fmt(a.duration)} s`).join("\n")
     : `infeasible: ${r.reason}`;
-  if (state.view) await draw(state.view);
+  if (state.view) {  // only the two plots that show the trajectory
+    await Plotly.react("phase", phaseTraces(state.view), phaseLayout(state.view), PLOT_CONFIG);
+    await Plotly.react("time", timeTraces(), timeLayout(state.view), PLOT_CONFIG);
+  }
   window.explorer.trajectories = (window.explorer.trajectories || 0) + 1;
 }
 
@@ -372,7 +392,13 @@ async function exportPng() {
   ctx.fillStyle = "white";
   ctx.fillRect(0, 0, canvas.width, canvas.height);
   for (const [i, id] of ids.entries()) {
-    const url = await Plotly.toImage(id, { format: "png", width: w, height: h });
+    const gd = $(id);
+    let fig = gd;
+    if (id === "regions" && state.view) {
+      const annotations = [...(gd.layout.annotations || []), markerAnnotation(state.view.summary)];
+      fig = { data: gd.data, layout: { ...gd.layout, annotations } };
+    }
+    const url = await Plotly.toImage(fig, { format: "png", width: w, height: h });
     const img = new Image();
     await new Promise((ok) => { img.onload = ok; img.src = url; });
     ctx.drawImage(img, (i % cols) * w, Math.floor(i / cols) * h);
