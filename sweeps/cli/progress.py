@@ -139,8 +139,12 @@ SWEEP_INTERVAL = 10.0  # s between log lines
 def sweep_reporter(total: int, initial: int, disable: bool | None) -> Progress:
     """The progress of `reachset sweep` (`runner.run_sweep(reporter=...)`): a bar on a
     terminal, a log line every SWEEP_INTERVAL s otherwise, nothing for a sweep shorter than
-    SWEEP_DELAY. `disable`: True (--no-progress); False (--progress) and None (the default)
-    both show it."""
+    SWEEP_DELAY. `disable`: True (--no-progress): nothing; False (--progress): the tqdm bar
+    with rate and ETA on any stream, from the start; None (the default): as above."""
+    if disable is False:
+        from sweeps.engine.runner import tqdm_bar
+
+        return tqdm_bar(total, initial, False)
     return Progress(
         total,
         "sweep",

@@ -74,8 +74,9 @@ def _plan(config, out, fmt) -> runner.Plan:
 @click.option(
     "--progress/--no-progress",
     default=None,
-    help="Progress with rate and ETA on stderr, for sweeps longer than 2 s: a bar on a "
-    "terminal, a log line every 10 s otherwise [default: on; --no-progress: off].",
+    help="Progress on stderr [default: for sweeps longer than 2 s, a bar on a terminal and "
+    "a log line every 10 s otherwise; --progress: the bar with rate and ETA on any stream; "
+    "--no-progress: none].",
 )
 @distributed_options(writer="process 0 holds the output's lock and finishes the store")
 def sweep(config, out, fmt, resume, progress, coordinator, num_processes, process_id, init_timeout):

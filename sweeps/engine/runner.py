@@ -344,7 +344,8 @@ def run_sweep(
         return _run(plan, store, state == "new", rank, n_proc, progress, after_block, reporter)
 
 
-def _tqdm(total: int, initial: int, disable: bool | None):
+def tqdm_bar(total: int, initial: int, disable: bool | None):
+    """The default progress display of `run_sweep`: a tqdm bar (disable=None: on a terminal)."""
     from tqdm import tqdm
 
     return tqdm(
@@ -382,7 +383,7 @@ def _run(plan, store, fresh, rank, n_proc, progress, after_block, reporter=None)
         return study.compute(spec, lo, hi)
 
     disable = (None if progress is None else not progress) if rank == 0 else True
-    with (reporter or _tqdm)(total, total - left, disable) as bar:  # before the first compile
+    with (reporter or tqdm_bar)(total, total - left, disable) as bar:  # before the first compile
         first = (todo[0], compute(todo[0])) if fresh and todo else None
         if fresh and rank == 0:
             store.create(grid, first[1], study.coords(spec), variables, _attrs(plan))
