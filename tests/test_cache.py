@@ -227,7 +227,10 @@ def test_keys_do_not_depend_on_the_string_hash_seed():
         "from sweeps.studies import joint_quantities as jq; "
         "print(programs.key(time_optimal.first_window, 1), "
         "programs.key(jq.point_function(('labels', 'min_time'), states=((0.1, 0.1),), "
-        "problems=('brake',)), 1))"
+        "problems=('brake',)), 1)); "
+        # brake's per-run function holds an MJX Model (a mujoco dataclass: keyed by its fields)
+        "import sweeps.cli.brake as b; from reachset.feedback import brake_feedback; "
+        "print(programs.key(b._per_run('decoupled', brake_feedback, 100, 10, True, False), 8))"
     )
     keys = set()
     for seed in ("1", "2", "3"):

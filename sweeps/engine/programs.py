@@ -39,6 +39,7 @@ import numpy as np
 
 FORMAT = 1  # bump when the entry layout changes
 OURS = ("reachset", "nbody", "sweeps")
+DATA_MODULES = ("mujoco",)  # dataclasses keyed by their fields (mjx.Model: arrays and enums)
 # module, attribute: global registries the traced code reads (part of every key once loaded)
 REGISTRIES = (("nbody.controller", "_REGISTRY"),)
 
@@ -56,6 +57,11 @@ class Unkeyable(Exception):
 
 def _ours(module: str | None) -> bool:
     return bool(module) and module.split(".")[0] in OURS
+
+
+def _ours_or_data(module: str | None) -> bool:
+    """Dataclasses whose fields are their whole value: ours, and MJX's Model and Data."""
+    return _ours(module) or bool(module) and module.split(".")[0] in DATA_MODULES
 
 
 def _code(h, code: types.CodeType) -> None:
@@ -126,7 +132,7 @@ def _feed(h, x, depth: int = 0) -> None:
         h.update(
             repr(("ref", name, getattr(x, "__qualname__", getattr(x, "__name__", "")))).encode()
         )
-    elif dataclasses.is_dataclass(x) and _ours(type(x).__module__):
+    elif dataclasses.is_dataclass(x) and _ours_or_data(type(x).__module__):
         _feed(h, type(x), d)
         for f in dataclasses.fields(x):
             _feed(h, f.name, d)
