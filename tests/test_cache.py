@@ -170,25 +170,23 @@ def test_bucketed_evaluation_equals_the_unbatched_function(n):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("problem", ["brake", "reach"])
-def test_bucketed_solves_equal_the_solver_on_each_state_alone(problem):
-    """solve_batch pads few states to a bucket; every leaf of each state's solution is the bits
-    of reachset's own single-device driver (`batched_brake` / `batched_reach`, plain
-    jit(vmap), no batching layer) called on that state alone."""
+def test_small_solves_run_on_one_device_with_the_bits_of_a_large_call():
+    """A solve of a few states (at most SMALL_CALL: one device) gives each state the bits it
+    gets in a call of 24 states on every device, and those of reachset's own single-device
+    driver (`batched_brake`, plain jit(vmap), no batching layer) on the 24 states."""
     from reachset import time_optimal
     from sweeps.engine import solve_batch
 
     rng = np.random.default_rng(5)
-    a, d = 1.7, 0.2
-    v, p = rng.uniform(-1.0, 1.0, 5), rng.uniform(-0.5, 0.5, 5)
-    alone = time_optimal.batched_brake if problem == "brake" else time_optimal.batched_reach
-    for n in (1, 3, 5):  # buckets of 1, 4 and 4 states per device
-        sol = solve_batch.solve(problem, v[:n], p[:n], a, d)
-        for i in range(n):
-            one = alone(v[i : i + 1], p[i : i + 1], a, d)
-            got, want = jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(one)
-            for x, y in zip(got, want, strict=True):
-                np.testing.assert_array_equal(np.asarray(x)[i], np.asarray(y)[0])
+    a, d = 0.43, 0.21
+    v, p = rng.uniform(-1.5, 1.5, 24), rng.uniform(-0.6, 0.6, 24)
+    ref = time_optimal.batched_brake(v, p, a, d)
+    whole = solve_batch.solve("brake", v, p, a, d)
+    for n in (1, 5):
+        few = solve_batch.solve("brake", v[:n], p[:n], a, d)
+        for x, y, z in zip(*map(jax.tree_util.tree_leaves, (few, whole, ref)), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y)[:n])
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(z)[:n])
 
 
 # --- program keys ---------------------------------------------------------------------------------

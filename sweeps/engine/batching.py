@@ -46,7 +46,7 @@ from sweeps.engine import programs
 CPU_BLOCK_PER_DEVICE = 1 << 16
 ACCELERATOR_BLOCK_PER_DEVICE = 1 << 20
 MIN_BLOCK_PER_DEVICE = 8
-SMALL_CALL = 16  # bucketed calls of at most this many points run on one device
+SMALL_CALL = 16  # calls of at most this many points run on one device
 PROGRESS_MIN_POINTS = 1 << 22  # progress=None: a bar from about 4e6 points on (if a tty)
 
 
@@ -250,12 +250,13 @@ def evaluate_range(
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
-    if bucketed and not (processes and jax.process_count() > 1):
+    local = not (processes and jax.process_count() > 1)
+    if local and n <= SMALL_CALL:  # not padded onto every device: one executable to load
+        max_devices = 1  # (results do not depend on the device count)
+    if bucketed and local:
         if int(block_per_device) < 1:
             raise ValueError(f"block_per_device must be >= 1, got {block_per_device}")
         devices = len(jax.local_devices()[:max_devices])
-        if n <= SMALL_CALL:  # not padded onto every device: one executable to load, not one each
-            devices, max_devices = 1, 1
         block_per_device = bucket(math.ceil(n / devices), block_per_device)
     engine = compiled(
         fn,
@@ -336,10 +337,11 @@ def evaluate(
     split the blocks over the processes of a `jax.distributed` run and all-gather.
     `max_devices`: only the first local devices (see `compiled`). `bucketed=True`: fewer
     points than a block run in the smallest power-of-4 block that holds them (`bucket`), one
-    of a few fixed shapes (and at most SMALL_CALL points on one device), so that a call with
-    few points costs few points and finds its program in the compile caches; only for
-    functions whose per-point results do not depend on the block (the time-optimal solver:
-    tested), since the block then depends on `n`.
+    of a few fixed shapes, so that a call with few points costs few points and finds its
+    program in the compile caches; only for functions whose per-point results do not depend
+    on the block, since the block then depends on `n` (not the time-optimal solver: a state
+    alone and in a block of 4 differ in the last bit). Calls of at most SMALL_CALL points run
+    on one device (one executable to load from the cache instead of one per device).
     """
     columns = [_column(c) for c in cols]
     if not columns:

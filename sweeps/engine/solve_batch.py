@@ -81,7 +81,6 @@ def solve(
         compiler_options=FAST_COMPILE,
         progress=progress,
         desc=f"solving ({problem})",
-        bucketed=True,  # few states, few points: one of a few shapes (sweeps.engine.batching)
     )
     # states needing > J half periods: the host-side window driver on the same layer
     sol = time_optimal.widen_batch(sol, v, sign * p, a, delta, later_windows)
