@@ -250,6 +250,8 @@ def evaluate_range(
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
+    if max_devices is not None and max_devices < 1:
+        raise ValueError(f"max_devices must be >= 1 or None, got {max_devices}")
     local = not (processes and jax.process_count() > 1)
     if local and n <= SMALL_CALL:  # not padded onto every device: one executable to load
         max_devices = 1  # (results do not depend on the device count)
