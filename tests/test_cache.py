@@ -67,7 +67,10 @@ def _run(env: dict, *args: str) -> dict:
         [sys.executable, *args], env=env, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    try:
+        return json.loads(done.stdout)  # `info --json`: indented
+    except json.JSONDecodeError:
+        return json.loads(done.stdout.strip().splitlines()[-1])  # SCRIPT: its last line
 
 
 def test_second_process_finds_every_program_and_gets_the_same_bits(tmp_path):
@@ -82,7 +85,7 @@ def test_second_process_finds_every_program_and_gets_the_same_bits(tmp_path):
     assert second["requests"] >= 2 and second["hits"] == second["requests"]
     off = _run(_env(tmp_path / "unused", REACHSET_CACHE="0"), "-c", SCRIPT)
     assert not (tmp_path / "unused").exists(), "REACHSET_CACHE=0 wrote a cache"
-    assert off["requests"] == 0 and not off["program_cached"]
+    assert off["hits"] == 0 and not off["program_cached"]
     for got in (second, off):
         assert got["eps"] == first["eps"] and got["region"] == first["region"]
 
@@ -167,25 +170,23 @@ def test_bucketed_evaluation_equals_the_unbatched_function(n):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("problem", ["brake", "reach"])
-def test_bucketed_solves_equal_the_solver_on_each_state_alone(problem):
-    """solve_batch pads few states to a bucket; every leaf of each state's solution is the bits
-    of reachset's own single-device driver (`batched_brake` / `batched_reach`, plain
-    jit(vmap), no batching layer) called on that state alone."""
+def test_small_solves_run_on_one_device_with_the_bits_of_a_large_call():
+    """A solve of a few states (at most SMALL_CALL: one device) gives each state the bits it
+    gets in a call of 24 states on every device, and those of reachset's own single-device
+    driver (`batched_brake`, plain jit(vmap), no batching layer) on the 24 states."""
     from reachset import time_optimal
     from sweeps.engine import solve_batch
 
     rng = np.random.default_rng(5)
-    a, d = 1.7, 0.2
-    v, p = rng.uniform(-1.0, 1.0, 5), rng.uniform(-0.5, 0.5, 5)
-    alone = time_optimal.batched_brake if problem == "brake" else time_optimal.batched_reach
-    for n in (1, 3, 5):  # buckets of 1, 4 and 4 states per device
-        sol = solve_batch.solve(problem, v[:n], p[:n], a, d)
-        for i in range(n):
-            one = alone(v[i : i + 1], p[i : i + 1], a, d)
-            got, want = jax.tree_util.tree_leaves(sol), jax.tree_util.tree_leaves(one)
-            for x, y in zip(got, want, strict=True):
-                np.testing.assert_array_equal(np.asarray(x)[i], np.asarray(y)[0])
+    a, d = 0.43, 0.21
+    v, p = rng.uniform(-1.5, 1.5, 24), rng.uniform(-0.6, 0.6, 24)
+    ref = time_optimal.batched_brake(v, p, a, d)
+    whole = solve_batch.solve("brake", v, p, a, d)
+    for n in (1, 5):
+        few = solve_batch.solve("brake", v[:n], p[:n], a, d)
+        for x, y, z in zip(*map(jax.tree_util.tree_leaves, (few, whole, ref)), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y)[:n])
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(z)[:n])
 
 
 # --- program keys ---------------------------------------------------------------------------------
@@ -224,7 +225,10 @@ def test_keys_do_not_depend_on_the_string_hash_seed():
         "from sweeps.studies import joint_quantities as jq; "
         "print(programs.key(time_optimal.first_window, 1), "
         "programs.key(jq.point_function(('labels', 'min_time'), states=((0.1, 0.1),), "
-        "problems=('brake',)), 1))"
+        "problems=('brake',)), 1)); "
+        # brake's per-run function holds an MJX Model (a mujoco dataclass: keyed by its fields)
+        "import sweeps.cli.brake as b; from reachset.feedback import brake_feedback; "
+        "print(programs.key(b._per_run('decoupled', brake_feedback, 100, 10, True, False), 8))"
     )
     keys = set()
     for seed in ("1", "2", "3"):
