@@ -107,6 +107,17 @@ def test_fewer_devices_change_no_bit():
     )
 
 
+def test_a_call_uses_no_more_devices_than_it_has_blocks():
+    """The device policy: devices that would run only padding are not compiled for (a
+    one-state solve on a 2-device CPU compiles once); results do not depend on it (above)."""
+    assert batching.devices_for(1, 512, max_devices=2) == 1
+    assert batching.devices_for(512, 512, max_devices=2) == 1
+    assert batching.devices_for(513, 512, max_devices=2) == 2
+    assert batching.devices_for(10**6, 512, max_devices=2) == 2
+    assert batching.devices_for(0, 8, max_devices=4) == 1
+    assert batching.devices_for(10**6, 8) == jax.local_device_count()
+
+
 def test_empty_input_keeps_names_dtypes_and_trailing_shape():
     got = batching.evaluate(_toy, np.zeros(0), np.zeros(0), shared=(1.0,), block_per_device=4)
     assert {k: (v.shape, v.dtype) for k, v in got.items()} == {
@@ -178,6 +189,13 @@ _TWO_DEVICES = textwrap.dedent("""
     assert len(jax.local_devices()) == {devices}, jax.local_devices()
     fn = jq.point_function(QUANTITIES, physical=True)
     out = batching.evaluate(fn, *_points(50), block_per_device=7)
+    small = batching.evaluate(fn, *_points(5), block_per_device=7)  # one block: one device
+    zero = np.float64(0.0)
+    one = batching.compiled(fn, zero, zero, zero, zero, block_per_device=7, max_devices=1)
+    assert batching._compile.cache_info().currsize == (1 if {devices} == 1 else 2)
+    assert len(one.devices) == 1
+    for name in small:
+        out[f"small_{{name}}"] = small[name]
     v, p = _states()
     for problem, a, d in (("brake", 0.43, 0.21), ("reach", 2.5, 0.03))[:{problems}]:
         sol = solve_batch.solve(problem, v, p, a, d, block_per_device=8)

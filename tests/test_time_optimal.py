@@ -3,6 +3,9 @@ LP minimum time (HiGHS), replayed with scipy's DOP853 (boundary arcs in closed f
 
 import zlib
 
+import hypothesis
+import hypothesis.extra.numpy as hnp
+import hypothesis.strategies as st
 import jax
 import numpy as np
 import pytest
@@ -10,7 +13,7 @@ from matplotlib.path import Path
 
 from reachset.arc_structure import compress, structure_name, sub_case
 from reachset.sets import brakable_boundary, reachable_boundary
-from reachset.time_optimal import batched_brake, batched_reach
+from reachset.time_optimal import batched_brake, batched_reach, fast_math
 from tests.reference import lp, ode
 
 _BATCHED = {"brake": batched_brake, "reach": batched_reach}
@@ -320,3 +323,43 @@ def test_widen_batch_with_per_state_joint_columns():
     np.testing.assert_allclose(got.arcs.duration, ref.arcs.duration, atol=1e-12)
     # some states needed windows beyond J = 3 (slower or infeasible in the first)
     assert np.any((got.t_f < start.t_f) | (got.feasible & ~start.feasible))
+
+
+# --- the solver's vectorizable arctan2 (reachset.time_optimal.fast_math), against numpy ---
+
+_ATAN2 = jax.jit(fast_math.atan2)
+_ULP_PI = np.spacing(np.pi)
+
+
+def test_atan2_matches_numpy_on_a_million_points():
+    """Within 1 ulp of pi absolute and 2 eps relative, over 16 decades of both coordinates,
+    on the diagonals and at the reduction threshold q = 0.66."""
+    rng = np.random.default_rng(7)
+    n = 1 << 20
+    y = rng.standard_normal(n) * 10.0 ** rng.uniform(-8, 8, n)
+    x = rng.standard_normal(n) * 10.0 ** rng.uniform(-8, 8, n)
+    y[:1000] = x[:1000] * rng.choice([1.0, -1.0], 1000)
+    y[1000:2000] = x[1000:2000] * 0.66 * (1.0 + rng.uniform(-1e-12, 1e-12, 1000))
+    got, ref = np.asarray(_ATAN2(y, x)), np.arctan2(y, x)
+    assert np.abs(got - ref).max() <= _ULP_PI
+    assert np.all(np.abs(got - ref) <= 2 * np.finfo(float).eps * np.abs(ref))
+
+
+def test_atan2_signed_zeros_infinities_and_nan():
+    special = np.array([0.0, -0.0, np.inf, -np.inf, 1.0, -1.0, -2.5, 1e300, np.nan])
+    y, x = (a.ravel() for a in np.meshgrid(special, special))
+    got, ref = np.asarray(_ATAN2(y, x)), np.arctan2(y, x)
+    np.testing.assert_array_equal(got, ref)
+    assert np.array_equal(np.signbit(got), np.signbit(ref))
+
+
+@hypothesis.given(
+    hnp.arrays(np.float64, 64, elements=st.floats(-1e300, 1e300, allow_subnormal=False)),
+    hnp.arrays(np.float64, 64, elements=st.floats(-1e300, 1e300, allow_subnormal=False)),
+)
+def test_atan2_property(y, x):
+    got, ref = np.asarray(_ATAN2(y, x)), np.arctan2(y, x)
+    # XLA flushes subnormal results to zero: compare where numpy's result is normal or zero
+    normal = (np.abs(ref) >= np.finfo(float).tiny) | (ref == 0)
+    assert np.all(np.abs(got - ref)[normal] <= _ULP_PI)
+    assert np.all(np.abs(got[~normal]) <= np.finfo(float).tiny)

@@ -23,6 +23,7 @@ from reachset.time_optimal.geometry import (
     Arcs,
     _apply,
     _arc_peak,
+    _arc_range,
     _chain,
     _chain_affine,
     _chain_peak,
@@ -91,6 +92,15 @@ def _grid(h):
     return jnp.asarray(np.sort(np.concatenate([frac, cluster]))) * h
 
 
+def _first_index(mask):
+    """The first index where mask holds, 0 if none (`jnp.argmax(mask)`, written as a min
+    reduction: XLA's CPU backend runs argmax/argmin as a scalar variadic reduce, which was a
+    tenth of the solver's run time)."""
+    n = mask.shape[-1]
+    first = jnp.min(jnp.where(mask, jnp.arange(n), n), axis=-1)
+    return jnp.where(first < n, first, 0)
+
+
 def _brackets(ts, vals, backs, h, gap):
     """Up to _N_ROOTS brackets (lo, hi, g_lo, g_hi, found) of valid-looking zeros of one gap
     function sampled at ts.
@@ -116,9 +126,9 @@ def _brackets(ts, vals, backs, h, gap):
     dip = dip & finite[:-2] & finite[2:] & (off[inner] <= _WRAP_MARGIN)
     score = jnp.where(dip, mag[inner], jnp.inf)
     ks = []
-    for _ in range(_N_DIPS):  # the smallest local minima, by repeated argmin (cheap in vmap)
-        ks.append(jnp.argmin(score))
-        score = score.at[ks[-1]].set(jnp.inf)
+    for _ in range(_N_DIPS):  # the smallest local minima, by repeated argmin
+        ks.append(_first_index(score == jnp.min(score)))
+        score = jnp.where(jnp.arange(score.shape[0]) == ks[-1], jnp.inf, score)
     k = jnp.stack(ks) + 1
     ok_dip = dip[k - 1]
 
@@ -141,7 +151,7 @@ def _brackets(ts, vals, backs, h, gap):
     g_hi = jnp.concatenate([vals[1:], g_e, vals[k + 1]])
     valid = jnp.concatenate([change, crossed, crossed])
     rank = jnp.cumsum(valid) - 1
-    pick = jnp.stack([jnp.argmax(valid & (rank == r)) for r in range(_N_ROOTS)])
+    pick = jnp.stack([_first_index(valid & (rank == r)) for r in range(_N_ROOTS)])
     found = jnp.arange(_N_ROOTS) < jnp.sum(valid)
     return lo[pick], hi[pick], g_lo[pick], g_hi[pick], found
 
@@ -397,8 +407,22 @@ class Exit(NamedTuple):
     tail: Arcs
 
 
-def _exits(sqrt_esl, delta, n_j: int, n_k: int):
-    """Exits E_k (k half periods and a final arc after leaving) and the tangential end (-1, -A)."""
+def _tangent_roots(sqrt_esl, delta, n_j: int):
+    """The per-joint root problems at the two tangent points of p = -A: from (1, -A) with
+    s1 = +1 (on from the touch point of Lambda) and from (-1, -A) with s1 = -1 (the
+    tangential end of the ride), as one vmapped `_rooted` (one copy in the compiled graph).
+    Returns ((touch table, Rooted), (end table, Rooted))."""
+    tables = [_table(n_j, mirrors=(1.0,), with_c=False, only_s1=s) for s in (1.0, -1.0)]
+    stacked = Table(*(np.stack(c) for c in zip(*tables, strict=True)))
+    points = jnp.stack([jnp.array([1.0, -sqrt_esl]), jnp.array([-1.0, -sqrt_esl])])
+    r = jax.vmap(lambda x, t: _rooted(x, Table(*t), sqrt_esl, delta, n_j))(points, stacked)
+    pick = lambda i: Rooted(*(z[i] for z in r))  # noqa: E731
+    return (tables[0], pick(0)), (tables[1], pick(1))
+
+
+def _exits(sqrt_esl, delta, n_j: int, n_k: int, end_roots=None):
+    """Exits E_k (k half periods and a final arc after leaving) and the tangential end (-1, -A)
+    (end_roots: its (table, Rooted) from `_tangent_roots`, else solved here)."""
     _, h, f2 = _consts(delta)
     n_len = _tail_len(n_j, n_k)
     out = []
@@ -427,11 +451,9 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int):
             jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad),
         )
         out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
-    end = jnp.array([-1.0, -sqrt_esl])
-    table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=-1.0)
-    t_end, arcs_end = _bang_bang_arcs(
-        table, _rooted(end, table, sqrt_esl, delta, n_j), n_j, n_len, h
-    )
+    if end_roots is None:
+        end_roots = _tangent_roots(sqrt_esl, delta, n_j)[1]
+    t_end, arcs_end = _bang_bang_arcs(*end_roots, n_j, n_len, h)
     out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
     return out
 
@@ -448,17 +470,27 @@ def _ride_tail(vb, exits, sqrt_esl):
     return ts[i], rides[i], Arcs(kinds, durs)
 
 
+_N_B = 4  # family-b rows evaluated per round (of 2 (n_j + 1); most states need 1 to 3)
+
+
 def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
     """Entering the ride transversally: first arc + j half periods (j0..j0+n_j) + a -1 arc
-    reaching p = -A (closed-form event times). Per (mirror, j): time, tau1, ride, tail."""
+    reaching p = -A (closed-form event times). Per (mirror, j): time, tau1, ride, tail.
+
+    A row is a candidate only if its first arc meets the level within a half period h, i.e.
+    if the level lies in the range of p over [0, h] (`_arc_range`, with a margin): only those
+    rows are evaluated, _N_B at a time (`_compacted`); the others are inf."""
     _, h, _ = _consts(delta)
     ms = jnp.repeat(jnp.array([1.0, -1.0]), n_j + 1)
     js = jnp.tile(jnp.arange(n_j + 1, dtype=float), 2) + j0
 
+    def level_of(j):
+        return -sqrt_esl / (_parity(j) * jnp.exp(-delta * h * j))  # p = -A after the chain
+
     def one(m, j):
         xm = m * x
         s1 = -_parity(j)  # the arc arriving at the ride is -1
-        level = -sqrt_esl / (_parity(j) * jnp.exp(-delta * h * j))  # p = -A after the chain
+        level = level_of(j)
         tau1 = time_to_deflection(xm[0], xm[1], s1, level, delta)
         tau1 = jnp.where(jnp.abs(xm[1] - level) <= 1e-12, 0.0, tau1)
         ok = jnp.isfinite(tau1) & (tau1 <= h)
@@ -471,8 +503,48 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
         return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
 
-    t, s1, tau1, ride, tail = jax.vmap(one)(ms, js)
+    def may_meet(m, j):
+        lo, hi = _arc_range(m * x, -_parity(j), h, delta)
+        level = level_of(j)
+        margin = 1e-9 * (1.0 + jnp.abs(level) + jnp.abs(lo) + jnp.abs(hi))
+        return (level >= lo - margin) & (level <= hi + margin)
+
+    none = jax.eval_shape(one, ms[0], js[0])
+    default = jax.tree_util.tree_map(lambda z: jnp.zeros((ms.shape[0], *z.shape), z.dtype), none)
+    default = (jnp.full(ms.shape[0], jnp.inf), -_parity(js), *default[2:])
+    t, s1, tau1, ride, tail = _compacted(one, jax.vmap(may_meet)(ms, js), (ms, js), default, _N_B)
     return ms, js, t, s1, tau1, ride, tail
+
+
+def _compacted(fn, mask, rows, default, k: int):
+    """fn over the rows where mask holds, k rows per round, the others left at default.
+
+    rows: the per-row arguments of fn (leading axis: rows); default: fn's outputs for every
+    row (leading axis: rows). Equal to jnp.where(mask, vmap(fn)(*rows), default) row by row,
+    at the cost of the rounds a batch's worst state needs (a while loop; one for most)."""
+    n = mask.shape[0]
+    rank = jnp.cumsum(mask) - 1
+    count = jnp.sum(mask)
+
+    def step(carry):
+        r, out = carry
+        idx = jnp.nonzero(mask & (rank >= r * k), size=k, fill_value=0)[0]
+        valid = r * k + jnp.arange(k) < count
+        new = jax.vmap(fn)(*(z[idx] for z in rows))
+        hit = (idx[:, None] == jnp.arange(n)[None, :]) & valid[:, None]  # (k, n)
+        slot = _first_index(hit.T)  # per row: its slot this round (if any)
+        here = jnp.any(hit, axis=0)
+
+        def merge(o, v):
+            cond = jnp.reshape(here, here.shape + (1,) * (o.ndim - 1))
+            return jnp.where(cond, v[slot], o)
+
+        return r + 1, jax.tree_util.tree_map(merge, out, new)
+
+    def more(carry):
+        return carry[0] * k < count
+
+    return jax.lax.while_loop(more, step, (jnp.asarray(0), default))[1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -481,13 +553,23 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
 
 def _unconstrained(x, sqrt_esl, delta):
     """The unconstrained optimum (`braking.brake_unconstrained`) as a candidate: its time if its
-    whole trajectory respects |p| <= A and it has at most MAX_HALF half periods, else inf."""
-    bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0))
-    y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta))
-    y = _chain(y0, -bb.s1, bb.n_half, delta)
-    sf = bb.s1 * _parity(bb.n_half + 1.0)
-    ok = (delta >= 0.0) & jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)
-    ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
-    ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)
-    ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
-    return jnp.where(ok, bb.t_f, jnp.inf), bb
+    whole trajectory respects |p| <= A and it has at most MAX_HALF half periods, else inf.
+    Skipped (a branch, not a mask, for a damping shared by the batch) when delta < 0."""
+
+    def candidate():
+        bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0))
+        y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta))
+        y = _chain(y0, -bb.s1, bb.n_half, delta)
+        sf = bb.s1 * _parity(bb.n_half + 1.0)
+        ok = jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)
+        ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
+        ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)
+        ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
+        return jnp.where(ok, bb.t_f, jnp.inf), bb
+
+    def skipped():
+        t, bb = jax.eval_shape(candidate)
+        zeros = jax.tree_util.tree_map(lambda z: jnp.zeros(z.shape, z.dtype), bb)
+        return jnp.full(t.shape, jnp.inf), zeros
+
+    return jax.lax.cond(delta >= 0.0, candidate, skipped)

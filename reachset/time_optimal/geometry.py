@@ -66,6 +66,16 @@ def _arc_peak(x, s, t, delta):
     return jnp.maximum(jnp.maximum(jnp.abs(x[1]), jnp.abs(pt)), jnp.abs(pe))
 
 
+def _arc_range(x, s, t, delta):
+    """(min p, max p) along the s-arc from x over [0, t] (endpoints and the interior
+    extremum; p is monotone between extrema, which are pi/wd apart, so for t <= pi/wd
+    every level in between is met)."""
+    te = time_to_deflection_extremum(x[0], x[1], s, delta)
+    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta)[1]
+    pt = flow(x[0], x[1], s, t, delta)[1]
+    return jnp.minimum(jnp.minimum(x[1], pt), pe), jnp.maximum(jnp.maximum(x[1], pt), pe)
+
+
 def _within(peak, sqrt_esl):
     return peak <= sqrt_esl * (1 + _TOL) + _TOL
 

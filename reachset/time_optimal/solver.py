@@ -19,6 +19,7 @@ from reachset.time_optimal.candidates import (
     _rooted,
     _table,
     _tail_len,
+    _tangent_roots,
     _unconstrained,
     n_half,
 )
@@ -58,10 +59,9 @@ def brake_time_optimal(
     no_tail = Arcs(jnp.zeros(n_len), jnp.zeros(n_len))
 
     with jax.named_scope("joint_tails"):  # per joint: shared by all states of a batch
-        exits = _exits(a, delta, n_j, n_k)
-        touch_table = _table(n_j, mirrors=(1.0,), with_c=False, only_s1=1.0)
-        touch_r = _rooted(jnp.array([1.0, -a]), touch_table, a, delta, n_j)
-        touch_t, touch_arcs = _bang_bang_arcs(touch_table, touch_r, n_j, n_len, h)
+        touch, end = _tangent_roots(a, delta, n_j)
+        exits = _exits(a, delta, n_j, n_k, end)
+        touch_t, touch_arcs = _bang_bang_arcs(*touch, n_j, n_len, h)
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     end_t = jnp.minimum(ride1_t, touch_t)

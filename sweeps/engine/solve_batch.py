@@ -21,7 +21,8 @@ from sweeps.engine import batching
 BLOCK_PER_DEVICE = 8192  # at most this many states per device and call (bounds memory)
 BLOCK_QUANTUM = 512  # block sizes are multiples of this: few distinct shapes, little padding
 # Later windows: few states (those that need them), so one device and blocks of 256: one compile
-# instead of one per device (the solver's compile is tens of seconds).
+# instead of one per device. (The first window, too, compiles only for the devices its blocks
+# fill: `batching.devices_for`; a one-state solve compiles one executable per window kernel.)
 WINDOW_BLOCK_PER_DEVICE = 256
 WINDOW_DEVICES = 1
 PROGRESS_MIN_STATES = 1 << 16
