@@ -41,6 +41,13 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
     from sweeps.engine.solve_batch import solve
 
     pts = _states_in_b(rng, n, sqrt_esl)
+    # one state first: its block (512) fills one device, so it compiles for one device only
+    t0 = time.perf_counter()
+    solve("brake", pts[:1, 0], pts[:1, 1], sqrt_esl, DAMPING)
+    one_first_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solve("brake", pts[:1, 0], pts[:1, 1], sqrt_esl, DAMPING)
+    one_run_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # compiles (block shape fixed)
     first_s = time.perf_counter() - t0
@@ -66,6 +73,13 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
             first_s - run_s,
             run_s,
             f"{np.mean(sol.feasible):.4f} feasible",
+        ),
+        Row(
+            cap,
+            "reachset solve, one state (first call: compile for one device)",
+            1,
+            one_first_s - one_run_s,
+            one_run_s,
         ),
         Row(
             cap,
