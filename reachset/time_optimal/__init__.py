@@ -27,8 +27,10 @@ Families a and c need the first-arc duration tau1 at which the arc, continued by
 meets a terminal trajectory: the roots of a gap function of tau1 on (0, h]. All those root
 problems (both mirrors, every j and s1) are one vectorized array program: a shared grid of
 first-arc flows locates sign changes (`_brackets`, which also finds near-double zeros), and
-Illinois (modified regula falsi, `reachset.roots`) refines them; for delta < 0 the search runs
-along the terminal arc pulled back through the chain instead (`_rooted`).
+Illinois (modified regula falsi, `reachset.roots`) refines the brackets found, a few at a time
+over all root problems (`_refine_all`: a state has about one); for delta < 0 the search runs
+along the terminal arc pulled back through the chain instead, in the same program (`_rooted`).
+docs/performance.md ("Time-optimal solver") has the profile.
 
 Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken
 when its whole trajectory respects |p| <= A (it is then optimal for the constrained problem
@@ -42,7 +44,8 @@ path of `reachset.near_origin` is taken, so t_f -> 0 continuously as the state d
 
 Modules: `geometry` (half-period chains, arc peaks, the spiral test), `candidates` (the families
 and their arc lists), `solver` (`brake_time_optimal`, `reach_time_optimal`), `windows` (the
-window kernels, merge rule and drivers). The root finders are `reachset.roots`.
+window kernels, merge rule and drivers), `fast_math` (a vectorizable arctan2). The root
+finders are `reachset.roots`.
 """
 
 from reachset.time_optimal.candidates import MAX_HALF, MAX_J, MAX_K, n_arcs, n_half
