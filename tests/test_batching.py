@@ -108,8 +108,8 @@ def test_fewer_devices_change_no_bit():
 
 
 def test_a_call_uses_no_more_devices_than_it_has_blocks():
-    """The device policy: devices that would run only padding are not compiled for (a
-    one-state solve on a 2-device CPU compiles once); results do not depend on it (above)."""
+    """The solve's device policy: devices that would run only padding are not compiled for
+    (a one-state solve on a 2-device CPU compiles once); results do not depend on it (above)."""
     assert batching.devices_for(1, 512, max_devices=2) == 1
     assert batching.devices_for(512, 512, max_devices=2) == 1
     assert batching.devices_for(513, 512, max_devices=2) == 2
@@ -189,7 +189,8 @@ _TWO_DEVICES = textwrap.dedent("""
     assert len(jax.local_devices()) == {devices}, jax.local_devices()
     fn = jq.point_function(QUANTITIES, physical=True)
     out = batching.evaluate(fn, *_points(50), block_per_device=7)
-    small = batching.evaluate(fn, *_points(5), block_per_device=7)  # one block: one device
+    few = batching.devices_for(5, 7)  # one block: one device
+    small = batching.evaluate(fn, *_points(5), block_per_device=7, max_devices=few)
     zero = np.float64(0.0)
     one = batching.compiled(fn, zero, zero, zero, zero, block_per_device=7, max_devices=1)
     assert batching._compile.cache_info().currsize == (1 if {devices} == 1 else 2)

@@ -11,8 +11,8 @@ braking study) goes through `evaluate` (or `evaluate_range` for points generated
 * the block size is an argument (`block_per_device` points on each device), never module state;
   device memory is bounded by one block, and the last block is padded by repeating the last point;
 * one device policy: each local device runs its own copy of the same one-device executable on
-  its share of a block, and a call uses no more devices than it has blocks to fill
-  (`devices_for`: a few points compile for one device only). Letting XLA partition one program
+  its share of a block (a caller with few points may use fewer, `devices_for`: the solve
+  compiles a one-state call for one device only). Letting XLA partition one program
   instead (`jit` with shardings, `shard_map`, `pmap`) compiles it with num_partitions > 1,
   which fuses differently (eps_max moved by 1 ulp at 29 of 391 points on 2 CPU devices). So a
   point's result depends on the block size only, never on how many devices or processes
@@ -182,10 +182,11 @@ def compiled(
 
 
 def devices_for(n_points: int, block_per_device: int, max_devices: int | None = None) -> int:
-    """How many local devices a call over n_points uses: at most max_devices (default all),
-    and no more than there are blocks of block_per_device points to fill. A device that would
-    run only padding is not compiled for: a one-state solve on a 2-device CPU compiles once,
-    not twice. Results do not depend on it (one executable per device, same program)."""
+    """How many local devices a call over n_points needs: at most max_devices (default all),
+    and no more than there are blocks of block_per_device points to fill, so that no device is
+    compiled for to run padding only (a one-state solve on a 2-device CPU compiles once, not
+    twice). Results do not depend on it (one executable per device, the same program). For
+    callers that compile per call; a study that compiles ahead for all devices keeps them."""
     available = jax.local_device_count() if max_devices is None else max_devices
     return max(1, min(available, math.ceil(max(int(n_points), 1) / int(block_per_device))))
 
@@ -239,9 +240,6 @@ def evaluate_range(
 
     Returns fn's output structure with numpy arrays of leading length n. See `evaluate`."""
     first = [_column(c) for c in inputs(0, min(n, 1))]
-    valid = int(block_per_device) >= 1 and (max_devices is None or max_devices >= 1)
-    if valid and (not processes or jax.process_count() == 1):  # (processes keep them all)
-        max_devices = devices_for(n, block_per_device, max_devices)
     engine = compiled(
         fn,
         *first,

@@ -73,12 +73,14 @@ def solve(
     a, delta = float(sqrt_esl), float(sign * damping)
     if progress is None:
         progress = v.size >= PROGRESS_MIN_STATES
+    per_device = block_per_device or states_per_device(v.size)
     sol = batching.evaluate(
         time_optimal.first_window,
         v,
         sign * p,
         shared=(a, delta),
-        block_per_device=block_per_device or states_per_device(v.size),
+        block_per_device=per_device,
+        max_devices=batching.devices_for(v.size, per_device),  # no device for padding only
         compiler_options=FAST_COMPILE,
         progress=progress,
         desc=f"solving ({problem})",
