@@ -11,10 +11,12 @@ braking study) goes through `evaluate` (or `evaluate_range` for points generated
 * the block size is an argument (`block_per_device` points on each device), never module state;
   device memory is bounded by one block, and the last block is padded by repeating the last point;
 * one device policy: each local device runs its own copy of the same one-device executable on
-  its share of a block. Letting XLA partition one program instead (`jit` with shardings,
-  `shard_map`, `pmap`) compiles it with num_partitions > 1, which fuses differently (eps_max moved
-  by 1 ulp at 29 of 391 points on 2 CPU devices). So a point's result depends on the block size
-  only, never on how many devices or processes computed it;
+  its share of a block (a caller with few points may use fewer, `devices_for`: the solve
+  compiles a one-state call for one device only). Letting XLA partition one program
+  instead (`jit` with shardings, `shard_map`, `pmap`) compiles it with num_partitions > 1,
+  which fuses differently (eps_max moved by 1 ulp at 29 of 391 points on 2 CPU devices). So a
+  point's result depends on the block size only, never on how many devices or processes
+  computed it;
 * blocks are dispatched one ahead: the devices work on block k while the host copies block k-1;
 * with ``processes=True`` (a `jax.distributed` run), process i computes a contiguous share of
   the blocks and an all-gather (gloo on CPU) gives every process the whole result.
@@ -198,6 +200,16 @@ def compiled(
         tuple(jax.local_devices()[:max_devices]),
         tuple(sorted((compiler_options or {}).items())),
     )
+
+
+def devices_for(n_points: int, block_per_device: int, max_devices: int | None = None) -> int:
+    """How many local devices a call over n_points needs: at most max_devices (default all),
+    and no more than there are blocks of block_per_device points to fill, so that no device is
+    compiled for to run padding only (a one-state solve on a 2-device CPU compiles once, not
+    twice). Results do not depend on it (one executable per device, the same program). For
+    callers that compile per call; a study that compiles ahead for all devices keeps them."""
+    available = jax.local_device_count() if max_devices is None else max_devices
+    return max(1, min(available, math.ceil(max(int(n_points), 1) / int(block_per_device))))
 
 
 def clear_cache() -> None:

@@ -21,7 +21,8 @@ from sweeps.engine import batching
 BLOCK_PER_DEVICE = 8192  # at most this many states per device and call (bounds memory)
 BLOCK_QUANTUM = 512  # block sizes are multiples of this: few distinct shapes, little padding
 # Later windows: few states (those that need them), so one device and blocks of 256: one compile
-# instead of one per device (the solver's compile is tens of seconds).
+# instead of one per device. (The first window, too, compiles only for the devices its blocks
+# fill: `batching.devices_for`; a one-state solve compiles one executable per window kernel.)
 WINDOW_BLOCK_PER_DEVICE = 256
 WINDOW_DEVICES = 1
 PROGRESS_MIN_STATES = 1 << 16
@@ -72,12 +73,14 @@ def solve(
     a, delta = float(sqrt_esl), float(sign * damping)
     if progress is None:
         progress = v.size >= PROGRESS_MIN_STATES
+    per_device = block_per_device or states_per_device(v.size)
     sol = batching.evaluate(
         time_optimal.first_window,
         v,
         sign * p,
         shared=(a, delta),
-        block_per_device=block_per_device or states_per_device(v.size),
+        block_per_device=per_device,
+        max_devices=batching.devices_for(v.size, per_device),  # no device for padding only
         compiler_options=FAST_COMPILE,
         progress=progress,
         desc=f"solving ({problem})",
