@@ -184,13 +184,14 @@ def valid_state(qdot_peak, phi_peak, xp=np):
 
 
 def fastest_mode(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
-    """omega_max(q) = sqrt(max eig(M(q)^-1 K)) [rad/s] for configurations q (..., 7) and joint
-    stiffnesses (..., 7) or a scalar (K = diag(stiffness))."""
+    """omega_max(q) = sqrt(max eig(M(q)^-1 K)) [rad/s] for configurations q (..., n) and joint
+    stiffnesses (..., n) or a scalar (K = diag(stiffness)); m: the arm (default this one)."""
     import scipy.linalg
 
     M = mass_matrix(q, m)
-    Ms = M.reshape(-1, N_JOINTS, N_JOINTS)
-    k = np.broadcast_to(np.asarray(stiffness, dtype=float), M.shape[:-1]).reshape(-1, N_JOINTS)
+    n = M.shape[-1]
+    Ms = M.reshape(-1, n, n)
+    k = np.broadcast_to(np.asarray(stiffness, dtype=float), M.shape[:-1]).reshape(-1, n)
     w = [
         np.sqrt(scipy.linalg.eigh(np.diag(ki), Mi, eigvals_only=True).max())
         for ki, Mi in zip(k, Ms, strict=True)
@@ -212,11 +213,14 @@ def step_number(q, stiffness, joint_damping=0.0, m: mujoco.MjModel | None = None
     return fastest_mode(q, stiffness, m) * DT * np.sqrt(1.0 + 2.0 * r / DT)
 
 
-def max_stable_stiffness(q, joint_damping_ratio=0.0, m: mujoco.MjModel | None = None) -> np.ndarray:
-    """The largest uniform stiffness [Nm/rad] with ``step_number`` <= MAX_OMEGA_DT at q (..., 7),
-    for joint damping D = joint_damping_ratio * K (0: undamped)."""
+def max_stable_stiffness(
+    q, joint_damping_ratio=0.0, m: mujoco.MjModel | None = None, shape=1.0
+) -> np.ndarray:
+    """The largest uniform stiffness [Nm/rad] with ``step_number`` <= MAX_OMEGA_DT at q (..., n),
+    for joint damping D = joint_damping_ratio * K (0: undamped). With a per-joint ``shape``
+    (stiffnesses K = k * shape), the largest factor k."""
     scale = 1.0 + 2.0 * joint_damping_ratio / DT
-    return (MAX_OMEGA_DT / DT / fastest_mode(q, 1.0, m)) ** 2 / scale
+    return (MAX_OMEGA_DT / DT / fastest_mode(q, shape, m)) ** 2 / scale
 
 
 def max_stable_damping(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndarray:
@@ -226,22 +230,23 @@ def max_stable_damping(q, stiffness, m: mujoco.MjModel | None = None) -> np.ndar
     return stiffness * DT / 2.0 * ((MAX_OMEGA_DT / h) ** 2 - 1.0)
 
 
-def push_energy(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = None):
+def push_energy(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = None, ee=None):
     """Energy [J] a unit end-effector push (1 N s along ``direction``, a constant force over
     ``push_duration``) gives the arm at rest at q, in the linearized model (M frozen at q,
     D = 0): mode j of (32) receives the modal impulse I_j = Q_j^T J^T d and keeps
     I_j^2 / (2 m_q,j) * sinc^2(omega_j T / 2), the energy a rectangular pulse leaves in an
-    undamped oscillator. It scales with the push squared. q (..., 7); direction (..., 3)."""
+    undamped oscillator. It scales with the push squared. q (..., n); direction (..., 3); m, ee:
+    the arm and its pushed body id (default this arm, its last body)."""
     import scipy.linalg
 
     m = _shared_model() if m is None else m
     q = np.asarray(q, dtype=float)
-    qs = q.reshape(-1, N_JOINTS)
+    qs = q.reshape(-1, m.nv)
     ds = np.broadcast_to(np.asarray(direction, dtype=float), qs.shape[:-1] + (3,))
     ks = np.broadcast_to(np.asarray(stiffness, dtype=float), qs.shape)
     d = mujoco.MjData(m)
     jac = np.zeros((3, m.nv))
-    ee = m.nbody - 1
+    ee = m.nbody - 1 if ee is None else ee
     out = np.zeros(qs.shape[0])
     for i, (qi, di, ki) in enumerate(zip(qs, ds, ks, strict=True)):
         d.qpos[:] = qi
@@ -256,7 +261,7 @@ def push_energy(q, direction, stiffness, push_duration, m: mujoco.MjModel | None
     return out.reshape(q.shape[:-1])
 
 
-def max_push(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = None):
+def max_push(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = None, ee=None):
     """The push [N s] beyond which a run is certain to leave the valid range (per run).
 
     A push of P N s leaves the arm with the energy E = P^2 push_energy (linearized, D = 0 until
@@ -265,7 +270,7 @@ def max_push(q, direction, stiffness, push_duration, m: mujoco.MjModel | None = 
     above PHI_MAX the run leaves the range. Hence P_max = PHI_MAX sqrt(sum_i K_i / push_energy).
     """
     ks = np.broadcast_to(np.asarray(stiffness, dtype=float), np.shape(q))
-    e = push_energy(q, direction, stiffness, push_duration, m)
+    e = push_energy(q, direction, stiffness, push_duration, m, ee)
     return PHI_MAX * np.sqrt(ks.sum(axis=-1) / e)
 
 

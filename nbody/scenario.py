@@ -81,36 +81,46 @@ def scenario(
 
 # Scenario <-> the scalar columns of the batching layer (``sweeps.engine.batching.evaluate``
 # vmaps a function of scalars): each (n,)-leaf becomes n columns, in field order.
-_FIELD_SIZES = (
-    ("q0", lwr4.N_JOINTS),
-    ("push", 3),
-    ("stiffness", lwr4.N_JOINTS),
-    ("joint_damping", lwr4.N_JOINTS),
-    ("u_max", lwr4.N_JOINTS),
-    ("activation_time", 0),
-    ("push_start", 0),
-    ("push_duration", 0),
-)
-N_COLUMNS = sum(max(1, size) for _, size in _FIELD_SIZES)
+def _field_sizes(n: int = lwr4.N_JOINTS):
+    return (
+        ("q0", n),
+        ("push", 3),
+        ("stiffness", n),
+        ("joint_damping", n),
+        ("u_max", n),
+        ("activation_time", 0),
+        ("push_start", 0),
+        ("push_duration", 0),
+    )
+
+
+def n_columns(n: int = lwr4.N_JOINTS) -> int:
+    """The number of scalar columns of an n-joint Scenario."""
+    return sum(max(1, size) for _, size in _field_sizes(n))
+
+
+_FIELD_SIZES = _field_sizes()
+N_COLUMNS = n_columns()  # of the 7-joint arm
 
 
 def scenario_columns(batch: Scenario) -> list:
-    """The N_COLUMNS 1-D columns (length = batch size) of a batched Scenario (numpy)."""
+    """The ``n_columns(n)`` 1-D columns (length = batch size) of a batched n-joint Scenario."""
     import numpy as np
 
     cols = []
-    for name, size in _FIELD_SIZES:
+    for name, size in _field_sizes(np.shape(batch.q0)[-1]):
         leaf = np.asarray(getattr(batch, name), dtype=float)
         cols += [leaf] if size == 0 else [leaf[:, i] for i in range(size)]
     return cols
 
 
-def scenario_from_scalars(*scalars) -> Scenario:
-    """One run's Scenario from its N_COLUMNS scalars (the inverse of ``scenario_columns``)."""
-    if len(scalars) != N_COLUMNS:
-        raise ValueError(f"a Scenario has {N_COLUMNS} scalars, got {len(scalars)}")
+def scenario_from_scalars(*scalars, n: int = lwr4.N_JOINTS) -> Scenario:
+    """One n-joint run's Scenario from its ``n_columns(n)`` scalars (the inverse of
+    ``scenario_columns``)."""
+    if len(scalars) != n_columns(n):
+        raise ValueError(f"a Scenario of {n} joints has {n_columns(n)} scalars, got {len(scalars)}")
     leaves, at = {}, 0
-    for name, size in _FIELD_SIZES:
+    for name, size in _field_sizes(n):
         if size == 0:
             leaves[name] = jnp.asarray(scalars[at])
             at += 1

@@ -29,15 +29,17 @@ import shlex
 import click
 import numpy as np
 
-from nbody import lwr4
+from nbody import lwr4, mjcf
 from nbody.braking_metrics import BRAKED, DIVERGED, STATUS_NAMES, status_attrs, status_counts
 from nbody.controller import CONTROLLERS
 from sweeps.cli.validate import (
     BoundedFloat,
     BoundedInt,
+    InputPath,
     check_memory,
     netcdf_path,
     number,
+    plot_path,
     strict_json,
 )
 from sweeps.engine.output import write_netcdf
@@ -89,6 +91,59 @@ class Direction(click.ParamType):
         return direction
 
 
+class JointValues(BoundedFloat):
+    """One number for all joints, or one per joint x1,x2,...: each finite, in the range."""
+
+    name = "x[,x...]"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        parts = str(value).split(",")
+        try:
+            values = tuple(float(x) for x in parts)
+        except ValueError:
+            self.fail(
+                f"must be one number or one per joint (x1,x2,...), each in {self._range()}, got "
+                f"{value!r}",
+                param,
+                ctx,
+            )
+        return tuple(super(JointValues, self).convert(x, param, ctx) for x in values)
+
+
+_ARMS: dict = {}
+
+
+def resolve_arm(p) -> mjcf.Arm:
+    """The arm of --model (default: the built-in LWR4-like arm from nbody/models/lwr4.xml),
+    with --stiffness, --joint-damping and --u-max replacing the file's per-joint values. A bad
+    model, or a per-joint option with the wrong count, is one line naming the option (exit 2)."""
+    overrides = {
+        "stiffness": p.get("stiffness"),
+        "joint_damping": p.get("joint_damping"),
+        "velocity_limit": p.get("u_max"),
+    }
+    options = {"stiffness": "--stiffness", "joint_damping": "--joint-damping"}
+    options["velocity_limit"] = "--u-max"
+    key = (None if p.get("model") is None else str(p["model"]), tuple(overrides.items()))
+    if key in _ARMS:
+        return _ARMS[key]
+    try:
+        if p.get("model") is None:
+            arm = mjcf.builtin(**overrides)
+        else:
+            arm = mjcf.load(p["model"], **overrides)
+        _ARMS[key] = arm
+        return arm
+    except mjcf.ModelError as err:
+        message = str(err)
+        for key, option in options.items():
+            if overrides[key] is not None and f"{mjcf.PREFIX}{key} " in message:
+                raise click.BadParameter(message, param_hint=option) from None
+        raise click.BadParameter(message, param_hint="--model") from None
+
+
 def resolve_feedback():
     """The product 1-DOF braking law, reachset.feedback.brake_feedback."""
     try:
@@ -125,11 +180,12 @@ def _validate(p):
 
 
 def draw(p):
-    """(q0 (batch, 7), push (batch, 3)) of the options p."""
+    """(q0 (batch, n), push (batch, 3), direction (batch, 3)) of the options p."""
+    arm = resolve_arm(p)
     rng = np.random.default_rng(p["seed"])
     n = p["batch"]
     q0 = (
-        np.tile(lwr4.HOME, (n, 1)) if p["configs"] == "home" else lwr4.random_configurations(rng, n)
+        np.tile(arm.home, (n, 1)) if p["configs"] == "home" else arm.random_configurations(rng, n)
     )
     if p["push_direction"] is not None:
         direction = np.tile(p["push_direction"], (n, 1))
@@ -143,16 +199,17 @@ def make_scenarios(p):
     """Scenario leaves (batch axis first, numpy) and the step count for the options p."""
     from nbody.scenario import Scenario
 
+    arm = resolve_arm(p)
     q0, push, _ = draw(p)
     n = p["batch"]
-    u_max = lwr4.velocity_limits() * p["velocity_limit_scale"]
-    full = lambda x: np.full((n, lwr4.N_JOINTS), float(x))  # noqa: E731
+    u_max = np.asarray(arm.velocity_limit) * p["velocity_limit_scale"]
+    tile = lambda x: np.tile(np.asarray(x, dtype=float), (n, 1))  # noqa: E731
     scs = Scenario(
         q0,
         push,
-        full(p["stiffness"]),
-        full(p["joint_damping"]),
-        np.tile(u_max, (n, 1)),
+        tile(arm.stiffness),
+        tile(arm.joint_damping),
+        tile(u_max),
         np.full(n, p["activation_time"]),
         np.full(n, p["push_start"]),
         np.full(n, p["push_duration"]),
@@ -160,39 +217,61 @@ def make_scenarios(p):
     return scs, n_steps_of(p)
 
 
+def _values(x) -> str:
+    """Per-joint values as the options take them: one number if all are equal, else x1,x2,..."""
+    x = np.asarray(x, dtype=float)
+    return number(x[0]) if np.all(x == x[0]) else ",".join(number(v) for v in x)
+
+
 def check_valid_range(p):
     """Refuse (exit 2) inputs certain to leave the valid range, naming the allowed range:
     the stiffness and damping against the step-stability limit at every configuration, and the
     push against ``lwr4.max_push`` of every run. Runs on the host before any compile."""
+    arm = resolve_arm(p)
+    m = arm.model(False)
     q0, _, direction = draw(p)
     q0 = np.unique(q0, axis=0)  # --configs home: one configuration
-    k, c = p["stiffness"], p["joint_damping"]
-    h = lwr4.step_number(q0, k, c)
+    k, c = np.asarray(arm.stiffness), np.asarray(arm.joint_damping)
+    h = lwr4.step_number(q0, k, c, m)
     if np.max(h) > lwr4.MAX_OMEGA_DT:
-        k_max = float(np.min(lwr4.max_stable_stiffness(q0, c / k)))
-        if c > 0 and lwr4.fastest_mode(q0, k).max() * lwr4.DT <= lwr4.MAX_OMEGA_DT:
-            d_max = float(np.min(lwr4.max_stable_damping(q0, k)))
+        uniform = np.all(k == k[0]) and np.all(c / k == c[0] / k[0])
+        ratio = float(np.max(c / k))
+        if uniform:
+            k_max = float(np.min(lwr4.max_stable_stiffness(q0, ratio, m)))
+            allowed = f"allowed: (0, {number(k_max)}] Nm/rad for these configurations"
+        else:
+            f_max = float(np.min(lwr4.max_stable_stiffness(q0, ratio, m, shape=k)))
+            allowed = f"allowed: at most {number(f_max)} times these stiffnesses"
+        if np.any(c > 0) and lwr4.fastest_mode(q0, k, m).max() * lwr4.DT <= lwr4.MAX_OMEGA_DT:
+            d_max = float(np.min(lwr4.max_stable_damping(q0, float(k[0]), m))) if uniform else None
+            bound = (
+                f"allowed: [0, {number(d_max)}] Nms/rad at this stiffness"
+                if d_max is not None
+                else "allowed: less damping"
+            )
             raise click.BadParameter(
-                f"the arm's fastest mode with {number(c)} Nms/rad at {number(k)} Nm/rad has a "
+                f"the arm's fastest mode with {_values(c)} Nms/rad at {_values(k)} Nm/rad has a "
                 f"step number {number(np.max(h))} > {lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s "
-                f"step diverges); allowed: [0, {number(d_max)}] Nms/rad at this stiffness",
+                f"step diverges); {bound}",
                 param_hint="--joint-damping",
             )
         raise click.BadParameter(
-            f"the arm's fastest mode at {number(k)} Nm/rad has omega dt = {number(np.max(h))} > "
-            f"{lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s step diverges); allowed: (0, "
-            f"{number(k_max)}] Nm/rad for these configurations",
+            f"the arm's fastest mode at {_values(k)} Nm/rad has omega dt = {number(np.max(h))} > "
+            f"{lwr4.MAX_OMEGA_DT} (the {number(lwr4.DT)} s step diverges); {allowed}",
             param_hint="--stiffness",
         )
     if p["push"] > 0:
         q0, direction = draw(p)[::2]
         pairs = np.unique(np.concatenate([q0, direction], axis=1), axis=0)
-        bound = float(np.min(lwr4.max_push(pairs[:, :7], pairs[:, 7:], k, p["push_duration"])))
+        n = arm.n
+        bound = float(
+            np.min(lwr4.max_push(pairs[:, :n], pairs[:, n:], k, p["push_duration"], m, arm.ee_id))
+        )
         if p["push"] > bound:
             raise click.BadParameter(
                 f"{number(p['push'])} N s is certain to leave the model's valid range "
                 f"(|phi| <= {number(lwr4.PHI_MAX)} rad, |qdot| <= {number(lwr4.QDOT_MAX)} rad/s); "
-                f"allowed: [0, {number(bound)}] N s for these runs at {number(k)} Nm/rad and "
+                f"allowed: [0, {number(bound)}] N s for these runs at {_values(k)} Nm/rad and "
                 f"--push-duration {number(p['push_duration'])} s",
                 param_hint="--push",
             )
@@ -205,7 +284,7 @@ def memory_estimate(p) -> float:
 
     steps = n_steps_of(p)
     n_rec = steps // p["record_every"]
-    series = n_rec * lwr4.N_JOINTS * 8 * 5  # q, qdot, theta_d, u, phi
+    series = n_rec * resolve_arm(p).n * 8 * 5  # q, qdot, theta_d, u, phi
     kept = 256 + (3 * series if p["out"] is not None else 0)  # result, dataset, writer copy
     devices = len(jax.local_devices())
     block = BLOCK_PER_DEVICE * devices
@@ -213,16 +292,17 @@ def memory_estimate(p) -> float:
     return float(p["batch"]) * kept + in_flight
 
 
-def _per_run(controller, feedback, n_steps, record_every, gravity, series):
+def _per_run(controller, feedback, n_steps, record_every, gravity, series, arm):
     """One run as a function of its Scenario's scalars (for ``batching.evaluate``)."""
     from nbody.braking_metrics import metrics, settle_step
     from nbody.scenario import scenario_from_scalars
     from nbody.simulate import rollout
 
-    mx = _mjx_model(gravity)
+    mx = _mjx_model(arm, gravity)
+    ee = arm.ee_id
 
     def one(*scalars):
-        sc = scenario_from_scalars(*scalars)
+        sc = scenario_from_scalars(*scalars, n=arm.n)
         traj = rollout(
             mx,
             sc,
@@ -230,6 +310,7 @@ def _per_run(controller, feedback, n_steps, record_every, gravity, series):
             feedback=feedback,
             n_steps=n_steps,
             record_every=record_every,
+            ee_body=ee,
         )
         out = {
             "metrics": metrics(traj, sc.activation_time, lwr4.DT),
@@ -246,12 +327,13 @@ _MODELS: dict = {}
 _RUNNERS: dict = {}
 
 
-def _mjx_model(gravity):
-    if gravity not in _MODELS:
+def _mjx_model(arm, gravity):
+    key = (arm.xml, gravity)
+    if key not in _MODELS:
         from nbody.simulate import mjx
 
-        _MODELS[gravity] = mjx.put_model(lwr4.model(gravity))
-    return _MODELS[gravity]
+        _MODELS[key] = mjx.put_model(arm.model(gravity))
+    return _MODELS[key]
 
 
 def run_batch(p, feedback):
@@ -263,9 +345,10 @@ def run_batch(p, feedback):
     from nbody.scenario import Scenario, scenario_columns
     from sweeps.engine import batching
 
+    arm = resolve_arm(p)
     scs, n_steps = make_scenarios(p)
-    series = p["out"] is not None
-    key = (p["controller"], feedback, n_steps, p["record_every"], p["gravity"], series)
+    series = p["out"] is not None or p.get("plot") is not None
+    key = (p["controller"], feedback, n_steps, p["record_every"], p["gravity"], series, arm)
     if p["engine"] == "mjx":
         if key not in _RUNNERS:  # one function object per shape: batching caches its compile
             _RUNNERS[key] = _per_run(*key)
@@ -288,12 +371,13 @@ def run_batch(p, feedback):
     for lo in range(0, p["batch"], BLOCK_PER_DEVICE):
         part = Scenario(*(x[lo : lo + BLOCK_PER_DEVICE] for x in scs))
         traj = rollout_native(
-            lwr4.model(p["gravity"]),
+            arm.model(p["gravity"]),
             part,
             controller=p["controller"],
             feedback=feedback,
             n_steps=n_steps,
             record_every=p["record_every"],
+            ee_body=arm.ee_id,
         )
         parts.append(jax.tree.map(np.asarray, one(traj, part.activation_time)))
         if series:
@@ -346,65 +430,134 @@ def command_line(p) -> str:
             args.append("--gravity" if value else "--no-gravity")
         elif key == "push_direction" and value is not None:
             args += [flag, ",".join(repr(float(x)) for x in value)]
+        elif isinstance(value, tuple):
+            args += [flag, ",".join(repr(float(x)) for x in value)]
         elif value is not None:
             args += [flag, str(value)]
     return shlex.join(args)
 
 
+UNITS = {
+    "braking_time": "s",
+    "run_braking_time": "s",
+    "max_motor_velocity_ratio": "1 (max_i |u_i| / u_max,i over the run)",
+    "stiffness": "Nm/rad",
+    "joint_damping": "Nms/rad",
+    "u_max": "rad/s",
+    "push": "N s",
+    "push_start": "s",
+    "push_duration": "s",
+    "activation_time": "s",
+    "duration": "s",
+    "dt": "s",
+    "record_every": "steps of dt",
+}
+
+
+def scenario_record(p, arm, feedback) -> dict:
+    """What the batch ran, in the user's units (UNITS): the controller, the 1-DOF law, the
+    model and its joints, per-joint stiffness, damping and motor velocity limits as used (after
+    --velocity-limit-scale), the push and the times."""
+    return {
+        "controller": p["controller"],
+        "feedback": f"{feedback.__module__}.{feedback.__qualname__}",
+        "engine": p["engine"],
+        "model": arm.name,
+        "model_file": None if p.get("model") is None else str(p["model"]),
+        "joints": list(arm.joints),
+        "stiffness": list(arm.stiffness),
+        "joint_damping": list(arm.joint_damping),
+        "u_max": [float(x) * p["velocity_limit_scale"] for x in arm.velocity_limit],
+        "push": p["push"],
+        "push_direction": None
+        if p["push_direction"] is None
+        else [float(x) for x in p["push_direction"]],
+        "push_start": p["push_start"],
+        "push_duration": p["push_duration"],
+        "activation_time": p["activation_time"],
+        "duration": p["duration"],
+        "dt": lwr4.DT,
+        "record_every": p["record_every"],
+        "gravity": p["gravity"],
+        "configs": p["configs"],
+        "seed": p["seed"],
+        "batch": p["batch"],
+    }
+
+
 def dataset(p, feedback, scs, series, met):
     import xarray as xr
 
+    arm = resolve_arm(p)
     q, qdot, theta_d, u = series
     n_rec = q.shape[1]
     time = np.arange(n_rec) * p["record_every"] * lwr4.DT
     dims, jdims = ("run", "time", "joint"), ("run", "joint")
     bt = np.where(np.isfinite(met.braking_time), met.braking_time, np.nan)
+
+    def var(dim, values, units, long_name):
+        return (dim, values, {"units": units, "long_name": long_name})
+
     data = {
-        "q": (dims, q, {"units": "rad"}),
-        "qdot": (dims, qdot, {"units": "rad/s"}),
-        "theta_d": (dims, theta_d, {"units": "rad", "long_name": "desired motor position"}),
-        "phi": (dims, theta_d - q, {"units": "rad", "long_name": "deflection theta_d - q"}),
-        "u": (dims, u, {"units": "rad/s", "long_name": "motor velocity command"}),
+        "q": var(dims, q, "rad", "link position"),
+        "qdot": var(dims, qdot, "rad/s", "link velocity"),
+        "theta_d": var(dims, theta_d, "rad", "desired motor position"),
+        "phi": var(dims, theta_d - q, "rad", "deflection theta_d - q"),
+        "u": var(dims, u, "rad/s", "motor velocity command"),
         "status": ("run", np.asarray(met.status, np.int8), status_attrs()),
-        "braking_time": (
+        "braking_time": var(
             "run",
             bt,
-            {
-                "units": "s",
-                "long_name": "time after activation until all |qdot|, |phi| stay below "
-                "1% of their peaks; 0: at rest; NaN: never braked or "
-                "diverged (see status)",
-            },
+            "s",
+            "time after activation until all |qdot|, |phi| stay below "
+            "1% of their peaks; 0: at rest; NaN: never braked or "
+            "diverged (see status)",
         ),
-        "max_deflection": ("run", met.max_deflection, {"units": "rad"}),
-        "max_motor_velocity_ratio": ("run", met.max_motor_velocity_ratio, {"units": "1"}),
-        "energy_at_activation": ("run", met.energy_at_activation, {"units": "J"}),
-        "energy_final": ("run", met.energy_final, {"units": "J"}),
-        "max_command_excess": (
+        "max_deflection": var("run", met.max_deflection, "rad", "max_i,t |phi_i| after activation"),
+        "max_motor_velocity_ratio": var(
+            "run", met.max_motor_velocity_ratio, "1", "max_i,t |u_i| / u_max,i"
+        ),
+        "energy_at_activation": var(
+            "run", met.energy_at_activation, "J", "kinetic + elastic energy at activation"
+        ),
+        "energy_final": var("run", met.energy_final, "J", "kinetic + elastic energy at the end"),
+        "max_command_excess": var(
             "run",
             met.max_command_excess,
-            {
-                "units": "1",
-                "long_name": "max |u_i|/u_max,i - 1 before the safety clip (<= 0: bounds held)",
-            },
+            "1",
+            "max |u_i|/u_max,i - 1 before the safety clip (<= 0: bounds held)",
         ),
-        "q0": (jdims, scs.q0, {"units": "rad"}),
-        "push": (("run", "axis"), scs.push, {"units": "N s", "long_name": "end-effector impulse"}),
-        "stiffness": (jdims, scs.stiffness, {"units": "Nm/rad"}),
-        "u_max": (jdims, scs.u_max, {"units": "rad/s"}),
+        "q0": var(jdims, scs.q0, "rad", "initial configuration"),
+        "push": var(("run", "axis"), scs.push, "N s", "end-effector impulse"),
+        "stiffness": var(jdims, scs.stiffness, "Nm/rad", "joint stiffness K_J"),
+        "joint_damping": var(jdims, scs.joint_damping, "Nms/rad", "joint damping D_J"),
+        "u_max": var(jdims, scs.u_max, "rad/s", "motor velocity limit theta_dot_max"),
+        "joint_name": ("joint", np.array(arm.joints, dtype=object), {"long_name": "joint name"}),
     }
     coords = {
-        "run": np.arange(q.shape[0], dtype=np.int32),
-        "time": ("time", time, {"units": "s"}),
-        "joint": np.arange(1, q.shape[2] + 1, dtype=np.int32),
-        "axis": ["x", "y", "z"],
+        "run": ("run", np.arange(q.shape[0], dtype=np.int32), {"units": "1", "long_name": "run"}),
+        "time": ("time", time, {"units": "s", "long_name": "time"}),
+        "joint": (
+            "joint",
+            np.arange(1, q.shape[2] + 1, dtype=np.int32),
+            {"units": "1", "long_name": "joint number (model order)"},
+        ),
+        "axis": ("axis", ["x", "y", "z"], {"long_name": "world axis"}),
     }
     counts = status_counts(met.status)
+    model = (
+        "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py, nbody/models/lwr4.xml)"
+        if p.get("model") is None
+        else arm.describe()
+    )
     attrs = {
+        "Conventions": "CF-1.10",
         "engine": p["engine"],
+        "controller": p["controller"],
         "feedback": f"{feedback.__module__}.{feedback.__qualname__}",
-        "model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
+        "model": model,
         "dt": lwr4.DT,
+        "activation_time": p["activation_time"],
         **{f"runs_{name}": n for name, n in counts.items()},
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)
@@ -429,26 +582,40 @@ def _seconds(lo, hi, lo_open=False):
     help="Braking controller (nbody.controller registry).",
 )
 @click.option(
+    "--model",
+    type=InputPath((".xml",), "an MJCF model"),
+    default=None,
+    help="MJCF file of the arm (hinge joints; per-joint stiffness and velocity limits as "
+    "<custom> numerics, docs/cli.md); default: the built-in LWR4-like arm (nbody/models/lwr4.xml).",
+)
+@click.option(
     "--stiffness",
-    type=BoundedFloat(0.0, 1e6, lo_open=True),
-    default=lwr4.STIFFNESS,
-    show_default=True,
-    help="Joint stiffness K_J [Nm/rad], all joints; at most the "
-    f"step-stability limit omega_max dt <= {lwr4.MAX_OMEGA_DT} (about 520 Nm/rad).",
+    type=JointValues(0.0, 1e6, lo_open=True),
+    default=None,
+    help="Joint stiffness K_J [Nm/rad]: one value for all joints or one per joint; default: the "
+    f"model's (built-in arm: {lwr4.STIFFNESS:g}). At most the step-stability limit omega_max dt "
+    f"<= {lwr4.MAX_OMEGA_DT} (built-in arm: about 520 Nm/rad).",
 )
 @click.option(
     "--joint-damping",
-    type=BoundedFloat(0.0, 1e6),
-    default=0.0,
-    show_default=True,
-    help="Joint damping D_J [Nms/rad], all joints (lowers the step-stability limit).",
+    type=JointValues(0.0, 1e6),
+    default=None,
+    help="Joint damping D_J [Nms/rad]: one value or one per joint (lowers the step-stability "
+    "limit); default: the model's (built-in arm: 0).",
+)
+@click.option(
+    "--u-max",
+    type=JointValues(0.0, 1e4, lo_open=True),
+    default=None,
+    help="Motor velocity limits theta_dot_max [rad/s]: one value or one per joint; default: the "
+    "model's (built-in arm: the LWR4's 110-204 deg/s).",
 )
 @click.option(
     "--velocity-limit-scale",
     type=BoundedFloat(1e-3, 1e3),
     default=1.0,
     show_default=True,
-    help="Scale of the LWR4 joint velocity limits (110-204 deg/s).",
+    help="Scale of the motor velocity limits (the model's or --u-max).",
 )
 @click.option(
     "--push",
@@ -517,6 +684,12 @@ def _seconds(lo, hi, lo_open=False):
     help="mjx: batched MJX; native: the MuJoCo C engine (same results).",
 )
 @click.option("--out", type=netcdf_path(), default=None, help="Write the results to this .nc file.")
+@click.option(
+    "--plot",
+    type=plot_path(),
+    default=None,
+    help="Draw run 0 as Fig. 13-style traces (theta_d, q, phi, qdot over time) to this file.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 def brake(**p):
     """Push the elastic LWR4-like arm and brake it (Sec. IV-C).
@@ -532,22 +705,31 @@ def brake(**p):
         option="--batch",
     )
     check_valid_range(p)
+    arm = resolve_arm(p)
     feedback = resolve_feedback()
     scs, series, met = run_batch(p, feedback)
+    if p["out"] is not None or p["plot"] is not None:
+        ds = dataset(p, feedback, scs, series, met)
     if p["out"] is not None:
         params = {
-            k: (v.tolist() if isinstance(v, np.ndarray) else v)
+            k: (str(v) if k == "model" and v is not None else v)
             for k, v in p.items()
-            if k not in ("out", "as_json")
+            if k not in ("out", "as_json", "plot")
         }
-        write_netcdf(dataset(p, feedback, scs, series, met), str(p["out"]), params, command_line(p))
-    s = summary(met)
+        params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in params.items()}
+        write_netcdf(ds, str(p["out"]), params, command_line(p))
+    if p["plot"] is not None:
+        from sweeps.engine.output import save_figure
+        from sweeps.plots_braking import braking_figure
+
+        save_figure(braking_figure(ds), p["plot"], dpi=130)
+    s = summary(met) | {"scenario": scenario_record(p, arm, feedback), "units": UNITS}
     if p["as_json"]:
         click.echo(strict_json(s, indent=2))
     else:
         counts = s["status"]
         click.echo(
-            f"{s['runs']} runs, controller {p['controller']}, engine {p['engine']}: "
+            f"{s['runs']} runs of {arm.name}, controller {p['controller']}, engine {p['engine']}: "
             + ", ".join(f"{n} {name.replace('_', ' ')}" for name, n in counts.items())
         )
         bt = s["braking_time"]
