@@ -18,8 +18,8 @@ A keyframe named "home" gives the home configuration (default: qpos0). Options o
 The file is normalized into the simulation model of ``nbody.lwr4`` (the built-in arm, shipped
 as ``nbody/models/lwr4.xml`` and loaded by ``builtin()``): its actuators are replaced by one
 torque motor per joint (the impedance law tau = K_J (theta_d - q) - D_J qdot is applied by the
-controller), dt = ``lwr4.DT``, implicitfast, contacts off, and with gravity every body carries
-gravcomp="1" (exact gravity compensation). MuJoCo's own joint springs and dampers must be 0: the
+controller), dt = ``lwr4.DT``, implicitfast, contacts off, and with gravity every moving body
+carries gravcomp="1" (exact gravity compensation). MuJoCo's own joint springs and dampers must be 0: the
 elastic joint is the impedance law, not a passive spring (a second spring would not be seen by
 the controller). The model is edited with MuJoCo's ``MjSpec``.
 
@@ -249,8 +249,10 @@ def _compile(spec, source) -> mujoco.MjModel:
 @lru_cache(maxsize=16)
 def _compiled(xml: str, gravity: bool) -> mujoco.MjModel:
     spec = mujoco.MjSpec.from_string(xml)
-    if gravity:
-        spec.option.gravity = [0.0, 0.0, -9.81]
-        for body in spec.bodies[1:]:
-            body.gravcomp = 1.0
+    if not gravity:
+        return spec.compile()
+    static = spec.compile().body_weldid == 0  # welded to the world: gravity does not act
+    spec.option.gravity = [0.0, 0.0, -9.81]
+    for i, body in enumerate(spec.bodies):
+        body.gravcomp = 0.0 if static[i] else 1.0
     return spec.compile()
