@@ -52,10 +52,19 @@ import jax.numpy as jnp
 
 from nbody import bounds as _bounds
 from nbody.damping import damping_injection
-from nbody.decouple import decouple, modal_frequencies, modal_inverse
+from nbody.decouple import (
+    decouple,
+    decouple_diagonal,
+    decouple_tracked,
+    modal_frequencies,
+    modal_inverse,
+)
 
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
+# the fast step's bisection: 2^-7, the step ends ~1e-2 h off the curve; on the frozen LWR4 modes
+# (tests) every mode rests within one step of the 12-step reference (h up to 0.92)
+_FAST_LOOKAHEAD_STEPS = 8
 
 
 class Command(NamedTuple):
@@ -101,7 +110,7 @@ def deadbeat(v, p, h, discretization="euler"):
     return s0, s1
 
 
-def _sampled(feedback, v, p, damping, h, discretization):
+def _sampled(feedback, v, p, damping, h, discretization, steps=_LOOKAHEAD_STEPS):
     """The continuous law held over one step, cut where it would switch inside the step.
 
     If the law asks for s now but for something else at the state the step would end in, the
@@ -126,15 +135,29 @@ def _sampled(feedback, v, p, damping, h, discretization):
         same = law_after(mid) == g_s
         return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
 
-    lo, _ = jax.lax.fori_loop(0, _LOOKAHEAD_STEPS, bisect, (s, -s))
+    lo, _ = jax.lax.fori_loop(0, steps, bisect, (s, -s))
     return jnp.where(switches, lo, s)
 
 
-def _mode_inputs(feedback, v, p, damping, h, sampled, discretization):
+def deadbeat_closed_form(v, p, h, discretization="euler"):
+    """``deadbeat`` by Cramer's rule on its 2 x 2 system (no LAPACK call; the fast path)."""
+    ad, bd = step_matrices(h, discretization)
+    c0, c1 = bd, ad @ bd
+    x = jnp.stack([v, p])
+    r = -(ad @ (ad @ x))
+    det = c0[0] * c1[1] - c1[0] * c0[1]
+    s1 = (r[0] * c1[1] - c1[0] * r[1]) / det
+    s0 = (c0[0] * r[1] - r[0] * c0[1]) / det
+    return s0, s1
+
+
+def _mode_inputs(feedback, v, p, damping, h, sampled, discretization, fast=False):
     if not sampled:
         return feedback(v, p, jnp.inf, damping)
-    s = _sampled(feedback, v, p, damping, h, discretization)
-    s0, s1 = deadbeat(v, p, h, discretization)
+    steps = _FAST_LOOKAHEAD_STEPS if fast else _LOOKAHEAD_STEPS
+    s = _sampled(feedback, v, p, damping, h, discretization, steps)
+    solve = deadbeat_closed_form if fast else deadbeat
+    s0, s1 = solve(v, p, h, discretization)
     capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
     return jnp.where(capture, s0, s)
 
@@ -149,10 +172,29 @@ class BrakeState(NamedTuple):
     q_ref: jnp.ndarray
     b_ref: jnp.ndarray
     anchored: jnp.ndarray
+    basis: jnp.ndarray | None = None
 
 
 def initial_state(n):
     return BrakeState(jnp.eye(n), jnp.ones(n), jnp.asarray(False))
+
+
+def tracked_state(M, stiffness):
+    """``initial_state`` with the decoupling basis of M (the fast path then tracks it from step
+    to step, ``decouple.decouple_tracked``; the engines update it at every step, active or not)."""
+    r = 1.0 / jnp.sqrt(stiffness)
+    A = M * r[:, None] * r[None, :]
+    _, V = jnp.linalg.eigh(0.5 * (A + A.T))
+    return initial_state(M.shape[0])._replace(basis=V)
+
+
+def keep_active(active, new, old):
+    """The memory after a step: the new state where the command was applied (active), the old
+    otherwise, except the tracked basis, which follows M at every step."""
+    kept = jax.tree.map(
+        lambda a, b: jnp.where(active, a, b), new._replace(basis=None), old._replace(basis=None)
+    )
+    return kept._replace(basis=new.basis)
 
 
 def _balanced_reference(state, Q, K, b_now):
@@ -165,10 +207,10 @@ def _balanced_reference(state, Q, K, b_now):
     """
     W = (state.q_ref.T @ K @ Q) ** 2
     ref = jnp.where(state.anchored, W.T @ state.b_ref, b_now)
-    new = BrakeState(
-        jnp.where(state.anchored, state.q_ref, Q),
-        jnp.where(state.anchored, state.b_ref, b_now),
-        jnp.asarray(True),
+    new = state._replace(
+        q_ref=jnp.where(state.anchored, state.q_ref, Q),
+        b_ref=jnp.where(state.anchored, state.b_ref, b_now),
+        anchored=jnp.asarray(True),
     )
     return ref, new
 
@@ -191,6 +233,7 @@ class Step(NamedTuple):
     sampled: bool
     discretization: str
     damping_gain: object
+    fast: bool = True
 
 
 class Controller(NamedTuple):
@@ -264,8 +307,8 @@ def _damping_injection(st: Step):  # classical baseline: no feedback law, no mod
 
 
 def _modes(st: Step, v, p, damping, h):
-    modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None))
-    return modes(st.feedback, v, p, damping, h, st.sampled, st.discretization)
+    modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None, None))
+    return modes(st.feedback, v, p, damping, h, st.sampled, st.discretization, st.fast)
 
 
 def _per_joint(st: Step):
@@ -279,11 +322,19 @@ def _per_joint(st: Step):
 def _decoupled_law(balanced: bool):
     def law(st: Step):
         K = jnp.diag(st.stiffness)
-        Q, m_q = decouple(st.M, K)
-        omega = modal_frequencies(m_q)
-        Qinv = modal_inverse(Q, K)
-        qdot_q, phi_q = Qinv @ st.qdot, Qinv @ st.phi
         state = st.state
+        if st.fast and state.basis is not None:
+            Q, m_q, V = decouple_tracked(st.M, st.stiffness, state.basis)
+            state = state._replace(basis=V)
+            Qinv = Q.T * st.stiffness[None, :]  # Q^T K
+        elif st.fast:
+            Q, m_q = decouple_diagonal(st.M, st.stiffness)
+            Qinv = Q.T * st.stiffness[None, :]
+        else:
+            Q, m_q = decouple(st.M, K)
+            Qinv = modal_inverse(Q, K)
+        omega = modal_frequencies(m_q)
+        qdot_q, phi_q = Qinv @ st.qdot, Qinv @ st.phi
         if not balanced:
             b = _bounds.modal_input_bounds(Q, st.u_max, "paper")
         else:
@@ -298,7 +349,10 @@ def _decoupled_law(balanced: bool):
             )
             ref, state = _balanced_reference(state, Q, K, b_now)
             b = _bounds.scaled_box_factor(Q, st.u_max, ref) * ref
-        c_q = jnp.diagonal(Q.T @ jnp.diag(st.joint_damping) @ Q)
+        if st.fast:
+            c_q = jnp.einsum("ij,i,ij->j", Q, st.joint_damping, Q)
+        else:
+            c_q = jnp.diagonal(Q.T @ jnp.diag(st.joint_damping) @ Q)
         damping = 0.5 * c_q * omega
         s = _modes(st, qdot_q / b, omega * phi_q / b, damping, omega * st.dt)
         return Q @ (b * s), state
@@ -352,6 +406,7 @@ def brake_command(
     sampled=True,
     discretization="euler",
     damping_gain=None,
+    fast=True,
 ):
     """The controller's motor velocity command for one step (Fig. 12).
 
@@ -365,6 +420,8 @@ def brake_command(
         sampled: apply the sampled-data layer; discretization: its one-step map (static).
         damping_gain: zeta of "damping-injection" (``nbody.damping``; may be traced); None:
             the gain tuned for the stiffness. Ignored by the other controllers.
+        fast: the cheaper step (static; see "Cost of a step" in the module docstring); False:
+            the reference path (general decoupling, bisection, LAPACK deadbeat solve).
     Returns:
         (Command(u, ratio), new BrakeState). The caller keeps the new state only for steps in
         which the command is applied.
@@ -394,6 +451,7 @@ def brake_command(
             sampled,
             discretization,
             damping_gain,
+            fast,
         )
     )
     excess = jnp.max(jnp.abs(u) / u_max) - 1.0

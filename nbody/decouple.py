@@ -32,6 +32,72 @@ def decouple(M, K):
     return Q, m_q
 
 
+def decouple_diagonal(M, k):
+    """``decouple`` for a diagonal K = diag(k) (the elastic joints' stiffnesses, k > 0), without
+    the Cholesky factor and triangular solves: L = diag(sqrt k), so L^-1 M L^-T is M scaled by
+    1 / sqrt(k_i k_j) and Q = V / sqrt(k) row-wise. Same (Q, m_q) up to rounding (tests)."""
+    r = 1.0 / jnp.sqrt(k)
+    A = M * r[:, None] * r[None, :]
+    m_q, V = jnp.linalg.eigh(0.5 * (A + A.T))
+    return V * r[:, None], m_q
+
+
+JACOBI_SWEEPS = 1  # cyclic sweeps per control step of the tracked decoupling (tests: error)
+
+
+def _jacobi_sweep(a, v):
+    """One cyclic Jacobi sweep (Golub & Van Loan, Alg. 8.5.3) on the symmetric matrix a and the
+    accumulated rotations v, both given as nested lists of scalars (so that, batched, every
+    operation is elementwise and XLA fuses the sweep into a few loops instead of n(n-1)/2
+    scatters): each rotation in the (p, q) plane zeros a_pq."""
+    n = len(a)
+    for p in range(n - 1):
+        for q in range(p + 1, n):
+            apq = a[p][q]
+            nonzero = apq != 0
+            tau = (a[q][q] - a[p][p]) / jnp.where(nonzero, 2.0 * apq, 1.0)
+            t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
+            t = jnp.where(nonzero, t, 0.0)
+            c = 1.0 / jnp.sqrt(1.0 + t * t)
+            s = t * c
+            app, aqq = a[p][p] - t * apq, a[q][q] + t * apq
+            for r in range(n):  # columns p, q of a (and rows, by symmetry)
+                if r in (p, q):
+                    continue
+                arp, arq = a[r][p], a[r][q]
+                a[r][p] = a[p][r] = c * arp - s * arq
+                a[r][q] = a[q][r] = s * arp + c * arq
+            a[p][p], a[q][q] = app, aqq
+            a[p][q] = a[q][p] = jnp.zeros_like(apq)
+            for r in range(n):
+                vrp, vrq = v[r][p], v[r][q]
+                v[r][p] = c * vrp - s * vrq
+                v[r][q] = s * vrp + c * vrq
+    return a, v
+
+
+def decouple_tracked(M, k, V_prev, sweeps=JACOBI_SWEEPS):
+    """``decouple_diagonal`` warm-started from the previous step's eigenvectors V_prev (of
+    L^-1 M L^-T, orthogonal): M(q) changes little in one step, so V_prev^T A V_prev is nearly
+    diagonal and cyclic Jacobi sweeps, which converge quadratically, restore it (one sweep per
+    step: the error stays at the square of one step's change; tests against eigh along a run).
+    Returns (Q, m_q ascending, V) with V the new eigenvectors, sorted like m_q, for the next
+    step. Replaces the LAPACK eigh of every step by n(n-1)/2 plane rotations."""
+    r = 1.0 / jnp.sqrt(k)
+    A = M * r[:, None] * r[None, :]
+    A = V_prev.T @ (0.5 * (A + A.T)) @ V_prev
+    n = A.shape[0]
+    a = [[A[i, j] for j in range(n)] for i in range(n)]
+    v = [[V_prev[i, j] for j in range(n)] for i in range(n)]
+    for _ in range(sweeps):
+        a, v = _jacobi_sweep(a, v)
+    m_q = jnp.stack([a[i][i] for i in range(n)])
+    V = jnp.stack([jnp.stack(row) for row in v])
+    order = jnp.argsort(m_q)
+    m_q, V = m_q[order], V[:, order]
+    return V * r[:, None], m_q, V
+
+
 def modal_inverse(Q, K):
     """Q^-1 = Q^T K, exact for K-orthonormal Q (no matrix inverse needed)."""
     return Q.T @ K

@@ -106,7 +106,9 @@ def _joint_values(source, key, raw, n):
     unit, _, _, lowest, closed = ATTRIBUTES[key]
     values = np.asarray(raw, dtype=float).reshape(-1)
     if values.size not in (1, n):
-        _fail(source, f"{PREFIX}{key} needs 1 or {n} values (one per hinge joint), got {values.size}")
+        _fail(
+            source, f"{PREFIX}{key} needs 1 or {n} values (one per hinge joint), got {values.size}"
+        )
     ok = np.isfinite(values) | ((values == np.inf) & (key == "deflection_limit"))
     ok &= (values >= lowest) if closed else (values > lowest)
     if not ok.all():

@@ -19,7 +19,13 @@ import mujoco
 import numpy as np
 from mujoco import batch as mj_batch
 
-from nbody.controller import brake_command, impedance_torque, initial_state
+from nbody.controller import (
+    brake_command,
+    impedance_torque,
+    initial_state,
+    keep_active,
+    tracked_state,
+)
 from nbody.scenario import Scenario, Trajectory
 
 
@@ -43,6 +49,7 @@ def rollout_native(
     sampled=True,
     discretization="euler",
     nthread=0,
+    fast=True,
 ) -> Trajectory:
     """Simulate a batch of runs (Scenario leaves with a leading batch axis) natively.
 
@@ -68,16 +75,22 @@ def rollout_native(
                 mem,
                 sampled=sampled,
                 discretization=discretization,
+                fast=fast,
             )
         )
     )
-    memory = jax.vmap(lambda _: initial_state(m.nv))(jnp.arange(nsim))
     batch = mj_batch.Batch(m, nsim=nsim, nthread=nthread)
     qpos, qvel, packed_m = batch.bind("qpos"), batch.bind("qvel"), batch.bind("M")
     ctrl, xfrc = batch.bind("ctrl"), batch.bind("xfrc_applied")
     qpos[:] = sc.q0
     qvel[:] = 0.0
     batch.forward()
+    if fast:  # the decoupling basis, tracked from step to step (as simulate.rollout does)
+        M0 = jnp.asarray(_dense_m(m, packed_m))
+        memory = jax.jit(jax.vmap(tracked_state))(M0, jnp.asarray(sc.stiffness))
+    else:
+        memory = jax.vmap(lambda _: initial_state(m.nv))(jnp.arange(nsim))
+    keep = jax.jit(jax.vmap(keep_active))
     theta_d = sc.q0.copy()
     n_rec = n_steps // record_every
     env = {
@@ -107,12 +120,7 @@ def rollout_native(
             )
             u, ratio, excess = (np.asarray(x) for x in cmd)
             active = (t >= sc.activation_time)[:, None]
-            live = jnp.asarray(active[:, 0])
-            memory = jax.tree.map(
-                lambda a, b, live=live: jnp.where(live.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-                new_memory,
-                memory,
-            )
+            memory = keep(jnp.asarray(active[:, 0]), new_memory, memory)
             u = np.where(active, u, 0.0)
             env["qdot_peak"][:, k] = np.abs(qdot).max(axis=1)
             env["phi_peak"][:, k] = np.abs(phi).max(axis=1)

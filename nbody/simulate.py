@@ -28,7 +28,13 @@ import jax.numpy as jnp
 with contextlib.redirect_stdout(sys.stderr):  # MJX prints "Failed to import warp" on stdout
     from mujoco import mjx
 
-from nbody.controller import brake_command, impedance_torque, initial_state
+from nbody.controller import (
+    brake_command,
+    impedance_torque,
+    initial_state,
+    keep_active,
+    tracked_state,
+)
 from nbody.scenario import Scenario, Trajectory, scenario
 
 __all__ = ["Scenario", "Trajectory", "mjx", "rollout", "rollout_batch", "scenario"]
@@ -63,6 +69,7 @@ def rollout(
     sampled=True,
     discretization="euler",
     damping_gain=None,
+    fast=True,
 ) -> Trajectory:
     """Simulate one run for n_steps steps (n_steps a multiple of record_every).
 
@@ -93,10 +100,11 @@ def rollout(
             memory,
             sampled=sampled,
             discretization=discretization,
+            fast=fast,
             damping_gain=damping_gain,
         )
         active = t >= sc.activation_time
-        memory = jax.tree.map(lambda a, b: jnp.where(active, a, b), new_memory, memory)
+        memory = keep_active(active, new_memory, memory)
         u = jnp.where(active, cmd.u, 0.0)
         theta_next = theta_d + u * dt
         tau = impedance_torque(theta_next, q, qdot, sc.stiffness, sc.joint_damping)
@@ -122,7 +130,9 @@ def rollout(
         return carry, (envelopes, states)
 
     starts = jnp.arange(0, n_steps, record_every)
-    init = (d, sc.q0, initial_state(sc.q0.shape[0]))
+    n = sc.q0.shape[0]
+    memory = tracked_state(_mjx(mjx.full_m, mx, d), sc.stiffness) if fast else initial_state(n)
+    init = (d, sc.q0, memory)
     _, (env, states) = jax.lax.scan(block, init, starts)
     env = tuple(x.reshape(-1) for x in env)
     return Trajectory(*env, *states)

@@ -210,8 +210,14 @@ def test_two_link_brakes_from_the_cli(double, tmp_path, capsys):
 
 BAD = {
     "no joints": (two_link().replace('type="hinge" axis="0 1 0"/>', 'type="hinge"/>'), None),
-    "slide": (two_link(joint2='type="slide"').replace('type="hinge" axis="0 1 0" type', "type"), "hinge"),
-    "free body": (two_link(extra='<body name="box"><freejoint/><geom size="0.1"/></body>'), "hinge"),
+    "slide": (
+        two_link(joint2='type="slide"').replace('type="hinge" axis="0 1 0" type', "type"),
+        "hinge",
+    ),
+    "free body": (
+        two_link(extra='<body name="box"><freejoint/><geom size="0.1"/></body>'),
+        "hinge",
+    ),
     "missing stiffness": (
         two_link('<numeric name="reachset_velocity_limit" data="2"/>'),
         "reachset_stiffness",

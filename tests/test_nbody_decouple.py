@@ -92,3 +92,21 @@ def test_modal_simulation_equals_coupled():
     back = np.concatenate([Q @ zq[:, 0], Q @ zq[:, 1]])
     assert np.allclose(back, x, rtol=0, atol=1e-10 * np.abs(x).max())
     assert np.allclose(modal_frequencies(jnp.asarray(m_q)) ** 2, 1.0 / m_q)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7])
+def test_decouple_diagonal_against_scipy(n):
+    """The fast path for diagonal K (no Cholesky) against scipy's generalized eigensolver, and
+    equal to the general ``decouple`` up to the eigenvectors' signs."""
+    from nbody.decouple import decouple_diagonal
+
+    rng = np.random.default_rng(10 + n)
+    for _ in range(5):
+        M = random_spd(rng, n)
+        k = rng.uniform(20.0, 800.0, n)
+        Q, m_q = (np.asarray(x) for x in decouple_diagonal(jnp.asarray(M), jnp.asarray(k)))
+        assert np.allclose(m_q, scipy.linalg.eigh(M, np.diag(k), eigvals_only=True), rtol=1e-10)
+        assert np.allclose(Q.T @ np.diag(k) @ Q, np.eye(n), atol=1e-10)
+        assert np.allclose(Q.T @ M @ Q, np.diag(m_q), atol=1e-10 * m_q.max())
+        Q_ref, _ = (np.asarray(x) for x in decouple(jnp.asarray(M), jnp.asarray(np.diag(k))))
+        assert np.allclose(np.abs(Q), np.abs(Q_ref), atol=1e-9 * np.abs(Q_ref).max())

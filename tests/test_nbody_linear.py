@@ -38,7 +38,7 @@ def plant(M, K, dt=DT):
     return E[: 2 * n, : 2 * n], E[: 2 * n, 2 * n :]
 
 
-def simulate(controller, M, K, u_max, x0, steps, feedback=bang_bang_brake_d0):
+def simulate(controller, M, K, u_max, x0, steps, feedback=bang_bang_brake_d0, fast=True):
     n = M.shape[0]
     Ad, Bd = plant(M, K)
     cmd = jax.jit(
@@ -54,6 +54,7 @@ def simulate(controller, M, K, u_max, x0, steps, feedback=bang_bang_brake_d0):
             DT,
             mem,
             discretization="zoh",
+            fast=fast,
         )
     )
     xs, us, ratios = [x0], [], []
@@ -144,9 +145,9 @@ def lwr4_home():
     return M, np.diag(np.full(7, 200.0)), lwr4.velocity_limits(), x0
 
 
-def check_modes(M, K, u_max, x0, steps, tol_steps, feedback=bang_bang_brake_d0):
+def check_modes(M, K, u_max, x0, steps, tol_steps, feedback=bang_bang_brake_d0, fast=True):
     n = M.shape[0]
-    xs, _, ratios = simulate("decoupled", M, K, u_max, x0, steps, feedback)
+    xs, _, ratios = simulate("decoupled", M, K, u_max, x0, steps, feedback, fast)
     assert ratios.max() <= 1.0 + 1e-12
     Q, m_q = (np.asarray(a) for a in decouple(jnp.asarray(M), jnp.asarray(K)))
     omega = 1.0 / np.sqrt(m_q)
@@ -183,8 +184,37 @@ def test_product_law_gives_the_same_braking():
     from reachset.feedback import brake_feedback
 
     M, K, u_max, x0 = two_dof()
-    xs = check_modes(M, K, u_max, x0, 1200, tol_steps=2, feedback=brake_feedback)
-    assert np.array_equal(xs, simulate("decoupled", M, K, u_max, x0, 1200)[0])
+    # the reference step (bisection, as the double gets): the identical trajectory
+    xs = check_modes(M, K, u_max, x0, 1200, tol_steps=2, feedback=brake_feedback, fast=False)
+    assert np.array_equal(xs, simulate("decoupled", M, K, u_max, x0, 1200, fast=False)[0])
+    # the fast step (root finding on the law's switching function): the same minimum times
+    check_modes(M, K, u_max, x0, 1200, tol_steps=2, feedback=brake_feedback)
+
+
+@pytest.mark.parametrize("controller", ["decoupled", "decoupled-balanced"])
+@pytest.mark.parametrize("case", ["two_dof", "lwr4_home"])
+def test_fast_step_brakes_like_the_reference(controller, case):
+    """The fast control step (diagonal decoupling, closed-form deadbeat, root finding on the
+    product law's switching function) against the reference step (general decoupling, LAPACK
+    solve, 12-step bisection): every mode comes to rest within one control step of the
+    reference, and the command stays within the limits."""
+    from reachset.feedback import brake_feedback
+
+    M, K, u_max, x0 = two_dof() if case == "two_dof" else lwr4_home()
+    n = M.shape[0]
+    runs = {
+        fast: simulate(controller, M, K, u_max, x0, 1200, brake_feedback, fast)
+        for fast in (False, True)
+    }
+    Q, _ = (np.asarray(a) for a in decouple(jnp.asarray(M), jnp.asarray(K)))
+    scale = np.abs(x0).max()
+    for j in range(n):
+        steps = []
+        for xs, _, ratios in runs.values():
+            assert ratios.max() <= 1.0 + 1e-12
+            z = xs @ np.kron(np.eye(2), Q.T @ K).T
+            steps.append(rest_step(np.stack([z[:, j], z[:, n + j]], axis=1), scale))
+        assert abs(steps[0] - steps[1]) <= 1, (j, steps)
 
 
 @pytest.mark.parametrize("controller", ["decoupled", "decoupled-balanced", "per-joint"])

@@ -184,9 +184,7 @@ def draw(p):
     arm = resolve_arm(p)
     rng = np.random.default_rng(p["seed"])
     n = p["batch"]
-    q0 = (
-        np.tile(arm.home, (n, 1)) if p["configs"] == "home" else arm.random_configurations(rng, n)
-    )
+    q0 = np.tile(arm.home, (n, 1)) if p["configs"] == "home" else arm.random_configurations(rng, n)
     if p["push_direction"] is not None:
         direction = np.tile(p["push_direction"], (n, 1))
     else:
