@@ -62,9 +62,10 @@ from nbody.decouple import (
 
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
-# the fast step's bisection: 2^-7, the step ends ~1e-2 h off the curve; on the frozen LWR4 modes
-# (tests) every mode rests within one step of the 12-step reference (h up to 0.92)
-_FAST_LOOKAHEAD_STEPS = 8
+# the fast step's bisection: the same. Measured: 8 steps keep every frozen LWR4 mode within one
+# step of the 12-step reference but lose one step against the 1-DOF minimum time of some modes
+# (tests/test_nbody_linear.py's 2-step tolerance), so the bisection is not where the step saves.
+_FAST_LOOKAHEAD_STEPS = 12
 
 
 class Command(NamedTuple):

@@ -5,11 +5,11 @@ that MuJoCo has no attribute for is given as custom numerics, one value per hing
 order the joints appear in the file, or one value for all joints (docs/cli.md, "Your own arm"):
 
     <custom>
-      <numeric name="reachset_stiffness"       data="200 200"/>  <!-- K_J [Nm/rad], > 0 -->
-      <numeric name="reachset_velocity_limit"  data="1.9 1.9"/>  <!-- theta_dot_max [rad/s], > 0 -->
-      <numeric name="reachset_joint_damping"   data="0"/>        <!-- D_J [Nms/rad], >= 0; default 0 -->
-      <numeric name="reachset_deflection_limit" data="0.1"/>     <!-- phi_max [rad], > 0; default none -->
-      <text    name="reachset_ee_body"         data="link2"/>    <!-- pushed body; default: last body -->
+      <numeric name="reachset_stiffness" data="200 200"/>      K_J [Nm/rad], > 0
+      <numeric name="reachset_velocity_limit" data="1.9 1.9"/> theta_dot_max [rad/s], > 0
+      <numeric name="reachset_joint_damping" data="0"/>        D_J [Nms/rad], >= 0 (default 0)
+      <numeric name="reachset_deflection_limit" data="0.1"/>   phi_max [rad], > 0 (default none)
+      <text name="reachset_ee_body" data="link2"/>             the pushed body (default: the last)
     </custom>
 
 A keyframe named "home" gives the home configuration (default: qpos0). Options of the command
@@ -19,9 +19,9 @@ The file is normalized into the simulation model of ``nbody.lwr4`` (the built-in
 as ``nbody/models/lwr4.xml`` and loaded by ``builtin()``): its actuators are replaced by one
 torque motor per joint (the impedance law tau = K_J (theta_d - q) - D_J qdot is applied by the
 controller), dt = ``lwr4.DT``, implicitfast, contacts off, and with gravity every moving body
-carries gravcomp="1" (exact gravity compensation). MuJoCo's own joint springs and dampers must be 0: the
-elastic joint is the impedance law, not a passive spring (a second spring would not be seen by
-the controller). The model is edited with MuJoCo's ``MjSpec``.
+carries gravcomp="1" (exact gravity compensation). MuJoCo's own joint springs and dampers must
+be 0: the elastic joint is the impedance law, not a passive spring (a second spring would not
+be seen by the controller). The model is edited with MuJoCo's ``MjSpec``.
 
 Bad models raise ``ModelError`` with one line naming the attribute and its allowed range.
 """
