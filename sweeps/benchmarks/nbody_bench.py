@@ -29,6 +29,8 @@ def bench_braking(
     native_threads=0,
     gravity=True,
     breakdown=True,
+    reference=True,
+    float32=True,
 ) -> dict:
     """Closed-loop batched MJX braking (7 DOF, 1 kHz) vs native MuJoCo, in one process.
 
@@ -38,7 +40,10 @@ def bench_braking(
     same jitted controller between steps; its largest deviation from MJX is reported); native
     open-loop ``mujoco.rollout`` of the same model and configurations on all cores (zero torque:
     the cost does not depend on the values); and with ``breakdown`` MJX with controller "off"
-    (the simulator alone). ``feedback`` is the injected 1-DOF law.
+    (the simulator alone); with ``reference`` the closed loop with the reference control step
+    (``fast=False``: general decoupling and eigh every step, LAPACK deadbeat solve), the step
+    before the cheaper one; with ``float32`` the closed loop in float32 (model, state and
+    controller; what a GPU user runs). ``feedback`` is the injected 1-DOF law.
     """
     import jax
     import jax.numpy as jnp
@@ -66,22 +71,23 @@ def bench_braking(
         "cpu_count": os.cpu_count(),
     }
 
-    def mjx_run(name):
+    def mjx_run(name, fast=True, model=mx, args=scs):
         run = jax.jit(
             lambda s: rollout_batch(
-                mx,
+                model,
                 s,
                 controller=name,
                 feedback=feedback,
                 n_steps=n_steps,
                 record_every=n_steps // 10,
+                fast=fast,
             )
         )
         t0 = time.perf_counter()
-        compiled = run.lower(scs).compile()
+        compiled = run.lower(args).compile()
         compile_s = time.perf_counter() - t0
-        _timed(compiled, scs)
-        traj, run_s = _timed(compiled, scs)
+        _timed(compiled, args)
+        traj, run_s = _timed(compiled, args)
         return traj, compile_s, run_s
 
     traj, compile_s, run_s = mjx_run(controller)
@@ -89,6 +95,16 @@ def bench_braking(
     if breakdown:
         _, c_off, r_off = mjx_run("off")
         result |= {"mjx_off_compile_s": c_off, "mjx_off_env_steps_per_s": steps / r_off}
+        result["closed_loop_to_off"] = r_off / run_s
+    if reference:
+        _, c_ref, r_ref = mjx_run(controller, fast=False)
+        result |= {"mjx_reference_compile_s": c_ref, "mjx_reference_run_s": r_ref}
+    if float32:
+        with jax.enable_x64(False):
+            mx32 = mjx.put_model(m)
+            scs32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), scs)
+            _, c32, r32 = mjx_run(controller, model=mx32, args=scs32)
+        result |= {"mjx_float32_compile_s": c32, "mjx_float32_run_s": r32}
 
     threads = native_threads or os.cpu_count()
     t0 = time.perf_counter()
@@ -143,9 +159,36 @@ def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") ->
             steps,
             r["mjx_compile_s"],
             r["mjx_run_s"],
-            f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop",
+            f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop"
+            + (
+                f"; {r['closed_loop_to_off']:.2f} of controller off"
+                if "closed_loop_to_off" in r
+                else ""
+            ),
         )
     ]
+    if "mjx_reference_run_s" in r:
+        rows.append(
+            Row(
+                cap,
+                f"MJX closed loop, {controller} law, reference step (fast=False)",
+                steps,
+                r["mjx_reference_compile_s"],
+                r["mjx_reference_run_s"],
+                "general decoupling + eigh every step, LAPACK deadbeat",
+            )
+        )
+    if "mjx_float32_run_s" in r:
+        rows.append(
+            Row(
+                cap,
+                f"MJX closed loop, {controller} law, float32",
+                steps,
+                r["mjx_float32_compile_s"],
+                r["mjx_float32_run_s"],
+                "model, state and controller in float32 (a GPU user's setting)",
+            )
+        )
     if "mjx_off_env_steps_per_s" in r:
         rows.append(
             Row(
