@@ -61,7 +61,14 @@ def test_json_summary_and_netcdf(tmp_path, capsys):
         "max_motor_velocity_ratio",
         "run_status",
         "run_braking_time",
+        "scenario",
+        "units",
     }
+    sc = s["scenario"]
+    assert sc["controller"] == "decoupled" and sc["model"] == "lwr4_like" and sc["batch"] == 2
+    assert sc["stiffness"] == [200.0] * 7 and sc["push"] == 2.0 and sc["dt"] == 1e-3
+    assert sc["feedback"].endswith("bang_bang_brake_d0") and sc["model_file"] is None
+    assert s["units"]["braking_time"] == "s" and s["units"]["stiffness"] == "Nm/rad"
     assert s["runs"] == 2 and s["never_braked"] == 0
     assert s["status"] == {"braked": 2, "never_braked": 0, "diverged": 0, "at_rest": 0}
     assert s["run_status"] == ["braked", "braked"]
@@ -363,3 +370,27 @@ def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["runs"] == 1
+
+
+def test_plot_draws_run_0(tmp_path, capsys):
+    """--plot writes a PNG of Fig. 13-style traces (and nothing else without --out)."""
+    out = tmp_path / "run0.png"
+    assert main(BASE + ["--engine", "native", "--plot", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run0.png"]
+
+
+def test_braking_figure_of_a_file(tmp_path, capsys):
+    from sweeps.plots_braking import braking_figure
+
+    out = tmp_path / "r.nc"
+    assert main(BASE + ["--engine", "native", "--out", str(out)]) == 0
+    ds = xr.open_dataset(out)
+    fig = braking_figure(ds)
+    axes = fig.get_axes()
+    assert len(axes) == 4 and len(axes[0].get_lines()) >= 4  # 4 joints (+ activation lines)
+    for name, var in ds.variables.items():
+        if name != "joint_name":
+            unitless = "flag_values" in var.attrs or var.dtype.kind in "USO"  # labels, names
+            assert "long_name" in var.attrs and ("units" in var.attrs or unitless), name
+    assert ds.attrs["Conventions"] == "CF-1.10"
