@@ -139,3 +139,28 @@ def test_xla_flag_in_effect_and_kinematics_timing(model, record_property):
         f"\nsmooth.kinematics on the 7-link chain: {ms:.2f} ms per call "
         "(sweeps.engine.xla_env: 1.3 ms with the flag, 55 ms without)"
     )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["decoupled", "decoupled-balanced"])
+def test_fast_step_braking_times_within_one_step(model, controller):
+    """The fast control step against the reference step (``fast=False``: general decoupling
+    and eigh every step, LAPACK deadbeat solve) on the nonlinear arm, product law: every run's
+    braking time agrees within one control step."""
+    from reachset.feedback import brake_feedback
+
+    sc = _scenarios()
+    times = []
+    for fast in (False, True):
+        tr = rollout_native(
+            model, sc, controller=controller, feedback=brake_feedback, n_steps=N_STEPS, fast=fast
+        )
+        act = np.asarray(sc.activation_time)
+        times.append(
+            [
+                float(metrics(jax.tree.map(lambda x, i=i: x[i], tr), act[i], lwr4.DT).braking_time)
+                for i in range(2)
+            ]  # the third run never activates
+        )
+    assert np.all(np.isfinite(times))
+    assert np.allclose(times[0], times[1], atol=lwr4.DT + 1e-12), times
