@@ -54,7 +54,7 @@ class ModelError(ValueError):
 
 @dataclass(frozen=True)
 class Arm:
-    """An elastic arm: the normalized MJCF (``xml``, without gravity) and its joints' data.
+    """An elastic arm: its MJCF text (``xml``, normalized when compiled) and its joints' data.
 
     Per-joint tuples (length n, joint order): stiffness K_J [Nm/rad], joint_damping D_J
     [Nms/rad], velocity_limit theta_dot_max [rad/s], deflection_limit phi_max [rad] (inf: none).
@@ -180,7 +180,7 @@ def from_string(text: str, source: str = "<string>", **overrides) -> Arm:
         else None
         for j in joints
     )
-    _normalize(spec, joints)
+    _normalize(spec)
     model0 = _compile(spec, source)
     if model0.nv != n:
         _fail(source, f"has {model0.nv} degrees of freedom but {n} hinge joints")
@@ -190,7 +190,7 @@ def from_string(text: str, source: str = "<string>", **overrides) -> Arm:
     return Arm(
         name=spec.modelname or Path(source).stem,
         source=source,
-        xml=spec.to_xml(),
+        xml=text,  # normalized when compiled: to_xml would round the file's numbers
         joints=names,
         home=tuple(float(x) for x in home),
         ranges=ranges,
@@ -220,12 +220,12 @@ def builtin(**overrides) -> Arm:
     return load(builtin_path(), **overrides)
 
 
-def _normalize(spec: mujoco.MjSpec, joints) -> None:
+def _normalize(spec: mujoco.MjSpec) -> None:
     """Replace the actuators by one torque motor per joint; dt, integrator, no contacts; no
     keyframes (their ctrl no longer fits); gravity off (``_compiled`` sets it)."""
     for element in list(spec.actuators) + list(spec.keys):
         spec.delete(element)
-    for j in joints:
+    for j in spec.joints:
         motor = spec.add_actuator()
         motor.name = f"{PREFIX}motor_{j.name}" if j.name else ""
         motor.target = j.name
@@ -251,6 +251,7 @@ def _compile(spec, source) -> mujoco.MjModel:
 @lru_cache(maxsize=16)
 def _compiled(xml: str, gravity: bool) -> mujoco.MjModel:
     spec = mujoco.MjSpec.from_string(xml)
+    _normalize(spec)
     if not gravity:
         return spec.compile()
     static = spec.compile().body_weldid == 0  # welded to the world: gravity does not act

@@ -293,3 +293,40 @@ def test_bad_joint_options_are_one_line_exit_2(args, option, double, tmp_path, c
     assert main(RUN + model + args + ["--engine", "native"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and option in err, err
+
+
+def _two_link_with(m1, m2, l1, c1, c2, i1, i2):
+    return f"""<mujoco><worldbody>
+    <body name="a"><joint name="s" axis="0 1 0"/>
+      <inertial pos="{c1!r} 0 0" mass="{m1!r}" diaginertia="{i1!r} {i1!r} {i1!r}"/>
+      <body name="b" pos="{l1!r} 0 0"><joint name="e" axis="0 1 0"/>
+        <inertial pos="{c2!r} 0 0" mass="{m2!r}" diaginertia="{i2!r} {i2!r} {i2!r}"/>
+      </body></body></worldbody>
+    <custom><numeric name="reachset_stiffness" data="100"/>
+    <numeric name="reachset_velocity_limit" data="2"/></custom></mujoco>"""
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_pos = st.floats(0.05, 5.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(_pos, _pos, _pos, _pos, _pos, st.floats(1e-3, 0.5), st.floats(1e-3, 0.5), st.floats(-3, 3))
+def test_any_two_link_arm_has_the_closed_form_mass_matrix(m1, m2, l1, c1, c2, i1, i2, q2):
+    """Over the class of 2-link planar arms (masses, lengths, centres of mass, inertias):
+    the loaded model's M(q) is the textbook closed form."""
+    arm = mjcf.from_string(_two_link_with(m1, m2, l1, c1, c2, i1, i2))
+    M = lwr4.mass_matrix(np.array([0.2, q2]), arm.model(False))
+    c = np.cos(q2)
+    expect = np.array(
+        [
+            [
+                i1 + i2 + m1 * c1**2 + m2 * (l1**2 + c2**2 + 2 * l1 * c2 * c),
+                i2 + m2 * (c2**2 + l1 * c2 * c),
+            ],
+            [i2 + m2 * (c2**2 + l1 * c2 * c), i2 + m2 * c2**2],
+        ]
+    )
+    assert np.allclose(M, expect, rtol=1e-10, atol=1e-12)
