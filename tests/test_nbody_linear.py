@@ -192,7 +192,7 @@ def test_product_law_gives_the_same_braking():
 
 
 @pytest.mark.parametrize("controller", ["decoupled", "decoupled-balanced"])
-@pytest.mark.parametrize("case", ["two_dof", "lwr4_home"])
+@pytest.mark.parametrize("case", ["two_dof", pytest.param("lwr4_home", marks=pytest.mark.slow)])
 def test_fast_step_brakes_like_the_reference(controller, case):
     """The fast control step (diagonal decoupling, closed-form deadbeat, root finding on the
     product law's switching function) against the reference step (general decoupling, LAPACK
