@@ -39,6 +39,14 @@ names. `reachset brake --controller`, the braking study (``study.controllers`` a
 default), the figures' colours and the benchmarks read the registry, so adding a controller is
 one registration. ``brake_command`` applies the safety check and clip below to every law.
 
+Cost of a step (``fast``, default True; docs/performance.md). The same step, cheaper: K is
+diagonal, so the decoupling scales M by 1/sqrt(K_i K_j) instead of a Cholesky factor and two
+triangular solves, and its eigenvectors are tracked from step to step by one cyclic Jacobi sweep
+(``decouple.decouple_tracked``, warm-started from ``BrakeState.basis``, which the engines set
+with ``tracked_state`` and update at every step) instead of an eigh; the deadbeat inputs come
+from Cramer's rule. The sampled-data layer's 12-step bisection is unchanged. ``fast=False`` is
+the reference step; the tests compare the two (braking within one control step).
+
 Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at every step
 (``Command.excess``, from the command before the final clip) and then enforced by a clip, so no
 command ever exceeds the limit, whatever the feedback returns (``Command.ratio``).
