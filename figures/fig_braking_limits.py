@@ -10,7 +10,8 @@ printed), with the ratio at activation for reference; (b) braking time of the br
 limits, braking time / lp_bound_limited. Diverged runs (NaN) are left out, runs not braked
 within the horizon count as inf. Colours come from the controller registry.
 
-``python -m figures.fig_braking_limits [FILE.nc]``
+A second row draws ``braking_limits_controllers.toml``'s output (the deflection-limited
+controllers) where it exists. ``python -m figures.fig_braking_limits [FILE.nc [FILE2.nc]]``
 """
 
 import sys
@@ -24,6 +25,7 @@ from figures.fig_braking_study import _flat, _quantiles, colors
 
 NAME = "fig_braking_limits"
 DEFAULT_DATA = Path(__file__).resolve().parent / "data" / "braking_limits.nc"
+DEFAULT_CONTROLLERS = DEFAULT_DATA.with_name("braking_limits_controllers.nc")
 
 
 def load(path):
@@ -130,17 +132,31 @@ def gaps(ax, ds):
     ax.grid(True, lw=0.3, alpha=0.5, which="both")
 
 
-def main(out_dir="figures", data=None):
-    ds = load(data or DEFAULT_DATA)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+def _row(axes, ds, title):
     ratios(axes[0], ds)
     axes[0].legend(fontsize=6.5, loc="upper right")
     times(axes[1], ds)
     gaps(axes[2], ds)
     n = ds.braking_time.isel(controller=0).size // ds.sizes["phi_max"]
+    axes[1].text(
+        0.5, 1.13, f"{title}: {n} random configurations and pushes per limit",
+        transform=axes[1].transAxes, ha="center", fontsize=9.5, weight="bold",
+    )  # fmt: skip
+
+
+def main(out_dir="figures", data=None, controllers_data=None):
+    """Row 1: the study of ``data`` (default figures/data/braking_limits.nc); row 2, if that
+    file exists: ``controllers_data`` (default figures/data/braking_limits_controllers.nc)."""
+    datasets = [(load(data or DEFAULT_DATA), "paper's law, balanced bounds, damping injection")]
+    second = Path(controllers_data) if controllers_data else DEFAULT_CONTROLLERS
+    if second.exists():
+        datasets.append((load(second), "the deflection-limited controllers"))
+    fig, axes = plt.subplots(len(datasets), 3, figsize=(15, 5.2 * len(datasets)), squeeze=False)
+    for row, (ds, title) in zip(axes, datasets, strict=True):
+        _row(row, ds, title)
     fig.suptitle(
-        f"Braking within joint deflection limits: LWR4-like arm, {n} random configurations and "
-        "pushes per limit, D = 0 (sweeps/examples/braking_limits.toml)",
+        "Braking within joint deflection limits: LWR4-like arm, K_J = 200 Nm/rad, D = 0 "
+        "(sweeps/examples/braking_limits*.toml)",
         fontsize=10,
     )
     fig.tight_layout()
@@ -148,4 +164,5 @@ def main(out_dir="figures", data=None):
 
 
 if __name__ == "__main__":
-    print(main(data=sys.argv[1] if len(sys.argv) > 1 else None))
+    print(main(data=sys.argv[1] if len(sys.argv) > 1 else None,
+               controllers_data=sys.argv[2] if len(sys.argv) > 2 else None))  # fmt: skip
