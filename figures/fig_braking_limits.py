@@ -7,8 +7,9 @@ Reads the output of ``reachset sweep sweeps/examples/braking_limits.toml`` (NetC
 from activation on (median, 25-75 % band, maximum; the share of runs past the limit is
 printed), with the ratio at activation for reference; (b) braking time of the braked runs
 (median, band) with the LP bounds without and within the limits; (c) gap to the LP within the
-limits, braking time / lp_bound_limited. Diverged runs (NaN) are left out, runs not braked
-within the horizon count as inf. Colours come from the controller registry.
+limits, braking time / lp_bound_limited (scenarios without an admissible braking within the
+limits, lp_bound_limited = inf and gap 0, are left out). Diverged runs (NaN) are left out, runs
+not braked within the horizon count as inf. Colours come from the controller registry.
 
 A second row draws ``braking_limits_controllers.toml``'s output (the deflection-limited
 controllers) where it exists. ``python -m figures.fig_braking_limits [FILE.nc [FILE2.nc]]``
@@ -115,7 +116,7 @@ def gaps(ax, ds):
     names = [str(c) for c in ds.controller.values]
     for off, c in zip(_offsets(len(names)), names, strict=True):
         g = _flat(ds.gap_limited.sel(controller=c), "phi_max")
-        q = np.array([_quantiles(v[~np.isnan(v)]) for v in g])
+        q = np.array([_quantiles(v[~np.isnan(v) & (v > 0)]) for v in g])  # 0: no bound (inf)
         xs = x * (1 + off)
         ax.plot(xs, np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan), "o-", color=palette.get(c))
         ax.fill_between(xs, q[:, 0], np.minimum(q[:, 2], 40.0), color=palette.get(c), alpha=0.15)

@@ -725,7 +725,14 @@ class BrakingStudy:
                     "inf: none within the horizon",
                 },
             ),
-            "gap_limited": (c, {"units": "1", "long_name": "braking_time / lp_bound_limited"}),
+            "gap_limited": (
+                c,
+                {
+                    "units": "1",
+                    "long_name": "braking_time / lp_bound_limited (0 where lp_bound_limited is "
+                    "inf: no admissible braking within the limits)",
+                },
+            ),
         }
 
     def attrs(self, spec: BrakingSpec) -> dict:
