@@ -83,8 +83,15 @@ def ratios(ax, ds):
     ax.grid(True, lw=0.3, alpha=0.5, which="both")
 
 
+def _horizon(ds) -> float:
+    import json
+
+    return float(json.loads(ds.attrs["parameters"])["scenarios"].get("horizon", 1.5))
+
+
 def times(ax, ds):
     x = ds.phi_max.values
+    horizon = _horizon(ds)
     palette = colors()
     names = [str(c) for c in ds.controller.values]
     for off, c in zip(_offsets(len(names)), names, strict=True):
@@ -92,7 +99,8 @@ def times(ax, ds):
         q = np.array([_quantiles(g[~np.isnan(g)]) for g in t])
         xs = x * (1 + off)
         ax.plot(xs, np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan), "o-", color=palette.get(c))
-        ax.fill_between(xs, q[:, 0], np.minimum(q[:, 2], 10.0), color=palette.get(c), alpha=0.15)
+        ax.fill_between(xs, q[:, 0], np.minimum(q[:, 2], horizon), color=palette.get(c), alpha=0.15)
+    ax.axhline(horizon, color=common.LIMIT, ls="--", lw=0.8)
     for name, label, style in (
         ("lp_bound", "LP bound (no limit)", "s--"),
         ("lp_bound_limited", "LP bound within the limits", "D-"),
@@ -101,11 +109,16 @@ def times(ax, ds):
         med = np.array([_quantiles(g[~np.isnan(g)])[1] for g in b])
         ax.plot(x, np.where(np.isfinite(med), med, np.nan), style, color="#d62728", label=label)
     ax.set_xscale("log")
+    ax.set_yscale("log")
     ax.set_xticks(x, [f"{v:g}" for v in x])
     ax.minorticks_off()
     ax.set_xlabel(r"deflection limit $\varphi_{max}$ [rad], all joints")
     ax.set_ylabel("braking time after activation [s]")
-    ax.set_title("(b) braking time: median, band 25-75 % (inf: not drawn)", fontsize=9)
+    ax.set_title(
+        "(b) braking time: median, band 25-75 % (dashed: horizon;\nnot braked within it: inf, "
+        "median not drawn)",
+        fontsize=9,
+    )
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(fontsize=7)
 

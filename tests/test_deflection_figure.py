@@ -1,6 +1,8 @@
 """figures/fig_braking_limits.py draws a study with a phi_max axis (both rows), from a small
 synthetic dataset of the study's layout (a drawing check; the numbers come from the study)."""
 
+import json
+
 import numpy as np
 import xarray as xr
 
@@ -31,6 +33,7 @@ def _dataset(controllers, rng):
             "replicate": np.arange(5),
             "controller": list(controllers),
         },
+        attrs={"parameters": json.dumps({"scenarios": {"horizon": 0.4}})},
     )
 
 
