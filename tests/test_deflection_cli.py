@@ -58,7 +58,7 @@ def test_ratio_is_the_recorded_deflection_over_the_limit(limits, tmp_path, capsy
     assert lim["runs_exceeding"] >= 1  # limits this small are exceeded by the push itself
 
 
-def test_without_limits_the_fields_are_null(capsys):
+def test_without_limits_the_fields_are_absent(capsys):
     assert main([*BASE, "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert s["max_deflection_ratio"] is None and s["deflection_limit"] is None
+    assert "max_deflection_ratio" not in s and "deflection_limit" not in s

@@ -430,11 +430,11 @@ def summary(met, limits=None) -> dict:
 
 
 def deflection_summary(status, limits) -> dict:
-    """The --phi-max fields of the --json record (null without --phi-max): the largest
+    """The --phi-max fields of the --json record (absent without --phi-max): the largest
     max_i,t |phi_i| / phi_max,i over the valid (not diverged) runs, over the whole run and
     from activation on, the runs past a limit (ratio > 1) in each, and every run's ratio."""
     if not limits:
-        return {"max_deflection_ratio": None, "deflection_limit": None}
+        return {}
     valid = np.asarray(status) != DIVERGED
     whole, braking = (np.asarray(limits[k], float) for k in ("run", "braking"))
     return {
