@@ -22,7 +22,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from figures import common
-from figures.fig_braking_study import _flat, _quantiles, colors
+from figures.fig_braking_study import _flat, colors
+from figures.fig_braking_study import _quantiles as _study_quantiles
 
 NAME = "fig_braking_limits"
 DEFAULT_DATA = Path(__file__).resolve().parent / "data" / "braking_limits.nc"
@@ -39,6 +40,13 @@ def load(path):
         )
     with xr.open_dataset(path) as ds:
         return ds.load()
+
+
+def _quantiles(x, qs=(0.25, 0.5, 0.75)):
+    """The braking study's quantiles (inf as the slowest value), with a quantile interpolated
+    between a finite value and inf reported as inf, not as a huge finite number."""
+    q = _study_quantiles(x, qs)
+    return np.where(q > 1e300, np.inf, q)
 
 
 def _offsets(n, width=0.06):
