@@ -27,8 +27,9 @@ the arm brakes and |phi_i| <= phi_max,i at all times, |u_i| <= u_max,i. A mode o
 no plan; the law then returns the unconstrained law saturated at the limit (its fallback), and
 the limit can be exceeded. Sampling adds an O(dt^2) overshoot where a plan enters a boundary arc.
 
-Cost: brake_feedback_limited is two time-optimal solves per mode and step, about 3e3 times the
-closed-form law of "decoupled"; the injected ``feedback`` of ``brake_command`` is not used.
+Cost: brake_feedback_limited is two time-optimal solves per mode and step (~3e-4 s of CPU per
+call against ~1e-7 s for the closed-form law of "decoupled"); the injected ``feedback`` of
+``brake_command`` is not used.
 Without ``phi_max`` the limits are the model's valid range ``lwr4.PHI_MAX`` for every joint.
 """
 
