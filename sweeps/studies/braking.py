@@ -11,7 +11,10 @@ and the coupled linearized optimum (``nbody.lp_bound``) is computed from the sta
 activation. Axes: stiffness K_J [Nm/rad, all joints], velocity_limit_scale (x the LWR4 limits)
 and joint_damping D_J [Nms/rad], each a number, list or range (``sweeps.engine.config.axis``),
 combined by product or zip; every cell holds ``scenarios.per_cell`` replicates, so the dims are
-(*axes, "replicate").
+(*axes, "replicate"). A fourth axis, phi_max [rad, all joints, in (0, lwr4.PHI_MAX]] (issue 16,
+docs/nbody.md), sets the joint deflection limits: the "decoupled-limited" controllers use them,
+every run then records every step and reports max_deflection_ratio (from activation on), and
+the LP is also solved within the limits (lp_bound_limited, gap_limited).
 
 Braking time (``nbody.braking_metrics.braking_time``): the first time after activation from
 which max_i |qdot_i| and max_i |phi_i| stay below 1 % of their peaks. Here the peaks are those
