@@ -7,7 +7,9 @@ the step-stability limit and the valid range), ``scenario`` (the types of a run)
 ``simulate`` (batched MJX), ``native`` (the C-engine twin), ``braking_metrics`` (braking time,
 run status and the other per-run metrics); for the braking study
 (issue 7) ``damping`` (the damping-injection baseline), ``lp_bound`` (the coupled linearized
-optimum, an exact-ZOH LP) and ``decoupled_time`` (the decoupled problem's own optimum).
+optimum, an exact-ZOH LP) and ``decoupled_time`` (the decoupled problem's own optimum); for
+braking within joint deflection limits (issue 16, docs/nbody.md) ``controller_limited``
+("decoupled-limited", registered on import) and ``lp_bound.braking_bound_limited``.
 
 The 1-DOF braking law is injected (``feedback(v, p, sqrt_esl, damping) -> s``); the product law is
 ``reachset.feedback.brake_feedback``. Importing nbody enables float64, as importing reachset
