@@ -400,4 +400,6 @@ def test_limits_study_ratios_and_the_limited_bound():
     assert np.all(ratio[2:, 1][generous[2:]] <= 1.0 + 1e-2)
     lim, free = out["lp_bound_limited"], out["lp_bound"]
     assert np.all(lim[np.isfinite(lim)] >= free[np.isfinite(lim)])
-    np.testing.assert_allclose(out["gap_limited"], out["braking_time"] / lim[:, None])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expected = out["braking_time"] / lim[:, None]
+    np.testing.assert_allclose(out["gap_limited"], expected)
