@@ -7,10 +7,12 @@ Reads the output of ``reachset sweep sweeps/examples/braking_limits.toml`` (NetC
 from activation on (median, 25-75 % band, maximum; the share of runs past the limit is
 printed), with the ratio at activation for reference; (b) braking time of the braked runs
 (median, band) with the LP bounds without and within the limits; (c) gap to the LP within the
-limits, braking time / lp_bound_limited. Diverged runs (NaN) are left out, runs not braked
-within the horizon count as inf. Colours come from the controller registry.
+limits, braking time / lp_bound_limited (scenarios without an admissible braking within the
+limits, lp_bound_limited = inf and gap 0, are left out). Diverged runs (NaN) are left out, runs
+not braked within the horizon count as inf. Colours come from the controller registry.
 
-``python -m figures.fig_braking_limits [FILE.nc]``
+A second row draws ``braking_limits_controllers.toml``'s output (the deflection-limited
+controllers) where it exists. ``python -m figures.fig_braking_limits [FILE.nc [FILE2.nc]]``
 """
 
 import sys
@@ -20,10 +22,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from figures import common
-from figures.fig_braking_study import _flat, _quantiles, colors
+from figures.fig_braking_study import _flat, colors
+from figures.fig_braking_study import _quantiles as _study_quantiles
 
 NAME = "fig_braking_limits"
 DEFAULT_DATA = Path(__file__).resolve().parent / "data" / "braking_limits.nc"
+DEFAULT_CONTROLLERS = DEFAULT_DATA.with_name("braking_limits_controllers.nc")
 
 
 def load(path):
@@ -36,6 +40,13 @@ def load(path):
         )
     with xr.open_dataset(path) as ds:
         return ds.load()
+
+
+def _quantiles(x, qs=(0.25, 0.5, 0.75)):
+    """The braking study's quantiles (inf as the slowest value), with a quantile interpolated
+    between a finite value and inf reported as inf, not as a huge finite number."""
+    q = _study_quantiles(x, qs)
+    return np.where(q > 1e300, np.inf, q)
 
 
 def _offsets(n, width=0.06):
@@ -80,8 +91,15 @@ def ratios(ax, ds):
     ax.grid(True, lw=0.3, alpha=0.5, which="both")
 
 
+def _horizon(ds) -> float:
+    import json
+
+    return float(json.loads(ds.attrs["parameters"])["scenarios"].get("horizon", 1.5))
+
+
 def times(ax, ds):
     x = ds.phi_max.values
+    horizon = _horizon(ds)
     palette = colors()
     names = [str(c) for c in ds.controller.values]
     for off, c in zip(_offsets(len(names)), names, strict=True):
@@ -89,7 +107,8 @@ def times(ax, ds):
         q = np.array([_quantiles(g[~np.isnan(g)]) for g in t])
         xs = x * (1 + off)
         ax.plot(xs, np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan), "o-", color=palette.get(c))
-        ax.fill_between(xs, q[:, 0], np.minimum(q[:, 2], 10.0), color=palette.get(c), alpha=0.15)
+        ax.fill_between(xs, q[:, 0], np.minimum(q[:, 2], horizon), color=palette.get(c), alpha=0.15)
+    ax.axhline(horizon, color=common.LIMIT, ls="--", lw=0.8)
     for name, label, style in (
         ("lp_bound", "LP bound (no limit)", "s--"),
         ("lp_bound_limited", "LP bound within the limits", "D-"),
@@ -98,11 +117,16 @@ def times(ax, ds):
         med = np.array([_quantiles(g[~np.isnan(g)])[1] for g in b])
         ax.plot(x, np.where(np.isfinite(med), med, np.nan), style, color="#d62728", label=label)
     ax.set_xscale("log")
+    ax.set_yscale("log")
     ax.set_xticks(x, [f"{v:g}" for v in x])
     ax.minorticks_off()
     ax.set_xlabel(r"deflection limit $\varphi_{max}$ [rad], all joints")
     ax.set_ylabel("braking time after activation [s]")
-    ax.set_title("(b) braking time: median, band 25-75 % (inf: not drawn)", fontsize=9)
+    ax.set_title(
+        "(b) braking time: median, band 25-75 % (dashed: horizon;\nnot braked within it: inf, "
+        "median not drawn)",
+        fontsize=9,
+    )
     ax.grid(True, lw=0.3, alpha=0.5)
     ax.legend(fontsize=7)
 
@@ -113,7 +137,7 @@ def gaps(ax, ds):
     names = [str(c) for c in ds.controller.values]
     for off, c in zip(_offsets(len(names)), names, strict=True):
         g = _flat(ds.gap_limited.sel(controller=c), "phi_max")
-        q = np.array([_quantiles(v[~np.isnan(v)]) for v in g])
+        q = np.array([_quantiles(v[~np.isnan(v) & (v > 0)]) for v in g])  # 0: no bound (inf)
         xs = x * (1 + off)
         ax.plot(xs, np.where(np.isfinite(q[:, 1]), q[:, 1], np.nan), "o-", color=palette.get(c))
         ax.fill_between(xs, q[:, 0], np.minimum(q[:, 2], 40.0), color=palette.get(c), alpha=0.15)
@@ -130,17 +154,31 @@ def gaps(ax, ds):
     ax.grid(True, lw=0.3, alpha=0.5, which="both")
 
 
-def main(out_dir="figures", data=None):
-    ds = load(data or DEFAULT_DATA)
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+def _row(axes, ds, title):
     ratios(axes[0], ds)
     axes[0].legend(fontsize=6.5, loc="upper right")
     times(axes[1], ds)
     gaps(axes[2], ds)
     n = ds.braking_time.isel(controller=0).size // ds.sizes["phi_max"]
+    axes[1].text(
+        0.5, 1.13, f"{title}: {n} random configurations and pushes per limit",
+        transform=axes[1].transAxes, ha="center", fontsize=9.5, weight="bold",
+    )  # fmt: skip
+
+
+def main(out_dir="figures", data=None, controllers_data=None):
+    """Row 1: the study of ``data`` (default figures/data/braking_limits.nc); row 2, if that
+    file exists: ``controllers_data`` (default figures/data/braking_limits_controllers.nc)."""
+    datasets = [(load(data or DEFAULT_DATA), "paper's law, balanced bounds, damping injection")]
+    second = Path(controllers_data) if controllers_data else DEFAULT_CONTROLLERS
+    if second.exists():
+        datasets.append((load(second), "the deflection-limited controllers"))
+    fig, axes = plt.subplots(len(datasets), 3, figsize=(15, 5.2 * len(datasets)), squeeze=False)
+    for row, (ds, title) in zip(axes, datasets, strict=True):
+        _row(row, ds, title)
     fig.suptitle(
-        f"Braking within joint deflection limits: LWR4-like arm, {n} random configurations and "
-        "pushes per limit, D = 0 (sweeps/examples/braking_limits.toml)",
+        "Braking within joint deflection limits: LWR4-like arm, K_J = 200 Nm/rad, D = 0 "
+        "(sweeps/examples/braking_limits*.toml)",
         fontsize=10,
     )
     fig.tight_layout()
@@ -148,4 +186,5 @@ def main(out_dir="figures", data=None):
 
 
 if __name__ == "__main__":
-    print(main(data=sys.argv[1] if len(sys.argv) > 1 else None))
+    print(main(data=sys.argv[1] if len(sys.argv) > 1 else None,
+               controllers_data=sys.argv[2] if len(sys.argv) > 2 else None))  # fmt: skip
