@@ -237,12 +237,20 @@ def _piece(w: _Walker) -> Pieces:
     return Pieces(w.t, w.v, w.p, w.s, w.kind)
 
 
-def rollout_pieces(seq: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_PIECES) -> Pieces:
+def rollout_pieces(
+    seq: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_PIECES, start=None
+) -> Pieces:
     """Exact pieces of one rollout from the origin up to `horizon` (n_pieces + 1 pieces).
 
     Each step is one event window: up to the next switch, segment end, extremum of p, horizon
     or contact with |p| = A (boundary arcs: Sec. III-A-3 for R, III-B-3 for B). A rollout that
     needs more windows than n_pieces ends early (END), which only loses coverage.
+
+    start = (t, v, p) on the limit |p| = A with |v| <= 1 instead starts the rollout at time t
+    with a ride there (segment 0: the fraction seq.ride[0] of the admissible ride, then
+    segment 1 as usual; s0 is the input that leaves the limit after it is kept or flipped as
+    after a contact, i.e. pass the opposite of the leaving input). Used for rides that start
+    at a corner |v| = 1 reached tangentially (`reachset.extremals`).
     """
     zero = jnp.zeros_like(jnp.asarray(sqrt_esl, float))
     w0 = _Walker(
@@ -256,6 +264,16 @@ def rollout_pieces(seq: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_
         seg_left=seq.length[0] + zero,
         ride_left=zero,
     )
+    if start is not None:
+        t_s, v_s, p_s = (jnp.asarray(x, float) + zero for x in start)
+        max_ride = (1.0 - seq.direction * jnp.sign(p_s) * v_s) / sqrt_esl
+        w0 = w0._replace(
+            t=t_s,
+            v=v_s,
+            p=p_s,
+            kind=jnp.where(jnp.isfinite(t_s), Kind.RIDE, Kind.END),
+            ride_left=seq.ride[0] * jnp.maximum(max_ride, 0.0),
+        )
 
     def step(w, _):
         bang = _bang_step(w, seq, sqrt_esl, damping, horizon)

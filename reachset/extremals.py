@@ -1,0 +1,503 @@
+"""Rasters of R and B and their minimum-time fields from dense families of Pontryagin extremals.
+
+For the linear dynamics (8) with |s| <= 1 and the slab |p| <= A, the set R_t reachable from
+rest within time t, and the set B_t brakable to rest within t, are convex (a convex combination
+of admissible inputs is admissible) and nested (the joint may wait at the origin). So the
+minimum-time field T(x) = min{t : x in R_t} has convex sublevel sets, and it is known
+everywhere once every R_t is known. This module computes it in three steps:
+
+1. **Extremals.** On a free arc the maximum principle gives s = sign(sigma) with the switching
+   function sigma(t) = lambda(t) . (2D, 1), a damped sine whose zeros are pi/wd apart (eq. 17).
+   The initial costate angle theta therefore fixes the first input s0 = +-1 and the first
+   switch tau0 in [0, pi/wd); every later arc lasts pi/wd (`extremal_sequences`, family
+   "bang"). Once the deflection limit binds, the constrained extremals ride the limit
+   (u = qdot, s = v, Sec. III-A-3 / III-B-3) and leave it where sigma vanishes again: after a
+   ride of any fraction of the admissible ride, with the opposite input and pi/wd arcs
+   (family "leave"), or at the corner |v| = 1 (x_ch), keeping the input for any tau in
+   [0, pi/wd] (family "push"). These are the structures of the time-optimal solutions
+   (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
+   in time for R and backward in time for B (`reachset.rollouts.rollout_pieces`).
+2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
+   ended is its last state, which lies in every later R_t). The samples up to t_j lie in
+   R_{t_j}, so their convex hull does too. The hull is kept as its support function on K
+   directions, h_j(c) = max c . x, in coordinates scaled by the raster extent (cumulative
+   max over j, since R_t grows).
+3. **Raster.** A cell centre x lies in the level set j iff c . x <= h_j(c) for every c. Along
+   a row of cells this is an interval whose ends move monotonically with j; the first level
+   containing x, interpolated linearly between levels, is its time. The same along the
+   column; the field is the smaller of the two estimates (both lie between the times of the
+   last level that misses x and the first that contains it, and the one across the level
+   curves is the sharp one).
+
+Coverage is by construction: every cell inside the hull of the final level gets a time, and
+no sampling density is needed inside the sets, only along their boundaries (where the hull's
+chords err quadratically in the spacing of the extremals). The times are exact up to the
+hull's chords, the K-gon and the interpolation between levels; tests/test_extremals.py checks
+them against `reachset.time_optimal` and the LP minimum times, and the sets against the exact
+polygons. Normalized units throughout (docs/theory.md, "Extremal rasters").
+"""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+
+from reachset.flow import first_zero, flow, oscillator
+from reachset.rollouts import (
+    RolloutRaster,
+    Sequence,
+    default_extent,
+    default_horizon,
+    half_period,
+    rollout_pieces,
+    state_at,
+)
+
+N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
+N_DIRECTIONS = 128  # support directions of the level sets (K-gon error ~ (pi/K)^2/2 r)
+N_LEVELS = 256  # time levels t_j
+N_BANG = 512  # bang-bang extremals per input sign s0 (first switch tau0)
+N_FIRST = 32  # first switches of the ride families, per sign
+N_RIDE = 12  # ride fractions / push durations of the ride families
+
+
+# --- step 1: the extremal families ------------------------------------------------------------
+
+
+def _stratified(n: int):
+    """n points (i + 1/2) / n in (0, 1)."""
+    return (jnp.arange(n) + 0.5) / n
+
+
+def _sequences(s0, tau0, ride, keep, push, h, direction, n_segments: int) -> Sequence:
+    """Batched `Sequence`s: segment 0 has first arc tau0 and pi/wd arcs, rides the fraction
+    `ride` of the admissible ride at its first contact; segment 1 leaves (keep False, first
+    arc pi/wd) or pushes (keep True, first arc `push`); later contacts are left at once."""
+    n = s0.shape[0]
+    seg = jnp.arange(n_segments)[None, :]
+    first = jnp.where(seg == 0, tau0[:, None], h)
+    first = jnp.where((seg == 1) & keep[:, None], push[:, None], first)
+    return Sequence(
+        s0=s0,
+        first=first,
+        period=jnp.full((n, n_segments), h),
+        length=jnp.full((n, n_segments), jnp.inf),
+        ride=jnp.where(seg == 0, ride[:, None], 0.0),
+        keep=(seg == 1) & keep[:, None],
+        direction=jnp.full((n,), direction),
+        offset=jnp.zeros((n,)),
+    )
+
+
+def costate_switch(theta, damping):
+    """(s0, tau0) of the extremal with initial costate angle theta (lambda = (cos, sin)):
+    s0 = sign(sigma(0)) and tau0 = the first zero of sigma(t) = lambda(t) . (2D, 1), where the
+    costate solves lambda' = -A^T lambda. sigma solves the time-reversed oscillator of eq. (17):
+    sigma'' - 2D sigma' + sigma = 0 (its zeros are pi/wd apart)."""
+    lv, lp = jnp.cos(theta), jnp.sin(theta)
+    d = jnp.asarray(damping, float)
+    sigma0 = 2.0 * d * lv + lp
+    # lambda' = -A^T lambda with A = [[-2D, 1], [-1, 0]]: (lv', lp') = (2D lv + lp, -lv)
+    dsigma0 = 2.0 * d * (2.0 * d * lv + lp) - lv
+    wd = jnp.sqrt(1.0 - d * d)
+    # sigma = R e^{Dt} cos(wd t - psi): the first zero after t = 0
+    psi = jnp.arctan2((dsigma0 - d * sigma0) / wd, sigma0)
+    phase = jnp.mod(psi + 0.5 * jnp.pi, jnp.pi)
+    return jnp.where(sigma0 >= 0.0, 1.0, -1.0), phase / wd
+
+
+def bang_sequences(damping, direction: float, n_bang: int = N_BANG, n_segments=N_SEGMENTS):
+    """Family "bang": 2 n_bang extremals, tau0 stratified over [0, pi/wd) for s0 = +1 then
+    -1 (the initial costate angle, `costate_switch`); a contact is left at once."""
+    h = half_period(jnp.asarray(damping, float))
+    tau = jnp.tile(_stratified(n_bang) * h, 2)
+    s0 = jnp.repeat(jnp.array([1.0, -1.0]), n_bang)
+    off = jnp.zeros(2 * n_bang)
+    return _sequences(s0, tau, off, off.astype(bool), off, h, direction, n_segments)
+
+
+def contact_switches(seqs: Sequence, pieces, n_first: int, n_bang: int):
+    """First switches for the ride families, (2, n_first) for s0 = +1, -1: spread over the
+    bang extremals whose first contact with the limit admits a ride (|v| <= 1 there; the
+    others end at it), each admissible tau0 refined to a sub-grid of its spacing. Where the
+    window is narrow (backward at high damping: the reversed flow expands, so few tau0
+    arrive with |v| <= 1) this is what puts the ride families on it. Where none admits a
+    ride, the whole range is used."""
+    h = seqs.period[0, 0]
+    spacing = h / n_bang
+    ride = jnp.any(pieces.kind == 1, axis=1).reshape(2, n_bang)  # Kind.RIDE
+    tau = seqs.first[:, 0].reshape(2, n_bang)
+    n_ok = jnp.sum(ride, axis=1, keepdims=True)
+    ok_sorted = jnp.sort(jnp.where(ride, tau, jnp.inf), axis=1)
+    none = n_ok == 0
+    n_use = jnp.where(none, n_bang, n_ok)
+    table = jnp.where(none, tau, ok_sorted)
+    f = _stratified(n_first)[None, :] * n_use - 0.5
+    k = jnp.clip(jnp.round(f), 0, n_use - 1).astype(jnp.int32)
+    picked = jnp.take_along_axis(table, k, axis=1) + (f - k) * spacing
+    return jnp.clip(picked, 0.0, h)
+
+
+def ride_sequences(
+    tau_first, damping, direction: float, n_ride: int = N_RIDE, n_segments=N_SEGMENTS
+):
+    """Families "leave" and "push" from first switches tau_first (2, n_first), s0 = +1, -1:
+    leave: ride the fraction k / n_ride (k = 1..n_ride) of the admissible ride, leave with
+      the opposite input, pi/wd arcs;
+    push: ride to the corner |v| = 1, keep the input for (k + 1/2) / n_ride pi/wd, then
+      pi/wd arcs. 4 n_first n_ride extremals."""
+    h = half_period(jnp.asarray(damping, float))
+    n_first = tau_first.shape[1]
+    s0 = jnp.repeat(jnp.array([1.0, -1.0]), n_first * n_ride)
+    tau = jnp.repeat(tau_first.reshape(-1), n_ride)
+    frac = jnp.tile(jnp.arange(1, n_ride + 1) / n_ride, 2 * n_first)
+    n = s0.shape[0]
+    leave = _sequences(s0, tau, frac, jnp.zeros(n, bool), jnp.zeros(n), h, direction, n_segments)
+    push = _sequences(
+        s0, tau, jnp.ones(n), jnp.ones(n, bool), (frac - 0.5 / n_ride) * h, h, direction, n_segments
+    )
+    return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), leave, push)
+
+
+def _tangent_gap(tau0, s1, sqrt_esl, damping, direction):
+    """Two arcs from the origin, -s1 for tau0 then s1: (p + A at the first extremum of p on
+    the second arc, time of that extremum, the first arc stays inside |p| <= A and the
+    extremum is a minimum). The extremum has v = s1, so a zero is a tangential arrival at
+    the corner (s1, -A)."""
+    dd = direction * damping
+    v1, p1 = flow(0.0, 0.0, -s1, direction * tau0, damping)
+    dp0 = direction * (s1 - v1)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p1, dd)
+    p_e = oscillator(p1, dp0, t_e, dd)
+    # the first arc from rest: its deflection extremum (if before tau0) must stay inside
+    dq0 = -direction * s1
+    t_1 = first_zero(dq0, -2.0 * dd * dq0, dd)
+    peak = jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd))
+    return p_e + sqrt_esl, tau0 + t_e, (peak <= sqrt_esl) & (p_e < 0.0)
+
+
+def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bisect: int = 60):
+    """Entry corner (v_c, p_c = -A) of the rides (the end |v| = 1 of the limit from which a
+    ride moves inward; the p = +A corner is its point mirror) and the time t_c of the
+    two-arc extremal that arrives there tangentially (first root in tau0 over a half period,
+    by bisection); t_c = inf where none exists. At high damping backward (B) this is the
+    only way onto the limit with |v| <= 1: every transversal contact of the expanding
+    reversed flow has |v| > 1, where no input holds the limit."""
+    h = half_period(damping)
+    # on p = -A a ride moves v at the rate -direction * A: it starts at v_c
+    v_c = jnp.where(direction > 0, 1.0, -1.0)
+    grid = _stratified(n_grid) * h
+    gap, _, ok = _tangent_gap(grid, v_c, sqrt_esl, damping, direction)
+    change = ((gap[:-1] < 0.0) != (gap[1:] < 0.0)) & ok[:-1] & ok[1:]
+    i = jnp.argmax(change)
+
+    def below(tau):
+        return _tangent_gap(tau, v_c, sqrt_esl, damping, direction)[0] < 0.0
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        same = below(mid) == below(lo)
+        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, (grid[i], grid[i + 1]))
+    _, t_c, _ = _tangent_gap(0.5 * (lo + hi), v_c, sqrt_esl, damping, direction)
+    return v_c, -sqrt_esl, jnp.where(jnp.any(change), t_c, jnp.inf)
+
+
+def corner_sequences(damping, direction: float, n_ride: int = N_RIDE, n_segments=N_SEGMENTS):
+    """Rides that start at the entry corner (`corner_arrival`) of p = -A, 2 n_ride of them:
+    ride the fraction k / n_ride and leave, or ride to the far corner and keep the input
+    for (k + 1/2) / n_ride pi/wd. s0 is the opposite of the leaving input (see
+    `rollouts.rollout_pieces`, start); the p = +A mirror flips s0."""
+    h = half_period(jnp.asarray(damping, float))
+    frac = jnp.arange(1, n_ride + 1) / n_ride
+    s_leave = direction * 1.0  # leaving p = -A inward: direction * (s - v) > 0 with |v| < 1
+    s0 = jnp.full((2 * n_ride,), -s_leave)
+    ride = jnp.concatenate([frac, jnp.ones(n_ride)])
+    keep = jnp.concatenate([jnp.zeros(n_ride, bool), jnp.ones(n_ride, bool)])
+    push = jnp.concatenate([jnp.zeros(n_ride), (frac - 0.5 / n_ride) * h])
+    seqs = _sequences(s0, jnp.zeros(2 * n_ride), ride, keep, push, h, direction, n_segments)
+    # segment 0 is the ride itself: the leaving arc is segment 1's first arc
+    return seqs
+
+
+def n_extremals(n_bang: int = N_BANG, n_first: int = N_FIRST, n_ride: int = N_RIDE) -> int:
+    """Extremals per direction (R or B)."""
+    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride
+
+
+def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_pieces: int):
+    """Exact pieces of all extremals of one direction (bang, then leave and push)."""
+    n_bang, n_first, n_ride = sizes
+    bang = bang_sequences(damping, direction, n_bang)
+    p_bang = _pieces(bang, sqrt_esl, damping, horizon, n_pieces)
+    tau = contact_switches(bang, p_bang, n_first, n_bang)
+    rides = ride_sequences(tau, damping, direction, n_ride)
+    p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
+    v_c, p_c, t_c = corner_arrival(sqrt_esl, damping, direction)
+    corner = corner_sequences(damping, direction, n_ride)
+    p_corner = [
+        jax.vmap(
+            lambda q, m=m: rollout_pieces(
+                q._replace(s0=m * q.s0),
+                sqrt_esl,
+                damping,
+                horizon,
+                n_pieces,
+                (t_c, m * v_c, m * p_c),
+            )
+        )(corner)
+        for m in (1.0, -1.0)
+    ]
+    return jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
+
+
+def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
+    """Event windows an extremal needs up to the horizon (static size for `rollout_pieces`):
+    two per half period (switch and extremum of p), two per contact, rounded up to a power of
+    two so that few sizes get compiled."""
+    h = float(half_period(damping))
+    horizon = float(default_horizon(sqrt_esl, damping)) if horizon is None else float(horizon)
+    need = 2 * math.ceil(horizon / h) + 2 * n_segments + 4
+    return 1 << max(5, math.ceil(math.log2(need)))
+
+
+# --- step 2: level sets as support functions --------------------------------------------------
+
+
+def directions(n: int = N_DIRECTIONS):
+    """n unit vectors at angles 2 pi k / n (n a multiple of 4, so the axes are among them:
+    the flat edges p = +-A of the sets are then exact sides of the K-gon)."""
+    ang = jnp.arange(n) * (2.0 * jnp.pi / n)
+    c, s = jnp.cos(ang), jnp.sin(ang)
+    axis = jnp.arange(n) % (n // 4) == 0
+    return jnp.stack([jnp.where(axis, jnp.round(c), c), jnp.where(axis, jnp.round(s), s)], 1)
+
+
+def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
+    return jax.vmap(lambda s: rollout_pieces(s, sqrt_esl, damping, horizon, n_pieces))(seqs)
+
+
+def _states(pieces, direction, t, sqrt_esl, damping):
+    """(v, p) of every extremal at time t (its last state if it ended before t)."""
+
+    def one(pc):
+        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, sqrt_esl, damping)
+        # before a rollout starts (the corner rides start at t_c > 0): the origin
+        early = t < pc.t0[0]
+        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
+
+    return jax.vmap(one)(pieces)
+
+
+def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs):
+    """h[j, k] = max over extremals and times <= t_j of dirs[k] . (v / scale_v, p / scale_p)
+    (the support function of the level set j's hull, cumulated: the sets grow)."""
+
+    def level(h, t):
+        v, p = _states(pieces, direction, t, sqrt_esl, damping)
+        u, q = v / scale[0], p / scale[1]
+        h = jnp.maximum(h, jnp.max(u[:, None] * dirs[:, 0] + q[:, None] * dirs[:, 1], axis=0))
+        return h, h
+
+    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), t_levels)[1]
+
+
+# --- step 3: raster ---------------------------------------------------------------------------
+
+
+def kgon(h, dirs):
+    """Vertices of the K-gon {x : dirs[k] . x <= h[k]} in CCW order: vertex k is where the
+    lines k and k + 1 meet (h is a support function, so every line touches the set)."""
+    c2, h2 = jnp.roll(dirs, -1, axis=0), jnp.roll(h, -1)
+    det = dirs[:, 0] * c2[:, 1] - dirs[:, 1] * c2[:, 0]
+    x = (h * c2[:, 1] - h2 * dirs[:, 1]) / det
+    y = (dirs[:, 0] * h2 - c2[:, 0] * h) / det
+    return jnp.stack([x, y], axis=1)
+
+
+def _chain(x, xp, fp):
+    """Piecewise-linear chain through (xp, fp), xp non-decreasing, at x (inside its range)."""
+    i = jnp.clip(jnp.searchsorted(xp, x, side="right"), 1, xp.shape[0] - 1)
+    x0, x1 = xp[i - 1], xp[i]
+    w = jnp.clip((x - x0) / jnp.where(x1 > x0, x1 - x0, 1.0), 0.0, 1.0)
+    return fp[i - 1] + w * (fp[i] - fp[i - 1])
+
+
+def _line_bounds(h, dirs, axis: int, other):
+    """Ends (lo, hi) of the level sets on the lines where coordinate 1 - axis equals `other`
+    (n_lines,), per level, shape (n_levels, n_lines) each; lo = inf, hi = -inf where a line
+    misses the set. The two chains of the K-gon between its extreme vertices along the lines'
+    normal are graphs over `other`."""
+    k = dirs.shape[0]
+    q = k // 4
+    # axis 0 (rows, lines of constant p): right chain = vertices from the bottom line (3K/4)
+    # to the top line (K/4), left chain = the others reversed; axis 1 (columns): the top
+    # chain = vertices 0..K/2 - 1 reversed (u increasing), bottom = K/2..K - 1
+    if axis == 0:
+        hi_idx = jnp.concatenate([jnp.arange(3 * q, k), jnp.arange(0, q)])
+        lo_idx = jnp.arange(q, 3 * q)[::-1]
+    else:
+        hi_idx = jnp.arange(0, 2 * q)[::-1]
+        lo_idx = jnp.arange(2 * q, k)
+
+    def level(hj):
+        verts = kgon(hj, dirs)
+        a_, b_ = verts[:, axis], verts[:, 1 - axis]
+        hi = _chain(other, b_[hi_idx], a_[hi_idx])
+        lo = _chain(other, b_[lo_idx], a_[lo_idx])
+        # extent along the lines' normal: the support values of the two axis directions
+        b_max = hj[q] if axis == 0 else hj[0]
+        b_min = -(hj[3 * q] if axis == 0 else hj[2 * q])
+        miss = (other > b_max) | (other < b_min)
+        return jnp.where(miss, jnp.inf, lo), jnp.where(miss, -jnp.inf, hi)
+
+    return jax.vmap(level)(h)
+
+
+def _first_level(x, ends, t_levels):
+    """Time at which the non-decreasing ends (n_levels,) first reach x, linear between levels
+    (t_0 where level 0 already does, +inf where none does)."""
+    j = jnp.searchsorted(ends, x, side="left")
+    jc = jnp.clip(j, 1, ends.shape[0] - 1)
+    e0, e1 = ends[jc - 1], ends[jc]
+    # a level whose set misses the line has ends -inf: take the next level's time there
+    frac = jnp.where(
+        jnp.isfinite(e0), jnp.clip((x - e0) / jnp.where(e1 > e0, e1 - e0, 1.0), 0.0, 1.0), 1.0
+    )
+    t = t_levels[jc - 1] + frac * (t_levels[jc] - t_levels[jc - 1])
+    return jnp.where(j == 0, t_levels[0], jnp.where(j >= ends.shape[0], jnp.inf, t))
+
+
+def _field_along(h, dirs, t_levels, centres_a, centres_b, axis: int):
+    """Times on cell centres (a along `axis`, lines at b) from the line intervals; shape
+    (n_b, n_a)."""
+    lo, hi = _line_bounds(h, dirs, axis, centres_b)
+
+    def line(lo_l, hi_l):
+        return jnp.maximum(
+            _first_level(centres_a, hi_l, t_levels), _first_level(-centres_a, -lo_l, t_levels)
+        )
+
+    return jax.vmap(line, in_axes=(1, 1))(lo, hi)
+
+
+def time_field(h, dirs, t_levels, u_centres, q_centres):
+    """Minimum-time field on cell centres (scaled coordinates), index [i_v, i_p]; inf outside
+    the final level set. The smaller of the row and column estimates (see module doc)."""
+    rows = _field_along(h, dirs, t_levels, u_centres, q_centres, 0).T
+    cols = _field_along(h, dirs, t_levels, q_centres, u_centres, 1)
+    return jnp.minimum(rows, cols)
+
+
+def _extremal_raster(
+    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces
+):
+    a = jnp.asarray(sqrt_esl, float)
+    d = jnp.asarray(damping, float)
+    lo, width = -half_width, 2.0 * half_width / jnp.array(n_cells, float)
+    edges = [lo[i] + width[i] * jnp.arange(n_cells[i] + 1) for i in range(2)]
+    centres = [0.5 * (e[1:] + e[:-1]) / half_width[i] for i, e in enumerate(edges)]
+    t_levels = jnp.linspace(0.0, horizon, n_levels)
+    dirs = directions(n_dirs)
+    fields = []
+    for direction in (1.0, -1.0):
+        pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
+        h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
+        fields.append(time_field(h, dirs, t_levels, *centres))
+    reach, brake = fields
+    return RolloutRaster(
+        edges[0],
+        edges[1],
+        jnp.isfinite(reach),
+        jnp.isfinite(brake),
+        jnp.where(jnp.isfinite(reach), reach, jnp.nan),
+        jnp.where(jnp.isfinite(brake), brake, jnp.nan),
+        a,
+        d,
+        horizon,
+    )
+
+
+_STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces")
+_extremal_raster_jit = jax.jit(_extremal_raster, static_argnames=_STATIC)
+
+
+def extremal_raster_fn(
+    n_cells: tuple[int, int] = (256, 256),
+    n_levels: int = N_LEVELS,
+    n_dirs: int = N_DIRECTIONS,
+    sizes: tuple[int, int, int] = (N_BANG, N_FIRST, N_RIDE),
+    n_pieces: int = 64,
+):
+    """The pure raster function of traced (sqrt_esl, damping, horizon, half_width) for fixed
+    sizes, to jit or lower (benchmarks; `extremal_raster` picks n_pieces and calls it)."""
+    return functools.partial(
+        _extremal_raster,
+        n_cells=tuple(n_cells),
+        n_levels=n_levels,
+        n_dirs=n_dirs,
+        sizes=tuple(sizes),
+        n_pieces=n_pieces,
+    )
+
+
+def extremal_raster(
+    sqrt_esl,
+    damping,
+    n_cells: tuple[int, int] = (256, 256),
+    n_levels: int = N_LEVELS,
+    n_dirs: int = N_DIRECTIONS,
+    sizes: tuple[int, int, int] = (N_BANG, N_FIRST, N_RIDE),
+    horizon=None,
+    extent=None,
+    n_pieces: int | None = None,
+) -> RolloutRaster:
+    """Rasters of R and B with their minimum-time fields from extremal families (module doc).
+
+    Args:
+        sqrt_esl, damping: one joint (concrete numbers; D in [0, 1)).
+        n_cells: (n_v, n_p) cells.
+        n_levels: time levels t_j on [0, horizon].
+        n_dirs: support directions of the level sets.
+        sizes: (n_bang, n_first, n_ride) of `extremal_sequences`; `n_extremals(*sizes)` per set.
+        horizon: normalized time span (default `rollouts.default_horizon`).
+        extent: (v_max, p_max) half-widths of the grid (default `rollouts.default_extent`).
+        n_pieces: event windows per extremal (default `pieces_needed`).
+    Returns:
+        `RolloutRaster` (same fields and .plot as the rollout rasters): times at cell centres,
+        NaN outside the sets.
+    """
+    a, d = float(sqrt_esl), float(damping)
+    horizon = float(default_horizon(a, d)) if horizon is None else float(horizon)
+    half_width = default_extent(a, d) if extent is None else jnp.asarray(extent, float)
+    n_pieces = pieces_needed(a, d, horizon) if n_pieces is None else n_pieces
+    return _extremal_raster_jit(
+        a,
+        d,
+        horizon,
+        half_width,
+        n_cells=tuple(n_cells),
+        n_levels=n_levels,
+        n_dirs=n_dirs,
+        sizes=tuple(sizes),
+        n_pieces=n_pieces,
+    )
+
+
+__all__ = [
+    "costate_switch",
+    "directions",
+    "extremal_raster",
+    "extremal_raster_fn",
+    "bang_sequences",
+    "contact_switches",
+    "extremal_pieces",
+    "ride_sequences",
+    "n_extremals",
+    "pieces_needed",
+    "support_levels",
+    "time_field",
+]
