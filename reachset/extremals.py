@@ -178,12 +178,14 @@ def _tangent_gap(tau0, s1, sqrt_esl, damping, direction):
 
 
 def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bisect: int = 60):
-    """Entry corner (v_c, p_c = -A) of the rides (the end |v| = 1 of the limit from which a
-    ride moves inward; the p = +A corner is its point mirror) and the time t_c of the
+    """(v_c, p_c, t_c, tau0): entry corner (v_c, p_c = -A) of the rides (the end |v| = 1 of
+    the limit from which a ride moves inward; the p = +A corner is its point mirror) and the
+    time t_c of the
     two-arc extremal that arrives there tangentially (first root in tau0 over a half period,
     by bisection); t_c = inf where none exists. At high damping backward (B) this is the
     only way onto the limit with |v| <= 1: every transversal contact of the expanding
-    reversed flow has |v| > 1, where no input holds the limit."""
+    reversed flow has |v| > 1, where no input holds the limit. tau0 is the first arc (input
+    -v_c) of the two."""
     h = half_period(damping)
     # on p = -A a ride moves v at the rate -direction * A: it starts at v_c
     v_c = jnp.where(direction > 0, 1.0, -1.0)
@@ -202,8 +204,9 @@ def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bis
         return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
 
     lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, (grid[i], grid[i + 1]))
-    _, t_c, _ = _tangent_gap(0.5 * (lo + hi), v_c, sqrt_esl, damping, direction)
-    return v_c, -sqrt_esl, jnp.where(jnp.any(change), t_c, jnp.inf)
+    tau0 = 0.5 * (lo + hi)
+    _, t_c, _ = _tangent_gap(tau0, v_c, sqrt_esl, damping, direction)
+    return v_c, -sqrt_esl, jnp.where(jnp.any(change), t_c, jnp.inf), tau0
 
 
 def corner_sequences(damping, direction: float, n_ride: int = N_RIDE, n_segments=N_SEGMENTS):
@@ -236,7 +239,7 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     tau = contact_switches(bang, p_bang, n_first, n_bang)
     rides = ride_sequences(tau, damping, direction, n_ride)
     p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
-    v_c, p_c, t_c = corner_arrival(sqrt_esl, damping, direction)
+    v_c, p_c, t_c, _ = corner_arrival(sqrt_esl, damping, direction)
     corner = corner_sequences(damping, direction, n_ride)
     p_corner = [
         jax.vmap(
@@ -299,7 +302,8 @@ def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs):
     def level(h, t):
         v, p = _states(pieces, direction, t, sqrt_esl, damping)
         u, q = v / scale[0], p / scale[1]
-        h = jnp.maximum(h, jnp.max(u[:, None] * dirs[:, 0] + q[:, None] * dirs[:, 1], axis=0))
+        dots = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
+        h = jnp.maximum(h, jnp.max(dots, axis=0))
         return h, h
 
     return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), t_levels)[1]
@@ -400,11 +404,13 @@ def _extremal_raster(
     lo, width = -half_width, 2.0 * half_width / jnp.array(n_cells, float)
     edges = [lo[i] + width[i] * jnp.arange(n_cells[i] + 1) for i in range(2)]
     centres = [0.5 * (e[1:] + e[:-1]) / half_width[i] for i, e in enumerate(edges)]
-    t_levels = jnp.linspace(0.0, horizon, n_levels)
     dirs = directions(n_dirs)
     fields = []
     for direction in (1.0, -1.0):
         pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
+        # levels up to the last end of an extremal: nothing grows after it (backward at high
+        # damping every extremal leaves the slab within a few half periods)
+        t_levels = jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
         h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
         fields.append(time_field(h, dirs, t_levels, *centres))
     reach, brake = fields

@@ -1,0 +1,285 @@
+"""Extremal rasters (reachset.extremals) against independent references.
+
+References:
+* exact polygons of R and B, `reachset.sets` (checked against LP support functions in
+  test_sets.py): IoU of the rasters, cell centres classified by the polygon;
+* `reachset.time_optimal` (checked against LP minimum times in test_time_optimal.py): the
+  minimum time at sampled cell centres, with the tolerance "one cell's travel time + 0.5 %",
+  the travel time being the spread of the solver's times over the cell's corners;
+* tests/reference/lp.py: exact-ZOH LP minimum times at a few cell centres;
+* tests/reference/ode.py (DOP853): the costate switching and the tangential corner arrival;
+* the random-sequence rollout rasters (`reachset.rollouts`), an independent construction
+  (slow).
+
+All default rasters come from one compiled executable (joint, horizon and extent traced).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+from matplotlib.path import Path
+
+from reachset import brake_case, reach_case
+from reachset import extremals as ex
+from reachset.rollouts import default_extent, default_horizon
+from reachset.sets import brakable_boundary, reachable_boundary
+from reachset.time_optimal import batched_brake, batched_reach
+from tests.reference import lp, ode
+
+# (sqrt_esl, damping): every reaching and braking case, D = 0 and D >= 0.7 (the issue's
+# example is (2.0, 0.7): B covered about 80 % with random sequences)
+JOINTS = {
+    "r1-b1": (2.31, 0.37),
+    "r2-b1": (1.62, 0.213),
+    "r2-b2": (0.87, 0.137),
+    "r3-b2": (0.417, 0.283),
+    "D0-r3-b2": (0.733, 0.0),
+    "r1-b2-D0.7": (2.0, 0.7),
+    "r1-b2-D0.97": (1.0, 0.97),
+}
+# the extremes of the supported ranges: sqrt_esl 0.01 and 50, D 0 to 0.97
+SLOW_JOINTS = {
+    "A0.01-D0.5": (0.01, 0.5),
+    "A0.01-D0.97": (0.01, 0.97),
+    "A50-D0": (50.0, 0.0),
+    "A50-D0.97": (50.0, 0.97),
+    "r3-b2-D0.9": (0.3, 0.9),
+    "D0-r2-b1": (1.37, 0.0),
+    "r2-b2-D0.5": (0.25, 0.5),
+    "A5-D0.6": (5.0, 0.6),
+}
+SETS = ("reach", "brake")
+N_CELLS = (256, 256)
+N_PIECES = 64  # enough windows for the default joints (ex.pieces_needed <= 64)
+IOU_MIN = 0.99
+BOUNDARY = {"reach": reachable_boundary, "brake": brakable_boundary}
+SOLVER = {"reach": batched_reach, "brake": batched_brake}
+
+
+@pytest.fixture(scope="module")
+def compiled():
+    fn = jax.jit(ex.extremal_raster_fn(N_CELLS, n_pieces=N_PIECES))
+    a, d = JOINTS["r2-b2"]
+    return fn.lower(a, d, 1.0, jnp.ones(2)).compile()
+
+
+def _raster(compiled, a, d):
+    return jax.device_get(compiled(a, d, float(default_horizon(a, d)), default_extent(a, d)))
+
+
+@pytest.fixture(scope="module")
+def rasters(compiled):
+    return {name: _raster(compiled, a, d) for name, (a, d) in JOINTS.items()}
+
+
+def _centres(raster):
+    v, p = np.asarray(raster.v_edges), np.asarray(raster.p_edges)
+    c = np.stack(np.meshgrid(0.5 * (v[1:] + v[:-1]), 0.5 * (p[1:] + p[:-1]), indexing="ij"), -1)
+    return c, np.array([v[1] - v[0], p[1] - p[0]])
+
+
+def _inside(raster, a, d, which):
+    c, _ = _centres(raster)
+    poly = np.asarray(BOUNDARY[which](a, d, 2048))
+    return Path(poly).contains_points(c.reshape(-1, 2)).reshape(c.shape[:2])
+
+
+def _field(raster, which):
+    return np.asarray(raster.min_time_reach if which == "reach" else raster.min_time_brake)
+
+
+def _check_iou(raster, a, d, which):
+    mask = np.asarray(raster.mask_reach if which == "reach" else raster.mask_brake)
+    inside = _inside(raster, a, d, which)
+    iou = (mask & inside).sum() / (mask | inside).sum()
+    print(f"({a}, {d}) {which}: IoU {iou:.4f}, {(inside & ~mask).sum()} missed cells")
+    assert iou >= IOU_MIN
+
+
+def test_joints_span_every_case():
+    cases = {(int(reach_case(a, d)), int(brake_case(a, d))) for a, d in JOINTS.values()}
+    assert {r for r, _ in cases} == {1, 2, 3} and {b for _, b in cases} == {1, 2}
+    assert all(ex.pieces_needed(a, d) <= N_PIECES for a, d in JOINTS.values())
+
+
+@pytest.mark.parametrize("which", SETS)
+@pytest.mark.parametrize("name", JOINTS)
+def test_raster_iou_against_exact_polygon(rasters, name, which):
+    _check_iou(rasters[name], *JOINTS[name], which)
+
+
+def test_fields_are_consistent(rasters):
+    for raster in rasters.values():
+        for which in SETS:
+            t = _field(raster, which)
+            mask = np.asarray(raster.mask_reach if which == "reach" else raster.mask_brake)
+            assert np.array_equal(mask, np.isfinite(t))
+            assert np.nanmin(t) >= 0.0 and np.nanmax(t) <= float(raster.horizon)
+
+
+def _solver_times(which, pts, a, d):
+    sol = SOLVER[which](pts[:, 0], pts[:, 1], a, d)
+    return np.where(np.asarray(sol.feasible), np.asarray(sol.t_f), np.nan)
+
+
+def _check_min_times(raster, a, d, which, n, seed):
+    """At n random cells whose corners all lie in the set: |raster - solver(centre)| <=
+    (spread of the solver's times over the cell corners) + 0.5 % of the time."""
+    c, cell = _centres(raster)
+    t_r = _field(raster, which)
+    rng = np.random.default_rng(seed)
+    cand = np.argwhere(np.isfinite(t_r))
+    pick = cand[rng.choice(len(cand), min(4 * n, len(cand)), replace=False)]
+    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]]) * cell
+    centre = c[pick[:, 0], pick[:, 1]]
+    pts = np.concatenate([centre[:, None, :], centre[:, None, :] + corners[None]], axis=1)
+    t_ex = _solver_times(which, pts.reshape(-1, 2), a, d).reshape(len(pick), 5)
+    whole = np.all(np.isfinite(t_ex), axis=1)
+    assert whole.sum() >= n, whole.sum()
+    rows = np.flatnonzero(whole)[:n]
+    travel = np.max(np.abs(t_ex[rows, 1:] - t_ex[rows, :1]), axis=1)
+    got = t_r[pick[rows, 0], pick[rows, 1]]
+    err = np.abs(got - t_ex[rows, 0])
+    tol = travel + 0.005 * t_ex[rows, 0] + 1e-9
+    worst = int(np.argmax(err / tol))
+    msg = (
+        f"({a}, {d}) {which}: worst cell {pick[rows[worst]]} raster {got[worst]:.4f} "
+        f"solver {t_ex[rows[worst], 0]:.4f} tol {tol[worst]:.4f}"
+    )
+    print(msg, f"median error {np.median(err):.2e}")
+    assert np.all(err <= tol), msg
+
+
+@pytest.mark.parametrize("which", SETS)
+@pytest.mark.parametrize("name", JOINTS)
+def test_min_time_agrees_with_exact_solver(rasters, name, which):
+    _check_min_times(rasters[name], *JOINTS[name], which, n=24, seed=1)
+
+
+@pytest.mark.parametrize("name", ["r2-b1", "r1-b2-D0.7"])
+@pytest.mark.parametrize("which", SETS)
+def test_min_time_agrees_with_lp(rasters, name, which):
+    """Exact-ZOH LP minimum time (upper bound on the continuous one by 1-2 steps) at two
+    cell centres: within 2 LP steps + 0.5 % + the raster's own spread to its neighbours."""
+    a, d = JOINTS[name]
+    raster = rasters[name]
+    c, _ = _centres(raster)
+    t_r = _field(raster, which)
+    rng = np.random.default_rng(7)
+    ok = np.isfinite(t_r) & (t_r > 0.5)
+    ok[1:-1, 1:-1] &= (
+        np.isfinite(t_r[:-2, 1:-1])
+        & np.isfinite(t_r[2:, 1:-1])
+        & np.isfinite(t_r[1:-1, :-2])
+        & np.isfinite(t_r[1:-1, 2:])
+    )
+    cand = np.argwhere(ok[1:-1, 1:-1]) + 1
+    dt = 0.02
+    ref = lp.min_time_reach if which == "reach" else lp.min_time_brake
+    for iv, ip in cand[rng.choice(len(cand), 2, replace=False)]:
+        t = float(t_r[iv, ip])
+        spread = np.nanmax(np.abs(t_r[iv - 1 : iv + 2, ip - 1 : ip + 2] - t))
+        t_lp = ref(c[iv, ip], a, d, dt, 1.2 * t + 0.5)
+        print(f"{name} {which} cell ({iv},{ip}): raster {t:.4f} LP {t_lp:.4f}")
+        assert abs(t - t_lp) <= 2 * dt + 0.005 * t_lp + spread
+
+
+@pytest.mark.parametrize("damping", [0.0, 0.3, 0.9])
+def test_costate_switch_is_the_zero_of_the_switching_function(damping):
+    """sigma(t) = (2D, 1) . expm(-A^T t) lambda0 (scipy), sign s0 at 0+ and first zero tau0."""
+    a_mat = np.array([[-2.0 * damping, 1.0], [-1.0, 0.0]])
+    b = np.array([2.0 * damping, 1.0])
+    for theta in np.linspace(0.1, 2 * np.pi, 7):
+        s0, tau0 = (float(x) for x in ex.costate_switch(theta, damping))
+        lam0 = np.array([np.cos(theta), np.sin(theta)])
+
+        def sigma(t, lam0=lam0):
+            return b @ scipy.linalg.expm(-a_mat.T * t) @ lam0
+
+        ts = np.linspace(1e-6, tau0 * (1 - 1e-6), 200)
+        assert all(np.sign(sigma(t)) == s0 for t in ts)
+        assert abs(sigma(tau0)) <= 1e-9 * max(1.0, abs(sigma(0.0)))
+        assert np.sign(sigma(tau0 * (1 + 1e-4) + 1e-6)) == -s0
+
+
+@pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97)])
+def test_corner_arrival_replayed_by_dop853(a, d):
+    """Backward (B): -v_c for tau0, then v_c: DOP853 lands on (v_c, -A) with p' = 0 and the
+    arcs never leave |p| <= A; the exact solver's braking time of the corner is t_c."""
+    v_c, p_c, t_c, tau0 = (float(x) for x in ex.corner_arrival(a, d, -1.0))
+    assert np.isfinite(t_c)
+    x1 = ode.integrate([0.0, 0.0], -v_c, -tau0, d)
+    x2 = ode.integrate(x1, v_c, -(t_c - tau0), d)
+    np.testing.assert_allclose(x2, [v_c, p_c], atol=1e-7 * max(1.0, a))
+    for x0, s, dur in (([0.0, 0.0], -v_c, -tau0), (x1, v_c, -(t_c - tau0))):
+        assert ode.arc_max(x0, s, d, dur, lambda x: np.abs(x[1]))[0] <= a * (1 + 1e-7)
+    t_ex = _solver_times("brake", np.array([[v_c, p_c * (1 - 1e-9)]]), a, d)[0]
+    assert abs(t_ex - t_c) <= 1e-5 * t_c
+
+
+def test_plot_draws_both_fields(rasters):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2)
+    for ax, which in zip(axes, SETS, strict=True):
+        mesh = rasters["r1-b2-D0.7"].plot(ax, which=which)
+        assert mesh.get_array().count() == np.isfinite(_field(rasters["r1-b2-D0.7"], which)).sum()
+    plt.close(fig)
+
+
+# --- slow: the extremes of the supported ranges, a dense grid, the random families ------------
+
+
+@pytest.fixture(scope="module")
+def slow_rasters():
+    return {
+        name: jax.device_get(ex.extremal_raster(a, d, n_cells=N_CELLS))
+        for name, (a, d) in SLOW_JOINTS.items()
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", SETS)
+@pytest.mark.parametrize("name", SLOW_JOINTS)
+def test_raster_iou_at_range_extremes(slow_rasters, name, which):
+    _check_iou(slow_rasters[name], *SLOW_JOINTS[name], which)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", SETS)
+@pytest.mark.parametrize("name", SLOW_JOINTS)
+def test_min_time_at_range_extremes(slow_rasters, name, which):
+    _check_min_times(slow_rasters[name], *SLOW_JOINTS[name], which, n=24, seed=3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("d", [0.0, 0.2, 0.45, 0.7, 0.85, 0.97])
+def test_raster_iou_dense_grid(d):
+    for a in (0.01, 0.1, 0.5, 1.0, 2.0, 5.0, 20.0, 50.0):
+        raster = jax.device_get(ex.extremal_raster(a, d, n_cells=N_CELLS))
+        for which in SETS:
+            _check_iou(raster, a, d, which)
+
+
+@pytest.mark.slow
+def test_random_sequence_rasters_agree():
+    """The random-sequence rollout raster (independent construction, upper bounds per cell)
+    never beats the extremal field by more than a level step plus 0.5 %, and covers no cell
+    that the extremal raster misses away from the boundary."""
+    from reachset.rollouts import rollout_raster_jit
+
+    a, d = JOINTS["r2-b2"]
+    rnd = jax.device_get(rollout_raster_jit(a, d, n_cells=N_CELLS, n_sequences=32768))
+    ext = jax.device_get(ex.extremal_raster(a, d, n_cells=N_CELLS))
+    step = float(ext.horizon) / (ex.N_LEVELS - 1)
+    for which in SETS:
+        t_rnd, t_ext = _field(rnd, which), _field(ext, which)
+        both = np.isfinite(t_rnd) & np.isfinite(t_ext)
+        assert np.all(t_ext[both] <= t_rnd[both] * 1.005 + step)
+        only_rnd = np.isfinite(t_rnd) & ~np.isfinite(t_ext)
+        assert only_rnd.sum() <= 0.01 * np.isfinite(t_ext).sum()
