@@ -55,11 +55,11 @@ from reachset.rollouts import (
 )
 
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
-N_DIRECTIONS = 128  # support directions of the level sets (K-gon error ~ (pi/K)^2/2 r)
+N_DIRECTIONS = 256  # support directions of the level sets (K-gon error ~ (pi/K)^2/2 r)
 N_LEVELS = 256  # time levels t_j
-N_BANG = 512  # bang-bang extremals per input sign s0 (first switch tau0)
-N_FIRST = 32  # first switches of the ride families, per sign
-N_RIDE = 12  # ride fractions / push durations of the ride families
+N_BANG = 1024  # bang-bang extremals per input sign s0 (first switch tau0)
+N_FIRST = 64  # first switches of the ride families, per sign
+N_RIDE = 24  # ride fractions / push durations of the ride families
 
 
 # --- step 1: the extremal families ------------------------------------------------------------

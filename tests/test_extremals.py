@@ -32,7 +32,6 @@ from tests.reference import lp, ode
 # example is (2.0, 0.7): B covered about 80 % with random sequences)
 JOINTS = {
     "r1-b1": (2.31, 0.37),
-    "r2-b1": (1.62, 0.213),
     "r2-b2": (0.87, 0.137),
     "r3-b2": (0.417, 0.283),
     "D0-r3-b2": (0.733, 0.0),
@@ -41,6 +40,7 @@ JOINTS = {
 }
 # the extremes of the supported ranges: sqrt_esl 0.01 and 50, D 0 to 0.97
 SLOW_JOINTS = {
+    "r2-b1": (1.62, 0.213),
     "A0.01-D0.5": (0.01, 0.5),
     "A0.01-D0.97": (0.01, 0.97),
     "A50-D0": (50.0, 0.0),
@@ -158,7 +158,7 @@ def test_min_time_agrees_with_exact_solver(rasters, name, which):
     _check_min_times(rasters[name], *JOINTS[name], which, n=24, seed=1)
 
 
-@pytest.mark.parametrize("name", ["r2-b1", "r1-b2-D0.7"])
+@pytest.mark.parametrize("name", ["r2-b2", "r1-b2-D0.7"])
 @pytest.mark.parametrize("which", SETS)
 def test_min_time_agrees_with_lp(rasters, name, which):
     """Exact-ZOH LP minimum time (upper bound on the continuous one by 1-2 steps) at two
