@@ -204,10 +204,17 @@ class Joint:
         """The design region (I-VIII, 0: none) with its cases and meaning in words."""
         return region_of(self)
 
-    def sets(self, raster: bool = False, cells: int = 256, sequences: int = 200_000, seed=0):
+    def sets(
+        self,
+        raster: bool = False,
+        cells: int = 256,
+        method: str = "extremal",
+        sequences: int = 200_000,
+        seed=0,
+    ):
         """R, B and the switching manifolds; with ``raster`` also rollout rasters with
         minimum-time fields (isochrones) on ``cells`` x ``cells`` cells."""
-        return sets(self, raster=raster, cells=cells, sequences=sequences, seed=seed)
+        return sets(self, raster, cells, method, sequences, seed)
 
     def brake(self, state):
         """Time-optimal braking of ``state = (qdot [rad/s], phi [rad])`` to rest."""
@@ -885,12 +892,12 @@ class Sets:
             f = self.raster_fields()
             cell = {"comment": "rollout raster cell centre"}
             masks = {
-                "reachable_mask": "cell reached by a rollout from rest (in R)",
-                "brakable_mask": "cell braked to rest by a rollout (in B)",
+                "reachable_mask": "cell reached from rest by an extremal or rollout (in R)",
+                "brakable_mask": "cell braked to rest by an extremal or rollout (in B)",
             }
             times = {
-                "min_time_reach": "upper bound on the minimum time to reach the cell from rest",
-                "min_time_brake": "upper bound on the minimum time to brake the cell to rest",
+                "min_time_reach": "minimum time to reach the cell from rest (raster estimate)",
+                "min_time_brake": "minimum time to brake the cell to rest (raster estimate)",
             }
             raster = xr.Dataset(
                 {
@@ -898,7 +905,7 @@ class Sets:
                     for k, v in masks.items()
                 }
                 | {
-                    k: (("qdot", "phi"), f[k], q(v, "s", comment="rollouts; NaN outside the set"))
+                    k: (("qdot", "phi"), f[k], q(v, "s", comment="from the raster (attribute method); NaN outside the set"))
                     for k, v in times.items()
                 },
                 coords={
@@ -935,7 +942,7 @@ class Sets:
 def plot_isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
     """A minimum-time field [s] over (qdot, phi) with a colour bar and labelled contours."""
     mesh = ax.pcolormesh(qdot, phi, t.T, cmap="viridis", shading="nearest", rasterized=True)
-    ax.figure.colorbar(mesh, ax=ax, label=f"minimum time to {which} [s] (rollout bound)")
+    ax.figure.colorbar(mesh, ax=ax, label=f"minimum time to {which} [s]")
     if np.isfinite(t).sum() > 4:
         top = float(np.nanmax(t))
         levels = np.linspace(0.0, top, n_levels + 2)[1:-1]
@@ -949,19 +956,40 @@ def plot_isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
     )
 
 
-def sets(joint: Joint, raster: bool = False, cells: int = 256, sequences: int = 200_000, seed=0):
-    """`joint.sets()`: see :class:`Sets`."""
+RASTER_METHODS = ("extremal", "random")
+
+
+def sets(
+    joint: Joint,
+    raster: bool = False,
+    cells: int = 256,
+    method: str = "extremal",
+    sequences: int = 200_000,
+    seed=0,
+):
+    """`joint.sets()`: see :class:`Sets`. method "extremal" (default) builds the rasters from
+    dense Pontryagin extremal families (`reachset.extremals`, every isochrone visited by
+    construction); "random" from `sequences` random bang-bang rollouts (`reachset.rollouts`,
+    the independent check)."""
     from reachset.phase_sets import phase_sets
 
+    if method not in RASTER_METHODS:
+        raise ValueError(f"method must be one of {RASTER_METHODS}, got {method!r}")
     j = _scalar(joint)
     r = None
-    if raster:
+    if raster and method == "extremal":
+        from reachset.extremals import extremal_raster
+
+        r = extremal_raster(float(j.sqrt_esl), float(j.damping), n_cells=(cells, cells))
+    elif raster:
         from reachset.rollouts import rollout_raster_jit
 
         r = rollout_raster_jit(
             j.sqrt_esl, j.damping, n_cells=(cells, cells), n_sequences=sequences, seed=seed
         )
-    settings = {"raster": bool(raster), "cells": cells, "sequences": sequences, "seed": seed}
+    settings = {"raster": bool(raster), "cells": cells, "method": method}
+    if method == "random":
+        settings |= {"sequences": sequences, "seed": seed}
     return Sets(joint=j, phase=phase_sets(j), raster=r, settings=settings)
 
 

@@ -647,6 +647,32 @@ def test_broken_pipe_is_quiet(tmp_path, monkeypatch, capsys):
 
 
 # --- sets -------------------------------------------------------------------------------------
+def test_sets_sequences_need_the_random_method(tmp_path, capsys):
+    out = tmp_path / "o.nc"
+    assert main(["sets", *JOINT, "--out", str(out), "--sequences", "5000"]) == 2
+    assert "--sequences applies to --method random only" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_sets_default_raster_is_extremal_and_covers_the_exact_sets(tmp_path):
+    """The default raster (extremal families) against the exact polygons: IoU of the masks with
+    the cells whose centres lie inside the exact R and B (matplotlib's Path, not our code)."""
+    from matplotlib.path import Path as MplPath
+
+    out = tmp_path / "sets.nc"
+    assert main(["sets", "--damping", "0.7", "--sqrt-esl", "2.0", "--out", str(out)]) == 0
+    ds = xr.open_dataset(out)
+    qq, pp = np.meshgrid(ds.qdot.values, ds.phi.values, indexing="ij")
+    centres = np.stack([qq.ravel(), pp.ravel()], axis=1)
+    for name in ("reachable", "brakable"):
+        poly = np.stack([ds[f"{name}_qdot"].values, ds[f"{name}_phi"].values], axis=1)
+        exact = MplPath(poly).contains_points(centres).reshape(qq.shape)
+        mask = ds[f"{name}_mask"].values.astype(bool)
+        assert (mask & exact).sum() / (mask | exact).sum() >= 0.99, name
+    assert json.loads(ds.attrs["parameters"])["method"] == "extremal"
+
+
 def test_sets_writes_the_interface_layout(tmp_path):
     out = tmp_path / "sets.nc"
     png = tmp_path / "sets.png"
@@ -664,6 +690,8 @@ def test_sets_writes_the_interface_layout(tmp_path):
                 str(png),
                 "--cells",
                 "32",
+                "--method",
+                "random",
                 "--sequences",
                 "2000",
             ]

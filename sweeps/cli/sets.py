@@ -30,18 +30,33 @@ from sweeps.engine.output import save_figure, write_netcdf
     help="Raster cells per axis.",
 )
 @click.option(
+    "--method",
+    type=click.Choice(["extremal", "random"]),
+    default="extremal",
+    show_default=True,
+    help="extremal: rasters from dense Pontryagin extremal families (every isochrone by "
+    "construction); random: random bang-bang rollouts (--sequences, --seed), the independent check.",
+)
+@click.option(
     "--sequences",
     type=click.IntRange(1000, 10_000_000),
     default=200_000,
     show_default=True,
-    help="Rollouts (half forward, half backward).",
+    help="With --method random: rollouts (half forward, half backward).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Rollout PRNG seed.")
+@click.option("--seed", type=int, default=0, show_default=True, help="With --method random: the PRNG seed.")
 @click.option("--no-raster", is_flag=True, help="Skip the rollout rasters.")
-def sets(out, plot_file, cells, sequences, seed, no_raster, **joint_kw):
+def sets(out, plot_file, cells, method, sequences, seed, no_raster, **joint_kw):
     """Exact reachable and brakable sets, switching manifolds and min-time rasters."""
+    ctx = click.get_current_context()
+    for name in ("sequences", "seed"):
+        given = ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
+        if given and method != "random":
+            raise click.UsageError(f"--{name} applies to --method random only")
     joint = joint_from_options(**joint_kw)
-    result = compute_sets(joint, raster=not no_raster, cells=cells, sequences=sequences, seed=seed)
+    result = compute_sets(
+        joint, raster=not no_raster, cells=cells, method=method, sequences=sequences, seed=seed
+    )
     params = joint_params(joint) | result.settings
     write_netcdf(result.to_xarray(), out, params)
     if plot_file:
