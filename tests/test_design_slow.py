@@ -24,11 +24,13 @@ from tests.test_design import (
 
 pytestmark = pytest.mark.slow
 
-_T = jax.jit(jax.vmap(implicit.min_time, in_axes=(0, 0, None, None)))
-_G = jax.jit(
-    jax.vmap(jax.grad(implicit.min_time, argnums=(0, 1, 2, 3)), in_axes=(0, 0, None, None))
-)
-_COUNTS = jax.jit(jax.vmap(implicit.structure_counts, in_axes=(0, 0, 0, 0, None, None)))
+
+def _value_and_grad(v, p, a, delta):
+    return jax.value_and_grad(implicit.min_time, argnums=(0, 1, 2, 3))(v, p, a, delta)
+
+
+# one compiled function (value and gradient) serves every joint: a and delta are traced
+_VG = jax.jit(jax.vmap(_value_and_grad, in_axes=(0, 0, None, None)))
 
 # braking (delta = D) and reaching (delta = -D) joints covering families a, b, c, every case,
 # D = 0, D near 1, small and large sqrt_esl
@@ -39,36 +41,32 @@ JOINTS = [(2.5, 0.3), (0.5, 0.1), (1.5, 0.05), (0.8, 0.6), (3.0, 0.0), (0.2, 0.9
 @pytest.mark.parametrize("sign", [1.0, -1.0])
 def test_min_time_gradient_matches_central_differences(a, d, sign):
     """d t_f / d(v, p, sqrt_esl, delta) by the IFT on the switching-time equations against
-    central differences of the solver, at random states inside B (scaled 0.3-0.98 of the
-    boundary, so near it too); the structure's unknowns equal its equations everywhere."""
+    central differences of the solver, at random states inside B (braking) or the mirrored R
+    (reaching), scaled 0.3-0.98 of the boundary, so near it too. A structure whose unknowns
+    and equations differ would give a NaN gradient: every gradient must be finite."""
     delta = sign * d
     rng = np.random.default_rng(int(1000 * a + 100 * d + (sign > 0)))
-    b = (
-        np.asarray(brakable_right(a, delta, 64))
-        if sign > 0
-        else np.asarray(reachable_right(a, d, 64)) * np.array([1.0, -1.0])
-    )
+    if sign > 0:
+        b = np.asarray(brakable_right(a, d, 64))
+    else:
+        b = np.asarray(reachable_right(a, d, 64)) * np.array([1.0, -1.0])
     idx = rng.integers(0, len(b), 12)
     s = rng.uniform(0.3, 0.98, 12)
     v, p = jnp.asarray(b[idx, 0] * s), jnp.asarray(b[idx, 1] * s)
-    t = np.asarray(_T(v, p, a, delta))
+    t, g = _VG(v, p, a, delta)
+    t = np.asarray(t)
     ok = np.isfinite(t)
     assert ok.sum() >= 8
-    from reachset.time_optimal import brake_time_optimal_windows
-
-    sol = jax.jit(jax.vmap(brake_time_optimal_windows, in_axes=(0, 0, None, None)))(v, p, a, delta)
-    nu, ne = _COUNTS(sol.arcs.kind, sol.arcs.duration, v, p, a, delta)
-    assert np.all((np.asarray(nu) == np.asarray(ne))[ok])
-    g = _G(v, p, a, delta)
     eps = 1e-6
     shifts = [(eps, 0, 0, 0), (0, eps, 0, 0), (0, 0, eps, 0), (0, 0, 0, eps)]
     for k, (dv, dp, da, dd) in enumerate(shifts):
-        if k == 3 and d == 0.0:
-            continue  # delta = 0 is not an interior point for the reaching/braking split
-        hi = np.asarray(_T(v + dv, p + dp, a + da, delta + dd))
-        lo = np.asarray(_T(v - dv, p - dp, a - da, delta - dd))
-        fd = (hi - lo) / (2 * eps)
         gk = np.asarray(g[k])
+        assert np.all(np.isfinite(gk[ok])), (a, delta, k)
+        if k == 3 and d == 0.0:
+            continue  # delta = 0 joins braking (D >= 0) and reaching (D <= 0): one-sided there
+        hi = np.asarray(_VG(v + dv, p + dp, a + da, delta + dd)[0])
+        lo = np.asarray(_VG(v - dv, p - dp, a - da, delta - dd)[0])
+        fd = (hi - lo) / (2 * eps)
         for i in np.nonzero(ok & np.isfinite(fd))[0]:
             assert rel_err(gk[i], fd[i]) <= 1e-6, (a, delta, k, i, gk[i], fd[i])
 

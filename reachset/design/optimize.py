@@ -225,12 +225,22 @@ def _violation(f, branch):
     return float(np.max(np.maximum(-f[1:][branch], 0.0))) if branch else 0.0
 
 
+LABEL = jax.jit(label)
+
+
+def normalized_np(x: dict) -> tuple:
+    """(sqrt_esl, D) of a parameter dict (docs/theory.md), in plain floats."""
+    omega = math.sqrt(x["stiffness"] / x["inertia"])
+    d = x["joint-damping"] / (2.0 * math.sqrt(x["stiffness"] * x["inertia"]))
+    return omega * x["phi-max"] / x["u-max"], d
+
+
 def _exact_labels_ok(program: Program, x: dict, branch) -> bool:
     """The cases and R subset of B at x, by `reachset.regions.label`, agree with the branch."""
-    a, d, _ = (float(v) for v in Q.normalized(jnp.asarray([x[n] for n in Q.NAMES])))
+    a, d = normalized_np(x)
     if not (0 <= d <= DAMPING_RANGE[1] and SQRT_ESL_RANGE[0] <= a <= SQRT_ESL_RANGE[1]):
         return False
-    r, b, s, _ = (int(v) for v in label(a, d))
+    r, b, s, _ = (int(v) for v in LABEL(a, d))
     for i in branch:
         text = program.margins[i][0]
         want = text.split(": ")[-1].split(" (")[0]

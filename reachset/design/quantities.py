@@ -53,7 +53,7 @@ OBJECTIVE_LONG_NAMES = {
     "reach_time": "minimum reaching time of the state",
 }
 WORST_SAMPLES = 16  # R-boundary samples per arc for worst_brake_time, in each of two passes
-STRICT = 1e-7  # margin kept from every case boundary, so that the exact labels agree
+STRICT = 1e-10  # margin kept from every case boundary, so that the exact labels agree
 
 
 def normalized(params):

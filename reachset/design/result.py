@@ -35,9 +35,10 @@ class Design:
     def from_optimum(cls, program, u, f, jac, branch, evaluations, seconds) -> "Design":
         p = program.problem
         x = program.params_np(u)
-        vec = jnp.asarray([x[n] for n in Q.NAMES])
-        a, d, _ = (float(v) for v in Q.normalized(vec))
-        r, b, s, reg = (int(v) for v in label(a, d))
+        from reachset.design.optimize import LABEL, normalized_np
+
+        a, d = normalized_np(x)
+        r, b, s, reg = (int(v) for v in LABEL(a, d))
         value = float(-f[0] if p.sense == "maximize" else f[0])  # F's scaled objective
         values, i = {}, 0
         for c in p.constraints:  # the inequality quantities, from their margins
