@@ -176,7 +176,8 @@ class Program:
     def value_jac(self, u):
         self.evaluations += 1
         f, j = self._value_jac(jnp.asarray(u, float), jnp.asarray(self.bounds))
-        return np.asarray(f), np.asarray(j)
+        # a NaN derivative (an arc structure the IFT does not recognize) must not stop SLSQP
+        return np.asarray(f), np.nan_to_num(np.asarray(j), nan=0.0, posinf=0.0, neginf=0.0)
 
 
 _COMPILED: dict = {}
