@@ -193,6 +193,7 @@ def test_rsubb_gradient_by_implicit_differentiation():
         assert rel_err(gi, fi) <= 1e-6
 
 
+@pytest.mark.slow
 def test_rsubb_ends_are_finite_in_the_margin():
     """At D = 0 rsubb = inf and above ~0.28 it is 0: the subset margin is -1 and +1 there,
     with finite (zero) gradients."""
@@ -227,7 +228,8 @@ def test_user_question_r_subset_b_active():
     assert design.cases["r_subset_b"]
 
 
-def test_json_and_netcdf_outputs(tmp_path):
+@pytest.mark.parametrize("with_plot", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_json_and_netcdf_outputs(tmp_path, with_plot):
     out, plot = tmp_path / "d.nc", tmp_path / "d.png"
     import contextlib
     import io
@@ -238,8 +240,8 @@ def test_json_and_netcdf_outputs(tmp_path):
             [
                 "design", "--inertia", "0.8", "--joint-damping", "5", "--phi-max", "0.15",
                 "--u-max", "2.5", "--free", "stiffness=100:2000", "--maximize", "qdot_max",
-                "--require", "r_subset_b", "--json", "--out", str(out), "--plot", str(plot),
-            ]
+                "--require", "r_subset_b", "--json", "--out", str(out),
+            ] + (["--plot", str(plot)] if with_plot else [])
         )  # fmt: skip
     assert rc == 0
     d = json.loads(buf.getvalue())
@@ -254,7 +256,7 @@ def test_json_and_netcdf_outputs(tmp_path):
         assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, name
     assert "flag_meanings" in ds["region"].attrs
     assert float(ds["stiffness"]) == pytest.approx(d["optimum"]["stiffness"])
-    assert plot.stat().st_size > 1000
+    assert plot.stat().st_size > 1000 if with_plot else not plot.exists()
 
 
 # --- bad input: one line, exit 2, nothing computed or written ---------------------------------
