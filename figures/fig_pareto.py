@@ -4,9 +4,13 @@ state the joint can reach) over stiffness K_J in 100..2000 Nm/rad and joint damp
 "Designing a joint"): a sequence of constrained optimizations, maximize qdot_max subject to
 worst_brake_time <= c, by `reachset.design.solve`.
 
-The front is computed once into ``figures/data/pareto.nc`` (minutes: the time-optimal solver
-is compiled with its derivative) and drawn from there; ``python -m figures.fig_pareto
---recompute`` redoes it.
+NOT YET A FIGURE: the first full run (2026-12-15) failed at its first solve (the loose bound:
+the result was infeasible, so `values` had no worst_brake_time entry). The likely cause: at
+the r_subset_b-active optimum R's corner lies on B's boundary (1e-10 inside), where the
+minimum-time solver can report the state infeasible (t_f = inf), so worst_brake_time <= c
+fails there. Until that is fixed and the front verified, this module has no `main`, so
+`python -m figures.render` does not pick it up; `render_pareto(out_dir)` is the entry point.
+The front is computed into ``figures/data/pareto.nc`` and drawn from there.
 """
 
 import sys
@@ -117,10 +121,10 @@ def draw(ds, out_path):
     return out_path
 
 
-def main(out_dir=OUT_DIR, recompute: bool = False):
+def render_pareto(out_dir=OUT_DIR, recompute: bool = False):
     ds = compute() if recompute else load()
     return draw(ds, Path(out_dir) / f"{NAME}.png")
 
 
 if __name__ == "__main__":
-    main(recompute="--recompute" in sys.argv[1:])
+    render_pareto(recompute="--recompute" in sys.argv[1:])
