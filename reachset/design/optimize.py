@@ -22,8 +22,9 @@ import scipy.stats
 
 from reachset.design import quantities as Q
 from reachset.design.problem import Constraint, Problem, region_cases
+from reachset.design.quantities import LABEL, normalized_np
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
-from reachset.regions import REGION_NAMES, label
+from reachset.regions import REGION_NAMES
 from reachset.time_optimal import FAST_COMPILE
 
 BIG = 1e6  # stand-in (zero gradient) for an infinite objective value, e.g. a state outside B
@@ -224,16 +225,6 @@ def check_admissible(program: Program) -> None:
 
 def _violation(f, branch):
     return float(np.max(np.maximum(-f[1:][branch], 0.0))) if branch else 0.0
-
-
-LABEL = jax.jit(label)
-
-
-def normalized_np(x: dict) -> tuple:
-    """(sqrt_esl, D) of a parameter dict (docs/theory.md), in plain floats."""
-    omega = math.sqrt(x["stiffness"] / x["inertia"])
-    d = x["joint-damping"] / (2.0 * math.sqrt(x["stiffness"] * x["inertia"]))
-    return omega * x["phi-max"] / x["u-max"], d
 
 
 def _exact_labels_ok(program: Program, x: dict, branch) -> bool:

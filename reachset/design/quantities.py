@@ -18,6 +18,7 @@ from reachset import areas, closed_forms
 from reachset.design import implicit
 from reachset.flow import flow
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
+from reachset.regions import label
 
 NAMES = ("stiffness", "inertia", "joint-damping", "phi-max", "u-max")
 UNITS = {
@@ -172,3 +173,13 @@ def admissible_margins(a, d) -> dict:
         "sqrt_esl_low": jnp.log(a / lo),
         "sqrt_esl_high": jnp.log(hi / a),
     }
+
+
+LABEL = jax.jit(label)  # the exact labels of one joint (reachset.regions.label), compiled
+
+
+def normalized_np(x: dict) -> tuple:
+    """(sqrt_esl, D) of a parameter dict (docs/theory.md), in plain floats."""
+    omega = (x["stiffness"] / x["inertia"]) ** 0.5
+    d = x["joint-damping"] / (2.0 * (x["stiffness"] * x["inertia"]) ** 0.5)
+    return omega * x["phi-max"] / x["u-max"], d

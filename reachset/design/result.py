@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachset.design import quantities as Q
+from reachset.design.quantities import LABEL, normalized_np
 from reachset.regions import REGION_NAMES, label
 
 ACTIVE_TOL = 1e-6
@@ -35,8 +36,6 @@ class Design:
     def from_optimum(cls, program, u, f, jac, branch, evaluations, seconds) -> "Design":
         p = program.problem
         x = program.params_np(u)
-        from reachset.design.optimize import LABEL, normalized_np
-
         a, d = normalized_np(x)
         r, b, s, reg = (int(v) for v in LABEL(a, d))
         value = float(-f[0] if p.sense == "maximize" else f[0])  # F's scaled objective
