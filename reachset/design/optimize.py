@@ -22,8 +22,9 @@ import scipy.stats
 
 from reachset.design import quantities as Q
 from reachset.design.problem import Constraint, Problem, region_cases
+from reachset.design.quantities import LABEL, normalized_np
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
-from reachset.regions import REGION_NAMES, label
+from reachset.regions import REGION_NAMES
 from reachset.time_optimal import FAST_COMPILE
 
 BIG = 1e6  # stand-in (zero gradient) for an infinite objective value, e.g. a state outside B
@@ -176,7 +177,8 @@ class Program:
     def value_jac(self, u):
         self.evaluations += 1
         f, j = self._value_jac(jnp.asarray(u, float), jnp.asarray(self.bounds))
-        return np.asarray(f), np.asarray(j)
+        # a NaN derivative (an arc structure the IFT does not recognize) must not stop SLSQP
+        return np.asarray(f), np.nan_to_num(np.asarray(j), nan=0.0, posinf=0.0, neginf=0.0)
 
 
 _COMPILED: dict = {}
@@ -227,10 +229,10 @@ def _violation(f, branch):
 
 def _exact_labels_ok(program: Program, x: dict, branch) -> bool:
     """The cases and R subset of B at x, by `reachset.regions.label`, agree with the branch."""
-    a, d, _ = (float(v) for v in Q.normalized(jnp.asarray([x[n] for n in Q.NAMES])))
+    a, d = normalized_np(x)
     if not (0 <= d <= DAMPING_RANGE[1] and SQRT_ESL_RANGE[0] <= a <= SQRT_ESL_RANGE[1]):
         return False
-    r, b, s, _ = (int(v) for v in label(a, d))
+    r, b, s, _ = (int(v) for v in LABEL(a, d))
     for i in branch:
         text = program.margins[i][0]
         want = text.split(": ")[-1].split(" (")[0]
