@@ -905,7 +905,15 @@ class Sets:
                     for k, v in masks.items()
                 }
                 | {
-                    k: (("qdot", "phi"), f[k], q(v, "s", comment="from the raster (attribute method); NaN outside the set"))
+                    k: (
+                        ("qdot", "phi"),
+                        f[k],
+                        q(
+                            v,
+                            "s",
+                            comment="from the raster (attribute method); NaN outside the set",
+                        ),
+                    )
                     for k, v in times.items()
                 },
                 coords={

@@ -8,6 +8,7 @@ import jax
 
 from sweeps.cli.validate import OutputPath, strict_json
 
+
 def _discover() -> tuple[str, ...]:
     """Every `sweeps/benchmarks/<name>_bench.py` is a benchmark: adding one is adding its file."""
     import pkgutil

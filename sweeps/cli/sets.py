@@ -35,7 +35,8 @@ from sweeps.engine.output import save_figure, write_netcdf
     default="extremal",
     show_default=True,
     help="extremal: rasters from dense Pontryagin extremal families (every isochrone by "
-    "construction); random: random bang-bang rollouts (--sequences, --seed), the independent check.",
+    "construction); random: random bang-bang rollouts (--sequences, --seed), the "
+    "independent check.",
 )
 @click.option(
     "--sequences",
@@ -44,7 +45,9 @@ from sweeps.engine.output import save_figure, write_netcdf
     show_default=True,
     help="With --method random: rollouts (half forward, half backward).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="With --method random: the PRNG seed.")
+@click.option(
+    "--seed", type=int, default=0, show_default=True, help="With --method random: the PRNG seed."
+)
 @click.option("--no-raster", is_flag=True, help="Skip the rollout rasters.")
 def sets(out, plot_file, cells, method, sequences, seed, no_raster, **joint_kw):
     """Exact reachable and brakable sets, switching manifolds and min-time rasters."""
