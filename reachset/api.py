@@ -440,10 +440,13 @@ class _Curve:
         return self.alpha + self.beta * d + (self.gamma * inv if self.gamma else 0.0)
 
     def grid(self) -> np.ndarray:
-        if self.lo > 0:
+        tiny = np.finfo(np.float64).tiny  # geometric spacing needs normal, nonzero ends
+        if self.lo > tiny:
             g = np.geomspace(self.lo, self.hi, _CURVE_GRID)
-        else:
+        elif self.hi * 1e-6 > tiny:
             g = np.concatenate([[0.0], np.geomspace(self.hi * 1e-6, self.hi, _CURVE_GRID - 1)])
+        else:  # a range at the bottom of float64 (e.g. damping 1e-308)
+            g = np.linspace(self.lo, self.hi, _CURVE_GRID)
         g[0], g[-1] = self.lo, self.hi
         return g
 
@@ -535,10 +538,18 @@ def crossings(joint: Joint) -> dict:
         curves["stiffness"] = _Curve(max(c / a_hi, 1e-300), min(c / a_lo, d_top), gamma=c)
         curves["inertia"] = _Curve(a_lo / r, min(a_hi / r, d_top), beta=r)
     along = dict(zip(curves, _curves_intervals(list(curves.values())), strict=True))
+
+    def per_damping_squared(c):  # c (d0 / d)^2, inf at d = 0 and on overflow, never raises
+        def f(d):
+            with np.errstate(all="ignore"):
+                return float(np.float64(c) * np.square(np.float64(d0) / np.float64(d)))
+
+        return f
+
     x_of = {
         "joint_damping": lambda d: d * scale,
-        "stiffness": lambda d: k0 * (d0 / d) ** 2,
-        "inertia": lambda d: m0 * (d0 / d) ** 2,
+        "stiffness": per_damping_squared(k0),
+        "inertia": per_damping_squared(m0),
     }
     out = {}
     for which, name in enumerate(BOUNDARY_NAMES):

@@ -31,7 +31,7 @@ def braking_figure(ds: xr.Dataset, run: int = 0, joints: int = 4):
     t = r.time.values
     n = min(joints, r.sizes["joint"])
     activation = float(ds.attrs.get("activation_time", np.nan))
-    bt = float(r.braking_time)
+    bt = float(r.braking_time) if "braking_time" in r else np.nan
     fig = Figure(figsize=(7.5, 9.5), layout="constrained")
     axes = fig.subplots(4, 1, sharex=True)
     names = r.joint_name.values if "joint_name" in r else [f"joint {j}" for j in r.joint.values]

@@ -228,7 +228,9 @@ def test_keys_do_not_depend_on_the_string_hash_seed():
         "problems=('brake',)), 1)); "
         # brake's per-run function holds an MJX Model (a mujoco dataclass: keyed by its fields)
         "import sweeps.cli.brake as b; from reachset.feedback import brake_feedback; "
-        "print(programs.key(b._per_run('decoupled', brake_feedback, 100, 10, True, False), 8))"
+        "from nbody import mjcf; "
+        "print(programs.key(b._per_run('decoupled', brake_feedback, 100, 10, True, False, "
+        "mjcf.builtin()), 8))"
     )
     keys = set()
     for seed in ("1", "2", "3"):

@@ -48,6 +48,13 @@ def client():
         yield c
 
 
+def _close_to_info(ours: dict, reference: dict) -> bool:
+    """The page's summary equals `reachset info`'s on every key the page shows (info has more:
+    the crossings and the region in words, which the page explains in its own panel)."""
+    assert set(ours) <= set(reference), set(ours) - set(reference)
+    return _close(ours, {k: reference[k] for k in ours})
+
+
 def _close(a, b, rel=1e-9):
     if a is None or b is None:
         return a is b
@@ -67,7 +74,7 @@ def test_summary_equals_reachset_info(a, d):
     and large sqrt(e_SL))."""
     joint = Joint.normalized(a, d)
     info = compute.jax.device_get(compute.view_arrays(a, d))["info"]
-    assert _close(compute.summary(joint, info), joint_summary(joint))
+    assert _close_to_info(compute.summary(joint, info), joint_summary(joint))
 
 
 @settings(max_examples=4)
@@ -84,7 +91,7 @@ def test_summary_equals_reachset_info_physical(k, m, dj, phi, u):
          "joint_damping": repr(dj), "phi_max": repr(phi), "u_max": repr(u)}
     )  # fmt: skip
     info = compute.jax.device_get(compute.view_arrays(float(joint.sqrt_esl), float(joint.damping)))
-    assert _close(compute.summary(joint, info["info"]), joint_summary(joint))
+    assert _close_to_info(compute.summary(joint, info["info"]), joint_summary(joint))
 
 
 @pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.3, 0.0), (20.0, 0.3), (1.0, 0.95)])

@@ -39,6 +39,10 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+# In the slow suite (`pytest -m slow tests/test_explore_browser.py`): each start of the server
+# compiles the solver and the view in a fresh process, minutes on a cold 2-core machine.
+pytestmark = pytest.mark.slow
+
 READY_TIMEOUT_S = 1200  # a cold start compiles the solver (the compile cache makes it seconds)
 WAIT_MS = 180_000
 

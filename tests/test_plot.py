@@ -53,9 +53,13 @@ def braking_run() -> xr.Dataset:
     var = lambda units: (("run", "time", "joint"), wave, {"units": units, "long_name": "x"})  # noqa: E731
     return xr.Dataset(
         {
+            "q": var("rad"),
             "qdot": var("rad/s"),
+            "theta_d": var("rad"),
             "phi": var("rad"),
             "u": var("rad/s"),
+            "braking_time": (("run",), np.array([0.05, np.nan]), {"units": "s", "long_name": "x"}),
+            "stiffness": (("run", "joint"), np.full((2, 7), 100.0), {"units": "Nm/rad"}),
             "status": (
                 ("run",),
                 np.array([0, 1], np.int8),
@@ -66,6 +70,7 @@ def braking_run() -> xr.Dataset:
             ),
         },
         coords={"time": ("time", t, {"units": "s", "long_name": "time"})},
+        attrs={"activation_time": 0.02, "controller": "decoupled", "model": "test arm"},
     )
 
 
@@ -102,9 +107,10 @@ def test_a_variable_with_one_value_is_refused():
 def test_braking_run_is_traces_over_time():
     ds = braking_run()
     assert plots.file_kind(ds) == "braking_run"
-    fig = plots.figure_for(ds)
-    assert [len(a.lines) for a in fig.axes] == [7, 7, 7]
-    assert "braked" in fig.axes[0].get_title()
+    fig = plots.figure_for(ds)  # the Fig. 13 traces of sweeps.plots_braking (run 0)
+    # 4 panels (theta_d, q, phi, qdot), the first 4 joints each, the activation and the end
+    assert [len(a.lines) for a in fig.axes] == [4 + 2] * 4
+    assert "braked (1% of peak) 50 ms after activation" in fig.get_suptitle()
 
 
 def test_plot_command_writes_the_figure_and_refuses_bad_input(tmp_path, capsys):

@@ -111,13 +111,13 @@ def solve_state(joint, problem: str, qdot: float, phi: float) -> dict:
 
 def write_sets(joint, path: Path, cli: str = "") -> None:
     """The NetCDF file `reachset sets [joint] --no-raster` writes, with its provenance."""
-    from reachset.phase_sets import phase_sets
-    from sweeps.cli.sets import sets_dataset
+    from reachset.api import sets as compute_sets
     from sweeps.engine.output import write_netcdf
 
-    params = joint_params(joint) | {"cells": 256, "sequences": 200_000, "seed": 0, "raster": False}
+    result = compute_sets(joint)
+    params = joint_params(joint) | result.settings
     line = f"reachset sets {cli} --no-raster --out {shlex.quote(Path(path).name)}"
-    write_netcdf(sets_dataset(phase_sets(joint)), path, params, command_line=" ".join(line.split()))
+    write_netcdf(result.to_xarray(), path, params, command_line=" ".join(line.split()))
 
 
 def warm_solver() -> None:

@@ -97,6 +97,7 @@ def _finite_or_none(x: float):
 def summary(joint, info: dict) -> dict:
     """The `reachset info --json` record (sweeps.cli.info.joint_summary) from `view_arrays`'
     jitted values; the tests check that the two agree."""
+    joint = getattr(joint, "params", joint)  # reachset.Joint -> its normalized JointParams
     a, d = float(joint.sqrt_esl), float(joint.damping)
     eps = float(info["eps_max"])
     reg = int(info["region"])
@@ -276,6 +277,7 @@ def isochrones(joint, raster) -> dict:
 
 def view(joint) -> dict:
     """Everything the page draws for one joint, JSON-ready, physical units."""
+    joint = getattr(joint, "params", joint)  # reachset.Joint -> its normalized JointParams
     a, d = float(joint.sqrt_esl), float(joint.damping)
     out = jax.device_get(view_arrays(a, d))
     reach_n, brake_n = out["reach"], out["brake"]
