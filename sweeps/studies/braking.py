@@ -96,6 +96,7 @@ SCENARIO_KEYS = (
     "horizon",
     "block",
     "gravity",
+    "model",
 )
 STUDY_KEYS = ("controllers", "lp_bound", "lp_rest_every", "lp_threads")
 PUSH_SAMPLE = 32  # scenarios drawn at parse time to check push.min against lwr4.max_push
@@ -117,6 +118,16 @@ class BrakingSpec(NamedTuple):
     lp_bound: bool
     lp_rest_every: int
     lp_threads: int
+    model: str | None = None  # [scenarios] model: an MJCF file (nbody.mjcf); None: nbody.lwr4
+
+    @property
+    def arm(self):
+        """The ``nbody.mjcf.Arm`` of ``model`` (None: the built-in arm of ``nbody.lwr4``)."""
+        return None if self.model is None else _arm(self.model)
+
+    @property
+    def n_joints(self) -> int:
+        return lwr4.N_JOINTS if self.model is None else self.arm.n
 
     @property
     def k_activation(self) -> int:
@@ -128,8 +139,11 @@ class BrakingSpec(NamedTuple):
 
     @property
     def limits(self) -> bool:
-        """Whether the study has a phi_max axis (deflection limits, issue 16)."""
-        return "phi_max" in self.axes.names
+        """Whether the study has deflection limits (issue 16): a phi_max axis, or a model whose
+        file gives reachset_deflection_limit."""
+        if "phi_max" in self.axes.names:
+            return True
+        return self.model is not None and bool(np.isfinite(self.arm.deflection_limit).any())
 
 
 # --- config ------------------------------------------------------------------------------------
@@ -164,6 +178,7 @@ def _scenarios(table: dict) -> dict:
             why="must be from 1 to 4096",
         ),
         "gravity": get(table, "gravity", bool, p, default=True),
+        "model": _model_key(table),
     }
     push = get(table, "push", (dict, float, int), p, default={"min": 1.0, "max": 5.0})
     if isinstance(push, dict):
@@ -202,6 +217,29 @@ def _scenarios(table: dict) -> dict:
             f"activation_time + horizon must be at most {lwr4.MAX_STEPS * lwr4.DT:g} s",
         )
     return out
+
+
+@cache
+def _arm(path: str):
+    from nbody import mjcf
+
+    return mjcf.load(path)
+
+
+def _model_key(table: dict) -> str | None:
+    """[scenarios] model: an MJCF file of hinge joints with the elastic joints' data as custom
+    numerics (``nbody.mjcf``, docs/cli.md "Your own arm"); relative paths from the working
+    folder. A file that cannot be used is one ConfigError naming the key."""
+    from nbody import mjcf
+
+    path = get(table, "model", str, "scenarios", default=None)
+    if path is None:
+        return None
+    try:
+        _arm(path)
+    except mjcf.ModelError as err:
+        raise ConfigError("scenarios.model", str(err)) from None
+    return path
 
 
 def _study(table: dict) -> dict:
@@ -248,9 +286,12 @@ def _study(table: dict) -> dict:
     }
 
 
-def _check_stiffness(axes: Axes) -> None:
+def _check_stiffness(axes: Axes, arm=None) -> None:
     """Refuse stiffness/damping beyond the step-stability limit (``lwr4.step_number`` at HOME;
-    it varies by < 3 % over the configurations the study draws)."""
+    it varies by < 3 % over the configurations the study draws). With an MJCF arm: at its home
+    configuration, with its per-joint values where an axis does not set them."""
+    if arm is not None:
+        return _check_arm_stiffness(axes, arm)
 
     def values(name):
         return (
@@ -282,8 +323,46 @@ def _check_stiffness(axes: Axes) -> None:
     )
 
 
-def _check_limits(axes: Axes) -> None:
-    """phi_max [rad, all joints] must lie in (0, lwr4.PHI_MAX]: beyond it the model is invalid."""
+def _check_arm_stiffness(axes: Axes, arm) -> None:
+    m = arm.model(False)
+    k_set = np.asarray(axes.values["stiffness"], float) if "stiffness" in axes.names else None
+    c_set = (
+        np.asarray(axes.values["joint_damping"], float) if "joint_damping" in axes.names else None
+    )
+    ks = [np.full(arm.n, x) for x in k_set] if k_set is not None else [np.asarray(arm.stiffness)]
+    cs = (
+        [np.full(arm.n, x) for x in c_set] if c_set is not None else [np.asarray(arm.joint_damping)]
+    )
+    for k in ks:
+        for c in cs:
+            h = float(lwr4.step_number(np.asarray(arm.home), k, c, m))
+            if h <= lwr4.MAX_OMEGA_DT:
+                continue
+            key = "axes.stiffness" if k_set is not None else "scenarios.model"
+            ratio = float(np.max(c / k))
+            k_max = float(
+                lwr4.max_stable_stiffness(np.asarray(arm.home), ratio, m, shape=k / k.max())
+            )
+            raise ConfigError(
+                key,
+                f"the fastest mode of {arm.name} at its home configuration has a step number "
+                f"{h:.2f} > {lwr4.MAX_OMEGA_DT} with stiffness up to {k.max():g} Nm/rad (the "
+                f"{lwr4.DT:g} s step diverges); use stiffness <= {k_max:.4g} Nm/rad",
+            )
+
+
+def _check_limits(axes: Axes, arm=None) -> None:
+    """phi_max [rad, all joints] must lie in (0, lwr4.PHI_MAX]: beyond it the model is invalid.
+    The same for a model file's finite deflection limits (used where there is no phi_max axis;
+    an infinite one, no limit given, becomes lwr4.PHI_MAX there)."""
+    if arm is not None and "phi_max" not in axes.names:
+        worst = max((x for x in arm.deflection_limit if math.isfinite(x)), default=0.0)
+        if worst > lwr4.PHI_MAX:
+            raise ConfigError(
+                "scenarios.model",
+                f"{arm.source}: reachset_deflection_limit must be in (0, {lwr4.PHI_MAX:.4g}] rad "
+                f"(the model's valid range), got {worst:g}",
+            )
     if "phi_max" in axes.names:
         worst = float(np.max(np.asarray(axes.values["phi_max"], dtype=float)))
         if worst > lwr4.PHI_MAX:
@@ -299,7 +378,7 @@ def _check_push(spec: "BrakingSpec") -> None:
     if spec.push_min <= 0:
         return
     index = np.arange(min(PUSH_SAMPLE, spec.axes.size() * spec.per_cell))
-    drawn = [draw(spec.seed, int(i), 1.0, 1.0) for i in index]
+    drawn = [draw(spec.seed, int(i), 1.0, 1.0, spec.arm) for i in index]
     q0 = np.array([d[0] for d in drawn])
     direction = np.array([d[1] for d in drawn])
     ks = (
@@ -307,7 +386,17 @@ def _check_push(spec: "BrakingSpec") -> None:
         if "stiffness" in spec.axes.names
         else np.array([DEFAULTS["stiffness"]])
     )
-    bound = max(float(np.max(lwr4.max_push(q0, direction, k, spec.push_duration))) for k in ks)
+    arm = spec.arm
+    if arm is None:
+        bound = max(float(np.max(lwr4.max_push(q0, direction, k, spec.push_duration))) for k in ks)
+    else:
+        m = arm.model(False)
+        if "stiffness" not in spec.axes.names:
+            ks = [np.asarray(arm.stiffness)]
+        bound = max(
+            float(np.max(lwr4.max_push(q0, direction, k, spec.push_duration, m, arm.ee_id)))
+            for k in ks
+        )
     if spec.push_min > bound:
         raise ConfigError(
             "scenarios.push",
@@ -333,10 +422,12 @@ def _axis_values(spec: BrakingSpec, index: np.ndarray) -> dict:
     return {n: pts[n] if n in pts else np.full(index.size, DEFAULTS[n]) for n in AXES}
 
 
-def draw(seed: int, index: int, push_min: float, push_max: float):
-    """(q0 (7,) [rad], push (3,) [N s]) of flat point `index`, from default_rng([seed, index])."""
+def draw(seed: int, index: int, push_min: float, push_max: float, arm=None):
+    """(q0 (n,) [rad], push (3,) [N s]) of flat point `index`, from default_rng([seed, index]);
+    q0 around the arm's home (``Arm.random_configurations``; None: the built-in arm)."""
     rng = np.random.default_rng([seed, index])
-    q0 = lwr4.random_configurations(rng, 1)[0]
+    configs = lwr4.random_configurations if arm is None else arm.random_configurations
+    q0 = configs(rng, 1)[0]
     direction = rng.normal(size=3)
     magnitude = rng.uniform(push_min, push_max)
     return q0, magnitude * direction / np.linalg.norm(direction)
@@ -345,14 +436,24 @@ def draw(seed: int, index: int, push_min: float, push_max: float):
 def scenario_arrays(spec: BrakingSpec, index: np.ndarray) -> dict:
     """numpy inputs of the points `index`: q0, push, stiffness, velocity_limit_scale, u_max,
     joint_damping."""
-    drawn = [draw(spec.seed, int(i), spec.push_min, spec.push_max) for i in index]
+    drawn = [draw(spec.seed, int(i), spec.push_min, spec.push_max, spec.arm) for i in index]
     ax = _axis_values(spec, index)
-    return {
+    arm = spec.arm
+    limits = lwr4.velocity_limits() if arm is None else np.asarray(arm.velocity_limit)
+    out = {
         "q0": np.array([d[0] for d in drawn]),
         "push": np.array([d[1] for d in drawn]),
         **ax,
-        "u_max": ax["velocity_limit_scale"][:, None] * lwr4.velocity_limits()[None, :],
+        "u_max": ax["velocity_limit_scale"][:, None] * limits[None, :],
     }
+    if arm is not None:  # per joint: the arm's values where no axis sets them (all joints)
+        for key in ("stiffness", "joint_damping"):
+            if key not in spec.axes.names:
+                out[key] = np.tile(np.asarray(getattr(arm, key)), (index.size, 1))
+        if "phi_max" not in spec.axes.names and spec.limits:
+            limit = np.minimum(np.asarray(arm.deflection_limit), lwr4.PHI_MAX)  # inf: none
+            out["phi_max"] = np.tile(limit, (index.size, 1))
+    return out
 
 
 def columns(spec: BrakingSpec, arrays: dict) -> list:
@@ -360,17 +461,23 @@ def columns(spec: BrakingSpec, arrays: dict) -> list:
     from nbody.scenario import scenario_columns
 
     cols = scenario_columns(scenarios_of(spec, arrays))
-    return cols + [np.asarray(arrays["phi_max"], dtype=float)] if spec.limits else cols
+    if not spec.limits:
+        return cols
+    phi_max = np.asarray(arrays["phi_max"], dtype=float)
+    if spec.model is None:  # one column: the axis value, all joints
+        return cols + [phi_max]
+    full = np.broadcast_to(phi_max.reshape(len(phi_max), -1), (len(phi_max), spec.n_joints))
+    return cols + [full[:, i] for i in range(spec.n_joints)]
 
 
 def scenarios_of(spec_like, arrays: dict):
     """The batched ``nbody.scenario.Scenario`` (numpy leaves) of `arrays` (see scenario_arrays)."""
     from nbody.scenario import Scenario
 
-    n = arrays["q0"].shape[0]
+    n, joints = arrays["q0"].shape
     full = lambda x: np.broadcast_to(  # noqa: E731
-        np.asarray(x, dtype=float)[:, None],
-        (n, lwr4.N_JOINTS),
+        np.asarray(x, dtype=float).reshape(n, -1),
+        (n, joints),
     )
     return Scenario(
         np.asarray(arrays["q0"], dtype=float),
@@ -388,10 +495,10 @@ def scenarios_of(spec_like, arrays: dict):
 
 
 @cache
-def _mjx_model(gravity: bool):
+def _mjx_model(gravity: bool, model: str | None = None):
     from nbody.simulate import mjx
 
-    return mjx.put_model(lwr4.model(gravity))
+    return mjx.put_model(_native_model(gravity, model))
 
 
 def run_summary(traj, k_activation: int, record_every: int, dt: float, phi_max=None) -> dict:
@@ -447,25 +554,35 @@ def point_function(
     gravity: bool,
     traced_gain: bool = False,
     traced_limits: bool = False,
+    model: str | None = None,
 ):
     """One scenario's run as a function of its Scenario's scalars (``nbody.scenario``), for
     ``sweeps.engine.batching``; cached, so each (controller, shape) compiles once. With
     ``traced_gain`` it takes the damping-injection zeta as a last (shared) argument; with
     ``traced_limits`` the deflection limit phi_max [rad, all joints] as the last one, records
-    every step and returns the deflection ratios (``run_summary``)."""
+    every step and returns the deflection ratios (``run_summary``). With ``model`` (an MJCF
+    file, ``nbody.mjcf``) the arm of that file, n joints: its Scenario's columns are those of n
+    joints and the limits come as n columns (one per joint)."""
     import jax.numpy as jnp
 
-    from nbody.scenario import N_COLUMNS, scenario_from_scalars
+    from nbody.scenario import n_columns, scenario_from_scalars
     from nbody.simulate import rollout
     from reachset.feedback import brake_feedback
 
-    mx = _mjx_model(gravity)
+    mx = _mjx_model(gravity, model)
+    n = lwr4.N_JOINTS if model is None else _arm(model).n
+    ee_body = None if model is None else _arm(model).ee_id
+    n_cols = n_columns(n)
     record = 1 if traced_limits else math.gcd(k_activation, n_steps)
 
     def one(*args):
-        sc = scenario_from_scalars(*args[:N_COLUMNS])
-        gain = args[N_COLUMNS] if traced_gain else None
-        phi_max = jnp.broadcast_to(args[-1], sc.q0.shape) if traced_limits else None
+        sc = scenario_from_scalars(*args[:n_cols], n=n)
+        gain = args[n_cols] if traced_gain else None
+        phi_max = None
+        if traced_limits and model is None:
+            phi_max = jnp.broadcast_to(args[-1], sc.q0.shape)
+        elif traced_limits:
+            phi_max = jnp.stack(args[-n:])
         traj = rollout(
             mx,
             sc,
@@ -475,6 +592,7 @@ def point_function(
             record_every=record,
             damping_gain=gain,
             phi_max=phi_max,
+            ee_body=ee_body,
         )
         return run_summary(traj, k_activation, record, lwr4.DT, phi_max)
 
@@ -483,7 +601,12 @@ def point_function(
 
 def _fn(spec, controller):
     return point_function(
-        controller, spec.n_steps, spec.k_activation, spec.gravity, traced_limits=spec.limits
+        controller,
+        spec.n_steps,
+        spec.k_activation,
+        spec.gravity,
+        traced_limits=spec.limits,
+        model=spec.model,
     )
 
 
@@ -529,11 +652,13 @@ def compile_runners(spec: "BrakingSpec") -> float:
     returns the wall time. ``compute`` then finds them in the batching layer's cache."""
     import time
 
-    from nbody.scenario import N_COLUMNS
+    from nbody.scenario import n_columns
     from sweeps.engine import batching
 
     t0 = time.perf_counter()
-    cols = [np.float64(0.0)] * (N_COLUMNS + (1 if spec.limits else 0))
+    n = spec.n_joints
+    limit_cols = (1 if spec.model is None else n) if spec.limits else 0
+    cols = [np.float64(0.0)] * (n_columns(n) + limit_cols)
 
     def one(c):
         batching.compiled(
@@ -571,6 +696,7 @@ def lp_point(
     gravity,
     rest,
     phi_max=None,
+    model=None,
 ):
     """(bound [s], LPs, rest time [s] or nan, decoupled optimum [s], limited bound [s] or nan)
     of one scenario, with M from MuJoCo at q_a: the LP to the 1 % box, with `rest` also to exact
@@ -584,9 +710,11 @@ def lp_point(
         np.all(np.isfinite(q_a)) and np.all(np.isfinite(qdot_a)) and np.all(np.isfinite(phi_a))
     ):
         return nan, 0, nan, nan, nan  # the run diverged before activation: no state to bound
-    M = lwr4.mass_matrix(q_a, _native_model(gravity))
-    n = lwr4.N_JOINTS
-    args = (M, np.full(n, stiffness), np.full(n, joint_damping), u_max, qdot_a, phi_a, lwr4.DT)
+    M = lwr4.mass_matrix(q_a, _native_model(gravity, model))
+    n = len(q_a)
+    stiffness = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,))
+    joint_damping = np.broadcast_to(np.asarray(joint_damping, dtype=float), (n,))
+    args = (M, stiffness, joint_damping, u_max, qdot_a, phi_a, lwr4.DT)
     stats: dict = {}
     bound = lp_bound.braking_bound(
         *args, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max, t_hint=hint, stats=stats
@@ -597,19 +725,24 @@ def lp_point(
             *args, t_max=t_max, t_hint=bound if math.isfinite(bound) else None
         )
     t_dec = math.nan
-    if joint_damping == 0.0:
-        t_dec = float(_decoupled_time()(M, np.full(n, stiffness), np.asarray(u_max), qdot_a, phi_a))
+    if not np.any(joint_damping):
+        t_dec = float(_decoupled_time()(M, stiffness, np.asarray(u_max), qdot_a, phi_a))
     t_lim = math.nan
     if phi_max is not None:
         t_lim = lp_bound.braking_bound_limited(
-            *args, phi_max, tol_qdot=tol_qdot, tol_phi=tol_phi, t_max=t_max, t_hint=bound
+            *args,
+            np.broadcast_to(np.asarray(phi_max, dtype=float), (n,)),
+            tol_qdot=tol_qdot,
+            tol_phi=tol_phi,
+            t_max=t_max,
+            t_hint=bound,
         )
     return bound, stats.get("lps", 0), t_rest, t_dec, t_lim
 
 
 @cache
-def _native_model(gravity: bool):
-    return lwr4.model(gravity)
+def _native_model(gravity: bool, model: str | None = None):
+    return lwr4.model(gravity) if model is None else _arm(model).model(gravity)
 
 
 # --- the study ---------------------------------------------------------------------------------
@@ -622,9 +755,10 @@ class BrakingStudy:
         check_keys(doc, ("sweep", "axes", "scenarios", "study"))
         seed = doc["sweep"].get("seed", 0)
         axes = parse_axes(table_of(doc, "axes", required=False), AXES)
-        _check_stiffness(axes)
-        _check_limits(axes)
         sc = _scenarios(table_of(doc, "scenarios", required=False))
+        arm = None if sc["model"] is None else _arm(sc["model"])
+        _check_stiffness(axes, arm)
+        _check_limits(axes, arm)
         st = _study(table_of(doc, "study", required=False))
         spec = BrakingSpec(axes=axes, seed=seed, **sc, **st)
         _check_push(spec)
@@ -647,7 +781,7 @@ class BrakingStudy:
             "controller": ("controller", np.array(spec.controllers), {"long_name": "controller"}),
             "joint": (
                 "joint",
-                np.arange(1, 8, dtype=np.int32),
+                np.arange(1, spec.n_joints + 1, dtype=np.int32),
                 {"long_name": "joint number, base to tip", "units": "1"},
             ),
             "axis": ("axis", np.array(["x", "y", "z"]), {"long_name": "Cartesian axis"}),
@@ -756,8 +890,13 @@ class BrakingStudy:
     def attrs(self, spec: BrakingSpec) -> dict:
         from nbody import damping
 
+        model = (
+            "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)"
+            if spec.model is None
+            else spec.arm.describe()
+        )
         return {
-            "model": "LWR4-like 7-DOF arm, approximate link inertias (nbody/lwr4.py)",
+            "model": model,
             "dt": lwr4.DT,
             "damping_injection_zeta": str(damping.TUNED_ZETA),
             "feedback": "reachset.feedback.brake_feedback",
@@ -857,6 +996,12 @@ def status_report(ds) -> str:
     return "\n".join(lines)
 
 
+def _point(values, i):
+    """Point i of a per-point (scalar: all joints) or per-point-and-joint array."""
+    v = np.asarray(values, dtype=float)[i]
+    return float(v) if v.ndim == 0 else v
+
+
 class _LpBlock:
     """The LPs of one block, queued on a thread pool; ``result()`` -> (bound, solves, rest,
     decoupled optimum). The exact-rest LP runs at points whose flat index is a multiple of
@@ -871,8 +1016,8 @@ class _LpBlock:
                 ref["q_activation"][i],
                 ref["qdot_activation"][i],
                 ref["phi_activation"][i],
-                float(arrays["stiffness"][i]),
-                float(arrays["joint_damping"][i]),
+                _point(arrays["stiffness"], i),
+                _point(arrays["joint_damping"], i),
                 arrays["u_max"][i],
                 BRAKED_FRACTION * float(ref["qdot_peak"][i]),
                 BRAKED_FRACTION * float(ref["phi_peak"][i]),
@@ -880,7 +1025,8 @@ class _LpBlock:
                 spec.horizon,
                 spec.gravity,
                 spec.lp_rest_every > 0 and index[i] % spec.lp_rest_every == 0,
-                float(arrays["phi_max"][i]) if spec.limits else None,
+                _point(arrays["phi_max"], i) if spec.limits else None,
+                spec.model,
             )
             for i in range(len(hints))
         ]
