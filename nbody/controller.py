@@ -74,9 +74,6 @@ _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h
 # step of the 12-step reference but lose one step against the 1-DOF minimum time of some modes
 # (tests/test_nbody_linear.py's 2-step tolerance), so the bisection is not where the step saves.
 _FAST_LOOKAHEAD_STEPS = 12
-# the fast step with the product law: Illinois steps on its switching function instead
-_ROOT_STEPS = 4
-_ROOT_SHIFT = 2.0**-12  # of |s|: the bisection's own resolution is 2^-11 |s|
 
 
 class Command(NamedTuple):
@@ -163,82 +160,11 @@ def deadbeat_closed_form(v, p, h, discretization="euler"):
     return s0, s1
 
 
-def _switching_functions():
-    """feedback -> its switching function: a continuous function of the state whose zero set is
-    where the law (called with sqrt_esl = inf) changes its bang input, positive where it gives
-    -1. Only the product law has one (S_b of ``reachset.switching``); other injected laws get the
-    bisection."""
-    from reachset.feedback import brake_feedback
-    from reachset.switching import switching_margin
-
-    return {brake_feedback: switching_margin}
-
-
-def switching_function(feedback):
-    """The switching function of an injected law (``_switching_functions``), or None."""
-    try:
-        return _switching_functions().get(feedback)
-    except TypeError:  # an unhashable callable
-        return None
-
-
-def _sampled_root(feedback, margin, v, p, damping, h, discretization, steps=_ROOT_STEPS):
-    """``_sampled`` with the cut found by root finding on the law's switching function instead
-    of bisection on its value: the end state x1(s) = Ad x + Bd s is affine in s, so the root of
-    margin(x1(s)) between s and -s is bracketed by the two end states that ``_sampled`` already
-    evaluates, and ``steps`` Illinois (modified regula falsi) steps refine it. The bracket is
-    kept by the law's value, as in the bisection (law_after(lo) == g_s), and the result is the
-    bracket's g_s end, so the step ends on the surface from the same side. Where the margin
-    gives no sign change (the law switched for another reason), the step falls back to halving.
-    """
-    ad, bd = step_matrices(h, discretization)
-    x = jnp.stack([v, p])
-
-    def after(s):
-        x1 = ad @ x + bd * s
-        return feedback(x1[0], x1[1], jnp.inf, damping), margin(x1[0], x1[1], damping)
-
-    s = feedback(v, p, jnp.inf, damping)
-    g_s, m_s = after(s)
-    g_other, m_other = after(-s)
-    switches = (g_s != s) & (g_other != g_s)
-
-    shift = _ROOT_SHIFT * jnp.abs(s)  # toward lo: a good estimate lands on the g_s side
-
-    def secant(_, c):  # invariant: law_after(lo) == g_s, law_after(hi) != g_s
-        lo, hi, f_lo, f_hi, side = c
-        ok = (f_lo * f_hi < 0) & jnp.isfinite(f_lo - f_hi)
-        w = jnp.where(ok, f_lo / jnp.where(ok, f_lo - f_hi, 1.0), 0.5)
-        width = jnp.abs(hi - lo)
-        t = jnp.clip(w * width - shift, 0.0, width)  # distance from lo
-        mid = lo + jnp.sign(hi - lo) * jnp.where(ok, t, 0.5 * width)
-        g_mid, f_mid = after(mid)
-        same = g_mid == g_s
-        # Illinois: halve the function value of the end kept twice in a row
-        f_hi = jnp.where(same & (side == 1), 0.5 * f_hi, f_hi)
-        f_lo = jnp.where(~same & (side == -1), 0.5 * f_lo, f_lo)
-        return (
-            jnp.where(same, mid, lo),
-            jnp.where(same, hi, mid),
-            jnp.where(same, f_mid, f_lo),
-            jnp.where(same, f_hi, f_mid),
-            jnp.where(same, 1, -1),
-        )
-
-    init = (s, -s, m_s, m_other, jnp.asarray(0))
-    lo, *_ = jax.lax.fori_loop(0, steps, secant, init)
-    return jnp.where(switches, lo, s)
-
-
 def _mode_inputs(feedback, v, p, damping, h, sampled, discretization, fast=False):
     if not sampled:
         return feedback(v, p, jnp.inf, damping)
-    margin = switching_function(feedback) if fast else None
-    if margin is not None:
-        s = _sampled_root(feedback, margin, v, p, damping, h, discretization)
-    else:
-        steps = _FAST_LOOKAHEAD_STEPS if fast else _LOOKAHEAD_STEPS
-        s = _sampled(feedback, v, p, damping, h, discretization, steps)
+    steps = _FAST_LOOKAHEAD_STEPS if fast else _LOOKAHEAD_STEPS
+    s = _sampled(feedback, v, p, damping, h, discretization, steps)
     solve = deadbeat_closed_form if fast else deadbeat
     s0, s1 = solve(v, p, h, discretization)
     capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)

@@ -164,3 +164,27 @@ def test_fast_step_braking_times_within_one_step(model, controller):
         )
     assert np.all(np.isfinite(times))
     assert np.allclose(times[0], times[1], atol=lwr4.DT + 1e-12), times
+
+
+@pytest.mark.slow
+def test_float32_bench_row_runs_in_float32_and_tracks_float64():
+    """The bench's float32 MJX row (``nbody_bench.float32_closed_loop``): a subprocess with
+    REACHSET_X64=0 really runs in float32, and its closed loop follows the float64 closed loop
+    of the same scenarios (native MuJoCo twin, float64) through the push and the braking."""
+    from reachset.feedback import brake_feedback
+    from sweeps.benchmarks.nbody_bench import float32_closed_loop
+
+    batch, n_steps = 4, 600  # braking from 0.5 s (the scenario default) on
+    r = float32_closed_loop(batch, n_steps, "decoupled")
+    assert r["dtype"] == "float32" and r["run_s"] > 0 and r["compile_s"] > 0
+    rng = np.random.default_rng(0)  # the bench's scenarios (seed 0)
+    q0 = lwr4.random_configurations(rng, batch)
+    push = rng.normal(size=(batch, 3)) * 2.0
+    sc = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
+    ref = rollout_native(
+        lwr4.model(), sc, controller="decoupled", feedback=brake_feedback, n_steps=n_steps,
+        record_every=n_steps // 10,
+    )  # fmt: skip
+    q32 = np.asarray(r["q"])
+    assert q32.shape == (batch, 7)
+    np.testing.assert_allclose(q32, ref.q[:, -1], atol=1e-3)

@@ -5,7 +5,10 @@ MuJoCo (closed loop, and open-loop `mujoco.rollout` on all cores) of the same mo
 into the bench's rows. ``controller`` is any registered controller (``nbody.controller``).
 """
 
+import json
 import os
+import subprocess
+import sys
 import time
 
 from sweeps.benchmarks.timing import Row
@@ -43,7 +46,8 @@ def bench_braking(
     (the simulator alone); with ``reference`` the closed loop with the reference control step
     (``fast=False``: general decoupling and eigh every step, LAPACK deadbeat solve), the step
     before the cheaper one; with ``float32`` the closed loop in float32 (model, state and
-    controller; what a GPU user runs). ``feedback`` is the injected 1-DOF law.
+    controller; what a GPU user runs), in a subprocess with ``REACHSET_X64=0``
+    (``float32_closed_loop``). ``feedback`` is the injected 1-DOF law.
     """
     import jax
     import jax.numpy as jnp
@@ -100,11 +104,15 @@ def bench_braking(
         _, c_ref, r_ref = mjx_run(controller, fast=False)
         result |= {"mjx_reference_compile_s": c_ref, "mjx_reference_run_s": r_ref}
     if float32:
-        with jax.enable_x64(False):
-            mx32 = mjx.put_model(m)
-            scs32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), scs)
-            _, c32, r32 = mjx_run(controller, model=mx32, args=scs32)
-        result |= {"mjx_float32_compile_s": c32, "mjx_float32_run_s": r32}
+        r32 = float32_closed_loop(batch, n_steps, controller, seed, gravity)
+        result |= {
+            "mjx_float32_compile_s": r32["compile_s"],
+            "mjx_float32_run_s": r32["run_s"],
+            "mjx_float32_dtype": r32["dtype"],
+            "mjx_float32_vs_float64_max_abs_q": float(
+                np.abs(np.asarray(r32["q"]) - np.asarray(traj.q)[:, -1]).max()
+            ),
+        }
 
     threads = native_threads or os.cpu_count()
     t0 = time.perf_counter()
@@ -144,6 +152,62 @@ def bench_braking(
     }
     result["ratio_mjx_to_native_open_loop"] = result["mjx_env_steps_per_s"] / (steps / open_s)
     return result
+
+
+def float32_closed_loop(batch, n_steps, controller, seed=0, gravity=True) -> dict:
+    """The MJX closed loop in float32, as a GPU user runs it: a fresh process with
+    ``REACHSET_X64=0`` (reachset._precision: the packages then leave JAX in float32), the same
+    scenarios, timed like the float64 row. Returns compile_s, run_s, dtype and the last
+    recorded q of every run (to compare with float64)."""
+    code = (
+        "import json, sys; from sweeps.benchmarks.nbody_bench import _float32_child; "
+        f"json.dump(_float32_child({batch}, {n_steps}, {controller!r}, {seed}, {gravity}), "
+        "sys.stdout)"
+    )
+    env = dict(os.environ, REACHSET_X64="0", JAX_ENABLE_X64="0")
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _float32_child(batch, n_steps, controller, seed, gravity) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from nbody import lwr4
+    from nbody.scenario import scenario
+    from nbody.simulate import mjx, rollout_batch
+    from reachset.feedback import brake_feedback
+
+    m = lwr4.model(gravity)
+    mx = mjx.put_model(m)
+    rng = np.random.default_rng(seed)
+    q0 = lwr4.random_configurations(rng, batch)
+    push = rng.normal(size=(batch, 3)) * 2.0
+    scs = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
+    run = jax.jit(
+        lambda s: rollout_batch(
+            mx,
+            s,
+            controller=controller,
+            feedback=brake_feedback,
+            n_steps=n_steps,
+            record_every=n_steps // 10,
+        )
+    )
+    t0 = time.perf_counter()
+    compiled = run.lower(scs).compile()
+    compile_s = time.perf_counter() - t0
+    _timed(compiled, scs)
+    traj, run_s = _timed(compiled, scs)
+    return {
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "dtype": str(traj.q.dtype),
+        "q": np.asarray(traj.q[:, -1], dtype=float).tolist(),
+    }
 
 
 def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") -> list[Row]:
@@ -186,7 +250,9 @@ def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") ->
                 steps,
                 r["mjx_float32_compile_s"],
                 r["mjx_float32_run_s"],
-                "model, state and controller in float32 (a GPU user's setting)",
+                f"REACHSET_X64=0 in a subprocess ({r['mjx_float32_dtype']}); "
+                f"max |q_f32 - q_f64| at the last record "
+                f"{r['mjx_float32_vs_float64_max_abs_q']:.1e}",
             )
         )
     if "mjx_off_env_steps_per_s" in r:
