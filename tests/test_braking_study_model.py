@@ -76,6 +76,11 @@ def test_two_link_scenarios_carry_its_joint_data(two_link_file):
     spec2 = _spec(_with_model(ONE, two_link_file))
     np.testing.assert_array_equal(bs.scenario_arrays(spec2, index)["stiffness"], np.full(6, 200.0))
     assert bs.BrakingStudy().coords(spec)["joint"][1].tolist() == [1, 2]
+    import hashlib
+
+    attrs = bs.BrakingStudy().attrs(spec)
+    assert attrs["model_sha256"] == hashlib.sha256(two_link_file.read_bytes()).hexdigest()
+    assert attrs["model_joints"] == "shoulder, elbow" and "two_link" in attrs["model"]
 
 
 @pytest.mark.parametrize(

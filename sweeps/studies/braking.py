@@ -16,6 +16,12 @@ docs/nbody.md), sets the joint deflection limits: the "decoupled-limited" contro
 every run then records every step and reports max_deflection_ratio (from activation on), and
 the LP is also solved within the limits (lp_bound_limited, gap_limited).
 
+Any arm (issue 16, item 5): ``[scenarios] model = "FILE.xml"`` takes a user's MJCF arm of hinge
+joints (``nbody.mjcf``, as ``reachset brake --model``): configurations around its home, the push
+on its end-effector body, per-joint stiffness, damping and motor limits from the file where no
+axis sets them (an axis sets every joint), and its deflection limits where there is no phi_max
+axis (then n limit columns, one per joint). Without ``model`` the built-in arm of ``nbody.lwr4``.
+
 Braking time (``nbody.braking_metrics.braking_time``): the first time after activation from
 which max_i |qdot_i| and max_i |phi_i| stay below 1 % of their peaks. Here the peaks are those
 before activation, i.e. of the push's free oscillation: the same thresholds for every controller
@@ -901,7 +907,7 @@ class BrakingStudy:
             "damping_injection_zeta": str(damping.TUNED_ZETA),
             "feedback": "reachset.feedback.brake_feedback",
             "braked_fraction": BRAKED_FRACTION,
-        }
+        } | ({} if spec.model is None else _model_attrs(spec.arm))
 
     def summary(self, spec: BrakingSpec, ds) -> str:
         """Runs per status and controller of a finished study (``status_report``), for the
@@ -994,6 +1000,21 @@ def status_report(ds) -> str:
             f"{c}: " + ", ".join(f"{n} {name.replace('_', ' ')}" for name, n in counts.items())
         )
     return "\n".join(lines)
+
+
+def _model_attrs(arm) -> dict:
+    """Provenance of a study's model file: its SHA-256 (of the text as read) and its joints'
+    data as used."""
+    import hashlib
+
+    return {
+        "model_sha256": hashlib.sha256(arm.xml.encode()).hexdigest(),
+        "model_joints": ", ".join(arm.joints),
+        "model_stiffness": str(list(arm.stiffness)),
+        "model_joint_damping": str(list(arm.joint_damping)),
+        "model_velocity_limit": str(list(arm.velocity_limit)),
+        "model_deflection_limit": str(list(arm.deflection_limit)),
+    }
 
 
 def _point(values, i):
