@@ -330,6 +330,9 @@ def _check_stiffness(axes: Axes, arm=None) -> None:
 
 
 def _check_arm_stiffness(axes: Axes, arm) -> None:
+    """``_check_stiffness`` for an MJCF arm: ``lwr4.step_number`` of the arm at its home for
+    every stiffness x damping of the axes (the file's per-joint values where no axis sets them);
+    the error names the axis, or scenarios.model where the file's own values are too stiff."""
     m = arm.model(False)
     k_set = np.asarray(axes.values["stiffness"], float) if "stiffness" in axes.names else None
     c_set = (
