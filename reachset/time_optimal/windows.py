@@ -14,13 +14,16 @@ periods. The search is made of three pure pieces, for one state or (by broadcast
 
 Two drivers use them, and give the same results:
 
-* `brake_time_optimal_windows`, traced: a while loop over the windows (for callers that vmap
-  over joints as well as states). Under vmap it runs as long as any state of the batch needs a
-  window; a state's result does not depend on the others.
-* `widen_batch`, on the host, over a batch: for each later window it re-solves only the states
-  that need it, with a caller-supplied batched solve (a device batching layer such as
-  `sweeps.engine.batching`). `widen` and `batched_brake` / `batched_reach` are that driver with a
-  plain single-device `jax.jit(jax.vmap(...))` solve, for scripts and tests.
+* `brake_time_optimal_windows`, traced: a while loop over the windows (for callers that need
+  one traced function, e.g. `reachset.design`). Under vmap it runs as long as any state of the
+  batch needs a window, so every lane pays for the deepest one; a state's result does not
+  depend on the others.
+* `widen_batch`, on the host, over a batch of states of one joint or of many: for each later
+  window it re-solves only the states that need it, with a caller-supplied batched solve (a
+  device batching layer such as `sweeps.engine.batching`: `reachset solve`, and the minimum
+  times of `reachset sweep`, `sweeps.studies.joint_quantities`). `widen` and `batched_brake` /
+  `batched_reach` are that driver with a plain single-device `jax.jit(jax.vmap(...))` solve,
+  for scripts and tests. `times_only` drops the arc list for callers that keep t_f only.
 """
 
 import jax
@@ -48,6 +51,23 @@ def first_window(v, p, sqrt_esl, delta) -> Solution:
 def later_window(v, p, sqrt_esl, delta, j0) -> Solution:
     """Window j0 (J+1 half periods from j0 on, j0 may be traced) of one state."""
     return brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF)
+
+
+def times_only(sol: Solution) -> Solution:
+    """`sol` without its arc list (empty arc axis): what a sweep of minimum times keeps. The
+    merge rule and `widen_batch` work on it unchanged."""
+    empty = jnp.zeros(jnp.shape(sol.t_f) + (0,))
+    return sol._replace(arcs=Arcs(empty, empty))
+
+
+def first_window_time(v, p, sqrt_esl, delta) -> Solution:
+    """`first_window` without its arc list (`times_only`)."""
+    return times_only(first_window(v, p, sqrt_esl, delta))
+
+
+def later_window_time(v, p, sqrt_esl, delta, j0) -> Solution:
+    """`later_window` without its arc list (`times_only`)."""
+    return times_only(later_window(v, p, sqrt_esl, delta, j0))
 
 
 def needs_window(t_f, j0, delta):

@@ -332,6 +332,10 @@ class JointStudy:
             compiler_options=jq.compiler_options(spec.quantities),
             progress=False,
         )
+        # host steps (the minimum times' later half-period windows, for the states needing them)
+        out = jq.finish_outputs(
+            spec.quantities, out, (a, d, omega, u), spec.physical, spec.states, spec.problems
+        )
         if spec.physical:  # the normalized parameters of each physical joint, for maps
             derived = {"sqrt_esl": a, "damping": d, "omega": omega}
             out |= {

@@ -13,6 +13,12 @@ qdot = u_max v, phi = u_max p / omega, t = tau / omega).
 
 A quantity whose `inputs` is ``("damping",)`` depends on the damping ratio only: the map stores
 it over the damping axis (a boundary curve), a sweep at every point.
+
+A quantity may add a host step, `finish`, run on each block's outputs after the traced pass
+(`finish_outputs`): the minimum times solve the first half-period window of every state in the
+traced pass and the later windows only for the states that need them, on the host
+(`reachset.time_optimal.widen_batch`, the driver of `reachset solve`), so that a block does not
+pay for its deepest state in every lane (docs/performance.md, "Minimum times in sweeps").
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ import numpy as np
 
 from reachset import areas, closed_forms, regions, time_optimal
 from reachset.regions import REGION_NAMES
+from reachset.time_optimal import windows
+from sweeps.engine import batching
 
 PROBLEMS = ("reach", "brake")
 DEFAULT_BLOCK_PER_DEVICE = 1 << 14  # points per device and launch of a sweep
@@ -90,6 +98,8 @@ class Quantity:
     chunk_size: int = DEFAULT_CHUNK_SIZE
     compiler_options: tuple = ()  # sorted items for `jax.jit`
     check: Callable | None = field(default=None, compare=False)  # (outputs dict) -> None
+    # host step after the traced pass: (outputs, Joint of numpy columns, Options) -> outputs
+    finish: Callable | None = field(default=None, compare=False)
 
     def variables_for(self, options: Options) -> tuple:
         out = self.variables(options) if callable(self.variables) else self.variables
@@ -168,6 +178,20 @@ def _point_function(qs: tuple, options: Options):
         return out
 
     return point
+
+
+def finish_outputs(
+    quantities, outputs: dict, columns, physical: bool = False, states=(), problems=()
+):
+    """Each chosen quantity's host step (`Quantity.finish`) on the outputs of one traced block
+    of `point_function`: `columns` are the block's (sqrt_esl, damping, omega, u_max) numpy
+    columns. Returns the final outputs (same names, dtypes and shapes)."""
+    options = Options(bool(physical), tuple(states), tuple(problems))
+    joint = Joint(*(np.asarray(c, np.float64) for c in columns))
+    for q in REGISTRY.values():
+        if q.name in set(quantities) and q.finish is not None:
+            outputs = q.finish(outputs, joint, options)
+    return outputs
 
 
 def table() -> str:
@@ -349,22 +373,81 @@ register(
 )
 
 
+def _normalized_states(j: Joint, options: Options):
+    """The states of [quantities.min_time] in normalized (v, p) at each joint (trailing axis:
+    the states): v = qdot / u_max, p = omega phi / u_max (docs/theory.md). The same bits in
+    the traced pass (jax) and on the host (numpy): one multiplication and one division each."""
+    xp = np if isinstance(j.u_max, np.ndarray) else jnp
+    qdot = xp.asarray([s[0] for s in options.states])
+    phi = xp.asarray([s[1] for s in options.states])
+    u, omega = j.u_max[..., None], j.omega[..., None]
+    return qdot / u, omega * phi / u
+
+
+def _signed(problem: str, p, damping):
+    """Reaching x_d is braking (v, -p) with damping -D (`reachset.time_optimal`): the state's p
+    and the signed damping delta of the braking problem."""
+    return (-p, -damping) if problem == "reach" else (p, damping)
+
+
 def _min_time(j: Joint, options: Options) -> dict:
-    # every half-period window in the traced function: joints with large sqrt(e_SL) and small D
-    # need more than J half periods (`time_optimal.brake_time_optimal_windows`)
-    qdot = jnp.asarray([s[0] for s in options.states])
-    phi = jnp.asarray([s[1] for s in options.states])
+    # The traced pass: the first half-period window of every state (normalized t_f, inf where
+    # no path was found in it); `_min_time_finish` adds the later windows on the host.
+    v, p = _normalized_states(j, options)
     out = {}
     for problem in options.problems:
-        solve = (
-            time_optimal.reach_time_optimal_windows
-            if problem == "reach"
-            else time_optimal.brake_time_optimal_windows
+        ps, delta = _signed(problem, p, j.damping)
+        sol = jax.vmap(windows.first_window_time, in_axes=(0, 0, None, None))(
+            v, ps, j.sqrt_esl, delta
         )
-        sol = jax.vmap(lambda v, p, solve=solve: solve(v, p, j.sqrt_esl, j.damping))(
-            qdot / j.u_max, j.omega * phi / j.u_max
+        out[f"min_time_{problem}"] = jnp.where(sol.feasible, sol.t_f, jnp.inf)
+    return out
+
+
+MIN_TIME_WINDOW_BLOCK = 256  # states per device and launch of a later window (one compile)
+
+
+def _later_windows(v, p, sqrt_esl, delta, j0):
+    """`later_window_time` of the given states, each with its own joint (the batched solve of
+    `widen_batch`), on every local device in fixed blocks."""
+    return batching.evaluate(
+        windows.later_window_time,
+        v,
+        p,
+        np.broadcast_to(sqrt_esl, v.shape),
+        np.broadcast_to(delta, v.shape),
+        shared=(j0,),
+        block_per_device=MIN_TIME_WINDOW_BLOCK,
+        compiler_options=time_optimal.FAST_COMPILE,
+        progress=False,
+    )
+
+
+def _min_time_finish(outputs: dict, j: Joint, options: Options) -> dict:
+    """The later windows of the states that need them (`widen_batch`, as `reachset solve`
+    does), then NaN where infeasible and t = tau / omega."""
+    v, p = _normalized_states(j, options)
+    shape = v.shape  # (joints, states)
+    out = dict(outputs)
+    for problem in options.problems:
+        name = f"min_time_{problem}"
+        ps, delta = _signed(problem, p, np.broadcast_to(j.damping[:, None], shape))
+        t_f = np.asarray(outputs[name], np.float64).ravel()
+        first = windows.times_only(
+            time_optimal.Solution(
+                np.isfinite(t_f), t_f, time_optimal.Arcs(t_f, t_f), np.zeros(t_f.size, np.int32)
+            )
         )
-        out[f"min_time_{problem}"] = jnp.where(sol.feasible, sol.t_f, jnp.nan) / j.omega
+        sol = windows.widen_batch(
+            jax.tree_util.tree_map(np.asarray, first),
+            v.ravel(),
+            ps.ravel(),
+            np.broadcast_to(j.sqrt_esl[:, None], shape).ravel(),
+            delta.ravel(),
+            _later_windows,
+        )
+        t = np.where(sol.feasible, sol.t_f, np.nan).reshape(shape)
+        out[name] = (t / j.omega[:, None]).astype(np.float64)
     return out
 
 
@@ -398,6 +481,7 @@ register(
         block_per_device=256,
         chunk_size=4096,
         compiler_options=tuple(sorted(time_optimal.FAST_COMPILE.items())),
+        finish=_min_time_finish,
     )
 )
 
