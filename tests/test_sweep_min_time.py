@@ -1,34 +1,40 @@
 """Minimum times of `reachset sweep` (the first half-period window traced per block, the later
-windows on the host for the states that need them) against the per-point solver: every window
-in one traced while loop (`time_optimal.brake_time_optimal_windows`, jitted for one state), a
-different driver of the same window kernels (the kernels themselves are checked against the
-exact-discretization LP in tests/test_time_optimal.py). And the chunking changes no bit.
-Slow: three solver compiles (the sweep's two kernels and the per-point one)."""
+windows on the host for the states that need them) against `reachset solve`'s solver
+(`sweeps.engine.solve_batch.solve`, one call per joint: the joint's parameters shared by the
+batch, a separately compiled program), and the chunking changes no bit. The window kernels
+themselves are checked against the exact-discretization LP in tests/test_time_optimal.py.
+
+Slow: the sweep's two kernels compile (minutes). The joints are 64 and the states those of the
+"deep" set of `reachset bench --only mintime`, so the bench and this test share the programs.
+"""
 
 import math
 
-import jax
 import numpy as np
 import pytest
 import xarray as xr
 
 from reachset import time_optimal
+from sweeps.benchmarks import mintime_bench
+from sweeps.engine import solve_batch
 from sweeps.engine.runner import run_sweep
 
-# shallow joints (every optimum in the first window) and deep ones (sqrt(e_SL) 5, D <= 0.05:
-# reaching near the limit cycle needs later windows), states inside and outside the sets
+# 32 shallow joints (every optimum in the first window) and 32 deep ones (sqrt(e_SL) 3 to 6,
+# D <= 0.1: reaching near the limit cycle needs later windows); states in and outside the sets
+SQRT_ESL = [round(x, 6) for x in np.r_[np.linspace(0.5, 1.0, 32), np.linspace(3.0, 6.0, 32)]]
+DAMPING = [round(x, 6) for x in np.r_[np.linspace(0.2, 0.6, 32), np.linspace(0.0, 0.1, 32)]]
 CONFIG = """
 [sweep]
 kind = "joint"
 chunk_size = {chunk}
 [axes]
 combine = "zip"
-sqrt_esl = [0.8, 5.0, 5.0, 2.0, 1.5]
-damping = [0.3, 0.05, 0.02, 0.5, 0.0]
+sqrt_esl = {a}
+damping = {d}
 [quantities]
-compute = ["labels", "min_time"]
+compute = ["min_time"]
 [quantities.min_time]
-states = [[0.5, 0.0], [1.0, 0.5], [1.5, -0.5], [-0.8, 1.2], [2.5, 0.0], [1.9, 4.5], [-1.2, -4.0]]
+states = {states}
 problem = ["reach", "brake"]
 """
 
@@ -36,43 +42,37 @@ problem = ["reach", "brake"]
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mt")
+    (_, _, (v_max, p_max)) = mintime_bench.JOINT_SETS["deep"]
+    states = mintime_bench._states(v_max, p_max, 4)
     out = {}
-    for chunk in (2, 5):
+    for chunk in (64, 24):
         cfg = tmp / f"c{chunk}.toml"
-        cfg.write_text(CONFIG.format(chunk=chunk))
+        cfg.write_text(CONFIG.format(chunk=chunk, a=SQRT_ESL, d=DAMPING, states=states))
         run_sweep(str(cfg), str(tmp / f"c{chunk}.nc"), progress=False)
         out[chunk] = xr.load_dataset(tmp / f"c{chunk}.nc")
     return out
 
 
 @pytest.mark.slow
-def test_min_time_equals_the_per_point_window_solver(swept):
-    ds = swept[5]
-    # one jitted per-point solver for both problems: reaching (v, p) with damping D is braking
-    # (v, -p) with -D (what `reach_time_optimal_windows` computes)
-    brake = jax.jit(time_optimal.brake_time_optimal_windows)
-    per_point = {
-        "reach": lambda v, p, a, d: brake(v, -p, a, -d),
-        "brake": brake,
-    }
+def test_min_time_equals_the_solver_of_reachset_solve(swept):
+    ds = swept[64]
+    v, p = ds.state_qdot.values, ds.state_phi.values
     deep = 0
-    for problem, solve in per_point.items():
+    for problem in ("reach", "brake"):
         got = ds[f"min_time_{problem}"].values
-        want = np.full_like(got, np.nan)
         for i, (a, d) in enumerate(zip(ds.sqrt_esl.values, ds.damping.values, strict=True)):
+            sol = solve_batch.solve(problem, v, p, float(a), float(d))
+            want = np.where(sol.feasible, sol.t_f, np.nan)
+            np.testing.assert_array_equal(np.isnan(got[i]), np.isnan(want))
+            np.testing.assert_allclose(got[i], want, rtol=1e-12, atol=1e-12)
             h = math.pi / math.sqrt(1.0 - d * d)
-            for s, (v, p) in enumerate(zip(ds.state_qdot.values, ds.state_phi.values, strict=True)):
-                sol = solve(v, p, a, d)
-                want[i, s] = float(sol.t_f) if bool(sol.feasible) else np.nan
-                deep += bool(sol.feasible) and float(sol.t_f) > time_optimal.WINDOW_STEP * h
-        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-        assert np.isfinite(got).sum() > 10 and np.isnan(got).sum() > 3
-    assert deep > 0  # some states were solved in later windows
+            deep += int(np.sum(want > time_optimal.WINDOW_STEP * h))
+        assert np.isfinite(got).sum() > 100 and np.isnan(got).sum() > 100
+    assert deep > 0  # some states were searched in later windows
 
 
 @pytest.mark.slow
 def test_min_time_chunking_changes_no_bit(swept):
     for name in ("min_time_reach", "min_time_brake"):
-        a, b = swept[2][name].values, swept[5][name].values
+        a, b = swept[64][name].values, swept[24][name].values
         assert a.tobytes() == b.tobytes(), name

@@ -142,7 +142,7 @@ def _previous_kernel(study, spec):
     )
 
 
-def run(n_side: int = 16, n_state_side: int = 4, repeats: int = 2, previous: bool = True):
+def run(n_side: int = 8, n_state_side: int = 4, repeats: int = 3, previous: bool = True):
     """n_side^2 joints per set, n_state_side^2 states, reach and brake."""
     rows = []
     for name in JOINT_SETS:
