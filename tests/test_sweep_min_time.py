@@ -21,8 +21,8 @@ from sweeps.engine.runner import run_sweep
 
 # 32 shallow joints (every optimum in the first window) and 32 deep ones (sqrt(e_SL) 3 to 6,
 # D <= 0.1: reaching near the limit cycle needs later windows); states in and outside the sets
-SQRT_ESL = [round(x, 6) for x in np.r_[np.linspace(0.5, 1.0, 32), np.linspace(3.0, 6.0, 32)]]
-DAMPING = [round(x, 6) for x in np.r_[np.linspace(0.2, 0.6, 32), np.linspace(0.0, 0.1, 32)]]
+SQRT_ESL = [round(float(x), 6) for x in np.r_[np.linspace(0.5, 1.0, 32), np.linspace(3.0, 6.0, 32)]]
+DAMPING = [round(float(x), 6) for x in np.r_[np.linspace(0.2, 0.6, 32), np.linspace(0.0, 0.1, 32)]]
 CONFIG = """
 [sweep]
 kind = "joint"
