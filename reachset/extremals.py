@@ -55,11 +55,12 @@ from reachset.rollouts import (
 )
 
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
-N_DIRECTIONS = 256  # support directions of the level sets (K-gon error ~ (pi/K)^2/2 r)
+N_DIRECTIONS = 1024  # support directions of the level sets (see `directions`)
 N_LEVELS = 256  # time levels t_j
 N_BANG = 1024  # bang-bang extremals per input sign s0 (first switch tau0)
 N_FIRST = 64  # first switches of the ride families, per sign
 N_RIDE = 24  # ride fractions / push durations of the ride families
+N_PUSH = 128  # push durations from the earliest arrival at the far corner, per mirror
 
 
 # --- step 1: the extremal families ------------------------------------------------------------
@@ -226,9 +227,41 @@ def corner_sequences(damping, direction: float, n_ride: int = N_RIDE, n_segments
     return seqs
 
 
-def n_extremals(n_bang: int = N_BANG, n_first: int = N_FIRST, n_ride: int = N_RIDE) -> int:
+def far_corner_time(pieces, sqrt_esl, direction: float):
+    """Earliest time at which any extremal of `pieces` stands at a far corner of the limit:
+    the end (v, p) = (direction sign(p), +-A) of a ride (rides move v towards it, see
+    `rollouts._ride_step`). The two far corners are point mirrors, so their earliest times are
+    equal; returns (t, v, p) of the earliest one (t = inf where no extremal gets there)."""
+    sgn = jnp.sign(pieces.p0)
+    at = (
+        (jnp.abs(pieces.p0) >= sqrt_esl * (1.0 - 1e-12))
+        & (jnp.abs(pieces.v0 - direction * sgn) <= 1e-9)
+        & jnp.isfinite(pieces.t0)
+    )
+    t = jnp.where(at, pieces.t0, jnp.inf).reshape(-1)
+    k = jnp.argmin(t)
+    return t[k], direction * sgn.reshape(-1)[k], sgn.reshape(-1)[k] * sqrt_esl
+
+
+def push_sequences(damping, direction: float, v_far, n_push: int = N_PUSH, n_segments=N_SEGMENTS):
+    """Family "push from the far corner": start at the far corner (v_far, +-A) at its earliest
+    time (`far_corner_time`, rollouts started there with no ride), keep the ride's input
+    s = v_far for (k + 1/2) / n_push pi/wd, then pi/wd arcs. The time-optimal braking paths
+    that ride to the corner and leave it with the same input (the solver's family c, e.g.
+    r2-b2 near the limit) leave at any time in (0, pi/wd): the 24 push durations of
+    `ride_sequences` left those cells 1-2 % slow, so this family samples them densely."""
+    h = half_period(jnp.asarray(damping, float))
+    push = _stratified(n_push) * h
+    zero = jnp.zeros(n_push)
+    s0 = jnp.full((n_push,), 1.0) * v_far
+    return _sequences(s0, zero, zero, jnp.ones(n_push, bool), push, h, direction, n_segments)
+
+
+def n_extremals(
+    n_bang: int = N_BANG, n_first: int = N_FIRST, n_ride: int = N_RIDE, n_push: int = N_PUSH
+) -> int:
     """Extremals per direction (R or B)."""
-    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride
+    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride + 2 * n_push
 
 
 def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_pieces: int):
@@ -254,7 +287,27 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
         )(corner)
         for m in (1.0, -1.0)
     ]
-    return jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
+    seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
+    t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
+    # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
+    found = jnp.isfinite(t_f)
+    t_f, v_f, p_f = (jnp.where(found, x, 0.0) for x in (t_f, v_f, p_f))
+    v_f = jnp.where(found, v_f, 1.0)
+    push = push_sequences(damping, direction, v_f)
+    p_push = [
+        jax.vmap(
+            lambda q, m=m: rollout_pieces(
+                q._replace(s0=m * q.s0),
+                sqrt_esl,
+                damping,
+                horizon,
+                n_pieces,
+                (t_f, m * v_f * found, m * p_f),
+            )
+        )(push)
+        for m in (1.0, -1.0)
+    ]
+    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
@@ -502,7 +555,9 @@ __all__ = [
     "contact_switches",
     "extremal_pieces",
     "ride_sequences",
+    "far_corner_time",
     "n_extremals",
+    "push_sequences",
     "pieces_needed",
     "support_levels",
     "time_field",

@@ -152,22 +152,9 @@ def _check_min_times(raster, a, d, which, n, seed):
     assert np.all(err <= tol), msg
 
 
-# known gaps (docs/theory.md, "Extremal rasters"): strict, so a fix shows up as XPASS
-_NEAR_LIMIT = "B cells next to p = -A come out 1-2 % above the solver (missing extremals)"
-_THIN = "D = 0.97: thin level sets, the 256-gon overshoots by a few cells (field below solver)"
-_GAPS = {("r2-b2", "brake"): _NEAR_LIMIT, ("r3-b2", "brake"): _NEAR_LIMIT}
-_GAPS[("r1-b2-D0.97", "brake")] = _THIN
-SOLVER_CASES = [
-    pytest.param(
-        name,
-        which,
-        marks=[pytest.mark.xfail(strict=True, reason=_GAPS[name, which])]
-        if (name, which) in _GAPS
-        else [],
-    )
-    for name in JOINTS
-    for which in SETS
-]
+# every case, both sets: the cases that once missed (r2-b2 and r3-b2 braking next to the
+# limit: the push from the far corner; D = 0.97 braking: the K-gon's overshoot) are included
+SOLVER_CASES = [(name, which) for name in JOINTS for which in SETS]
 
 
 @pytest.mark.parametrize("name, which", SOLVER_CASES)
