@@ -14,7 +14,8 @@ everywhere once every R_t is known. This module computes it in three steps:
    (u = qdot, s = v, Sec. III-A-3 / III-B-3) and leave it where sigma vanishes again: after a
    ride of any fraction of the admissible ride, with the opposite input and pi/wd arcs
    (family "leave"), or at the corner |v| = 1 (x_ch), keeping the input for any tau in
-   [0, pi/wd] (family "push"). These are the structures of the time-optimal solutions
+   [0, pi/wd] (family "push"; densely, 128 durations, from the earliest arrival at that
+   corner: `push_sequences`). These are the structures of the time-optimal solutions
    (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
    in time for R and backward in time for B (`reachset.rollouts.rollout_pieces`).
 2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
@@ -325,7 +326,13 @@ def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS)
 
 def directions(n: int = N_DIRECTIONS):
     """n unit vectors at angles 2 pi k / n (n a multiple of 4, so the axes are among them:
-    the flat edges p = +-A of the sets are then exact sides of the K-gon)."""
+    the flat edges p = +-A of the sets are then exact sides of the K-gon).
+
+    The K-gon contains the hull; a vertex overshoots by up to (edge length) x 2 pi / n where
+    two neighbouring support lines touch far-apart points. With n = 256 that put a cell of B
+    at D = 0.97 (1.0, 0.97; cell (-0.695, -0.167)) into the level t = 1.30 while the exact
+    hull of the same extremals (scipy) reaches it at 1.34 (solver 1.330, LP 1.34): 5 % low.
+    n = 1024 cuts the overshoot fourfold."""
     ang = jnp.arange(n) * (2.0 * jnp.pi / n)
     c, s = jnp.cos(ang), jnp.sin(ang)
     axis = jnp.arange(n) % (n // 4) == 0

@@ -287,3 +287,21 @@ def test_random_sequence_rasters_agree():
         assert np.all(t_ext[both] <= t_rnd[both] * 1.005 + step)
         only_rnd = np.isfinite(t_rnd) & ~np.isfinite(t_ext)
         assert only_rnd.sum() <= 0.01 * np.isfinite(t_ext).sum()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("a, d", [(0.87, 0.137), (0.417, 0.283), (2.0, 0.7)])
+@pytest.mark.parametrize("which", SETS)
+def test_far_corner_time_is_the_solvers(a, d, which):
+    """The push family starts at the far corner of the limit at the earliest time an extremal
+    gets there: the exact solver's time of that corner, from above by at most 1 %."""
+    direction = 1.0 if which == "reach" else -1.0
+    pieces = jax.jit(
+        lambda a, d, hz: ex.extremal_pieces(a, d, direction, hz, (256, 32, 24), 64),
+    )(a, d, float(default_horizon(a, d)))
+    t_far, v_far, p_far = (float(x) for x in ex.far_corner_time(pieces, a, direction))
+    assert np.isfinite(t_far) and abs(v_far) == 1.0 and abs(p_far) == a
+    # just inside the slab: the solver's time of the corner itself
+    t_ex = _solver_times(which, np.array([[v_far, p_far * (1 - 1e-9)]]), a, d)[0]
+    print(f"({a}, {d}) {which}: far corner ({v_far}, {p_far}) t {t_far:.5f} solver {t_ex:.5f}")
+    assert t_ex * (1 - 1e-6) <= t_far <= 1.01 * t_ex
