@@ -62,6 +62,7 @@ N_BANG = 1024  # bang-bang extremals per input sign s0 (first switch tau0)
 N_FIRST = 64  # first switches of the ride families, per sign
 N_RIDE = 24  # ride fractions / push durations of the ride families
 N_PUSH = 128  # push durations from the earliest arrival at the far corner, per mirror
+N_LEAVE = 256  # leave points along the limit from their earliest arrival, per mirror
 
 
 # --- step 1: the extremal families ------------------------------------------------------------
@@ -258,11 +259,46 @@ def push_sequences(damping, direction: float, v_far, n_push: int = N_PUSH, n_seg
     return _sequences(s0, zero, zero, jnp.ones(n_push, bool), push, h, direction, n_segments)
 
 
+def limit_arrival(pieces, sqrt_esl, direction: float, v_grid):
+    """Earliest time T(v) at which an extremal of `pieces` stands on the limit p = -A at v
+    (contacts mirrored from p = +A through the origin), for v in v_grid: a ride that starts
+    at (t0, v0) passes v after |v - v0| / A when v lies ahead of it (rides move v at the rate
+    direction sign(p) A, `rollouts._ride_step`). inf where no ride gets there."""
+    sgn = jnp.sign(pieces.p0)
+    ride = (pieces.kind == 1) & jnp.isfinite(pieces.t0)  # Kind.RIDE
+    t0 = jnp.where(ride, pieces.t0, jnp.inf).reshape(-1)
+    v0 = (-sgn * pieces.v0).reshape(-1)  # mirrored onto p = -A (p = +A contacts: v -> -v)
+    v0 = jnp.where(pieces.p0.reshape(-1) < 0.0, pieces.v0.reshape(-1), v0)
+    # per extremal: its first ride only (later ones start later on the same curve family)
+    n_ext, n_p = pieces.t0.shape
+    k = jnp.argmin(t0.reshape(n_ext, n_p), axis=1)
+    t0 = jnp.take_along_axis(t0.reshape(n_ext, n_p), k[:, None], 1)[:, 0]
+    v0 = jnp.take_along_axis(v0.reshape(n_ext, n_p), k[:, None], 1)[:, 0]
+    ahead = -direction * (v_grid[None, :] - v0[:, None])  # on p = -A, v moves at -direction A
+    t = jnp.where(ahead >= 0.0, t0[:, None] + ahead / sqrt_esl, jnp.inf)
+    return jnp.min(t, axis=0)
+
+
+def leave_sequences(damping, direction: float, n_leave: int = N_LEAVE, n_segments=N_SEGMENTS):
+    """Family "leave from the limit": start on p = -A at v (`limit_arrival`, no ride) and leave
+    it inward at once with s = direction, pi/wd arcs. The 24 ride fractions of
+    `ride_sequences` space the leave points by up to 1/12 in v, which at small sqrt_esl is a
+    ride of 8/sqrt_esl time units; these n_leave points are the leave points of all arrivals."""
+    h = half_period(jnp.asarray(damping, float))
+    zero = jnp.zeros(n_leave)
+    s0 = jnp.full((n_leave,), -direction)  # flipped at the start: leaves with s = direction
+    return _sequences(s0, zero, zero, jnp.zeros(n_leave, bool), zero, h, direction, n_segments)
+
+
 def n_extremals(
-    n_bang: int = N_BANG, n_first: int = N_FIRST, n_ride: int = N_RIDE, n_push: int = N_PUSH
+    n_bang: int = N_BANG,
+    n_first: int = N_FIRST,
+    n_ride: int = N_RIDE,
+    n_push: int = N_PUSH,
+    n_leave: int = N_LEAVE,
 ) -> int:
     """Extremals per direction (R or B)."""
-    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride + 2 * n_push
+    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride + 2 * n_push + 2 * n_leave
 
 
 def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_pieces: int):
@@ -308,7 +344,20 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
         )(push)
         for m in (1.0, -1.0)
     ]
-    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push)
+    v_l = 2.0 * _stratified(N_LEAVE) - 1.0
+    t_l = limit_arrival(seen, sqrt_esl, direction, v_l)
+    # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
+    on = jnp.isfinite(t_l)
+    leave = leave_sequences(damping, direction)
+    p_leave = [
+        jax.vmap(
+            lambda q, t, v, p, m=m: rollout_pieces(
+                q._replace(s0=m * q.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
+            )
+        )(leave, jnp.where(on, t_l, 0.0), jnp.where(on, v_l, 0.0), jnp.where(on, -sqrt_esl, 0.0))
+        for m in (1.0, -1.0)
+    ]
+    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push, *p_leave)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
@@ -563,6 +612,8 @@ __all__ = [
     "extremal_pieces",
     "ride_sequences",
     "far_corner_time",
+    "leave_sequences",
+    "limit_arrival",
     "n_extremals",
     "push_sequences",
     "pieces_needed",
