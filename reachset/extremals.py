@@ -15,7 +15,8 @@ everywhere once every R_t is known. This module computes it in three steps:
    ride of any fraction of the admissible ride, with the opposite input and pi/wd arcs
    (family "leave"), or at the corner |v| = 1 (x_ch), keeping the input for any tau in
    [0, pi/wd] (family "push"; densely, 128 durations, from the earliest arrival at that
-   corner: `push_sequences`). These are the structures of the time-optimal solutions
+   corner: `push_sequences`; and leaving at 256 points along the limit from their earliest
+   arrival: `leave_sequences`). These are the structures of the time-optimal solutions
    (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
    in time for R and backward in time for B (`reachset.rollouts.rollout_pieces`).
 2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
