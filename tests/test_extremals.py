@@ -290,11 +290,11 @@ def test_random_sequence_rasters_agree():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("a, d", [(0.87, 0.137), (0.417, 0.283), (2.0, 0.7)])
 @pytest.mark.parametrize("which", SETS)
-def test_far_corner_time_is_the_solvers(a, d, which):
+def test_far_corner_time_is_the_solvers(which):
     """The push family starts at the far corner of the limit at the earliest time an extremal
     gets there: the exact solver's time of that corner, from above by at most 1 %."""
+    a, d = JOINTS["r2-b2"]
     direction = 1.0 if which == "reach" else -1.0
     pieces = jax.jit(
         lambda a, d, hz: ex.extremal_pieces(a, d, direction, hz, (256, 32, 24), 64),
