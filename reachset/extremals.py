@@ -14,7 +14,9 @@ everywhere once every R_t is known. This module computes it in three steps:
    (u = qdot, s = v, Sec. III-A-3 / III-B-3) and leave it where sigma vanishes again: after a
    ride of any fraction of the admissible ride, with the opposite input and pi/wd arcs
    (family "leave"), or at the corner |v| = 1 (x_ch), keeping the input for any tau in
-   [0, pi/wd] (family "push"). These are the structures of the time-optimal solutions
+   [0, pi/wd] (family "push"; densely, 128 durations, from the earliest arrival at that
+   corner: `push_sequences`; and leaving at 256 points along the limit from their earliest
+   arrival: `leave_sequences`). These are the structures of the time-optimal solutions
    (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
    in time for R and backward in time for B (`reachset.rollouts.rollout_pieces`).
 2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
@@ -55,11 +57,13 @@ from reachset.rollouts import (
 )
 
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
-N_DIRECTIONS = 256  # support directions of the level sets (K-gon error ~ (pi/K)^2/2 r)
+N_DIRECTIONS = 1024  # support directions of the level sets (see `directions`)
 N_LEVELS = 256  # time levels t_j
 N_BANG = 1024  # bang-bang extremals per input sign s0 (first switch tau0)
 N_FIRST = 64  # first switches of the ride families, per sign
 N_RIDE = 24  # ride fractions / push durations of the ride families
+N_PUSH = 128  # push durations from the earliest arrival at the far corner, per mirror
+N_LEAVE = 256  # leave points along the limit from their earliest arrival, per mirror
 
 
 # --- step 1: the extremal families ------------------------------------------------------------
@@ -226,9 +230,76 @@ def corner_sequences(damping, direction: float, n_ride: int = N_RIDE, n_segments
     return seqs
 
 
-def n_extremals(n_bang: int = N_BANG, n_first: int = N_FIRST, n_ride: int = N_RIDE) -> int:
+def far_corner_time(pieces, sqrt_esl, direction: float):
+    """Earliest time at which any extremal of `pieces` stands at a far corner of the limit:
+    the end (v, p) = (direction sign(p), +-A) of a ride (rides move v towards it, see
+    `rollouts._ride_step`). The two far corners are point mirrors, so their earliest times are
+    equal; returns (t, v, p) of the earliest one (t = inf where no extremal gets there)."""
+    sgn = jnp.sign(pieces.p0)
+    at = (
+        (jnp.abs(pieces.p0) >= sqrt_esl * (1.0 - 1e-12))
+        & (jnp.abs(pieces.v0 - direction * sgn) <= 1e-9)
+        & jnp.isfinite(pieces.t0)
+    )
+    t = jnp.where(at, pieces.t0, jnp.inf).reshape(-1)
+    k = jnp.argmin(t)
+    return t[k], direction * sgn.reshape(-1)[k], sgn.reshape(-1)[k] * sqrt_esl
+
+
+def push_sequences(damping, direction: float, v_far, n_push: int = N_PUSH, n_segments=N_SEGMENTS):
+    """Family "push from the far corner": start at the far corner (v_far, +-A) at its earliest
+    time (`far_corner_time`, rollouts started there with no ride), keep the ride's input
+    s = v_far for (k + 1/2) / n_push pi/wd, then pi/wd arcs. The time-optimal braking paths
+    that ride to the corner and leave it with the same input (the solver's family c, e.g.
+    r2-b2 near the limit) leave at any time in (0, pi/wd): the 24 push durations of
+    `ride_sequences` left those cells 1-2 % slow, so this family samples them densely."""
+    h = half_period(jnp.asarray(damping, float))
+    push = _stratified(n_push) * h
+    zero = jnp.zeros(n_push)
+    s0 = jnp.full((n_push,), 1.0) * v_far
+    return _sequences(s0, zero, zero, jnp.ones(n_push, bool), push, h, direction, n_segments)
+
+
+def limit_arrival(pieces, sqrt_esl, direction: float, v_grid):
+    """Earliest time T(v) at which an extremal of `pieces` stands on the limit p = -A at v
+    (contacts mirrored from p = +A through the origin), for v in v_grid: a ride that starts
+    at (t0, v0) passes v after |v - v0| / A when v lies ahead of it (rides move v at the rate
+    direction sign(p) A, `rollouts._ride_step`). inf where no ride gets there."""
+    sgn = jnp.sign(pieces.p0)
+    ride = (pieces.kind == 1) & jnp.isfinite(pieces.t0)  # Kind.RIDE
+    t0 = jnp.where(ride, pieces.t0, jnp.inf).reshape(-1)
+    v0 = (-sgn * pieces.v0).reshape(-1)  # mirrored onto p = -A (p = +A contacts: v -> -v)
+    v0 = jnp.where(pieces.p0.reshape(-1) < 0.0, pieces.v0.reshape(-1), v0)
+    # per extremal: its first ride only (later ones start later on the same curve family)
+    n_ext, n_p = pieces.t0.shape
+    k = jnp.argmin(t0.reshape(n_ext, n_p), axis=1)
+    t0 = jnp.take_along_axis(t0.reshape(n_ext, n_p), k[:, None], 1)[:, 0]
+    v0 = jnp.take_along_axis(v0.reshape(n_ext, n_p), k[:, None], 1)[:, 0]
+    ahead = -direction * (v_grid[None, :] - v0[:, None])  # on p = -A, v moves at -direction A
+    t = jnp.where(ahead >= 0.0, t0[:, None] + ahead / sqrt_esl, jnp.inf)
+    return jnp.min(t, axis=0)
+
+
+def leave_sequences(damping, direction: float, n_leave: int = N_LEAVE, n_segments=N_SEGMENTS):
+    """Family "leave from the limit": start on p = -A at v (`limit_arrival`, no ride) and leave
+    it inward at once with s = direction, pi/wd arcs. The 24 ride fractions of
+    `ride_sequences` space the leave points by up to 1/12 in v, which at small sqrt_esl is a
+    ride of 8/sqrt_esl time units; these n_leave points are the leave points of all arrivals."""
+    h = half_period(jnp.asarray(damping, float))
+    zero = jnp.zeros(n_leave)
+    s0 = jnp.full((n_leave,), -direction)  # flipped at the start: leaves with s = direction
+    return _sequences(s0, zero, zero, jnp.zeros(n_leave, bool), zero, h, direction, n_segments)
+
+
+def n_extremals(
+    n_bang: int = N_BANG,
+    n_first: int = N_FIRST,
+    n_ride: int = N_RIDE,
+    n_push: int = N_PUSH,
+    n_leave: int = N_LEAVE,
+) -> int:
     """Extremals per direction (R or B)."""
-    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride
+    return 2 * n_bang + 4 * n_first * n_ride + 4 * n_ride + 2 * n_push + 2 * n_leave
 
 
 def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_pieces: int):
@@ -254,7 +325,40 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
         )(corner)
         for m in (1.0, -1.0)
     ]
-    return jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
+    seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
+    t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
+    # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
+    found = jnp.isfinite(t_f)
+    t_f, v_f, p_f = (jnp.where(found, x, 0.0) for x in (t_f, v_f, p_f))
+    v_f = jnp.where(found, v_f, 1.0)
+    push = push_sequences(damping, direction, v_f)
+    p_push = [
+        jax.vmap(
+            lambda q, m=m: rollout_pieces(
+                q._replace(s0=m * q.s0),
+                sqrt_esl,
+                damping,
+                horizon,
+                n_pieces,
+                (t_f, m * v_f * found, m * p_f),
+            )
+        )(push)
+        for m in (1.0, -1.0)
+    ]
+    v_l = 2.0 * _stratified(N_LEAVE) - 1.0
+    t_l = limit_arrival(seen, sqrt_esl, direction, v_l)
+    # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
+    on = jnp.isfinite(t_l)
+    leave = leave_sequences(damping, direction)
+    p_leave = [
+        jax.vmap(
+            lambda q, t, v, p, m=m: rollout_pieces(
+                q._replace(s0=m * q.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
+            )
+        )(leave, jnp.where(on, t_l, 0.0), jnp.where(on, v_l, 0.0), jnp.where(on, -sqrt_esl, 0.0))
+        for m in (1.0, -1.0)
+    ]
+    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push, *p_leave)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
@@ -272,7 +376,13 @@ def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS)
 
 def directions(n: int = N_DIRECTIONS):
     """n unit vectors at angles 2 pi k / n (n a multiple of 4, so the axes are among them:
-    the flat edges p = +-A of the sets are then exact sides of the K-gon)."""
+    the flat edges p = +-A of the sets are then exact sides of the K-gon).
+
+    The K-gon contains the hull; a vertex overshoots by up to (edge length) x 2 pi / n where
+    two neighbouring support lines touch far-apart points. With n = 256 that put a cell of B
+    at D = 0.97 (1.0, 0.97; cell (-0.695, -0.167)) into the level t = 1.30 while the exact
+    hull of the same extremals (scipy) reaches it at 1.34 (solver 1.330, LP 1.34): 5 % low.
+    n = 1024 cuts the overshoot fourfold."""
     ang = jnp.arange(n) * (2.0 * jnp.pi / n)
     c, s = jnp.cos(ang), jnp.sin(ang)
     axis = jnp.arange(n) % (n // 4) == 0
@@ -502,7 +612,11 @@ __all__ = [
     "contact_switches",
     "extremal_pieces",
     "ride_sequences",
+    "far_corner_time",
+    "leave_sequences",
+    "limit_arrival",
     "n_extremals",
+    "push_sequences",
     "pieces_needed",
     "support_levels",
     "time_field",

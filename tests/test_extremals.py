@@ -152,22 +152,9 @@ def _check_min_times(raster, a, d, which, n, seed):
     assert np.all(err <= tol), msg
 
 
-# known gaps (docs/theory.md, "Extremal rasters"): strict, so a fix shows up as XPASS
-_NEAR_LIMIT = "B cells next to p = -A come out 1-2 % above the solver (missing extremals)"
-_THIN = "D = 0.97: thin level sets, the 256-gon overshoots by a few cells (field below solver)"
-_GAPS = {("r2-b2", "brake"): _NEAR_LIMIT, ("r3-b2", "brake"): _NEAR_LIMIT}
-_GAPS[("r1-b2-D0.97", "brake")] = _THIN
-SOLVER_CASES = [
-    pytest.param(
-        name,
-        which,
-        marks=[pytest.mark.xfail(strict=True, reason=_GAPS[name, which])]
-        if (name, which) in _GAPS
-        else [],
-    )
-    for name in JOINTS
-    for which in SETS
-]
+# every case, both sets: the cases that once missed (r2-b2 and r3-b2 braking next to the
+# limit: the push from the far corner; D = 0.97 braking: the K-gon's overshoot) are included
+SOLVER_CASES = [(name, which) for name in JOINTS for which in SETS]
 
 
 @pytest.mark.parametrize("name, which", SOLVER_CASES)
@@ -300,3 +287,24 @@ def test_random_sequence_rasters_agree():
         assert np.all(t_ext[both] <= t_rnd[both] * 1.005 + step)
         only_rnd = np.isfinite(t_rnd) & ~np.isfinite(t_ext)
         assert only_rnd.sum() <= 0.01 * np.isfinite(t_ext).sum()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", SETS)
+def test_far_corner_time_is_the_solvers(which):
+    """The push family starts at the far corner of the limit at the earliest time an extremal
+    gets there: never before the exact solver's time of that corner (that would be a bug),
+    and not far after it. Measured with these small families: braking within 1 %, reaching
+    3.0 % late (1.9924 against 1.9346; the earliest ride to the corner, not the optimal
+    path to it), so the bound is 5 %."""
+    a, d = JOINTS["r2-b2"]
+    direction = 1.0 if which == "reach" else -1.0
+    pieces = jax.jit(
+        lambda a, d, hz: ex.extremal_pieces(a, d, direction, hz, (256, 32, 24), 64),
+    )(a, d, float(default_horizon(a, d)))
+    t_far, v_far, p_far = (float(x) for x in ex.far_corner_time(pieces, a, direction))
+    assert np.isfinite(t_far) and abs(v_far) == 1.0 and abs(p_far) == a
+    # just inside the slab: the solver's time of the corner itself
+    t_ex = _solver_times(which, np.array([[v_far, p_far * (1 - 1e-9)]]), a, d)[0]
+    print(f"({a}, {d}) {which}: far corner ({v_far}, {p_far}) t {t_far:.5f} solver {t_ex:.5f}")
+    assert t_ex * (1 - 1e-6) <= t_far <= 1.05 * t_ex
