@@ -4,12 +4,9 @@ state the joint can reach) over stiffness K_J in 100..2000 Nm/rad and joint damp
 "Designing a joint"): a sequence of constrained optimizations, maximize qdot_max subject to
 worst_brake_time <= c, by `reachset.design.solve`.
 
-NOT YET A FIGURE: the first full run (2026-12-15) failed at its first solve (the loose bound:
-the result was infeasible, so `values` had no worst_brake_time entry). The likely cause: at
-the r_subset_b-active optimum R's corner lies on B's boundary (1e-10 inside), where the
-minimum-time solver can report the state infeasible (t_f = inf), so worst_brake_time <= c
-fails there. Until that is fixed and the front verified, this module has no `main`, so
-`python -m figures.render` does not pick it up; `render_pareto(out_dir)` is the entry point.
+Each bound is one `solve` of the same problem shape, so the sequence compiles once (the bound
+is an input of the compiled program; docs/design.md). tests/test_design_slow.py checks the
+front against a dense brute-force sweep of the same two parameters.
 The front is computed into ``figures/data/pareto.nc`` and drawn from there.
 """
 
@@ -28,8 +25,13 @@ FREE = {"stiffness": (100.0, 2000.0), "joint-damping": (0.5, 10.0)}
 FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3)
 
 
-def compute(path=DATA, starts: int = 3):
-    """Solve the sequence and write it to `path` (NetCDF); returns the Dataset."""
+def _worst(design):
+    return next(v for k, v in design.values.items() if k.startswith("worst_brake_time"))
+
+
+def compute(path=DATA, starts: int = 3, fractions=FRACTIONS):
+    """Solve the sequence (bounds `fractions` of the loose optimum's worst_brake_time) and
+    write it to `path` (NetCDF); returns the Dataset."""
     import xarray as xr
 
     from reachset.design import Problem, solve
@@ -39,15 +41,17 @@ def compute(path=DATA, starts: int = 3):
         return solve(Problem.make(FIXED, FREE, "qdot_max", "maximize", req, starts=starts))
 
     loose = solve_at(100.0)  # the constraint is inactive: the fastest joint with R subset of B
-    c_max = loose.values["worst_brake_time<=100.0"]
+    if not loose.feasible:
+        raise RuntimeError(f"the loose problem is infeasible: {loose.reason}")
+    c_max = _worst(loose)
     rows = []
-    for frac in FRACTIONS:
+    for frac in fractions:
         d = loose if frac == 1.0 else solve_at(float(c_max * frac))
         c = c_max * frac
         if not d.feasible:
             rows.append((c, np.nan, np.nan, np.nan, np.nan, np.nan))
             continue
-        worst = next(v for k, v in d.values.items() if k.startswith("worst_brake_time"))
+        worst = _worst(d)
         rows.append(
             (
                 c,
@@ -124,6 +128,12 @@ def draw(ds, out_path):
 def render_pareto(out_dir=OUT_DIR, recompute: bool = False):
     ds = compute() if recompute else load()
     return draw(ds, Path(out_dir) / f"{NAME}.png")
+
+
+def main(out_dir=OUT_DIR):
+    """`python -m figures.render fig_pareto`: draw from figures/data/pareto.nc (computed once
+    if missing; `python -m figures.fig_pareto --recompute` recomputes it)."""
+    return render_pareto(out_dir)
 
 
 if __name__ == "__main__":

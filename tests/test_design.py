@@ -151,12 +151,10 @@ _SCALARS = jax.jit(jax.vmap(_scalars))
 _JACOBIAN = jax.jit(jax.vmap(jax.jacrev(_scalars)))  # reverse mode: jax.grad per output
 
 
-@pytest.mark.slow
-def test_closed_form_and_area_gradients_match_finite_differences():
-    """jax.grad of qdot_max, both areas and every case margin (r12, r23, b12, rsubb inside)
-    against central differences in (log sqrt_esl, D) at POINTS (every case, D = 0, D near 1,
-    small and large sqrt_esl); 1e-6 relative."""
-    x = np.array([[math.log(a), d] for a, d in POINTS])
+def _check_gradients(points):
+    """jax.grad (reverse mode) of `_scalars` against central differences in (log sqrt_esl,
+    D) at `points`, 1e-6 relative (one-sided, 1e-4, in D at D = 0)."""
+    x = np.array([[math.log(a), d] for a, d in points])
     jac = np.asarray(_JACOBIAN(jnp.asarray(x)))
     for i in range(2):
         h = np.where(x[:, 1] > 0, np.minimum(1e-6, (1 - x[:, 1]) / 10), 1e-6)
@@ -167,14 +165,47 @@ def test_closed_form_and_area_gradients_match_finite_differences():
         width = np.where((x[:, 1] == 0) & (i == 1), 1.0, 2.0) * h
         fd = np.asarray(_SCALARS(jnp.asarray(x + e))) - np.asarray(_SCALARS(jnp.asarray(lo)))
         fd = fd / width[:, None]
-        for p in range(len(POINTS)):
+        for p in range(len(points)):
             for k in range(fd.shape[1]):
                 if not (np.isfinite(fd[p, k]) and np.isfinite(jac[p, k, i])):
                     continue
                 if (x[p, 1] == 0) & (i == 1):
-                    assert rel_err(jac[p, k, i], fd[p, k]) <= 1e-4, (POINTS[p], k, i)
+                    assert rel_err(jac[p, k, i], fd[p, k]) <= 1e-4, (points[p], k, i)
                     continue
-                assert rel_err(jac[p, k, i], fd[p, k]) <= 1e-6, (POINTS[p], k, i)
+                assert rel_err(jac[p, k, i], fd[p, k]) <= 1e-6, (points[p], k, i)
+
+
+@pytest.mark.slow
+def test_closed_form_and_area_gradients_match_finite_differences():
+    """jax.grad of qdot_max, both areas and every case margin (r12, r23, b12, rsubb inside)
+    against central differences in (log sqrt_esl, D) at POINTS (every case, D = 0, D near 1,
+    small and large sqrt_esl); 1e-6 relative."""
+    _check_gradients(POINTS)
+
+
+@pytest.mark.slow
+def test_gradients_in_every_region_and_near_every_boundary():
+    """The same check at one point inside each of the regions I..VIII (the middle point of
+    each region on a 48 x 48 grid in (log sqrt_esl, D), labelled by `regions.label`) and at
+    1e-3 relative on both sides of r12, r23, b12 and rsubb (D = 0.1, 0.2; b12 at 0.3)."""
+    aa, dd = np.meshgrid(np.geomspace(0.05, 50.0, 48), np.linspace(0.01, 0.95, 48))
+    aa, dd = aa.ravel(), dd.ravel()
+    reg = np.asarray(_labels(jnp.asarray(aa), jnp.asarray(dd))[3])
+    points = []
+    for r in range(1, 9):
+        idx = np.nonzero(reg == r)[0]
+        assert len(idx), f"region {regions.REGION_NAMES[r]} not on the grid"
+        i = idx[len(idx) // 2]
+        points.append((float(aa[i]), float(dd[i])))
+    from reachset import closed_forms as cf
+
+    for d in (0.1, 0.2):
+        for bound in (cf.sqrt_esl_r12(d), cf.sqrt_esl_r23(d), regions.rsubb(d)):
+            points += [(float(bound) * (1 - 1e-3), d), (float(bound) * (1 + 1e-3), d)]
+    b12 = float(cf.sqrt_esl_b12(0.3))
+    points += [(b12 * (1 - 1e-3), 0.3), (b12 * (1 + 1e-3), 0.3)]
+    assert all(math.isfinite(a) and a > 0 for a, _ in points), points
+    _check_gradients(points)
 
 
 _RSUBB_GRAD = jax.jit(jax.vmap(jax.grad(implicit.rsubb)))

@@ -10,6 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import reachset as rs
+from reachset import regions
 from reachset.design import Problem, implicit, solve
 from reachset.sets import brakable_right, reachable_right
 from reachset.time_optimal import batched_brake, batched_reach
@@ -235,3 +237,60 @@ def test_worst_brake_time_objective_against_sweep():
     assert design.feasible
     assert design.objective["value"] <= best * (1 + 1e-6)
     assert abs(math.log(design.optimum["stiffness"] / where)) <= 1.5 * math.log(20.0) / 60
+
+
+def _brute_force_front(fixed, free, bounds, n=41, m=128):
+    """Best qdot_max on an n x n grid (log K, linear D_J) with R subset of B (exact labels)
+    and worst brake time <= c for each c in `bounds`; the worst brake time of a joint is the
+    max of the package's time-optimal solver over m points of R's exact boundary
+    (`reachable_right`). Shares no code with reachset.design. Points are visited in order of
+    decreasing qdot_max, so each joint's worst time is computed only while needed."""
+    (k_lo, k_hi), (d_lo, d_hi) = free["stiffness"], free["joint-damping"]
+    kk, dd = np.meshgrid(np.geomspace(k_lo, k_hi, n), np.linspace(d_lo, d_hi, n), indexing="ij")
+    kk, dd = kk.ravel(), dd.ravel()
+    m_, phi, u = fixed["inertia"], fixed["phi-max"], fixed["u-max"]
+    a, d, omega = physical_to_normalized(kk, m_, dd, phi, u)
+    _, _, subset, _ = (np.asarray(x) for x in jax.vmap(regions.label)(a, d))
+    q = u * np.asarray(rs.eps_max(a, d))
+    order = [i for i in np.argsort(-q) if subset[i]]
+    worst = {}
+
+    def worst_of(i):
+        if i not in worst:
+            r = np.asarray(reachable_right(a[i], d[i], m))
+            t = np.asarray(batched_brake(r[:, 0], r[:, 1], a[i], d[i]).t_f)
+            worst[i] = float(t.max()) / omega[i]
+        return worst[i]
+
+    out = []
+    for c in bounds:
+        i = next((i for i in order if worst_of(i) <= c), None)
+        out.append(None if i is None else (q[i], kk[i], dd[i], worst_of(i)))
+    steps = (math.log(k_hi / k_lo) / (n - 1), (d_hi - d_lo) / (n - 1))
+    return out, steps
+
+
+def test_pareto_front_against_brute_force(tmp_path):
+    """The Pareto front of figures/fig_pareto.py (max qdot_max s.t. R subset of B and
+    worst_brake_time <= c, over K and D_J) at four bounds: each point equals or beats the best
+    point of a 41 x 41 brute-force sweep and lies within 1.5 of its cells; its worst brake
+    time, recomputed on 512 exact boundary points, meets the bound."""
+    from figures import fig_pareto
+
+    ds = fig_pareto.compute(tmp_path / "p.nc", fractions=(1.0, 0.7, 0.5, 0.35))
+    bounds = ds["bound"].values
+    ref, (dk, dd) = _brute_force_front(fig_pareto.FIXED, fig_pareto.FREE, bounds)
+    qs = ds["qdot_max"].values
+    assert np.all(np.diff(qs) < 0)  # a tighter bound costs speed
+    for j, c in enumerate(bounds):
+        assert ref[j] is not None
+        q_ref, k_ref, dj_ref, _ = ref[j]
+        k, dj = float(ds["stiffness"][j]), float(ds["joint_damping"][j])
+        assert qs[j] >= q_ref * (1 - 1e-9), (c, qs[j], q_ref)
+        assert abs(math.log(k / k_ref)) <= 1.5 * dk, (c, k, k_ref)
+        assert abs(dj - dj_ref) <= 1.5 * dd, (c, dj, dj_ref)
+        a, d, omega = physical_to_normalized(k, 0.8, dj, 0.15, 2.5)
+        r = np.asarray(reachable_right(a, d, 512))
+        w = float(np.asarray(batched_brake(r[:, 0], r[:, 1], a, d).t_f).max()) / omega
+        assert w <= c * (1 + 1e-6), (c, w)
+        assert w == pytest.approx(float(ds["worst_brake_time"][j]), rel=1e-4)

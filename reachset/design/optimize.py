@@ -61,24 +61,34 @@ class Program:
         self.bounds = np.array(
             [c.bound for c in problem.constraints if c.kind == "inequality"] or [0.0]
         )
+        self.consts = self._consts()
         key = _structure_key(problem)
-        if key not in _COMPILED:  # the same structure (bounds aside) reuses the compiled code
+        if key not in _COMPILED:  # one compile per problem shape: bounds and values are inputs
             _COMPILED[key] = (
-                jax.jit(jax.vmap(self._f, in_axes=(0, None)), compiler_options=options),
-                jax.jit(
-                    lambda u, b: (self._f(u, b), jax.jacfwd(self._f)(u, b)),
-                    compiler_options=options,
-                ),
+                jax.jit(jax.vmap(self._f, in_axes=(0, None, None)), compiler_options=options),
+                jax.jit(self._f_and_jac, compiler_options=options),
             )
         self._screen, self._value_jac = _COMPILED[key]
         self.evaluations = 0
 
     # --- parameters ----------------------------------------------------------------------
-    def params(self, u):
+    def _consts(self) -> dict:
+        """The problem's numbers, inputs of the compiled functions (not constants in them)."""
+        state = (0.0, 0.0) if self.problem.state is None else self.problem.state
+        return {
+            "lo": jnp.asarray(self.lo, float),
+            "hi": jnp.asarray(self.hi, float),
+            "log": jnp.asarray(self.log),
+            "base": jnp.asarray(self.base, float),
+            "state": jnp.asarray(state, float),
+        }
+
+    def params(self, u, consts=None):
         """Full parameter vector (NAMES order) at unit-cube point u."""
-        x = jnp.asarray(self.lo) + jnp.asarray(u) * jnp.asarray(self.hi - self.lo)
-        x = jnp.where(jnp.asarray(self.log), jnp.exp(x), x)
-        return jnp.asarray(self.base).at[jnp.asarray(self.index)].set(x)
+        c = self.consts if consts is None else consts
+        x = c["lo"] + jnp.asarray(u) * (c["hi"] - c["lo"])
+        x = jnp.where(c["log"], jnp.exp(x), x)
+        return c["base"].at[jnp.asarray(self.index)].set(x)
 
     def params_np(self, u) -> dict:
         x = self.lo + np.asarray(u, float) * (self.hi - self.lo)
@@ -99,7 +109,7 @@ class Program:
             return len(items) - 1
 
         def case(key):
-            return lambda x, _: Q.case_margins(*Q.normalized(x)[:2])[key]
+            return lambda x, _b, _s: Q.case_margins(*Q.normalized(x)[:2])[key]
 
         for key, text in [
             ("damping", "D <= 0.999 (supported range; masks near-critical and overdamped designs)"),
@@ -107,7 +117,7 @@ class Program:
             ("sqrt_esl_high", f"sqrt_esl <= {SQRT_ESL_RANGE[1]:g} (supported range)"),
         ]:
             common.append(
-                add(text, lambda x, _, k=key: Q.admissible_margins(*Q.normalized(x)[:2])[k])
+                add(text, lambda x, _b, _s, k=key: Q.admissible_margins(*Q.normalized(x)[:2])[k])
             )
         uses_worst = p.objective == "worst_brake_time" or any(
             c.quantity == "worst_brake_time" for c in p.constraints
@@ -145,38 +155,60 @@ class Program:
         return items, branches
 
     def _inequality(self, c: Constraint, i: int):
-        """Margin of the i-th inequality; its bound is an argument of the traced function."""
+        """Margin of the i-th inequality; its bound is an argument of the traced function.
+
+        worst_brake_time is finite only where R subset of B and jumps to +inf where R's corner
+        leaves B; there its margin continues as the (small, negative) R-subset-of-B margin,
+        not as -BIG: a step of SLSQP just across that boundary then sees a tiny violation
+        with a useful gradient, instead of a huge one with none that ends the line search at
+        an infeasible point (the cause of the failed Pareto front, docs/design.md)."""
         sign = 1.0 if c.sense == ">=" else -1.0
 
-        def margin(x, bounds):
+        def margin(x, bounds, state):
             bound = bounds[i]
             scale = jnp.where(bound != 0, jnp.abs(bound), 1.0)
-            q = Q.quantity(c.quantity, x, self.problem.state)
+            q = Q.quantity(c.quantity, x, state)
             q = jnp.where(jnp.isnan(q), jnp.inf * -sign, q)
             m = sign * (q - bound) / scale
-            return jnp.where(jnp.isfinite(m), m, jnp.where(m > 0, 1.0, -BIG))
+            outside = jnp.where(m > 0, 1.0, -BIG)
+            if c.quantity == "worst_brake_time":
+                sub = Q.case_margins(*Q.normalized(x)[:2])["subset"]
+                outside = jnp.minimum(sub, -Q.STRICT)
+            return jnp.where(jnp.isfinite(m), m, outside)
 
         return margin
 
     # --- the traced function -----------------------------------------------------------------
-    def objective_value(self, x):
-        return Q.quantity(self.problem.objective, x, self.problem.state)
+    def objective_value(self, x, state=None):
+        state = self.consts["state"] if state is None else state
+        return Q.quantity(self.problem.objective, x, state)
 
-    def _f(self, u, bounds):
-        x = self.params(u)
-        q = self.objective_value(x)
+    def _f(self, u, bounds, consts):
+        x = self.params(u, consts)
+        q = self.objective_value(x, consts["state"])
         sign = -1.0 if self.problem.sense == "maximize" else 1.0
         obj = jnp.where(jnp.isfinite(q), sign * q, BIG)
-        ms = jnp.stack([fn(x, bounds) for _, fn in self.margins])
+        ms = jnp.stack([fn(x, bounds, consts["state"]) for _, fn in self.margins])
         return jnp.concatenate([jnp.stack([obj]), ms])
+
+    def _f_and_jac(self, u, bounds, consts):
+        """F and its forward-mode Jacobian from one trace: the value is jacfwd's auxiliary
+        output, so a minimum-time solver inside F is traced and compiled once, not twice."""
+
+        def twice(uu):
+            y = self._f(uu, bounds, consts)
+            return y, y
+
+        jac, y = jax.jacfwd(twice, has_aux=True)(u)
+        return y, jac
 
     def screen(self, us):
         self.evaluations += len(us)
-        return np.asarray(self._screen(jnp.asarray(us), jnp.asarray(self.bounds)))
+        return np.asarray(self._screen(jnp.asarray(us), jnp.asarray(self.bounds), self.consts))
 
     def value_jac(self, u):
         self.evaluations += 1
-        f, j = self._value_jac(jnp.asarray(u, float), jnp.asarray(self.bounds))
+        f, j = self._value_jac(jnp.asarray(u, float), jnp.asarray(self.bounds), self.consts)
         # a NaN derivative (an arc structure the IFT does not recognize) must not stop SLSQP
         return np.asarray(f), np.nan_to_num(np.asarray(j), nan=0.0, posinf=0.0, neginf=0.0)
 
@@ -185,14 +217,16 @@ _COMPILED: dict = {}
 
 
 def _structure_key(problem: Problem):
-    """What the traced functions depend on: everything but the inequality bounds."""
+    """What the traced functions depend on: the free names, the objective and the kinds of
+    the constraints; the fixed values, the bounds, the state and the inequality bounds are
+    inputs, so problems of one shape (a Pareto sequence, a study over a fixed value) share
+    one compiled program (and JAX's persistent cache serves it to the next process)."""
     return (
-        tuple(sorted(problem.fixed.items())),
-        tuple(problem.free.items()),
+        tuple(problem.free),
         problem.objective,
         problem.sense,
         tuple((c.kind, c.values, c.quantity, c.sense) for c in problem.constraints),
-        problem.state,
+        problem.state is None,
     )
 
 
