@@ -1,8 +1,13 @@
 """Pareto front of the link speed qdot_max against worst_brake_time (the time to stop from any
 state the joint can reach) over stiffness K_J in 100..2000 Nm/rad and joint damping D_J in
-0.5..10 Nms/rad, for M = 0.8 kg m^2, phi_max = 0.15 rad, u_max = 2.5 rad/s (the README's
+0.5..40 Nms/rad, for M = 0.8 kg m^2, phi_max = 0.15 rad, u_max = 2.5 rad/s (the README's
 "Designing a joint"): a sequence of constrained optimizations, maximize qdot_max subject to
 worst_brake_time <= c, by `reachset.design.solve`.
+
+D_J goes to 40 Nms/rad, not 10 as in the README's question: with D_J <= 10 the front is one
+point (a 15 x 15 brute-force sweep: the fastest joint with R subset of B, at D_J = 10, also has
+the smallest worst_brake_time; more damping would trade speed for braking, and the bound
+stops it), and every tighter bound is infeasible, as `solve` reports too.
 
 Each bound is one `solve` of the same problem shape, so the sequence compiles once (the bound
 is an input of the compiled program; docs/design.md). tests/test_design_slow.py checks the
@@ -21,8 +26,8 @@ NAME = "fig_pareto"
 OUT_DIR = Path(__file__).resolve().parent
 DATA = OUT_DIR / "data" / "pareto.nc"
 FIXED = {"inertia": 0.8, "phi-max": 0.15, "u-max": 2.5}
-FREE = {"stiffness": (100.0, 2000.0), "joint-damping": (0.5, 10.0)}
-FRACTIONS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3)
+FREE = {"stiffness": (100.0, 2000.0), "joint-damping": (0.5, 40.0)}
+FRACTIONS = (1.0, 0.95, 0.9, 0.85, 0.8, 0.75, 0.7)
 
 
 def _worst(design):
