@@ -116,11 +116,21 @@ def draw(ds, out_path):
                     textcoords="offset points", xytext=(4, -10))  # fmt: skip
     ax.set_xlabel("worst_brake_time: largest minimum braking time over R [ms]")
     ax.set_ylabel(r"$\dot q_{max}$ [rad/s]")
-    ax.set_title("Pareto front (each point: max qdot_max s.t. worst_brake_time <= bound)")
+    ax.set_title("max qdot_max s.t. worst_brake_time <= bound", fontsize=9)
     ax.grid(alpha=0.3)
-    bx.plot(ds["stiffness"].values[ok], ds["joint_damping"].values[ok], "s-", color="#a50f15")
-    bx.set_xscale("log")
-    bx.set_xlabel("stiffness K_J [N m/rad]")
+    # the designs: D_J (and the damping ratio D) against the bound; K_J is annotated, since
+    # along this front it sits at its upper bound
+    bx.plot(w * 1e3, ds["joint_damping"].values[ok], "s-", color="#a50f15")
+    for wi, dj, k, dd in zip(
+        w,
+        ds["joint_damping"].values[ok],
+        ds["stiffness"].values[ok],
+        ds["damping"].values[ok],
+        strict=True,
+    ):
+        bx.annotate(f"K={k:.0f}, D={dd:.3f}", (wi * 1e3, dj), fontsize=6,
+                    textcoords="offset points", xytext=(4, 4))  # fmt: skip
+    bx.set_xlabel("worst_brake_time [ms]")
     bx.set_ylabel("joint damping D_J [N m s/rad]")
     bx.set_title("the designs along the front")
     bx.grid(alpha=0.3)
