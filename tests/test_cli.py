@@ -525,6 +525,8 @@ def test_vectorized_records_equal_the_per_row_reference(sqrt_esl, damping, probl
                 assert max(abs(u0), abs(u1)) <= 1.7 * (1 + 1e-9)
 
 
+# slow: ~60 s cold; chunking bits are also checked by tests/test_batching.py
+@pytest.mark.slow
 def test_chunked_solve_equals_one_call():
     from reachset import Joint
     from sweeps.cli import solve as S

@@ -70,6 +70,8 @@ def test_sampled_loop_brakes_in_t_f_plus_o_dt_within_the_limit(name):
         assert r[-1] < 1e-4  # converges, no chattering
 
 
+# slow: ~45 s cold on a 2-core machine
+@pytest.mark.slow
 def test_instantaneous_input_is_the_first_arc_and_outside_b_is_finite():
     a, d = JOINTS["b2"]
     for x0 in _inside(a, d, 6, 9):

@@ -39,6 +39,8 @@ def test_fast_figure_writes_png(name, tmp_path):
     _run(name, tmp_path)
 
 
+# slow: ~150 s of cold compile on a 2-core machine; the raster itself is checked in test_extremals
+@pytest.mark.slow
 def test_isochrones_small_raster_writes_png(tmp_path):
     """The isochrone script at a tiny raster (the full one is in the slow suite)."""
     _run("fig_isochrones", tmp_path, n_sequences=4096, n_cells=(32, 32))

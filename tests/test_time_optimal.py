@@ -224,6 +224,8 @@ def test_structure_names():
     assert structure_name([(-1, 1.0), (1, 1.0), (0, 1.0), (1, 1.0)]) == "bang-bang-singular-bang"
 
 
+# slow: compiles the unbatched solver path apart (~130 s cold on a 2-core machine)
+@pytest.mark.slow
 def test_batched_equals_looped():
     """The batched path (one vmapped jit over the states, then `widen` on the states that need
     later windows) equals the genuinely unbatched one: a Python loop of single-state jitted
