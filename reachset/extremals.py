@@ -312,19 +312,7 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
     v_c, p_c, t_c, _ = corner_arrival(sqrt_esl, damping, direction)
     corner = corner_sequences(damping, direction, n_ride)
-    p_corner = [
-        jax.vmap(
-            lambda q, m=m: rollout_pieces(
-                q._replace(s0=m * q.s0),
-                sqrt_esl,
-                damping,
-                horizon,
-                n_pieces,
-                (t_c, m * v_c, m * p_c),
-            )
-        )(corner)
-        for m in (1.0, -1.0)
-    ]
+    p_corner = _mirrored(corner, (t_c, v_c, p_c), sqrt_esl, damping, horizon, n_pieces)
     seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
     # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
@@ -332,33 +320,31 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     t_f, v_f, p_f = (jnp.where(found, x, 0.0) for x in (t_f, v_f, p_f))
     v_f = jnp.where(found, v_f, 1.0)
     push = push_sequences(damping, direction, v_f)
-    p_push = [
-        jax.vmap(
-            lambda q, m=m: rollout_pieces(
-                q._replace(s0=m * q.s0),
-                sqrt_esl,
-                damping,
-                horizon,
-                n_pieces,
-                (t_f, m * v_f * found, m * p_f),
-            )
-        )(push)
-        for m in (1.0, -1.0)
-    ]
+    p_push = _mirrored(push, (t_f, v_f * found, p_f), sqrt_esl, damping, horizon, n_pieces)
     v_l = 2.0 * _stratified(N_LEAVE) - 1.0
     t_l = limit_arrival(seen, sqrt_esl, direction, v_l)
     # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
     on = jnp.isfinite(t_l)
     leave = leave_sequences(damping, direction)
-    p_leave = [
+    start = tuple(jnp.where(on, x, 0.0) for x in (t_l, v_l, -sqrt_esl))
+    p_leave = _mirrored(leave, start, sqrt_esl, damping, horizon, n_pieces)
+    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push, *p_leave)
+
+
+def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) -> list:
+    """Exact pieces of seqs and of their mirror images (first input sign flipped), each rolled
+    out from start = (t, v, p) and its mirror (t, -v, -p); t, v, p are scalars or one value per
+    sequence."""
+    n = seqs.s0.shape[0]
+    t, v, p = (jnp.broadcast_to(x, (n,)) for x in start)
+    return [
         jax.vmap(
             lambda q, t, v, p, m=m: rollout_pieces(
                 q._replace(s0=m * q.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
             )
-        )(leave, jnp.where(on, t_l, 0.0), jnp.where(on, v_l, 0.0), jnp.where(on, -sqrt_esl, 0.0))
+        )(seqs, t, v, p)
         for m in (1.0, -1.0)
     ]
-    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push, *p_leave)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
