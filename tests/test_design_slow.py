@@ -295,5 +295,8 @@ def test_pareto_front_against_brute_force(tmp_path):
         a, d, omega = physical_to_normalized(k, 0.8, dj, 0.15, 2.5)
         r = np.asarray(reachable_right(a, d, 512))
         w = float(np.asarray(batched_brake(r[:, 0], r[:, 1], a, d).t_f).max()) / omega
-        assert w <= c * (1 + 1e-6), (c, w)
+        # worst_brake_time is the largest of 2 x 32 samples of R's boundary (its error is second
+        # order in the pass-2 spacing, `quantities.worst_brake_time`): 512 exact points find a
+        # maximum up to ~1e-6 relative above it (1.3e-6 measured at the loose bound)
+        assert w <= c * (1 + 1e-5), (c, w)
         assert w == pytest.approx(float(ds["worst_brake_time"][j]), rel=1e-4)
