@@ -49,23 +49,14 @@ def bench_braking(
     controller; what a GPU user runs), in a subprocess with ``REACHSET_X64=0``
     (``float32_closed_loop``). ``feedback`` is the injected 1-DOF law.
     """
-    import jax
     import jax.numpy as jnp
     import mujoco
     import numpy as np
     from mujoco import rollout as native_rollout
 
-    from nbody import lwr4
     from nbody.native import rollout_native
-    from nbody.scenario import scenario
-    from nbody.simulate import mjx, rollout_batch
 
-    m = lwr4.model(gravity)
-    mx = mjx.put_model(m)
-    rng = np.random.default_rng(seed)
-    q0 = lwr4.random_configurations(rng, batch)
-    push = rng.normal(size=(batch, 3)) * 2.0
-    scs = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
+    m, mx, q0, scs = _scenarios(batch, seed, gravity)
     steps = batch * n_steps
     result = {
         "batch": batch,
@@ -76,23 +67,7 @@ def bench_braking(
     }
 
     def mjx_run(name, fast=True, model=mx, args=scs):
-        run = jax.jit(
-            lambda s: rollout_batch(
-                model,
-                s,
-                controller=name,
-                feedback=feedback,
-                n_steps=n_steps,
-                record_every=n_steps // 10,
-                fast=fast,
-            )
-        )
-        t0 = time.perf_counter()
-        compiled = run.lower(args).compile()
-        compile_s = time.perf_counter() - t0
-        _timed(compiled, args)
-        traj, run_s = _timed(compiled, args)
-        return traj, compile_s, run_s
+        return _compiled_and_timed(model, args, name, feedback, n_steps, fast)
 
     traj, compile_s, run_s = mjx_run(controller)
     result |= {"mjx_compile_s": compile_s, "mjx_run_s": run_s, "mjx_env_steps_per_s": steps / run_s}
@@ -154,6 +129,51 @@ def bench_braking(
     return result
 
 
+def _scenarios(batch, seed, gravity):
+    """The LWR4-like model (MuJoCo and MJX), `batch` seeded configurations and their push
+    scenarios: (model, mjx_model, q0, scenarios)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from nbody import lwr4
+    from nbody.scenario import scenario
+    from nbody.simulate import mjx
+
+    m = lwr4.model(gravity)
+    rng = np.random.default_rng(seed)
+    q0 = lwr4.random_configurations(rng, batch)
+    push = rng.normal(size=(batch, 3)) * 2.0
+    scs = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
+    return m, mjx.put_model(m), q0, scs
+
+
+def _compiled_and_timed(model, scs, controller, feedback, n_steps, fast=True):
+    """The MJX closed loop compiled ahead of time (timed alone), one warm-up run, one timed run:
+    (trajectory, compile_s, run_s)."""
+    import jax
+
+    from nbody.simulate import rollout_batch
+
+    run = jax.jit(
+        lambda s: rollout_batch(
+            model,
+            s,
+            controller=controller,
+            feedback=feedback,
+            n_steps=n_steps,
+            record_every=n_steps // 10,
+            fast=fast,
+        )
+    )
+    t0 = time.perf_counter()
+    compiled = run.lower(scs).compile()
+    compile_s = time.perf_counter() - t0
+    _timed(compiled, scs)
+    traj, run_s = _timed(compiled, scs)
+    return traj, compile_s, run_s
+
+
 def float32_closed_loop(batch, n_steps, controller, seed=0, gravity=True) -> dict:
     """The MJX closed loop in float32, as a GPU user runs it: a fresh process with
     ``REACHSET_X64=0`` (reachset._precision: the packages then leave JAX in float32), the same
@@ -172,36 +192,12 @@ def float32_closed_loop(batch, n_steps, controller, seed=0, gravity=True) -> dic
 
 
 def _float32_child(batch, n_steps, controller, seed, gravity) -> dict:
-    import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    from nbody import lwr4
-    from nbody.scenario import scenario
-    from nbody.simulate import mjx, rollout_batch
     from reachset.feedback import brake_feedback
 
-    m = lwr4.model(gravity)
-    mx = mjx.put_model(m)
-    rng = np.random.default_rng(seed)
-    q0 = lwr4.random_configurations(rng, batch)
-    push = rng.normal(size=(batch, 3)) * 2.0
-    scs = jax.vmap(lambda q, p: scenario(q, p))(jnp.asarray(q0), jnp.asarray(push))
-    run = jax.jit(
-        lambda s: rollout_batch(
-            mx,
-            s,
-            controller=controller,
-            feedback=brake_feedback,
-            n_steps=n_steps,
-            record_every=n_steps // 10,
-        )
-    )
-    t0 = time.perf_counter()
-    compiled = run.lower(scs).compile()
-    compile_s = time.perf_counter() - t0
-    _timed(compiled, scs)
-    traj, run_s = _timed(compiled, scs)
+    _, mx, _, scs = _scenarios(batch, seed, gravity)
+    traj, compile_s, run_s = _compiled_and_timed(mx, scs, controller, brake_feedback, n_steps)
     return {
         "compile_s": compile_s,
         "run_s": run_s,
