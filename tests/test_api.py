@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 import reachset
 from reachset import Joint, JointParams, api_cf
 from tests.reference import lp, slow_labels
+from tests.tiers import slow
 
 # region I (r3, b2): boundary arcs in both problems
 K, M, DJ, PHI, U = 100.0, 0.5, 2.0, 0.1, 2.0
@@ -141,6 +142,7 @@ CASES = [
 ]
 
 
+@slow  # the exact solver (~1 min to trace and compile cold)
 @pytest.mark.parametrize("problem,j,state", CASES)
 def test_solution_replays_on_the_physical_ode(problem, j, state):
     sol = j.brake(state) if problem == "brake" else j.reach(state)
@@ -163,6 +165,7 @@ def test_solution_replays_on_the_physical_ode(problem, j, state):
     assert rec["t_f"] == sol.t_f and [a["u"] for a in rec["arcs"]] == [a.u for a in sol.arcs]
 
 
+@slow  # the exact solver (~1 min to trace and compile cold)
 def test_minimum_time_against_the_lp():
     """t_f of the physical API against the exact-ZOH LP in normalized time (the LP's N dt is an
     upper bound larger by ~1-2 steps)."""
@@ -189,6 +192,7 @@ def test_infeasible_state_and_its_outputs():
         j.brake((math.nan, 0.0))
 
 
+@slow  # the exact solver
 def test_solution_to_xarray_is_the_trajectory():
     j = joint()
     sol = j.reach((1.5, 0.02))

@@ -9,6 +9,7 @@ import pytest
 
 from reachset import Joint, areas, closed_forms, sets
 from tests.reference import slow_labels
+from tests.tiers import tiered
 
 # Edge parameters covering every case (reach case, brake case) noted beside each point.
 EDGES = [
@@ -51,7 +52,7 @@ def test_edges_cover_every_case():
     assert set(np.asarray(closed_forms.brake_case(a, d))) == {1, 2}
 
 
-@pytest.mark.parametrize("i", range(len(EDGES)))
+@pytest.mark.parametrize("i", tiered(range(len(EDGES)), [2, 3, 5]))
 def test_areas_match_scipy_boundary(computed, i):
     a, d = EDGES[i]
     r_ref = _richardson(lambda n: slow_labels.reachable_right(a, d, n), 1000)
@@ -60,7 +61,7 @@ def test_areas_match_scipy_boundary(computed, i):
     assert computed[1][i] == pytest.approx(b_ref, rel=1e-9)
 
 
-@pytest.mark.parametrize("i", range(len(EDGES)))
+@pytest.mark.parametrize("i", tiered(range(len(EDGES)), [3, 5, 7]))
 def test_areas_match_dense_exact_polygon(computed, i):
     """Same exact arcs, different integration (the extrapolated polygon is good to ~1e-10)."""
     a, d = EDGES[i]

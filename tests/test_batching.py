@@ -16,6 +16,7 @@ import pytest
 from reachset import time_optimal
 from sweeps.engine import batching, solve_batch
 from sweeps.studies import joint_quantities as jq
+from tests.tiers import slow, tiered
 
 ROOT = Path(__file__).resolve().parents[1]
 QUANTITIES = ("labels", "eps_max", "qdot_max", "areas")
@@ -54,6 +55,7 @@ def _assert_equal(got: dict, want: dict):
         np.testing.assert_array_equal(got[name], want[name], err_msg=name)
 
 
+@slow  # another program (~10 s cold)
 def test_equals_a_per_point_loop():
     cols = _points()
     fn = jq.point_function(QUANTITIES, physical=True)
@@ -68,7 +70,7 @@ def test_shared_arguments_trailing_axes_and_dtypes_equal_the_loop():
     assert got["v"].shape == (23, 3) and got["i"].dtype == np.int8
 
 
-@pytest.mark.parametrize("block", [1, 3, 16, 64, 1 << 12])
+@pytest.mark.parametrize("block", tiered([1, 3, 16, 64, 1 << 12], [3, 1 << 12]))
 def test_block_size_and_padding_do_not_change_a_bit(block):
     cols = _points(50)
     fn = jq.point_function(QUANTITIES, physical=True)
@@ -234,6 +236,7 @@ def test_solves_on_two_host_devices_equal_one_device(tmp_path):
     _by_device_count(tmp_path, problems=2)
 
 
+@slow  # 2 host devices in a subprocess (~20 s); test_fewer_devices_change_no_bit stays
 def test_two_host_devices_give_what_one_device_gives(tmp_path):
     results = _by_device_count(tmp_path, problems=0)
     # and the in-process default (however many devices this run has) agrees with both

@@ -11,6 +11,7 @@ from reachset.feedback import brake_feedback, sampled_band
 from reachset.flow import flow
 from reachset.switching import switching_margin
 from tests.reference import lp, ode
+from tests.tiers import slow, tiered
 
 NO_LIMIT = 1e3  # the LP needs a finite slab; no trajectory here comes near it
 DAMPINGS = [0.0, 0.043, 0.31, 0.77, 0.96]
@@ -34,7 +35,7 @@ def _arcs(sol, damping):
     return arcs
 
 
-@pytest.mark.parametrize("damping", DAMPINGS)
+@pytest.mark.parametrize("damping", tiered(DAMPINGS, [0.31]))
 def test_minimum_time_matches_lp_and_replay_lands(damping):
     h = np.pi / np.sqrt(1 - damping**2)
     for x0 in _states(int(1e3 * damping) + 1, 4, 6.0):
@@ -54,6 +55,7 @@ def test_minimum_time_matches_lp_and_replay_lands(damping):
         assert all(abs(tau - h) < 1e-12 for _, tau in arcs[1:-1])
 
 
+@slow  # an LP per state
 def test_first_input_matches_lp_where_the_margin_is_clear():
     """Sign of the synthesized input against the first input of the LP's optimal sequence."""
     damping, dt = 0.31, 0.01
@@ -70,7 +72,7 @@ def test_first_input_matches_lp_where_the_margin_is_clear():
     assert agree >= 6
 
 
-@pytest.mark.parametrize("damping", [0.0, 0.27, 0.9])
+@pytest.mark.parametrize("damping", tiered([0.0, 0.27, 0.9], [0.27]))
 def test_sampled_closed_loop_reaches_and_stays_in_a_small_ball(damping):
     dt = 0.002
     band = sampled_band(damping, dt)
@@ -103,6 +105,7 @@ def test_feedback_uses_boundary_control_on_the_deflection_limit():
     assert float(brake_feedback(2.0, -a, a, d)) == pytest.approx(1.0)  # clipped to the motor
 
 
+@slow  # compiles the batched and the single-state law apart
 def test_batched_equals_looped():
     x = _states(11, 16, 4.0)
     d = np.linspace(0, 0.95, 16)

@@ -23,6 +23,7 @@ from nbody.controller_limited import LIMITED
 from sweeps.cli import main
 from sweeps.studies import braking as bs
 from tests.test_nbody_linear import DT, plant, simulate, two_dof
+from tests.tiers import slow
 
 # --- the baseline ------------------------------------------------------------------------------
 
@@ -152,11 +153,13 @@ def _equal(a: dict, b: dict):
         np.testing.assert_array_equal(value, b[name], err_msg=name)
 
 
+@slow  # the study kernels of two controllers (~1.5 min cold)
 def test_same_seed_gives_identical_arrays(tiny):
     study, spec, out = tiny
     _equal(out, study.compute(spec, 0, study.size(spec)))
 
 
+@slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
 def test_chunking_does_not_change_a_bit(tiny):
     study, spec, out = tiny
     cuts = [0, 1, 5, 6]  # misaligned with the blocks of 4 on purpose
@@ -164,12 +167,14 @@ def test_chunking_does_not_change_a_bit(tiny):
     _equal(out, {n: np.concatenate([p[n] for p in parts]) for n in out})
 
 
+@slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
 def test_another_seed_gives_other_scenarios(tiny):
     _, spec, out = tiny
     other = spec._replace(seed=12)
     assert not np.array_equal(bs.scenario_arrays(other, np.arange(6))["q0"], out["q0"])
 
 
+@slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
 def test_statuses_of_a_calm_study(tiny):
     study, spec, out = tiny
     from nbody.braking_metrics import status_counts
@@ -180,6 +185,7 @@ def test_statuses_of_a_calm_study(tiny):
     np.testing.assert_array_equal(out["status"] == 0, np.isfinite(out["braking_time"]))
 
 
+@slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
 def test_diverged_scenarios_are_never_braked(tiny):
     """Pushes below the refusal bound that blow the arm up (the tiny study's shape, so its
     executables are reused): such runs are diverged with NaN braking time and gap, never
@@ -211,6 +217,7 @@ def test_diverged_scenarios_are_never_braked(tiny):
     assert np.all(np.isnan(out["lp_bound"][bad_state]))
 
 
+@slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
 def test_results_are_consistent(tiny):
     study, spec, out = tiny
     n = study.size(spec)
@@ -229,6 +236,7 @@ def test_results_are_consistent(tiny):
     np.testing.assert_array_equal(ax["stiffness"], [100.0] * 3 + [400.0] * 3)
 
 
+@slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
 def test_sweep_cli_end_to_end_and_figure(tiny, tmp_path, capsys):
     import xarray as xr
 
@@ -345,6 +353,7 @@ def test_example_config_parses_and_has_1000_scenarios():
     assert math.isfinite(spec.horizon)
 
 
+@slow  # the bench kernels
 def test_study_bench_rows_on_the_tiny_study(tiny, tmp_path):
     """The bench's code path (compile apart, whole study, native baseline) on the tiny config;
     its executables are the fixture's, so this adds no compile."""

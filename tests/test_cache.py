@@ -18,6 +18,7 @@ import reachset as rs
 from reachset import _cache
 from sweeps.engine import batching, programs
 from sweeps.studies import joint_quantities as jq
+from tests.tiers import slow
 
 ROOT = Path(__file__).resolve().parents[1]
 QUANTITIES = ("labels", "eps_max", "qdot_max", "areas")
@@ -73,6 +74,7 @@ def _run(env: dict, *args: str) -> dict:
         return json.loads(done.stdout.strip().splitlines()[-1])  # SCRIPT: its last line
 
 
+@slow  # two CLI processes (~22 s)
 def test_second_process_finds_every_program_and_gets_the_same_bits(tmp_path):
     cache = tmp_path / "cache"
     first = _run(_env(cache), "-c", SCRIPT)
@@ -90,6 +92,7 @@ def test_second_process_finds_every_program_and_gets_the_same_bits(tmp_path):
         assert got["eps"] == first["eps"] and got["region"] == first["region"]
 
 
+@slow  # two CLI processes
 def test_no_cache_flag_writes_nothing_and_prints_the_same(tmp_path):
     cache = tmp_path / "cache"
     argv = ["-m", "sweeps", "info", "--damping", "0.3", "--sqrt-esl", "2", "--json"]
@@ -218,6 +221,7 @@ def test_a_corrupt_entry_is_a_miss(tmp_path, monkeypatch):
         np.testing.assert_array_equal(again[name], want[name])
 
 
+@slow  # two CLI processes
 def test_keys_do_not_depend_on_the_string_hash_seed():
     """Sets in code constants print in hash-seed order: the key must not follow it."""
     code = (

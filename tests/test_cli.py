@@ -14,6 +14,7 @@ import xarray as xr
 
 from reachset import api_cf
 from sweeps.cli import cli, main
+from tests.tiers import slow
 
 REGION_NAMES = ["none", "I", "II", "III", "IV", "V", "VI", "VII", "VIII"]
 PHYS = ["--phi-max", "1", "--u-max", "1"]
@@ -436,6 +437,7 @@ def test_csv_accepts_bom_blank_lines_spaces_and_column_order(tmp_path):
 
 
 # --- solve: output contract, vectorized records against the per-row reference -------------------
+@slow  # two cold compiles of the solver blocks (~1.5 min)
 def test_solve_writes_json_lines_in_order(tmp_path, capsys):
     states = _states(tmp_path)
     out = tmp_path / "out.jsonl"
@@ -460,6 +462,7 @@ def test_solve_writes_json_lines_in_order(tmp_path, capsys):
     assert capsys.readouterr().out == out.read_text()
 
 
+@slow  # the solver blocks of `reachset solve` (~1.5 min cold)
 def test_solve_with_a_plot(tmp_path):
     states = _states(tmp_path)
     out, svg = tmp_path / "out.jsonl", tmp_path / "t.svg"
@@ -483,6 +486,7 @@ def test_solve_with_a_plot(tmp_path):
     assert len(out.read_text().splitlines()) == 3 and svg.read_text().lstrip().startswith("<")
 
 
+@slow  # the solver blocks of `reachset solve` (~1.5 min cold)
 @pytest.mark.parametrize(
     "sqrt_esl,damping,problem",
     [
@@ -539,6 +543,7 @@ def test_chunked_solve_equals_one_call():
     assert chunked == whole
 
 
+@slow  # the solver blocks of `reachset solve` (~1.5 min cold)
 def test_states_beyond_float_range_are_outside(tmp_path, capsys):
     # phi / (u_max / omega) overflows: the state is outside R, and the line is strict JSON
     states = _states(tmp_path, "qdot,phi\n1e308,1e308\n0.001,0\n")
@@ -635,6 +640,7 @@ def test_user_oserror_is_one_line_exit_2(code, words, capsys):
     assert all(w in line for w in words), line
 
 
+@slow  # the solver blocks of `reachset solve` (~1.5 min cold)
 def test_broken_pipe_is_quiet(tmp_path, monkeypatch, capsys):
     """`reachset solve ... | head -n 1`: the reader left; exit quietly, no traceback."""
 
@@ -675,6 +681,7 @@ def test_sets_default_raster_is_extremal_and_covers_the_exact_sets(tmp_path):
     assert json.loads(ds.attrs["parameters"])["method"] == "extremal"
 
 
+@slow  # a `reachset sets` run with its plot (~45 s cold)
 def test_sets_writes_the_interface_layout(tmp_path):
     out = tmp_path / "sets.nc"
     png = tmp_path / "sets.png"

@@ -14,6 +14,7 @@ import xarray as xr
 from sweeps.cli import brake as brake_cmd
 from sweeps.cli import main
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
+from tests.tiers import tiered
 
 BASE = ["brake", "--batch", "2", "--duration", "0.3", "--activation-time", "0.1", "--push", "2"]
 BASE += ["--seed", "5", "--engine", "native", "--controller", "decoupled", "--record-every", "1"]
@@ -35,7 +36,10 @@ def test_bad_limits_are_one_line_exit_2_nothing_written(value, tmp_path, capsys)
     assert "Traceback" not in err and not out.exists()
 
 
-@pytest.mark.parametrize("limits", ["0.02", "0.05,0.05,0.03,0.03,0.03,0.01,0.01"])
+@pytest.mark.parametrize(
+    "limits",
+    tiered(["0.02", "0.05,0.05,0.03,0.03,0.03,0.01,0.01"], ["0.05,0.05,0.03,0.03,0.03,0.01,0.01"]),
+)
 def test_ratio_is_the_recorded_deflection_over_the_limit(limits, tmp_path, capsys):
     out = tmp_path / "o.nc"
     assert main([*BASE, "--phi-max", limits, "--out", str(out), "--json"]) == 0

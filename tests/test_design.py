@@ -21,6 +21,7 @@ from reachset import areas, regions
 from reachset.design import Problem, implicit, solve
 from reachset.design import quantities as Q
 from sweeps.cli import main
+from tests.tiers import slow
 
 # --- brute force (independent of reachset.design) ---------------------------------------------
 
@@ -248,6 +249,7 @@ def test_normalization_agrees_with_joint_physical():
 USER = {"inertia": 0.8, "joint-damping": 5.0, "phi-max": 0.15, "u-max": 2.5}
 
 
+@slow  # the design solve (~14 s)
 def test_user_question_r_subset_b_active():
     """The new user's question: K in 100..2000 maximizing qdot_max with R subset of B. The
     constraint binds; the optimum beats the 2001-point sweep's best and lies within one cell."""

@@ -29,6 +29,7 @@ from sweeps.cli.explore import make_backend, web_joint
 from sweeps.cli.info import joint_summary
 from sweeps.explore import app as app_module
 from sweeps.explore import compute
+from tests.tiers import slow, tiered
 
 NORMAL = {"mode": "normalized", "sqrt_esl": "1.5", "damping": "0.1"}
 PHYSICAL = {
@@ -68,7 +69,7 @@ def _close(a, b, rel=1e-9):
 EDGE_JOINTS = [(1.5, 0.1), (1e-3, 0.0), (1e3, 0.999), (0.5, 0.0), (3.0, 0.6), (0.05, 0.9)]
 
 
-@pytest.mark.parametrize("a, d", EDGE_JOINTS)
+@pytest.mark.parametrize("a, d", tiered(EDGE_JOINTS, [(1e3, 0.999), (1e-3, 0.0)]))
 def test_summary_equals_reachset_info(a, d):
     """The info panel is `reachset info --json` for the joint (edges D = 0, D near 1, small
     and large sqrt(e_SL))."""
@@ -77,6 +78,7 @@ def test_summary_equals_reachset_info(a, d):
     assert _close_to_info(compute.summary(joint, info), joint_summary(joint))
 
 
+@slow  # the physical summary (~9 s)
 @settings(max_examples=4)
 @given(
     st.floats(1e2, 1e4),
@@ -94,7 +96,9 @@ def test_summary_equals_reachset_info_physical(k, m, dj, phi, u):
     assert _close_to_info(compute.summary(joint, info["info"]), joint_summary(joint))
 
 
-@pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.3, 0.0), (20.0, 0.3), (1.0, 0.95)])
+@pytest.mark.parametrize(
+    "a, d", tiered([(1.5, 0.1), (0.3, 0.0), (20.0, 0.3), (1.0, 0.95)], [(1.0, 0.95)])
+)
 def test_overlap_areas_against_closed_forms_and_point_tests(a, d):
     """Areas from the two graphs equal the closed-form areas (reachset.areas); R and B (and the
     raster codes) agree with matplotlib's point-in-polygon test on the same polygons."""
@@ -124,7 +128,7 @@ def test_overlap_areas_against_closed_forms_and_point_tests(a, d):
     assert agree.mean() > 0.995  # cells on an edge may differ
 
 
-@pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.4, 0.0)])
+@pytest.mark.parametrize("a, d", tiered([(1.5, 0.1), (0.4, 0.0)], [(0.4, 0.0)]))
 def test_switching_curves_equal_the_library_manifolds(a, d):
     out = compute.jax.device_get(compute.view_arrays(a, d))
     for kind, poly in (("reach", out["reach"]), ("brake", out["brake"])):

@@ -27,6 +27,7 @@ from reachset.rollouts import default_extent, default_horizon
 from reachset.sets import brakable_boundary, reachable_boundary
 from reachset.time_optimal import batched_brake, batched_reach
 from tests.reference import lp, ode
+from tests.tiers import slow, tiered
 
 # (sqrt_esl, damping): every reaching and braking case, D = 0 and D >= 0.7 (the issue's
 # example is (2.0, 0.7): B covered about 80 % with random sequences)
@@ -69,9 +70,27 @@ def _raster(compiled, a, d):
     return jax.device_get(compiled(a, d, float(default_horizon(a, d)), default_extent(a, d)))
 
 
+class _Rasters(dict):
+    """The rasters of JOINTS, each computed when a test first asks for it (the default suite
+    asks for two of them)."""
+
+    def __init__(self, compiled):
+        super().__init__()
+        self.compiled = compiled
+
+    def __missing__(self, name):
+        self[name] = raster = _raster(self.compiled, *JOINTS[name])
+        return raster
+
+
 @pytest.fixture(scope="module")
 def rasters(compiled):
-    return {name: _raster(compiled, a, d) for name, (a, d) in JOINTS.items()}
+    return _Rasters(compiled)
+
+
+# the default suite: the issue's example (B at D = 0.7 was ~80 % covered by random sequences);
+# every case and D = 0 / 0.97 in the slow suite
+DEFAULT_JOINTS = ("r1-b2-D0.7",)
 
 
 def _centres(raster):
@@ -104,14 +123,17 @@ def test_joints_span_every_case():
     assert all(ex.pieces_needed(a, d) <= N_PIECES for a, d in JOINTS.values())
 
 
+@slow  # the extremal raster program (~70 s to compile cold)
 @pytest.mark.parametrize("which", SETS)
-@pytest.mark.parametrize("name", JOINTS)
+@pytest.mark.parametrize("name", tiered(JOINTS, DEFAULT_JOINTS))
 def test_raster_iou_against_exact_polygon(rasters, name, which):
     _check_iou(rasters[name], *JOINTS[name], which)
 
 
-def test_fields_are_consistent(rasters):
-    for raster in rasters.values():
+@slow  # the extremal raster program (~70 s to compile cold)
+@pytest.mark.parametrize("name", tiered(JOINTS, DEFAULT_JOINTS))
+def test_fields_are_consistent(rasters, name):
+    for raster in (rasters[name],):
         for which in SETS:
             t = _field(raster, which)
             mask = np.asarray(raster.mask_reach if which == "reach" else raster.mask_brake)
@@ -157,13 +179,17 @@ def _check_min_times(raster, a, d, which, n, seed):
 SOLVER_CASES = [(name, which) for name in JOINTS for which in SETS]
 
 
+@slow  # the solver's two window programs take ~2 min to trace and compile cold
 @pytest.mark.parametrize("name, which", SOLVER_CASES)
 def test_min_time_agrees_with_exact_solver(rasters, name, which):
     _check_min_times(rasters[name], *JOINTS[name], which, n=24, seed=1)
 
 
-@pytest.mark.parametrize("name", ["r2-b2", "r1-b2-D0.7"])
-@pytest.mark.parametrize("which", SETS)
+@slow  # the extremal raster program (~70 s to compile cold)
+@pytest.mark.parametrize(
+    "name, which",
+    tiered([(n, w) for n in ("r2-b2", "r1-b2-D0.7") for w in SETS], [("r1-b2-D0.7", "brake")]),
+)
 def test_min_time_agrees_with_lp(rasters, name, which):
     """Exact-ZOH LP minimum time (upper bound on the continuous one by 1-2 steps) at two
     cell centres: within 2 LP steps + 0.5 % + the raster's own spread to its neighbours."""
@@ -190,7 +216,7 @@ def test_min_time_agrees_with_lp(rasters, name, which):
         assert abs(t - t_lp) <= 2 * dt + 0.005 * t_lp + spread
 
 
-@pytest.mark.parametrize("damping", [0.0, 0.3, 0.9])
+@pytest.mark.parametrize("damping", tiered([0.0, 0.3, 0.9], [0.3]))
 def test_costate_switch_is_the_zero_of_the_switching_function(damping):
     """sigma(t) = (2D, 1) . expm(-A^T t) lambda0 (scipy), sign s0 at 0+ and first zero tau0."""
     a_mat = np.array([[-2.0 * damping, 1.0], [-1.0, 0.0]])
@@ -208,6 +234,7 @@ def test_costate_switch_is_the_zero_of_the_switching_function(damping):
         assert np.sign(sigma(tau0 * (1 + 1e-4) + 1e-6)) == -s0
 
 
+@slow  # the exact solver's first window: ~1 min to trace and compile cold
 @pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97)])
 def test_corner_arrival_replayed_by_dop853(a, d):
     """Backward (B): -v_c for tau0, then v_c: DOP853 lands on (v_c, -A) with p' = 0 and the
@@ -223,6 +250,7 @@ def test_corner_arrival_replayed_by_dop853(a, d):
     assert abs(t_ex - t_c) <= 1e-5 * t_c
 
 
+@slow  # the extremal raster program (~70 s to compile cold)
 def test_plot_draws_both_fields(rasters):
     import matplotlib
 

@@ -15,6 +15,7 @@ from reachset.feedback import brake_feedback_limited, plan_input
 from reachset.flow import flow
 from reachset.sets import brakable_boundary
 from reachset.time_optimal import batched_brake
+from tests.tiers import slow
 
 DT = 0.01
 _LAW = jax.jit(brake_feedback_limited)  # one compile for the single-state checks
@@ -82,6 +83,7 @@ def test_instantaneous_input_is_the_first_arc_and_outside_b_is_finite():
         assert float(_LAW(*map(np.float64, (x0[0], x0[1], a, d, 0.0)))) == pytest.approx(want)
 
 
+@slow  # the limited law compile (~45 s cold)
 def test_plan_input_is_the_mean_of_the_plan_over_the_step():
     # A boundary arc from (0.5, -A): v(t) = 0.5 - A t, so the mean over dt is 0.5 - A dt / 2.
     a, d = 0.4, 0.3

@@ -7,8 +7,12 @@ import pytest
 
 from reachset import flow, time_to_deflection, time_to_velocity, time_to_velocity_extremum
 from tests.reference import ode
+from tests.tiers import slow, tiered
 
 DAMPINGS = [0.0, 0.02, 0.3, 0.71, 0.95, 0.99]
+# the event checks (scipy's event location, seconds each) in the default suite: D = 0 and close
+# to 1; every damping in the slow suite
+EVENT_DAMPINGS = [0.0, 0.95]
 
 
 def _random_cases(seed, n):
@@ -55,7 +59,7 @@ def test_flow_backward_inverts_forward():
     np.testing.assert_allclose(back, [0.2, 0.1], atol=1e-13)
 
 
-@pytest.mark.parametrize("damping", DAMPINGS)
+@pytest.mark.parametrize("damping", tiered(DAMPINGS, EVENT_DAMPINGS))
 def test_time_to_deflection_matches_events(damping):
     rng = np.random.default_rng(11 + int(100 * damping))
     for _ in range(10):
@@ -71,7 +75,7 @@ def test_time_to_deflection_matches_events(damping):
             assert got == pytest.approx(ref, abs=1e-8), (v, p, s, level)
 
 
-@pytest.mark.parametrize("damping", DAMPINGS)
+@pytest.mark.parametrize("damping", tiered(DAMPINGS, EVENT_DAMPINGS))
 def test_time_to_velocity_matches_events(damping):
     rng = np.random.default_rng(23 + int(100 * damping))
     for _ in range(10):
@@ -87,7 +91,7 @@ def test_time_to_velocity_matches_events(damping):
             assert got == pytest.approx(ref, abs=1e-8), (v, p, s, level)
 
 
-@pytest.mark.parametrize("damping", DAMPINGS)
+@pytest.mark.parametrize("damping", tiered(DAMPINGS, EVENT_DAMPINGS))
 def test_time_to_velocity_extremum_matches_events(damping):
     rng = np.random.default_rng(5)
     for _ in range(6):
@@ -126,6 +130,7 @@ def test_never_events_are_inf():
     assert t == pytest.approx(2 * np.pi)
 
 
+@slow  # compiles every event function apart (~20 s cold); the rasters run them jitted and vmapped
 def test_events_are_jittable_and_vmappable():
     rng = np.random.default_rng(3)
     args = rng.uniform(-1, 1, size=(5, 32))
@@ -136,7 +141,7 @@ def test_events_are_jittable_and_vmappable():
     np.testing.assert_allclose(np.asarray(batched), np.array(looped), rtol=1e-12, atol=1e-13)
 
 
-@pytest.mark.parametrize("damping", DAMPINGS)
+@pytest.mark.parametrize("damping", tiered(DAMPINGS, EVENT_DAMPINGS))
 def test_time_to_deflection_extremum_matches_events(damping):
     from reachset.flow import time_to_deflection_extremum
 

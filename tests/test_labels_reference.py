@@ -13,6 +13,7 @@ import pytest
 
 from sweeps.studies import region_map as labeller
 from tests.reference import lp, slow_labels
+from tests.tiers import slow, tiered
 
 # Coarse grid, values not "nice"; D = 0 is the limit the paper leaves out.
 SQRT_ESL = [0.07, 0.23, 0.61, 0.95, 1.9, 2.9, 7.3, 26.0]
@@ -63,7 +64,7 @@ def test_closed_form_boundaries_agree_with_slow_event_location(fast):
         assert curves["r12"][j] == pytest.approx(slow_labels.sqrt_esl_r12(d), rel=1e-9)
 
 
-@pytest.mark.parametrize("damping", [0.031, 0.12, 0.271])
+@pytest.mark.parametrize("damping", tiered([0.031, 0.12, 0.271], [0.12]))
 def test_rsubb_agrees_with_bisection_on_slow_containment(damping):
     fast = float(labeller.boundary_curves([damping])["rsubb"][0])
     assert 0 < fast < math.inf
@@ -100,6 +101,7 @@ LP_POINTS = [
 ]
 
 
+@slow  # LP support functions (~10 s each)
 @pytest.mark.parametrize("a, d, horizon, dt", LP_POINTS)
 def test_fast_containment_agrees_with_lp_support_functions(a, d, horizon, dt):
     fast = bool(labeller.label_points([a], [d])["r_subset_b"][0])

@@ -20,6 +20,7 @@ import pytest
 from nbody import lp_bound
 from tests.reference import lp as ref
 from tests.test_nbody_linear import lp_min_steps, lwr4_home, two_dof
+from tests.tiers import slow, tiered
 
 DT = 1e-3
 NO_LIMIT = 1e6  # sqrt(e_SL) far beyond any deflection reached: the limit is inactive
@@ -41,7 +42,7 @@ ONE_DOF = [  # (M [kg m^2], K [Nm/rad], u_max [rad/s], qdot [rad/s], phi [rad])
 ]
 
 
-@pytest.mark.parametrize("m, k, u, qdot, phi", ONE_DOF)
+@pytest.mark.parametrize("m, k, u, qdot, phi", tiered(ONE_DOF, ONE_DOF[:1]))
 def test_one_dof_matches_reference_lp_and_exact_time(m, k, u, qdot, phi):
     from reachset.braking import brake_unconstrained
 
@@ -131,6 +132,7 @@ def test_start_inside_the_target_and_out_of_reach():
     )
 
 
+@slow  # the LP over the whole horizon (~9 s)
 def test_decoupled_optimum_is_the_decoupled_law_on_the_linear_plant_and_above_the_lp():
     """nbody.decoupled_time against the 1 kHz 'decoupled' controller on the exact-ZOH linear
     2-DOF (it brakes every mode in its own minimum time, tests/test_nbody_linear.py), and
@@ -207,7 +209,9 @@ def _limited_one_dof(m, k, u, qdot, phi, phi_max):
     return t, omega, omega * phi_max / u
 
 
-@pytest.mark.parametrize("m, k, u, qdot, phi, phi_max", LIMITED_ONE_DOF)
+@pytest.mark.parametrize(
+    "m, k, u, qdot, phi, phi_max", tiered(LIMITED_ONE_DOF, LIMITED_ONE_DOF[:1])
+)
 def test_limited_one_dof_matches_the_reference_lp_with_the_limit(m, k, u, qdot, phi, phi_max):
     """n = 1: the reference LP of tests/reference/lp.py (normalized, its own formulation) with
     the deflection limit sqrt_esl = omega phi_max / u_max gives the same number of steps."""
@@ -217,7 +221,9 @@ def test_limited_one_dof_matches_the_reference_lp_with_the_limit(m, k, u, qdot, 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("m, k, u, qdot, phi, phi_max", LIMITED_ONE_DOF)
+@pytest.mark.parametrize(
+    "m, k, u, qdot, phi, phi_max", tiered(LIMITED_ONE_DOF, LIMITED_ONE_DOF[:1])
+)
 def test_limited_one_dof_is_the_exact_constrained_minimum_time(m, k, u, qdot, phi, phi_max):
     """n = 1: reachset's exact 1-DOF time-optimal braking with the limit (boundary arcs); the
     discrete optimum is within 2 steps of the continuous one."""

@@ -21,6 +21,7 @@ from sweeps.cli import main
 from sweeps.engine import grid
 from sweeps.studies import joint_quantities as jq
 from sweeps.studies import region_map as labeller
+from tests.tiers import slow, tiered
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_A = np.geomspace(0.05, 20.0, 23)
@@ -161,6 +162,7 @@ _SHARDED = textwrap.dedent("""
 """)
 
 
+@slow  # 2 host devices in a subprocess; tests/test_batching.py checks the device count
 def test_sharded_over_two_host_devices_equals_unsharded(small_map, tmp_path):
     flags = "--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count=2"
     result = subprocess.run(
@@ -206,6 +208,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@slow  # two map processes (~40 s)
 def test_two_processes_write_what_one_process_writes(tmp_path):
     assert main(["map", *SPECS, "--out", str(tmp_path / "one.nc")]) == 0
     dist = ["--coordinator", f"127.0.0.1:{_free_port()}", "--num-processes", "2"]
@@ -370,7 +373,8 @@ def test_a_map_beyond_the_memory_limit_is_refused(tmp_path, capsys, monkeypatch)
     assert not list(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("process_id", [0, 1])
+@slow  # a peer timeout (~8 s each)
+@pytest.mark.parametrize("process_id", tiered([0, 1], [1]))
 def test_a_missing_peer_is_named_and_times_out(process_id, tmp_path):
     """Process 0 (the coordinator) or 1 (its client) alone: it says on stderr what it waits for
     (the coordinator and the process count), then exits 2 with one line at --init-timeout."""
@@ -458,6 +462,7 @@ def test_cluster_launchers_are_detected(monkeypatch):
     assert distributed.cluster() == ("Open MPI", 3, 2)
 
 
+@slow  # a peer timeout like the missing-peer test (~8 s)
 def test_an_srun_step_without_its_peers_is_named_and_times_out(tmp_path):
     """No flags under a (fake) 2-task srun step: jax.distributed.initialize() with no arguments
     reads SLURM's variables; alone, the task says so and exits 2 at --init-timeout."""

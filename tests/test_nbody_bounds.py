@@ -17,6 +17,7 @@ from nbody import algorithm1, decouple, modal_input_bounds, predicted_braking_ti
 from nbody.bounds import inscribed_radius, joint_load, worst_braking_time
 from tests.test_nbody_decouple import random_spd
 from tests.test_nbody_feedback_double import min_time_support_d0
+from tests.tiers import slow
 
 
 def random_case(rng, n, k_spread=True):
@@ -100,6 +101,7 @@ def test_eq35_fails_for_k_orthonormal_q():
     assert violations > 0
 
 
+@slow  # the support-function reference (~11 s)
 def test_worst_braking_time_against_support_function():
     """tau_max(rho) is the max over phase angles of the exact minimum time (D = 0)."""
     for rho in [0.05, 0.7, 1.99, 2.0, 3.3, 6.1]:

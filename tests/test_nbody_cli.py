@@ -18,6 +18,7 @@ import xarray as xr
 from sweeps.cli import brake as brake_cmd
 from sweeps.cli import main
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
+from tests.tiers import slow, tiered
 
 BASE = [
     "brake",
@@ -113,7 +114,10 @@ def test_push_0_is_at_rest(tmp_path, capsys):
     assert list(ds.status.values) == [3, 3] and list(ds.braking_time.values) == [0.0, 0.0]
 
 
-@pytest.mark.parametrize("stiffness, push", [(200.0, 100.0), (50.0, 45.0), (400.0, 110.0)])
+@slow  # another MJX program (~15 s cold)
+@pytest.mark.parametrize(
+    "stiffness, push", tiered([(200.0, 100.0), (50.0, 45.0), (400.0, 110.0)], [(50.0, 45.0)])
+)
 def test_diverged_batch_is_reported_and_exits_3(stiffness, push, tmp_path, capsys):
     """Pushes below the refusal bound that still blow the arm up: every run whose state left the
     valid range is diverged (checked against the recorded samples themselves), never braked;
@@ -232,6 +236,7 @@ def test_memory_limit_is_enforced(monkeypatch, capsys, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@slow  # another MJX program (~10 s cold each)
 def test_batches_larger_than_a_block(tmp_path, capsys):
     """Runs are simulated in blocks of BLOCK_PER_DEVICE; the blocks join seamlessly: the first
     runs equal those of a one-block batch drawn from the same seed (fixed push direction, so the
@@ -269,6 +274,7 @@ def test_help_names_the_exit_status_and_the_controllers(capsys):
         assert name in out
 
 
+@slow  # another MJX program (~10 s cold each)
 def test_product_feedback(monkeypatch, tmp_path, capsys):
     monkeypatch.undo()
     out = tmp_path / "p.nc"
@@ -301,6 +307,7 @@ def test_mjx_engine_reports_divergence_like_native(tmp_path, capsys):
     assert np.all(np.isnan(ds.braking_time.values[ds.status.values == 2]))
 
 
+@slow  # another MJX program (~10 s cold each)
 def test_console_script_exits_3_on_divergence(tmp_path):
     """The installed console script's exit status (not only the in-process SystemExit)."""
     import subprocess
@@ -339,6 +346,7 @@ def test_console_script_exits_3_on_divergence(tmp_path):
     assert list(tmp_path.iterdir()) == []  # no MUJOCO_LOG.TXT either
 
 
+@slow  # another MJX program (~10 s cold each)
 def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
     """MJX prints 'Failed to import warp' on stdout at import; --json output must still parse.
     Runs the product law in a subprocess (the command registered as in sweeps/cli/__init__.py)."""

@@ -25,6 +25,7 @@ import scipy.sparse as sp
 
 from nbody import brake_command, decouple, lwr4, modal_input_bounds
 from tests.test_nbody_feedback_double import bang_bang_brake_d0, min_time_support_d0
+from tests.tiers import slow, tiered
 
 DT = 1e-3
 REST = 1e-9  # relative to the initial state's size
@@ -179,6 +180,7 @@ def test_lwr4_frozen_modes_brake_in_their_minimum_time():
     check_modes(M, K, u_max, x0, 1200, tol_steps=2)
 
 
+@slow  # compiles the product law apart
 def test_product_law_gives_the_same_braking():
     """With the product law (reachset.feedback.brake_feedback) instead of the double."""
     from reachset.feedback import brake_feedback
@@ -191,7 +193,7 @@ def test_product_law_gives_the_same_braking():
     check_modes(M, K, u_max, x0, 1200, tol_steps=2, feedback=brake_feedback)
 
 
-@pytest.mark.parametrize("controller", ["decoupled", "decoupled-balanced"])
+@pytest.mark.parametrize("controller", tiered(["decoupled", "decoupled-balanced"], ["decoupled"]))
 @pytest.mark.parametrize("case", ["two_dof", pytest.param("lwr4_home", marks=pytest.mark.slow)])
 def test_fast_step_brakes_like_the_reference(controller, case):
     """The fast control step (diagonal decoupling, closed-form deadbeat, root finding on the

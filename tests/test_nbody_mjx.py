@@ -21,6 +21,7 @@ from mujoco import mjx
 
 from nbody import lwr4, metrics, rollout_batch, rollout_native, scenario
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
+from tests.tiers import slow
 
 N_STEPS = 600
 CONTROLLERS = ["off", "decoupled", "decoupled-balanced", "per-joint"]
@@ -67,6 +68,8 @@ def native_runs(model):
     }
 
 
+# MJX closed loop compile (~1 min cold); tests/test_nbody_cli.py runs MJX braking in the default
+@slow
 def test_mjx_matches_native(mjx_decoupled, native_runs):
     nat = native_runs["decoupled"]
     for field in ("q", "qdot", "theta_d", "u", "qdot_peak", "phi_peak", "energy", "excess"):
@@ -92,6 +95,7 @@ def test_native_batch_equals_plain_mj_step(model):
         mujoco.mj_step(model, d)
 
 
+@slow  # MJX closed loop compile
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_motor_velocity_never_exceeds_limit(native_runs, controller):
     traj = native_runs[controller]
@@ -103,6 +107,7 @@ def test_motor_velocity_never_exceeds_limit(native_runs, controller):
         assert traj.ratio.max() > 0.5  # the limit is actually used
 
 
+@slow  # MJX closed loop compile (~1 min cold)
 def test_decoupled_brakes_and_off_does_not(mjx_decoupled, native_runs):
     act = np.array([0.3, 0.25, 10.0])
     bt = [

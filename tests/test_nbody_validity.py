@@ -114,7 +114,7 @@ def test_fastest_mode_is_the_generalized_eigenvalue(configs):
     assert float(lwr4.step_number(configs[0], 200.0, d_max)) == pytest.approx(lwr4.MAX_OMEGA_DT)
 
 
-FAST = ["off", "decoupled"]  # the default suite; every registered controller in the slow run
+FAST = ["decoupled"]  # the default suite; every registered controller in the slow run
 
 
 @pytest.mark.parametrize(
@@ -219,7 +219,7 @@ envelope = st.lists(
 )
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(envelope, envelope, st.integers(0, 11), st.floats(0.0, 1.0))
 def test_status_rule_against_numpy(qdot, phi, k_act, scale):
     """Random envelopes (finite, NaN, inf, beyond the range, at rest): the status and time of

@@ -10,6 +10,8 @@ import textwrap
 
 import pytest
 
+from tests.tiers import slow
+
 PACKAGES = ["reachset", "nbody", "sweeps"]
 
 # The decoupling of a coupled 3-DOF arm: in float32 Q^T K Q = I holds only to ~5e-7.
@@ -55,6 +57,7 @@ def test_import_alone_gives_float64(package):
         assert float(lines["residual"]) < 1e-13
 
 
+@slow  # a fresh interpreter
 def test_opt_out_leaves_jax_default():
     """REACHSET_X64=0: JAX's default, float32; the same decoupling is then visibly less accurate
     (the control for the test above: what the policy fixes)."""
@@ -65,6 +68,7 @@ def test_opt_out_leaves_jax_default():
     assert 1e-9 < float(lines["residual"]) < 1e-4
 
 
+@slow  # a fresh interpreter
 def test_turning_x64_off_after_import():
     """The documented alternative: switch it off after the import, before any array is made."""
     result = run_fresh("""
@@ -94,6 +98,7 @@ def test_bad_opt_out_value_is_refused(value, monkeypatch):
         _precision.wanted()
 
 
+@slow  # a fresh interpreter importing MJX (~7 s)
 def test_no_warp_noise():
     """MJX prints "Failed to import warp" twice on import unless nbody's finder catches it: via
     the console script's imports, nbody.simulate and a direct `from mujoco import mjx`."""

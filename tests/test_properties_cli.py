@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 from sweeps.cli import main
 from sweeps.cli.info import summary_text
 from sweeps.cli.validate import PLOT_SUFFIXES
+from tests.tiers import slow
 
 # Exit-2 properties cost milliseconds per example; valid ones run the library (info: ~0.3 s,
 # solve: ~0.5 s after one compile shared with tests/test_cli.py), so they take fewer.
@@ -135,6 +136,7 @@ def _info_is_finite(args):
     assert "nan" not in text.lower() and "np." not in text
 
 
+@slow  # hypothesis over `reachset info` (~20 s)
 @INFO
 @given(JOINT)
 def test_valid_joint_gives_finite_strict_info(args):
@@ -180,6 +182,7 @@ def _solve_is_finite(args, states, problem):
             assert row["t_f"] is None and row["reason"]
 
 
+@slow  # the solver blocks of `reachset solve`
 @FEW
 @given(JOINT, st.lists(NEAR_STATE, min_size=1, max_size=4), st.sampled_from(["reach", "brake"]))
 def test_valid_solve_gives_finite_strict_lines(args, states, problem):

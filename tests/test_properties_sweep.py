@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from sweeps.cli import main
 from sweeps.engine import runner
 from sweeps.engine.store import Store
+from tests.tiers import slow
 
 CONFIG = """
 [sweep]
@@ -186,6 +187,7 @@ def _check_corruption(reference, fmt, partial, change, capsys):
         _assert_equal(out, reference)
 
 
+@slow  # hypothesis over sweep resumes (~12 s)
 @FAST
 @given(fmt=st.sampled_from(["zarr", "nc"]), partial=st.booleans(), change=corruptions())
 def test_resume_after_random_corruption_equals_uninterrupted(

@@ -38,6 +38,7 @@ from reachset.sets import (
 )
 from reachset.time_optimal import batched_brake, batched_reach
 from tests.reference import ode
+from tests.tiers import slow
 
 LO, HI = SQRT_ESL_RANGE
 FAST = settings(
@@ -102,7 +103,7 @@ def _closed_forms(joint):
     assert not np.isnan(bound) and bound >= 0.0 and (np.isfinite(bound) or d < 1e-300)
 
 
-test_closed_forms_and_labels, test_closed_forms_and_labels_slow = both(_closed_forms, joints, 10)
+test_closed_forms_and_labels, test_closed_forms_and_labels_slow = both(_closed_forms, joints, 5)
 
 
 def _shoelace(poly):
@@ -276,6 +277,8 @@ states = st.tuples(
     st.one_of(st.floats(0.01, 0.97), st.floats(1.04, 1.5)),
 )
 test_time_optimal_replays, test_time_optimal_replays_slow = both(_time_optimal, states, 4)
+# the exact solver takes ~1 min to trace and compile cold: both tiers in the slow suite
+test_time_optimal_replays = slow(test_time_optimal_replays)
 
 
 def _double_integrator_time(y, p):
@@ -351,6 +354,7 @@ test_unconstrained_continuous_at_origin, test_unconstrained_continuous_at_origin
 )
 
 
+@slow  # the exact solver (~1 min to trace and compile cold)
 @pytest.mark.parametrize("problem", ["brake", "reach"])
 def test_issue_states_near_origin(problem):
     """The reported cases: (1e-300, 1e-300) and eps (1, 1) for eps = 1e-14 .. 1e-16 (times of
@@ -446,3 +450,9 @@ def test_states_must_be_finite():
     for bad in ((math.nan, 0.0), (0.0, math.inf), ([0.0, 1.0], [0.0, -math.inf])):
         with pytest.raises(ValueError, match="^state must be finite"):
             check_state(*bad)
+
+
+# each of these compiles programs of its own (~7-20 s cold): both tiers in the slow suite
+test_sets_and_areas = slow(test_sets_and_areas)
+test_times_continuous_at_origin = slow(test_times_continuous_at_origin)
+test_rollouts_replay = slow(test_rollouts_replay)

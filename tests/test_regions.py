@@ -8,6 +8,7 @@ import pytest
 
 import reachset as rs
 from reachset import regions
+from tests.tiers import slow
 
 A_AXIS = jnp.geomspace(0.011, 90.0, 60)
 D_AXIS = jnp.linspace(0.0, 0.985, 24)
@@ -40,6 +41,7 @@ def test_containment_is_monotone_in_sqrt_esl(gaps):
     assert np.all(np.diff(inside.astype(int), axis=1) >= 0)
 
 
+@slow  # the containment grid (~6 s)
 def test_rsubb_separates_the_containment_grid(gaps):
     bound = np.asarray(jax.vmap(regions.rsubb)(D_AXIS))
     inside = gaps[0] <= 1e-12
@@ -55,6 +57,7 @@ def test_rsubb_separates_the_containment_grid(gaps):
     assert np.isinf(bound[0])  # D = 0: never nested
 
 
+@slow  # brentq on the corner gap (~7 s); test_corner_criterion_equals_direct_containment stays
 def test_rsubb_is_a_root_of_the_corner_gap():
     for d in [0.013, 0.09, 0.2, 0.26]:
         b = float(regions.rsubb(d))

@@ -28,6 +28,7 @@ from reachset import brake_case, reach_case
 from reachset import rollouts as ro
 from reachset.sets import brakable_boundary, reachable_boundary
 from tests.reference import lp, ode
+from tests.tiers import slow, tiered
 
 # (sqrt_esl, damping, reach case, brake case): every reaching and braking case, and D = 0
 JOINTS = {
@@ -57,9 +58,27 @@ def compiled():
     return fn.lower(1.0, 0.5, seed=0, **kw).compile()
 
 
+class _Rasters(dict):
+    """The seed-0 rasters of JOINTS, each computed when a test first asks for it."""
+
+    def __init__(self, compiled):
+        super().__init__()
+        self.compiled = compiled
+
+    def __missing__(self, name):
+        a, d = JOINTS[name][:2]
+        self[name] = raster = jax.device_get(self.compiled(a, d, seed=0))
+        return raster
+
+
 @pytest.fixture(scope="module")
 def rasters(compiled):
-    return {name: jax.device_get(compiled(a, d, seed=0)) for name, (a, d, _, _) in JOINTS.items()}
+    return _Rasters(compiled)
+
+
+# the default suite's joints (r3 / b2, and the r2-b2 joint of the determinism check); every
+# case and D = 0 in the slow suite
+DEFAULT_JOINTS = ("r3-b2", "r2-b2")
 
 
 _BOUNDARY = {
@@ -129,7 +148,7 @@ def test_joints_are_in_their_cases(name):
 
 
 @pytest.mark.parametrize("which", SETS)
-@pytest.mark.parametrize("name", JOINTS)
+@pytest.mark.parametrize("name", tiered(JOINTS, ["r3-b2"]))
 def test_raster_matches_polygon(rasters, name, which):
     """A rollout marks a cell when it passes through it, i.e. when the cell meets the set. So
     the polygon side is the cells the polygon meets: IoU >= 0.99 against them; every cell
@@ -149,8 +168,9 @@ def test_raster_matches_polygon(rasters, name, which):
     assert iou >= IOU_MIN
 
 
-def test_mask_is_where_time_is_finite(rasters):
-    for raster in rasters.values():
+@pytest.mark.parametrize("name", tiered(JOINTS, DEFAULT_JOINTS))
+def test_mask_is_where_time_is_finite(rasters, name):
+    for raster in (rasters[name],):
         for which in SETS:
             t = _times(raster, which)
             assert np.array_equal(_mask(raster, which), np.isfinite(t))
@@ -196,7 +216,8 @@ def _signed_distance(poly, coarse, pts, near=0.01, k=8):
     return out
 
 
-@pytest.mark.parametrize("name", JOINTS)
+@slow  # compiles another rollout program (~8 s cold each)
+@pytest.mark.parametrize("name", tiered(JOINTS, ["r3-b2"]))
 def test_every_rollout_state_is_admissible_and_inside_its_set(states_fn, name):
     """|p| <= A and |s| <= 1 exactly at every recorded sample, and every state within 2e-9
     (scaled) of its exact set. The polygon has 2^16 vertices per arc: its chords lie inside
@@ -219,6 +240,7 @@ def test_every_rollout_state_is_admissible_and_inside_its_set(states_fn, name):
         assert np.max(dist / scale) <= 2e-9, (which, np.max(dist / scale))
 
 
+@slow  # compiles another rollout program (~8 s cold each)
 def test_rollout_states_vmap_equals_loop(states_fn):
     a, d = JOINTS["r3-b2"][:2]
     pick = jax.tree.map(lambda x: x[::97], _sequences("r3-b2", 512))  # all families
@@ -232,7 +254,8 @@ def test_rollout_states_vmap_equals_loop(states_fn):
         np.testing.assert_allclose(looped.p, batched.p[i], rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["r2-b1", "r3-b2", "D0-r3-b2"])
+@slow  # compiles another rollout program (~8 s cold each)
+@pytest.mark.parametrize("name", tiered(["r2-b1", "r3-b2", "D0-r3-b2"], ["r3-b2"]))
 def test_pieces_replayed_by_an_independent_integrator(name):
     """Replaying the pieces (bang arcs with DOP853, rides in closed form) lands on the start of
     every next piece; no bang arc exceeds |p| = A; contacts end exactly on |p| = A."""
@@ -361,8 +384,9 @@ def _check_min_times(raster, name, which, n_far, n_near, seed=5):
     print("\n".join(lines))
 
 
-@pytest.mark.parametrize("name", ["r2-b1", "r3-b2"])
-@pytest.mark.parametrize("which", SETS)
+@pytest.mark.parametrize(
+    "name, which", tiered([(n, w) for n in ("r2-b1", "r3-b2") for w in SETS], [("r3-b2", "brake")])
+)
 def test_min_time_agrees_with_lp(rasters, name, which):
     _check_min_times(rasters[name], name, which, n_far=3, n_near=1)
 
@@ -377,6 +401,7 @@ def test_min_time_agrees_with_lp_many_cells(rasters, name, which):
 # --- determinism and plotting -----------------------------------------------------------------
 
 
+@slow  # compiles another rollout program (~8 s cold each)
 def test_same_seed_same_raster(compiled, rasters):
     a, d = JOINTS["r2-b2"][:2]
     again = jax.device_get(compiled(a, d, seed=0))

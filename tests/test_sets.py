@@ -7,6 +7,7 @@ import pytest
 import reachset as rs
 from reachset.sets import brakable_boundary, reachable_boundary
 from tests.reference import lp, ode
+from tests.tiers import tiered
 
 # (sqrt_esl, D) with the case each one exercises; none is a round number.
 JOINTS = {
@@ -27,8 +28,11 @@ def test_joints_cover_every_case():
     assert {r for r, _ in cases} == {1, 2, 3} and {b for _, b in cases} == {1, 2}
 
 
-@pytest.mark.parametrize("name", JOINTS)
-def test_support_function_matches_lp(name):
+# the default suite: r3/b2 and D near 1 at 4 of the 16 directions; every case at all 16 in the
+# slow suite
+@pytest.mark.parametrize("every", tiered([4, 1], [4]))
+@pytest.mark.parametrize("name", tiered(JOINTS, ["r3,b2", "D near 1"]))
+def test_support_function_matches_lp(name, every):
     a, d = JOINTS[name]
     polygons = {"R": np.asarray(reachable_boundary(a, d)), "B": np.asarray(brakable_boundary(a, d))}
     support = {"R": lp.support_reachable, "B": lp.support_brakable}
@@ -36,7 +40,7 @@ def test_support_function_matches_lp(name):
     # LP's sampled-constraint relaxation at O(dt^2) ~ 1e-4.
     horizon = 30.0 if d < 0.9 else 60.0
     for key in "RB":
-        for direction in DIRECTIONS:
+        for direction in DIRECTIONS[::every]:
             exact = np.max(polygons[key] @ direction)
             ref = support[key](a, d, direction, horizon, 0.02)
             assert exact == pytest.approx(ref, abs=1e-3), (name, key, direction)
@@ -84,7 +88,7 @@ def test_polygons_are_convex_symmetric_ccw_and_contain_origin(a, d):
         assert np.all(np.abs(poly[:, 1]) <= a * (1 + 1e-12))
 
 
-@pytest.mark.parametrize("d", [0.0, 0.07, 0.41, 0.88])
+@pytest.mark.parametrize("d", tiered([0.0, 0.07, 0.41, 0.88], [0.41]))
 def test_sets_grow_with_sqrt_esl(d):
     prev_r = prev_b = None
     for a in [0.2, 0.6, 1.1, 2.5, 7.0]:

@@ -11,6 +11,7 @@ import xarray as xr
 
 from reachset import Joint, closed_forms, regions, sets
 from sweeps.cli import main
+from tests.tiers import slow
 
 NORMALIZED = """
 [sweep]
@@ -86,6 +87,7 @@ def test_labels_and_eps_max_match_per_point_loop(normalized):
     assert set(np.unique(ds.region.values)) >= {1, 2, 3, 5, 7}  # a map, not a constant
 
 
+@slow  # another sweep kernel (~6 s cold each)
 def test_areas_match_shoelace(normalized):
     ds, _ = normalized
     for i, j in [(0, 0), (6, 2), (12, 4), (9, 1), (3, 3)]:
@@ -96,6 +98,7 @@ def test_areas_match_shoelace(normalized):
         assert float(ds.brake_area[i, j]) == pytest.approx(ref_b, rel=1e-6)
 
 
+@slow  # another sweep kernel (~6 s cold each)
 def test_chunking_does_not_change_a_bit(normalized, tmp_path):
     ds, _ = normalized
     for chunk in (1, 64, 1000):
@@ -114,6 +117,7 @@ def test_provenance_and_seed(normalized):
     assert ds.attrs["reachset_version"]
 
 
+@slow  # another sweep kernel (~6 s cold each)
 def test_physical_zip_sweep(tmp_path):
     rc, out = sweep(tmp_path, PHYSICAL_ZIP)
     assert rc == 0
@@ -204,6 +208,7 @@ compute = ["labels", "eps_max"]
 """
 
 
+@slow  # another sweep kernel (~6 s cold each)
 def test_random_axes_are_reproducible_from_the_seed(tmp_path):
     runs = {}
     for name, seed in (("a.nc", 7), ("b.nc", 7), ("c.nc", 8)):

@@ -12,6 +12,7 @@ import xarray as xr
 
 from reachset import Joint, time_optimal
 from sweeps.cli import main
+from tests.tiers import slow
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "sweeps" / "examples"
 
@@ -42,6 +43,7 @@ def test_joint_map_example_runs(tmp_path):
     assert np.all(ds.brake_area.values > 0) and np.all(np.isfinite(ds.reach_area.values))
 
 
+@slow  # a design sweep (~8 s)
 def test_design_figure_from_a_small_design_sweep(tmp_path):
     """The design-study config with shorter axes, drawn by the figure script."""
     from figures import fig_design_study

@@ -11,6 +11,7 @@ import xarray as xr
 
 from sweeps.cli import main
 from sweeps.engine import config as sweep_config
+from tests.tiers import slow
 
 NORMALIZED = """
 [sweep]
@@ -97,7 +98,10 @@ def _sweep(tmp_path, text, out):
     return tmp_path / out
 
 
-@pytest.mark.parametrize("text", [NORMALIZED, PHYSICAL], ids=["normalized", "physical"])
+@pytest.mark.parametrize(
+    "text",
+    [pytest.param(NORMALIZED, id="normalized"), pytest.param(PHYSICAL, id="physical", marks=slow)],
+)
 def test_netcdf_and_zarr_outputs_are_cf(tmp_path, text):
     nc = _sweep(tmp_path, text, "out.nc")
     with xr.open_dataset(nc) as ds:

@@ -15,6 +15,7 @@ import xarray as xr
 import zarr
 
 from sweeps.cli import main
+from tests.tiers import slow
 
 ROOT = Path(__file__).resolve().parents[1]
 FLAG = "--xla_cpu_use_fusion_emitters=false"
@@ -110,6 +111,9 @@ def _assert_same(a: Path, b: Path) -> None:
         assert x.attrs["config_hash"] == y.attrs["config_hash"]
 
 
+# three sweep processes (~35 s); tests/test_properties_sweep.py resumes after random kills in
+# the default suite
+@slow
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     cfg = tmp_path / "long.toml"
     cfg.write_text(LONG)
@@ -157,6 +161,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@slow  # four sweep processes
 def test_two_devices_and_two_processes_equal_one(tmp_path):
     cfg = tmp_path / "small.toml"
     cfg.write_text(SMALL)

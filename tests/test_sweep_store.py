@@ -17,6 +17,7 @@ import zarr
 from sweeps.cli import main
 from sweeps.engine import output, runner
 from sweeps.engine.store import Grid, Store
+from tests.tiers import slow
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -485,6 +486,7 @@ def test_bad_output_is_refused_before_any_compute(tmp_path, capsys, monkeypatch,
         ], name
 
 
+@slow  # two sweep processes, each importing and compiling (~50 s)
 def test_concurrent_sweeps_never_both_compute(tmp_path):
     """Two real processes started together on one output: one computes every block; the other
     is refused (exit 2, one line) or, if it came after, finds nothing to do."""

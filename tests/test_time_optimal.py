@@ -15,6 +15,7 @@ from reachset.arc_structure import compress, structure_name, sub_case
 from reachset.sets import brakable_boundary, reachable_boundary
 from reachset.time_optimal import batched_brake, batched_reach, fast_math
 from tests.reference import lp, ode
+from tests.tiers import slow, tiered
 
 _BATCHED = {"brake": batched_brake, "reach": batched_reach}
 
@@ -95,8 +96,14 @@ def _check(problem, a, d, x, dt=0.01, t_max=60.0):
     return arcs
 
 
-@pytest.mark.parametrize("name", JOINTS)
-@pytest.mark.parametrize("problem", ["brake", "reach"])
+# default suite: braking in r2/b2 and reaching in r3 (its three sub-cases); the rest slow
+@pytest.mark.parametrize(
+    "problem, name",
+    tiered(
+        [(p, n) for p in ("brake", "reach") for n in JOINTS],
+        [("brake", "r2,b2"), ("reach", "r3,b2")],
+    ),
+)
 def test_minimum_time_matches_lp(name, problem):
     a, d = JOINTS[name]
     poly = np.asarray((brakable_boundary if problem == "brake" else reachable_boundary)(a, d))
@@ -117,8 +124,14 @@ EDGES = {
 }
 
 
-@pytest.mark.parametrize("name", EDGES)
-@pytest.mark.parametrize("problem", ["brake", "reach"])
+# every edge in the slow suite (they need the later windows: a second compile, ~50 s cold)
+@pytest.mark.parametrize(
+    "problem, name",
+    tiered(
+        [(p, n) for p in ("brake", "reach") for n in EDGES],
+        [],
+    ),
+)
 def test_edge_joints_match_lp(name, problem):
     a, d, dt = EDGES[name]
     poly = np.asarray((brakable_boundary if problem == "brake" else reachable_boundary)(a, d))
@@ -127,6 +140,7 @@ def test_edge_joints_match_lp(name, problem):
         _check(problem, a, d, x, dt=dt, t_max=250.0)
 
 
+@slow  # the later windows of the solver (a second compile, ~50 s cold)
 @pytest.mark.parametrize("problem", ["brake", "reach"])
 def test_tiny_slab_rides_and_replays(problem):
     """sqrt(e_SL) = 1.3e-3: times of hundreds of units (the ride moves v at rate A), beyond a
@@ -156,11 +170,12 @@ REGRESSIONS = [
 ]
 
 
-@pytest.mark.parametrize("problem,a,d,x,dt", REGRESSIONS)
+@pytest.mark.parametrize("problem,a,d,x,dt", tiered(REGRESSIONS, REGRESSIONS[:1]))
 def test_regressions_match_lp(problem, a, d, x, dt):
     _check(problem, a, d, np.asarray(x), dt=dt)
 
 
+@slow  # 300 states per call: a second compile of the solver's windows (~40 s cold)
 def test_feasible_exactly_inside_the_exact_sets():
     """Every state well inside R or B is solved; states well outside are infeasible."""
     rng = np.random.default_rng(12)
@@ -206,6 +221,7 @@ def test_every_sub_case_occurs_and_is_optimal():
     assert {"r3,1", "r3,2", "r3,3", "b2,1", "b2,2", "b2,3"} <= seen, seen
 
 
+@slow  # the later windows of the solver (a second compile, ~50 s cold)
 def test_boundary_states_and_the_origin():
     a, d = 0.43, 0.21
     assert float(SOLVE["brake"](0.0, 0.0, a, d).t_f) == 0.0
