@@ -113,15 +113,46 @@ def test_overlap_areas_against_closed_forms_and_point_tests(a, d):
     both = box * np.mean(in_r & in_b)
     sigma = box * math.sqrt(np.mean(in_r & in_b) / sample.shape[0])
     assert abs(got["R_and_B"] - both) < 5 * sigma + 1e-3 * got["R"]
-    raster = compute.overlap_raster(reach, brake, n=60)
-    gx, gy = np.meshgrid(raster["x"], raster["y"])
-    flat = np.column_stack([gx.ravel(), gy.ravel()])
-    ref_r = Path(reach).contains_points(flat).reshape(gx.shape)
-    ref_b = Path(brake).contains_points(flat).reshape(gx.shape)
-    ref = np.full(gx.shape, np.nan)
-    ref[ref_r & ref_b], ref[ref_r & ~ref_b], ref[~ref_r & ref_b] = 0, 1, 2
-    agree = (raster["z"] == ref) | (np.isnan(raster["z"]) & np.isnan(ref))
-    assert agree.mean() > 0.995  # cells on an edge may differ
+    # the drawn polygon of R and B: its inside is R and B by the point tests, its area too
+    both_poly = compute.overlap_polygon(reach, brake)
+    in_both = Path(both_poly).contains_points(sample)
+    assert np.mean(in_both == (in_r & in_b)) > 0.999  # points within its chords may differ
+    assert compute.polygon_area(both_poly) == pytest.approx(both, abs=5 * sigma + 1e-3 * got["R"])
+
+
+def _on_grid_line(px, py, x, y, z):
+    """The field's linear interpolation at a point on a grid line (numpy's interp along it)."""
+    i, j = np.argmin(np.abs(x - px)), np.argmin(np.abs(y - py))
+    if abs(x[i] - px) <= 1e-12 * np.ptp(x):  # on the column x[i]
+        return np.interp(py, y, z[:, i])
+    assert abs(y[j] - py) <= 1e-12 * np.ptp(y), (px, py)  # else on the row y[j]
+    return np.interp(px, x, z[j, :])
+
+
+@pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.3, 0.6)])
+def test_isochrone_lines_lie_on_their_levels(a, d):
+    """Every vertex of the drawn isochrones (contourpy) has its level as the field's linear
+    interpolation along the grid line it lies on (numpy), and every level of the field is drawn."""
+    joint = Joint.normalized(a, d)
+    iso = compute.isochrones(joint, compute.normalized_raster(a, d))
+    x, y = np.array(iso["x"]), np.array(iso["y"])
+    for which in ("reach", "brake"):
+        z = np.array(iso[which], float)  # [row = y][column = x], NaN outside
+        lines = compute.isochrone_lines(x, y, z)
+        levels = lines["levels"]
+        assert 5 <= len(levels) <= compute.ISOCHRONE_LEVELS
+        assert 0 < levels[0] and levels[-1] < np.nanmax(z)
+        pts = np.column_stack([lines["x"], lines["y"]])
+        gaps = np.isnan(pts[:, 0])
+        # pieces in level order, NaN after each: the level of each vertex
+        piece_level = []
+        for level in levels:
+            one = compute.isochrone_lines(x, y, z, levels=[level])
+            piece_level += [level] * len(one["x"])
+        assert len(piece_level) == len(pts)
+        got = [_on_grid_line(px, py, x, y, z) for px, py in pts[~gaps]]
+        np.testing.assert_allclose(got, np.array(piece_level)[~gaps], rtol=1e-9)
+        assert {lv for lv, g in zip(piece_level, gaps, strict=True) if not g} == set(levels)
 
 
 @pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.4, 0.0)])
@@ -155,9 +186,12 @@ def test_view_is_physical(client):
     u, w = s["u_max"], s["omega"]
     np.testing.assert_allclose(np.array(phys["reach"]["x"]), u * np.array(norm["reach"]["x"]))
     np.testing.assert_allclose(np.array(phys["brake"]["y"]), u / w * np.array(norm["brake"]["y"]))
-    tp = np.array(phys["isochrones"]["reach"], float)
-    tn = np.array(norm["isochrones"]["reach"], float)
+    params = {"mode": "normalized", "sqrt_esl": repr(s["sqrt_esl"]), "damping": repr(s["damping"])}
+    iso_p = client.get("/api/isochrones", params=PHYSICAL).json()["isochrones"]
+    iso_n = client.get("/api/isochrones", params=params).json()["isochrones"]
+    tp, tn = (np.array(iso["reach"], float) for iso in (iso_p, iso_n))
     np.testing.assert_allclose(tp, tn / w, rtol=1e-5)  # (both sent to 6 significant digits)
+    np.testing.assert_allclose(np.array(iso_p["x"]), u * np.array(iso_n["x"]))
     assert phys["params"]["cli"].startswith("--stiffness 1000.0 --inertia 1.0 --joint-damping")
 
 

@@ -5,7 +5,7 @@ would (keyboard on a slider, a mouse click in the phase plane, typing in a numbe
 references are the CLI's own outputs for the same joint and state: `reachset sets --no-raster`
 for the drawn R and B boundaries, `reachset solve` for the clicked state's t_f.
 
-Update latency (input event -> every plot redrawn and a frame painted) is measured and printed
+Update latency (input event -> every plot redrawn and the next frame painted) is measured and printed
 (and written as JSON to $REACHSET_EXPLORE_LATENCY when set); it is not asserted. With
 REACHSET_EXPLORE_SCREENSHOT=figures/explore.png the click test saves the README's screenshot.
 
@@ -161,6 +161,11 @@ def _reference_sets(tmp_path, cli_args: list[str]) -> xr.Dataset:
     return xr.load_dataset(out)
 
 
+def _polygon(ds: xr.Dataset, name: str) -> np.ndarray:
+    """The (qdot, phi) vertices of a `reachset sets` polygon (docs/data.md: NAME_qdot, NAME_phi)."""
+    return np.column_stack([ds[f"{name}_qdot"].values, ds[f"{name}_phi"].values])
+
+
 def _cli_args(page, mode: str) -> list[str]:
     names = {
         "normalized": [("sqrt_esl", "--sqrt-esl"), ("damping", "--damping")],
@@ -196,9 +201,9 @@ def test_slider_move_draws_the_sets_of_reachset_sets(page, tmp_path, mode, slide
     assert marker["x"] == pytest.approx(np.log10(summary["sqrt_esl"]))
     assert page.locator("#region-text").inner_text().startswith(f"Region {summary['region_name']}")
     ref = _reference_sets(tmp_path, _cli_args(page, mode))
-    for trace, var in (("R boundary", "reachable_boundary"), ("B boundary", "brakable_boundary")):
+    for trace, var in (("R boundary", "reachable"), ("B boundary", "brakable")):
         drawn = _trace(page, trace)
-        exact = ref[var].values
+        exact = _polygon(ref, var)
         scale = np.abs(exact).max(0)  # per axis: qdot and phi have their own units
         # drawn vertices are exact boundary points: on the reference polygon (its chords are
         # within 3e-7 of the set); the reference's vertices lie within the drawn chords' error
@@ -283,12 +288,14 @@ def test_exports_png_and_netcdf(page, tmp_path):
     info.value.save_as(path)
     ref = _reference_sets(tmp_path, _cli_args(page, "normalized"))
     with xr.open_dataset(path) as got:
-        np.testing.assert_array_equal(got.reachable_boundary.values, ref.reachable_boundary.values)
+        np.testing.assert_array_equal(_polygon(got, "reachable"), _polygon(ref, "reachable"))
         assert got.attrs["command_line"].startswith("reachset sets --sqrt-esl")
 
 
 def test_update_latency_is_measured(page):
-    """Input event -> all plots redrawn and painted, per slider move (reported, not asserted)."""
+    """Input event -> every plot redrawn and the next frame painted, per slider move (reported,
+    not asserted), with its parts: the two requests, the server's compute and JSON encoding,
+    each plot's redraw."""
     slider = page.locator("#slider-damping")
     slider.focus()
     page.evaluate("window.explorer.latencies = []")
@@ -298,16 +305,16 @@ def test_update_latency_is_measured(page):
         page.keyboard.press("ArrowRight")
         _settled(page, views)
     lat = page.evaluate("window.explorer.latencies")
-    draw = page.evaluate("window.explorer.drawTimes")
     assert len(lat) == moves
-    total = np.array([x["total_ms"] for x in lat])
-    server = np.array([x["server_ms"] for x in lat])
+    keys = [k for k, x in lat[0].items() if isinstance(x, int | float)]
+    medians = {k: float(np.median([m[k] for m in lat])) for k in keys}
+    draw = {k: float(np.median([m["draw"][k] for m in lat])) for k in lat[0]["draw"]}
     report = {
         "moves": moves,
-        "total_ms_median": float(np.median(total)),
-        "total_ms_max": float(total.max()),
-        "server_ms_median": float(np.median(server)),
-        "last_draw_ms": draw,
+        "total_ms_median": medians["total_ms"],
+        "total_ms_max": float(max(m["total_ms"] for m in lat)),
+        "medians": medians,  # server_ms: view, iso_server_ms: isochrones (wall, server side)
+        "draw_ms_median": draw,
         "load_average": os.getloadavg(),
         "moves_ms": lat,
     }

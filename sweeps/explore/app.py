@@ -171,16 +171,35 @@ def create_app(backend: Backend) -> Starlette:
     async def config(request: Request):
         return JSONResponse({"ranges": backend.ranges, "initial": backend.initial})
 
-    async def view(request: Request):
-        async def handle(query, timeout):
-            joint, params = joint_of(query)
-            t0 = time.perf_counter()
-            out = await engine.run(lambda: compute.view(joint), timeout)
-            out["params"] = params
-            out["compute_ms"] = 1e3 * (time.perf_counter() - t0)
-            return JSONResponse(out)
+    def timed_view(fn: Callable, name: str):
+        """A GET route answering fn(joint) with the joint's `params`, the computation's wall
+        and CPU time (every thread of the process) and a Server-Timing header (compute, JSON
+        encoding)."""
 
-        return await guarded(request, JOINT_FIELDS, handle, TIMEOUT_S["view"])
+        async def route(request: Request):
+            async def handle(query, timeout):
+                joint, params = joint_of(query)
+
+                def run():
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    out = fn(joint)
+                    out["compute_cpu_ms"] = 1e3 * (time.process_time() - c0)
+                    out["compute_ms"] = 1e3 * (time.perf_counter() - t0)
+                    return out
+
+                out = await engine.run(run, timeout)
+                out["params"] = params
+                t0 = time.perf_counter()
+                res = JSONResponse(out)
+                encode = 1e3 * (time.perf_counter() - t0)
+                res.headers["Server-Timing"] = (
+                    f"compute;dur={out['compute_ms']:.2f}, encode;dur={encode:.2f}"
+                )
+                return res
+
+            return await guarded(request, JOINT_FIELDS, handle, TIMEOUT_S[name])
+
+        return route
 
     async def trajectory(request: Request):
         async def handle(query, timeout):
@@ -234,7 +253,8 @@ def create_app(backend: Backend) -> Starlette:
         Route("/favicon.ico", lambda request: Response(status_code=204)),
         Route("/api/health", health),
         Route("/api/config", config),
-        Route("/api/view", view),
+        Route("/api/view", timed_view(compute.view, "view")),
+        Route("/api/isochrones", timed_view(compute.isochrone_view, "view")),
         Route("/api/trajectory", trajectory),
         Route("/api/regions", region_map),
         Route("/api/sets.nc", sets_nc),

@@ -1,20 +1,27 @@
 """What the explorer draws, computed by the library's own functions at fixed array sizes.
 
-Every slider move runs `view_arrays`: one jitted call of `reachset` functions (the exact R and B
-boundaries of `reachset.sets`, the switching-manifold flows of `reachset.manifolds`, the
-closed-form cases and boundaries of `reachset.closed_forms`, the region labels and rsubb of
-`reachset.regions`, the areas of `reachset.areas` and a small rollout raster of
-`reachset.rollouts` for the isochrones). Its sizes are constants, and sqrt(e_SL) and D are
-traced, so it compiles once for every joint. The rest (clipping, the overlap raster, JSON) is
-numpy on the host. Nothing of the theory is re-implemented here or in the browser.
+A slider move asks for two things at once (the page draws the first while the second computes):
+`view`, the jitted `view_arrays` of `reachset` functions (the exact R and B boundaries of
+`reachset.sets`, the switching-manifold flows of `reachset.manifolds`, the closed-form cases and
+boundaries of `reachset.closed_forms`, the region labels and rsubb of `reachset.regions`, the
+areas of `reachset.areas`; a few ms), and `isochrone_view`, the jitted `isochrone_raster`, a
+small rollout raster of `reachset.rollouts` (most of the server's work: on a 2-core machine it
+runs on one core while the browser draws the view on the other). Their sizes are constants, and
+sqrt(e_SL) and D are traced, so they compile once for every joint. The last CACHE_JOINTS
+normalized joints are kept (a slider moved back to where it was costs no rollout). The rest (clipping, the R and B polygon, the
+isochrone lines by contourpy, JSON values) is numpy on the host. Nothing of the theory is
+re-implemented here or in the browser.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
+import contourpy
 import jax
 import numpy as np
+from matplotlib.ticker import MaxNLocator
 
 import reachset as rs
 from reachset import areas, manifolds, regions
@@ -32,8 +39,12 @@ RASTER_CELLS = 48  # isochrones: rollout raster cells per axis
 RASTER_SEQUENCES = 1024  # rollouts (half reach, half brake): they still cover every cell
 RASTER_STEPS = 64
 RASTER_SUB = 4
-OVERLAP_CELLS = 128  # the R and B / R only / B only raster
+ISOCHRONE_LEVELS = 10  # at most this many isochrone lines (round times, matplotlib's MaxNLocator)
 AREA_SAMPLES = 2001
+OVERLAP_NODES = 257  # heights of the drawn R and B polygon (chords well below a pixel)
+POLYGON_DIGITS = 10  # significant digits sent of R's and B's polygons (the tests compare them)
+DISPLAY_DIGITS = 6  # significant digits sent of what is only drawn (not R's and B's polygons)
+CACHE_JOINTS = 32  # normalized joints whose arrays are kept (a slider moved back)
 
 CASE_TEXT = {
     "r1": "r1: R is bounded by the bang-bang limit cycle; qdot_max depends on D only (eq. 19)",
@@ -53,15 +64,6 @@ def _view_arrays(sqrt_esl, damping):
         kind: manifolds._curves(d, direction, MANIFOLD_CURVES, MANIFOLD_POINTS)
         for kind, direction in (("reach", 1.0), ("brake", -1.0))
     }
-    raster = rollout_raster(
-        a,
-        d,
-        n_cells=(RASTER_CELLS, RASTER_CELLS),
-        n_sequences=RASTER_SEQUENCES,
-        n_steps=RASTER_STEPS,
-        n_sub=RASTER_SUB,
-        chunk=RASTER_SEQUENCES,
-    )
     r, b, s, reg = regions.label(a, d)
     info = {
         "eps_max": rs.eps_max(a, d),
@@ -76,15 +78,50 @@ def _view_arrays(sqrt_esl, damping):
         "area_reach": areas.reachable_area(a, d),
         "area_brake": areas.brakable_area(a, d),
     }
-    return {"reach": reach, "brake": brake, "curves": curves, "raster": raster, "info": info}
+    return {"reach": reach, "brake": brake, "curves": curves, "info": info}
+
+
+def _isochrone_raster(sqrt_esl, damping):
+    return rollout_raster(
+        sqrt_esl,
+        damping,
+        n_cells=(RASTER_CELLS, RASTER_CELLS),
+        n_sequences=RASTER_SEQUENCES,
+        n_steps=RASTER_STEPS,
+        n_sub=RASTER_SUB,
+        chunk=RASTER_SEQUENCES,
+    )
 
 
 view_arrays = jax.jit(_view_arrays)
+isochrone_raster = jax.jit(_isochrone_raster)
+
+
+def normalized_sets(sqrt_esl: float, damping: float) -> dict:
+    """`view_arrays` of one normalized joint as numpy, with the switching curves clipped to
+    their sets (`clipped_curves`)."""
+    out = jax.device_get(view_arrays(sqrt_esl, damping))
+    out["clipped"] = {
+        kind: clipped_curves(out["curves"][kind], out[kind], sqrt_esl)
+        for kind in ("reach", "brake")
+    }
+    return out
+
+
+def normalized_raster(sqrt_esl: float, damping: float):
+    """The isochrone raster of one normalized joint (`isochrone_raster`, numpy)."""
+    return jax.device_get(isochrone_raster(sqrt_esl, damping))
+
+
+_cached_sets = functools.lru_cache(maxsize=CACHE_JOINTS)(normalized_sets)
+_cached_raster = functools.lru_cache(maxsize=CACHE_JOINTS)(normalized_raster)
 
 
 def warm_up() -> None:
-    """Compile `view_arrays` (the persistent compile cache keeps it for the next start)."""
-    jax.block_until_ready(view_arrays(1.5, 0.1))
+    """Compile `view_arrays` and `isochrone_raster` (the persistent compile cache keeps them for the
+    next start)."""
+    normalized_sets(1.5, 0.1)
+    normalized_raster(1.5, 0.1)
 
 
 # --- host side: normalized arrays -> physical, JSON-ready values -----------------------------
@@ -192,16 +229,15 @@ def overlap_areas(reach: np.ndarray, brake: np.ndarray) -> dict:
     }
 
 
-def overlap_raster(reach: np.ndarray, brake: np.ndarray, n: int = OVERLAP_CELLS) -> dict:
-    """Cell codes 0 (R and B), 1 (R only), 2 (B only), None (neither) on an n x n grid."""
-    pts = np.concatenate([reach, brake])
-    lo, hi = pts.min(0) * 1.05, pts.max(0) * 1.05
-    x, y = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
-    gx, gy = np.meshgrid(x, y)
-    in_r, in_b = inside(reach, gx, gy), inside(brake, gx, gy)
-    code = np.full(gx.shape, np.nan)
-    code[in_r & in_b], code[in_r & ~in_b], code[~in_r & in_b] = 0, 1, 2
-    return {"x": x, "y": y, "z": code}
+def overlap_polygon(reach: np.ndarray, brake: np.ndarray, n: int = OVERLAP_NODES) -> np.ndarray:
+    """The closed polygon of R and B (both convex and point-symmetric, `right_boundary`), for
+    drawing: its right boundary min(g_R(p), g_B(p)) at n heights on the common slab, clustered
+    at its ends like `overlap_areas`' nodes, then the point reflection."""
+    top = min(np.abs(reach[:, 1]).max(), np.abs(brake[:, 1]).max())
+    p = np.clip(top * np.sin(np.linspace(-0.5 * np.pi, 0.5 * np.pi, n)), -top, top)
+    (gr, _), (gb, _) = _width(reach, p), _width(brake, p)
+    right = np.stack([np.fmin(gr, gb), p], axis=-1)
+    return np.concatenate([right, -right, right[:1]])
 
 
 def clipped_curves(curves: np.ndarray, boundary: np.ndarray, sqrt_esl: float) -> np.ndarray:
@@ -232,73 +268,118 @@ def _polylines(curves: np.ndarray) -> dict:
     pad = np.full(shown.shape[:2] + (1, 2), np.nan)
     flat = np.concatenate([shown, pad], axis=2).reshape(-1, 2)
     return {
-        "x": _list(flat[:, 0]),
-        "y": _list(flat[:, 1]),
+        "x": _list(flat[:, 0], DISPLAY_DIGITS),
+        "y": _list(flat[:, 1], DISPLAY_DIGITS),
         "every": step,
         "curves": curves.shape[1],
     }
 
 
-def _list(x) -> list:
-    """A float list for JSON: None where not finite (strict JSON, plotly gaps)."""
-    return [float(v) if math.isfinite(v) else None for v in np.asarray(x, float).ravel().tolist()]
+def _list(x, digits: int | None = None) -> list:
+    """A float list for JSON (nested for an n-d array): None where not finite (strict JSON,
+    plotly gaps); `digits` significant digits (display-only values: less to send)."""
+    x = np.asarray(x, float)
+    if digits is not None:
+        x = significant(x, digits)
+    out = x.astype(object)
+    out[~np.isfinite(x)] = None
+    return out.tolist()
 
 
-def _grid(z, digits: int | None = None) -> list:
-    """Rows of a 2-D field; `digits` significant digits (display-only fields: less to send)."""
+def significant(x, digits: int) -> np.ndarray:
+    """x rounded to `digits` significant digits (the nearest float to that decimal, so that
+    JSON writes it short); NaN stays NaN."""
+    x = np.asarray(x, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = digits - 1 - np.floor(np.log10(np.abs(x)))
+    k = np.where(np.isfinite(k), np.clip(k, -22, 22), 0.0)
+    up, down = 10.0 ** np.maximum(k, 0), 10.0 ** np.maximum(-k, 0)  # exact powers of ten
+    return np.round(x * up / down) * down / up
+
+
+def isochrone_lines(x, y, z, levels=None) -> dict:
+    """Isochrones of a minimum-time field z[row = y][column = x] (NaN outside) as one polyline
+    (NaN between pieces), by contourpy (matplotlib's contouring), at `levels` (default: at most
+    ISOCHRONE_LEVELS round times strictly between 0 and the largest time)."""
     z = np.asarray(z, float)
-    if digits is None:
-        return [_list(row) for row in z]
-    return [[float(f"{v:.{digits}g}") if math.isfinite(v) else None for v in row] for row in z]
-
-
-def _codes(z) -> list:
-    """Rows of integer codes, None where NaN."""
-    return [[None if math.isnan(v) else int(v) for v in row] for row in np.asarray(z).tolist()]
+    finite = z[np.isfinite(z)]
+    if levels is None:
+        top = float(finite.max()) if finite.size else 0.0
+        ticks = MaxNLocator(ISOCHRONE_LEVELS + 1).tick_values(0.0, top) if top > 0 else []
+        levels = [float(t) for t in ticks if 0.0 < t < top]
+    gen = contourpy.contour_generator(
+        np.asarray(x, float), np.asarray(y, float), z, line_type="ChunkCombinedNan"
+    )
+    pieces = []
+    for level in levels:
+        for chunk in gen.lines(level)[0]:
+            if chunk is not None:
+                pieces += [chunk, np.full((1, 2), np.nan)]
+    pts = np.concatenate(pieces) if pieces else np.zeros((0, 2))
+    return {"x": pts[:, 0], "y": pts[:, 1], "levels": list(levels)}
 
 
 def isochrones(joint, raster) -> dict:
-    """Minimum-time fields [s] of the rollout raster, on physical cell centres (NaN outside)."""
-    joint = _scalar_joint(joint)
+    """Minimum-time fields [s] of the rollout raster, on physical cell centres (NaN outside),
+    with their isochrones (`isochrone_lines`)."""
+    joint = _scalar_joint(getattr(joint, "params", joint))
     v, p = np.asarray(raster.v_centres), np.asarray(raster.p_centres)
     q, _ = joint.to_physical_state(v, 0.0)
     _, phi = joint.to_physical_state(0.0, p)
     to_s = lambda t: np.asarray(joint.to_physical_time(np.asarray(t)))  # noqa: E731
+    # plotly's and contourpy's z are [row = y][column = x]; the raster is indexed [i_v, i_p]
+    fields = {k: to_s(getattr(raster, f"min_time_{k}")).T for k in ("reach", "brake")}
+    lines = {k: isochrone_lines(q, phi, z) for k, z in fields.items()}
     return {
         "x": _list(q),
         "y": _list(phi),
-        # plotly's z is [row = y][column = x]; the raster is indexed [i_v, i_p]
-        "reach": _grid(to_s(raster.min_time_reach).T, digits=6),
-        "brake": _grid(to_s(raster.min_time_brake).T, digits=6),
+        "reach": _list(fields["reach"], DISPLAY_DIGITS),
+        "brake": _list(fields["brake"], DISPLAY_DIGITS),
+        "lines": {
+            k: {
+                "x": _list(v["x"], DISPLAY_DIGITS),
+                "y": _list(v["y"], DISPLAY_DIGITS),
+                "levels": v["levels"],
+            }
+            for k, v in lines.items()
+        },
         "cells": RASTER_CELLS,
         "sequences": RASTER_SEQUENCES,
     }
 
 
-def view(joint) -> dict:
-    """Everything the page draws for one joint, JSON-ready, physical units."""
+def view(joint, cache: bool = True) -> dict:
+    """Everything the page draws for one joint but the isochrones (`isochrone_view`),
+    JSON-ready, physical units (`cache`: reuse the normalized arrays of the last CACHE_JOINTS
+    joints)."""
     joint = getattr(joint, "params", joint)  # reachset.Joint -> its normalized JointParams
     a, d = float(joint.sqrt_esl), float(joint.damping)
-    out = jax.device_get(view_arrays(a, d))
-    reach_n, brake_n = out["reach"], out["brake"]
-    reach, brake = _physical(joint, reach_n), _physical(joint, brake_n)
+    out = (_cached_sets if cache else normalized_sets)(a, d)
+    reach, brake = _physical(joint, out["reach"]), _physical(joint, out["brake"])
     info = summary(joint, out["info"])
-    manifold = {
-        kind: _polylines(_physical(joint, clipped_curves(out["curves"][kind], poly, a)))
-        for kind, poly in (("reach", reach_n), ("brake", brake_n))
-    }
-    overlap = overlap_raster(reach, brake)
+    manifold = {kind: _polylines(_physical(joint, out["clipped"][kind])) for kind in out["clipped"]}
+    overlap = overlap_polygon(reach, brake)
     return {
         "summary": info,
         "region_text": region_text(info),
         "areas": overlap_areas(reach, brake),
-        "reach": {"x": _list(reach[:, 0]), "y": _list(reach[:, 1])},
-        "brake": {"x": _list(brake[:, 0]), "y": _list(brake[:, 1])},
-        "overlap": {"x": _list(overlap["x"]), "y": _list(overlap["y"]), "z": _codes(overlap["z"])},
+        "reach": {"x": _list(reach[:, 0], POLYGON_DIGITS), "y": _list(reach[:, 1], POLYGON_DIGITS)},
+        "brake": {"x": _list(brake[:, 0], POLYGON_DIGITS), "y": _list(brake[:, 1], POLYGON_DIGITS)},
+        "overlap": {
+            "x": _list(overlap[:, 0], DISPLAY_DIGITS),
+            "y": _list(overlap[:, 1], DISPLAY_DIGITS),
+        },
         "s_r": manifold["reach"],
         "s_b": manifold["brake"],
-        "isochrones": isochrones(joint, out["raster"]),
     }
+
+
+def isochrone_view(joint, cache: bool = True) -> dict:
+    """The isochrone panels of one joint (`isochrones`), JSON-ready, physical units."""
+    joint = getattr(joint, "params", joint)
+    a, d = float(joint.sqrt_esl), float(joint.damping)
+    raster = (_cached_raster if cache else normalized_raster)(a, d)
+    return {"isochrones": isochrones(joint, raster)}
 
 
 # --- the region map (Fig. 10), computed once -------------------------------------------------
@@ -361,7 +442,12 @@ def state_scale(joint) -> tuple[float, float]:
 __all__ = [
     "N_ARC",
     "inside",
+    "isochrone_lines",
+    "isochrone_view",
+    "normalized_raster",
+    "normalized_sets",
     "overlap_areas",
+    "overlap_polygon",
     "region_map_data",
     "region_text",
     "summary",

@@ -104,10 +104,32 @@ function setStatus(text, cls) {
   el.className = "status " + (cls || "");
 }
 
-// One view request at a time; a newer input replaces the queued one (latest wins).
+// One update at a time; a newer input replaces the queued one (latest wins). An update asks
+// for the view and the isochrones at once: the page draws the view while the server still
+// computes the isochrones (their rollouts are most of its work).
 function request(t0) {
   state.pending = { q: query(), t0: t0 === undefined ? performance.now() : t0 };
   if (!state.inFlight) next();
+}
+
+async function getJSON(url) {
+  const t0 = performance.now();
+  const res = await fetch(url);
+  const text = await res.text();
+  const t1 = performance.now();
+  const body = JSON.parse(text);
+  return { res, body, fetch_ms: t1 - t0, parse_ms: performance.now() - t1, bytes: text.length,
+           encode_ms: serverTiming(res, "encode") };
+}
+
+// resolves after the next frame is painted (a task queued from requestAnimationFrame runs
+// after that frame's style, layout and paint)
+function afterPaint() {
+  return new Promise((ok) => requestAnimationFrame(() => {
+    const channel = new MessageChannel();
+    channel.port1.onmessage = () => ok();
+    channel.port2.postMessage(null);
+  }));
 }
 
 async function next() {
@@ -117,31 +139,51 @@ async function next() {
   state.inFlight = true;
   try {
     const t1 = performance.now();
-    const res = await fetch("/api/view?" + job.q.toString());
-    const body = await res.json();
-    const t2 = performance.now();
-    if (!res.ok) {
-      if (!state.pending) { clearErrors(); showError(body); }
+    const q = job.q.toString();
+    const views = getJSON("/api/view?" + q), isos = getJSON("/api/isochrones?" + q);
+    const v = await views;
+    const times = {};
+    let drawn = false, traj = null;
+    if (!v.res.ok) {
+      if (!state.pending) { clearErrors(); showError(v.body); }
     } else if (!state.pending) {
       clearErrors();
-      const traj = state.traj;
+      traj = state.traj;
       state.traj = null;  // a trajectory belongs to the joint it was solved for
-      await draw(body);
-      await new Promise((ok) => requestAnimationFrame(() => ok()));
-      const t3 = performance.now();
-      window.explorer.latencies.push({
-        total_ms: t3 - job.t0, fetch_ms: t2 - t1, draw_ms: t3 - t2,
-        server_ms: body.compute_ms, queued_ms: t1 - job.t0,
-      });
-      // the same state, solved again for the new joint (after the view, outside its latency)
-      if (traj && !state.pending) solveState($("state-qdot").value, $("state-phi").value);
+      await drawSets(v.body, times);
+      drawn = true;
     }
+    const iso = await isos;  // (awaited even when not drawn: one update in flight at a time)
+    if (drawn && !iso.res.ok) showError(iso.body);
+    if (drawn && iso.res.ok && !state.pending) {
+      await drawIsochrones(iso.body, times);
+      await afterPaint();
+      const t3 = performance.now();
+      window.explorer.drawTimes = times;
+      window.explorer.latencies.push({
+        total_ms: t3 - job.t0, queued_ms: t1 - job.t0,
+        draw_ms: Object.values(times).reduce((a, b) => a + b, 0), draw: times,
+        view_fetch_ms: v.fetch_ms, iso_fetch_ms: iso.fetch_ms,
+        server_ms: v.body.compute_ms, iso_server_ms: iso.body.compute_ms,
+        server_cpu_ms: v.body.compute_cpu_ms + iso.body.compute_cpu_ms,
+        encode_ms: v.encode_ms + iso.encode_ms, parse_ms: v.parse_ms + iso.parse_ms,
+        bytes: v.bytes + iso.bytes,
+      });
+    }
+    // the same state, solved again for the new joint (after the update, outside its latency)
+    if (drawn && traj && !state.pending) solveState($("state-qdot").value, $("state-phi").value);
   } catch (err) {
     showError({ error: "no answer from the explorer: " + err });
   } finally {
     state.inFlight = false;
     if (state.pending) next();
   }
+}
+
+// a duration the server reports in its Server-Timing header (ms), or null
+function serverTiming(res, name) {
+  const m = (res.headers.get("Server-Timing") || "").match(new RegExp(name + ";dur=([0-9.]+)"));
+  return m ? Number(m[1]) : null;
 }
 
 const fmt = (x) => (x === null || x === undefined ? "none (inf)" :
@@ -166,18 +208,17 @@ function drawInfo(v) {
   $("region-text").textContent = v.region_text;
 }
 
-function legendSquare(name, color) {
-  return { x: [null], y: [null], type: "scatter", mode: "markers", name,
-           marker: { symbol: "square", size: 12, color }, hoverinfo: "skip" };
+// R and B with their overlap as filled polygons drawn over each other: B (B only colour),
+// R (R only colour), then R and B (the server's polygon of the two)
+function fill(poly, name, color, rank) {
+  return { x: poly.x, y: poly.y, type: "scatter", mode: "none", fill: "toself", fillcolor: color,
+           name, legendrank: rank, hoverinfo: "skip" };
 }
 
 function phaseTraces(v) {
   const traces = [
-    { ...v.overlap, type: "heatmap", name: "overlap", showscale: false, hoverinfo: "skip",
-      zmin: 0, zmax: 2, colorscale: [[0, COLORS.both], [0.333, COLORS.both], [0.333, COLORS.ronly],
-        [0.667, COLORS.ronly], [0.667, COLORS.bonly], [1, COLORS.bonly]] },
-    legendSquare("R and B", COLORS.both), legendSquare("R only", COLORS.ronly),
-    legendSquare("B only", COLORS.bonly),
+    fill(v.brake, "B only", COLORS.bonly, 3), fill(v.reach, "R only", COLORS.ronly, 2),
+    fill(v.overlap, "R and B", COLORS.both, 1),
     { ...v.reach, type: "scatter", mode: "lines", name: "R boundary", line: { color: COLORS.R, width: 2 } },
     { ...v.brake, type: "scatter", mode: "lines", name: "B boundary", line: { color: COLORS.B, width: 2 } },
     { x: v.s_r.x, y: v.s_r.y, type: "scatter", mode: "lines", name: "S_r" + (v.s_r.every > 1 ? ` (every ${v.s_r.every}th curve)` : ""),
@@ -202,7 +243,6 @@ function limits(phiMax) {
     line: { color: "black", width: 1, dash: "dash" } }));
 }
 
-// a heatmap with contour lines on top (plotly's filled contour is several times slower)
 function phaseLayout(v) {
   return { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(v.summary.phi_max),
     margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
@@ -210,19 +250,24 @@ function phaseLayout(v) {
     legend: { font: { size: 10 } } };
 }
 
+// the minimum-time field as a heatmap, its isochrones as the server's lines (contourpy), and
+// the set's boundary
 function isoTraces(v, which) {
   const iso = v.isochrones, poly = which === "reach" ? v.reach : v.brake;
   return [
     { x: iso.x, y: iso.y, z: iso[which], type: "heatmap", colorscale: "Viridis", name: "min. time",
       colorbar: { title: { text: "t [s]" }, thickness: 10 },
       hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
-    // (its own copy of z: plotly's react fails on a contour sharing z with a heatmap)
-    { x: iso.x, y: iso.y, z: iso[which].map((row) => row.slice()), type: "contour", ncontours: 12, showscale: false,
-      contours: { coloring: "none" }, line: { color: "black", width: 0.8 }, hoverinfo: "skip",
-      name: "isochrones" },
+    { x: iso.lines[which].x, y: iso.lines[which].y, type: "scatter", mode: "lines",
+      line: { color: "black", width: 0.8 }, hoverinfo: "skip", name: "isochrones" },
     { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B",
       line: { color: which === "reach" ? COLORS.R : COLORS.B, width: 2 }, showlegend: false },
   ];
+}
+
+// "t = 1.5, 3, 4.5 s" for a title
+function levelText(levels) {
+  return levels.length ? `lines at t = ${levels.map((x) => fmt(x)).join(", ")} s` : "";
 }
 
 function axisTitles(x, y) {
@@ -315,34 +360,47 @@ function timeLayout(v) {
            legend: { orientation: "h", y: -0.25, font: { size: 10 } } };
 }
 
-async function draw(v) {
-  state.view = v;
+// the time plot shows the trajectory and the joint's phi_max only: redrawn when they change
+let timeDrawn = null;
+async function drawTime(v, force) {
+  const key = JSON.stringify([state.traj && state.traj.record, v.summary.phi_max]);
+  if (!force && key === timeDrawn) return;
+  await Plotly.react("time", timeTraces(), timeLayout(v), PLOT_CONFIG);
+  timeDrawn = key;
+}
+
+// the view without the isochrones: info, phase plane, time plot, the region map's marker
+async function drawSets(v, times) {
+  state.view = { ...v, isochrones: state.view && state.view.isochrones };
   window.explorer.views += 1;
   window.explorer.params = v.params;
   $("command").textContent = "reachset info " + v.params.cli;
   $("export-nc").href = "/api/sets.nc?" + query().toString();
   drawInfo(v);
-  const phi = v.summary.phi_max;
-  const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(phi),
-    margin: { t: 30, r: 10, b: 45, l: 60 }, showlegend: false,
-    title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)`,
-             font: { size: 12 } } });
-  const plots = [
-    ["phase", () => phaseTraces(v), () => phaseLayout(v)],
-    ["iso-reach", () => isoTraces(v, "reach"), () => isoLayout("reach")],
-    ["iso-brake", () => isoTraces(v, "brake"), () => isoLayout("brake")],
-    ["time", () => timeTraces(), () => timeLayout(v)],
-  ];
-  const times = {};
-  for (const [id, traces, layout] of plots) {
-    const t = performance.now();
-    await Plotly.react(id, traces(), layout(), PLOT_CONFIG);
-    times[id] = performance.now() - t;
-  }
-  const t = performance.now();
+  let t = performance.now();
+  await Plotly.react("phase", phaseTraces(v), phaseLayout(v), PLOT_CONFIG);
+  times.phase = performance.now() - t;
+  t = performance.now();
+  await drawTime(v);
+  times.time = performance.now() - t;
+  t = performance.now();
   await drawRegions(v);
   times.regions = performance.now() - t;
-  window.explorer.drawTimes = times;
+}
+
+// the two isochrone panels, with the set boundaries of the view drawn last
+async function drawIsochrones(body, times) {
+  const v = state.view;
+  v.isochrones = body.isochrones;
+  const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"),
+    shapes: limits(v.summary.phi_max), margin: { t: 45, r: 10, b: 45, l: 60 }, showlegend: false,
+    title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)` +
+             `<br><sup>${levelText(v.isochrones.lines[which].levels)}</sup>`, font: { size: 12 } } });
+  for (const which of ["reach", "brake"]) {
+    const t = performance.now();
+    await Plotly.react("iso-" + which, isoTraces(v, which), isoLayout(which), PLOT_CONFIG);
+    times["iso-" + which] = performance.now() - t;
+  }
 }
 
 async function solveState(qdot, phi) {
@@ -368,7 +426,7 @@ async function solveState(qdot, phi) {
     : `infeasible: ${r.reason}`;
   if (state.view) {  // only the two plots that show the trajectory
     await Plotly.react("phase", phaseTraces(state.view), phaseLayout(state.view), PLOT_CONFIG);
-    await Plotly.react("time", timeTraces(), timeLayout(state.view), PLOT_CONFIG);
+    await drawTime(state.view, true);
   }
   window.explorer.trajectories = (window.explorer.trajectories || 0) + 1;
 }
@@ -426,7 +484,7 @@ async function loadRegions() {
     if (res.ok) { state.regions = await res.json(); break; }
     await new Promise((ok) => setTimeout(ok, 2000));
   }
-  if (state.view) await draw(state.view);
+  if (state.view) await drawRegions(state.view);
 }
 
 async function main() {
