@@ -1,6 +1,7 @@
-"""`reachset explore`: the server's work per slider move (`sweeps.explore.compute.view`, one
-jitted call at fixed sizes plus the host-side JSON values) against computing the same panels
-with the library's eager entry points, as the CLI commands do for one joint
+"""`reachset explore`: the server's work per slider move (`sweeps.explore.compute.view` and
+`isochrone_view`, the two requests of a move, each a jitted call at fixed sizes plus the
+host-side JSON values; their per-joint cache bypassed) against computing the same panels with
+the library's eager entry points, as the CLI commands do for one joint
 (`reachset.phase_sets.phase_sets` for R, B, S_r and S_b, `sweeps.studies` labels and
 `reachset info`'s values without jit). The browser's drawing is measured by the browser test
 (tests/test_explore_browser.py), not here."""
@@ -30,10 +31,16 @@ def run(repeats: int = 7) -> list[Row]:
     joint = Joint.normalized(1.5, 0.1)
     t0 = time.perf_counter()
     jax.block_until_ready(compute.view_arrays(1.5, 0.1))
-    compile_s = time.perf_counter() - t0
-    compute.view(joint)
-    ours = _median(lambda: compute.view(joint), repeats)
+    compile_view = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(compute.isochrone_raster(1.5, 0.1))
+    compile_iso = time.perf_counter() - t0
+    compute.view(joint, cache=False)
+    compute.isochrone_view(joint, cache=False)
+    view = _median(lambda: compute.view(joint, cache=False), repeats)
+    iso = _median(lambda: compute.isochrone_view(joint, cache=False), repeats)
     arrays = _median(lambda: jax.block_until_ready(compute.view_arrays(1.6, 0.1)), repeats)
+    raster = _median(lambda: jax.block_until_ready(compute.isochrone_raster(1.6, 0.1)), repeats)
 
     def eager():
         phase_sets(joint)
@@ -43,8 +50,16 @@ def run(repeats: int = 7) -> list[Row]:
     baseline = _median(eager, max(1, repeats // 3))
     cap = "explorer update (one slider move, server side)"
     return [
-        Row(cap, "sweeps.explore view: one jit, fixed sizes, + JSON values", 1, compile_s, ours),
+        Row(cap, "sweeps.explore view: one jit, fixed sizes, + JSON values", 1, compile_view, view),
         Row(cap, "  of which the jitted call", 1, None, arrays),
+        Row(
+            cap,
+            "sweeps.explore isochrone_view: rollout raster + contour lines",
+            1,
+            compile_iso,
+            iso,
+        ),
+        Row(cap, "  of which the jitted raster", 1, None, raster),
         Row(
             cap,
             "eager library calls (phase_sets + region_summary, no isochrones)",

@@ -8,9 +8,9 @@ areas of `reachset.areas`; a few ms), and `isochrone_view`, the jitted `isochron
 small rollout raster of `reachset.rollouts` (most of the server's work: on a 2-core machine it
 runs on one core while the browser draws the view on the other). Their sizes are constants, and
 sqrt(e_SL) and D are traced, so they compile once for every joint. The last CACHE_JOINTS
-normalized joints are kept (a slider moved back to where it was costs no rollout). The rest (clipping, the R and B polygon, the
-isochrone lines by contourpy, JSON values) is numpy on the host. Nothing of the theory is
-re-implemented here or in the browser.
+normalized joints are kept (a slider moved back to where it was costs no rollout). The rest
+(clipping, the R and B polygon, the isochrone lines by contourpy, JSON values) is numpy on the
+host. Nothing of the theory is re-implemented here or in the browser.
 """
 
 from __future__ import annotations
@@ -292,9 +292,11 @@ def significant(x, digits: int) -> np.ndarray:
     x = np.asarray(x, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         k = digits - 1 - np.floor(np.log10(np.abs(x)))
-    k = np.where(np.isfinite(k), np.clip(k, -22, 22), 0.0)
-    up, down = 10.0 ** np.maximum(k, 0), 10.0 ** np.maximum(-k, 0)  # exact powers of ten
-    return np.round(x * up / down) * down / up
+    k = np.where(np.isfinite(k), np.clip(k, -300, 300), 0.0)
+    scale = 10.0 ** np.abs(k)  # exact for |k| <= 22
+    up = k >= 0
+    r = np.round(np.where(up, x * scale, x / scale))
+    return np.where(up, r / scale, r * scale)
 
 
 def isochrone_lines(x, y, z, levels=None) -> dict:
@@ -307,8 +309,12 @@ def isochrone_lines(x, y, z, levels=None) -> dict:
         top = float(finite.max()) if finite.size else 0.0
         ticks = MaxNLocator(ISOCHRONE_LEVELS + 1).tick_values(0.0, top) if top > 0 else []
         levels = [float(t) for t in ticks if 0.0 < t < top]
-    gen = contourpy.contour_generator(
-        np.asarray(x, float), np.asarray(y, float), z, line_type="ChunkCombinedNan"
+    gen = contourpy.contour_generator(  # no corner masking: every vertex on a grid line
+        np.asarray(x, float),
+        np.asarray(y, float),
+        z,
+        line_type="ChunkCombinedNan",
+        corner_mask=False,
     )
     pieces = []
     for level in levels:
