@@ -45,6 +45,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from reachset import _programs
 from reachset.flow import first_zero, flow, oscillator
 from reachset.rollouts import (
     RolloutRaster,
@@ -524,7 +525,8 @@ def _extremal_raster(
 
 
 _STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces")
-_extremal_raster_jit = jax.jit(_extremal_raster, static_argnames=_STATIC)
+# traced once per machine: the program is kept on disk (reachset._programs)
+_extremal_raster_jit = _programs.jit(_extremal_raster, static_argnames=_STATIC)
 
 
 def extremal_raster_fn(

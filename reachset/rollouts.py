@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from reachset import roots
+from reachset import _programs, roots
 from reachset.closed_forms import f2, f3, sqrt_esl_b12, sqrt_esl_r12, sqrt_esl_r23
 from reachset.flow import first_zero, flow, oscillator
 from reachset.sets import brakable_boundary, reachable_boundary
@@ -521,6 +521,7 @@ def sample_sequence(
     return seq._replace(offset=u[1])
 
 
+@_programs.jit
 def default_horizon(sqrt_esl, damping, tol: float = 1e-3):
     """Rollout horizon (normalized time) long enough to cover R and B up to the raster cells.
 
@@ -590,6 +591,7 @@ class RolloutRaster(NamedTuple):
         return mesh
 
 
+@_programs.jit
 def default_extent(sqrt_esl, damping, margin: float = 0.04):
     """(v, p) half-widths: bounding box of the exact R and B polygons, enlarged by `margin`."""
     pts = jnp.concatenate(

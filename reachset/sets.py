@@ -24,6 +24,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from reachset import _programs
 from reachset.closed_forms import sqrt_esl_r12
 from reachset.flow import (
     flow,
@@ -119,11 +120,13 @@ def brakable_right(sqrt_esl, damping, n: int = N_PER_ARC) -> jnp.ndarray:
     return mirrored.at[:, 1].multiply(-1.0)[::-1]
 
 
+@_programs.jit(static_argnames=("n",))
 def reachable_boundary(sqrt_esl, damping, n: int = N_PER_ARC) -> jnp.ndarray:
     """Boundary of R as a closed CCW polygon, shape (4n + 1, 2), normalized (v, p)."""
     return _symmetric_ccw(reachable_right(sqrt_esl, damping, n))
 
 
+@_programs.jit(static_argnames=("n",))
 def brakable_boundary(sqrt_esl, damping, n: int = N_PER_ARC) -> jnp.ndarray:
     """Boundary of B as a closed CCW polygon, shape (4n + 1, 2), normalized (v, p)."""
     return _symmetric_ccw(brakable_right(sqrt_esl, damping, n))

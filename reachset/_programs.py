@@ -1,0 +1,332 @@
+"""Traced programs kept on disk, so that a second process skips tracing (one place for all).
+
+JAX's persistent cache (``reachset._cache``) saves the compile, but every process still traces
+and lowers its functions before it can even look the executable up: tens of seconds for the
+time-optimal solver and the extremal raster. So this module exports a traced function with
+`jax.export` (StableHLO, JAX's own serialization) and keeps the serialized program in
+``<cache folder>/programs``, keyed by `key`:
+
+* the function, by value: module, name, code, defaults, closure cells, `functools.partial`
+  arguments, the dataclasses and NamedTuples it holds, arrays by their bytes
+  (`fingerprint`); only code of reachset, nbody and sweeps is accepted (a user's function can
+  change without the key changing, so it is traced every time, as before);
+* the source of those three packages (`source_digest`), the versions of jax, jaxlib and
+  mujoco, the precision and the backend;
+* the argument shapes and dtypes, the static arguments (or the block of the batching layer),
+  and the registries that the traced code reads (the controllers of `nbody.controller`).
+
+Two users: `sweeps.engine.batching` (its vmapped blocks, `program`) and `jit`, a `jax.jit` for
+the package's own whole-array programs (the exact polygons, the switching curves and the
+extremal raster of `reachset sets`). Every program, cached or not, is compiled from the
+deserialized export, so a result never depends on whether the cache was used (tested bit for
+bit). A function that cannot be exported (a host callback) is traced and compiled as before.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import hashlib
+import inspect
+import os
+import pickle
+import sys
+import tempfile
+import types
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+
+FORMAT = 1  # bump when the entry layout changes
+OURS = ("reachset", "nbody", "sweeps")
+DATA_MODULES = ("mujoco",)  # dataclasses keyed by their fields (mjx.Model: arrays and enums)
+# module, attribute: global registries the traced code reads (part of every key once loaded)
+REGISTRIES = (("nbody.controller", "_REGISTRY"),)
+
+
+class Program(NamedTuple):
+    """A vmapped function exported for one block: call ``exported.call`` under `jax.jit`."""
+
+    exported: Any  # jax.export.Exported
+    out_tree: Any  # pytree structure of the function's output
+
+
+class Unkeyable(Exception):
+    """The function holds something whose value cannot be fingerprinted."""
+
+
+def _ours(module: str | None) -> bool:
+    return bool(module) and module.split(".")[0] in OURS
+
+
+def _ours_or_data(module: str | None) -> bool:
+    """Dataclasses whose fields are their whole value: ours, and MJX's Model and Data."""
+    return _ours(module) or bool(module) and module.split(".")[0] in DATA_MODULES
+
+
+def _code(h, code: types.CodeType) -> None:
+    h.update(code.co_code)
+    h.update(repr((code.co_name, code.co_firstlineno, code.co_names, code.co_varnames)).encode())
+    for c in code.co_consts:
+        if isinstance(c, types.CodeType):
+            _code(h, c)
+        elif c is Ellipsis:
+            h.update(b"...")
+        else:
+            _feed(h, c)  # sets in any order (their repr follows the string hash seed)
+
+
+def _feed(h, x, depth: int = 0) -> None:
+    """Feed the value of `x` into the hash `h`; Unkeyable when it has no stable value."""
+    if depth > 50:
+        raise Unkeyable("too deep")
+    d = depth + 1
+    if x is None or isinstance(x, bool | int | float | complex | str | bytes):
+        h.update(repr((type(x).__name__, x)).encode())
+    elif isinstance(x, enum.Enum):
+        h.update(repr((type(x).__qualname__, x.value)).encode())
+    elif isinstance(x, np.ndarray | np.generic | jax.Array):
+        a = np.asarray(x)
+        if a.dtype == object:
+            raise Unkeyable("object array")
+        h.update(repr((a.dtype.str, a.shape)).encode())
+        h.update(np.ascontiguousarray(a).tobytes())
+    elif isinstance(x, np.dtype):
+        h.update(repr(("dtype", x.str)).encode())
+    elif isinstance(x, tuple) and hasattr(x, "_fields"):  # NamedTuple
+        _feed(h, type(x), d)
+        for item in x:
+            _feed(h, item, d)
+    elif isinstance(x, tuple | list):
+        h.update(repr((type(x).__name__, len(x))).encode())
+        for item in x:
+            _feed(h, item, d)
+    elif isinstance(x, dict):
+        h.update(repr(("dict", len(x))).encode())
+        for k in sorted(x, key=repr):
+            _feed(h, k, d)
+            _feed(h, x[k], d)
+    elif isinstance(x, frozenset | set):
+        h.update(repr(("set", len(x))).encode())
+        for item in sorted(x, key=repr):
+            _feed(h, item, d)
+    elif isinstance(x, functools.partial):
+        h.update(b"partial")
+        _feed(h, x.func, d)
+        _feed(h, x.args, d)
+        _feed(h, x.keywords, d)
+    elif isinstance(x, types.FunctionType):
+        if not _ours(x.__module__):
+            raise Unkeyable(f"{x.__module__}.{x.__qualname__} is not in {OURS}")
+        h.update(repr(("fn", x.__module__, x.__qualname__)).encode())
+        _code(h, x.__code__)
+        _feed(h, x.__defaults__, d)
+        _feed(h, x.__kwdefaults__, d)
+        for cell in x.__closure__ or ():
+            try:
+                _feed(h, cell.cell_contents, d)
+            except ValueError:  # an empty cell
+                h.update(b"empty-cell")
+    elif isinstance(x, type | types.BuiltinFunctionType | types.ModuleType):
+        name = getattr(x, "__module__", None) or getattr(x, "__name__", "")
+        h.update(
+            repr(("ref", name, getattr(x, "__qualname__", getattr(x, "__name__", "")))).encode()
+        )
+    elif dataclasses.is_dataclass(x) and _ours_or_data(type(x).__module__):
+        _feed(h, type(x), d)
+        for f in dataclasses.fields(x):
+            _feed(h, f.name, d)
+            _feed(h, getattr(x, f.name), d)
+    elif hasattr(x, "__wrapped__") and _ours(getattr(x, "__module__", None)):  # jit, cache
+        h.update(repr(("wrapped", type(x).__name__)).encode())
+        _feed(h, x.__wrapped__, d)
+    else:
+        leaves, tree = jax.tree_util.tree_flatten(x)
+        text = repr(tree)
+        if len(leaves) == 1 and leaves[0] is x or " at 0x" in text:
+            raise Unkeyable(f"no stable value for a {type(x).__qualname__}")
+        h.update(text.encode())
+        for leaf in leaves:
+            _feed(h, leaf, d)
+
+
+def fingerprint(x) -> str | None:
+    """A digest of the value of `x` (see the module docstring), or None when it has none."""
+    h = hashlib.sha256()
+    try:
+        _feed(h, x)
+    except Unkeyable:
+        return None
+    return h.hexdigest()
+
+
+@functools.cache
+def source_digest() -> str:
+    """A digest of every Python file of reachset, nbody and sweeps (their code is traced)."""
+    h = hashlib.sha256()
+    for name in OURS:
+        root = Path(sys.modules[name].__file__).parent if name in sys.modules else None
+        if root is None:
+            spec = __import__("importlib.util").util.find_spec(name)
+            root = Path(spec.origin).parent if spec and spec.origin else None
+        if root is None:
+            continue
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _environment() -> tuple:
+    mujoco = sys.modules.get("mujoco")
+    return (
+        FORMAT,
+        jax.__version__,
+        jax.lib.__version__,
+        getattr(mujoco, "__version__", None),
+        np.__version__,
+        jax.default_backend(),
+        bool(jax.config.jax_enable_x64),
+        str(jax.config.jax_default_matmul_precision),
+        str(jax.config.jax_numpy_rank_promotion),
+        str(jax.config.jax_numpy_dtype_promotion),
+        source_digest(),
+    )
+
+
+def key(fn, *parts) -> str | None:
+    """The cache key of `fn` traced for `parts` (shapes, block...), or None if unkeyable."""
+    registries = tuple(
+        getattr(sys.modules[m], attr, None) for m, attr in REGISTRIES if m in sys.modules
+    )
+    return fingerprint((fn, parts, registries, _environment()))
+
+
+def export(flat, structs) -> Program:
+    """Trace `flat` (a function returning its output leaves) for the argument `structs` and
+    return the program as deserialized from its serialized form (what the cache would hold)."""
+    box = {}
+
+    def leaves(*args):
+        out = flat(*args)
+        flat_out, box["tree"] = jax.tree_util.tree_flatten(out)
+        return flat_out
+
+    from jax import export as jax_export
+
+    exported = jax_export.export(jax.jit(leaves))(*structs)
+    return Program(jax_export.deserialize(exported.serialize()), box["tree"])
+
+
+def load(folder: Path, name: str) -> Program | None:
+    """The cached program `name`, or None (absent, unreadable or from another format)."""
+    try:
+        with open(folder / f"{name}.pkl", "rb") as f:
+            entry = pickle.load(f)
+        if entry.get("format") != FORMAT:
+            return None
+        from jax import export as jax_export
+
+        return Program(jax_export.deserialize(bytearray(entry["exported"])), entry["out_tree"])
+    except Exception:  # a missing, partial or stale entry is a miss, never an error
+        return None
+
+
+def save(folder: Path, name: str, program: Program) -> None:
+    """Write the program atomically (a temporary file, then rename); an unwritable folder only
+    means no cache."""
+    entry = {
+        "format": FORMAT,
+        "exported": bytes(program.exported.serialize()),
+        "out_tree": program.out_tree,
+    }
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(entry, f, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, folder / f"{name}.pkl")
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
+
+
+def program(fn, flat, structs, parts, folder: Path | None) -> tuple[Program | None, bool]:
+    """(program, cache hit) of `flat` (fn vmapped) for `structs`: from `folder` if it holds it,
+    else exported (and saved there). (None, False) when fn cannot be exported."""
+    name = key(fn, *parts) if folder is not None else None
+    if name is not None:
+        found = load(folder, name)
+        if found is not None:
+            return found, True
+    try:
+        made = export(flat, structs)
+    except Exception:  # e.g. a host callback: not serializable; the caller traces it itself
+        return None, False
+    if name is not None:
+        save(folder, name, made)
+    return made, False
+
+
+def _canonical(x):
+    """An argument leaf as an array of JAX's dtype for it (a Python float: float64 under x64)."""
+    if isinstance(x, jax.Array):
+        return x
+    a = np.asarray(x)
+    return a.astype(jax.dtypes.canonicalize_dtype(a.dtype), copy=False)
+
+
+@functools.cache
+def _compiled(fun, tree, specs: tuple, static: tuple):
+    """`fun` for dynamic arguments of structure `tree` (a dict by parameter name) and leaf
+    (shape, dtype) `specs`, with the static arguments `static`: a function of the leaves
+    returning fun's output."""
+    from reachset import _cache
+
+    keywords = dict(static)
+
+    def flat(*leaves):
+        return fun(**jax.tree_util.tree_unflatten(tree, leaves), **keywords)
+
+    structs = [jax.ShapeDtypeStruct(shape, np.dtype(dt)) for shape, dt in specs]
+    made, _ = program(fun, flat, structs, (str(tree), specs, static), _cache.programs_folder())
+    if made is None:  # not exportable: traced here, as jax.jit does
+        return jax.jit(flat)
+    call, out_tree = made.exported.call, made.out_tree
+    run = jax.jit(lambda *leaves: call(*leaves))
+    return lambda *leaves: jax.tree_util.tree_unflatten(out_tree, run(*leaves))
+
+
+def jit(fun=None, *, static_argnames: tuple[str, ...] = ()):
+    """`jax.jit(fun, static_argnames=...)` whose traced program is kept on disk (module doc):
+    a second process loads the exported program instead of tracing `fun`, and JAX's
+    persistent cache then gives the executable. One program per static values (given by
+    position or keyword, defaults included) and per shapes and dtypes of the other
+    arguments (a default such as a tolerance is traced like any argument). Called inside
+    another trace (an argument is a tracer), `fun` is traced inline there, as a nested
+    `jax.jit` would be. Usable as ``@jit`` or ``jit(fn, static_argnames=(...))``."""
+    if fun is None:
+        return functools.partial(jit, static_argnames=static_argnames)
+    names = tuple(static_argnames)
+    signature = inspect.signature(fun)
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        arguments = dict(bound.arguments)
+        static = tuple((name, arguments.pop(name)) for name in names)
+        leaves, tree = jax.tree_util.tree_flatten(arguments)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return fun(*args, **kwargs)
+        leaves = [_canonical(x) for x in leaves]
+        specs = tuple((tuple(x.shape), np.dtype(x.dtype).str) for x in leaves)
+        return _compiled(fun, tree, specs, static)(*leaves)
+
+    return call

@@ -1,0 +1,160 @@
+"""`reachset._programs.jit` (issue 14 item 1): reachset's own whole-array programs (the exact
+polygons, the switching curves, the extremal raster of `reachset sets`) are traced once per
+machine. A second call finds the exported program on disk instead of tracing; the bits are
+the same with the cache, without it and in a second process. The programs are checked against
+the undecorated functions run eagerly, op by op (not bitwise: XLA folds the constants of an
+eager call differently from one program, a few ulps)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from reachset import _cache, _programs
+from reachset.manifolds import _curves
+from reachset.sets import brakable_boundary, reachable_boundary
+
+ROOT = Path(__file__).resolve().parents[1]
+JOINTS = [(1.0, 0.0), (0.05, 0.5), (20.0, 0.3), (1.0, 0.97)]  # D = 0, small/large sqrt_esl, D 0.97
+
+
+@pytest.fixture
+def folder(tmp_path, monkeypatch):
+    """A fresh program folder and no program in memory (before and after)."""
+    monkeypatch.setattr(_cache, "programs_folder", lambda: tmp_path)
+    _programs._compiled.cache_clear()
+    yield tmp_path
+    _programs._compiled.cache_clear()
+
+
+def _no_export(*_):
+    raise AssertionError("traced again: the program should come from the disk")
+
+
+def test_second_call_loads_the_program_and_gets_the_same_bits(folder, monkeypatch):
+    first = np.asarray(reachable_boundary(1.0, 0.3, 16))
+    assert len(list(folder.glob("*.pkl"))) == 1, "the program was not saved"
+    _programs._compiled.cache_clear()
+    with monkeypatch.context() as m:
+        m.setattr(_programs, "export", _no_export)
+        again = np.asarray(reachable_boundary(1.0, 0.3, n=16))  # n by keyword: same program
+    _programs._compiled.cache_clear()
+    monkeypatch.setattr(_cache, "programs_folder", lambda: None)  # the cache off
+    off = np.asarray(reachable_boundary(1.0, 0.3, 16))
+    np.testing.assert_array_equal(again, first)
+    np.testing.assert_array_equal(off, first)
+    assert len(list(folder.glob("*.pkl"))) == 1
+
+
+def test_one_program_for_every_joint_and_one_per_static_value(folder):
+    for a, d in JOINTS:
+        reachable_boundary(a, d, 16)
+    reachable_boundary(1.0, 0.3, 32)
+    assert len(list(folder.glob("*.pkl"))) == 2
+
+
+@pytest.mark.parametrize(("sqrt_esl", "damping"), JOINTS)
+def test_programs_equal_the_functions_run_eagerly(folder, sqrt_esl, damping):
+    """The program is the function: the same values as its op-by-op run (few ulps)."""
+    for fn in (reachable_boundary, brakable_boundary):
+        got = np.asarray(fn(sqrt_esl, damping, 64))
+        want = np.asarray(fn.__wrapped__(sqrt_esl, damping, 64))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
+    # the switching curves (sign, curve, point, xy): backward in time (S_b) they grow like
+    # exp(D t), so each curve is compared on its own scale
+    for direction in (1.0, -1.0):
+        got = np.asarray(_curves(damping, direction, 4, 32))
+        want = np.asarray(_curves.__wrapped__(damping, direction, 4, 32))
+        scale = np.abs(want).max(axis=(2, 3), keepdims=True)
+        assert np.all(np.abs(got - want) <= 1e-13 * scale)
+
+
+def test_inside_another_trace_the_function_is_inlined(folder):
+    """A tracer argument: no program of its own (nothing saved), the function traced inline."""
+    got = jax.jit(lambda a: reachable_boundary(a, 0.3, 16))(1.0)
+    assert not list(folder.glob("*.pkl"))
+    want = np.asarray(reachable_boundary.__wrapped__(1.0, 0.3, 16))
+    np.testing.assert_allclose(np.asarray(got), want, rtol=0, atol=1e-13 * np.abs(want).max())
+
+
+# --- whole processes: `reachset sets` ---------------------------------------------------------
+
+
+def _env(cache: Path, **extra) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env.update(
+        PYTHONPATH=os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]),
+        REACHSET_CACHE_DIR=str(cache),
+        **extra,
+    )
+    return env
+
+
+READ = (
+    "import json, sys, xarray as xr, numpy as np; ds = xr.open_dataset(sys.argv[1]); "
+    "print(json.dumps({k: np.ascontiguousarray(ds[k].values).tobytes().hex() "
+    "for k in sorted(ds.variables)}))"
+)
+
+
+def _sets(cache: Path, out: Path, joint, *flags) -> dict:
+    """Run `reachset sets` in its own process; every variable of its file, as bytes (hex)."""
+    a, d = joint
+    argv = ["-m", "sweeps", *flags, "sets", "--sqrt-esl", str(a), "--damping", str(d)]
+    done = subprocess.run(
+        [sys.executable, *argv, "--out", str(out)],
+        env=_env(cache),
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    read = subprocess.run(
+        [sys.executable, "-c", READ, str(out)], capture_output=True, text=True, timeout=600
+    )
+    assert read.returncode == 0, read.stderr[-3000:]
+    return json.loads(read.stdout)
+
+
+def _same_bits(got: dict, want: dict, what: str) -> None:
+    assert got.keys() == want.keys()
+    differ = [k for k in want if got[k] != want[k]]
+    assert not differ, f"{what}: {differ} differ"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sqrt_esl", "damping"), JOINTS)
+def test_sets_second_call_and_no_cache_give_the_bits_of_the_first(tmp_path, sqrt_esl, damping):
+    """`reachset sets` (default options, extremal raster): the first call (empty cache), the
+    second (programs and executables from the cache, no tracing) and `--no-cache` write the
+    same bits in every variable."""
+    cache, joint = tmp_path / "cache", (sqrt_esl, damping)
+    first = _sets(cache, tmp_path / "first.nc", joint)
+    assert list((cache / "programs").glob("*.pkl")), "no program was saved"
+    second = _sets(cache, tmp_path / "second.nc", joint)
+    off = _sets(tmp_path / "unused", tmp_path / "off.nc", joint, "--no-cache")
+    assert not (tmp_path / "unused").exists(), "--no-cache wrote a cache"
+    _same_bits(second, first, "second call")
+    _same_bits(off, first, "--no-cache")
+
+
+@pytest.mark.parametrize(("sqrt_esl", "damping"), [(2.0, 0.3), (20.0, 0.3)])
+def test_clipping_of_the_switching_curves_equals_the_full_polygon_test(sqrt_esl, damping):
+    """`manifolds._contains` (box, inscribed polygon, then the full test near the boundary)
+    gives matplotlib's full point-in-polygon answer on every point of the curves."""
+    from matplotlib.path import Path
+
+    from reachset.manifolds import _contains
+
+    for fn, direction in ((reachable_boundary, 1.0), (brakable_boundary, -1.0)):
+        polygon = np.asarray(fn(sqrt_esl, damping))
+        points = np.asarray(_curves(damping, direction, 24, 256)).reshape(-1, 2)
+        radius = 1e-9 * float(np.abs(polygon).max())
+        want = Path(polygon).contains_points(points, radius=radius)
+        assert want.any() and not want.all()
+        np.testing.assert_array_equal(_contains(polygon, points, radius), want)
