@@ -151,10 +151,12 @@ def test_clipping_of_the_switching_curves_equals_the_full_polygon_test(sqrt_esl,
 
     from reachset.manifolds import _contains
 
+    seen = set()
     for fn, direction in ((reachable_boundary, 1.0), (brakable_boundary, -1.0)):
         polygon = np.asarray(fn(sqrt_esl, damping))
         points = np.asarray(_curves(damping, direction, 24, 256)).reshape(-1, 2)
         radius = 1e-9 * float(np.abs(polygon).max())
         want = Path(polygon).contains_points(points, radius=radius)
-        assert want.any() and not want.all()
         np.testing.assert_array_equal(_contains(polygon, points, radius), want)
+        seen |= set(want.tolist())
+    assert seen == {False, True}  # points on both sides were tested

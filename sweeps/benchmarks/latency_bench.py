@@ -37,6 +37,8 @@ def commands(work: Path) -> dict[str, list[str]]:
             str(states),
         ],
         "reachset sets": ["sets", *JOINT, "--out", str(work / "sets.nc")],
+        # the same without the raster: what the raster's own run costs is the difference
+        "reachset sets --no-raster": ["sets", *JOINT, "--no-raster", "--out", str(work / "s.nc")],
         "reachset info": ["info", *JOINT],
         "reachset brake --batch 4": ["brake", "--batch", "4", "--json"],
     }
@@ -63,7 +65,7 @@ def run(repeats: int = REPEATS, first_repeats: int = FIRST_REPEATS) -> list[Row]
         for name, args in commands(work).items():
             firsts = []
             for i in range(first_repeats):
-                cache = work / f"cache-{name.split()[1]}-{i}"
+                cache = work / f"cache-{'-'.join(name.split()[1:3])}-{i}"
                 firsts.append(_time(_script(args), {**env, "REACHSET_CACHE_DIR": str(cache)}))
             warm = {**env, "REACHSET_CACHE_DIR": str(cache)}
             second = statistics.median(_time(_script(args), warm) for _ in range(repeats))
