@@ -9,6 +9,8 @@ MJX's "Failed to import warp" lines quiet, for tests that import MJX directly.
 import os
 from pathlib import Path
 
+from tests import one_core_per_worker  # noqa: F401  (before jax: one core per xdist worker)
+
 # JAX's persistent compilation cache, shared by the xdist workers, the subprocesses the tests
 # start (they inherit the variables) and later runs: the solver and MJX compile once per machine
 # instead of once per worker. Set JAX_COMPILATION_CACHE_DIR yourself to move it.

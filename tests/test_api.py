@@ -310,6 +310,7 @@ def physical_joint(draw):
     )
 
 
+@slow  # hypothesis over physical joints (~6 s)
 @settings(max_examples=4)
 @given(physical_joint())
 def test_any_joint_states_its_r23_crossings_at_the_scipy_boundary(j):

@@ -261,7 +261,8 @@ def test_user_question_r_subset_b_active():
     assert design.cases["r_subset_b"]
 
 
-@pytest.mark.parametrize("with_plot", [False, pytest.param(True, marks=pytest.mark.slow)])
+@slow  # a design solve through the CLI (~10 s cold)
+@pytest.mark.parametrize("with_plot", [False, True])
 def test_json_and_netcdf_outputs(tmp_path, with_plot):
     out, plot = tmp_path / "d.nc", tmp_path / "d.png"
     import contextlib

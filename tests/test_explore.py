@@ -96,6 +96,7 @@ def test_summary_equals_reachset_info_physical(k, m, dj, phi, u):
     assert _close_to_info(compute.summary(joint, info["info"]), joint_summary(joint))
 
 
+@slow  # the overlap polygons (~8 s); the isochrone-level check stays
 @pytest.mark.parametrize(
     "a, d", tiered([(1.5, 0.1), (0.3, 0.0), (20.0, 0.3), (1.0, 0.95)], [(1.0, 0.95)])
 )

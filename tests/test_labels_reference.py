@@ -31,6 +31,7 @@ def fast():
     return labeller.label_grid(SQRT_ESL, DAMPING), labeller.boundary_curves(DAMPING)
 
 
+@slow  # the scipy-only labeller over a grid (~10 s)
 def test_labels_agree_with_slow_reference_away_from_boundaries(fast):
     labels, curves = fast
     checked = 0

@@ -122,6 +122,7 @@ def test_decoupled_brakes_and_off_does_not(mjx_decoupled, native_runs):
     assert np.isinf(float(metrics(jax.tree.map(lambda x: x[0], off), 0.3, lwr4.DT).braking_time))
 
 
+@slow  # MJX kinematics compile (~8 s); conftest asserts the flag is set
 def test_xla_flag_in_effect_and_kinematics_timing(model, record_property):
     """Regression guard: the XLA CPU flag of sweeps.engine.xla_env (docs/cli.md) is set before
     jax is used. The timing of smooth.kinematics on the 7-link chain is measured and reported,

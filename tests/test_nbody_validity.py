@@ -114,7 +114,7 @@ def test_fastest_mode_is_the_generalized_eigenvalue(configs):
     assert float(lwr4.step_number(configs[0], 200.0, d_max)) == pytest.approx(lwr4.MAX_OMEGA_DT)
 
 
-FAST = ["decoupled"]  # the default suite; every registered controller in the slow run
+FAST = []  # every registered controller in the slow run (an MJX program each, ~12 s cold)
 
 
 @pytest.mark.parametrize(

@@ -28,10 +28,9 @@ def test_joints_cover_every_case():
     assert {r for r, _ in cases} == {1, 2, 3} and {b for _, b in cases} == {1, 2}
 
 
-# the default suite: r3/b2 and D near 1 at 4 of the 16 directions; every case at all 16 in the
-# slow suite
+# the default suite: r3/b2 at 4 of the 16 directions; every case at all 16 in the slow suite
 @pytest.mark.parametrize("every", tiered([4, 1], [4]))
-@pytest.mark.parametrize("name", tiered(JOINTS, ["r3,b2", "D near 1"]))
+@pytest.mark.parametrize("name", tiered(JOINTS, ["r3,b2"]))
 def test_support_function_matches_lp(name, every):
     a, d = JOINTS[name]
     polygons = {"R": np.asarray(reachable_boundary(a, d)), "B": np.asarray(brakable_boundary(a, d))}

@@ -37,6 +37,7 @@ def test_every_example_parses():
         assert plan.fmt == ("netcdf" if plan.table.kind == "braking" else "zarr"), path.name
 
 
+@slow  # a map from the example config (~6 s)
 def test_joint_map_example_runs(tmp_path):
     ds = _run(tmp_path, EXAMPLES / "joint_map.toml")
     assert ds.region.shape == (200, 100) and set(np.unique(ds.region.values)) >= set(range(1, 9))
