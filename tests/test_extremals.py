@@ -27,7 +27,7 @@ from reachset.rollouts import default_extent, default_horizon
 from reachset.sets import brakable_boundary, reachable_boundary
 from reachset.time_optimal import batched_brake, batched_reach
 from tests.reference import lp, ode
-from tests.tiers import slow, tiered
+from tests.tiers import Lazy, slow, tiered
 
 # (sqrt_esl, damping): every reaching and braking case, D = 0 and D >= 0.7 (the issue's
 # example is (2.0, 0.7): B covered about 80 % with random sequences)
@@ -70,22 +70,10 @@ def _raster(compiled, a, d):
     return jax.device_get(compiled(a, d, float(default_horizon(a, d)), default_extent(a, d)))
 
 
-class _Rasters(dict):
-    """The rasters of JOINTS, each computed when a test first asks for it (the default suite
-    asks for two of them)."""
-
-    def __init__(self, compiled):
-        super().__init__()
-        self.compiled = compiled
-
-    def __missing__(self, name):
-        self[name] = raster = _raster(self.compiled, *JOINTS[name])
-        return raster
-
-
 @pytest.fixture(scope="module")
 def rasters(compiled):
-    return _Rasters(compiled)
+    """The rasters of JOINTS, each computed when a test first asks for it."""
+    return Lazy(lambda name: _raster(compiled, *JOINTS[name]))
 
 
 # the default suite: the issue's example (B at D = 0.7 was ~80 % covered by random sequences);

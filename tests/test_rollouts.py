@@ -28,7 +28,7 @@ from reachset import brake_case, reach_case
 from reachset import rollouts as ro
 from reachset.sets import brakable_boundary, reachable_boundary
 from tests.reference import lp, ode
-from tests.tiers import slow, tiered
+from tests.tiers import Lazy, slow, tiered
 
 # (sqrt_esl, damping, reach case, brake case): every reaching and braking case, and D = 0
 JOINTS = {
@@ -58,22 +58,10 @@ def compiled():
     return fn.lower(1.0, 0.5, seed=0, **kw).compile()
 
 
-class _Rasters(dict):
-    """The seed-0 rasters of JOINTS, each computed when a test first asks for it."""
-
-    def __init__(self, compiled):
-        super().__init__()
-        self.compiled = compiled
-
-    def __missing__(self, name):
-        a, d = JOINTS[name][:2]
-        self[name] = raster = jax.device_get(self.compiled(a, d, seed=0))
-        return raster
-
-
 @pytest.fixture(scope="module")
 def rasters(compiled):
-    return _Rasters(compiled)
+    """The rasters of JOINTS, each computed when a test first asks for it."""
+    return Lazy(lambda name: jax.device_get(compiled(*JOINTS[name][:2], seed=0)))
 
 
 # the default suite's joints (r3 / b2, and the r2-b2 joint of the determinism check); every

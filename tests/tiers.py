@@ -23,3 +23,16 @@ def tiered(values, default):
         v if v in default else pytest.param(*(v if isinstance(v, tuple) else (v,)), marks=slow)
         for v in values
     ]
+
+
+class Lazy(dict):
+    """A dict whose missing keys are computed by `make(key)` when a test first asks for them:
+    a module fixture of per-case results computes only the cases of the tier that runs."""
+
+    def __init__(self, make):
+        super().__init__()
+        self.make = make
+
+    def __missing__(self, key):
+        self[key] = value = self.make(key)
+        return value
