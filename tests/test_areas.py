@@ -61,7 +61,7 @@ def test_areas_match_scipy_boundary(computed, i):
     assert computed[1][i] == pytest.approx(b_ref, rel=1e-9)
 
 
-@pytest.mark.parametrize("i", tiered(range(len(EDGES)), [5, 7]))
+@pytest.mark.parametrize("i", tiered(range(len(EDGES)), [7]))
 def test_areas_match_dense_exact_polygon(computed, i):
     """Same exact arcs, different integration (the extrapolated polygon is good to ~1e-10)."""
     a, d = EDGES[i]

@@ -72,7 +72,7 @@ def test_first_input_matches_lp_where_the_margin_is_clear():
     assert agree >= 6
 
 
-@pytest.mark.parametrize("damping", tiered([0.0, 0.27, 0.9], [0.27]))
+@pytest.mark.parametrize("damping", tiered([0.0, 0.27, 0.9], []))
 def test_sampled_closed_loop_reaches_and_stays_in_a_small_ball(damping):
     dt = 0.002
     band = sampled_band(damping, dt)

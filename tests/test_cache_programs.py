@@ -18,6 +18,7 @@ import pytest
 from reachset import _cache, _programs
 from reachset.manifolds import _curves
 from reachset.sets import brakable_boundary, reachable_boundary
+from tests.tiers import tiered
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINTS = [(1.0, 0.0), (0.05, 0.5), (20.0, 0.3), (1.0, 0.97)]  # D = 0, small/large sqrt_esl, D 0.97
@@ -58,7 +59,7 @@ def test_one_program_for_every_joint_and_one_per_static_value(folder):
     assert len(list(folder.glob("*.pkl"))) == 2
 
 
-@pytest.mark.parametrize(("sqrt_esl", "damping"), JOINTS)
+@pytest.mark.parametrize(("sqrt_esl", "damping"), tiered(JOINTS, [(20.0, 0.3), (1.0, 0.97)]))
 def test_programs_equal_the_functions_run_eagerly(folder, sqrt_esl, damping):
     """The program is the function: the same values as its op-by-op run (few ulps)."""
     for fn in (reachable_boundary, brakable_boundary):

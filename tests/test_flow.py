@@ -10,9 +10,9 @@ from tests.reference import ode
 from tests.tiers import slow, tiered
 
 DAMPINGS = [0.0, 0.02, 0.3, 0.71, 0.95, 0.99]
-# the event checks (scipy's event location, seconds each) in the default suite: D = 0 and close
-# to 1; every damping in the slow suite
-EVENT_DAMPINGS = [0.0, 0.95]
+# the event checks (scipy's event location, seconds each) in the default suite: D close to 1;
+# every damping in the slow suite
+EVENT_DAMPINGS = [0.95]
 
 
 def _random_cases(seed, n):

@@ -21,6 +21,7 @@ from nbody.decouple import decouple, modal_frequencies
 from sweeps.cli import brake as brake_cmd
 from sweeps.cli import main
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
+from tests.tiers import slow
 
 M1, M2, L1, C1, C2, I1, I2 = 1.5, 0.8, 0.5, 0.25, 0.2, 0.04, 0.015
 
@@ -186,6 +187,7 @@ def test_builtin_file_gives_the_builtin_results(double, tmp_path, capsys):
     assert jb["scenario"]["model_file"] == str(mjcf.builtin_path())
 
 
+@slow  # an MJX braking run of the 2-link arm (~6 s cold)
 def test_two_link_brakes_from_the_cli(double, tmp_path, capsys):
     path = tmp_path / "two_link.xml"
     path.write_text(two_link())

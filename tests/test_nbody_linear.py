@@ -193,7 +193,7 @@ def test_product_law_gives_the_same_braking():
     check_modes(M, K, u_max, x0, 1200, tol_steps=2, feedback=brake_feedback)
 
 
-@pytest.mark.parametrize("controller", tiered(["decoupled", "decoupled-balanced"], ["decoupled"]))
+@pytest.mark.parametrize("controller", tiered(["decoupled", "decoupled-balanced"], []))
 @pytest.mark.parametrize("case", ["two_dof", pytest.param("lwr4_home", marks=pytest.mark.slow)])
 def test_fast_step_brakes_like_the_reference(controller, case):
     """The fast control step (diagonal decoupling, closed-form deadbeat, root finding on the

@@ -11,6 +11,7 @@ from reachset import closed_forms
 from sweeps.cli import main
 from sweeps.studies import joint_quantities as jq
 from sweeps.studies import region_map
+from tests.tiers import slow
 
 
 @contextlib.contextmanager
@@ -59,6 +60,7 @@ def _sweep(tmp_path, compute) -> xr.Dataset:
         return ds.load()
 
 
+@slow  # a map and a sweep with the new quantity (~8 s cold)
 def test_one_registration_adds_a_variable_to_map_and_sweep(tmp_path):
     with registered(TWICE, HALF_D):
         out = tmp_path / "m.nc"

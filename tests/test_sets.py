@@ -7,7 +7,7 @@ import pytest
 import reachset as rs
 from reachset.sets import brakable_boundary, reachable_boundary
 from tests.reference import lp, ode
-from tests.tiers import tiered
+from tests.tiers import slow, tiered
 
 # (sqrt_esl, D) with the case each one exercises; none is a round number.
 JOINTS = {
@@ -87,7 +87,7 @@ def test_polygons_are_convex_symmetric_ccw_and_contain_origin(a, d):
         assert np.all(np.abs(poly[:, 1]) <= a * (1 + 1e-12))
 
 
-@pytest.mark.parametrize("d", tiered([0.0, 0.07, 0.41, 0.88], [0.41]))
+@pytest.mark.parametrize("d", tiered([0.0, 0.07, 0.41, 0.88], []))
 def test_sets_grow_with_sqrt_esl(d):
     prev_r = prev_b = None
     for a in [0.2, 0.6, 1.1, 2.5, 7.0]:
@@ -129,6 +129,7 @@ def test_r1_boundary_is_the_limit_cycle():
     np.testing.assert_allclose(_support(poly), _support(cycle), atol=2e-4)
 
 
+@slow  # compiles the vmapped polygons apart (~5 s)
 def test_batched_polygons_equal_looped():
     a = np.array([0.3, 1.2, 5.0])
     d = np.array([0.0, 0.2, 0.6])
