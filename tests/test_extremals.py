@@ -76,11 +76,6 @@ def rasters(compiled):
     return Lazy(lambda name: _raster(compiled, *JOINTS[name]))
 
 
-# the default suite: the example (B at D = 0.7 was ~80 % covered by random sequences);
-# every case and D = 0 / 0.97 in the slow suite
-DEFAULT_JOINTS = ("r1-b2-D0.7",)
-
-
 def _centres(raster):
     v, p = np.asarray(raster.v_edges), np.asarray(raster.p_edges)
     c = np.stack(np.meshgrid(0.5 * (v[1:] + v[:-1]), 0.5 * (p[1:] + p[:-1]), indexing="ij"), -1)
@@ -113,20 +108,20 @@ def test_joints_span_every_case():
 
 @slow  # the extremal raster program (~70 s to compile cold)
 @pytest.mark.parametrize("which", SETS)
-@pytest.mark.parametrize("name", tiered(JOINTS, DEFAULT_JOINTS))
+@pytest.mark.parametrize("name", JOINTS)
 def test_raster_iou_against_exact_polygon(rasters, name, which):
     _check_iou(rasters[name], *JOINTS[name], which)
 
 
 @slow  # the extremal raster program (~70 s to compile cold)
-@pytest.mark.parametrize("name", tiered(JOINTS, DEFAULT_JOINTS))
+@pytest.mark.parametrize("name", JOINTS)
 def test_fields_are_consistent(rasters, name):
-    for raster in (rasters[name],):
-        for which in SETS:
-            t = _field(raster, which)
-            mask = np.asarray(raster.mask_reach if which == "reach" else raster.mask_brake)
-            assert np.array_equal(mask, np.isfinite(t))
-            assert np.nanmin(t) >= 0.0 and np.nanmax(t) <= float(raster.horizon)
+    raster = rasters[name]
+    for which in SETS:
+        t = _field(raster, which)
+        mask = np.asarray(raster.mask_reach if which == "reach" else raster.mask_brake)
+        assert np.array_equal(mask, np.isfinite(t))
+        assert np.nanmin(t) >= 0.0 and np.nanmax(t) <= float(raster.horizon)
 
 
 def _solver_times(which, pts, a, d):

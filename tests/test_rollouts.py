@@ -158,11 +158,11 @@ def test_raster_matches_polygon(rasters, name, which):
 
 @pytest.mark.parametrize("name", tiered(JOINTS, DEFAULT_JOINTS))
 def test_mask_is_where_time_is_finite(rasters, name):
-    for raster in (rasters[name],):
-        for which in SETS:
-            t = _times(raster, which)
-            assert np.array_equal(_mask(raster, which), np.isfinite(t))
-            assert np.nanmin(t) >= 0.0 and np.nanmax(t) <= float(raster.horizon)
+    raster = rasters[name]
+    for which in SETS:
+        t = _times(raster, which)
+        assert np.array_equal(_mask(raster, which), np.isfinite(t))
+        assert np.nanmin(t) >= 0.0 and np.nanmax(t) <= float(raster.horizon)
 
 
 # --- every recorded state is admissible and inside its set ------------------------------------
