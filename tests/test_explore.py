@@ -134,7 +134,7 @@ def _on_grid_line(px, py, x, y, z):
     return np.interp(px, x, z[j, :])
 
 
-@pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.3, 0.6)])
+@pytest.mark.parametrize("a, d", tiered([(1.5, 0.1), (0.3, 0.6)], [(0.3, 0.6)]))
 def test_isochrone_lines_lie_on_their_levels(a, d):
     """Every vertex of the drawn isochrones (contourpy) has its level as the field's linear
     interpolation along the grid line it lies on (numpy), and every level of the field is drawn."""

@@ -72,6 +72,7 @@ def test_rsubb_agrees_with_bisection_on_slow_containment(damping):
     assert fast == pytest.approx(slow_labels.rsubb(damping, rtol=1e-5), rel=1e-4)
 
 
+@slow  # the slow containment at the limits (~3 s)
 def test_rsubb_limits_agree_with_slow_containment():
     curves = labeller.boundary_curves([0.0, 0.45])
     assert curves["rsubb"][0] == math.inf and slow_labels.rsubb(0.0) == math.inf

@@ -250,6 +250,7 @@ def test_two_processes_write_what_one_process_writes(tmp_path):
     assert _written(tmp_path) == ["one.nc", "two.nc"]
 
 
+@slow  # a whole map with its figure (~6 s); the map pieces are checked one by one
 def test_map_end_to_end(tmp_path):
     out, png = tmp_path / "m.nc", tmp_path / "m.png"
     assert (

@@ -96,12 +96,12 @@ def _check(problem, a, d, x, dt=0.01, t_max=60.0):
     return arcs
 
 
-# default suite: braking in r2/b2 and reaching in r3 (its three sub-cases); the rest slow
+# default suite: braking in r2/b2; the rest slow
 @pytest.mark.parametrize(
     "problem, name",
     tiered(
         [(p, n) for p in ("brake", "reach") for n in JOINTS],
-        [("brake", "r2,b2"), ("reach", "r3,b2")],
+        [("brake", "r2,b2")],
     ),
 )
 def test_minimum_time_matches_lp(name, problem):
