@@ -657,6 +657,7 @@ def rollout_raster(
     seed=0,
     chunk: int = 4096,
     n_pieces: int = N_PIECES,
+    chunks: tuple[int, int] | None = None,
 ) -> RolloutRaster:
     """Rasters of R and B (Sec. III-A, III-B) from n_sequences exact rollouts.
 
@@ -673,6 +674,9 @@ def rollout_raster(
         seed: PRNG seed (traced int); the same seed gives the same raster.
         chunk: sequences rolled out at once (static); memory is O(chunk * n_steps + cells).
         n_pieces: event windows per rollout (static), see `rollout_pieces`.
+        chunks: (start, stop), roll out only the chunks start..stop - 1 of the n_sequences
+            (static; default all). Rasters of disjoint chunk ranges combine exactly by
+            `combine_rasters` (e.g. computed on two devices at once).
     Returns:
         RolloutRaster; its times are upper bounds on the minimum times.
 
@@ -694,7 +698,11 @@ def rollout_raster(
     def body(raster, c):
         return _chunk_raster(raster, c, key, (a, d, horizon, lo, width), static), None
 
-    raster, _ = jax.lax.scan(body, raster, jnp.arange(-(-n_sequences // chunk)))
+    n_chunks = -(-n_sequences // chunk)
+    start, stop = (0, n_chunks) if chunks is None else chunks
+    if not 0 <= start < stop <= n_chunks:
+        raise ValueError(f"chunks: need 0 <= start < stop <= {n_chunks}, got {chunks}")
+    raster, _ = jax.lax.scan(body, raster, jnp.arange(start, stop))
     reach, brake = raster.reshape((2,) + tuple(n_cells))
     edges = [lo[i] + width[i] * jnp.arange(n_cells[i] + 1) for i in range(2)]
     return RolloutRaster(
@@ -710,5 +718,18 @@ def rollout_raster(
     )
 
 
-STATIC_ARGNAMES = ("n_cells", "n_sequences", "n_steps", "n_sub", "chunk", "n_pieces")
+def combine_rasters(a: RolloutRaster, b: RolloutRaster) -> RolloutRaster:
+    """The raster of the rollouts of a and of b (same joint, grid and sequences, disjoint
+    `chunks`): cell by cell the earlier time (each raster's times are minima over its rollouts)."""
+    reach = jnp.fmin(a.min_time_reach, b.min_time_reach)
+    brake = jnp.fmin(a.min_time_brake, b.min_time_brake)
+    return a._replace(
+        mask_reach=a.mask_reach | b.mask_reach,
+        mask_brake=a.mask_brake | b.mask_brake,
+        min_time_reach=reach,
+        min_time_brake=brake,
+    )
+
+
+STATIC_ARGNAMES = ("n_cells", "n_sequences", "n_steps", "n_sub", "chunk", "n_pieces", "chunks")
 rollout_raster_jit = jax.jit(rollout_raster, static_argnames=STATIC_ARGNAMES)

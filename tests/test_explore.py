@@ -290,18 +290,22 @@ def test_a_slow_request_times_out_and_does_not_block_the_server(monkeypatch):
     with TestClient(app) as c:
         results = {}
 
-        def slow():
-            results["slow"] = c.get("/api/trajectory", params=query)
+        def slow(k):
+            results[k] = c.get("/api/trajectory", params=query)
 
-        thread = threading.Thread(target=slow)
+        # every compute slot held by a slow solve
+        threads = [threading.Thread(target=slow, args=(k,)) for k in range(app_module.MAX_RUNNING)]
         t0 = time.perf_counter()
-        thread.start()
+        for thread in threads:
+            thread.start()
         time.sleep(0.1)
-        assert c.get("/api/health").status_code == 200  # served while the solve runs
-        busy = c.get("/api/trajectory", params=query)  # the lock is held: refused, not hung
-        thread.join()
+        assert c.get("/api/health").status_code == 200  # served while the solves run
+        busy = c.get("/api/trajectory", params=query)  # no free slot: refused, not hung
+        for thread in threads:
+            thread.join()
         assert time.perf_counter() - t0 < 2.5
-        assert results["slow"].status_code == 503 and "timed out" in results["slow"].json()["error"]
+        for res in results.values():
+            assert res.status_code == 503 and "timed out" in res.json()["error"]
         assert busy.status_code == 503 and "busy" in busy.json()["error"]
 
 

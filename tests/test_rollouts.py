@@ -411,3 +411,22 @@ def test_plot_draws_both_fields(rasters):
         mesh = rasters["r3-b2"].plot(ax, which=which)
         assert mesh.get_array().count() == np.isfinite(_times(rasters["r3-b2"], which)).sum()
     plt.close(fig)
+
+
+def test_rasters_of_disjoint_chunks_combine_into_the_whole_raster():
+    """`chunks` rolls out a part of the sequences; the parts' rasters combined by
+    `combine_rasters` are the raster of all of them, bit for bit (what the explorer computes
+    on two devices at once), at a joint whose rollouts ride the deflection limit."""
+    kw = dict(n_cells=(16, 16), n_sequences=64, n_steps=16, n_sub=2, chunk=32)
+    whole = jax.device_get(ro.rollout_raster_jit(0.6, 0.3, **kw))
+    parts = [
+        jax.device_get(ro.rollout_raster_jit(0.6, 0.3, chunks=c, **kw)) for c in ((0, 1), (1, 2))
+    ]
+    assert not np.array_equal(parts[0].mask_reach, whole.mask_reach)  # each part misses cells
+    combined = ro.combine_rasters(*parts)
+    for name in whole._fields:
+        np.testing.assert_array_equal(
+            np.asarray(getattr(combined, name)), np.asarray(getattr(whole, name))
+        )
+    with pytest.raises(ValueError, match="chunks"):
+        ro.rollout_raster_jit(0.6, 0.3, chunks=(1, 3), **kw)

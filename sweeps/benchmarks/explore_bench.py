@@ -33,14 +33,16 @@ def run(repeats: int = 7) -> list[Row]:
     jax.block_until_ready(compute.view_arrays(1.5, 0.1))
     compile_view = time.perf_counter() - t0
     t0 = time.perf_counter()
-    jax.block_until_ready(compute.isochrone_raster(1.5, 0.1))
+    compute.normalized_raster(1.5, 0.1)  # its parts, one per device
     compile_iso = time.perf_counter() - t0
+    jax.block_until_ready(compute.isochrone_raster(1.5, 0.1))  # the whole raster on one device
     compute.view(joint, cache=False)
     compute.isochrone_view(joint, cache=False)
     view = _median(lambda: compute.view(joint, cache=False), repeats)
     iso = _median(lambda: compute.isochrone_view(joint, cache=False), repeats)
     arrays = _median(lambda: jax.block_until_ready(compute.view_arrays(1.6, 0.1)), repeats)
-    raster = _median(lambda: jax.block_until_ready(compute.isochrone_raster(1.6, 0.1)), repeats)
+    raster = _median(lambda: compute.normalized_raster(1.6, 0.1), repeats)
+    one_device = _median(lambda: jax.block_until_ready(compute.isochrone_raster(1.6, 0.1)), repeats)
 
     def eager():
         phase_sets(joint)
@@ -59,7 +61,15 @@ def run(repeats: int = 7) -> list[Row]:
             compile_iso,
             iso,
         ),
-        Row(cap, "  of which the jitted raster", 1, None, raster),
+        Row(
+            cap,
+            f"  of which the raster, {compute.RASTER_PARTS} parts on "
+            f"{min(compute.RASTER_PARTS, jax.local_device_count())} device(s) at once",
+            1,
+            None,
+            raster,
+        ),
+        Row(cap, "  the same raster in one call on one device", 1, None, one_device),
         Row(
             cap,
             "eager library calls (phase_sets + region_summary, no isochrones)",

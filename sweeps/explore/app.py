@@ -9,10 +9,11 @@ Safety on a shared machine (docs/explore.md):
 * only GET, only the routes below, a query string of at most MAX_QUERY bytes and only the known
   parameters; every value is checked by the CLI's validation (the `Backend` the command passes
   in), so a bad one is a 400 with one line naming the parameter and its range;
-* every computation runs in a worker thread under one lock: at most MAX_PENDING requests wait,
-  each at most BUSY_WAIT_S for the lock (else 503), and a request is answered within its
-  timeout (503 after it; the work per request is bounded by fixed array sizes, so the thread
-  finishes soon after);
+* every computation runs in a worker thread, at most MAX_RUNNING at once (a slider move's view
+  and isochrones compute side by side on two cores): at most MAX_PENDING requests wait, each
+  at most BUSY_WAIT_S for a slot (else 503), and a request is answered within its timeout
+  (503 after it; the work per request is bounded by fixed array sizes, so the thread finishes
+  soon after);
 * the event loop never computes, so the page, the health check and other requests stay
   served while one computes; an unexpected exception is a 500 with one line, never a crash.
 """
@@ -29,6 +30,7 @@ from importlib import resources
 from pathlib import Path
 
 import anyio
+import orjson  # JSON of the views: about 10x faster than the standard library's encoder
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
@@ -38,8 +40,9 @@ from starlette.staticfiles import StaticFiles
 from sweeps.explore import compute
 
 MAX_QUERY = 2048  # bytes of query string
-MAX_PENDING = 8  # requests waiting for or holding the compute lock
-BUSY_WAIT_S = 20.0  # longest wait for the compute lock
+MAX_PENDING = 8  # requests waiting for or holding a compute slot
+MAX_RUNNING = 2  # computations at once (the view and the isochrones of one update)
+BUSY_WAIT_S = 20.0  # longest wait for a compute slot
 TIMEOUT_S = {"view": 30.0, "trajectory": 60.0, "sets": 120.0}
 JOINT_FIELDS = ("mode", "stiffness", "inertia", "damping", "joint_damping", "phi_max", "u_max")
 JOINT_FIELDS += ("sqrt_esl",)
@@ -86,10 +89,10 @@ def _error(status: int, message: str, field: str | None = None) -> JSONResponse:
 
 
 class Compute:
-    """One lock around the library; bounded queue; a timeout per request."""
+    """At most MAX_RUNNING computations at once; bounded queue; a timeout per request."""
 
     def __init__(self):
-        self.lock = threading.Lock()
+        self.slots = threading.BoundedSemaphore(MAX_RUNNING)
         self.pending = 0
         self.count = threading.Lock()
 
@@ -100,12 +103,12 @@ class Compute:
             self.pending += 1
 
         def guarded():
-            if not self.lock.acquire(timeout=BUSY_WAIT_S):
+            if not self.slots.acquire(timeout=BUSY_WAIT_S):
                 raise Busy(f"busy: the explorer computed for more than {BUSY_WAIT_S:g} s")
             try:
                 return fn()
             finally:
-                self.lock.release()
+                self.slots.release()
 
         try:
             with anyio.fail_after(timeout):
@@ -180,20 +183,20 @@ def create_app(backend: Backend) -> Starlette:
             async def handle(query, timeout):
                 joint, params = joint_of(query)
 
-                def run():
+                def run():  # computed and encoded in the worker thread
                     t0, c0 = time.perf_counter(), time.process_time()
                     out = fn(joint)
                     out["compute_cpu_ms"] = 1e3 * (time.process_time() - c0)
                     out["compute_ms"] = 1e3 * (time.perf_counter() - t0)
-                    return out
+                    out["params"] = params
+                    t1 = time.perf_counter()
+                    body = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
+                    return body, out["compute_ms"], 1e3 * (time.perf_counter() - t1)
 
-                out = await engine.run(run, timeout)
-                out["params"] = params
-                t0 = time.perf_counter()
-                res = JSONResponse(out)
-                encode = 1e3 * (time.perf_counter() - t0)
+                body, compute_ms, encode_ms = await engine.run(run, timeout)
+                res = Response(body, media_type="application/json")
                 res.headers["Server-Timing"] = (
-                    f"compute;dur={out['compute_ms']:.2f}, encode;dur={encode:.2f}"
+                    f"compute;dur={compute_ms:.2f}, encode;dur={encode_ms:.2f}"
                 )
                 return res
 

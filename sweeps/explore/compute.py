@@ -26,7 +26,7 @@ from matplotlib.ticker import MaxNLocator
 import reachset as rs
 from reachset import areas, manifolds, regions
 from reachset.regions import REGION_NAMES
-from reachset.rollouts import rollout_raster
+from reachset.rollouts import combine_rasters, rollout_raster
 from reachset.sets import brakable_boundary, reachable_boundary
 
 # fixed sizes (one compile): polygons of 4 N_ARC + 1 vertices (chord error below 2e-5 of the
@@ -39,6 +39,7 @@ RASTER_CELLS = 48  # isochrones: rollout raster cells per axis
 RASTER_SEQUENCES = 1024  # rollouts (half reach, half brake): they still cover every cell
 RASTER_STEPS = 64
 RASTER_SUB = 4
+RASTER_PARTS = 2  # the raster's rollouts in this many chunks, each on its own CPU device at once
 ISOCHRONE_LEVELS = 10  # at most this many isochrone lines (round times, matplotlib's MaxNLocator)
 AREA_SAMPLES = 2001
 OVERLAP_NODES = 257  # heights of the drawn R and B polygon (chords well below a pixel)
@@ -81,7 +82,9 @@ def _view_arrays(sqrt_esl, damping):
     return {"reach": reach, "brake": brake, "curves": curves, "info": info}
 
 
-def _isochrone_raster(sqrt_esl, damping):
+def _isochrone_raster(sqrt_esl, damping, part: int = 0, parts: int = 1):
+    """The rollout raster of the isochrones, or its chunk `part` of `parts` (the rasters of
+    every part combine exactly into the whole one: `rollouts.combine_rasters`)."""
     return rollout_raster(
         sqrt_esl,
         damping,
@@ -89,18 +92,21 @@ def _isochrone_raster(sqrt_esl, damping):
         n_sequences=RASTER_SEQUENCES,
         n_steps=RASTER_STEPS,
         n_sub=RASTER_SUB,
-        chunk=RASTER_SEQUENCES,
+        chunk=RASTER_SEQUENCES // parts,
+        chunks=(part, part + 1),
     )
 
 
 view_arrays = jax.jit(_view_arrays)
-isochrone_raster = jax.jit(_isochrone_raster)
+isochrone_raster = jax.jit(_isochrone_raster, static_argnames=("part", "parts"))
 
 
 def normalized_sets(sqrt_esl: float, damping: float) -> dict:
     """`view_arrays` of one normalized joint as numpy, with the switching curves clipped to
-    their sets (`clipped_curves`)."""
-    out = jax.device_get(view_arrays(sqrt_esl, damping))
+    their sets (`clipped_curves`). It runs on the last CPU device, beside the first part of
+    the isochrone raster (`normalized_raster`)."""
+    last = jax.local_devices()[-1]
+    out = jax.device_get(view_arrays(*jax.device_put((sqrt_esl, damping), last)))
     out["clipped"] = {
         kind: clipped_curves(out["curves"][kind], out[kind], sqrt_esl)
         for kind in ("reach", "brake")
@@ -109,8 +115,19 @@ def normalized_sets(sqrt_esl: float, damping: float) -> dict:
 
 
 def normalized_raster(sqrt_esl: float, damping: float):
-    """The isochrone raster of one normalized joint (`isochrone_raster`, numpy)."""
-    return jax.device_get(isochrone_raster(sqrt_esl, damping))
+    """The isochrone raster of one normalized joint (`isochrone_raster`, numpy): its
+    RASTER_PARTS chunks of rollouts run at once, one per CPU device (the `reachset` command
+    makes one device per core), and combine exactly."""
+    devices = jax.local_devices()
+    parts = [
+        isochrone_raster(
+            *jax.device_put((sqrt_esl, damping), devices[k % len(devices)]),
+            part=k,
+            parts=RASTER_PARTS,
+        )
+        for k in range(RASTER_PARTS)
+    ]  # dispatched asynchronously: the parts compute side by side
+    return jax.device_get(functools.reduce(combine_rasters, jax.device_get(parts)))
 
 
 _cached_sets = functools.lru_cache(maxsize=CACHE_JOINTS)(normalized_sets)

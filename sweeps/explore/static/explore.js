@@ -210,14 +210,17 @@ function drawInfo(v) {
 
 // R and B with their overlap as filled polygons drawn over each other: B (B only colour),
 // R (R only colour), then R and B (the server's polygon of the two)
-function fill(poly, name, color, rank) {
-  return { x: poly.x, y: poly.y, type: "scatter", mode: "none", fill: "toself", fillcolor: color,
-           name, legendrank: rank, hoverinfo: "skip" };
+// (the fills of R and B take every 4th vertex of their polygons and the last, closing one:
+// their chords stay below a pixel, and the boundary lines over them keep every vertex)
+function fill(poly, name, color, rank, every = 1) {
+  const keep = (a) => a.filter((_, i) => i % every === 0 || i === a.length - 1);
+  return { x: keep(poly.x), y: keep(poly.y), type: "scatter", mode: "none", fill: "toself",
+           fillcolor: color, name, legendrank: rank, hoverinfo: "skip" };
 }
 
 function phaseTraces(v) {
   const traces = [
-    fill(v.brake, "B only", COLORS.bonly, 3), fill(v.reach, "R only", COLORS.ronly, 2),
+    fill(v.brake, "B only", COLORS.bonly, 3, 4), fill(v.reach, "R only", COLORS.ronly, 2, 4),
     fill(v.overlap, "R and B", COLORS.both, 1),
     { ...v.reach, type: "scatter", mode: "lines", name: "R boundary", line: { color: COLORS.R, width: 2 } },
     { ...v.brake, type: "scatter", mode: "lines", name: "B boundary", line: { color: COLORS.B, width: 2 } },
@@ -243,11 +246,27 @@ function limits(phiMax) {
     line: { color: "black", width: 1, dash: "dash" } }));
 }
 
+// the phase plane's legend is the HTML list beside it (#phase-legend; plotly's own legend is
+// redrawn on every update), and plotly's in the PNG export
 function phaseLayout(v) {
-  return { ...axisTitles("qdot [rad/s]", "phi [rad]"), shapes: limits(v.summary.phi_max),
-    margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false, hovermode: "closest",
+  const t = state.traj, phiMax = v.summary.phi_max;
+  const xs = [v.reach.x, v.brake.x], ys = [[phiMax, -phiMax]];
+  if (t && t.t) { xs.push(t.qdot); ys.push(t.phi); }
+  if (t) { xs.push([t.record.qdot]); ys.push([t.record.phi]); }
+  return { ...axisTitles("qdot [rad/s]", "phi [rad]", span(xs, 0.04), span(ys, 0.06)),
+    shapes: limits(phiMax), margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false,
+    hovermode: "closest", showlegend: false,
     title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
     legend: { font: { size: 10 } } };
+}
+
+function drawPhaseLegend(traces) {
+  $("phase-legend").innerHTML = traces.map((t) => {
+    const color = t.fill ? t.fillcolor : (t.line || t.marker || {}).color;
+    const dash = t.line && t.line.dash === "dot" ? " dot" : "";
+    const kind = t.fill ? "fill" : t.mode === "markers" ? "marker" : "line" + dash;
+    return `<span class="key"><span class="swatch ${kind}" style="--c:${color}"></span>${t.name}</span>`;
+  }).join("");
 }
 
 // the minimum-time field as a heatmap, its isochrones as the server's lines (contourpy), and
@@ -270,8 +289,27 @@ function levelText(levels) {
   return levels.length ? `lines at t = ${levels.map((x) => fmt(x)).join(", ")} s` : "";
 }
 
-function axisTitles(x, y) {
-  return { xaxis: { title: { text: x }, zeroline: false }, yaxis: { title: { text: y }, zeroline: false } };
+// Axes of the live plots. Their ranges are set from the data (no autorange pass) and the
+// tick labels are not clipped at the plot's edge (ticklabeloverflow "allow"): plotly's
+// overflow test measures every label's box on each redraw, the largest part of a redraw
+// (docs/explore.md, "Update latency").
+function axisTitles(x, y, xRange, yRange) {
+  const axis = (text, range) => ({ title: { text }, zeroline: false, ticklabeloverflow: "allow",
+    ...(range ? { range, autorange: false } : {}) });
+  return { xaxis: axis(x, xRange), yaxis: axis(y, yRange) };
+}
+
+// [lo, hi] of the finite values of some arrays, widened by `pad` of its width on each side
+function span(arrays, pad) {
+  let lo = Infinity, hi = -Infinity;
+  for (const a of arrays) {
+    for (const x of a || []) {
+      if (x !== null && Number.isFinite(x)) { if (x < lo) lo = x; if (x > hi) hi = x; }
+    }
+  }
+  if (!(hi > lo)) return null;
+  const w = (hi - lo) * pad;
+  return [lo - w, hi + w];
 }
 
 function regionTraces() {
@@ -378,7 +416,9 @@ async function drawSets(v, times) {
   $("export-nc").href = "/api/sets.nc?" + query().toString();
   drawInfo(v);
   let t = performance.now();
-  await Plotly.react("phase", phaseTraces(v), phaseLayout(v), PLOT_CONFIG);
+  const traces = phaseTraces(v);
+  await Plotly.react("phase", traces, phaseLayout(v), PLOT_CONFIG);
+  drawPhaseLegend(traces);
   times.phase = performance.now() - t;
   t = performance.now();
   await drawTime(v);
@@ -392,7 +432,9 @@ async function drawSets(v, times) {
 async function drawIsochrones(body, times) {
   const v = state.view;
   v.isochrones = body.isochrones;
-  const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]"),
+  const iso = v.isochrones, half = (c) => (c.length > 1 ? 0.5 * Math.abs(c[1] - c[0]) : 0);
+  const edges = (c) => [c[0] - half(c), c[c.length - 1] + half(c)];
+  const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]", edges(iso.x), edges(iso.y)),
     shapes: limits(v.summary.phi_max), margin: { t: 45, r: 10, b: 45, l: 60 }, showlegend: false,
     title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)` +
              `<br><sup>${levelText(v.isochrones.lines[which].levels)}</sup>`, font: { size: 12 } } });
@@ -425,7 +467,9 @@ async function solveState(qdot, phi) {
       r.arcs.map((a) => `${a.u} for ${fmt(a.duration)} s`).join("\n")
     : `infeasible: ${r.reason}`;
   if (state.view) {  // only the two plots that show the trajectory
-    await Plotly.react("phase", phaseTraces(state.view), phaseLayout(state.view), PLOT_CONFIG);
+    const traces = phaseTraces(state.view);
+    await Plotly.react("phase", traces, phaseLayout(state.view), PLOT_CONFIG);
+    drawPhaseLegend(traces);
     await drawTime(state.view, true);
   }
   window.explorer.trajectories = (window.explorer.trajectories || 0) + 1;
@@ -456,6 +500,7 @@ async function exportPng() {
       const annotations = [...(gd.layout.annotations || []), markerAnnotation(state.view.summary)];
       fig = { data: gd.data, layout: { ...gd.layout, annotations } };
     }
+    if (id === "phase") fig = { data: gd.data, layout: { ...gd.layout, showlegend: true } };
     const url = await Plotly.toImage(fig, { format: "png", width: w, height: h });
     const img = new Image();
     await new Promise((ok) => { img.onload = ok; img.src = url; });
