@@ -275,7 +275,7 @@ function isoTraces(v, which) {
   const iso = v.isochrones, poly = which === "reach" ? v.reach : v.brake;
   return [
     { x: iso.x, y: iso.y, z: iso[which], type: "heatmap", colorscale: "Viridis", name: "min. time",
-      colorbar: { title: { text: "t [s]" }, thickness: 10 },
+      colorbar: { title: { text: "t [s]" }, thickness: 10, tickangle: 0, ticklabeloverflow: "allow" },
       hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
     { x: iso.lines[which].x, y: iso.lines[which].y, type: "scatter", mode: "lines",
       line: { color: "black", width: 0.8 }, hoverinfo: "skip", name: "isochrones" },
@@ -289,12 +289,13 @@ function levelText(levels) {
   return levels.length ? `lines at t = ${levels.map((x) => fmt(x)).join(", ")} s` : "";
 }
 
-// Axes of the live plots. Their ranges are set from the data (no autorange pass) and the
-// tick labels are not clipped at the plot's edge (ticklabeloverflow "allow"): plotly's
-// overflow test measures every label's box on each redraw, the largest part of a redraw
-// (docs/explore.md, "Update latency").
+// Axes of the live plots. Their ranges are set from the data (no autorange pass), the tick
+// labels are not clipped at the plot's edge (ticklabeloverflow "allow") and stay horizontal
+// (tickangle 0): plotly's overflow and label-angle tests measure every label's box on each
+// redraw, the largest part of a redraw (docs/explore.md, "Speed").
 function axisTitles(x, y, xRange, yRange) {
   const axis = (text, range) => ({ title: { text }, zeroline: false, ticklabeloverflow: "allow",
+    tickangle: 0,
     ...(range ? { range, autorange: false } : {}) });
   return { xaxis: axis(x, xRange), yaxis: axis(y, yRange) };
 }
