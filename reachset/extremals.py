@@ -48,13 +48,13 @@ import jax.numpy as jnp
 from reachset import _programs
 from reachset.flow import first_zero, flow, oscillator
 from reachset.rollouts import (
+    Kind,
     RolloutRaster,
     Sequence,
     default_extent,
     default_horizon,
     half_period,
-    rollout_pieces,
-    state_at,
+    rollout_pieces_batch,
 )
 
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
@@ -337,13 +337,11 @@ def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) 
     out from start = (t, v, p) and its mirror (t, -v, -p); t, v, p are scalars or one value per
     sequence."""
     n = seqs.s0.shape[0]
-    t, v, p = (jnp.broadcast_to(x, (n,)) for x in start)
+    t, v, p = (jnp.broadcast_to(jnp.asarray(x, float), (n,)) for x in start)
     return [
-        jax.vmap(
-            lambda q, t, v, p, m=m: rollout_pieces(
-                q._replace(s0=m * q.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
-            )
-        )(seqs, t, v, p)
+        rollout_pieces_batch(
+            seqs._replace(s0=m * seqs.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
+        )
         for m in (1.0, -1.0)
     ]
 
@@ -377,33 +375,79 @@ def directions(n: int = N_DIRECTIONS):
 
 
 def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
-    return jax.vmap(lambda s: rollout_pieces(s, sqrt_esl, damping, horizon, n_pieces))(seqs)
+    return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces)
 
 
 def _states(pieces, direction, t, sqrt_esl, damping):
-    """(v, p) of every extremal at time t (its last state if it ended before t)."""
+    """(v, p) of every extremal at time t (its last state if it ended before t; the origin
+    before it starts: the corner rides start at t_c > 0). The closed form of
+    `rollouts.state_at`, with the piece picked by a mask instead of a gather (which XLA's CPU
+    backend does element by element: it was most of the cost)."""
+    t0 = pieces.t0
+    tc = jnp.clip(t, t0[:, :1], t0[:, -1:])
+    # the piece of tc: the last one that starts at or before it (t0 is non-decreasing)
+    started = t0 <= tc
+    pick = started & jnp.concatenate([~started[:, 1:], jnp.ones_like(started[:, :1])], axis=1)
 
-    def one(pc):
-        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, sqrt_esl, damping)
-        # before a rollout starts (the corner rides start at t_c > 0): the origin
-        early = t < pc.t0[0]
-        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
+    def at(x):
+        return jnp.sum(jnp.where(pick, x, jnp.zeros_like(x)), axis=1)
 
-    return jax.vmap(one)(pieces)
+    t_k, v0, p0, s, kind = (at(x) for x in pieces)
+    dt = tc[:, 0] - t_k
+    v_bang, p_bang = flow(v0, p0, s, direction * dt, damping)
+    v_ride = jnp.clip(v0 + direction * jnp.sign(p0) * sqrt_esl * dt, -1.0, 1.0)
+    ride = kind == Kind.RIDE
+    p = jnp.where(ride, p0, jnp.clip(p_bang, -sqrt_esl, sqrt_esl))
+    v = jnp.where(ride, v_ride, v_bang)
+    early = t < t0[:, 0]
+    return jnp.where(early, 0.0, v), jnp.where(early, 0.0, p)
 
 
-def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs):
+CHUNK = 128  # extremals per step of `support_levels`
+
+
+def last_levels(pieces, t_levels):
+    """Index of the last level at which each extremal can still move a level set: the first
+    level at or after its end (its state stays there from then on, and the sets only grow);
+    len(t_levels) where it runs past the last level."""
+    return jnp.searchsorted(t_levels, pieces.t0[:, -1], side="left")
+
+
+def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, chunk=CHUNK):
     """h[j, k] = max over extremals and times <= t_j of dirs[k] . (v / scale_v, p / scale_p)
-    (the support function of the level set j's hull, cumulated: the sets grow)."""
+    (the support function of the level set j's hull, cumulated: the sets grow).
 
-    def level(h, t):
-        v, p = _states(pieces, direction, t, sqrt_esl, damping)
-        u, q = v / scale[0], p / scale[1]
-        dots = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
-        h = jnp.maximum(h, jnp.max(dots, axis=0))
+    The same maxima as over every extremal at every level, with the terms that cannot change
+    them left out: an extremal that has ended stays at its last state, which the level at or
+    after its end already holds (`last_levels`), and level 0 holds the origin, where every
+    extremal that has not started yet stands. So the extremals are ordered by their last level
+    and level j takes the prefix that is still live, `chunk` at a time. (Backward in time most
+    extremals leave the slab within a few half periods: B costs a fraction of R.)"""
+    n = pieces.t0.shape[0]
+    last = last_levels(pieces, t_levels)
+    order = jnp.argsort(-last, stable=True)
+    n_pad = -(-n // chunk) * chunk
+    # padding repeats the first extremal: its states are in the sets anyway
+    order = jnp.concatenate([order, jnp.full(n_pad - n, order[0])])
+    ranked = jax.tree.map(lambda x: x[order], pieces)
+    live = jnp.sum(last[None, :] >= jnp.arange(t_levels.shape[0])[:, None], axis=1)
+    live = live.at[0].set(n)
+
+    def level(h, tj_live):
+        t, n_live = tj_live
+
+        def block(i, hj):
+            part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), ranked)
+            v, p = _states(part, direction, t, sqrt_esl, damping)
+            u, q = v / scale[0], p / scale[1]
+            dots = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
+            return jnp.maximum(hj, jnp.max(dots, axis=0))
+
+        n_blocks = (n_live + chunk - 1) // chunk
+        h = jax.lax.fori_loop(0, n_blocks, block, h)
         return h, h
 
-    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), t_levels)[1]
+    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), (t_levels, live))[1]
 
 
 # --- step 3: raster ---------------------------------------------------------------------------

@@ -237,21 +237,8 @@ def _piece(w: _Walker) -> Pieces:
     return Pieces(w.t, w.v, w.p, w.s, w.kind)
 
 
-def rollout_pieces(
-    seq: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_PIECES, start=None
-) -> Pieces:
-    """Exact pieces of one rollout from the origin up to `horizon` (n_pieces + 1 pieces).
-
-    Each step is one event window: up to the next switch, segment end, extremum of p, horizon
-    or contact with |p| = A (boundary arcs: Sec. III-A-3 for R, III-B-3 for B). A rollout that
-    needs more windows than n_pieces ends early (END), which only loses coverage.
-
-    start = (t, v, p) on the limit |p| = A with |v| <= 1 instead starts the rollout at time t
-    with a ride there (segment 0: the fraction seq.ride[0] of the admissible ride, then
-    segment 1 as usual; s0 is the input that leaves the limit after it is kept or flipped as
-    after a contact, i.e. pass the opposite of the leaving input). Used for rides that start
-    at a corner |v| = 1 reached tangentially (`reachset.extremals`).
-    """
+def _start_walker(seq: Sequence, sqrt_esl, start=None) -> _Walker:
+    """The walker of `rollout_pieces` before its first window."""
     zero = jnp.zeros_like(jnp.asarray(sqrt_esl, float))
     w0 = _Walker(
         t=zero,
@@ -274,16 +261,72 @@ def rollout_pieces(
             kind=jnp.where(jnp.isfinite(t_s), Kind.RIDE, Kind.END),
             ride_left=seq.ride[0] * jnp.maximum(max_ride, 0.0),
         )
+    return w0
+
+
+def _window(w: _Walker, seq: Sequence, sqrt_esl, damping, horizon) -> _Walker:
+    """One event window of `rollout_pieces` (an ended walker stays as it is)."""
+    bang = _bang_step(w, seq, sqrt_esl, damping, horizon)
+    ride = _ride_step(w, seq, sqrt_esl, horizon)
+    return _select(w.kind == Kind.BANG, bang, _select(w.kind == Kind.RIDE, ride, w))
+
+
+def rollout_pieces(
+    seq: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_PIECES, start=None
+) -> Pieces:
+    """Exact pieces of one rollout from the origin up to `horizon` (n_pieces + 1 pieces).
+
+    Each step is one event window: up to the next switch, segment end, extremum of p, horizon
+    or contact with |p| = A (boundary arcs: Sec. III-A-3 for R, III-B-3 for B). A rollout that
+    needs more windows than n_pieces ends early (END), which only loses coverage.
+
+    start = (t, v, p) on the limit |p| = A with |v| <= 1 instead starts the rollout at time t
+    with a ride there (segment 0: the fraction seq.ride[0] of the admissible ride, then
+    segment 1 as usual; s0 is the input that leaves the limit after it is kept or flipped as
+    after a contact, i.e. pass the opposite of the leaving input). Used for rides that start
+    at a corner |v| = 1 reached tangentially (`reachset.extremals`).
+    """
+    w0 = _start_walker(seq, sqrt_esl, start)
 
     def step(w, _):
-        bang = _bang_step(w, seq, sqrt_esl, damping, horizon)
-        ride = _ride_step(w, seq, sqrt_esl, horizon)
-        nxt = _select(w.kind == Kind.BANG, bang, _select(w.kind == Kind.RIDE, ride, w))
-        return nxt, _piece(w)
+        return _window(w, seq, sqrt_esl, damping, horizon), _piece(w)
 
     w, pieces = jax.lax.scan(step, w0, None, length=n_pieces)
     last = _piece(w._replace(kind=jnp.asarray(Kind.END)))
     return jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]), pieces, last)
+
+
+def rollout_pieces_batch(
+    seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_PIECES, start=None
+) -> Pieces:
+    """`rollout_pieces` of a batch of sequences (leading axis; start: (t, v, p), one value per
+    sequence), with the same pieces, stopping as soon as every rollout has ended.
+
+    The windows after a rollout's end repeat its last piece (an ended walker does not move), so
+    the pieces are those of the full `n_pieces` windows; only windows in which some rollout is
+    still going are computed (most extremals end after a fraction of the static bound)."""
+    if start is None:
+        w0 = jax.vmap(lambda q: _start_walker(q, sqrt_esl))(seqs)
+    else:
+        w0 = jax.vmap(lambda q, t, v, p: _start_walker(q, sqrt_esl, (t, v, p)))(seqs, *start)
+    window = jax.vmap(lambda w, q: _window(w, q, sqrt_esl, damping, horizon))
+    buf = jax.tree.map(lambda x: jnp.zeros((n_pieces,) + x.shape, x.dtype), _piece(w0))
+
+    def live(state):
+        i, w, _ = state
+        return (i < n_pieces) & jnp.any(w.kind != Kind.END)
+
+    def step(state):
+        i, w, buf = state
+        buf = jax.tree.map(lambda b, x: b.at[i].set(x), buf, _piece(w))
+        return i + 1, window(w, seqs), buf
+
+    i, w, buf = jax.lax.while_loop(live, step, (jnp.asarray(0), w0, buf))
+    rest = jnp.arange(n_pieces)[:, None] >= i
+    final = _piece(w)
+    pieces = jax.tree.map(lambda b, x: jnp.where(rest, x[None], b), buf, final)
+    last = _piece(w._replace(kind=jnp.full_like(w.kind, Kind.END)))
+    return jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]).T, pieces, last)
 
 
 # --- phase 2: pieces -> states at sample times ------------------------------------------------

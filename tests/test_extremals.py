@@ -319,3 +319,92 @@ def test_far_corner_time_is_the_solvers(which):
     t_ex = _solver_times(which, np.array([[v_far, p_far * (1 - 1e-9)]]), a, d)[0]
     print(f"({a}, {d}) {which}: far corner ({v_far}, {p_far}) t {t_far:.5f} solver {t_ex:.5f}")
     assert t_ex * (1 - 1e-6) <= t_far <= 1.05 * t_ex
+
+
+# --- the fast paths against the plain ones they replace (small sizes: a few seconds) ----------
+
+SMALL = (64, 8, 4)  # (n_bang, n_first, n_ride)
+
+
+@pytest.fixture(scope="module")
+def small_pieces():
+    """Pieces of every family of the small sizes, forward and backward, at a joint where
+    rides, corners and early ends all occur (r2-b2)."""
+    a, d = JOINTS["r2-b2"]
+    hz = float(default_horizon(a, d))
+    fn = jax.jit(lambda a, d, hz, m: ex.extremal_pieces(a, d, m, hz, SMALL, 32), static_argnums=3)
+    return {m: jax.device_get(fn(a, d, hz, m)) for m in (1.0, -1.0)}
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_batched_pieces_equal_the_full_scan(direction):
+    """`rollout_pieces_batch` (stops when every rollout has ended) gives the pieces of
+    `rollout_pieces` (all n_pieces windows), bit for bit, from the origin and from a start."""
+    from reachset.rollouts import rollout_pieces, rollout_pieces_batch
+
+    a, d = JOINTS["r2-b2"]
+    hz = float(default_horizon(a, d))
+    seqs = ex.ride_sequences(jnp.linspace(0.1, 3.0, 8).reshape(2, 4), d, direction, 3)
+    n = seqs.s0.shape[0]
+    start = (jnp.linspace(0.5, 2.0, n), jnp.linspace(-1.0, 1.0, n), jnp.full(n, -a))
+    for st in (None, start):
+        full = jax.jit(
+            jax.vmap(lambda q, *x: rollout_pieces(q, a, d, hz, 32, x if x else None))
+        )(seqs, *(st or ()))
+        fast = jax.jit(lambda q, *x: rollout_pieces_batch(q, a, d, hz, 32, x if x else None))(
+            seqs, *(st or ())
+        )
+        for x, y in zip(full, fast, strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert np.any(np.asarray(fast.kind) == 1)  # some rollouts ride the limit
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_states_equal_state_at(small_pieces, direction):
+    """The masked closed form of `_states` against `rollouts.state_at` (a gather) at times
+    before, during and after the rollouts, incl. exactly at piece starts."""
+    from reachset.rollouts import state_at
+
+    a, d = JOINTS["r2-b2"]
+    pieces = small_pieces[direction]
+    t0 = np.asarray(pieces.t0)
+    times = np.concatenate([[0.0, 0.3, 2.0, 7.5, 1e3], t0[::97, 3], t0[::101, 0]])
+    for t in times:
+        v, p = ex._states(pieces, direction, t, a, d)
+
+        def one(pc, t=t):
+            st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
+            early = t < pc.t0[0]
+            return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
+
+        v_ref, p_ref = jax.vmap(one)(pieces)
+        np.testing.assert_allclose(np.asarray(v), np.asarray(v_ref), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(np.asarray(p), np.asarray(p_ref), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_support_levels_equal_brute_force(small_pieces, direction):
+    """The live-prefix support of `support_levels` against numpy's max over every extremal
+    at every level (states from `rollouts.state_at`), cumulated over the levels."""
+    from reachset.rollouts import state_at
+
+    a, d = JOINTS["r2-b2"]
+    pieces = small_pieces[direction]
+    scale = np.asarray(default_extent(a, d))
+    t_levels = jnp.linspace(0.0, float(np.max(pieces.t0[:, -1])) * 1.1, 24)
+    dirs = ex.directions(64)
+    h = np.asarray(ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16))
+    assert np.any(ex.last_levels(pieces, t_levels) < len(t_levels) // 2)  # some end early
+
+    def one(pc, t):
+        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
+        early = t < pc.t0[0]
+        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
+
+    ref, acc = [], np.full(64, -np.inf)
+    for t in np.asarray(t_levels):
+        v, p = (np.asarray(x) for x in jax.vmap(lambda pc, t=t: one(pc, t))(pieces))
+        pts = np.stack([v / scale[0], p / scale[1]], axis=1)
+        acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
+        ref.append(acc)
+    np.testing.assert_allclose(h, np.array(ref), rtol=0, atol=1e-13)
