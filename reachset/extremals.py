@@ -48,13 +48,13 @@ import jax.numpy as jnp
 from reachset import _programs
 from reachset.flow import first_zero, flow, oscillator
 from reachset.rollouts import (
-    Kind,
     RolloutRaster,
     Sequence,
     default_extent,
     default_horizon,
     half_period,
     rollout_pieces_batch,
+    state_at,
 )
 
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
@@ -379,31 +379,19 @@ def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
 
 
 def _states(pieces, direction, t, sqrt_esl, damping):
-    """(v, p) of every extremal at time t (its last state if it ended before t; the origin
-    before it starts: the corner rides start at t_c > 0). The closed form of
-    `rollouts.state_at`, with the piece picked by a mask instead of a gather (which XLA's CPU
-    backend does element by element: it was most of the cost)."""
-    t0 = pieces.t0
-    tc = jnp.clip(t, t0[:, :1], t0[:, -1:])
-    # the piece of tc: the last one that starts at or before it (t0 is non-decreasing)
-    started = t0 <= tc
-    pick = started & jnp.concatenate([~started[:, 1:], jnp.ones_like(started[:, :1])], axis=1)
+    """(v, p) of every extremal at time t (its last state if it ended before t)."""
 
-    def at(x):
-        return jnp.sum(jnp.where(pick, x, jnp.zeros_like(x)), axis=1)
+    def one(pc):
+        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, sqrt_esl, damping)
+        # before a rollout starts (the corner rides start at t_c > 0): the origin
+        early = t < pc.t0[0]
+        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
 
-    t_k, v0, p0, s, kind = (at(x) for x in pieces)
-    dt = tc[:, 0] - t_k
-    v_bang, p_bang = flow(v0, p0, s, direction * dt, damping)
-    v_ride = jnp.clip(v0 + direction * jnp.sign(p0) * sqrt_esl * dt, -1.0, 1.0)
-    ride = kind == Kind.RIDE
-    p = jnp.where(ride, p0, jnp.clip(p_bang, -sqrt_esl, sqrt_esl))
-    v = jnp.where(ride, v_ride, v_bang)
-    early = t < t0[:, 0]
-    return jnp.where(early, 0.0, v), jnp.where(early, 0.0, p)
+    return jax.vmap(one)(pieces)
 
 
-CHUNK = 128  # extremals per step of `support_levels`
+CHUNK = 512  # extremals per step of `support_levels`
+N_TEST = 16  # vertices of the polygon inscribed in the previous level set (`support_levels`)
 
 
 def last_levels(pieces, t_levels):
@@ -413,16 +401,38 @@ def last_levels(pieces, t_levels):
     return jnp.searchsorted(t_levels, pieces.t0[:, -1], side="left")
 
 
-def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, chunk=CHUNK):
+def _inscribed(h, dirs, n_test: int):
+    """(vertices, edges, real, usable) of a polygon inside the K-gon of h (scaled
+    coordinates, O(1)): every (K / n_test)-th vertex of the K-gon (convex, CCW), shrunk
+    towards their mean by 1e-6, so that neither rounding nor the edges left out of the test
+    (real False: shorter than 1e-9, the K-gon's vertices coincide there up to rounding) can
+    put a point of the K-gon's boundary inside it. usable is False where the polygon has no
+    area (level 0: a single point)."""
+    verts = kgon(h, dirs)[:: dirs.shape[0] // n_test]
+    centre = jnp.mean(verts, axis=0, keepdims=True)
+    verts = centre + (1.0 - 1e-6) * (verts - centre)
+    edges = jnp.roll(verts, -1, axis=0) - verts
+    area = 0.5 * jnp.sum(verts[:, 0] * edges[:, 1] - verts[:, 1] * edges[:, 0])
+    real = jnp.sum(edges * edges, axis=1) > 1e-18
+    return verts, edges, real, area > 1e-6
+
+
+def support_levels(
+    pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, chunk=CHUNK, n_test=N_TEST
+):
     """h[j, k] = max over extremals and times <= t_j of dirs[k] . (v / scale_v, p / scale_p)
     (the support function of the level set j's hull, cumulated: the sets grow).
 
-    The same maxima as over every extremal at every level, with the terms that cannot change
-    them left out: an extremal that has ended stays at its last state, which the level at or
-    after its end already holds (`last_levels`), and level 0 holds the origin, where every
-    extremal that has not started yet stands. So the extremals are ordered by their last level
-    and level j takes the prefix that is still live, `chunk` at a time. (Backward in time most
-    extremals leave the slab within a few half periods: B costs a fraction of R.)"""
+    The same maxima as over every extremal at every level (a max is exact in any order),
+    with the terms that cannot change them left out:
+    * an extremal that has ended stays at its last state, which the level at or after its end
+      already holds (`last_levels`), and level 0 holds the origin, where every extremal that
+      has not started yet stands: so the extremals are ordered by their last level and level
+      j takes the prefix that is still live, `chunk` at a time (backward in time most
+      extremals leave the slab within a few half periods: B costs a fraction of R);
+    * a chunk whose states all lie strictly inside a polygon inscribed in the previous level's
+      K-gon (`_inscribed`) has c . x < h_{j-1}(c) for every direction c: its K dot products
+      are skipped (n_test cross products per state instead)."""
     n = pieces.t0.shape[0]
     last = last_levels(pieces, t_levels)
     order = jnp.argsort(-last, stable=True)
@@ -435,16 +445,24 @@ def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, 
 
     def level(h, tj_live):
         t, n_live = tj_live
+        verts, edges, real, usable = _inscribed(h, dirs, n_test)
 
         def block(i, hj):
             part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), ranked)
             v, p = _states(part, direction, t, sqrt_esl, damping)
             u, q = v / scale[0], p / scale[1]
-            dots = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
-            return jnp.maximum(hj, jnp.max(dots, axis=0))
+            cross = edges[None, :, 0] * (q[:, None] - verts[None, :, 1]) - edges[None, :, 1] * (
+                u[:, None] - verts[None, :, 0]
+            )
+            inside = usable & jnp.all((cross > 0.0) | ~real[None, :])
 
-        n_blocks = (n_live + chunk - 1) // chunk
-        h = jax.lax.fori_loop(0, n_blocks, block, h)
+            def dots(hj):
+                d = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
+                return jnp.maximum(hj, jnp.max(d, axis=0))
+
+            return jax.lax.cond(inside, lambda hj: hj, dots, hj)
+
+        h = jax.lax.fori_loop(0, (n_live + chunk - 1) // chunk, block, h)
         return h, h
 
     return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), (t_levels, live))[1]
@@ -537,24 +555,32 @@ def time_field(h, dirs, t_levels, u_centres, q_centres):
     return jnp.minimum(rows, cols)
 
 
-def _extremal_raster(
-    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces
-):
-    a = jnp.asarray(sqrt_esl, float)
-    d = jnp.asarray(damping, float)
+def _grid(half_width, n_cells):
+    """Cell edges (v, p) and cell centres in coordinates scaled by the half-widths."""
     lo, width = -half_width, 2.0 * half_width / jnp.array(n_cells, float)
     edges = [lo[i] + width[i] * jnp.arange(n_cells[i] + 1) for i in range(2)]
     centres = [0.5 * (e[1:] + e[:-1]) / half_width[i] for i, e in enumerate(edges)]
+    return edges, centres
+
+
+def _direction_field(
+    sqrt_esl, damping, horizon, half_width, direction, n_cells, n_levels, n_dirs, sizes, n_pieces
+):
+    """Minimum-time field of R (direction +1) or B (-1) on the cell centres (inf outside)."""
+    a = jnp.asarray(sqrt_esl, float)
+    d = jnp.asarray(damping, float)
+    _, centres = _grid(half_width, n_cells)
     dirs = directions(n_dirs)
-    fields = []
-    for direction in (1.0, -1.0):
-        pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
-        # levels up to the last end of an extremal: nothing grows after it (backward at high
-        # damping every extremal leaves the slab within a few half periods)
-        t_levels = jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
-        h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
-        fields.append(time_field(h, dirs, t_levels, *centres))
-    reach, brake = fields
+    pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
+    # levels up to the last end of an extremal: nothing grows after it (backward at high
+    # damping every extremal leaves the slab within a few half periods)
+    t_levels = jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
+    h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
+    return time_field(h, dirs, t_levels, *centres)
+
+
+def _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells) -> RolloutRaster:
+    edges, _ = _grid(half_width, n_cells)
     return RolloutRaster(
         edges[0],
         edges[1],
@@ -562,15 +588,27 @@ def _extremal_raster(
         jnp.isfinite(brake),
         jnp.where(jnp.isfinite(reach), reach, jnp.nan),
         jnp.where(jnp.isfinite(brake), brake, jnp.nan),
-        a,
-        d,
+        jnp.asarray(sqrt_esl, float),
+        jnp.asarray(damping, float),
         horizon,
     )
+
+
+def _extremal_raster(
+    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces
+):
+    sizes_ = (n_cells, n_levels, n_dirs, sizes, n_pieces)
+    reach, brake = (
+        _direction_field(sqrt_esl, damping, horizon, half_width, m, *sizes_) for m in (1.0, -1.0)
+    )
+    return _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells)
 
 
 _STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces")
 # traced once per machine: the program is kept on disk (reachset._programs)
 _extremal_raster_jit = _programs.jit(_extremal_raster, static_argnames=_STATIC)
+_direction_field_jit = _programs.jit(_direction_field, static_argnames=("direction", *_STATIC))
+_assemble_jit = _programs.jit(_assemble, static_argnames=("n_cells",))
 
 
 def extremal_raster_fn(
@@ -581,7 +619,7 @@ def extremal_raster_fn(
     n_pieces: int = 64,
 ):
     """The pure raster function of traced (sqrt_esl, damping, horizon, half_width) for fixed
-    sizes, to jit or lower (benchmarks; `extremal_raster` picks n_pieces and calls it)."""
+    sizes, to jit or lower (benchmarks, tests; one program, R then B on one device)."""
     return functools.partial(
         _extremal_raster,
         n_cells=tuple(n_cells),
@@ -590,6 +628,18 @@ def extremal_raster_fn(
         sizes=tuple(sizes),
         n_pieces=n_pieces,
     )
+
+
+def _on_two_devices(a, d, horizon, half_width, sizes: dict) -> RolloutRaster:
+    """R on the first device and B on the second at the same time (XLA runs one program on
+    one CPU thread), then the raster on the first."""
+    devices = jax.local_devices()[:2]
+    fields = []
+    for direction, device in zip((1.0, -1.0), devices, strict=True):
+        args = [jax.device_put(jnp.asarray(x, float), device) for x in (a, d, horizon, half_width)]
+        fields.append(_direction_field_jit(*args, direction=direction, **sizes))
+    reach, brake = (jax.device_put(x, devices[0]) for x in fields)
+    return _assemble_jit(a, d, horizon, half_width, reach, brake, n_cells=sizes["n_cells"])
 
 
 def extremal_raster(
@@ -622,17 +672,16 @@ def extremal_raster(
     horizon = float(default_horizon(a, d)) if horizon is None else float(horizon)
     half_width = default_extent(a, d) if extent is None else jnp.asarray(extent, float)
     n_pieces = pieces_needed(a, d, horizon) if n_pieces is None else n_pieces
-    return _extremal_raster_jit(
-        a,
-        d,
-        horizon,
-        half_width,
+    static = dict(
         n_cells=tuple(n_cells),
         n_levels=n_levels,
         n_dirs=n_dirs,
         sizes=tuple(sizes),
         n_pieces=n_pieces,
     )
+    if len(jax.local_devices()) >= 2:
+        return _on_two_devices(a, d, horizon, half_width, static)
+    return _extremal_raster_jit(a, d, horizon, half_width, **static)
 
 
 __all__ = [

@@ -333,10 +333,13 @@ def small_pieces():
     a, d = JOINTS["r2-b2"]
     hz = float(default_horizon(a, d))
     fn = jax.jit(lambda a, d, hz, m: ex.extremal_pieces(a, d, m, hz, SMALL, 32), static_argnums=3)
-    return {m: jax.device_get(fn(a, d, hz, m)) for m in (1.0, -1.0)}
+    return Lazy(lambda m: jax.device_get(fn(a, d, hz, m)))
 
 
-@pytest.mark.parametrize("direction", [1.0, -1.0])
+DIRECTIONS = tiered([1.0, -1.0], [-1.0])  # default: B (rides, corners and early ends)
+
+
+@pytest.mark.parametrize("direction", DIRECTIONS)
 def test_batched_pieces_equal_the_full_scan(direction):
     """`rollout_pieces_batch` (stops when every rollout has ended) gives the pieces of
     `rollout_pieces` (all n_pieces windows), bit for bit, from the origin and from a start."""
@@ -359,33 +362,11 @@ def test_batched_pieces_equal_the_full_scan(direction):
         assert np.any(np.asarray(fast.kind) == 1)  # some rollouts ride the limit
 
 
-@pytest.mark.parametrize("direction", [1.0, -1.0])
-def test_states_equal_state_at(small_pieces, direction):
-    """The masked closed form of `_states` against `rollouts.state_at` (a gather) at times
-    before, during and after the rollouts, incl. exactly at piece starts."""
-    from reachset.rollouts import state_at
-
-    a, d = JOINTS["r2-b2"]
-    pieces = small_pieces[direction]
-    t0 = np.asarray(pieces.t0)
-    times = np.concatenate([[0.0, 0.3, 2.0, 7.5, 1e3], t0[::97, 3], t0[::101, 0]])
-    for t in times:
-        v, p = ex._states(pieces, direction, t, a, d)
-
-        def one(pc, t=t):
-            st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
-            early = t < pc.t0[0]
-            return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
-
-        v_ref, p_ref = jax.vmap(one)(pieces)
-        np.testing.assert_allclose(np.asarray(v), np.asarray(v_ref), rtol=0, atol=1e-14)
-        np.testing.assert_allclose(np.asarray(p), np.asarray(p_ref), rtol=0, atol=1e-14)
-
-
-@pytest.mark.parametrize("direction", [1.0, -1.0])
+@pytest.mark.parametrize("direction", DIRECTIONS)
 def test_support_levels_equal_brute_force(small_pieces, direction):
-    """The live-prefix support of `support_levels` against numpy's max over every extremal
-    at every level (states from `rollouts.state_at`), cumulated over the levels."""
+    """`support_levels` (live extremals only, chunks inside the previous level skipped)
+    against numpy's max over every extremal at every level (states from
+    `rollouts.state_at`), cumulated over the levels."""
     from reachset.rollouts import state_at
 
     a, d = JOINTS["r2-b2"]
@@ -401,9 +382,9 @@ def test_support_levels_equal_brute_force(small_pieces, direction):
         early = t < pc.t0[0]
         return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
 
+    states = jax.jit(jax.vmap(lambda t: jax.vmap(lambda pc: one(pc, t))(pieces)))(t_levels)
     ref, acc = [], np.full(64, -np.inf)
-    for t in np.asarray(t_levels):
-        v, p = (np.asarray(x) for x in jax.vmap(lambda pc, t=t: one(pc, t))(pieces))
+    for v, p in zip(*(np.asarray(x) for x in states), strict=True):
         pts = np.stack([v / scale[0], p / scale[1]], axis=1)
         acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
         ref.append(acc)
