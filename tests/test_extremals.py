@@ -351,9 +351,9 @@ def test_batched_pieces_equal_the_full_scan(direction):
     n = seqs.s0.shape[0]
     start = (jnp.linspace(0.5, 2.0, n), jnp.linspace(-1.0, 1.0, n), jnp.full(n, -a))
     for st in (None, start):
-        full = jax.jit(
-            jax.vmap(lambda q, *x: rollout_pieces(q, a, d, hz, 32, x if x else None))
-        )(seqs, *(st or ()))
+        full = jax.jit(jax.vmap(lambda q, *x: rollout_pieces(q, a, d, hz, 32, x if x else None)))(
+            seqs, *(st or ())
+        )
         fast = jax.jit(lambda q, *x: rollout_pieces_batch(q, a, d, hz, 32, x if x else None))(
             seqs, *(st or ())
         )

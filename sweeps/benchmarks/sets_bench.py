@@ -5,13 +5,14 @@ computing B on a grid (optional `bench` extra). Accuracy is the error of the max
 velocity against the exact value (rasters) and the IoU of B against the exact polygon."""
 
 import functools
+import statistics
 import time
 
 import jax.numpy as jnp
 import numpy as np
 
 from reachset import extremals
-from reachset.rollouts import default_extent, default_horizon, default_sizes, rollout_raster
+from reachset.rollouts import default_sizes, rollout_raster
 from reachset.sets import brakable_boundary, reachable_boundary
 from reachset.time_optimal import batched_brake, batched_reach
 from sweeps.benchmarks.timing import Row, compile_and_time
@@ -55,22 +56,36 @@ def _iou_b(raster, a, d):
     return (mask & inside).sum() / (mask | inside).sum()
 
 
-def _extremal_row(a, d, cells):
+def _extremal_row(a, d, cells, repeats: int = 3):
+    """`extremals.extremal_raster` as a user calls it: R and B as two programs on two CPU
+    devices at once where there are two (the `reachset` script exposes one per core), else
+    one program. Compile = first call minus the median of the next `repeats`."""
+    import jax
+
     a_f, d_f = float(a), float(d)
-    fn = extremals.extremal_raster_fn((cells, cells), n_pieces=extremals.pieces_needed(a_f, d_f))
-    args = (a, d, default_horizon(a, d), default_extent(a, d))
-    compile_s, run_s, raster = compile_and_time(fn, *args, repeats=3)
+    fn = functools.partial(extremals.extremal_raster, n_cells=(cells, cells))
+    t0 = time.perf_counter()
+    raster = jax.block_until_ready(fn(a_f, d_f))
+    first = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        raster = jax.block_until_ready(fn(a_f, d_f))
+        runs.append(time.perf_counter() - t0)
+    run_s = statistics.median(runs)
     exact = float(np.max(np.asarray(brakable_boundary(a, d))[:, 0]))
     cols = np.nonzero(np.asarray(raster.mask_brake).any(axis=1))[0]
     v_edges = np.asarray(raster.v_edges)
     v_max = v_edges[cols.max() + 1] if cols.size else np.nan
     n = extremals.n_extremals()
+    devices = min(2, jax.local_device_count())
     return (
         Row(
             "sets: B and R",
-            f"reachset extremal raster {cells}x{cells}, R and B + min-time, {2 * n} extremals",
+            f"reachset extremal raster {cells}x{cells}, R and B + min-time, {2 * n} extremals "
+            f"({devices} device{'s' if devices > 1 else ''})",
             1,
-            compile_s,
+            max(first - run_s, 0.0),
             run_s,
             f"max brakable v error {abs(v_max - exact) / exact:.2%}, "
             f"IoU(B) {_iou_b(raster, a_f, d_f):.4f}",
