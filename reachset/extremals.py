@@ -23,7 +23,8 @@ everywhere once every R_t is known. This module computes it in three steps:
    ended is its last state, which lies in every later R_t). The samples up to t_j lie in
    R_{t_j}, so their convex hull does too. The hull is kept as its support function on K
    directions, h_j(c) = max c . x, in coordinates scaled by the raster extent (cumulative
-   max over j, since R_t grows).
+   max over j, since R_t grows; `support_levels` leaves out the states that cannot change a
+   maximum: ended extremals, and chunks inside the previous level).
 3. **Raster.** A cell centre x lies in the level set j iff c . x <= h_j(c) for every c. Along
    a row of cells this is an interval whose ends move monotonically with j; the first level
    containing x, interpolated linearly between levels, is its time. The same along the
@@ -53,7 +54,7 @@ from reachset.rollouts import (
     default_extent,
     default_horizon,
     half_period,
-    rollout_pieces,
+    rollout_pieces_batch,
     state_at,
 )
 
@@ -337,13 +338,11 @@ def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) 
     out from start = (t, v, p) and its mirror (t, -v, -p); t, v, p are scalars or one value per
     sequence."""
     n = seqs.s0.shape[0]
-    t, v, p = (jnp.broadcast_to(x, (n,)) for x in start)
+    t, v, p = (jnp.broadcast_to(jnp.asarray(x, float), (n,)) for x in start)
     return [
-        jax.vmap(
-            lambda q, t, v, p, m=m: rollout_pieces(
-                q._replace(s0=m * q.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
-            )
-        )(seqs, t, v, p)
+        rollout_pieces_batch(
+            seqs._replace(s0=m * seqs.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
+        )
         for m in (1.0, -1.0)
     ]
 
@@ -377,7 +376,7 @@ def directions(n: int = N_DIRECTIONS):
 
 
 def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
-    return jax.vmap(lambda s: rollout_pieces(s, sqrt_esl, damping, horizon, n_pieces))(seqs)
+    return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces)
 
 
 def _states(pieces, direction, t, sqrt_esl, damping):
@@ -392,18 +391,82 @@ def _states(pieces, direction, t, sqrt_esl, damping):
     return jax.vmap(one)(pieces)
 
 
-def support_levels(pieces, direction, sqrt_esl, damping, t_levels, scale, dirs):
-    """h[j, k] = max over extremals and times <= t_j of dirs[k] . (v / scale_v, p / scale_p)
-    (the support function of the level set j's hull, cumulated: the sets grow)."""
+CHUNK = 512  # extremals per step of `support_levels`
+N_TEST = 16  # vertices of the polygon inscribed in the previous level set (`support_levels`)
 
-    def level(h, t):
-        v, p = _states(pieces, direction, t, sqrt_esl, damping)
-        u, q = v / scale[0], p / scale[1]
-        dots = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
-        h = jnp.maximum(h, jnp.max(dots, axis=0))
+
+def last_levels(pieces, t_levels):
+    """Index of the last level at which each extremal can still move a level set: the first
+    level at or after its end (its state stays there from then on, and the sets only grow);
+    len(t_levels) where it runs past the last level."""
+    return jnp.searchsorted(t_levels, pieces.t0[:, -1], side="left")
+
+
+def _inscribed(h, dirs, n_test: int):
+    """(vertices, edges, real, usable) of a polygon inside the K-gon of h (scaled
+    coordinates, O(1)): every (K / n_test)-th vertex of the K-gon (convex, CCW), shrunk
+    towards their mean by 1e-6, so that neither rounding nor the edges left out of the test
+    (real False: shorter than 1e-9, the K-gon's vertices coincide there up to rounding) can
+    put a point of the K-gon's boundary inside it. usable is False where the polygon has no
+    area (level 0: a single point)."""
+    verts = kgon(h, dirs)[:: dirs.shape[0] // n_test]
+    centre = jnp.mean(verts, axis=0, keepdims=True)
+    verts = centre + (1.0 - 1e-6) * (verts - centre)
+    edges = jnp.roll(verts, -1, axis=0) - verts
+    area = 0.5 * jnp.sum(verts[:, 0] * edges[:, 1] - verts[:, 1] * edges[:, 0])
+    real = jnp.sum(edges * edges, axis=1) > 1e-18
+    return verts, edges, real, area > 1e-6
+
+
+def support_levels(
+    pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, chunk=CHUNK, n_test=N_TEST
+):
+    """h[j, k] = max over extremals and times <= t_j of dirs[k] . (v / scale_v, p / scale_p)
+    (the support function of the level set j's hull, cumulated: the sets grow).
+
+    The same maxima as over every extremal at every level (a max is exact in any order),
+    with the terms that cannot change them left out:
+    * an extremal that has ended stays at its last state, which the level at or after its end
+      already holds (`last_levels`), and level 0 holds the origin, where every extremal that
+      has not started yet stands: so the extremals are ordered by their last level and level
+      j takes the prefix that is still live, `chunk` at a time (backward in time most
+      extremals leave the slab within a few half periods: B costs a fraction of R);
+    * a chunk whose states all lie strictly inside a polygon inscribed in the previous level's
+      K-gon (`_inscribed`) has c . x < h_{j-1}(c) for every direction c: its K dot products
+      are skipped (n_test cross products per state instead)."""
+    n = pieces.t0.shape[0]
+    last = last_levels(pieces, t_levels)
+    order = jnp.argsort(-last, stable=True)
+    n_pad = -(-n // chunk) * chunk
+    # padding repeats the first extremal: its states are in the sets anyway
+    order = jnp.concatenate([order, jnp.full(n_pad - n, order[0])])
+    ranked = jax.tree.map(lambda x: x[order], pieces)
+    live = jnp.sum(last[None, :] >= jnp.arange(t_levels.shape[0])[:, None], axis=1)
+    live = live.at[0].set(n)
+
+    def level(h, tj_live):
+        t, n_live = tj_live
+        verts, edges, real, usable = _inscribed(h, dirs, n_test)
+
+        def block(i, hj):
+            part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), ranked)
+            v, p = _states(part, direction, t, sqrt_esl, damping)
+            u, q = v / scale[0], p / scale[1]
+            cross = edges[None, :, 0] * (q[:, None] - verts[None, :, 1]) - edges[None, :, 1] * (
+                u[:, None] - verts[None, :, 0]
+            )
+            inside = usable & jnp.all((cross > 0.0) | ~real[None, :])
+
+            def dots(hj):
+                d = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
+                return jnp.maximum(hj, jnp.max(d, axis=0))
+
+            return jax.lax.cond(inside, lambda hj: hj, dots, hj)
+
+        h = jax.lax.fori_loop(0, (n_live + chunk - 1) // chunk, block, h)
         return h, h
 
-    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), t_levels)[1]
+    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), (t_levels, live))[1]
 
 
 # --- step 3: raster ---------------------------------------------------------------------------
@@ -493,24 +556,32 @@ def time_field(h, dirs, t_levels, u_centres, q_centres):
     return jnp.minimum(rows, cols)
 
 
-def _extremal_raster(
-    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces
-):
-    a = jnp.asarray(sqrt_esl, float)
-    d = jnp.asarray(damping, float)
+def _grid(half_width, n_cells):
+    """Cell edges (v, p) and cell centres in coordinates scaled by the half-widths."""
     lo, width = -half_width, 2.0 * half_width / jnp.array(n_cells, float)
     edges = [lo[i] + width[i] * jnp.arange(n_cells[i] + 1) for i in range(2)]
     centres = [0.5 * (e[1:] + e[:-1]) / half_width[i] for i, e in enumerate(edges)]
+    return edges, centres
+
+
+def _direction_field(
+    sqrt_esl, damping, horizon, half_width, direction, n_cells, n_levels, n_dirs, sizes, n_pieces
+):
+    """Minimum-time field of R (direction +1) or B (-1) on the cell centres (inf outside)."""
+    a = jnp.asarray(sqrt_esl, float)
+    d = jnp.asarray(damping, float)
+    _, centres = _grid(half_width, n_cells)
     dirs = directions(n_dirs)
-    fields = []
-    for direction in (1.0, -1.0):
-        pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
-        # levels up to the last end of an extremal: nothing grows after it (backward at high
-        # damping every extremal leaves the slab within a few half periods)
-        t_levels = jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
-        h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
-        fields.append(time_field(h, dirs, t_levels, *centres))
-    reach, brake = fields
+    pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
+    # levels up to the last end of an extremal: nothing grows after it (backward at high
+    # damping every extremal leaves the slab within a few half periods)
+    t_levels = jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
+    h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
+    return time_field(h, dirs, t_levels, *centres)
+
+
+def _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells) -> RolloutRaster:
+    edges, _ = _grid(half_width, n_cells)
     return RolloutRaster(
         edges[0],
         edges[1],
@@ -518,15 +589,27 @@ def _extremal_raster(
         jnp.isfinite(brake),
         jnp.where(jnp.isfinite(reach), reach, jnp.nan),
         jnp.where(jnp.isfinite(brake), brake, jnp.nan),
-        a,
-        d,
+        jnp.asarray(sqrt_esl, float),
+        jnp.asarray(damping, float),
         horizon,
     )
+
+
+def _extremal_raster(
+    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces
+):
+    sizes_ = (n_cells, n_levels, n_dirs, sizes, n_pieces)
+    reach, brake = (
+        _direction_field(sqrt_esl, damping, horizon, half_width, m, *sizes_) for m in (1.0, -1.0)
+    )
+    return _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells)
 
 
 _STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces")
 # traced once per machine: the program is kept on disk (reachset._programs)
 _extremal_raster_jit = _programs.jit(_extremal_raster, static_argnames=_STATIC)
+_direction_field_jit = _programs.jit(_direction_field, static_argnames=("direction", *_STATIC))
+_assemble_jit = _programs.jit(_assemble, static_argnames=("n_cells",))
 
 
 def extremal_raster_fn(
@@ -537,7 +620,7 @@ def extremal_raster_fn(
     n_pieces: int = 64,
 ):
     """The pure raster function of traced (sqrt_esl, damping, horizon, half_width) for fixed
-    sizes, to jit or lower (benchmarks; `extremal_raster` picks n_pieces and calls it)."""
+    sizes, to jit or lower (benchmarks, tests; one program, R then B on one device)."""
     return functools.partial(
         _extremal_raster,
         n_cells=tuple(n_cells),
@@ -546,6 +629,18 @@ def extremal_raster_fn(
         sizes=tuple(sizes),
         n_pieces=n_pieces,
     )
+
+
+def _on_two_devices(a, d, horizon, half_width, sizes: dict) -> RolloutRaster:
+    """R on the first device and B on the second at the same time (XLA runs one program on
+    one CPU thread), then the raster on the first."""
+    devices = jax.local_devices()[:2]
+    fields = []
+    for direction, device in zip((1.0, -1.0), devices, strict=True):
+        args = [jax.device_put(jnp.asarray(x, float), device) for x in (a, d, horizon, half_width)]
+        fields.append(_direction_field_jit(*args, direction=direction, **sizes))
+    reach, brake = (jax.device_put(x, devices[0]) for x in fields)
+    return _assemble_jit(a, d, horizon, half_width, reach, brake, n_cells=sizes["n_cells"])
 
 
 def extremal_raster(
@@ -578,17 +673,16 @@ def extremal_raster(
     horizon = float(default_horizon(a, d)) if horizon is None else float(horizon)
     half_width = default_extent(a, d) if extent is None else jnp.asarray(extent, float)
     n_pieces = pieces_needed(a, d, horizon) if n_pieces is None else n_pieces
-    return _extremal_raster_jit(
-        a,
-        d,
-        horizon,
-        half_width,
+    static = dict(
         n_cells=tuple(n_cells),
         n_levels=n_levels,
         n_dirs=n_dirs,
         sizes=tuple(sizes),
         n_pieces=n_pieces,
     )
+    if len(jax.local_devices()) >= 2:
+        return _on_two_devices(a, d, horizon, half_width, static)
+    return _extremal_raster_jit(a, d, horizon, half_width, **static)
 
 
 __all__ = [
