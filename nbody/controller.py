@@ -52,11 +52,13 @@ Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at e
 command ever exceeds the limit, whatever the feedback returns (``Command.ratio``).
 """
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 from nbody import bounds as _bounds
 from nbody.damping import damping_injection
@@ -67,6 +69,8 @@ from nbody.decouple import (
     modal_frequencies,
     modal_inverse,
 )
+from reachset.feedback import brake_feedback
+from reachset.switching import brake_sign, law_constants
 
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
@@ -160,11 +164,23 @@ def deadbeat_closed_form(v, p, h, discretization="euler"):
     return s0, s1
 
 
+def _sampled_law(feedback, damping, fast):
+    """The law the sampled-data layer evaluates: on the fast step, the injected
+    ``reachset.feedback.brake_feedback`` is replaced by its cheaper twin
+    ``reachset.switching.brake_sign`` (the same law, equal up to rounding: tests), with the
+    damping's constants computed once per mode; any other injected law is used as given."""
+    if not (fast and feedback is brake_feedback):
+        return feedback
+    law = law_constants(damping)
+    return lambda v, p, _sqrt_esl, _damping: brake_sign(v, p, law)
+
+
 def _mode_inputs(feedback, v, p, damping, h, sampled, discretization, fast=False):
     if not sampled:
         return feedback(v, p, jnp.inf, damping)
     steps = _FAST_LOOKAHEAD_STEPS if fast else _LOOKAHEAD_STEPS
-    s = _sampled(feedback, v, p, damping, h, discretization, steps)
+    law = _sampled_law(feedback, damping, fast)
+    s = _sampled(law, v, p, damping, h, discretization, steps)
     solve = deadbeat_closed_form if fast else deadbeat
     s0, s1 = solve(v, p, h, discretization)
     capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
@@ -316,9 +332,40 @@ def _damping_injection(st: Step):  # classical baseline: no feedback law, no mod
     return damping_injection(st.M, st.phi, st.stiffness, st.u_max, st.dt, st.damping_gain), st.state
 
 
+@functools.cache
+def _mode_law(feedback, sampled, discretization, fast):
+    """The per-mode inputs s (n,) of (v, p, damping, h) (n,) each, for the static settings.
+
+    Batched (the engines vmap the controller over runs), the modes of every run are flattened
+    into one axis first (``jax.custom_batching.custom_vmap``): the layer is elementwise, and
+    XLA's CPU loops over a (batch, n) array with n = 7 in the minor axis run it about 2.4 times
+    slower than over one (batch * n,) axis (measured, docs/nbody.md). Same values either way.
+    """
+
+    def plain(v, p, damping, h):
+        return jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None, None))(
+            feedback, v, p, damping, h, sampled, discretization, fast
+        )
+
+    @custom_vmap
+    def modes(v, p, damping, h):
+        return plain(v, p, damping, h)
+
+    @modes.def_vmap
+    def _flattened(axis_size, in_batched, *args):
+        args = [
+            x if batched else jnp.broadcast_to(x, (axis_size, *x.shape))
+            for x, batched in zip(args, in_batched, strict=True)
+        ]
+        shape = args[0].shape
+        return modes(*(x.reshape(-1) for x in args)).reshape(shape), True
+
+    return modes
+
+
 def _modes(st: Step, v, p, damping, h):
-    modes = jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None, None))
-    return modes(st.feedback, v, p, damping, h, st.sampled, st.discretization, st.fast)
+    law = _mode_law(st.feedback, st.sampled, st.discretization, st.fast)
+    return law(v, p, damping, h)
 
 
 def _per_joint(st: Step):

@@ -113,3 +113,122 @@ def brake_switch_sign(v, p, damping):
     y = v - 2.0 * damping * p
     on_curve_sign = jnp.sign(y)
     return jnp.where(m > 0, -1.0, jnp.where(m < 0, 1.0, on_curve_sign))
+
+
+# --- the same law, cheaper, for loops that evaluate it many times per state -------------------
+#
+# The sampled-data layer of the n-DOF controller (nbody.controller) evaluates the law 15 times
+# per mode and control step (its 12-step bisection). There, `locate` costs mostly its float64
+# atan2, which XLA's CPU backend leaves to scalar libm (~75 ns an element, against ~5 ns for a
+# multiply-add or exp). `brake_sign` is `reachset.feedback.brake_feedback` without a deflection
+# limit (band 0), written for that loop: the damping-only quantities are computed once per mode
+# (`law_constants`), only the sign of the margin is formed, and the spiral angle comes from
+# `atan2_upper`, a polynomial atan2 (max error ~1e-15 rad, tests). Every other operation is
+# `locate`'s own, in the same order, so the two laws differ only where the margin to S_b is at
+# rounding level (|margin| ~ 1e-15; tests compare them on random and on-curve states).
+
+_TAN_PI_8 = 2.0**0.5 - 1.0  # atan reduction: t > tan(pi/8) -> (t - 1) / (t + 1), + pi/4
+
+
+def _atan_series():
+    """Power coefficients c_i of atan(x) / x = sum_i c_i x^(2i) on |x| <= tan(pi/8): numpy's
+    Chebyshev interpolant of degree 10 in u = x^2 (error ~1e-16, tests), in the power basis."""
+    import numpy as np
+    from numpy.polynomial import chebyshev, polynomial
+
+    top = _TAN_PI_8**2
+
+    def ratio(u):
+        x = np.sqrt(u)
+        return np.where(u > 0, np.arctan(x) / np.where(u > 0, x, 1.0), 1.0)
+
+    cheb = chebyshev.Chebyshev.interpolate(ratio, 10, domain=[0.0, top])
+    return tuple(
+        float(c)
+        for c in cheb.convert(kind=polynomial.Polynomial, domain=[0.0, top], window=[0.0, top]).coef
+    )
+
+
+_ATAN_COEFFICIENTS = _atan_series()
+
+
+def atan2_upper(a, b):
+    """atan2(a, b) in [0, pi] for a >= 0 (the upper half plane), from a polynomial: octant
+    reduction to t = min / max in [0, 1], then t > tan(pi/8) -> (t - 1) / (t + 1), and the odd
+    series of `_atan_series`. atan2(0, 0) = 0, atan2(0, b < 0) = pi. Max error against
+    numpy.arctan2 ~1e-15 rad (tests); about a third of XLA's float64 atan2 on CPU."""
+    ab = jnp.abs(b)
+    steep = a > ab
+    num, den = jnp.where(steep, ab, a), jnp.where(steep, a, ab)
+    t = num / jnp.where(den > 0, den, 1.0)
+    reduced = t > _TAN_PI_8
+    x = jnp.where(reduced, (t - 1.0) / (t + 1.0), t)
+    u = x * x
+    series = _ATAN_COEFFICIENTS[-1]
+    for c in _ATAN_COEFFICIENTS[-2::-1]:
+        series = series * u + c
+    angle = x * series + jnp.where(reduced, 0.25 * jnp.pi, 0.0)
+    angle = jnp.where(steep, 0.5 * jnp.pi - angle, angle)
+    return jnp.where(b < 0, jnp.pi - angle, angle)
+
+
+class LawConstants(NamedTuple):
+    """The damping-only quantities of `locate` for one damping ratio D (``law_constants``)."""
+
+    damping: jnp.ndarray
+    wd: jnp.ndarray  # sqrt(1 - D^2)
+    positive: jnp.ndarray  # D > 0
+    u1: jnp.ndarray  # end of piece 1 on the y axis
+    u1_plus_c: jnp.ndarray  # u1 + (1 + F2) / (1 - F2) (piece_index)
+    grow_scale: jnp.ndarray  # D pi / wd (1 at D = 0; piece_index)
+    decay: jnp.ndarray  # pi D / wd = -log F2 (piece_map)
+    one_plus_f: jnp.ndarray  # 1 + F2
+    ratio_scale: jnp.ndarray  # 1 - F2 (1 at D = 0; piece_map)
+    spiral_rate: jnp.ndarray  # D / wd (the spiral's decay per radian)
+
+
+def law_constants(damping) -> LawConstants:
+    """``LawConstants`` of D, with `piece_index` and `piece_map`'s own expressions."""
+    damping = jnp.asarray(damping, dtype=float)
+    wd, h = _half_period(damping)
+    f = f2(damping)
+    u1 = (1.0 + f) / f
+    positive = damping > 0
+    c = (1.0 + f) / jnp.where(positive, -jnp.expm1(-damping * h), 1.0)
+    decay = jnp.pi * damping / jnp.sqrt(1.0 - damping * damping)
+    return LawConstants(
+        damping,
+        wd,
+        positive,
+        u1,
+        u1 + c,
+        jnp.where(positive, damping * h, 1.0),
+        decay,
+        1.0 + f,
+        jnp.where(positive, -jnp.expm1(-decay), 1.0),
+        damping / wd,
+    )
+
+
+def brake_sign(v, p, law: LawConstants):
+    """``brake_feedback(v, p, inf, D)`` (band 0) with the constants of D precomputed: -1 above
+    S_b, +1 below, the curve's input on it, 0 at the origin. Same as `locate` + the law, but the
+    margin is only signed and the angle comes from `atan2_upper` (see above)."""
+    D = law.damping
+    y0 = v - 2.0 * D * p
+    sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
+    y, p_r = sign * y0, sign * p
+    grow = jnp.log1p((y - law.u1) / law.u1_plus_c) / law.grow_scale
+    k = jnp.where(law.positive, jnp.floor(grow) + 2.0, jnp.floor(y / 2.0) + 1.0)
+    k = jnp.maximum(k, 1.0)
+    a = jnp.exp((k - 1.0) * law.decay)
+    ratio = jnp.expm1((k - 1.0) * law.decay) / law.ratio_scale
+    b = jnp.where(law.positive, law.one_plus_f * ratio, 2.0 * (k - 1.0))
+    y1, p1 = (y - b) / a, p_r / a
+    z2 = -((y1 - 1.0) + D * p1) / law.wd
+    # theta - pi/2 of `spiral_coordinates` for p1 <= 0 (theta in [pi/2, 3pi/2])
+    angle = atan2_upper(jnp.abs(p1), z2)
+    r_curve = jnp.exp(law.spiral_rate * angle) / law.wd
+    margin = jnp.where(p1 > 0.0, p1 + 1.0, r_curve - jnp.hypot(p1, z2))
+    bang = jnp.where(margin == 0, jnp.sign(y0), -sign * jnp.sign(margin))
+    return jnp.where((v == 0) & (p == 0), 0.0, bang)
