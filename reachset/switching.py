@@ -156,7 +156,8 @@ def atan2_upper(a, b):
     """atan2(a, b) in [0, pi] for a >= 0 (the upper half plane), from a polynomial: octant
     reduction to t = min / max in [0, 1], then t > tan(pi/8) -> (t - 1) / (t + 1), and the odd
     series of `_atan_series`. atan2(0, 0) = 0, atan2(0, b < 0) = pi. Max error against
-    numpy.arctan2 ~1e-15 rad (tests); about a third of XLA's float64 atan2 on CPU."""
+    numpy.arctan2 ~1e-15 rad (tests), signed zeros included (atan2(0, -0.0) = pi); about a
+    third of XLA's float64 atan2 on CPU."""
     ab = jnp.abs(b)
     steep = a > ab
     num, den = jnp.where(steep, ab, a), jnp.where(steep, a, ab)
@@ -169,7 +170,7 @@ def atan2_upper(a, b):
         series = series * u + c
     angle = x * series + jnp.where(reduced, 0.25 * jnp.pi, 0.0)
     angle = jnp.where(steep, 0.5 * jnp.pi - angle, angle)
-    return jnp.where(b < 0, jnp.pi - angle, angle)
+    return jnp.where(jnp.signbit(b), jnp.pi - angle, angle)
 
 
 class LawConstants(NamedTuple):
@@ -189,7 +190,7 @@ class LawConstants(NamedTuple):
 
 def law_constants(damping) -> LawConstants:
     """``LawConstants`` of D, with `piece_index` and `piece_map`'s own expressions."""
-    damping = jnp.asarray(damping, dtype=float)
+    damping = jnp.asarray(damping)
     wd, h = _half_period(damping)
     f = f2(damping)
     u1 = (1.0 + f) / f
