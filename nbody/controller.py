@@ -44,8 +44,13 @@ diagonal, so the decoupling scales M by 1/sqrt(K_i K_j) instead of a Cholesky fa
 triangular solves, and its eigenvectors are tracked from step to step by one cyclic Jacobi sweep
 (``decouple.decouple_tracked``, warm-started from ``BrakeState.basis``, which the engines set
 with ``tracked_state`` and update at every step) instead of an eigh; the deadbeat inputs come
-from Cramer's rule. The sampled-data layer's 12-step bisection is unchanged. ``fast=False`` is
-the reference step; the tests compare the two (braking within one control step).
+from Cramer's rule. The sampled-data layer keeps its 12-step bisection, but evaluates
+``reachset.switching.brake_sign`` where the injected law is ``brake_feedback`` (the same law
+with its damping constants computed once per mode and a polynomial atan2; equal up to
+rounding, tests/test_switching_fast.py), and runs on the modes of all runs of a batch
+flattened into one axis (``_mode_law``: XLA's CPU loops over a (batch, 7) array are ~2.4x
+slower). ``fast=False`` is the reference step; the tests compare the two (braking within one
+control step).
 
 Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at every step
 (``Command.excess``, from the command before the final clip) and then enforced by a clip, so no
@@ -70,7 +75,12 @@ from nbody.decouple import (
     modal_inverse,
 )
 from reachset.feedback import brake_feedback
-from reachset.switching import brake_sign, law_constants
+from reachset.switching import (
+    brake_sign,
+    brake_sign_in_piece,
+    brake_sign_located,
+    law_constants,
+)
 
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
@@ -332,6 +342,92 @@ def _damping_injection(st: Step):  # classical baseline: no feedback law, no mod
     return damping_injection(st.M, st.phi, st.stiffness, st.u_max, st.dt, st.damping_gain), st.state
 
 
+def _prepare_cut(v, p, damping, h, discretization):
+    """One mode's law, end states and pieces for ``_fast_sampled_modes`` (product law)."""
+    law = law_constants(damping)
+    ad, bd = step_matrices(h, discretization)
+    free = ad @ jnp.stack([v, p])
+    s = brake_sign(v, p, law)
+    ends = [brake_sign_located(*(free + bd * u), law) for u in (s, -s)]
+    g_s, g_other = ends[0].bang, ends[1].bang
+    same_half = ends[0].sign == ends[1].sign
+    same = same_half & (ends[0].k == ends[1].k)
+    # the segment's y = v - 2Dp is monotone in the input; it meets at most one boundary of the
+    # pieces (y = 0, or the end u_k = a_k u_1 + b_k of the lower piece) if the ends are adjacent
+    across_zero = ~same_half & (ends[0].k == 1) & (ends[1].k == 1)
+    across_piece = same_half & (jnp.abs(ends[0].k - ends[1].k) == 1)
+    lower = jnp.where(ends[0].k < ends[1].k, 0, 1)
+    a_low = jnp.where(lower == 0, ends[0].a, ends[1].a)
+    b_low = jnp.where(lower == 0, ends[0].b, ends[1].b)
+    boundary = jnp.where(across_zero, 0.0, ends[0].sign * (a_low * law.u1 + b_low))
+    y_s = (free + bd * s) @ jnp.array([1.0, -2.0 * damping])
+    return {
+        "law": law,
+        "free": free,
+        "bd": bd,
+        "s": s,
+        "g_s": g_s,
+        "switches": (g_s != s) & (g_other != g_s),
+        "adjacent": same | across_zero | across_piece,
+        "same": same,
+        "boundary": boundary,
+        "side_s": jnp.sign(y_s - boundary),
+        "pieces": [(e.sign, e.a, e.b) for e in ends],
+    }
+
+
+def _bisect(cut, law_at, steps):
+    """``_sampled``'s bisection from the prepared cut, law_at(x1, mid) the law at x1."""
+
+    def bisect(_, bracket):  # invariant: law(lo) == g_s, law(hi) != g_s
+        lo, hi = bracket
+        mid = 0.5 * (lo + hi)
+        same = law_at(cut["free"] + cut["bd"] * mid) == cut["g_s"]
+        return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, steps, bisect, (cut["s"], -cut["s"]))
+    return lo
+
+
+def _bisect_located(cut, steps):
+    return _bisect(cut, lambda x1: brake_sign(x1[0], x1[1], cut["law"]), steps)
+
+
+def _bisect_in_pieces(cut, steps):
+    """The bisection with every midpoint's piece read off the two ends' (``_prepare_cut``)."""
+    (sign_s, a_s, b_s), (sign_o, a_o, b_o) = cut["pieces"]
+
+    def law_at(x1):
+        y = x1[0] - 2.0 * cut["law"].damping * x1[1]
+        near_s = cut["same"] | (jnp.sign(y - cut["boundary"]) == cut["side_s"])
+        piece = [jnp.where(near_s, u, w) for u, w in ((sign_s, sign_o), (a_s, a_o), (b_s, b_o))]
+        return brake_sign_in_piece(x1[0], x1[1], cut["law"], *piece)
+
+    return _bisect(cut, law_at, steps)
+
+
+def _fast_sampled_modes(v, p, damping, h, discretization, steps):
+    """``_mode_inputs`` on the fast step with the product law, for (N,) modes at once.
+
+    The same values as ``_sampled`` with ``brake_sign``, the bisection cheaper: where the two
+    end states of every switching mode are in the same or in adjacent pieces (the segment
+    crosses at most one piece boundary, at a y computed once), each midpoint's piece is read off
+    the ends instead of searched (``brake_sign_in_piece``); if any mode of the batch has ends
+    farther apart (possible for omega dt > 1), the whole batch takes the searched bisection."""
+    cut = jax.vmap(_prepare_cut, in_axes=(0, 0, 0, 0, None))(v, p, damping, h, discretization)
+    far = jnp.any(cut["switches"] & ~cut["adjacent"])
+    lo = jax.lax.cond(
+        far,
+        jax.vmap(functools.partial(_bisect_located, steps=steps)),
+        jax.vmap(functools.partial(_bisect_in_pieces, steps=steps)),
+        cut,
+    )
+    s = jnp.where(cut["switches"], lo, cut["s"])
+    s0, s1 = jax.vmap(deadbeat_closed_form, in_axes=(0, 0, 0, None))(v, p, h, discretization)
+    capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
+    return jnp.where(capture, s0, s)
+
+
 @functools.cache
 def _mode_law(feedback, sampled, discretization, fast):
     """The per-mode inputs s (n,) of (v, p, damping, h) (n,) each, for the static settings.
@@ -343,6 +439,8 @@ def _mode_law(feedback, sampled, discretization, fast):
     """
 
     def plain(v, p, damping, h):
+        if fast and sampled and feedback is brake_feedback:
+            return _fast_sampled_modes(v, p, damping, h, discretization, _FAST_LOOKAHEAD_STEPS)
         return jax.vmap(_mode_inputs, in_axes=(None, 0, 0, 0, 0, None, None, None))(
             feedback, v, p, damping, h, sampled, discretization, fast
         )

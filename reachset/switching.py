@@ -211,25 +211,53 @@ def law_constants(damping) -> LawConstants:
     )
 
 
-def brake_sign(v, p, law: LawConstants):
-    """``brake_feedback(v, p, inf, D)`` (band 0) with the constants of D precomputed: -1 above
-    S_b, +1 below, the curve's input on it, 0 at the origin. Same as `locate` + the law, but the
-    margin is only signed and the angle comes from `atan2_upper` (see above)."""
-    D = law.damping
-    y0 = v - 2.0 * D * p
-    sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
-    y, p_r = sign * y0, sign * p
-    grow = jnp.log1p((y - law.u1) / law.u1_plus_c) / law.grow_scale
-    k = jnp.where(law.positive, jnp.floor(grow) + 2.0, jnp.floor(y / 2.0) + 1.0)
-    k = jnp.maximum(k, 1.0)
-    a = jnp.exp((k - 1.0) * law.decay)
-    ratio = jnp.expm1((k - 1.0) * law.decay) / law.ratio_scale
-    b = jnp.where(law.positive, law.one_plus_f * ratio, 2.0 * (k - 1.0))
-    y1, p1 = (y - b) / a, p_r / a
-    z2 = -((y1 - 1.0) + D * p1) / law.wd
+class SignedPiece(NamedTuple):
+    """``brake_sign``'s input and where it found the state: reflection sign, piece index k and
+    the piece's map (a_k, b_k) (``piece_map``)."""
+
+    bang: jnp.ndarray
+    sign: jnp.ndarray
+    k: jnp.ndarray
+    a: jnp.ndarray
+    b: jnp.ndarray
+
+
+def _piece_bang(v, p, law, sign, a, b):
+    """The law's input at (v, p), the state's reflection sign and piece (a, b) given."""
+    y0 = v - 2.0 * law.damping * p
+    y1, p1 = (sign * y0 - b) / a, sign * p / a
+    z2 = -((y1 - 1.0) + law.damping * p1) / law.wd
     # theta - pi/2 of `spiral_coordinates` for p1 <= 0 (theta in [pi/2, 3pi/2])
     angle = atan2_upper(jnp.abs(p1), z2)
     r_curve = jnp.exp(law.spiral_rate * angle) / law.wd
     margin = jnp.where(p1 > 0.0, p1 + 1.0, r_curve - jnp.hypot(p1, z2))
     bang = jnp.where(margin == 0, jnp.sign(y0), -sign * jnp.sign(margin))
     return jnp.where((v == 0) & (p == 0), 0.0, bang)
+
+
+def brake_sign_located(v, p, law: LawConstants) -> SignedPiece:
+    """``brake_sign`` with the reflection sign and piece it used (`locate`'s expressions)."""
+    y0 = v - 2.0 * law.damping * p
+    sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
+    y = sign * y0
+    grow = jnp.log1p((y - law.u1) / law.u1_plus_c) / law.grow_scale
+    k = jnp.where(law.positive, jnp.floor(grow) + 2.0, jnp.floor(y / 2.0) + 1.0)
+    k = jnp.maximum(k, 1.0)
+    a = jnp.exp((k - 1.0) * law.decay)
+    ratio = jnp.expm1((k - 1.0) * law.decay) / law.ratio_scale
+    b = jnp.where(law.positive, law.one_plus_f * ratio, 2.0 * (k - 1.0))
+    return SignedPiece(_piece_bang(v, p, law, sign, a, b), sign, k, a, b)
+
+
+def brake_sign(v, p, law: LawConstants):
+    """``brake_feedback(v, p, inf, D)`` (band 0) with the constants of D precomputed: -1 above
+    S_b, +1 below, the curve's input on it, 0 at the origin. Same as `locate` + the law, but the
+    margin is only signed and the angle comes from `atan2_upper` (see above)."""
+    return brake_sign_located(v, p, law).bang
+
+
+def brake_sign_in_piece(v, p, law: LawConstants, sign, a, b):
+    """``brake_sign`` for a state known to lie in the piece (a, b) of the half `sign` (no piece
+    search: about half the cost). A caller that knows the piece of a point between two located
+    ones uses it: y = v - 2Dp is monotone along a segment and the pieces are at least 2 wide."""
+    return _piece_bang(v, p, law, sign, a, b)
