@@ -47,10 +47,12 @@ with ``tracked_state`` and update at every step) instead of an eigh; the deadbea
 from Cramer's rule. The sampled-data layer keeps its 12-step bisection, but evaluates
 ``reachset.switching.brake_sign`` where the injected law is ``brake_feedback`` (the same law
 with its damping constants computed once per mode and a polynomial atan2; equal up to
-rounding, tests/test_switching_fast.py), and runs on the modes of all runs of a batch
-flattened into one axis (``_mode_law``: XLA's CPU loops over a (batch, 7) array are ~2.4x
-slower). ``fast=False`` is the reference step; the tests compare the two (braking within one
-control step).
+rounding, tests/test_switching_fast.py), reads each midpoint's piece of S_b off the two end
+states instead of searching it (``_fast_sampled_modes``), and runs on the modes of all runs of
+a batch flattened into one axis (``_mode_law``: XLA's CPU loops over a (batch, 7) array are
+~2.4x slower). Its inputs equal the reference layer's to 1e-12 (tests/test_nbody_fast_cut.py).
+``fast=False`` is the reference step; the tests compare the two (braking within one control
+step).
 
 Safety: |u_i| <= u_max,i holds by construction of the bounds; it is checked at every step
 (``Command.excess``, from the command before the final clip) and then enforced by a clip, so no

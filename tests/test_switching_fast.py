@@ -27,7 +27,9 @@ magnitudes = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, allow_s
 
 
 @settings(max_examples=60, deadline=None)
-@given(hnp.arrays(np.float64, 64, elements=magnitudes), hnp.arrays(np.float64, 64, elements=magnitudes))
+@given(
+    hnp.arrays(np.float64, 64, elements=magnitudes), hnp.arrays(np.float64, 64, elements=magnitudes)
+)
 def test_atan2_upper_matches_numpy(a, b):
     a = np.abs(a)  # the upper half plane, a = 0 included (b = -0.0, 0.0 and both signs)
     err = np.abs(np.asarray(_atan2(a, b)) - np.arctan2(a, b))

@@ -1,0 +1,57 @@
+"""The fast step's sampled-data layer (``controller._fast_sampled_modes``: brake_sign, pieces
+read off the end states, batch-level fallback) against the reference step's layer
+(``_mode_inputs(..., fast=False)``: brake_feedback, searched bisection, LAPACK deadbeat), on
+hypothesis-generated modes over the whole range of omega dt (the fallback included), damping
+and state scale, and on states just off the switching curve."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nbody import controller as C
+from reachset.feedback import brake_feedback
+
+N = 512
+
+
+def _reference(v, p, d, h):
+    law = jax.vmap(lambda *a: C._mode_inputs(brake_feedback, *a, True, "euler", False))
+    return np.asarray(jax.jit(law)(v, p, d, h))
+
+
+_fast = jax.jit(lambda *a: C._fast_sampled_modes(*a, "euler", C._FAST_LOOKAHEAD_STEPS))
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.sampled_from((0.0, 0.05, 0.3, 0.9)) | st.floats(0.0, 0.95),
+    st.sampled_from((0.95, 1.5)),
+)
+def test_fast_cut_equals_reference_cut(seed, damping, h_max):
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=N) * np.exp(rng.uniform(-5, 4, N))
+    p = rng.normal(size=N) * np.exp(rng.uniform(-5, 4, N))
+    h = rng.uniform(1e-3, h_max, N)
+    d = np.full(N, damping)
+    v[:4], p[:4] = 0.0, 0.0  # the origin
+    fast, ref = np.asarray(_fast(v, p, d, h)), _reference(v, p, d, h)
+    # the deadbeat inputs (Cramer against LAPACK) differ by rounding; the cut does not
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+
+
+def test_fast_cut_just_off_the_curve():
+    """Modes one step before S_b: the cut is where it matters (D = 0: S_b's first piece is the
+    circle (y - 1)^2 + p^2 = 1, p <= 0; states on it flown back a little under s = -1)."""
+    rng = np.random.default_rng(7)
+    angle = rng.uniform(0.01, np.pi - 0.01, N)
+    v, p = 1.0 - np.cos(angle), -np.sin(angle)
+    v, p = v + rng.uniform(1e-6, 0.05, N), p + rng.uniform(1e-6, 0.05, N)  # just above
+    h = rng.uniform(0.01, 0.95, N)
+    d = np.zeros(N)
+    fast, ref = np.asarray(_fast(v, p, d, h)), _reference(v, p, d, h)
+    assert np.mean(np.abs(ref) < 1.0) > 0.05  # some cuts are inside (-1, 1)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+    assert float(jnp.max(jnp.abs(fast))) <= 1.0
