@@ -379,7 +379,7 @@ def _prepare_cut(v, p, damping, h, discretization):
 
 
 def _bisect(cut, law_at, steps):
-    """``_sampled``'s bisection from the prepared cut, law_at(x1, mid) the law at x1."""
+    """``_sampled``'s bisection from the prepared cut; law_at(x1) is the law at the state x1."""
 
     def bisect(_, bracket):  # invariant: law(lo) == g_s, law(hi) != g_s
         lo, hi = bracket
