@@ -336,7 +336,8 @@ def small_pieces():
     return Lazy(lambda m: jax.device_get(fn(a, d, hz, m)))
 
 
-DIRECTIONS = tiered([1.0, -1.0], [-1.0])  # default: B (rides, corners and early ends)
+# slow: compiles of 12-24 s each on the 2-core machine (the default suite keeps 5 minutes)
+DIRECTIONS = tiered([1.0, -1.0], [])
 
 
 @pytest.mark.parametrize("direction", DIRECTIONS)

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from nbody import controller as C
 from reachset.feedback import brake_feedback
+from tests.tiers import slow
 
 N = 512
 
@@ -24,6 +25,7 @@ def _reference(v, p, d, h):
 _fast = jax.jit(lambda *a: C._fast_sampled_modes(*a, "euler", C._FAST_LOOKAHEAD_STEPS))
 
 
+@slow  # hypothesis over both layers, ~21 s of compiles; test_fast_cut_just_off_the_curve stays
 @settings(max_examples=25, deadline=None)
 @given(
     st.integers(0, 2**32 - 1),

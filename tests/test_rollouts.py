@@ -413,6 +413,7 @@ def test_plot_draws_both_fields(rasters):
     plt.close(fig)
 
 
+@slow  # three raster compiles (~6 s); the explorer's browser tests use the same path
 def test_rasters_of_disjoint_chunks_combine_into_the_whole_raster():
     """`chunks` rolls out a part of the sequences; the parts' rasters combined by
     `combine_rasters` are the raster of all of them, bit for bit (what the explorer computes
