@@ -59,7 +59,7 @@ def test_one_program_for_every_joint_and_one_per_static_value(folder):
     assert len(list(folder.glob("*.pkl"))) == 2
 
 
-@pytest.mark.parametrize(("sqrt_esl", "damping"), tiered(JOINTS, [(20.0, 0.3), (1.0, 0.97)]))
+@pytest.mark.parametrize(("sqrt_esl", "damping"), tiered(JOINTS, [(1.0, 0.97)]))
 def test_programs_equal_the_functions_run_eagerly(folder, sqrt_esl, damping):
     """The program is the function: the same values as its op-by-op run (few ulps)."""
     for fn in (reachable_boundary, brakable_boundary):

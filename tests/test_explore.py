@@ -69,7 +69,7 @@ def _close(a, b, rel=1e-9):
 EDGE_JOINTS = [(1.5, 0.1), (1e-3, 0.0), (1e3, 0.999), (0.5, 0.0), (3.0, 0.6), (0.05, 0.9)]
 
 
-@pytest.mark.parametrize("a, d", tiered(EDGE_JOINTS, [(1e3, 0.999), (1e-3, 0.0)]))
+@pytest.mark.parametrize("a, d", tiered(EDGE_JOINTS, [(1e3, 0.999)]))
 def test_summary_equals_reachset_info(a, d):
     """The info panel is `reachset info --json` for the joint (edges D = 0, D near 1, small
     and large sqrt(e_SL))."""
@@ -134,7 +134,8 @@ def _on_grid_line(px, py, x, y, z):
     return np.interp(px, x, z[j, :])
 
 
-@pytest.mark.parametrize("a, d", tiered([(1.5, 0.1), (0.3, 0.6)], [(0.3, 0.6)]))
+@slow  # the isochrone raster's two programs (~16 s cold); the browser tests draw the lines
+@pytest.mark.parametrize("a, d", [(1.5, 0.1), (0.3, 0.6)])
 def test_isochrone_lines_lie_on_their_levels(a, d):
     """Every vertex of the drawn isochrones (contourpy) has its level as the field's linear
     interpolation along the grid line it lies on (numpy), and every level of the field is drawn."""

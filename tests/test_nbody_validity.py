@@ -31,6 +31,7 @@ from nbody.controller import CONTROLLERS, brake_command, register_controller, un
 from nbody.native import rollout_native
 from nbody.scenario import scenario
 from tests.test_nbody_feedback_double import bang_bang_brake_d0
+from tests.tiers import slow
 
 
 @pytest.fixture(scope="module")
@@ -129,6 +130,7 @@ def test_below_the_step_stability_limit_every_controller_stays_valid(model, conf
     assert np.all(met.status != DIVERGED)
 
 
+@slow  # native MuJoCo rollouts at many step sizes (~14 s)
 def test_step_stability_limit_against_native_mujoco(model, configs):
     """Beyond the integrator's limit omega_max dt = 2 the arm diverges (and is reported so,
     never braked)."""
