@@ -103,8 +103,8 @@ isochrone_raster = jax.jit(_isochrone_raster, static_argnames=("part", "parts"))
 
 def normalized_sets(sqrt_esl: float, damping: float) -> dict:
     """`view_arrays` of one normalized joint as numpy, with the switching curves clipped to
-    their sets (`clipped_curves`). It runs on the last CPU device, beside the first part of
-    the isochrone raster (`normalized_raster`)."""
+    their sets (`clipped_curves`). It runs on the last CPU device, so that with one device
+    per core it computes beside the isochrone raster's first part (`normalized_raster`)."""
     last = jax.local_devices()[-1]
     out = jax.device_get(view_arrays(*jax.device_put((sqrt_esl, damping), last)))
     out["clipped"] = {
