@@ -305,8 +305,11 @@ def n_extremals(
 
 
 def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_pieces: int):
-    """Exact pieces of all extremals of one direction (bang, then leave and push)."""
-    n_bang, n_first, n_ride = sizes
+    """Exact pieces of all extremals of one direction (bang, then leave and push).
+
+    sizes: (n_bang, n_first, n_ride), optionally followed by (n_push, n_leave) (default
+    N_PUSH, N_LEAVE); `n_extremals(*sizes)` extremals in all."""
+    n_bang, n_first, n_ride, n_push, n_leave = (*sizes, N_PUSH, N_LEAVE)[:5]
     bang = bang_sequences(damping, direction, n_bang)
     p_bang = _pieces(bang, sqrt_esl, damping, horizon, n_pieces)
     tau = contact_switches(bang, p_bang, n_first, n_bang)
@@ -321,13 +324,13 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     found = jnp.isfinite(t_f)
     t_f, v_f, p_f = (jnp.where(found, x, 0.0) for x in (t_f, v_f, p_f))
     v_f = jnp.where(found, v_f, 1.0)
-    push = push_sequences(damping, direction, v_f)
+    push = push_sequences(damping, direction, v_f, n_push)
     p_push = _mirrored(push, (t_f, v_f * found, p_f), sqrt_esl, damping, horizon, n_pieces)
-    v_l = 2.0 * _stratified(N_LEAVE) - 1.0
+    v_l = 2.0 * _stratified(n_leave) - 1.0
     t_l = limit_arrival(seen, sqrt_esl, direction, v_l)
     # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
     on = jnp.isfinite(t_l)
-    leave = leave_sequences(damping, direction)
+    leave = leave_sequences(damping, direction, n_leave)
     start = tuple(jnp.where(on, x, 0.0) for x in (t_l, v_l, -sqrt_esl))
     p_leave = _mirrored(leave, start, sqrt_esl, damping, horizon, n_pieces)
     return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push, *p_leave)
@@ -616,7 +619,7 @@ def extremal_raster_fn(
     n_cells: tuple[int, int] = (256, 256),
     n_levels: int = N_LEVELS,
     n_dirs: int = N_DIRECTIONS,
-    sizes: tuple[int, int, int] = (N_BANG, N_FIRST, N_RIDE),
+    sizes: tuple[int, ...] = (N_BANG, N_FIRST, N_RIDE),
     n_pieces: int = 64,
 ):
     """The pure raster function of traced (sqrt_esl, damping, horizon, half_width) for fixed
@@ -649,7 +652,7 @@ def extremal_raster(
     n_cells: tuple[int, int] = (256, 256),
     n_levels: int = N_LEVELS,
     n_dirs: int = N_DIRECTIONS,
-    sizes: tuple[int, int, int] = (N_BANG, N_FIRST, N_RIDE),
+    sizes: tuple[int, ...] = (N_BANG, N_FIRST, N_RIDE),
     horizon=None,
     extent=None,
     n_pieces: int | None = None,
@@ -661,7 +664,8 @@ def extremal_raster(
         n_cells: (n_v, n_p) cells.
         n_levels: time levels t_j on [0, horizon].
         n_dirs: support directions of the level sets.
-        sizes: (n_bang, n_first, n_ride) of `extremal_sequences`; `n_extremals(*sizes)` per set.
+        sizes: (n_bang, n_first, n_ride) of `extremal_sequences`, optionally followed by
+            (n_push, n_leave); `n_extremals(*sizes)` per set.
         horizon: normalized time span (default `rollouts.default_horizon`).
         extent: (v_max, p_max) half-widths of the grid (default `rollouts.default_extent`).
         n_pieces: event windows per extremal (default `pieces_needed`).
