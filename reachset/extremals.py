@@ -177,10 +177,35 @@ def _tangent_gap(tau0, s1, sqrt_esl, damping, direction):
     t_e = first_zero(dp0, -2.0 * dd * dp0 - p1, dd)
     p_e = oscillator(p1, dp0, t_e, dd)
     # the first arc from rest: its deflection extremum (if before tau0) must stay inside
+    inside = _first_arc_inside(tau0, s1, sqrt_esl, damping, direction)
+    return p_e + sqrt_esl, tau0 + t_e, inside & (p_e < 0.0)
+
+
+def _first_arc_span(v_c, sqrt_esl, damping, direction: float, h, n_bisect: int):
+    """Longest first arc (input -v_c from rest, at most h) that stays inside |p| <= A: h, or
+    the arc's contact time with the limit (bisection on `_tangent_gap`'s inside test, which
+    is monotone in the arc's length). The tangential arrival often needs a first arc that
+    ends just before that contact (B at D = 0.7, sqrt_esl = 1: 0.653 against 0.656), so the
+    search grid must end there, not straddle it."""
+    inside = lambda tau: _first_arc_inside(tau, v_c, sqrt_esl, damping, direction)  # noqa: E731
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        ok = inside(mid)
+        return jnp.where(ok, mid, lo), jnp.where(ok, hi, mid)
+
+    lo, _ = jax.lax.fori_loop(0, n_bisect, bisect, (jnp.zeros_like(h), h))
+    return jnp.where(inside(h), h, lo)
+
+
+def _first_arc_inside(tau0, s1, sqrt_esl, damping, direction):
+    """Whether the first arc of `_tangent_gap` (input -s1 from rest for tau0) stays inside
+    |p| <= A."""
+    dd = direction * damping
     dq0 = -direction * s1
     t_1 = first_zero(dq0, -2.0 * dd * dq0, dd)
-    peak = jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd))
-    return p_e + sqrt_esl, tau0 + t_e, (peak <= sqrt_esl) & (p_e < 0.0)
+    return jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd)) <= sqrt_esl
 
 
 def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bisect: int = 60):
@@ -195,7 +220,7 @@ def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bis
     h = half_period(damping)
     # on p = -A a ride moves v at the rate -direction * A: it starts at v_c
     v_c = jnp.where(direction > 0, 1.0, -1.0)
-    grid = _stratified(n_grid) * h
+    grid = _stratified(n_grid) * _first_arc_span(v_c, sqrt_esl, damping, direction, h, n_bisect)
     gap, _, ok = _tangent_gap(grid, v_c, sqrt_esl, damping, direction)
     change = ((gap[:-1] < 0.0) != (gap[1:] < 0.0)) & ok[:-1] & ok[1:]
     i = jnp.argmax(change)

@@ -52,6 +52,10 @@ SLOW_JOINTS = {
     "A5-D0.6": (5.0, 0.6),
 }
 SETS = ("reach", "brake")
+# joints where B's tangential corner arrival needs a first arc that ends just before the first
+# arc's own contact with the limit (found by a scan of 14 x 9 joints: with the search grid
+# straddling that contact, B's raster covered 20-46 % of B there)
+HUGGING = [(1.0, 0.7), (0.7, 0.9), (0.7, 0.97), (1.5, 0.6)]
 N_CELLS = (256, 256)
 N_PIECES = 64  # enough windows for the default joints (ex.pieces_needed <= 64)
 IOU_MIN = 0.99
@@ -218,7 +222,7 @@ def test_costate_switch_is_the_zero_of_the_switching_function(damping):
 
 
 @slow  # the exact solver's first window: ~1 min to trace and compile cold
-@pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97)])
+@pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), *HUGGING])
 def test_corner_arrival_replayed_by_dop853(a, d):
     """Backward (B): -v_c for tau0, then v_c: DOP853 lands on (v_c, -A) with p' = 0 and the
     arcs never leave |p| <= A; the exact solver's braking time of the corner is t_c."""
@@ -231,6 +235,28 @@ def test_corner_arrival_replayed_by_dop853(a, d):
         assert ode.arc_max(x0, s, d, dur, lambda x: np.abs(x[1]))[0] <= a * (1 + 1e-7)
     t_ex = _solver_times("brake", np.array([[v_c, p_c * (1 - 1e-9)]]), a, d)[0]
     assert abs(t_ex - t_c) <= 1e-5 * t_c
+
+
+@pytest.mark.parametrize("a, d", tiered(HUGGING, HUGGING[:1]))
+def test_corner_arrival_next_to_the_first_contact(a, d):
+    """The two-arc tangential arrival exists there: DOP853 replays it onto (v_c, -A), both
+    arcs inside |p| <= A (its first arc ends just before that arc's contact with the limit)."""
+    v_c, p_c, t_c, tau0 = (float(x) for x in ex.corner_arrival(a, d, -1.0))
+    assert np.isfinite(t_c)
+    x1 = ode.integrate([0.0, 0.0], -v_c, -tau0, d)
+    x2 = ode.integrate(x1, v_c, -(t_c - tau0), d)
+    np.testing.assert_allclose(x2, [v_c, p_c], atol=1e-7 * max(1.0, a))
+    for x0, s, dur in (([0.0, 0.0], -v_c, -tau0), (x1, v_c, -(t_c - tau0))):
+        assert ode.arc_max(x0, s, d, dur, lambda x: np.abs(x[1]))[0] <= a * (1 + 1e-7)
+
+
+@slow  # a raster program of medium sizes (~1 min to compile cold)
+def test_raster_iou_where_the_arrival_hugs_the_contact():
+    fn = jax.jit(ex.extremal_raster_fn((64, 64), 64, 512, (256, 16, 8, 64, 128), N_PIECES))
+    for a, d in HUGGING:
+        raster = jax.device_get(fn(a, d, float(default_horizon(a, d)), default_extent(a, d)))
+        for which in SETS:
+            _check_iou(raster, a, d, which)
 
 
 @slow  # the extremal raster program (~70 s to compile cold)
