@@ -251,12 +251,14 @@ def test_corner_arrival_next_to_the_first_contact(a, d):
 
 
 @slow  # a raster program of medium sizes (~1 min to compile cold)
-def test_raster_iou_where_the_arrival_hugs_the_contact():
+def test_raster_where_the_arrival_hugs_the_contact():
+    """IoU and minimum times against the exact polygons and solver at the HUGGING joints."""
     fn = jax.jit(ex.extremal_raster_fn((64, 64), 64, 512, (256, 16, 8, 64, 128), N_PIECES))
     for a, d in HUGGING:
         raster = jax.device_get(fn(a, d, float(default_horizon(a, d)), default_extent(a, d)))
         for which in SETS:
             _check_iou(raster, a, d, which)
+            _check_min_times(raster, a, d, which, n=12, seed=5)
 
 
 @slow  # the extremal raster program (~70 s to compile cold)
