@@ -50,7 +50,12 @@ with its damping constants computed once per mode and a polynomial atan2; equal 
 rounding, tests/test_switching_fast.py), reads each midpoint's piece of S_b off the two end
 states instead of searching it (``_fast_sampled_modes``), and runs on the modes of all runs of
 a batch flattened into one axis (``_mode_law``: XLA's CPU loops over a (batch, 7) array are
-~2.4x slower). Its inputs equal the reference layer's to 1e-12 (tests/test_nbody_fast_cut.py).
+~2.4x slower). Where every mode of the batch is undamped (D = 0, the paper's experiment), the
+layer takes the law's D = 0 branch only (``_undamped_sign_located``, ``_bisect_undamped``): the
+first piece of S_b is then the unit circle about (1, 0), so the spiral's atan2 and exp and the
+piece search's log1p / exp / expm1 drop out, with bitwise the same inputs (a ``lax.cond`` on
+the flattened batch; tests/test_nbody_fast_cut_undamped.py). Its inputs equal the reference
+layer's to 1e-12 (tests/test_nbody_fast_cut.py).
 ``fast=False`` is the reference step; the tests compare the two (braking within one control
 step).
 
@@ -78,6 +83,7 @@ from nbody.decouple import (
 )
 from reachset.feedback import brake_feedback
 from reachset.switching import (
+    SignedPiece,
     brake_sign,
     brake_sign_in_piece,
     brake_sign_located,
@@ -344,13 +350,14 @@ def _damping_injection(st: Step):  # classical baseline: no feedback law, no mod
     return damping_injection(st.M, st.phi, st.stiffness, st.u_max, st.dt, st.damping_gain), st.state
 
 
-def _prepare_cut(v, p, damping, h, discretization):
-    """One mode's law, end states and pieces for ``_fast_sampled_modes`` (product law)."""
+def _prepare_cut(v, p, damping, h, discretization, located=brake_sign_located):
+    """One mode's law, end states and pieces for ``_fast_sampled_modes`` (product law;
+    located: ``brake_sign_located`` or, for D = 0, ``_undamped_sign_located``)."""
     law = law_constants(damping)
     ad, bd = step_matrices(h, discretization)
     free = ad @ jnp.stack([v, p])
-    s = brake_sign(v, p, law)
-    ends = [brake_sign_located(*(free + bd * u), law) for u in (s, -s)]
+    s = located(v, p, law).bang
+    ends = [located(*(free + bd * u), law) for u in (s, -s)]
     g_s, g_other = ends[0].bang, ends[1].bang
     same_half = ends[0].sign == ends[1].sign
     same = same_half & (ends[0].k == ends[1].k)
@@ -408,6 +415,48 @@ def _bisect_in_pieces(cut, steps):
     return _bisect(cut, law_at, steps)
 
 
+def _undamped_piece_bang(v, p, law, sign, b):
+    """``reachset.switching.brake_sign_in_piece`` for D = 0, without its angle and exp.
+
+    At D = 0 the piece map has a_k = exp(0) = 1 and wd = sqrt(1 - 0) = 1, and the first piece
+    is the unit circle about (1, 0): its radius r_curve = exp((D / wd) angle) / wd is exactly 1
+    whatever the angle, so the atan2 and exp that the general law evaluates for it (about half
+    of its cost) are left out, and so are the divisions by a_k = 1 and wd = 1 (exact). Every
+    other operation is the general law's, in the same order: bitwise the same input at D = 0
+    (tests/test_nbody_fast_cut_undamped.py)."""
+    y0 = v - 2.0 * law.damping * p
+    y1, p1 = sign * y0 - b, sign * p
+    z2 = -((y1 - 1.0) + law.damping * p1)
+    margin = jnp.where(p1 > 0.0, p1 + 1.0, 1.0 - jnp.hypot(p1, z2))
+    bang = jnp.where(margin == 0, jnp.sign(y0), -sign * jnp.sign(margin))
+    return jnp.where((v == 0) & (p == 0), 0.0, bang)
+
+
+def _undamped_sign_located(v, p, law):
+    """``reachset.switching.brake_sign_located`` for D = 0: the piece k = floor(y / 2) + 1, its
+    map a_k = 1, b_k = 2 (k - 1) (the D = 0 branches of the general expressions, whose D > 0
+    branches, a log1p, an exp and an expm1, are left out) and ``_undamped_piece_bang``.
+    Bitwise the same at D = 0 (tests/test_nbody_fast_cut_undamped.py)."""
+    y0 = v - 2.0 * law.damping * p
+    sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
+    k = jnp.maximum(jnp.floor(sign * y0 / 2.0) + 1.0, 1.0)
+    b = 2.0 * (k - 1.0)
+    return SignedPiece(_undamped_piece_bang(v, p, law, sign, b), sign, k, jnp.ones_like(k), b)
+
+
+def _bisect_undamped(cut, steps):
+    """``_bisect_in_pieces`` for modes with D = 0 (``_undamped_piece_bang``): the same cut."""
+    (sign_s, _, b_s), (sign_o, _, b_o) = cut["pieces"]
+
+    def law_at(x1):
+        y = x1[0] - 2.0 * cut["law"].damping * x1[1]
+        near_s = cut["same"] | (jnp.sign(y - cut["boundary"]) == cut["side_s"])
+        sign, b = jnp.where(near_s, sign_s, sign_o), jnp.where(near_s, b_s, b_o)
+        return _undamped_piece_bang(x1[0], x1[1], cut["law"], sign, b)
+
+    return _bisect(cut, law_at, steps)
+
+
 def _fast_sampled_modes(v, p, damping, h, discretization, steps):
     """``_mode_inputs`` on the fast step with the product law, for (N,) modes at once.
 
@@ -415,16 +464,32 @@ def _fast_sampled_modes(v, p, damping, h, discretization, steps):
     end states of every switching mode are in the same or in adjacent pieces (the segment
     crosses at most one piece boundary, at a y computed once), each midpoint's piece is read off
     the ends instead of searched (``brake_sign_in_piece``); if any mode of the batch has ends
-    farther apart (possible for omega dt > 1), the whole batch takes the searched bisection."""
-    cut = jax.vmap(_prepare_cut, in_axes=(0, 0, 0, 0, None))(v, p, damping, h, discretization)
-    far = jnp.any(cut["switches"] & ~cut["adjacent"])
-    lo = jax.lax.cond(
-        far,
-        jax.vmap(functools.partial(_bisect_located, steps=steps)),
-        jax.vmap(functools.partial(_bisect_in_pieces, steps=steps)),
-        cut,
-    )
-    s = jnp.where(cut["switches"], lo, cut["s"])
+    farther apart (possible for omega dt > 1), the whole batch takes the searched bisection.
+    If every mode of the batch has D = 0, the D = 0 branch of the law (``_undamped_*``) is
+    evaluated instead of the general one: bitwise the same inputs, about half the cost."""
+
+    def cut_inputs(undamped):
+        located = _undamped_sign_located if undamped else brake_sign_located
+        in_pieces = _bisect_undamped if undamped else _bisect_in_pieces
+
+        def inputs(v, p, damping, h):
+            cut = jax.vmap(
+                functools.partial(_prepare_cut, discretization=discretization, located=located)
+            )(v, p, damping, h)
+            far = jnp.any(cut["switches"] & ~cut["adjacent"])
+            lo = jax.lax.cond(
+                far,
+                jax.vmap(functools.partial(_bisect_located, steps=steps)),
+                jax.vmap(functools.partial(in_pieces, steps=steps)),
+                cut,
+            )
+            return jnp.where(cut["switches"], lo, cut["s"])
+
+        return inputs
+
+    # a batch of undamped modes (D = 0, the paper's experiment) takes the law's D = 0 branch
+    # only: the same inputs, bitwise, without the spiral's atan2 and exp (``_undamped_*``)
+    s = jax.lax.cond(jnp.all(damping == 0.0), cut_inputs(True), cut_inputs(False), v, p, damping, h)
     s0, s1 = jax.vmap(deadbeat_closed_form, in_axes=(0, 0, 0, None))(v, p, h, discretization)
     capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
     return jnp.where(capture, s0, s)

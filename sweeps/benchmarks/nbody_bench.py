@@ -7,6 +7,7 @@ into the bench's rows. ``controller`` is any registered controller (``nbody.cont
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -34,6 +35,7 @@ def bench_braking(
     breakdown=True,
     reference=True,
     float32=True,
+    repeats=3,
 ) -> dict:
     """Closed-loop batched MJX braking (7 DOF, 1 kHz) vs native MuJoCo, in one process.
 
@@ -48,7 +50,15 @@ def bench_braking(
     before the cheaper one; with ``float32`` the closed loop in float32 (model, state and
     controller; what a GPU user runs), in a subprocess with ``REACHSET_X64=0``
     (``float32_closed_loop``). ``feedback`` is the injected 1-DOF law.
+
+    The MJX closed loop and, with ``breakdown``, the controller-off run are each timed as the
+    median of ``repeats`` warm runs, interleaved (closed, off, closed, off, ...) with the same
+    compiled programs, so that a load change on the machine hits both alike;
+    ``closed_loop_to_off`` is the ratio of the two medians (the per-run times are in
+    ``mjx_run_s_all`` and ``mjx_off_run_s_all``). The other rows are one warm run each.
     """
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an integer >= 1, got {repeats!r}")
     import jax.numpy as jnp
     import mujoco
     import numpy as np
@@ -69,11 +79,27 @@ def bench_braking(
     def mjx_run(name, fast=True, model=mx, args=scs):
         return _compiled_and_timed(model, args, name, feedback, n_steps, fast)
 
-    traj, compile_s, run_s = mjx_run(controller)
-    result |= {"mjx_compile_s": compile_s, "mjx_run_s": run_s, "mjx_env_steps_per_s": steps / run_s}
+    closed = _compiled(mx, scs, controller, feedback, n_steps)
+    variants = {"closed": closed}
     if breakdown:
-        _, c_off, r_off = mjx_run("off")
-        result |= {"mjx_off_compile_s": c_off, "mjx_off_env_steps_per_s": steps / r_off}
+        variants["off"] = _compiled(mx, scs, "off", feedback, n_steps)
+    runs, outs = _interleaved({k: v[0] for k, v in variants.items()}, scs, repeats)
+    traj = outs["closed"]
+    run_s = statistics.median(runs["closed"])
+    result |= {
+        "mjx_compile_s": closed[1],
+        "mjx_run_s": run_s,
+        "mjx_env_steps_per_s": steps / run_s,
+        "repeats": repeats,
+        "mjx_run_s_all": runs["closed"],
+    }
+    if breakdown:
+        r_off = statistics.median(runs["off"])
+        result |= {
+            "mjx_off_compile_s": variants["off"][1],
+            "mjx_off_env_steps_per_s": steps / r_off,
+            "mjx_off_run_s_all": runs["off"],
+        }
         result["closed_loop_to_off"] = r_off / run_s
     if reference:
         _, c_ref, r_ref = mjx_run(controller, fast=False)
@@ -148,9 +174,8 @@ def _scenarios(batch, seed, gravity):
     return m, mjx.put_model(m), q0, scs
 
 
-def _compiled_and_timed(model, scs, controller, feedback, n_steps, fast=True):
-    """The MJX closed loop compiled ahead of time (timed alone), one warm-up run, one timed run:
-    (trajectory, compile_s, run_s)."""
+def _compiled(model, scs, controller, feedback, n_steps, fast=True):
+    """The MJX closed loop compiled ahead of time: (compiled program, compile_s)."""
     import jax
 
     from nbody.simulate import rollout_batch
@@ -168,7 +193,25 @@ def _compiled_and_timed(model, scs, controller, feedback, n_steps, fast=True):
     )
     t0 = time.perf_counter()
     compiled = run.lower(scs).compile()
-    compile_s = time.perf_counter() - t0
+    return compiled, time.perf_counter() - t0
+
+
+def _interleaved(programs, scs, repeats):
+    """Every program once to warm up, then `repeats` rounds of one timed run of each, in turn:
+    ({name: [run_s, ...]}, {name: its last output})."""
+    outs = {name: _timed(compiled, scs)[0] for name, compiled in programs.items()}
+    times = {name: [] for name in programs}
+    for _ in range(repeats):
+        for name, compiled in programs.items():
+            outs[name], run_s = _timed(compiled, scs)
+            times[name].append(run_s)
+    return times, outs
+
+
+def _compiled_and_timed(model, scs, controller, feedback, n_steps, fast=True):
+    """The MJX closed loop compiled ahead of time (timed alone), one warm-up run, one timed run:
+    (trajectory, compile_s, run_s)."""
+    compiled, compile_s = _compiled(model, scs, controller, feedback, n_steps, fast)
     _timed(compiled, scs)
     traj, run_s = _timed(compiled, scs)
     return traj, compile_s, run_s
@@ -206,10 +249,14 @@ def _float32_child(batch, n_steps, controller, seed, gravity) -> dict:
     }
 
 
-def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") -> list[Row]:
+def run(
+    batch: int = 256, n_steps: int = 1000, controller: str = "decoupled", repeats: int = 3
+) -> list[Row]:
     from reachset.feedback import brake_feedback
 
-    r = bench_braking(brake_feedback, batch=batch, n_steps=n_steps, controller=controller)
+    r = bench_braking(
+        brake_feedback, batch=batch, n_steps=n_steps, controller=controller, repeats=repeats
+    )
     steps = batch * n_steps
     cap = "n-DOF braking (env-steps)"
     rows = [
@@ -222,6 +269,7 @@ def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") ->
             f"{r['ratio_mjx_to_native_open_loop']:.2f} of native open loop"
             + (
                 f"; {r['closed_loop_to_off']:.2f} of controller off"
+                f" (medians of {r['repeats']} interleaved runs)"
                 if "closed_loop_to_off" in r
                 else ""
             ),
@@ -255,7 +303,7 @@ def run(batch: int = 256, n_steps: int = 1000, controller: str = "decoupled") ->
         rows.append(
             Row(
                 cap,
-                "MJX, controller off (simulator alone)",
+                f"MJX, controller off (simulator alone, median of {r['repeats']})",
                 steps,
                 r["mjx_off_compile_s"],
                 steps / r["mjx_off_env_steps_per_s"],
