@@ -57,3 +57,26 @@ def test_fast_cut_just_off_the_curve():
     assert np.mean(np.abs(ref) < 1.0) > 0.05  # some cuts are inside (-1, 1)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
     assert float(jnp.max(jnp.abs(fast))) <= 1.0
+
+
+def test_skipped_work_changes_no_input():
+    """The batch-level skips (every mode captured: no law; no uncaptured mode switching: no
+    bisection) against the reference layer, on batches built to take each branch: modes
+    near rest (all captured), captured modes plus modes far from S_b (no switch among the
+    uncaptured), and the same plus modes one step before S_b (the bisection runs)."""
+    rng = np.random.default_rng(11)
+    h = rng.uniform(0.01, 0.5, N)
+    d = np.zeros(N)
+    rest_v, rest_p = rng.normal(size=N) * 1e-3 * h, rng.normal(size=N) * 1e-3 * h
+    far_v, far_p = rng.uniform(3.0, 6.0, N), rng.uniform(-3.0, -1.5, N)  # deep below S_b
+    angle = rng.uniform(0.01, np.pi - 0.01, N)
+    near_v, near_p = 1.0 - np.cos(angle) + 1e-3, -np.sin(angle) + 1e-3
+    half = N // 2
+    batches = [
+        (rest_v, rest_p),
+        (np.r_[rest_v[:half], far_v[half:]], np.r_[rest_p[:half], far_p[half:]]),
+        (np.r_[far_v[:half], near_v[half:]], np.r_[far_p[:half], near_p[half:]]),
+    ]
+    for v, p in batches:
+        fast, ref = np.asarray(_fast(v, p, d, h)), _reference(v, p, d, h)
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
