@@ -16,8 +16,9 @@ everywhere once every R_t is known. This module computes it in three steps:
    (family "leave"), or at the corner |v| = 1 (x_ch), keeping the input for any tau in
    [0, pi/wd] (family "push"; densely, 128 durations, from the earliest arrival at that
    corner: `push_sequences`; and leaving at 256 points along the limit from their earliest
-   arrival: `leave_sequences`). These are the structures of the time-optimal solutions
-   (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
+   arrival, 1024 below sqrt_esl = 0.1, each ending at its next contact, which every later
+   level then holds: `leave_sequences`, `leave_sizes`). These are the structures of the
+   time-optimal solutions (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
    in time for R and backward in time for B (`reachset.rollouts.rollout_pieces`).
 2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
    ended is its last state, which lies in every later R_t). The samples up to t_j lie in
@@ -66,6 +67,10 @@ N_FIRST = 64  # first switches of the ride families, per sign
 N_RIDE = 24  # ride fractions / push durations of the ride families
 N_PUSH = 128  # push durations from the earliest arrival at the far corner, per mirror
 N_LEAVE = 256  # leave points along the limit from their earliest arrival, per mirror
+# at small sqrt_esl the leave points must be spaced well below a cell in v: a cell near the
+# opposite limit waits for the next leave point, a ride of (spacing in v) / sqrt_esl
+N_LEAVE_FINE = 1024
+LEAVE_FINE_BELOW = 0.1  # sqrt_esl below which `extremal_raster` uses N_LEAVE_FINE
 
 
 # --- step 1: the extremal families ------------------------------------------------------------
@@ -282,11 +287,22 @@ def limit_arrival(pieces, sqrt_esl, direction: float, v_grid):
     return jnp.min(t, axis=0)
 
 
-def leave_sequences(damping, direction: float, n_leave: int = N_LEAVE, n_segments=N_SEGMENTS):
+def leave_sequences(damping, direction: float, n_leave: int = N_LEAVE, n_segments=2):
     """Family "leave from the limit": start on p = -A at v (`limit_arrival`, no ride) and leave
-    it inward at once with s = direction, pi/wd arcs. The 24 ride fractions of
-    `ride_sequences` space the leave points by up to 1/12 in v, which at small sqrt_esl is a
-    ride of 8/sqrt_esl time units; these n_leave points are the leave points of all arrivals."""
+    it inward at once with s = direction, pi/wd arcs, up to the next contact, where the
+    extremal ends (n_segments = 2: the start, then the leaving segment). The 24 ride
+    fractions of `ride_sequences` space the leave points by up to 1/12 in v, which at small
+    sqrt_esl is a ride of 8/sqrt_esl time units; these n_leave points are the leave points of
+    all arrivals.
+
+    Ending at the next contact keeps that contact point in every later level set (a level
+    holds an ended extremal's last state). At sqrt_esl = 0.01 the leaving arc crosses the
+    slab in ~0.01 time units, a fraction of a level step (~0.8), so the contact point on the
+    opposite limit, which bounds R_t and B_t there, was seen by no level: the extremal had
+    bounced on (8 segments) and its states at the level times lay anywhere in the slab, and
+    cells next to the opposite limit came out up to 2 time units (2 % to 9 %) late. The
+    optimal paths leave the limit at most once and touch it no more (`reachset.time_optimal`),
+    so nothing after that contact is needed."""
     h = half_period(jnp.asarray(damping, float))
     zero = jnp.zeros(n_leave)
     s0 = jnp.full((n_leave,), -direction)  # flipped at the start: leaves with s = direction
@@ -634,6 +650,19 @@ def extremal_raster_fn(
     )
 
 
+def leave_sizes(sqrt_esl: float, sizes: tuple[int, ...]) -> tuple[int, ...]:
+    """sizes with (n_push, n_leave) appended where they are left out: N_LEAVE_FINE leave
+    points below sqrt_esl = LEAVE_FINE_BELOW, N_LEAVE above (one more static size). A cell
+    next to the opposite limit waits for the next leave point, a ride of (2 / n_leave) /
+    sqrt_esl; a cell's own ride is (its width in v) / sqrt_esl, so the leave points must be
+    spaced well below a cell in v where the ride dominates the time (sqrt_esl = 0.01: 256
+    points, a cell apart, put cells up to 0.8 time units late at times of 10, 7 %)."""
+    if len(sizes) > 3:
+        return tuple(sizes)
+    n_leave = N_LEAVE_FINE if float(sqrt_esl) < LEAVE_FINE_BELOW else N_LEAVE
+    return (*sizes, N_PUSH, n_leave)
+
+
 def _on_two_devices(a, d, horizon, half_width, sizes: dict) -> RolloutRaster:
     """R on the first device and B on the second at the same time (XLA runs one program on
     one CPU thread), then the raster on the first."""
@@ -665,7 +694,9 @@ def extremal_raster(
         n_levels: time levels t_j on [0, horizon].
         n_dirs: support directions of the level sets.
         sizes: (n_bang, n_first, n_ride) of `extremal_sequences`, optionally followed by
-            (n_push, n_leave); `n_extremals(*sizes)` per set.
+            (n_push, n_leave); `n_extremals(*sizes)` per set. Without (n_push, n_leave):
+            (N_PUSH, N_LEAVE), and N_LEAVE_FINE leave points where sqrt_esl <
+            LEAVE_FINE_BELOW (`leave_sizes`).
         horizon: normalized time span (default `rollouts.default_horizon`).
         extent: (v_max, p_max) half-widths of the grid (default `rollouts.default_extent`).
         n_pieces: event windows per extremal (default `pieces_needed`).
@@ -677,6 +708,7 @@ def extremal_raster(
     horizon = float(default_horizon(a, d)) if horizon is None else float(horizon)
     half_width = default_extent(a, d) if extent is None else jnp.asarray(extent, float)
     n_pieces = pieces_needed(a, d, horizon) if n_pieces is None else n_pieces
+    sizes = leave_sizes(a, sizes)
     static = dict(
         n_cells=tuple(n_cells),
         n_levels=n_levels,
@@ -700,6 +732,7 @@ __all__ = [
     "ride_sequences",
     "far_corner_time",
     "leave_sequences",
+    "leave_sizes",
     "limit_arrival",
     "n_extremals",
     "push_sequences",

@@ -250,26 +250,45 @@ def test_plot_draws_both_fields(rasters):
 # --- slow: the extremes of the supported ranges, a dense grid, the random families ------------
 
 
+# joints where one set covers only a few cells of the default extent (that of R and B
+# together): at sqrt_esl = 50, D = 0.97 R spans 4 of 256 x 256 cells (B reaches |v| ~ 170),
+# so its checks there take a raster on R's own bounding box (enlarged by 4 %)
+OWN_EXTENT = {("A50-D0.97", "reach")}
+
+
+def _own_extent(a, d, which, margin=0.04):
+    return (1.0 + margin) * np.max(np.abs(np.asarray(BOUNDARY[which](a, d, 2048))), axis=0)
+
+
 @pytest.fixture(scope="module")
 def slow_rasters():
-    return {
+    out = {
         name: jax.device_get(ex.extremal_raster(a, d, n_cells=N_CELLS))
         for name, (a, d) in SLOW_JOINTS.items()
     }
+    for name, which in OWN_EXTENT:
+        a, d = SLOW_JOINTS[name]
+        extent = _own_extent(a, d, which)
+        out[name, which] = jax.device_get(ex.extremal_raster(a, d, n_cells=N_CELLS, extent=extent))
+    return out
+
+
+def _slow_raster(slow_rasters, name, which):
+    return slow_rasters.get((name, which), slow_rasters[name])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("which", SETS)
 @pytest.mark.parametrize("name", SLOW_JOINTS)
 def test_raster_iou_at_range_extremes(slow_rasters, name, which):
-    _check_iou(slow_rasters[name], *SLOW_JOINTS[name], which)
+    _check_iou(_slow_raster(slow_rasters, name, which), *SLOW_JOINTS[name], which)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("which", SETS)
 @pytest.mark.parametrize("name", SLOW_JOINTS)
 def test_min_time_at_range_extremes(slow_rasters, name, which):
-    _check_min_times(slow_rasters[name], *SLOW_JOINTS[name], which, n=24, seed=3)
+    _check_min_times(_slow_raster(slow_rasters, name, which), *SLOW_JOINTS[name], which, 24, 3)
 
 
 @pytest.mark.slow
