@@ -18,8 +18,9 @@ everywhere once every R_t is known. This module computes it in three steps:
    corner: `push_sequences`; and leaving at 256 points along the limit from their earliest
    arrival, 1024 below sqrt_esl = 0.1, each ending at its next contact, which every later
    level then holds: `leave_sequences`, `leave_sizes`). These are the structures of the
-   time-optimal solutions (`reachset.time_optimal`: at most one boundary arc). Each is rolled out EXACTLY, forward
-   in time for R and backward in time for B (`reachset.rollouts.rollout_pieces`).
+   time-optimal solutions (`reachset.time_optimal`: at most one boundary arc). Each is
+   rolled out EXACTLY, forward in time for R and backward in time for B
+   (`reachset.rollouts.rollout_pieces`).
 2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
    ended is its last state, which lies in every later R_t). The samples up to t_j lie in
    R_{t_j}, so their convex hull does too. The hull is kept as its support function on K
