@@ -96,13 +96,11 @@ def _check(problem, a, d, x, dt=0.01, t_max=60.0):
     return arcs
 
 
-# default suite: braking in r2/b2; the rest slow
+# all slow (the LP's ~25 s per case; the CI budget): the default suite compares the solver with
+# the LP in test_regressions_match_lp
 @pytest.mark.parametrize(
     "problem, name",
-    tiered(
-        [(p, n) for p in ("brake", "reach") for n in JOINTS],
-        [("brake", "r2,b2")],
-    ),
+    tiered([(p, n) for p in ("brake", "reach") for n in JOINTS], []),
 )
 def test_minimum_time_matches_lp(name, problem):
     a, d = JOINTS[name]
