@@ -221,11 +221,9 @@ def test_costate_switch_is_the_zero_of_the_switching_function(damping):
         assert np.sign(sigma(tau0 * (1 + 1e-4) + 1e-6)) == -s0
 
 
-@slow  # the exact solver's first window: ~1 min to trace and compile cold
-@pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), *HUGGING])
-def test_corner_arrival_replayed_by_dop853(a, d):
-    """Backward (B): -v_c for tau0, then v_c: DOP853 lands on (v_c, -A) with p' = 0 and the
-    arcs never leave |p| <= A; the exact solver's braking time of the corner is t_c."""
+def _replayed_corner_arrival(a, d):
+    """B's corner arrival (v_c, p_c, t_c), checked: -v_c for tau0, then v_c, replayed by DOP853,
+    lands on (v_c, -A), and neither arc leaves |p| <= A."""
     v_c, p_c, t_c, tau0 = (float(x) for x in ex.corner_arrival(a, d, -1.0))
     assert np.isfinite(t_c)
     x1 = ode.integrate([0.0, 0.0], -v_c, -tau0, d)
@@ -233,6 +231,15 @@ def test_corner_arrival_replayed_by_dop853(a, d):
     np.testing.assert_allclose(x2, [v_c, p_c], atol=1e-7 * max(1.0, a))
     for x0, s, dur in (([0.0, 0.0], -v_c, -tau0), (x1, v_c, -(t_c - tau0))):
         assert ode.arc_max(x0, s, d, dur, lambda x: np.abs(x[1]))[0] <= a * (1 + 1e-7)
+    return v_c, p_c, t_c
+
+
+@slow  # the exact solver's first window: ~1 min to trace and compile cold
+@pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), *HUGGING])
+def test_corner_arrival_replayed_by_dop853(a, d):
+    """Backward (B): -v_c for tau0, then v_c: DOP853 lands on (v_c, -A) with p' = 0 and the
+    arcs never leave |p| <= A; the exact solver's braking time of the corner is t_c."""
+    v_c, p_c, t_c = _replayed_corner_arrival(a, d)
     t_ex = _solver_times("brake", np.array([[v_c, p_c * (1 - 1e-9)]]), a, d)[0]
     assert abs(t_ex - t_c) <= 1e-5 * t_c
 
@@ -241,13 +248,7 @@ def test_corner_arrival_replayed_by_dop853(a, d):
 def test_corner_arrival_next_to_the_first_contact(a, d):
     """The two-arc tangential arrival exists there: DOP853 replays it onto (v_c, -A), both
     arcs inside |p| <= A (its first arc ends just before that arc's contact with the limit)."""
-    v_c, p_c, t_c, tau0 = (float(x) for x in ex.corner_arrival(a, d, -1.0))
-    assert np.isfinite(t_c)
-    x1 = ode.integrate([0.0, 0.0], -v_c, -tau0, d)
-    x2 = ode.integrate(x1, v_c, -(t_c - tau0), d)
-    np.testing.assert_allclose(x2, [v_c, p_c], atol=1e-7 * max(1.0, a))
-    for x0, s, dur in (([0.0, 0.0], -v_c, -tau0), (x1, v_c, -(t_c - tau0))):
-        assert ode.arc_max(x0, s, d, dur, lambda x: np.abs(x[1]))[0] <= a * (1 + 1e-7)
+    _replayed_corner_arrival(a, d)
 
 
 @slow  # a raster program of medium sizes (~1 min to compile cold)
