@@ -189,7 +189,7 @@ def _tangent_gap(tau0, s1, sqrt_esl, damping, direction):
 
 def _first_arc_span(v_c, sqrt_esl, damping, direction: float, h, n_bisect: int):
     """Longest first arc (input -v_c from rest, at most h) that stays inside |p| <= A: h, or
-    the arc's contact time with the limit (bisection on `_tangent_gap`'s inside test, which
+    the arc's contact time with the limit (bisection on `_first_arc_inside`, which
     is monotone in the arc's length). The tangential arrival often needs a first arc that
     ends just before that contact (B at D = 0.7, sqrt_esl = 1: 0.653 against 0.656), so the
     search grid must end there, not straddle it."""
