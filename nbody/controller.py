@@ -466,51 +466,32 @@ def _fast_sampled_modes(v, p, damping, h, discretization, steps):
     the ends instead of searched (``brake_sign_in_piece``); if any mode of the batch has ends
     farther apart (possible for omega dt > 1), the whole batch takes the searched bisection.
     If every mode of the batch has D = 0, the D = 0 branch of the law (``_undamped_*``) is
-    evaluated instead of the general one: bitwise the same inputs, about half the cost. Work
-    whose result the deadbeat capture discards is skipped: the law when every mode is
-    captured (arms at rest), the bisection when no uncaptured mode switches within the step
-    (real branches on the flattened batch; the same inputs, bitwise)."""
+    evaluated instead of the general one: bitwise the same inputs, about half the cost."""
 
     def cut_inputs(undamped):
         located = _undamped_sign_located if undamped else brake_sign_located
         in_pieces = _bisect_undamped if undamped else _bisect_in_pieces
 
-        def inputs(v, p, damping, h, capture):
+        def inputs(v, p, damping, h):
             cut = jax.vmap(
                 functools.partial(_prepare_cut, discretization=discretization, located=located)
             )(v, p, damping, h)
             far = jnp.any(cut["switches"] & ~cut["adjacent"])
-
-            def bisection(cut):
-                return jax.lax.cond(
-                    far,
-                    jax.vmap(functools.partial(_bisect_located, steps=steps)),
-                    jax.vmap(functools.partial(in_pieces, steps=steps)),
-                    cut,
-                )
-
-            # the cut of a captured mode is never used (deadbeat wins): no bisection at all
-            # when no uncaptured mode switches within the step
-            needed = jnp.any(cut["switches"] & ~capture)
-            lo = jax.lax.cond(needed, bisection, lambda cut: cut["s"], cut)
+            lo = jax.lax.cond(
+                far,
+                jax.vmap(functools.partial(_bisect_located, steps=steps)),
+                jax.vmap(functools.partial(in_pieces, steps=steps)),
+                cut,
+            )
             return jnp.where(cut["switches"], lo, cut["s"])
 
         return inputs
 
-    def law_inputs(v, p, damping, h, capture):
-        # a batch of undamped modes (D = 0, the paper's experiment) takes the law's D = 0
-        # branch only: the same inputs, bitwise, without the spiral's atan2 and exp
-        undamped = jnp.all(damping == 0.0)
-        return jax.lax.cond(
-            undamped, cut_inputs(True), cut_inputs(False), v, p, damping, h, capture
-        )
-
+    # a batch of undamped modes (D = 0, the paper's experiment) takes the law's D = 0 branch
+    # only: the same inputs, bitwise, without the spiral's atan2 and exp (``_undamped_*``)
+    s = jax.lax.cond(jnp.all(damping == 0.0), cut_inputs(True), cut_inputs(False), v, p, damping, h)
     s0, s1 = jax.vmap(deadbeat_closed_form, in_axes=(0, 0, 0, None))(v, p, h, discretization)
     capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
-    # every mode captured (an arm at rest, after braking): the law is not evaluated at all
-    s = jax.lax.cond(
-        jnp.all(capture), lambda *args: jnp.zeros_like(v), law_inputs, v, p, damping, h, capture
-    )
     return jnp.where(capture, s0, s)
 
 

@@ -60,10 +60,11 @@ def test_fast_cut_just_off_the_curve():
 
 
 def test_skipped_work_changes_no_input():
-    """The batch-level skips (every mode captured: no law; no uncaptured mode switching: no
-    bisection) against the reference layer, on batches built to take each branch: modes
-    near rest (all captured), captured modes plus modes far from S_b (no switch among the
-    uncaptured), and the same plus modes one step before S_b (the bisection runs)."""
+    """Batches of one kind each against the reference layer: modes near rest (all captured
+    by the deadbeat inputs), captured modes plus modes far from S_b (no uncaptured mode
+    switches within the step), and modes far from S_b plus modes one step before it (the
+    bisection decides). (A batch-level skip of the work the capture discards was tried on
+    these batches and not kept: docs/nbody.md.)"""
     rng = np.random.default_rng(11)
     h = rng.uniform(0.01, 0.5, N)
     d = np.zeros(N)
