@@ -44,18 +44,21 @@ diagonal, so the decoupling scales M by 1/sqrt(K_i K_j) instead of a Cholesky fa
 triangular solves, and its eigenvectors are tracked from step to step by one cyclic Jacobi sweep
 (``decouple.decouple_tracked``, warm-started from ``BrakeState.basis``, which the engines set
 with ``tracked_state`` and update at every step) instead of an eigh; the deadbeat inputs come
-from Cramer's rule. The sampled-data layer keeps its 12-step bisection, but evaluates
+from Cramer's rule, and the modes are re-sorted only when some arm of the batch has two of them
+out of order (``decouple._ascending``). The sampled-data layer evaluates
 ``reachset.switching.brake_sign`` where the injected law is ``brake_feedback`` (the same law
 with its damping constants computed once per mode and a polynomial atan2; equal up to
-rounding, tests/test_switching_fast.py), reads each midpoint's piece of S_b off the two end
-states instead of searching it (``_fast_sampled_modes``), and runs on the modes of all runs of
-a batch flattened into one axis (``_mode_law``: XLA's CPU loops over a (batch, 7) array are
-~2.4x slower). Where every mode of the batch is undamped (D = 0, the paper's experiment), the
-layer takes the law's D = 0 branch only (``_undamped_sign_located``, ``_bisect_undamped``): the
-first piece of S_b is then the unit circle about (1, 0), so the spiral's atan2 and exp and the
-piece search's log1p / exp / expm1 drop out, with bitwise the same inputs (a ``lax.cond`` on
-the flattened batch; tests/test_nbody_fast_cut_undamped.py). Its inputs equal the reference
-layer's to 1e-12 (tests/test_nbody_fast_cut.py).
+rounding, tests/test_switching_fast.py), reads each bisection midpoint's piece of S_b off the
+two end states instead of searching it (``_fast_sampled_modes``), and runs on the modes of all
+runs of a batch flattened into one axis (``_mode_law``: XLA's CPU loops over a (batch, 7) array
+are ~2.4x slower); its inputs then equal the reference layer's to 1e-12
+(tests/test_nbody_fast_cut.py). Where every mode of the batch is undamped (D = 0, the paper's
+experiment), the layer takes the law's D = 0 branch (a ``lax.cond`` on the flattened batch):
+the first piece of S_b is the unit circle about (1, 0), so the spiral's atan2 and exp and the
+piece search's log1p / exp / expm1 drop out (``_undamped_sign_located``, bitwise the general
+law), and the cut is a root of a quadratic instead of a bisection (``_crossing_undamped``; it
+stops 2^-12 short of S_b where the bisection stops anywhere within 2^-11, so the inputs differ
+from the reference layer's by up to that bracket; tests/test_nbody_fast_cut_undamped.py).
 ``fast=False`` is the reference step; the tests compare the two (braking within one control
 step).
 
@@ -92,10 +95,12 @@ from reachset.switching import (
 
 DISCRETIZATIONS = ("euler", "zoh")
 _LOOKAHEAD_STEPS = 12  # bisection on s in [-1, 1]: 2^-11; the step ends ~5e-4 h off the curve
-# the fast step's bisection: the same. Measured: 8 steps keep every frozen LWR4 mode within one
-# step of the 12-step reference but lose one step against the 1-DOF minimum time of some modes
-# (tests/test_nbody_linear.py's 2-step tolerance), so the bisection is not where the step saves.
+# the fast step's bisection (damped modes, and undamped ones the closed form leaves): the same.
+# Measured: 8 steps keep every frozen LWR4 mode within one step of the 12-step reference but
+# lose one step against the 1-DOF minimum time of some modes (tests/test_nbody_linear.py's
+# 2-step tolerance).
 _FAST_LOOKAHEAD_STEPS = 12
+_CUT_MARGIN = 2.0**-12  # the closed-form cut's stop short of S_b, in units of the input bound
 
 
 class Command(NamedTuple):
@@ -444,17 +449,56 @@ def _undamped_sign_located(v, p, law):
     return SignedPiece(_undamped_piece_bang(v, p, law, sign, b), sign, k, jnp.ones_like(k), b)
 
 
-def _bisect_undamped(cut, steps):
-    """``_bisect_in_pieces`` for modes with D = 0 (``_undamped_piece_bang``): the same cut."""
+def _circle_roots(cut, sign, b):
+    """The two inputs u (and whether they are real) at which the step's end state
+    x1 = free + bd u meets the circle (sign v - b - 1)^2 + p^2 = 1 of S_b's piece (sign, b)
+    at D = 0 (``_undamped_piece_bang``: the law switches there where sign p <= 0): the roots of
+    qa u^2 + 2 qb u + qc = 0, in the cancellation-free form q = -(qb + sgn(qb) sqrt(disc)),
+    u = q / qa and qc / q."""
+    (fv, fp), (bv, bp) = cut["free"], cut["bd"]
+    alpha, w = sign * bv, sign * fv - b  # the end state's y1 = w + alpha u, p1 = delta + gamma u
+    gamma, delta = sign * bp, sign * fp
+    qa = alpha * alpha + gamma * gamma
+    qb = alpha * (w - 1.0) + gamma * delta
+    qc = w * (w - 2.0) + delta * delta  # (w - 1)^2 + delta^2 - 1 without its cancellation
+    disc = qb * qb - qa * qc
+    q = -(qb + jnp.where(qb >= 0.0, 1.0, -1.0) * jnp.sqrt(jnp.maximum(disc, 0.0)))
+    second = jnp.where(q == 0.0, 0.0, qc / jnp.where(q == 0.0, 1.0, q))
+    return (q / qa, second), disc >= 0.0
+
+
+def _crossing_undamped(cut):
+    """The cut of ``_sampled`` for a mode with D = 0, in closed form instead of a bisection.
+
+    At D = 0 the law switches only on the circles of S_b's pieces (``_undamped_piece_bang``:
+    on the half sign p <= 0; elsewhere its margin keeps its sign, and it is continuous across
+    the pieces' boundaries), and the step's end states x1 = free + bd u are a straight segment,
+    so the switches are roots of one quadratic per piece (``_circle_roots``). The cut is the
+    root in [-|s|, |s|] nearest to s, on the circle's switching half and on its own piece's
+    side of the boundary between the two ends' pieces (``_prepare_cut``), moved _CUT_MARGIN
+    towards s: the step then ends just before S_b, as the bisection's does (anywhere within its
+    2^-11 bracket), never on it, where the next step's law would be decided by rounding.
+
+    Returns (u, found); found is False for a switching mode whose root was lost to rounding
+    (states within ~1e-13 of the origin, which the deadbeat inputs capture), and the caller
+    bisects those. Tested against the reference law along the segment
+    (tests/cut_reference.py)."""
     (sign_s, _, b_s), (sign_o, _, b_o) = cut["pieces"]
-
-    def law_at(x1):
-        y = x1[0] - 2.0 * cut["law"].damping * x1[1]
-        near_s = cut["same"] | (jnp.sign(y - cut["boundary"]) == cut["side_s"])
-        sign, b = jnp.where(near_s, sign_s, sign_o), jnp.where(near_s, b_s, b_o)
-        return _undamped_piece_bang(x1[0], x1[1], cut["law"], sign, b)
-
-    return _bisect(cut, law_at, steps)
+    s = cut["s"]
+    best, dist = s, jnp.full_like(s, jnp.inf)
+    for sign, b, on_s_side in ((sign_s, b_s, True), (sign_o, b_o, False)):
+        roots, real = _circle_roots(cut, sign, b)
+        for u in roots:
+            x1 = cut["free"] + cut["bd"] * u
+            y = x1[0] - 2.0 * cut["law"].damping * x1[1]
+            near_s = cut["same"] | (jnp.sign(y - cut["boundary"]) == cut["side_s"])
+            ok = real & (jnp.abs(u) <= jnp.abs(s)) & (sign * x1[1] <= 0.0)
+            ok = ok & (near_s == on_s_side)
+            take = ok & (jnp.abs(u - s) < dist)
+            best = jnp.where(take, u, best)
+            dist = jnp.where(take, jnp.abs(u - s), dist)
+    stop = best + jnp.clip(s - best, -_CUT_MARGIN, _CUT_MARGIN)
+    return stop, jnp.isfinite(dist) | (s == 0.0)
 
 
 def _fast_sampled_modes(v, p, damping, h, discretization, steps):
@@ -463,35 +507,44 @@ def _fast_sampled_modes(v, p, damping, h, discretization, steps):
     The same values as ``_sampled`` with ``brake_sign``, the bisection cheaper: where the two
     end states of every switching mode are in the same or in adjacent pieces (the segment
     crosses at most one piece boundary, at a y computed once), each midpoint's piece is read off
-    the ends instead of searched (``brake_sign_in_piece``); if any mode of the batch has ends
-    farther apart (possible for omega dt > 1), the whole batch takes the searched bisection.
-    If every mode of the batch has D = 0, the D = 0 branch of the law (``_undamped_*``) is
-    evaluated instead of the general one: bitwise the same inputs, about half the cost."""
+    the ends instead of searched (``brake_sign_in_piece``); if any uncaptured mode of the batch
+    has ends farther apart (possible for omega dt > 1), the whole batch takes the searched
+    bisection. If every mode of the batch has D = 0, the D = 0 branch of the law
+    (``_undamped_sign_located``) is evaluated instead of the general one, and the cut is taken
+    in closed form (``_crossing_undamped``); a mode whose ends are far apart or whose root is
+    lost to rounding takes the searched bisection, so each mode's input does not depend on the
+    rest of the batch."""
 
     def cut_inputs(undamped):
         located = _undamped_sign_located if undamped else brake_sign_located
-        in_pieces = _bisect_undamped if undamped else _bisect_in_pieces
 
-        def inputs(v, p, damping, h):
+        def inputs(v, p, damping, h, capture):
             cut = jax.vmap(
                 functools.partial(_prepare_cut, discretization=discretization, located=located)
             )(v, p, damping, h)
-            far = jnp.any(cut["switches"] & ~cut["adjacent"])
-            lo = jax.lax.cond(
-                far,
-                jax.vmap(functools.partial(_bisect_located, steps=steps)),
-                jax.vmap(functools.partial(in_pieces, steps=steps)),
-                cut,
-            )
+            searched = jax.vmap(functools.partial(_bisect_located, steps=steps))
+            if undamped:  # closed form, or per mode the searched bisection where it fails
+                u, found = jax.vmap(_crossing_undamped)(cut)
+                need = cut["switches"] & (~found | ~cut["adjacent"])
+
+                def with_searched(cut):
+                    return jnp.where(need, searched(cut), u)
+
+                # a captured mode's cut is never used: it does not make the batch bisect
+                lo = jax.lax.cond(jnp.any(need & ~capture), with_searched, lambda _: u, cut)
+            else:
+                far = jnp.any(cut["switches"] & ~capture & ~cut["adjacent"])
+                in_pieces = jax.vmap(functools.partial(_bisect_in_pieces, steps=steps))
+                lo = jax.lax.cond(far, searched, in_pieces, cut)
             return jnp.where(cut["switches"], lo, cut["s"])
 
         return inputs
 
-    # a batch of undamped modes (D = 0, the paper's experiment) takes the law's D = 0 branch
-    # only: the same inputs, bitwise, without the spiral's atan2 and exp (``_undamped_*``)
-    s = jax.lax.cond(jnp.all(damping == 0.0), cut_inputs(True), cut_inputs(False), v, p, damping, h)
     s0, s1 = jax.vmap(deadbeat_closed_form, in_axes=(0, 0, 0, None))(v, p, h, discretization)
     capture = (jnp.abs(s0) <= 1.0) & (jnp.abs(s1) <= 1.0)
+    # a batch of undamped modes (D = 0, the paper's experiment) takes the law's D = 0 branch
+    undamped = jnp.all(damping == 0.0)
+    s = jax.lax.cond(undamped, cut_inputs(True), cut_inputs(False), v, p, damping, h, capture)
     return jnp.where(capture, s0, s)
 
 

@@ -12,8 +12,10 @@ eigenvectors of M), and m_q = kappa^-1 * eig(M).
 Written for one example; callers batch with ``jax.vmap``.
 """
 
+import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+from jax.custom_batching import custom_vmap
 
 
 def decouple(M, K):
@@ -76,6 +78,31 @@ def _jacobi_sweep(a, v):
     return a, v
 
 
+def _sort_modes(m_q, V):
+    """(m_q, V) with the modes sorted by ascending m_q (argsort, then V's columns gathered).
+
+    Batched, the sort runs only if some member of the batch is out of order
+    (``_ascending_batch``): a tracked basis was sorted one step earlier and one Jacobi sweep
+    rarely swaps two modes, so the batch is nearly always in order already. Skipping is exact:
+    argsort is stable, so a non-decreasing m_q sorts to itself."""
+    order = jnp.argsort(m_q)
+    return m_q[order], V[:, order]
+
+
+_ascending = custom_vmap(_sort_modes)
+
+
+@_ascending.def_vmap
+def _ascending_batch(axis_size, in_batched, m_q, V):
+    m_q, V = (
+        x if batched else jnp.broadcast_to(x, (axis_size, *x.shape))
+        for x, batched in zip((m_q, V), in_batched, strict=True)
+    )
+    in_order = jnp.all(m_q[:, 1:] >= m_q[:, :-1])
+    out = jax.lax.cond(in_order, lambda *a: a, jax.vmap(_sort_modes), m_q, V)
+    return out, (True, True)
+
+
 def decouple_tracked(M, k, V_prev, sweeps=JACOBI_SWEEPS):
     """``decouple_diagonal`` warm-started from the previous step's eigenvectors V_prev (of
     L^-1 M L^-T, orthogonal): M(q) changes little in one step, so V_prev^T A V_prev is nearly
@@ -93,8 +120,7 @@ def decouple_tracked(M, k, V_prev, sweeps=JACOBI_SWEEPS):
         a, v = _jacobi_sweep(a, v)
     m_q = jnp.stack([a[i][i] for i in range(n)])
     V = jnp.stack([jnp.stack(row) for row in v])
-    order = jnp.argsort(m_q)
-    m_q, V = m_q[order], V[:, order]
+    m_q, V = _ascending(m_q, V)
     return V * r[:, None], m_q, V
 
 

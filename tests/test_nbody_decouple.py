@@ -110,3 +110,32 @@ def test_decouple_diagonal_against_scipy(n):
         assert np.allclose(Q.T @ M @ Q, np.diag(m_q), atol=1e-10 * m_q.max())
         Q_ref, _ = (np.asarray(x) for x in decouple(jnp.asarray(M), jnp.asarray(np.diag(k))))
         assert np.allclose(np.abs(Q), np.abs(Q_ref), atol=1e-9 * np.abs(Q_ref).max())
+
+
+def test_batched_mode_sort_skips_only_batches_in_order():
+    """``decouple._ascending`` (batched: argsort only if some member is out of order) gives
+    bitwise numpy's stable argsort and gather, on batches in order, with one member out of
+    order, with ties and with NaN, batched and unbatched."""
+    import importlib
+
+    dec = importlib.import_module("nbody.decouple")  # the module, not the function of that name
+    rng = np.random.default_rng(3)
+    batched = jax.jit(jax.vmap(dec._ascending))
+    in_order = np.sort(rng.uniform(0.1, 2.0, (64, 7)), axis=1)
+    one_swapped = in_order.copy()
+    one_swapped[17, [2, 3]] = one_swapped[17, [3, 2]]
+    ties = in_order.copy()
+    ties[5, 4] = ties[5, 3]
+    with_nan = in_order.copy()
+    with_nan[9, 1] = np.nan
+    for m_q in (in_order, one_swapped, ties, with_nan, rng.uniform(0.1, 2.0, (64, 7))):
+        V = rng.normal(size=(64, 7, 7))
+        order = np.argsort(m_q, axis=1, kind="stable")
+        want_m = np.take_along_axis(m_q, order, axis=1)
+        want_V = np.take_along_axis(V, order[:, None, :], axis=2)
+        got_m, got_V = (np.asarray(x) for x in batched(m_q, V))
+        np.testing.assert_array_equal(got_m, want_m)
+        np.testing.assert_array_equal(got_V, want_V)
+        one_m, one_V = (np.asarray(x) for x in jax.jit(dec._ascending)(m_q[17], V[17]))
+        np.testing.assert_array_equal(one_m, want_m[17])
+        np.testing.assert_array_equal(one_V, want_V[17])

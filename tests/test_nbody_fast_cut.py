@@ -2,7 +2,9 @@
 read off the end states, batch-level fallback) against the reference step's layer
 (``_mode_inputs(..., fast=False)``: brake_feedback, searched bisection, LAPACK deadbeat), on
 hypothesis-generated modes over the whole range of omega dt (the fallback included), damping
-and state scale, and on states just off the switching curve."""
+and state scale, and on states just off the switching curve. Undamped batches (D = 0) are cut
+in closed form and checked against the reference law along the step's end states instead
+(tests/cut_reference.py: within the bisection's bracket of the first switch)."""
 
 import jax
 import jax.numpy as jnp
@@ -12,6 +14,7 @@ from hypothesis import strategies as st
 
 from nbody import controller as C
 from reachset.feedback import brake_feedback
+from tests.cut_reference import check_undamped_layer
 from tests.tiers import slow
 
 N = 512
@@ -23,6 +26,16 @@ def _reference(v, p, d, h):
 
 
 _fast = jax.jit(lambda *a: C._fast_sampled_modes(*a, "euler", C._FAST_LOOKAHEAD_STEPS))
+
+
+def _assert_like_reference(fast, v, p, d, h):
+    """A damped batch equals the reference layer to 1e-12 (the deadbeat inputs, Cramer against
+    LAPACK, differ by rounding; the cut does not); an undamped one is cut in closed form and
+    checked against the reference law (tests/cut_reference.py)."""
+    if np.all(d < np.finfo(float).tiny):  # XLA's CPU code flushes subnormal D to 0
+        check_undamped_layer(fast, v, p, h)
+    else:
+        np.testing.assert_allclose(fast, _reference(v, p, d, h), rtol=0, atol=1e-12)
 
 
 @slow  # hypothesis over both layers, ~21 s of compiles; test_fast_cut_just_off_the_curve stays
@@ -39,9 +52,7 @@ def test_fast_cut_equals_reference_cut(seed, damping, h_max):
     h = rng.uniform(1e-3, h_max, N)
     d = np.full(N, damping)
     v[:4], p[:4] = 0.0, 0.0  # the origin
-    fast, ref = np.asarray(_fast(v, p, d, h)), _reference(v, p, d, h)
-    # the deadbeat inputs (Cramer against LAPACK) differ by rounding; the cut does not
-    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+    _assert_like_reference(np.asarray(_fast(v, p, d, h)), v, p, d, h)
 
 
 def test_fast_cut_just_off_the_curve():
@@ -53,9 +64,9 @@ def test_fast_cut_just_off_the_curve():
     v, p = v + rng.uniform(1e-6, 0.05, N), p + rng.uniform(1e-6, 0.05, N)  # just above
     h = rng.uniform(0.01, 0.95, N)
     d = np.zeros(N)
-    fast, ref = np.asarray(_fast(v, p, d, h)), _reference(v, p, d, h)
-    assert np.mean(np.abs(ref) < 1.0) > 0.05  # some cuts are inside (-1, 1)
-    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+    fast = np.asarray(_fast(v, p, d, h))
+    n_cut, _ = check_undamped_layer(fast, v, p, h)
+    assert n_cut > 0.05 * N  # some cuts are inside (-1, 1)
     assert float(jnp.max(jnp.abs(fast))) <= 1.0
 
 
@@ -79,5 +90,4 @@ def test_skipped_work_changes_no_input():
         (np.r_[far_v[:half], near_v[half:]], np.r_[far_p[:half], near_p[half:]]),
     ]
     for v, p in batches:
-        fast, ref = np.asarray(_fast(v, p, d, h)), _reference(v, p, d, h)
-        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+        check_undamped_layer(np.asarray(_fast(v, p, d, h)), v, p, h)

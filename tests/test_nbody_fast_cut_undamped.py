@@ -1,10 +1,11 @@
-"""The fast step's D = 0 branch (``controller._undamped_sign_located``, ``_bisect_undamped``):
-for a batch of undamped modes, the sampled-data layer leaves out the spiral's atan2 and exp
-(at D = 0 the first piece of S_b is the unit circle about (1, 0), its radius exactly 1). It must
-give bitwise the inputs of the general branch (``reachset.switching.brake_sign_located``,
-``_bisect_in_pieces``), and the layer must still equal the reference layer (``_mode_inputs``
-with ``fast=False``: ``brake_feedback`` and its searched bisection, LAPACK deadbeat) to 1e-12.
-Max error stated by each test: 0 (bitwise) for the branch, 1e-12 for the layer."""
+"""The fast step's D = 0 branch: for a batch of undamped modes, the sampled-data layer leaves
+out the spiral's atan2 and exp (at D = 0 the first piece of S_b is the unit circle about
+(1, 0), its radius exactly 1) and cuts the step in closed form (``_crossing_undamped``: the
+segment of end states against that circle) instead of bisecting. The located law must be
+bitwise the general one (``reachset.switching.brake_sign_located``); the layer must stop short
+of the first switch of the reference law along the segment by at most the bisection's bracket
+(tests/cut_reference.py: brake_feedback, LAPACK deadbeat, a 60-step bisection). Max error
+stated by each test: 0 (bitwise) for the located law, 2^-11 for the cut."""
 
 import jax
 import jax.numpy as jnp
@@ -13,19 +14,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from nbody import controller as C
-from reachset.feedback import brake_feedback
 from reachset.switching import brake_sign_located, law_constants
-from tests.tiers import slow
+from tests.cut_reference import check_undamped_layer
 
 N = 4096
 
 _located = jax.jit(brake_sign_located)
 _undamped_located = jax.jit(C._undamped_sign_located)
-_prepare = jax.jit(jax.vmap(lambda v, p, d, h: C._prepare_cut(v, p, d, h, "euler")))
-_in_pieces = jax.jit(jax.vmap(lambda cut: C._bisect_in_pieces(cut, C._FAST_LOOKAHEAD_STEPS)))
-_undamped = jax.jit(jax.vmap(lambda cut: C._bisect_undamped(cut, C._FAST_LOOKAHEAD_STEPS)))
+_prepare = jax.jit(
+    jax.vmap(lambda *a: C._prepare_cut(*a, "euler", located=C._undamped_sign_located))
+)
+_crossing = jax.jit(jax.vmap(C._crossing_undamped))
 _fast = jax.jit(lambda *a: C._fast_sampled_modes(*a, "euler", C._FAST_LOOKAHEAD_STEPS))
-_reference = jax.jit(jax.vmap(lambda *a: C._mode_inputs(brake_feedback, *a, True, "euler", False)))
 
 
 def _states(seed):
@@ -52,20 +52,27 @@ def test_undamped_located_is_bitwise_the_general_law(seed):
 
 @settings(max_examples=5, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.sampled_from((0.95, 1.5)))
-def test_undamped_bisection_is_bitwise_the_general_one(seed, h_max):
+def test_undamped_layer_stops_short_of_the_first_switch(seed, h_max):
+    """The layer with the closed-form cut (``controller._crossing_undamped``; with h up to 1.5
+    some batches take the searched bisection) against the reference law along the segment of
+    end states (tests/cut_reference.py: brake_feedback, LAPACK deadbeat, 60-step bisection)."""
     v, p = _states(seed)
     h = np.random.default_rng(seed).uniform(1e-3, h_max, N)
+    fast = _fast(v, p, np.zeros(N), h)
+    n_cut, n_single = check_undamped_layer(fast, v, p, h)
+    assert n_cut > 100 and n_single > 0.9 * n_cut
+
+
+def test_closed_form_finds_every_switch_of_a_moving_mode():
+    """``_crossing_undamped`` finds the switch of every switching cut outside rounding distance
+    of the origin, so the batch-level fallback to the bisection is left for far steps (ends more
+    than one piece apart) and for states at rounding level, which the deadbeat inputs capture."""
+    rng = np.random.default_rng(5)
+    scale = np.exp(rng.uniform(np.log(1e-9), np.log(1e2), N))
+    v, p = rng.normal(size=N) * scale, rng.normal(size=N) * scale
+    h = rng.uniform(1e-3, 0.95, N)
     cut = _prepare(v, p, np.zeros(N), h)
-    assert np.array_equal(np.asarray(_in_pieces(cut)), np.asarray(_undamped(cut)))
-
-
-@slow  # ~9 s of compiles; test_nbody_fast_cut.py::test_fast_cut_just_off_the_curve (D = 0) stays
-def test_undamped_layer_equals_the_reference_layer():
-    """The whole fast layer on an all-undamped batch (the D = 0 branch) against the reference
-    layer, which shares none of the fast path's code (brake_feedback, searched bisection)."""
-    v, p = _states(11)
-    h = np.random.default_rng(11).uniform(1e-3, 0.95, N)
-    d = np.zeros(N)
-    fast, ref = np.asarray(_fast(v, p, d, h)), np.asarray(_reference(v, p, d, h))
-    assert np.mean(np.abs(ref) < 1.0) > 0.01  # some cuts are inside (-1, 1)
-    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12)
+    _, found = _crossing(cut)
+    switching = np.asarray(cut["switches"])
+    assert switching.sum() > N // 4
+    assert np.all(np.asarray(found)[switching])
