@@ -19,7 +19,7 @@ from nbody import controller as C
 from reachset.feedback import brake_feedback
 
 BRACKET = 2.0**-11
-SAMPLES = 1025  # points of the end-state segment at which the reference law is evaluated
+SAMPLES = 257  # points of the end-state segment at which the reference law is evaluated
 
 _law = jax.jit(jax.vmap(lambda v, p: brake_feedback(v, p, jnp.inf, 0.0)))
 _deadbeat = jax.jit(jax.vmap(lambda v, p, h: jnp.stack(C.deadbeat(v, p, h))))

@@ -35,7 +35,9 @@ def _arcs(sol, damping):
     return arcs
 
 
-@pytest.mark.parametrize("damping", tiered(DAMPINGS, [0.31]))
+# all slow (13 s a damping): the default suite keeps the LP in test_time_optimal.py's
+# test_regressions_match_lp and this law's replay in the other tests of this file
+@pytest.mark.parametrize("damping", tiered(DAMPINGS, []))
 def test_minimum_time_matches_lp_and_replay_lands(damping):
     h = np.pi / np.sqrt(1 - damping**2)
     for x0 in _states(int(1e3 * damping) + 1, 4, 6.0):

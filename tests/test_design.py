@@ -337,6 +337,7 @@ def test_entirely_overdamped_bounds_are_refused(capsys):
     assert rc == 2 and "overdamped" in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow  # 9.5 s (two solves); the config's refusal stays in the default suite below
 def test_config_file_is_the_same_problem(tmp_path, capsys):
     cfg = tmp_path / "d.toml"
     cfg.write_text(
@@ -350,6 +351,10 @@ def test_config_file_is_the_same_problem(tmp_path, capsys):
     same = solve(Problem.make(USER, {"stiffness": (100.0, 2000.0)}, "qdot_max", "maximize",
                               ["r_subset_b"]))  # fmt: skip
     assert d["optimum"]["stiffness"] == pytest.approx(same.optimum["stiffness"], rel=1e-9)
+
+
+def test_config_file_with_a_misspelt_key_is_one_line(tmp_path, capsys):
+    cfg = tmp_path / "d.toml"
     cfg.write_text('[design]\nfree = { stiffness = [100.0, 2000.0] }\nmaximise = "qdot_max"\n')
     assert main(["design", str(cfg)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1

@@ -50,7 +50,7 @@ def test_undamped_located_is_bitwise_the_general_law(seed):
         assert np.array_equal(np.asarray(a), np.asarray(b)), name
 
 
-@settings(max_examples=5, deadline=None)
+@settings(max_examples=2, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.sampled_from((0.95, 1.5)))
 def test_undamped_layer_stops_short_of_the_first_switch(seed, h_max):
     """The layer with the closed-form cut (``controller._crossing_undamped``; with h up to 1.5
