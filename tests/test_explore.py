@@ -176,6 +176,7 @@ def test_switching_curves_equal_the_library_manifolds(a, d):
         assert np.mean(np.isfinite(ours[..., 0]) != np.isfinite(ref[..., 0])) < 0.01
 
 
+@slow  # 25 s cold (the isochrone raster compile); the physical summary stays default (above)
 def test_view_is_physical(client):
     """The physical joint's view is the normalized one scaled: qdot = u_max v,
     phi = u_max p / omega, t = tau / omega."""

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from nbody import controller as C
 from reachset.switching import brake_sign_located, law_constants
 from tests.cut_reference import check_undamped_layer
+from tests.tiers import slow
 
 N = 4096
 
@@ -50,7 +51,8 @@ def test_undamped_located_is_bitwise_the_general_law(seed):
         assert np.array_equal(np.asarray(a), np.asarray(b)), name
 
 
-@settings(max_examples=2, deadline=None)
+@slow  # 14 s in a cold run; test_nbody_fast_cut.py checks the layer the same way by default
+@settings(max_examples=3, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.sampled_from((0.95, 1.5)))
 def test_undamped_layer_stops_short_of_the_first_switch(seed, h_max):
     """The layer with the closed-form cut (``controller._crossing_undamped``; with h up to 1.5
