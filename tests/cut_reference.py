@@ -25,11 +25,15 @@ _law = jax.jit(jax.vmap(lambda v, p: brake_feedback(v, p, jnp.inf, 0.0)))
 _deadbeat = jax.jit(jax.vmap(lambda v, p, h: jnp.stack(C.deadbeat(v, p, h))))
 
 
+_step = jax.jit(jax.vmap(C.step_matrices))
+
+
 def _ends(v, p, h, u):
     """End states (v1, p1) of one Euler step (``controller.step_matrices``) under inputs u."""
-    h, v, p = (np.asarray(x, dtype=float)[..., None] for x in (h, v, p))
-    u = np.asarray(u, dtype=float).reshape(v.shape[0], -1)
-    return v + h * p + h * h * u, p - h * v + (h - h**3) * u - h * h * p
+    ad, bd = (np.asarray(m) for m in _step(np.asarray(h, dtype=float)))
+    u = np.asarray(u, dtype=float).reshape(len(ad), -1)
+    free = np.einsum("nij,nj->ni", ad, np.stack([v, p], axis=1))
+    return free[:, :1] + bd[:, :1] * u, free[:, 1:] + bd[:, 1:] * u
 
 
 def _law_at(v, p, h, u):
