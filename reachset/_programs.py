@@ -299,8 +299,20 @@ def _compiled(fun, tree, specs: tuple, static: tuple):
     if made is None:  # not exportable: traced here, as jax.jit does
         return jax.jit(flat)
     call, out_tree = made.exported.call, made.out_tree
-    run = jax.jit(lambda *leaves: call(*leaves))
-    return lambda *leaves: jax.tree_util.tree_unflatten(out_tree, run(*leaves))
+    n_devices = made.exported.nr_devices
+    if n_devices == 1:
+        run = jax.jit(lambda *leaves: call(*leaves))
+        return lambda *leaves: jax.tree_util.tree_unflatten(out_tree, run(*leaves))
+    # a program over several devices (a shard_map inside, its arguments whole on each):
+    # called on as many local devices, with the arguments replicated there
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:n_devices]), ("devices",))
+    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    run = jax.jit(lambda *leaves: call(*leaves), in_shardings=whole)
+
+    def placed(*leaves):
+        return jax.tree_util.tree_unflatten(out_tree, run(*jax.device_put(leaves, whole)))
+
+    return placed
 
 
 def jit(fun=None, *, static_argnames: tuple[str, ...] = ()):

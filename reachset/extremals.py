@@ -47,6 +47,8 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import PartitionSpec as P
 
 from reachset import _programs
 from reachset.flow import first_zero, flow, oscillator
@@ -57,7 +59,7 @@ from reachset.rollouts import (
     default_horizon,
     half_period,
     rollout_pieces_batch,
-    state_at,
+    state_in_piece,
 )
 
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
@@ -424,19 +426,34 @@ def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
     return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces)
 
 
-def _states(pieces, direction, t, sqrt_esl, damping):
-    """(v, p) of every extremal at time t (its last state if it ended before t)."""
+def level_pieces(t0, t_levels):
+    """k[i, j]: the piece of extremal i that holds t_levels[j] (sorted), as `state_at` finds it
+    at t clipped to the extremal's span (the last piece that starts at or before t); 0 before
+    the extremal starts. One pass over the pieces (where each one's first level is) instead of
+    a search at every level."""
+    n = t0.shape[0]
+    first = jnp.searchsorted(t_levels, t0, side="left")  # first level at or after each start
+    starts = jnp.zeros((n, t_levels.shape[0] + 1), jnp.int32)
+    starts = starts.at[jnp.arange(n)[:, None], first].add(1)
+    return jnp.maximum(jnp.cumsum(starts, axis=1)[:, :-1] - 1, 0)
 
-    def one(pc):
-        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, sqrt_esl, damping)
+
+def _states(pieces, k, direction, t, sqrt_esl, damping):
+    """(v, p) of every extremal at time t, in its piece k (`level_pieces`; its last state if it
+    ended before t)."""
+
+    def one(pc, k):
+        st = state_in_piece(pc, k, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, sqrt_esl, damping)
         # before a rollout starts (the corner rides start at t_c > 0): the origin
         early = t < pc.t0[0]
         return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
 
-    return jax.vmap(one)(pieces)
+    return jax.vmap(one)(pieces, k)
 
 
 CHUNK = 512  # extremals per step of `support_levels`
+COARSE = 16  # every COARSE-th direction bounds the COARSE - 1 between it and the next
+BLOCK = 64  # directions per block that `raise_support` skips or raises
 N_TEST = 16  # vertices of the polygon inscribed in the previous level set (`support_levels`)
 
 
@@ -463,6 +480,54 @@ def _inscribed(h, dirs, n_test: int):
     return verts, edges, real, area > 1e-6
 
 
+def _max_dots(u, q, dirs):
+    """max over the states (u, q) of dirs[k] . (u, q), per direction."""
+    return jnp.max(u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1], axis=0)
+
+
+def _cone_weights(dirs, stride: int):
+    """(a, b) >= 0 with dirs[m] = a dirs[k] + b dirs[k + 1] for the coarse directions
+    k = m // stride and k + 1 (every stride-th direction, cyclically) that bracket m."""
+    n = dirs.shape[0]
+    k = jnp.arange(n) // stride
+    c1, c2 = dirs[k * stride], dirs[((k + 1) * stride) % n]
+
+    def cross(x, y):
+        return x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]
+
+    det = cross(c1, c2)
+    return cross(dirs, c2) / det, cross(c1, dirs) / det, k
+
+
+def raise_support(h, u, q, dirs, coarse: int = COARSE, block: int = BLOCK):
+    """max(h, max over the states (u, q) of dirs . (u, q)): the same numbers as the plain
+    max over every direction, with the blocks of `block` directions that no state can raise
+    left out. A direction m between the coarse directions c_k and c_k+1 (every `coarse`-th)
+    is m = a c_k + b c_k+1 with a, b >= 0, so m . x <= a H_k + b H_k+1 for every state x,
+    where H = the states' maxima on the coarse directions; a block is skipped where that
+    bound (plus 1e-12 of the states' size for rounding) does not exceed h. Where the
+    directions do not split into blocks (fewer than 2 blocks), every direction is raised."""
+    n = dirs.shape[0]
+    if n % block or block % coarse or n // block < 2:
+        return jnp.maximum(h, _max_dots(u, q, dirs))
+    a, b, k = _cone_weights(dirs, coarse)
+    hc = _max_dots(u, q, dirs[::coarse])
+    size = jnp.max(jnp.abs(u) + jnp.abs(q))
+    bound = a * hc[k] + b * jnp.roll(hc, -1)[k] + 1e-12 * (1.0 + size)
+    need = (bound > h).reshape(n // block, block).any(axis=1)
+
+    def one(i, h):
+        def raise_block(h):
+            part = jax.lax.dynamic_slice_in_dim(dirs, i * block, block)
+            old = jax.lax.dynamic_slice_in_dim(h, i * block, block)
+            new = jnp.maximum(old, _max_dots(u, q, part))
+            return jax.lax.dynamic_update_slice_in_dim(h, new, i * block, 0)
+
+        return jax.lax.cond(need[i], raise_block, lambda h: h, h)
+
+    return jax.lax.fori_loop(0, n // block, one, h)
+
+
 def support_levels(
     pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, chunk=CHUNK, n_test=N_TEST
 ):
@@ -478,7 +543,11 @@ def support_levels(
       extremals leave the slab within a few half periods: B costs a fraction of R);
     * a chunk whose states all lie strictly inside a polygon inscribed in the previous level's
       K-gon (`_inscribed`) has c . x < h_{j-1}(c) for every direction c: its K dot products
-      are skipped (n_test cross products per state instead)."""
+      are skipped (n_test cross products per state instead);
+    * of the other chunks, only the blocks of directions that a bound from every COARSE-th
+      direction says some state can raise (`raise_support`).
+    The states at the levels come from the piece that holds each level (`level_pieces`, one
+    pass per extremal), not from a search per level."""
     n = pieces.t0.shape[0]
     last = last_levels(pieces, t_levels)
     order = jnp.argsort(-last, stable=True)
@@ -486,32 +555,32 @@ def support_levels(
     # padding repeats the first extremal: its states are in the sets anyway
     order = jnp.concatenate([order, jnp.full(n_pad - n, order[0])])
     ranked = jax.tree.map(lambda x: x[order], pieces)
-    live = jnp.sum(last[None, :] >= jnp.arange(t_levels.shape[0])[:, None], axis=1)
+    piece_of = level_pieces(ranked.t0, t_levels)
+    n_levels = t_levels.shape[0]
+    live = jnp.sum(last[None, :] >= jnp.arange(n_levels)[:, None], axis=1)
     live = live.at[0].set(n)
 
     def level(h, tj_live):
-        t, n_live = tj_live
+        t, j, n_live = tj_live
         verts, edges, real, usable = _inscribed(h, dirs, n_test)
 
         def block(i, hj):
             part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), ranked)
-            v, p = _states(part, direction, t, sqrt_esl, damping)
+            k = jax.lax.dynamic_slice(piece_of, (i * chunk, j), (chunk, 1))[:, 0]
+            v, p = _states(part, k, direction, t, sqrt_esl, damping)
             u, q = v / scale[0], p / scale[1]
             cross = edges[None, :, 0] * (q[:, None] - verts[None, :, 1]) - edges[None, :, 1] * (
                 u[:, None] - verts[None, :, 0]
             )
             inside = usable & jnp.all((cross > 0.0) | ~real[None, :])
 
-            def dots(hj):
-                d = u[:, None] * dirs[None, :, 0] + q[:, None] * dirs[None, :, 1]
-                return jnp.maximum(hj, jnp.max(d, axis=0))
-
-            return jax.lax.cond(inside, lambda hj: hj, dots, hj)
+            return jax.lax.cond(inside, lambda hj: hj, lambda hj: raise_support(hj, u, q, dirs), hj)
 
         h = jax.lax.fori_loop(0, (n_live + chunk - 1) // chunk, block, h)
         return h, h
 
-    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), (t_levels, live))[1]
+    levels = (t_levels, jnp.arange(n_levels), live)
+    return jax.lax.scan(level, jnp.full(dirs.shape[0], -jnp.inf), levels)[1]
 
 
 # --- step 3: raster ---------------------------------------------------------------------------
@@ -609,6 +678,12 @@ def _grid(half_width, n_cells):
     return edges, centres
 
 
+def _levels(pieces, horizon, n_levels: int):
+    """The time levels t_j: up to the last end of an extremal, nothing grows after it
+    (backward at high damping every extremal leaves the slab within a few half periods)."""
+    return jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
+
+
 def _direction_field(
     sqrt_esl, damping, horizon, half_width, direction, n_cells, n_levels, n_dirs, sizes, n_pieces
 ):
@@ -618,11 +693,37 @@ def _direction_field(
     _, centres = _grid(half_width, n_cells)
     dirs = directions(n_dirs)
     pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
-    # levels up to the last end of an extremal: nothing grows after it (backward at high
-    # damping every extremal leaves the slab within a few half periods)
-    t_levels = jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
+    t_levels = _levels(pieces, horizon, n_levels)
     h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
     return time_field(h, dirs, t_levels, *centres)
+
+
+def _split_fields(
+    sqrt_esl, damping, horizon, half_width, sign, n_cells, n_levels, n_dirs, sizes, n_pieces
+):
+    """Body of `_fields` on device i of two (sign: R's +1 on device 0, B's -1 on device 1,
+    shape (1,)): the extremals of its own set, then both sets' pieces on both devices, the
+    levels j = i mod 2 of both sets here (each device's maxima cumulated over its own levels:
+    the same skips, exact), then the field of its own set from the levels of both devices
+    (their cumulative max is that of every level). R costs several times B, so this keeps
+    both devices busy until the end."""
+    a = jnp.asarray(sqrt_esl, float)
+    d = jnp.asarray(damping, float)
+    me = jax.lax.axis_index("set")
+    dirs = directions(n_dirs)
+    both = jax.lax.all_gather(extremal_pieces(a, d, sign[0], horizon, sizes, n_pieces), "set")
+
+    def half(pieces, direction):
+        t_levels = _levels(pieces, horizon, n_levels)
+        mine = jnp.take(t_levels, 2 * jnp.arange(n_levels // 2) + me)
+        return support_levels(pieces, direction, a, d, mine, half_width, dirs), t_levels
+
+    h_half, t_levels = jax.lax.map(lambda x: half(*x), (both, jnp.array([1.0, -1.0])))
+    # (device, set, level / 2, K): level 2 m + i is device i's level m
+    h_all = jax.lax.all_gather(h_half, "set")[:, me]
+    h = jax.lax.cummax(jnp.moveaxis(h_all, 0, 1).reshape(n_levels, -1), axis=0)
+    _, centres = _grid(half_width, n_cells)
+    return time_field(h, dirs, t_levels[me], *centres)[None]
 
 
 def _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells) -> RolloutRaster:
@@ -640,21 +741,43 @@ def _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells) -> 
     )
 
 
-def _extremal_raster(
-    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces
+def _fields(
+    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices
 ):
-    sizes_ = (n_cells, n_levels, n_dirs, sizes, n_pieces)
-    reach, brake = (
-        _direction_field(sqrt_esl, damping, horizon, half_width, m, *sizes_) for m in (1.0, -1.0)
-    )
+    """Minimum-time fields of R and B stacked, shape (2, n_v, n_p). With n_devices = 2 they
+    run on two CPU devices at once (`_split_fields`; XLA runs a program's partition on one
+    CPU thread, and one program for both means one executable to load); else one after the
+    other. The same maxima either way; the sign of the direction is traced in both."""
+    signs = jnp.array([1.0, -1.0])
+    static = (n_cells, n_levels, n_dirs, sizes, n_pieces)
+
+    def field(a, d, t, hw, sign):
+        return _direction_field(a, d, t, hw, sign, *static)
+
+    args = (sqrt_esl, damping, horizon, half_width)
+    if n_devices < 2 or n_levels % 2:
+        return jax.lax.map(lambda sign: field(*args, sign), signs)
+    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:2]), ("set",))
+    return jax.shard_map(
+        lambda a, d, t, hw, sign: _split_fields(a, d, t, hw, sign, *static),
+        mesh=mesh,
+        in_specs=(P(), P(), P(), P(), P("set")),
+        out_specs=P("set"),
+        check_vma=False,  # the scans' carries start unvarying and become varying
+    )(*args, signs)
+
+
+def _extremal_raster(
+    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices=1
+):
+    sizes_ = (n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices)
+    reach, brake = _fields(sqrt_esl, damping, horizon, half_width, *sizes_)
     return _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells)
 
 
-_STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces")
+_STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces", "n_devices")
 # traced once per machine: the program is kept on disk (reachset._programs)
 _extremal_raster_jit = _programs.jit(_extremal_raster, static_argnames=_STATIC)
-_direction_field_jit = _programs.jit(_direction_field, static_argnames=("direction", *_STATIC))
-_assemble_jit = _programs.jit(_assemble, static_argnames=("n_cells",))
 
 
 def extremal_raster_fn(
@@ -687,18 +810,6 @@ def leave_sizes(sqrt_esl: float, sizes: tuple[int, ...]) -> tuple[int, ...]:
         return tuple(sizes)
     n_leave = N_LEAVE_FINE if float(sqrt_esl) < LEAVE_FINE_BELOW else N_LEAVE
     return (*sizes, N_PUSH, n_leave)
-
-
-def _on_two_devices(a, d, horizon, half_width, sizes: dict) -> RolloutRaster:
-    """R on the first device and B on the second at the same time (XLA runs one program on
-    one CPU thread), then the raster on the first."""
-    devices = jax.local_devices()[:2]
-    fields = []
-    for direction, device in zip((1.0, -1.0), devices, strict=True):
-        args = [jax.device_put(jnp.asarray(x, float), device) for x in (a, d, horizon, half_width)]
-        fields.append(_direction_field_jit(*args, direction=direction, **sizes))
-    reach, brake = (jax.device_put(x, devices[0]) for x in fields)
-    return _assemble_jit(a, d, horizon, half_width, reach, brake, n_cells=sizes["n_cells"])
 
 
 def extremal_raster(
@@ -742,9 +853,10 @@ def extremal_raster(
         sizes=tuple(sizes),
         n_pieces=n_pieces,
     )
-    if len(jax.local_devices()) >= 2:
-        return _on_two_devices(a, d, horizon, half_width, static)
-    return _extremal_raster_jit(a, d, horizon, half_width, **static)
+    n_devices = min(2, len(jax.local_devices()))
+    return _extremal_raster_jit(
+        a, d, horizon, np.asarray(half_width), n_devices=n_devices, **static
+    )
 
 
 __all__ = [

@@ -344,7 +344,12 @@ class Sample(NamedTuple):
 
 def state_at(pieces: Pieces, t, direction, sqrt_esl, damping) -> Sample:
     """Closed-form state of a rollout at rollout time t >= 0 (exact flow from the piece start)."""
-    k = jnp.sum(pieces.t0 <= t) - 1
+    return state_in_piece(pieces, jnp.sum(pieces.t0 <= t) - 1, t, direction, sqrt_esl, damping)
+
+
+def state_in_piece(pieces: Pieces, k, t, direction, sqrt_esl, damping) -> Sample:
+    """`state_at` with the index k of the piece that holds t given (the last piece that starts
+    at or before t)."""
     t0, v0, p0, s, kind = (x[k] for x in pieces)
     dt = t - t0
     v_bang, p_bang = flow(v0, p0, s, direction * dt, damping)
