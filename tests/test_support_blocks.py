@@ -58,6 +58,7 @@ def clouds(draw):
 @given(clouds())
 def test_raise_support_equals_the_plain_max(cloud):
     pts, h = cloud
+    pts = np.resize(pts, (64, 2))  # repeated to one shape (one compile): the maxima are the same
     u, q = jnp.asarray(pts[:, 0]), jnp.asarray(pts[:, 1])
     got = np.asarray(raise_jit(jnp.asarray(h), u, q, jnp.asarray(DIRS)))
     plain = np.asarray(plain_jit(jnp.asarray(h), u, q, jnp.asarray(DIRS)))
@@ -100,6 +101,11 @@ def starts(draw):
 @given(starts())
 def test_level_pieces_is_the_search_of_state_at(case):
     t0, levels = case
+    # one shape (one compile): later pieces start at inf, the last level repeats
+    t0 = np.pad(t0, ((0, 5 - t0.shape[0]), (0, 9 - t0.shape[1])), constant_values=np.inf)
+    t0[:, 0] = np.where(np.isinf(t0[:, 0]), 0.0, t0[:, 0])
+    t0 = np.sort(t0, axis=1)
+    levels = np.pad(levels, (0, 12 - levels.size), mode="edge")
     got = np.asarray(pieces_jit(jnp.asarray(t0), jnp.asarray(levels)))
     for i, row in enumerate(t0):
         for j, t in enumerate(levels):
