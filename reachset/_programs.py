@@ -20,6 +20,8 @@ the package's own whole-array programs (the exact polygons, the switching curves
 extremal raster of `reachset sets`). Every program, cached or not, is compiled from the
 deserialized export, so a result never depends on whether the cache was used (tested bit for
 bit). A function that cannot be exported (a host callback) is traced and compiled as before.
+A program over several devices (a `jax.shard_map` inside, as the extremal raster's) keeps its
+device count in the export and is called on as many local devices, its arguments whole on each.
 """
 
 from __future__ import annotations
