@@ -59,7 +59,8 @@ def _iou_b(raster, a, d):
 def _extremal_row(a, d, cells, repeats: int = 3):
     """`extremals.extremal_raster` as a user calls it: one program over two CPU devices
     where there are two (the `reachset` script exposes one per core; the levels of both sets
-    shared between them), else one program on one device. Compile = first call minus the median of the next `repeats`."""
+    shared between them), else one program on one device. Compile = first call minus the
+    median of the next `repeats`."""
     import jax
 
     a_f, d_f = float(a), float(d)
