@@ -42,7 +42,8 @@ def _panel(ax, raster, joint, which, polygon):
     mesh = ax.pcolormesh(qdot, phi, t.T * 1e3, cmap="viridis", shading="flat")
     centres = 0.5 * (qdot[1:] + qdot[:-1]), 0.5 * (phi[1:] + phi[:-1])
     levels = np.arange(50.0, np.nanmax(t) * 1e3, 50.0)
-    ax.contour(*centres, t.T * 1e3, levels=levels, colors="k", linewidths=0.6)
+    lines = ax.contour(*centres, t.T * 1e3, levels=levels, colors="k", linewidths=0.6)
+    ax.clabel(lines, lines.levels[1::2], fmt="%.0f ms", fontsize=6, inline=True)
     pq, pp = joint.to_physical_state(polygon[:, 0], polygon[:, 1])
     edge = common.R_LINE if which == "reach" else common.B_LINE
     ax.plot(np.asarray(pq), np.asarray(pp), color=edge, lw=1.4)

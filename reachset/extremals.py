@@ -121,36 +121,55 @@ def costate_switch(theta, damping):
     return jnp.where(sigma0 >= 0.0, 1.0, -1.0), phase / wd
 
 
+def first_switch_quantile(q, damping, direction):
+    """First switch tau0 in [0, pi/wd) at the quantile q in [0, 1] of the bang family.
+
+    Two neighbouring extremals, tau0 apart by delta, differ after time t by about
+    2 delta e^(-direction D (t - tau0)) (every switch shifts by delta, and the flow carries a
+    deviation at tau0 on). Forward (R) the flow contracts, and tau0 is spread evenly: the gap
+    is largest, 2 delta, just after the switch. Backward (B) it expands, so an even spread
+    leaves gaps that grow as e^(D t) at the smallest tau0 first; spacing tau0 evenly in
+    e^(-D tau0) instead makes every gap at time t the same, smaller than the even spread's
+    widest by (D pi/wd) / (1 - e^(-D pi/wd)) (12.5 at D = 0.97; 1 as D -> 0)."""
+    d = jnp.asarray(damping, float)
+    h = half_period(d)
+    rate = d * jnp.maximum(-jnp.asarray(direction, float), 0.0)
+    safe = jnp.where(rate > 0.0, rate, 1.0)
+    graded = -jnp.log1p(q * jnp.expm1(-safe * h)) / safe
+    return jnp.where(rate > 0.0, jnp.minimum(graded, h), q * h)
+
+
 def bang_sequences(damping, direction: float, n_bang: int = N_BANG, n_segments=N_SEGMENTS):
-    """Family "bang": 2 n_bang extremals, tau0 stratified over [0, pi/wd) for s0 = +1 then
-    -1 (the initial costate angle, `costate_switch`); a contact is left at once."""
+    """Family "bang": 2 n_bang extremals, tau0 at the stratified quantiles of
+    `first_switch_quantile` for s0 = +1 then -1 (the initial costate angle,
+    `costate_switch`); a contact is left at once."""
     h = half_period(jnp.asarray(damping, float))
-    tau = jnp.tile(_stratified(n_bang) * h, 2)
+    tau = jnp.tile(first_switch_quantile(_stratified(n_bang), damping, direction), 2)
     s0 = jnp.repeat(jnp.array([1.0, -1.0]), n_bang)
     off = jnp.zeros(2 * n_bang)
     return _sequences(s0, tau, off, off.astype(bool), off, h, direction, n_segments)
 
 
-def contact_switches(seqs: Sequence, pieces, n_first: int, n_bang: int):
+def contact_switches(seqs: Sequence, pieces, damping, n_first: int, n_bang: int):
     """First switches for the ride families, (2, n_first) for s0 = +1, -1: spread over the
     bang extremals whose first contact with the limit admits a ride (|v| <= 1 there; the
-    others end at it), each admissible tau0 refined to a sub-grid of its spacing. Where the
-    window is narrow (backward at high damping: the reversed flow expands, so few tau0
-    arrive with |v| <= 1) this is what puts the ride families on it. Where none admits a
-    ride, the whole range is used."""
+    others end at it), each admissible quantile refined to a sub-grid of its spacing (in the
+    quantiles of `first_switch_quantile`). Where the window is narrow (backward at high
+    damping: the reversed flow expands, so few tau0 arrive with |v| <= 1) this is what puts
+    the ride families on it. Where none admits a ride, the whole range is used."""
     h = seqs.period[0, 0]
-    spacing = h / n_bang
     ride = jnp.any(pieces.kind == 1, axis=1).reshape(2, n_bang)  # Kind.RIDE
-    tau = seqs.first[:, 0].reshape(2, n_bang)
+    q = jnp.broadcast_to(_stratified(n_bang), (2, n_bang))
     n_ok = jnp.sum(ride, axis=1, keepdims=True)
-    ok_sorted = jnp.sort(jnp.where(ride, tau, jnp.inf), axis=1)
+    ok_sorted = jnp.sort(jnp.where(ride, q, jnp.inf), axis=1)
     none = n_ok == 0
     n_use = jnp.where(none, n_bang, n_ok)
-    table = jnp.where(none, tau, ok_sorted)
+    table = jnp.where(none, q, ok_sorted)
     f = _stratified(n_first)[None, :] * n_use - 0.5
     k = jnp.clip(jnp.round(f), 0, n_use - 1).astype(jnp.int32)
-    picked = jnp.take_along_axis(table, k, axis=1) + (f - k) * spacing
-    return jnp.clip(picked, 0.0, h)
+    picked = jnp.take_along_axis(table, k, axis=1) + (f - k) / n_bang
+    tau = first_switch_quantile(jnp.clip(picked, 0.0, 1.0), damping, seqs.direction[0])
+    return jnp.clip(tau, 0.0, h)
 
 
 def ride_sequences(
@@ -356,7 +375,7 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     n_bang, n_first, n_ride, n_push, n_leave = (*sizes, N_PUSH, N_LEAVE)[:5]
     bang = bang_sequences(damping, direction, n_bang)
     p_bang = _pieces(bang, sqrt_esl, damping, horizon, n_pieces)
-    tau = contact_switches(bang, p_bang, n_first, n_bang)
+    tau = contact_switches(bang, p_bang, damping, n_first, n_bang)
     rides = ride_sequences(tau, damping, direction, n_ride)
     p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
     v_c, p_c, t_c, _ = corner_arrival(sqrt_esl, damping, direction)
@@ -680,8 +699,15 @@ def _grid(half_width, n_cells):
 
 def _levels(pieces, horizon, n_levels: int):
     """The time levels t_j: up to the last end of an extremal, nothing grows after it
-    (backward at high damping every extremal leaves the slab within a few half periods)."""
-    return jnp.linspace(0.0, jnp.minimum(horizon, jnp.max(pieces.t0[:, -1])), n_levels)
+    (backward at high damping every extremal leaves the slab within a few half periods). An
+    extremal whose start was never reached (no arrival at its corner: t0 = inf) does not
+    count: it would stretch the levels to the horizon, and along a final boundary that a
+    trajectory traces at speed ~|x|, the hull's chords between levels cut a sagitta of
+    (|x| dt)^2 / (8 |x|) off the set (1.4 cells at sqrt_esl = 50, D = 0.1, where B is
+    complete at t = 24.5 and the horizon is R's 79)."""
+    t_end = pieces.t0[:, -1]
+    last = jnp.max(jnp.where(jnp.isfinite(t_end), t_end, 0.0))
+    return jnp.linspace(0.0, jnp.minimum(horizon, last), n_levels)
 
 
 def _direction_field(
@@ -866,6 +892,7 @@ __all__ = [
     "extremal_raster_fn",
     "bang_sequences",
     "contact_switches",
+    "first_switch_quantile",
     "extremal_pieces",
     "ride_sequences",
     "far_corner_time",

@@ -46,6 +46,8 @@ SLOW_JOINTS = {
     "A0.01-D0.97": (0.01, 0.97),
     "A50-D0": (50.0, 0.0),
     "A50-D0.97": (50.0, 0.97),
+    # B is complete at t = 24.5, R needs the horizon 79: B's levels must stop at its own end
+    "A50-D0.1": (50.0, 0.1),
     "r3-b2-D0.9": (0.3, 0.9),
     "D0-r2-b1": (1.37, 0.0),
     "r2-b2-D0.5": (0.25, 0.5),
