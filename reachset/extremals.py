@@ -193,19 +193,43 @@ def ride_sequences(
     return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), leave, push)
 
 
-def _tangent_gap(tau0, s1, sqrt_esl, damping, direction):
-    """Two arcs from the origin, -s1 for tau0 then s1: (p + A at the first extremum of p on
-    the second arc, time of that extremum, the first arc stays inside |p| <= A and the
-    extremum is a minimum). The extremum has v = s1, so a zero is a tangential arrival at
-    the corner (s1, -A)."""
+N_ARRIVAL_ARCS = 16  # full half-period arcs searched before B's tangential corner arrival
+
+
+def _arc_stays_inside(v, p, s, dur, sqrt_esl, damping, direction):
+    """Whether the arc from (v, p) under input s for dur (<= pi/wd) keeps |p| <= A: its end,
+    and its extremum of p if that comes first (p' = direction (s - v) solves the oscillator)."""
     dd = direction * damping
-    v1, p1 = flow(0.0, 0.0, -s1, direction * tau0, damping)
-    dp0 = direction * (s1 - v1)
-    t_e = first_zero(dp0, -2.0 * dd * dp0 - p1, dd)
-    p_e = oscillator(p1, dp0, t_e, dd)
-    # the first arc from rest: its deflection extremum (if before tau0) must stay inside
-    inside = _first_arc_inside(tau0, s1, sqrt_esl, damping, direction)
-    return p_e + sqrt_esl, tau0 + t_e, inside & (p_e < 0.0)
+    dp0 = direction * (s - v)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+    p_e = oscillator(p, dp0, jnp.minimum(t_e, dur), dd)
+    return jnp.abs(p_e) <= sqrt_esl
+
+
+def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
+    """Bang-bang arcs from the origin: s_first for tau0, then full pi/wd arcs of alternating
+    input; for m = 0 .. n_arcs - 1, the arc after m full arcs, if its input is s1: (p + A at
+    its first extremum of p, time of that extremum, every earlier arc stays inside
+    |p| <= A and the extremum is a minimum), each with a leading axis m. The extremum has
+    v = s1, so a zero is a tangential arrival at the corner (s1, -A) after m + 2 arcs."""
+    dd = direction * damping
+    h = half_period(damping)
+    v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping)
+    inside = _first_arc_inside(tau0, -s_first, sqrt_esl, damping, direction)
+
+    def arc(carry, m):
+        v, p, ok = carry
+        s = jnp.where(m % 2 == 0, -s_first, s_first)  # the input of the arc after m full arcs
+        dp0 = direction * (s1 - v)
+        t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+        p_e = oscillator(p, dp0, t_e, dd)
+        out = (p_e + sqrt_esl, tau0 + m * h + t_e, ok & (p_e < 0.0) & (s == s1))
+        ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
+        v, p = flow(v, p, s, direction * h, damping)
+        return (v, p, ok), out
+
+    _, gaps = jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))
+    return gaps
 
 
 def _first_arc_span(v_c, sqrt_esl, damping, direction: float, h, n_bisect: int):
@@ -235,25 +259,18 @@ def _first_arc_inside(tau0, s1, sqrt_esl, damping, direction):
     return jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd)) <= sqrt_esl
 
 
-def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bisect: int = 60):
-    """(v_c, p_c, t_c, tau0): entry corner (v_c, p_c = -A) of the rides (the end |v| = 1 of
-    the limit from which a ride moves inward; the p = +A corner is its point mirror) and the
-    time t_c of the
-    two-arc extremal that arrives there tangentially (first root in tau0 over a half period,
-    by bisection); t_c = inf where none exists. At high damping backward (B) this is the
-    only way onto the limit with |v| <= 1: every transversal contact of the expanding
-    reversed flow has |v| > 1, where no input holds the limit. tau0 is the first arc (input
-    -v_c) of the two."""
-    h = half_period(damping)
-    # on p = -A a ride moves v at the rate -direction * A: it starts at v_c
-    v_c = jnp.where(direction > 0, 1.0, -1.0)
-    grid = _stratified(n_grid) * _first_arc_span(v_c, sqrt_esl, damping, direction, h, n_bisect)
-    gap, _, ok = _tangent_gap(grid, v_c, sqrt_esl, damping, direction)
-    change = ((gap[:-1] < 0.0) != (gap[1:] < 0.0)) & ok[:-1] & ok[1:]
-    i = jnp.argmax(change)
+def _first_roots(gaps_at, tau_hi, n_roots: int, n_grid: int, n_bisect: int):
+    """For each k < n_roots, the first tau0 in (0, tau_hi) where gap k changes sign between
+    two valid grid points, refined by bisection, and whether there is one. gaps_at(tau) ->
+    (gap, time, valid), each (n_roots,) + tau.shape."""
+    grid = _stratified(n_grid) * tau_hi
+    gap, _, ok = gaps_at(grid)
+    change = ((gap[:, :-1] < 0.0) != (gap[:, 1:] < 0.0)) & ok[:, :-1] & ok[:, 1:]
+    i = jnp.argmax(change, axis=1)
+    k = jnp.arange(n_roots)
 
-    def below(tau):
-        return _tangent_gap(tau, v_c, sqrt_esl, damping, direction)[0] < 0.0
+    def below(tau):  # gap k at tau[k]
+        return gaps_at(tau)[0][k, k] < 0.0
 
     def bisect(_, lohi):
         lo, hi = lohi
@@ -263,8 +280,50 @@ def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bis
 
     lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, (grid[i], grid[i + 1]))
     tau0 = 0.5 * (lo + hi)
-    _, t_c, _ = _tangent_gap(tau0, v_c, sqrt_esl, damping, direction)
-    return v_c, -sqrt_esl, jnp.where(jnp.any(change), t_c, jnp.inf), tau0
+    return tau0, gaps_at(tau0)[1][k, k], jnp.any(change, axis=1)
+
+
+def tangential_arrival(
+    sqrt_esl,
+    damping,
+    direction: float,
+    v_corner,
+    n_grid: int = 256,
+    n_bisect: int = 60,
+    n_arcs: int = N_ARRIVAL_ARCS,
+):
+    """(t, tau0, s_first, n_full): the earliest time t at which a bang-bang extremal from the
+    origin arrives tangentially at the corner (v_corner, -A), v_corner = +-1: s_first for
+    tau0, n_full full pi/wd arcs, then the arc with input v_corner up to its extremum of p
+    (`_tangent_gaps`; per arc count and first input, the first root in tau0 over the first
+    arc's span, by bisection); t = inf where none exists."""
+    h = half_period(damping)
+    found = []
+    for s_first in (-v_corner, v_corner):  # arrivals after an even / odd number of full arcs
+        span = _first_arc_span(-s_first, sqrt_esl, damping, direction, h, n_bisect)
+
+        def gaps_at(tau, s_first=s_first):
+            return _tangent_gaps(tau, s_first, v_corner, sqrt_esl, damping, direction, n_arcs)
+
+        tau0, t_c, any_root = _first_roots(gaps_at, span, n_arcs, n_grid, n_bisect)
+        found.append((jnp.where(any_root, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first)))
+    t_all, tau_all, s_all = (jnp.concatenate(x) for x in zip(*found, strict=True))
+    k = jnp.argmin(t_all)
+    return t_all[k], tau_all[k], s_all[k], k % n_arcs
+
+
+def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bisect: int = 60):
+    """(v_c, p_c, t_c, tau0, s_first, n_full): entry corner (v_c, p_c = -A) of the rides (the
+    end |v| = 1 of the limit from which a ride moves inward; the p = +A corner is its point
+    mirror) and its `tangential_arrival`. At high damping backward (B) this is the only way
+    onto the limit with |v| <= 1: every transversal contact of the expanding reversed flow
+    has |v| > 1, where no input holds the limit. At large sqrt_esl the arrival needs several
+    arcs (sqrt_esl = 50, D = 0.7: B's extremals reach the limit after two to three half
+    periods); two arcs only left B's outer boundary, the paths through the corner, uncovered."""
+    # on p = -A a ride moves v at the rate -direction * A: it starts at v_c
+    v_c = jnp.where(direction > 0, 1.0, -1.0)
+    arrival = tangential_arrival(sqrt_esl, damping, direction, v_c, n_grid, n_bisect)
+    return v_c, -sqrt_esl, *arrival
 
 
 def corner_sequences(damping, direction: float, n_ride: int = N_RIDE, n_segments=N_SEGMENTS):
@@ -378,11 +437,16 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     tau = contact_switches(bang, p_bang, damping, n_first, n_bang)
     rides = ride_sequences(tau, damping, direction, n_ride)
     p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
-    v_c, p_c, t_c, _ = corner_arrival(sqrt_esl, damping, direction)
+    v_c, p_c, t_c, *_ = corner_arrival(sqrt_esl, damping, direction)
     corner = corner_sequences(damping, direction, n_ride)
     p_corner = _mirrored(corner, (t_c, v_c, p_c), sqrt_esl, damping, horizon, n_pieces)
     seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
+    # or tangentially onto the far corner (-v_c, -A), with no ride before (sqrt_esl = 50,
+    # D = 0.45 backward: no contact admits a ride, and the entry corner is never touched)
+    t_t = tangential_arrival(sqrt_esl, damping, direction, -v_c)[0]
+    use = t_t < t_f
+    t_f, v_f, p_f = (jnp.where(use, x, y) for x, y in ((t_t, t_f), (-v_c, v_f), (-sqrt_esl, p_f)))
     # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
     found = jnp.isfinite(t_f)
     t_f, v_f, p_f = (jnp.where(found, x, 0.0) for x in (t_f, v_f, p_f))
@@ -703,8 +767,8 @@ def _levels(pieces, horizon, n_levels: int):
     extremal whose start was never reached (no arrival at its corner: t0 = inf) does not
     count: it would stretch the levels to the horizon, and along a final boundary that a
     trajectory traces at speed ~|x|, the hull's chords between levels cut a sagitta of
-    (|x| dt)^2 / (8 |x|) off the set (1.4 cells at sqrt_esl = 50, D = 0.1, where B is
-    complete at t = 24.5 and the horizon is R's 79)."""
+    (|x| dt)^2 / (8 |x|) off the set (B at sqrt_esl = 50, D = 0.1 is complete at t = 24.5,
+    R's horizon is 79: 526 cells missed with levels to 79, 54 with levels to 24.5)."""
     t_end = pieces.t0[:, -1]
     last = jnp.max(jnp.where(jnp.isfinite(t_end), t_end, 0.0))
     return jnp.linspace(0.0, jnp.minimum(horizon, last), n_levels)
@@ -887,6 +951,7 @@ def extremal_raster(
 
 __all__ = [
     "costate_switch",
+    "tangential_arrival",
     "directions",
     "extremal_raster",
     "extremal_raster_fn",
