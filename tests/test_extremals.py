@@ -310,8 +310,9 @@ def test_plot_draws_both_fields(rasters):
 
 # joints where one set covers only a few cells of the default extent (that of R and B
 # together): at sqrt_esl = 50, D = 0.97 R spans 4 of 256 x 256 cells (B reaches |v| ~ 170),
-# so its checks there take a raster on R's own bounding box (enlarged by 4 %)
-OWN_EXTENT = {("A50-D0.97", "reach")}
+# (16 cells at D = 0.45 and 0.7), so its checks there take a raster on R's own bounding box
+# (enlarged by 4 %)
+OWN_EXTENT = {("A50-D0.97", "reach"), ("A50-D0.7", "reach"), ("A50-D0.45", "reach")}
 
 
 def _own_extent(a, d, which, margin=0.04):
