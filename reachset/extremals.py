@@ -17,7 +17,9 @@ everywhere once every R_t is known. This module computes it in three steps:
    [0, pi/wd] (family "push"; densely, 128 durations, from the earliest arrival at that
    corner: `push_sequences`; and leaving at 256 points along the limit from their earliest
    arrival, 1024 below sqrt_esl = 0.1, each ending at its next contact, which every later
-   level then holds: `leave_sequences`, `leave_sizes`). These are the structures of the
+   level then holds: `leave_sequences`, `leave_sizes`). Where no contact admits a ride, the
+   corners are reached tangentially or by a contact with |v| = 1, after any number of arcs
+   (`arrival_at_corner`). These are the structures of the
    time-optimal solutions (`reachset.time_optimal`: at most one boundary arc). Each is
    rolled out EXACTLY, forward in time for R and backward in time for B
    (`reachset.rollouts.rollout_pieces`).
@@ -203,7 +205,8 @@ def _arc_stays_inside(v, p, s, dur, sqrt_esl, damping, direction):
     dp0 = direction * (s - v)
     t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
     p_e = oscillator(p, dp0, jnp.minimum(t_e, dur), dd)
-    return jnp.abs(p_e) <= sqrt_esl
+    p_end = oscillator(p, dp0, dur, dd)  # p is monotone from t_e on: the next extremum is h later
+    return (jnp.abs(p_e) <= sqrt_esl) & (jnp.abs(p_end) <= sqrt_esl)
 
 
 def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
@@ -224,6 +227,52 @@ def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
         t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
         p_e = oscillator(p, dp0, t_e, dd)
         out = (p_e + sqrt_esl, tau0 + m * h + t_e, ok & (p_e < 0.0) & (s == s1))
+        ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
+        v, p = flow(v, p, s, direction * h, damping)
+        return (v, p, ok), out
+
+    _, gaps = jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))
+    return gaps
+
+
+def _contact_gaps(tau0, s_first, v_corner, sqrt_esl, damping, direction, n_arcs: int, n_bisect=50):
+    """The arcs of `_tangent_gaps`: for m = 0 .. n_arcs - 1, the arc after m full arcs, if its
+    input is -v_corner (a transversal arrival at the corner has p' != 0 there): (v -
+    v_corner at its first contact with p = -A, its time, every earlier arc stays inside
+    |p| <= A), each with a leading axis m. A zero is a transversal arrival at the corner
+    (v_corner, -A): |v| = 1 exactly, where a ride can start."""
+    dd = direction * damping
+    h = half_period(damping)
+    v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping)
+    inside = _first_arc_inside(tau0, -s_first, sqrt_esl, damping, direction)
+
+    def arc(carry, m):
+        v, p, ok = carry
+        s = jnp.where(m % 2 == 0, -s_first, s_first)
+        dp0 = direction * (s - v)
+        # p is monotone on [0, t_e] and on [t_e, t_e + h] (extrema of p are h apart): the
+        # first crossing of -A lies in the first of the two whose end is below -A. The arc is
+        # continued past its switch at h, so that the contact moves continuously with tau0
+        # where it reaches the switch (the arrival may need a contact just before it, as at
+        # sqrt_esl = 39.3989, D = 0.7826); `arrival_at_corner` keeps roots with the contact by h.
+        t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+        in_first = oscillator(p, dp0, t_e, dd) < -sqrt_esl
+        crosses = in_first | (oscillator(p, dp0, t_e + h, dd) < -sqrt_esl)
+
+        def bisect(_, lohi):
+            lo, hi = lohi
+            mid = 0.5 * (lo + hi)
+            above = oscillator(p, dp0, mid, dd) > -sqrt_esl
+            return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
+
+        start = (jnp.where(in_first, 0.0, t_e), jnp.where(in_first, t_e, t_e + h))
+        lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, start)
+        t_x = 0.5 * (lo + hi)
+        v_x, _ = flow(v, p, s, direction * t_x, damping)
+        # no crossing: the limit of v_x - v_corner where the contact first appears, at the
+        # minimum of p (v = s there), so that the gap is continuous across that onset
+        gap = jnp.where(crosses, v_x - v_corner, s - v_corner)
+        out = (gap, tau0 + m * h + t_x, ok & (s == -v_corner))
         ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
         v, p = flow(v, p, s, direction * h, damping)
         return (v, p, ok), out
@@ -283,7 +332,7 @@ def _first_roots(gaps_at, tau_hi, n_roots: int, n_grid: int, n_bisect: int):
     return tau0, gaps_at(tau0)[1][k, k], jnp.any(change, axis=1)
 
 
-def tangential_arrival(
+def arrival_at_corner(
     sqrt_esl,
     damping,
     direction: float,
@@ -293,20 +342,28 @@ def tangential_arrival(
     n_arcs: int = N_ARRIVAL_ARCS,
 ):
     """(t, tau0, s_first, n_full): the earliest time t at which a bang-bang extremal from the
-    origin arrives tangentially at the corner (v_corner, -A), v_corner = +-1: s_first for
-    tau0, n_full full pi/wd arcs, then the arc with input v_corner up to its extremum of p
-    (`_tangent_gaps`; per arc count and first input, the first root in tau0 over the first
-    arc's span, by bisection); t = inf where none exists."""
+    origin arrives at the corner (v_corner, -A), v_corner = +-1: s_first for tau0, n_full
+    full pi/wd arcs, then one more arc, either tangentially (input v_corner up to its
+    extremum of p, `_tangent_gaps`) or by a contact with |v| = 1 exactly (`_contact_gaps`;
+    sqrt_esl = 39.4, D = 0.78 backward: -1 for 0.516, then +1 for 5.015 < pi/wd onto
+    (-1, -A), the exact solver's path, whose window of tau0 is far narrower than the bang
+    family's spacing). Per arc count, first input and kind, the first root in tau0 over the
+    first arc's span, by bisection; t = inf where none exists. The last arc's input is
+    s_first (-1)^(n_full + 1)."""
     h = half_period(damping)
     found = []
     for s_first in (-v_corner, v_corner):  # arrivals after an even / odd number of full arcs
         span = _first_arc_span(-s_first, sqrt_esl, damping, direction, h, n_bisect)
+        for gaps in (_tangent_gaps, _contact_gaps):
 
-        def gaps_at(tau, s_first=s_first):
-            return _tangent_gaps(tau, s_first, v_corner, sqrt_esl, damping, direction, n_arcs)
+            def gaps_at(tau, s_first=s_first, gaps=gaps):
+                return gaps(tau, s_first, v_corner, sqrt_esl, damping, direction, n_arcs)
 
-        tau0, t_c, any_root = _first_roots(gaps_at, span, n_arcs, n_grid, n_bisect)
-        found.append((jnp.where(any_root, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first)))
+            tau0, t_c, any_root = _first_roots(gaps_at, span, n_arcs, n_grid, n_bisect)
+            by_switch = t_c <= tau0 + (jnp.arange(n_arcs) + 1.0) * h * (1.0 + 1e-12)
+            found.append(
+                (jnp.where(any_root & by_switch, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first))
+            )
     t_all, tau_all, s_all = (jnp.concatenate(x) for x in zip(*found, strict=True))
     k = jnp.argmin(t_all)
     return t_all[k], tau_all[k], s_all[k], k % n_arcs
@@ -315,14 +372,14 @@ def tangential_arrival(
 def corner_arrival(sqrt_esl, damping, direction: float, n_grid: int = 256, n_bisect: int = 60):
     """(v_c, p_c, t_c, tau0, s_first, n_full): entry corner (v_c, p_c = -A) of the rides (the
     end |v| = 1 of the limit from which a ride moves inward; the p = +A corner is its point
-    mirror) and its `tangential_arrival`. At high damping backward (B) this is the only way
+    mirror) and its `arrival_at_corner`. At high damping backward (B) this is the only way
     onto the limit with |v| <= 1: every transversal contact of the expanding reversed flow
     has |v| > 1, where no input holds the limit. At large sqrt_esl the arrival needs several
     arcs (sqrt_esl = 50, D = 0.7: B's extremals reach the limit after two to three half
     periods); two arcs only left B's outer boundary, the paths through the corner, uncovered."""
     # on p = -A a ride moves v at the rate -direction * A: it starts at v_c
     v_c = jnp.where(direction > 0, 1.0, -1.0)
-    arrival = tangential_arrival(sqrt_esl, damping, direction, v_c, n_grid, n_bisect)
+    arrival = arrival_at_corner(sqrt_esl, damping, direction, v_c, n_grid, n_bisect)
     return v_c, -sqrt_esl, *arrival
 
 
@@ -444,7 +501,7 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
     # or tangentially onto the far corner (-v_c, -A), with no ride before (sqrt_esl = 50,
     # D = 0.45 backward: no contact admits a ride, and the entry corner is never touched)
-    t_t = tangential_arrival(sqrt_esl, damping, direction, -v_c)[0]
+    t_t = arrival_at_corner(sqrt_esl, damping, direction, -v_c)[0]
     use = t_t < t_f
     t_f, v_f, p_f = (jnp.where(use, x, y) for x, y in ((t_t, t_f), (-v_c, v_f), (-sqrt_esl, p_f)))
     # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
@@ -951,7 +1008,7 @@ def extremal_raster(
 
 __all__ = [
     "costate_switch",
-    "tangential_arrival",
+    "arrival_at_corner",
     "directions",
     "extremal_raster",
     "extremal_raster_fn",

@@ -49,9 +49,11 @@ SLOW_JOINTS = {
     # B is complete at t = 24.5, R needs the horizon 79: B's levels must stop at its own end
     "A50-D0.1": (50.0, 0.1),
     # B's corners are reached only tangentially, after three arcs (entry corner at D = 0.7,
-    # far corner at D = 0.45): `tangential_arrival`
+    # far corner at D = 0.45): `arrival_at_corner`
     "A50-D0.7": (50.0, 0.7),
     "A50-D0.45": (50.0, 0.45),
+    # B's entry corner is reached by a contact with |v| = 1 at the end of a shortened arc
+    "A39-D0.78": (39.3989, 0.7826),
     "r3-b2-D0.9": (0.3, 0.9),
     "D0-r2-b1": (1.37, 0.0),
     "r2-b2-D0.5": (0.25, 0.5),
@@ -227,15 +229,21 @@ def test_costate_switch_is_the_zero_of_the_switching_function(damping):
         assert np.sign(sigma(tau0 * (1 + 1e-4) + 1e-6)) == -s0
 
 
+CORNER_JIT = jax.jit(ex.corner_arrival)
+ARRIVAL_JIT = jax.jit(ex.arrival_at_corner)
+
+
 def _replay_arrival(a, d, v_corner, t_c, tau0, s_first, n_full):
-    """DOP853 replay of a tangential arrival at (v_corner, -A), backward in time: s_first for
-    tau0, n_full half-period arcs of alternating input, then v_corner up to t_c. It lands on
-    the corner and no arc leaves |p| <= A."""
+    """DOP853 replay of an arrival at (v_corner, -A), backward in time: s_first for tau0, then
+    n_full half-period arcs and a last one up to t_c, of alternating input (the last one's
+    input is v_corner for a tangential arrival, -v_corner for a contact at |v| = 1). It lands
+    on the corner and no arc leaves |p| <= A."""
     assert np.isfinite(t_c)
     h = np.pi / np.sqrt(1.0 - d * d)
-    arcs = [(s_first, tau0)] + [(s_first * (-1) ** (k + 1), h) for k in range(int(n_full))]
-    arcs.append((v_corner, t_c - tau0 - n_full * h))
-    assert arcs[-1][0] == -arcs[-2][0] and 0.0 <= arcs[-1][1] <= h
+    n_full = int(n_full)
+    arcs = [(s_first, tau0)] + [(s_first * (-1) ** (k + 1), h) for k in range(n_full + 1)]
+    arcs[-1] = (arcs[-1][0], t_c - tau0 - n_full * h)
+    assert 0.0 <= arcs[-1][1] <= h * (1 + 1e-9)
     x = np.zeros(2)
     for s, dur in arcs:
         assert ode.arc_max(x, s, d, -dur, lambda y: np.abs(y[1]))[0] <= a * (1 + 1e-7)
@@ -245,17 +253,20 @@ def _replay_arrival(a, d, v_corner, t_c, tau0, s_first, n_full):
 
 def _replayed_corner_arrival(a, d):
     """B's corner arrival (v_c, p_c, t_c), replayed by DOP853 (`_replay_arrival`)."""
-    v_c, p_c, t_c, tau0, s_first, n_full = (float(x) for x in ex.corner_arrival(a, d, -1.0))
+    v_c, p_c, t_c, tau0, s_first, n_full = (float(x) for x in CORNER_JIT(a, d, -1.0))
     _replay_arrival(a, d, v_c, t_c, tau0, s_first, n_full)
     return v_c, p_c, t_c
 
 
 @slow  # the exact solver's first window: ~1 min to trace and compile cold
-@pytest.mark.parametrize("a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), (50.0, 0.7), *HUGGING])
+@pytest.mark.parametrize(
+    "a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), (50.0, 0.7), (39.3989, 0.7826), *HUGGING]
+)
 def test_corner_arrival_replayed_by_dop853(a, d):
     """Backward (B): the arcs of the arrival, replayed by DOP853, land on (v_c, -A) with
     p' = 0 and never leave |p| <= A; the exact solver's braking time of the corner is t_c.
-    At (50, 0.7) the arrival takes three arcs."""
+    At (50, 0.7) the arrival takes three arcs; at (39.3989, 0.7826) it is a contact with |v| = 1
+    at the end of a second arc shorter than pi/wd."""
     v_c, p_c, t_c = _replayed_corner_arrival(a, d)
     t_ex = _solver_times("brake", np.array([[v_c, p_c * (1 - 1e-9)]]), a, d)[0]
     assert abs(t_ex - t_c) <= 1e-5 * t_c
@@ -263,11 +274,11 @@ def test_corner_arrival_replayed_by_dop853(a, d):
 
 @slow  # the exact solver's first window: ~1 min to trace and compile cold
 @pytest.mark.parametrize("a, d", [(50.0, 0.45), (20.0, 0.45)])
-def test_far_corner_tangential_arrival(a, d):
+def test_far_corner_arrival_at_corner(a, d):
     """Backward at (50, 0.45) no contact admits a ride and the entry corner is never touched:
     B's paths through the far corner (+1, -A) arrive there tangentially (three arcs). DOP853
     replays the arrival; the exact solver's braking time of that corner is its time."""
-    t_c, tau0, s_first, n_full = (float(x) for x in ex.tangential_arrival(a, d, -1.0, 1.0))
+    t_c, tau0, s_first, n_full = (float(x) for x in ARRIVAL_JIT(a, d, -1.0, 1.0))
     _replay_arrival(a, d, 1.0, t_c, tau0, s_first, n_full)
     t_ex = _solver_times("brake", np.array([[1.0, -a * (1 - 1e-9)]]), a, d)[0]
     assert abs(t_ex - t_c) <= 1e-5 * t_c
@@ -312,7 +323,12 @@ def test_plot_draws_both_fields(rasters):
 # together): at sqrt_esl = 50, D = 0.97 R spans 4 of 256 x 256 cells (B reaches |v| ~ 170),
 # (16 cells at D = 0.45 and 0.7), so its checks there take a raster on R's own bounding box
 # (enlarged by 4 %)
-OWN_EXTENT = {("A50-D0.97", "reach"), ("A50-D0.7", "reach"), ("A50-D0.45", "reach")}
+OWN_EXTENT = {
+    ("A50-D0.97", "reach"),
+    ("A50-D0.7", "reach"),
+    ("A50-D0.45", "reach"),
+    ("A39-D0.78", "reach"),
+}
 
 
 def _own_extent(a, d, which, margin=0.04):
