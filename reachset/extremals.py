@@ -351,20 +351,23 @@ def arrival_at_corner(
     first arc's span, by bisection; t = inf where none exists. The last arc's input is
     s_first (-1)^(n_full + 1)."""
     h = half_period(damping)
-    found = []
-    for s_first in (-v_corner, v_corner):  # arrivals after an even / odd number of full arcs
+
+    def search(s_first, gaps):
         span = _first_arc_span(-s_first, sqrt_esl, damping, direction, h, n_bisect)
-        for gaps in (_tangent_gaps, _contact_gaps):
 
-            def gaps_at(tau, s_first=s_first, gaps=gaps):
-                return gaps(tau, s_first, v_corner, sqrt_esl, damping, direction, n_arcs)
+        def gaps_at(tau):
+            return gaps(tau, s_first, v_corner, sqrt_esl, damping, direction, n_arcs)
 
-            tau0, t_c, any_root = _first_roots(gaps_at, span, n_arcs, n_grid, n_bisect)
-            by_switch = t_c <= tau0 + (jnp.arange(n_arcs) + 1.0) * h * (1.0 + 1e-12)
-            found.append(
-                (jnp.where(any_root & by_switch, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first))
-            )
-    t_all, tau_all, s_all = (jnp.concatenate(x) for x in zip(*found, strict=True))
+        tau0, t_c, any_root = _first_roots(gaps_at, span, n_arcs, n_grid, n_bisect)
+        by_switch = t_c <= tau0 + (jnp.arange(n_arcs) + 1.0) * h * (1.0 + 1e-12)
+        return jnp.where(any_root & by_switch, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first)
+
+    # arrivals after an even / odd number of full arcs: one program for both first inputs
+    s_firsts = jnp.stack([-v_corner, v_corner])
+    found = [
+        jax.vmap(search, in_axes=(0, None))(s_firsts, g) for g in (_tangent_gaps, _contact_gaps)
+    ]
+    t_all, tau_all, s_all = (jnp.concatenate(x).reshape(-1) for x in zip(*found, strict=True))
     k = jnp.argmin(t_all)
     return t_all[k], tau_all[k], s_all[k], k % n_arcs
 
@@ -494,14 +497,17 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     tau = contact_switches(bang, p_bang, damping, n_first, n_bang)
     rides = ride_sequences(tau, damping, direction, n_ride)
     p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
-    v_c, p_c, t_c, *_ = corner_arrival(sqrt_esl, damping, direction)
+    # the entry corner (v_c, -A) and the far corner (-v_c, -A): one program for both
+    v_c = jnp.where(direction > 0, 1.0, -1.0)
+    p_c = -jnp.asarray(sqrt_esl, float)
+    arrive = jax.vmap(arrival_at_corner, in_axes=(None, None, None, 0))
+    t_c, t_t = arrive(sqrt_esl, damping, direction, jnp.stack([v_c, -v_c]))[0]
     corner = corner_sequences(damping, direction, n_ride)
     p_corner = _mirrored(corner, (t_c, v_c, p_c), sqrt_esl, damping, horizon, n_pieces)
     seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
     # or tangentially onto the far corner (-v_c, -A), with no ride before (sqrt_esl = 50,
     # D = 0.45 backward: no contact admits a ride, and the entry corner is never touched)
-    t_t = arrival_at_corner(sqrt_esl, damping, direction, -v_c)[0]
     use = t_t < t_f
     t_f, v_f, p_f = (jnp.where(use, x, y) for x, y in ((t_t, t_f), (-v_c, v_f), (-sqrt_esl, p_f)))
     # no arrival: start at the origin instead (plain bang rollouts, admissible all the same)
