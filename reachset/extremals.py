@@ -209,13 +209,11 @@ def _arc_stays_inside(v, p, s, dur, sqrt_esl, damping, direction):
     return (jnp.abs(p_e) <= sqrt_esl) & (jnp.abs(p_end) <= sqrt_esl)
 
 
-def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
+def _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int, on_arc):
     """Bang-bang arcs from the origin: s_first for tau0, then full pi/wd arcs of alternating
-    input; for m = 0 .. n_arcs - 1, the arc after m full arcs, if its input is s1: (p + A at
-    its first extremum of p, time of that extremum, every earlier arc stays inside
-    |p| <= A and the extremum is a minimum), each with a leading axis m. The extremum has
-    v = s1, so a zero is a tangential arrival at the corner (s1, -A) after m + 2 arcs."""
-    dd = direction * damping
+    input. For m = 0 .. n_arcs - 1, on_arc(v, p, s, m, ok) of the arc after m full arcs (its
+    start (v, p), its input s, and whether every earlier arc stayed inside |p| <= A), each
+    output with a leading axis m."""
     h = half_period(damping)
     v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping)
     inside = _first_arc_inside(tau0, -s_first, sqrt_esl, damping, direction)
@@ -223,32 +221,40 @@ def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
     def arc(carry, m):
         v, p, ok = carry
         s = jnp.where(m % 2 == 0, -s_first, s_first)  # the input of the arc after m full arcs
-        dp0 = direction * (s1 - v)
-        t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
-        p_e = oscillator(p, dp0, t_e, dd)
-        out = (p_e + sqrt_esl, tau0 + m * h + t_e, ok & (p_e < 0.0) & (s == s1))
+        out = on_arc(v, p, s, m, ok)
         ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
         v, p = flow(v, p, s, direction * h, damping)
         return (v, p, ok), out
 
-    _, gaps = jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))
-    return gaps
+    return jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))[1]
+
+
+def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
+    """The arcs of `_walk_arcs`: for each, if its input is s1, (p + A at its first extremum
+    of p, time of that extremum, every earlier arc stays inside |p| <= A and the extremum is
+    a minimum). The extremum has v = s1, so a zero is a tangential arrival at the corner
+    (s1, -A) after m + 2 arcs."""
+    dd = direction * damping
+    h = half_period(damping)
+
+    def on_arc(v, p, s, m, ok):
+        dp0 = direction * (s1 - v)
+        t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+        p_e = oscillator(p, dp0, t_e, dd)
+        return p_e + sqrt_esl, tau0 + m * h + t_e, ok & (p_e < 0.0) & (s == s1)
+
+    return _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs, on_arc)
 
 
 def _contact_gaps(tau0, s_first, v_corner, sqrt_esl, damping, direction, n_arcs: int, n_bisect=50):
-    """The arcs of `_tangent_gaps`: for m = 0 .. n_arcs - 1, the arc after m full arcs, if its
-    input is -v_corner (a transversal arrival at the corner has p' != 0 there): (v -
-    v_corner at its first contact with p = -A, its time, every earlier arc stays inside
-    |p| <= A), each with a leading axis m. A zero is a transversal arrival at the corner
-    (v_corner, -A): |v| = 1 exactly, where a ride can start."""
+    """The arcs of `_walk_arcs`: for each, if its input is -v_corner (a transversal arrival
+    at the corner has p' != 0 there), (v - v_corner at its first contact with p = -A, its
+    time, every earlier arc stays inside |p| <= A). A zero is a transversal arrival at the
+    corner (v_corner, -A): |v| = 1 exactly, where a ride can start."""
     dd = direction * damping
     h = half_period(damping)
-    v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping)
-    inside = _first_arc_inside(tau0, -s_first, sqrt_esl, damping, direction)
 
-    def arc(carry, m):
-        v, p, ok = carry
-        s = jnp.where(m % 2 == 0, -s_first, s_first)
+    def on_arc(v, p, s, m, ok):
         dp0 = direction * (s - v)
         # p is monotone on [0, t_e] and on [t_e, t_e + h] (extrema of p are h apart): the
         # first crossing of -A lies in the first of the two whose end is below -A. The arc is
@@ -272,13 +278,9 @@ def _contact_gaps(tau0, s_first, v_corner, sqrt_esl, damping, direction, n_arcs:
         # no crossing: the limit of v_x - v_corner where the contact first appears, at the
         # minimum of p (v = s there), so that the gap is continuous across that onset
         gap = jnp.where(crosses, v_x - v_corner, s - v_corner)
-        out = (gap, tau0 + m * h + t_x, ok & (s == -v_corner))
-        ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
-        v, p = flow(v, p, s, direction * h, damping)
-        return (v, p, ok), out
+        return gap, tau0 + m * h + t_x, ok & (s == -v_corner)
 
-    _, gaps = jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))
-    return gaps
+    return _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs, on_arc)
 
 
 def _first_arc_span(v_c, sqrt_esl, damping, direction: float, h, n_bisect: int):
