@@ -195,7 +195,9 @@ def ride_sequences(
     return jax.tree.map(lambda x, y: jnp.concatenate([x, y]), leave, push)
 
 
-N_ARRIVAL_ARCS = 16  # full half-period arcs searched before B's tangential corner arrival
+N_ARRIVAL_ARCS = (
+    16  # full half-period arcs searched before an arrival at a corner (`arrival_at_corner`)
+)
 
 
 def _arc_stays_inside(v, p, s, dur, sqrt_esl, damping, direction):
