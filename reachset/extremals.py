@@ -211,11 +211,12 @@ def _arc_stays_inside(v, p, s, dur, sqrt_esl, damping, direction):
     return (jnp.abs(p_e) <= sqrt_esl) & (jnp.abs(p_end) <= sqrt_esl)
 
 
-def _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int, on_arc):
+def _arc_starts(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int):
     """Bang-bang arcs from the origin: s_first for tau0, then full pi/wd arcs of alternating
-    input. For m = 0 .. n_arcs - 1, on_arc(v, p, s, m, ok) of the arc after m full arcs (its
-    start (v, p), its input s, and whether every earlier arc stayed inside |p| <= A), each
-    output with a leading axis m."""
+    input. For m = 0 .. n_arcs - 1, the arc after m full arcs: its start (v, p), its input s,
+    and whether every earlier arc stayed inside |p| <= A; each with a leading axis m. (The
+    walk is cheap; what is evaluated on the arcs, `_tangent_gap` and `_contact_gap`, runs only
+    on the arcs it is needed for: every arc on the search grid, one per root in the bisection.)"""
     h = half_period(damping)
     v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping)
     inside = _first_arc_inside(tau0, -s_first, sqrt_esl, damping, direction)
@@ -223,7 +224,7 @@ def _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int, on_arc)
     def arc(carry, m):
         v, p, ok = carry
         s = jnp.where(m % 2 == 0, -s_first, s_first)  # the input of the arc after m full arcs
-        out = on_arc(v, p, s, m, ok)
+        out = (v, p, jnp.broadcast_to(s, jnp.shape(v)), ok)
         ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
         v, p = flow(v, p, s, direction * h, damping)
         return (v, p, ok), out
@@ -231,58 +232,50 @@ def _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int, on_arc)
     return jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))[1]
 
 
-def _tangent_gaps(tau0, s_first, s1, sqrt_esl, damping, direction, n_arcs: int):
-    """The arcs of `_walk_arcs`: for each, if its input is s1, (p + A at its first extremum
-    of p, time of that extremum, every earlier arc stays inside |p| <= A and the extremum is
-    a minimum). The extremum has v = s1, so a zero is a tangential arrival at the corner
-    (s1, -A) after m + 2 arcs."""
+def _tangent_gap(v, p, s, m, ok, tau0, s1, sqrt_esl, damping, direction):
+    """On the arc after m full arcs (`_arc_starts`), if its input is s1: (p + A at its first
+    extremum of p, time of that extremum, every earlier arc stays inside |p| <= A and the
+    extremum is a minimum). The extremum has v = s1, so a zero is a tangential arrival at the
+    corner (s1, -A) after m + 2 arcs."""
     dd = direction * damping
-    h = half_period(damping)
-
-    def on_arc(v, p, s, m, ok):
-        dp0 = direction * (s1 - v)
-        t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
-        p_e = oscillator(p, dp0, t_e, dd)
-        return p_e + sqrt_esl, tau0 + m * h + t_e, ok & (p_e < 0.0) & (s == s1)
-
-    return _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs, on_arc)
+    dp0 = direction * (s1 - v)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+    p_e = oscillator(p, dp0, t_e, dd)
+    t = tau0 + m * half_period(damping) + t_e
+    return p_e + sqrt_esl, t, ok & (p_e < 0.0) & (s == s1)
 
 
-def _contact_gaps(tau0, s_first, v_corner, sqrt_esl, damping, direction, n_arcs: int, n_bisect=50):
-    """The arcs of `_walk_arcs`: for each, if its input is -v_corner (a transversal arrival
-    at the corner has p' != 0 there), (v - v_corner at its first contact with p = -A, its
-    time, every earlier arc stays inside |p| <= A). A zero is a transversal arrival at the
+def _contact_gap(v, p, s, m, ok, tau0, v_corner, sqrt_esl, damping, direction, n_bisect=50):
+    """On the arc after m full arcs (`_arc_starts`), if its input is -v_corner (a transversal
+    arrival at the corner has p' != 0 there): (v - v_corner at its first contact with p = -A,
+    its time, every earlier arc stays inside |p| <= A). A zero is a transversal arrival at the
     corner (v_corner, -A): |v| = 1 exactly, where a ride can start."""
     dd = direction * damping
     h = half_period(damping)
+    dp0 = direction * (s - v)
+    # p is monotone on [0, t_e] and on [t_e, t_e + h] (extrema of p are h apart): the first
+    # crossing of -A lies in the first of the two whose end is below -A. The arc is continued
+    # past its switch at h, so that the contact moves continuously with tau0 where it reaches
+    # the switch (the arrival may need a contact just before it, as at sqrt_esl = 39.3989,
+    # D = 0.7826); `arrival_at_corner` keeps roots with the contact by h.
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+    in_first = oscillator(p, dp0, t_e, dd) < -sqrt_esl
+    crosses = in_first | (oscillator(p, dp0, t_e + h, dd) < -sqrt_esl)
 
-    def on_arc(v, p, s, m, ok):
-        dp0 = direction * (s - v)
-        # p is monotone on [0, t_e] and on [t_e, t_e + h] (extrema of p are h apart): the
-        # first crossing of -A lies in the first of the two whose end is below -A. The arc is
-        # continued past its switch at h, so that the contact moves continuously with tau0
-        # where it reaches the switch (the arrival may need a contact just before it, as at
-        # sqrt_esl = 39.3989, D = 0.7826); `arrival_at_corner` keeps roots with the contact by h.
-        t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
-        in_first = oscillator(p, dp0, t_e, dd) < -sqrt_esl
-        crosses = in_first | (oscillator(p, dp0, t_e + h, dd) < -sqrt_esl)
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        above = oscillator(p, dp0, mid, dd) > -sqrt_esl
+        return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
 
-        def bisect(_, lohi):
-            lo, hi = lohi
-            mid = 0.5 * (lo + hi)
-            above = oscillator(p, dp0, mid, dd) > -sqrt_esl
-            return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
-
-        start = (jnp.where(in_first, 0.0, t_e), jnp.where(in_first, t_e, t_e + h))
-        lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, start)
-        t_x = 0.5 * (lo + hi)
-        v_x, _ = flow(v, p, s, direction * t_x, damping)
-        # no crossing: the limit of v_x - v_corner where the contact first appears, at the
-        # minimum of p (v = s there), so that the gap is continuous across that onset
-        gap = jnp.where(crosses, v_x - v_corner, s - v_corner)
-        return gap, tau0 + m * h + t_x, ok & (s == -v_corner)
-
-    return _walk_arcs(tau0, s_first, sqrt_esl, damping, direction, n_arcs, on_arc)
+    start = (jnp.where(in_first, 0.0, t_e), jnp.where(in_first, t_e, t_e + h))
+    lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, start)
+    t_x = 0.5 * (lo + hi)
+    v_x, _ = flow(v, p, s, direction * t_x, damping)
+    # no crossing: the limit of v_x - v_corner where the contact first appears, at the
+    # minimum of p (v = s there), so that the gap is continuous across that onset
+    gap = jnp.where(crosses, v_x - v_corner, s - v_corner)
+    return gap, tau0 + m * h + t_x, ok & (s == -v_corner)
 
 
 def _first_arc_span(v_c, sqrt_esl, damping, direction: float, h, n_bisect: int):
@@ -312,18 +305,18 @@ def _first_arc_inside(tau0, s1, sqrt_esl, damping, direction):
     return jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd)) <= sqrt_esl
 
 
-def _first_roots(gaps_at, tau_hi, n_roots: int, n_grid: int, n_bisect: int):
+def _first_roots(gaps_at, gap_of, tau_hi, n_roots: int, n_grid: int, n_bisect: int):
     """For each k < n_roots, the first tau0 in (0, tau_hi) where gap k changes sign between
     two valid grid points, refined by bisection, and whether there is one. gaps_at(tau) ->
-    (gap, time, valid), each (n_roots,) + tau.shape."""
+    (gap, time, valid) of every k, each (n_roots,) + tau.shape; gap_of(tau) the same of gap k
+    at tau[k] only, each (n_roots,)."""
     grid = _stratified(n_grid) * tau_hi
     gap, _, ok = gaps_at(grid)
     change = ((gap[:, :-1] < 0.0) != (gap[:, 1:] < 0.0)) & ok[:, :-1] & ok[:, 1:]
     i = jnp.argmax(change, axis=1)
-    k = jnp.arange(n_roots)
 
     def below(tau):  # gap k at tau[k]
-        return gaps_at(tau)[0][k, k] < 0.0
+        return gap_of(tau)[0] < 0.0
 
     def bisect(_, lohi):
         lo, hi = lohi
@@ -333,7 +326,7 @@ def _first_roots(gaps_at, tau_hi, n_roots: int, n_grid: int, n_bisect: int):
 
     lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, (grid[i], grid[i + 1]))
     tau0 = 0.5 * (lo + hi)
-    return tau0, gaps_at(tau0)[1][k, k], jnp.any(change, axis=1)
+    return tau0, gap_of(tau0)[1], jnp.any(change, axis=1)
 
 
 def arrival_at_corner(
@@ -348,29 +341,42 @@ def arrival_at_corner(
     """(t, tau0, s_first, n_full): the earliest time t at which a bang-bang extremal from the
     origin arrives at the corner (v_corner, -A), v_corner = +-1: s_first for tau0, n_full
     full pi/wd arcs, then one more arc, either tangentially (input v_corner up to its
-    extremum of p, `_tangent_gaps`) or by a contact with |v| = 1 exactly (`_contact_gaps`;
+    extremum of p, `_tangent_gap`) or by a contact with |v| = 1 exactly (`_contact_gap`;
     sqrt_esl = 39.4, D = 0.78 backward: -1 for 0.516, then +1 for 5.015 < pi/wd onto
     (-1, -A), the exact solver's path, whose window of tau0 is far narrower than the bang
     family's spacing). Per arc count, first input and kind, the first root in tau0 over the
     first arc's span, by bisection; t = inf where none exists. The last arc's input is
     s_first (-1)^(n_full + 1)."""
     h = half_period(damping)
+    joint = (sqrt_esl, damping, direction)
+    m = jnp.arange(n_arcs)
 
-    def search(s_first, gaps):
+    def diagonal(x):  # arc k at tau[k] (the bisection): x has axes (arc, root)
+        return x[m, m]
+
+    def search(s_first, gap):
         span = _first_arc_span(-s_first, sqrt_esl, damping, direction, h, n_bisect)
 
-        def gaps_at(tau):
-            return gaps(tau, s_first, v_corner, sqrt_esl, damping, direction, n_arcs)
+        def on(tau, pick, arcs):
+            v, p, s, ok = (pick(x) for x in _arc_starts(tau, s_first, *joint, n_arcs))
+            tau, arcs = (jnp.broadcast_to(x, v.shape) for x in (tau, arcs))
+            return gap(v, p, s, arcs, ok, tau, v_corner, *joint)
 
-        tau0, t_c, any_root = _first_roots(gaps_at, span, n_arcs, n_grid, n_bisect)
-        by_switch = t_c <= tau0 + (jnp.arange(n_arcs) + 1.0) * h * (1.0 + 1e-12)
+        every = m[:, None]  # every arc at every grid point
+        tau0, t_c, any_root = _first_roots(
+            lambda tau: on(tau, lambda x: x, every),
+            lambda tau: on(tau, diagonal, m),
+            span,
+            n_arcs,
+            n_grid,
+            n_bisect,
+        )
+        by_switch = t_c <= tau0 + (m + 1.0) * h * (1.0 + 1e-12)
         return jnp.where(any_root & by_switch, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first)
 
     # arrivals after an even / odd number of full arcs: one program for both first inputs
     s_firsts = jnp.stack([-v_corner, v_corner])
-    found = [
-        jax.vmap(search, in_axes=(0, None))(s_firsts, g) for g in (_tangent_gaps, _contact_gaps)
-    ]
+    found = [jax.vmap(search, in_axes=(0, None))(s_firsts, g) for g in (_tangent_gap, _contact_gap)]
     t_all, tau_all, s_all = (jnp.concatenate(x).reshape(-1) for x in zip(*found, strict=True))
     k = jnp.argmin(t_all)
     return t_all[k], tau_all[k], s_all[k], k % n_arcs
@@ -602,8 +608,8 @@ def _states(pieces, k, direction, t, sqrt_esl, damping):
 
 
 CHUNK = 512  # extremals per step of `support_levels`
-COARSE = 16  # every COARSE-th direction bounds the COARSE - 1 between it and the next
-BLOCK = 64  # directions per block that `raise_support` skips or raises
+COARSE = 32  # every COARSE-th direction bounds the COARSE - 1 between it and the next
+BLOCK = 128  # directions per block that `raise_support` skips or raises
 N_TEST = 16  # vertices of the polygon inscribed in the previous level set (`support_levels`)
 
 
