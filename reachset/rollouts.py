@@ -304,7 +304,8 @@ def rollout_pieces_batch(
 
     The windows after a rollout's end repeat its last piece (an ended walker does not move), so
     the pieces are those of the full `n_pieces` windows; only windows in which some rollout is
-    still going are computed (most extremals end after a fraction of the static bound)."""
+    still going are computed (most extremals end after a fraction of the static bound; the
+    random rollouts of `rollout_raster` end at the horizon, after a varying number)."""
     if start is None:
         w0 = jax.vmap(lambda q: _start_walker(q, sqrt_esl))(seqs)
     else:
@@ -663,7 +664,8 @@ def _chunk_raster(raster, chunk_index, key, params, sizes):
     n_cells, n_sequences, chunk, n_steps, n_sub, n_pieces = sizes
     index = chunk_index * chunk + jnp.arange(chunk)
     seqs = jax.vmap(lambda i: sample_sequence(key, i, n_sequences, sqrt_esl, damping))(index)
-    pieces = jax.vmap(lambda s: rollout_pieces(s, sqrt_esl, damping, horizon, n_pieces))(seqs)
+    # the windows stop once every rollout of the chunk has ended (the same pieces)
+    pieces = rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces)
     recs = jax.vmap(lambda p, s: recorder(p, s, sqrt_esl, damping, n_steps, n_sub))(pieces, seqs)
     set_offset = jnp.where(seqs.direction > 0, 0, n_cells[0] * n_cells[1])[:, None]
     real = (index < n_sequences)[:, None]
