@@ -245,6 +245,29 @@ def _tangent_gap(v, p, s, m, ok, tau0, s1, sqrt_esl, damping, direction):
     return p_e + sqrt_esl, t, ok & (p_e < 0.0) & (s == s1)
 
 
+def _tangent_gap_across(v, p, s, m, ok, tau0, s1, sqrt_esl, damping, direction):
+    """`_tangent_gap` continued across the arc's start: the extremum of p nearest to it, also
+    one before it (t_e < 0, on the flow of input s1 continued backwards), and valid on the
+    search grid whatever the earlier arcs do. Its zeros move continuously with tau0 where the
+    tangency reaches the switch that starts the arc, and where an earlier arc's contact with
+    the limit begins: the tau0 of an arrival whose tangency comes just after a switch can form
+    a window narrower than the grid's spacing, with no valid grid point of `_tangent_gap`
+    (sqrt_esl = 39.4, D = 0.78 backward: -1 for 0.529, +1 for exactly pi/wd, -1 for 0.0017
+    onto (-1, -A), a window of less than 0.005). A root counts (finite time) only where it is
+    an arrival: t_e >= 0, every earlier arc inside |p| <= A and the gap zero to rounding
+    (the jump where the nearest extremum changes sides is a sign change, not a root)."""
+    dd = direction * damping
+    h = half_period(damping)
+    dp0 = direction * (s1 - v)
+    t_next = first_zero(dp0, -2.0 * dd * dp0 - p, dd)
+    t_e = jnp.where(t_next > 0.5 * h, t_next - h, t_next)  # extrema of p are h apart
+    p_e = oscillator(p, dp0, t_e, dd)
+    gap = p_e + sqrt_esl
+    root = ok & (t_e >= 0.0) & (jnp.abs(gap) <= 1e-9 * (1.0 + sqrt_esl))
+    t = jnp.where(root, tau0 + m * h + t_e, jnp.inf)
+    return gap, t, (p_e < 0.0) & (s == s1)
+
+
 def _contact_gap(v, p, s, m, ok, tau0, v_corner, sqrt_esl, damping, direction, n_bisect=50):
     """On the arc after m full arcs (`_arc_starts`), if its input is -v_corner (a transversal
     arrival at the corner has p' != 0 there): (v - v_corner at its first contact with p = -A,
@@ -344,9 +367,10 @@ def arrival_at_corner(
     extremum of p, `_tangent_gap`) or by a contact with |v| = 1 exactly (`_contact_gap`;
     sqrt_esl = 39.4, D = 0.78 backward: -1 for 0.516, then +1 for 5.015 < pi/wd onto
     (-1, -A), the exact solver's path, whose window of tau0 is far narrower than the bang
-    family's spacing). Per arc count, first input and kind, the first root in tau0 over the
-    first arc's span, by bisection; t = inf where none exists. The last arc's input is
-    s_first (-1)^(n_full + 1)."""
+    family's spacing), or tangentially just after a switch (`_tangent_gap_across`: sqrt_esl =
+    39.4, D = 0.78 backward, a window of tau0 narrower than the grid's spacing). Per arc
+    count, first input and kind, the first root in tau0 over the first arc's span, by
+    bisection; t = inf where none exists. The last arc's input is s_first (-1)^(n_full + 1)."""
     h = half_period(damping)
     joint = (sqrt_esl, damping, direction)
     m = jnp.arange(n_arcs)
@@ -376,7 +400,8 @@ def arrival_at_corner(
 
     # arrivals after an even / odd number of full arcs: one program for both first inputs
     s_firsts = jnp.stack([-v_corner, v_corner])
-    found = [jax.vmap(search, in_axes=(0, None))(s_firsts, g) for g in (_tangent_gap, _contact_gap)]
+    kinds = (_tangent_gap, _contact_gap, _tangent_gap_across)
+    found = [jax.vmap(search, in_axes=(0, None))(s_firsts, g) for g in kinds]
     t_all, tau_all, s_all = (jnp.concatenate(x).reshape(-1) for x in zip(*found, strict=True))
     k = jnp.argmin(t_all)
     return t_all[k], tau_all[k], s_all[k], k % n_arcs

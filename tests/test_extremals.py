@@ -54,6 +54,9 @@ SLOW_JOINTS = {
     "A50-D0.45": (50.0, 0.45),
     # B's entry corner is reached by a contact with |v| = 1 at the end of a shortened arc
     "A39-D0.78": (39.3989, 0.7826),
+    # ... and by a tangency just after a switch, in a window of tau0 narrower than the search
+    # grid's spacing: `_tangent_gap_across`
+    "A39.4-D0.78": (39.4, 0.78),
     "r3-b2-D0.9": (0.3, 0.9),
     "D0-r2-b1": (1.37, 0.0),
     "r2-b2-D0.5": (0.25, 0.5),
@@ -260,7 +263,8 @@ def _replayed_corner_arrival(a, d):
 
 @slow  # the exact solver's first window: ~1 min to trace and compile cold
 @pytest.mark.parametrize(
-    "a, d", [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), (50.0, 0.7), (39.3989, 0.7826), *HUGGING]
+    "a, d",
+    [(2.0, 0.7), (1.0, 0.97), (50.0, 0.97), (50.0, 0.7), (39.3989, 0.7826), (39.4, 0.78), *HUGGING],
 )
 def test_corner_arrival_replayed_by_dop853(a, d):
     """Backward (B): the arcs of the arrival, replayed by DOP853, land on (v_c, -A) with
@@ -289,6 +293,17 @@ def test_corner_arrival_next_to_the_first_contact(a, d):
     """The two-arc tangential arrival exists there: DOP853 replays it onto (v_c, -A), both
     arcs inside |p| <= A (its first arc ends just before that arc's contact with the limit)."""
     _replayed_corner_arrival(a, d)
+
+
+def test_corner_arrival_just_after_a_switch():
+    """At (39.4, 0.78) the arrival's tangency comes 0.0017 after a switch (-1 for 0.529, +1
+    for pi/wd, -1), in a window of tau0 narrower than the search grid's spacing: it is found
+    (`_tangent_gap_across`), after one full arc, and DOP853 replays it onto (-1, -A)."""
+    v_c, _, t_c, tau0, s_first, n_full = (float(x) for x in CORNER_JIT(39.4, 0.78, -1.0))
+    assert (v_c, s_first, n_full) == (-1.0, -1.0, 1.0)
+    h = np.pi / np.sqrt(1.0 - 0.78**2)
+    assert 0.0 < t_c - tau0 - h < 0.01  # the last arc is short
+    _replay_arrival(39.4, 0.78, v_c, t_c, tau0, s_first, n_full)
 
 
 @slow  # a raster program of medium sizes (~1 min to compile cold)
@@ -328,6 +343,7 @@ OWN_EXTENT = {
     ("A50-D0.7", "reach"),
     ("A50-D0.45", "reach"),
     ("A39-D0.78", "reach"),
+    ("A39.4-D0.78", "reach"),
 }
 
 
