@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachset.time_optimal.candidates import MAX_HALF, MAX_J
-from reachset.time_optimal.geometry import Arcs
+from reachset.time_optimal.geometry import _TOL, Arcs
 from reachset.time_optimal.solver import Solution, brake_time_optimal, reversed_arcs
 
 WINDOW_STEP = MAX_J + 1  # half periods per window
@@ -70,10 +70,43 @@ def later_window_time(v, p, sqrt_esl, delta, j0) -> Solution:
     return times_only(later_window(v, p, sqrt_esl, delta, j0))
 
 
+def later_window_time_group(sqrt_esl, delta, *rest) -> Solution:
+    """`later_window_time` of S states of one joint: rest = (v_1..v_S, p_1..p_S, j0); the
+    outputs have a leading axis of S. For a batching layer that maps over joints (scalar
+    columns), so that the per-joint work of the solver is shared by the S states."""
+    *vp, j0 = rest
+    s = len(vp) // 2
+    v, p = jnp.stack(vp[:s]), jnp.stack(vp[s:])
+    return jax.vmap(later_window_time, in_axes=(0, 0, None, None, None))(v, p, sqrt_esl, delta, j0)
+
+
 def needs_window(t_f, j0, delta):
     """Whether window j0 can improve a state whose time so far is t_f (broadcasts)."""
     delta = jnp.asarray(delta, float)
     return ~(t_f <= j0 * (jnp.pi / jnp.sqrt(1.0 - delta * delta)))
+
+
+# Relative margin of `outside_slab` over the solver's own limit test (`geometry._within`), so
+# that the rounding of sqrt_esl * (1 + _TOL) + _TOL inside a compiled kernel (a fused
+# multiply-add, a few ulp) cannot make a state that the kernel would test as within look outside.
+SLAB_MARGIN = 1e-12
+
+
+def outside_slab(p, sqrt_esl):
+    """Whether |p| > sqrt_esl violates the deflection limit already at t = 0, beyond the
+    solver's tolerance (`geometry._within`: peak <= sqrt_esl (1 + 1e-9) + 1e-9) and a margin
+    of SLAB_MARGIN (numpy, broadcasts; False for a NaN).
+
+    Such a state is infeasible in every window, first or later: every candidate of
+    `brake_time_optimal` is admitted only if its first arc's peak passes `_within`, and that
+    peak is `geometry._arc_peak` (or `near_origin.path_peak`, which takes `_arc_peak` of the
+    first arc), a maximum that includes |p(0)| = |p|: families a and c (`_refine_slot`), b
+    (`_family_b`), the unconstrained optimum (`_unconstrained`), the near-origin path; rows
+    not evaluated are inf; and the origin (the only state admitted without a candidate) has
+    p = 0. Mirroring (m = -1) and reaching (p -> -p) keep |p|. So `widen_batch` skips it: its
+    later windows would return infeasible and the merge would keep the first window's."""
+    limit = np.asarray(sqrt_esl, float) * (1.0 + _TOL) + _TOL
+    return np.abs(np.asarray(p, float)) > limit * (1.0 + SLAB_MARGIN)
 
 
 def merge_windows(old: Solution, new: Solution) -> Solution:
@@ -136,7 +169,8 @@ def _rows(x, idx):
 def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
     """The later windows of a batch of states, on the host: for each j0 in WINDOW_OFFSETS, the
     states that `needs_window` are re-solved by solve(v, p, sqrt_esl, delta, j0) and merged
-    (`merge_windows`); stops when no state needs a window.
+    (`merge_windows`); stops when no state needs a window. A state `outside_slab` is never
+    re-solved: it is infeasible in every window (the result is the same, bit for bit).
 
     solution: `first_window` of every state (arrays with a leading state axis). sqrt_esl and
     delta are scalars (one joint) or per-state arrays; solve receives them the same way (the
@@ -144,8 +178,9 @@ def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
     equal to `later_window` vmapped over them. Returns numpy arrays."""
     sol = jax.tree_util.tree_map(np.array, solution)
     v, p = np.asarray(v, float), np.asarray(p, float)
+    inside = ~outside_slab(p, sqrt_esl)
     for j0 in WINDOW_OFFSETS:
-        todo = np.nonzero(np.asarray(needs_window(sol.t_f, j0, delta)))[0]
+        todo = np.nonzero(np.asarray(needs_window(sol.t_f, j0, delta)) & inside)[0]
         if todo.size == 0:
             break
         more = solve(v[todo], p[todo], _rows(sqrt_esl, todo), _rows(delta, todo), float(j0))
