@@ -76,3 +76,52 @@ def test_min_time_chunking_changes_no_bit(swept):
     for name in ("min_time_reach", "min_time_brake"):
         a, b = swept[64][name].values, swept[24][name].values
         assert a.tobytes() == b.tobytes(), name
+
+
+def test_joint_slots_cover_every_state_once_one_joint_a_slot():
+    from sweeps.studies.joint_quantities import _joint_slots
+
+    a = np.array([1.0, 2.0, 1.0, 1.0, 2.0, 1.0, 1.0, 3.0, 1.0, 1.0])
+    d = np.array([0.0, 0.1, 0.0, -0.0, 0.1, 0.0, 0.0, 0.2, 0.0, 0.0])
+    lanes, valid = _joint_slots(a, d, 4)
+    assert lanes.shape[1] == 4 and valid[:, 0].all()
+    assert sorted(lanes[valid].tolist()) == list(range(a.size))
+    for row in lanes:  # one joint per slot, by bits (-0.0 apart from 0.0)
+        assert len({(a[i], np.signbit(d[i]), d[i]) for i in row}) == 1
+    # 6 states of (1, 0.0): two slots; (1, -0.0), (2, 0.1), (3, 0.2): one each
+    assert lanes.shape[0] == 5 and valid.sum() == a.size
+
+
+@pytest.mark.slow
+def test_later_windows_grouped_by_joint_equal_the_solvers_windows():
+    """The sweep's later windows (states grouped by joint, MIN_TIME_SLOT a slot:
+    `_later_windows_grouped`) against the solver of `reachset solve`
+    (`solve_batch.later_windows`: one joint per call, shared), window by window, at the edges
+    of the supported joints and with 1 to 9 states a joint (slots partly used), reaching and
+    braking mixed in one call."""
+    from sweeps.studies.joint_quantities import _later_windows_grouped
+
+    rng = np.random.default_rng(5)
+    joints = [(0.01, 0.0), (0.01, 0.97), (50.0, 0.0), (50.0, 0.97), (0.93, 0.16), (4.7, 0.01)]
+    v, p, a_col, d_col = [], [], [], []
+    for k, (a, d) in enumerate(joints):
+        for sign, n in ((1.0, 1 + k), (-1.0, 9 - k)):
+            v += list(rng.uniform(-2.0, 2.0, n))
+            p += list(rng.uniform(-a, a, n))
+            a_col += [a] * n
+            d_col += [sign * d] * n
+    v, p, a_col, d_col = map(np.asarray, (v, p, a_col, d_col))
+    order = rng.permutation(v.size)  # the joints interleaved
+    v, p, a_col, d_col = v[order], p[order], a_col[order], d_col[order]
+    feasible = 0
+    for j0 in time_optimal.WINDOW_OFFSETS[:3]:
+        got = _later_windows_grouped(v, p, a_col, d_col, float(j0))
+        sign = np.signbit(d_col)  # reaching at D = 0: delta = -0.0, apart from braking's 0.0
+        for a, d, s in {(x, y, z) for x, y, z in zip(a_col, d_col, sign, strict=True)}:
+            at = np.nonzero((a_col == a) & (d_col == d) & (sign == s))[0]
+            want = solve_batch.later_windows(v[at], p[at], a, d, float(j0))
+            np.testing.assert_array_equal(got.feasible[at], want.feasible)
+            ok = want.feasible
+            np.testing.assert_allclose(got.t_f[at][ok], want.t_f[ok], rtol=1e-12, atol=1e-12)
+            feasible += int(ok.sum())
+    assert feasible > 10

@@ -404,12 +404,14 @@ def _min_time(j: Joint, options: Options) -> dict:
     return out
 
 
-MIN_TIME_WINDOW_BLOCK = 256  # states per device and launch of a later window (one compile)
+MIN_TIME_WINDOW_BLOCK = 256  # states per device and launch of `_later_windows`
 
 
 def _later_windows(v, p, sqrt_esl, delta, j0):
     """`later_window_time` of the given states, each with its own joint (the batched solve of
-    `widen_batch`), on every local device in fixed blocks."""
+    `widen_batch`), on every local device in fixed blocks: the sweep's previous solve, where
+    each state redoes its joint's work (`_later_windows_grouped` shares it; the tests compare
+    the two)."""
     return batching.evaluate(
         windows.later_window_time,
         v,
@@ -423,31 +425,96 @@ def _later_windows(v, p, sqrt_esl, delta, j0):
     )
 
 
+def _joint_slots(sqrt_esl, delta, per_slot: int):
+    """The states grouped by joint (sqrt_esl, delta by their bits: reaching at D = 0 has
+    delta = -0.0), per_slot states a slot: (lanes, valid), (slots, per_slot) arrays of state
+    indices (a slot's unused places repeat its first state) and whether each place is used."""
+    a = np.ascontiguousarray(sqrt_esl, np.float64)
+    d = np.ascontiguousarray(delta, np.float64)
+    keys = np.stack([a.view(np.int64), d.view(np.int64)], axis=1)
+    _, group = np.unique(keys, axis=0, return_inverse=True)
+    group = np.ravel(group)
+    order = np.argsort(group, kind="stable")
+    counts = np.bincount(group)
+    starts = np.cumsum(counts) - counts
+    slots = -(-counts // per_slot)
+    offset = np.cumsum(slots) - slots
+    rank = np.arange(order.size) - starts[group[order]]
+    slot = offset[group[order]] + rank // per_slot
+    lanes = np.full((int(slots.sum()), per_slot), -1)
+    lanes[slot, rank % per_slot] = order
+    valid = lanes >= 0
+    lanes = np.where(valid, lanes, lanes[:, :1])
+    return lanes, valid
+
+
+MIN_TIME_SLOT = 2  # states of one joint per slot of `_later_windows_grouped`
+MIN_TIME_SLOTS_BLOCK = 16  # slots per device and launch
+
+
+def _later_windows_grouped(v, p, sqrt_esl, delta, j0):
+    """`later_window_time` of the given states, grouped by joint: MIN_TIME_SLOT states of one
+    joint share its per-joint work (`windows.later_window_time_group`), where each state
+    with its own joint (`_later_windows`) would redo it."""
+    a = np.broadcast_to(sqrt_esl, v.shape)
+    d = np.broadcast_to(delta, v.shape)
+    lanes, valid = _joint_slots(a, d, MIN_TIME_SLOT)
+    out = batching.evaluate(
+        windows.later_window_time_group,
+        a[lanes[:, 0]],
+        d[lanes[:, 0]],
+        *v[lanes].T,
+        *p[lanes].T,
+        shared=(j0,),
+        block_per_device=MIN_TIME_SLOTS_BLOCK,
+        compiler_options=time_optimal.FAST_COMPILE,
+        progress=False,
+    )
+
+    def scatter(x):
+        x = np.asarray(x)
+        full = np.empty((v.size, *x.shape[2:]), x.dtype)
+        full[lanes[valid]] = x[valid]
+        return full
+
+    return jax.tree_util.tree_map(scatter, out)
+
+
 def _min_time_finish(outputs: dict, j: Joint, options: Options) -> dict:
     """The later windows of the states that need them (`widen_batch`, as `reachset solve`
-    does), then NaN where infeasible and t = tau / omega."""
+    does; both problems in one batch, the states grouped by joint: `_later_windows_grouped`),
+    then NaN where infeasible and t = tau / omega."""
     v, p = _normalized_states(j, options)
     shape = v.shape  # (joints, states)
     out = dict(outputs)
+    if not options.problems:
+        return out
+    cols = {"v": [], "p": [], "a": [], "d": [], "t": []}
     for problem in options.problems:
-        name = f"min_time_{problem}"
         ps, delta = _signed(problem, p, np.broadcast_to(j.damping[:, None], shape))
-        t_f = np.asarray(outputs[name], np.float64).ravel()
-        first = windows.times_only(
-            time_optimal.Solution(
-                np.isfinite(t_f), t_f, time_optimal.Arcs(t_f, t_f), np.zeros(t_f.size, np.int32)
-            )
+        cols["v"].append(v.ravel())
+        cols["p"].append(ps.ravel())
+        cols["a"].append(np.broadcast_to(j.sqrt_esl[:, None], shape).ravel())
+        cols["d"].append(delta.ravel())
+        cols["t"].append(np.asarray(outputs[f"min_time_{problem}"], np.float64).ravel())
+    v_all, p_all, a_all, d_all, t_f = (np.concatenate(cols[k]) for k in "vpadt")
+    first = windows.times_only(
+        time_optimal.Solution(
+            np.isfinite(t_f), t_f, time_optimal.Arcs(t_f, t_f), np.zeros(t_f.size, np.int32)
         )
-        sol = windows.widen_batch(
-            jax.tree_util.tree_map(np.asarray, first),
-            v.ravel(),
-            ps.ravel(),
-            np.broadcast_to(j.sqrt_esl[:, None], shape).ravel(),
-            delta.ravel(),
-            _later_windows,
-        )
-        t = np.where(sol.feasible, sol.t_f, np.nan).reshape(shape)
-        out[name] = (t / j.omega[:, None]).astype(np.float64)
+    )
+    sol = windows.widen_batch(
+        jax.tree_util.tree_map(np.asarray, first),
+        v_all,
+        p_all,
+        a_all,
+        d_all,
+        _later_windows_grouped,
+    )
+    t_all = np.where(sol.feasible, sol.t_f, np.nan)
+    for k, problem in enumerate(options.problems):
+        t = t_all[k * v.size : (k + 1) * v.size].reshape(shape)
+        out[f"min_time_{problem}"] = (t / j.omega[:, None]).astype(np.float64)
     return out
 
 
