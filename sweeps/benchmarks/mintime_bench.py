@@ -10,7 +10,11 @@ Rows per joint set (items: solves, i.e. joints x states x problems):
 * `reachset solve` per joint: `sweeps.engine.solve_batch.solve` (the solver under `reachset
   solve`, without the JSON lines) on the same states, once per joint and problem.
 * `reachset solve`, one batch: as many solves in one call for one joint of the set (the
-  solver's batch speed, the issue's "1e4 solves/s").
+  solver's batch speed, the issue's "1e4 solves/s"). That joint's states are not the set's
+  mix (in the deep set it has no state outside the sets and none needing later windows), so:
+* `reachset solve`, one batch per joint: the same batch for each joint of the diagonal of
+  the product (every sqrt_esl and D of the set once), the mean time per joint: the solver's
+  batch speed on the sweep's own states and joints.
 * the previous sweep kernel: every window in one traced while loop per state
   (`brake_time_optimal_windows` under vmap), on the same layer and blocks.
 
@@ -108,6 +112,30 @@ def _solve_one_batch(study, spec, n_items: int):
         solve_batch.solve(problem, st[idx, 0], st[idx, 1], a[k], d[k])
 
 
+def _diagonal(n_side: int) -> np.ndarray:
+    """Flat indices of the diagonal of the n_side x n_side joint product: every sqrt_esl and
+    every damping of the set once."""
+    return np.arange(n_side) * (n_side + 1)
+
+
+def _solve_batch_per_joint(study, spec, joints) -> float:
+    """`reachset solve` at batch speed on the sweep's own states and joints: for each of the
+    given joints, one call per problem of the set's states repeated to as many solves as the
+    sweep does for the whole set. Returns the mean time per joint, i.e. the solver's time
+    for the sweep's number of solves at this set's mix of states and joints."""
+    from sweeps.engine import solve_batch
+    from sweeps.studies.joint import _normalize
+
+    a, d, _, _ = _normalize(spec, 0, study.size(spec))
+    st = np.asarray(spec.states)
+    idx = np.arange(study.size(spec) * len(st)) % len(st)
+    t0 = time.perf_counter()
+    for k in joints:
+        for problem in spec.problems:
+            solve_batch.solve(problem, st[idx, 0], st[idx, 1], a[k], d[k])
+    return (time.perf_counter() - t0) / len(joints)
+
+
 def _previous_kernel(study, spec):
     """The sweep's previous min_time kernel: every window traced (a while loop) per state."""
     import jax
@@ -186,6 +214,23 @@ def run(n_side: int = 8, n_state_side: int = 4, repeats: int = 3, previous: bool
                 max(first - run_s, 0.0),
                 run_s,
                 "same number of solves, one joint",
+            )
+        )
+        joints = _diagonal(n_side)
+        _solve_batch_per_joint(study, spec, joints)  # warm (a fresh block size compiles)
+        run_s = statistics.median(
+            [_solve_batch_per_joint(study, spec, joints) for _ in range(max(repeats, 1))]
+        )
+        rows.append(
+            Row(
+                cap,
+                "reachset solve, one batch per joint of the set (same states and joints)",
+                items,
+                None,
+                run_s,
+                f"mean over {len(joints)} joints (the diagonal of the product: every sqrt_esl "
+                "and D once) of one batch each of the set's states repeated to this many "
+                "solves; kernels compiled by the rows above",
             )
         )
         if previous:
