@@ -545,7 +545,12 @@ register(
         _min_time,
         doc="minimum times to reach / brake given states",
         variables=_min_time_variables,
-        block_per_device=256,
+        # 16 joints (x states x problems) per device and launch: the solver's while loops
+        # (root refinement, family-b rows) run as long as a launch's worst state needs, so
+        # small launches waste less; and a small sweep fills every device (64 joints on 2
+        # CPU devices: 2 launches of 16 a device; a block of 64 put all 64 on one device and
+        # padding on the other). Measured: docs/performance.md, "Minimum times in sweeps"
+        block_per_device=16,
         chunk_size=4096,
         compiler_options=tuple(sorted(time_optimal.FAST_COMPILE.items())),
         finish=_min_time_finish,
