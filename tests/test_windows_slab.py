@@ -7,7 +7,7 @@ against the previous one, which re-solved every state that `needs_window`.
 (An LP would add nothing here: |p(0)| > sqrt_esl violates the constraint at t = 0 by
 definition; what needs checking is that the solver's tolerance agrees, which this does.)
 
-Slow: the sweep's later-window kernel (`joint_quantities._later_windows`, shared with
+Slow: the sweep's later-window kernel (`joint_quantities._later_windows_grouped`, shared with
 tests/test_sweep_min_time.py and `reachset bench --only mintime`) and the one-joint first window
 compile (a minute or two each, cold).
 """
@@ -78,7 +78,7 @@ def test_states_outside_the_slab_are_infeasible_in_every_window():
             d_col += [sign * d] * len(xs)
     v, p, a_col, d_col = map(np.asarray, (v, p, a_col, d_col))
     for j0 in WINDOW_OFFSETS:
-        sol = jq._later_windows(v, p, a_col, d_col, float(j0))
+        sol = jq._later_windows_grouped(v, p, a_col, d_col, float(j0))
         assert not np.any(sol.feasible), j0
         assert np.all(np.isinf(sol.t_f)), j0
 
@@ -134,7 +134,7 @@ def test_widen_batch_with_the_early_out_equals_the_previous_driver():
     def counted(key):
         def solve(*args):
             lanes[key] += args[0].size
-            return jq._later_windows(*args)
+            return jq._later_windows_grouped(*args)
 
         return solve
 

@@ -99,19 +99,6 @@ def _solve_per_joint(study, spec):
     return out
 
 
-def _solve_one_batch(study, spec, n_items: int):
-    from sweeps.engine import solve_batch
-    from sweeps.studies.joint import _normalize
-
-    a, d, _, _ = _normalize(spec, 0, study.size(spec))
-    st = np.asarray(spec.states)
-    per = n_items // len(spec.problems)
-    idx = np.arange(per) % len(st)
-    k = len(a) // 2  # one joint of the set
-    for problem in spec.problems:
-        solve_batch.solve(problem, st[idx, 0], st[idx, 1], a[k], d[k])
-
-
 def _diagonal(n_side: int) -> np.ndarray:
     """Flat indices of the diagonal of the n_side x n_side joint product: every sqrt_esl and
     every damping of the set once."""
@@ -204,7 +191,7 @@ def run(n_side: int = 8, n_state_side: int = 4, repeats: int = 3, previous: bool
             )
         )
         first, run_s, _ = _timed(
-            lambda s=study, p=spec, n=items: _solve_one_batch(s, p, n), repeats
+            lambda s=study, p=spec: _solve_batch_per_joint(s, p, [s.size(p) // 2]), repeats
         )
         rows.append(
             Row(

@@ -404,27 +404,6 @@ def _min_time(j: Joint, options: Options) -> dict:
     return out
 
 
-MIN_TIME_WINDOW_BLOCK = 256  # states per device and launch of `_later_windows`
-
-
-def _later_windows(v, p, sqrt_esl, delta, j0):
-    """`later_window_time` of the given states, each with its own joint (the batched solve of
-    `widen_batch`), on every local device in fixed blocks: the sweep's previous solve, where
-    each state redoes its joint's work (`_later_windows_grouped` shares it; the tests compare
-    the two)."""
-    return batching.evaluate(
-        windows.later_window_time,
-        v,
-        p,
-        np.broadcast_to(sqrt_esl, v.shape),
-        np.broadcast_to(delta, v.shape),
-        shared=(j0,),
-        block_per_device=MIN_TIME_WINDOW_BLOCK,
-        compiler_options=time_optimal.FAST_COMPILE,
-        progress=False,
-    )
-
-
 def _joint_slots(sqrt_esl, delta, per_slot: int):
     """The states grouped by joint (sqrt_esl, delta by their bits: reaching at D = 0 has
     delta = -0.0), per_slot states a slot: (lanes, valid), (slots, per_slot) arrays of state
@@ -454,8 +433,8 @@ MIN_TIME_SLOTS_BLOCK = 16  # slots per device and launch
 
 def _later_windows_grouped(v, p, sqrt_esl, delta, j0):
     """`later_window_time` of the given states, grouped by joint: MIN_TIME_SLOT states of one
-    joint share its per-joint work (`windows.later_window_time_group`), where each state
-    with its own joint (`_later_windows`) would redo it."""
+    joint share its per-joint work (`windows.later_window_time_group`), where a batch with
+    one joint per state would redo it for every state."""
     a = np.broadcast_to(sqrt_esl, v.shape)
     d = np.broadcast_to(delta, v.shape)
     lanes, valid = _joint_slots(a, d, MIN_TIME_SLOT)
