@@ -55,6 +55,7 @@ from jax.sharding import PartitionSpec as P
 from reachset import _programs
 from reachset.flow import first_zero, flow, oscillator
 from reachset.rollouts import (
+    Pieces,
     RolloutRaster,
     Sequence,
     default_extent,
@@ -373,36 +374,46 @@ def arrival_at_corner(
     bisection; t = inf where none exists. The last arc's input is s_first (-1)^(n_full + 1)."""
     h = half_period(damping)
     joint = (sqrt_esl, damping, direction)
-    m = jnp.arange(n_arcs)
 
-    def diagonal(x):  # arc k at tau[k] (the bisection): x has axes (arc, root)
-        return x[m, m]
+    kinds = (_tangent_gap, _contact_gap, _tangent_gap_across)
+    n_kinds = len(kinds)
+    root = jnp.arange(n_kinds * n_arcs)  # root r: kind r // n_arcs on arc r % n_arcs
 
-    def search(s_first, gap):
+    def gaps(v, p, s, arcs, ok, tau):  # every kind, stacked along the first axis
+        parts = [x.reshape((n_kinds, n_arcs) + x.shape[1:]) for x in (v, p, s, arcs, ok, tau)]
+        out = [g(*(x[i] for x in parts), v_corner, *joint) for i, g in enumerate(kinds)]
+        return tuple(jnp.concatenate(x) for x in zip(*out, strict=True))
+
+    def search(s_first):
         span = _first_arc_span(-s_first, sqrt_esl, damping, direction, h, n_bisect)
 
-        def on(tau, pick, arcs):
-            v, p, s, ok = (pick(x) for x in _arc_starts(tau, s_first, *joint, n_arcs))
-            tau, arcs = (jnp.broadcast_to(x, v.shape) for x in (tau, arcs))
-            return gap(v, p, s, arcs, ok, tau, v_corner, *joint)
+        def on_grid(tau):  # every arc at every grid point, the walk shared by the kinds
+            v, p, s, ok = (
+                jnp.tile(x, (n_kinds, 1)) for x in _arc_starts(tau, s_first, *joint, n_arcs)
+            )
+            arcs, taus = (jnp.broadcast_to(x, v.shape) for x in (root[:, None] % n_arcs, tau))
+            return gaps(v, p, s, arcs, ok, taus)
 
-        every = m[:, None]  # every arc at every grid point
+        def on_roots(tau):  # root r's arc at tau[r] (the bisection)
+            arc = root % n_arcs
+            v, p, s, ok = (x[arc, root] for x in _arc_starts(tau, s_first, *joint, n_arcs))
+            return gaps(v, p, s, arc, ok, tau)
+
         tau0, t_c, any_root = _first_roots(
-            lambda tau: on(tau, lambda x: x, every),
-            lambda tau: on(tau, diagonal, m),
-            span,
-            n_arcs,
-            n_grid,
-            n_bisect,
+            on_grid, on_roots, span, n_kinds * n_arcs, n_grid, n_bisect
         )
-        by_switch = t_c <= tau0 + (m + 1.0) * h * (1.0 + 1e-12)
-        return jnp.where(any_root & by_switch, t_c, jnp.inf), tau0, jnp.full(n_arcs, s_first)
+        by_switch = t_c <= tau0 + (root % n_arcs + 1.0) * h * (1.0 + 1e-12)
+        t = jnp.where(any_root & by_switch, t_c, jnp.inf)
+        return t, tau0, jnp.full(n_kinds * n_arcs, s_first)
 
-    # arrivals after an even / odd number of full arcs: one program for both first inputs
+    # arrivals after an even / odd number of full arcs: one program for both first inputs;
+    # ordered (kind, first input, arc), so that ties go to the same arrival as one search per
+    # kind did
     s_firsts = jnp.stack([-v_corner, v_corner])
-    kinds = (_tangent_gap, _contact_gap, _tangent_gap_across)
-    found = [jax.vmap(search, in_axes=(0, None))(s_firsts, g) for g in kinds]
-    t_all, tau_all, s_all = (jnp.concatenate(x).reshape(-1) for x in zip(*found, strict=True))
+    found = jax.vmap(search)(s_firsts)  # each (first input, kind * arc)
+    t_all, tau_all, s_all = (
+        jnp.swapaxes(x.reshape(2, n_kinds, n_arcs), 0, 1).reshape(-1) for x in found
+    )
     k = jnp.argmin(t_all)
     return t_all[k], tau_all[k], s_all[k], k % n_arcs
 
@@ -531,15 +542,21 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     p_bang = _pieces(bang, sqrt_esl, damping, horizon, n_pieces)
     tau = contact_switches(bang, p_bang, damping, n_first, n_bang)
     rides = ride_sequences(tau, damping, direction, n_ride)
-    p_ride = _pieces(rides, sqrt_esl, damping, horizon, n_pieces)
     # the entry corner (v_c, -A) and the far corner (-v_c, -A): one program for both
     v_c = jnp.where(direction > 0, 1.0, -1.0)
     p_c = -jnp.asarray(sqrt_esl, float)
     arrive = jax.vmap(arrival_at_corner, in_axes=(None, None, None, 0))
     t_c, t_t = arrive(sqrt_esl, damping, direction, jnp.stack([v_c, -v_c]))[0]
-    corner = corner_sequences(damping, direction, n_ride)
-    p_corner = _mirrored(corner, (t_c, v_c, p_c), sqrt_esl, damping, horizon, n_pieces)
-    seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride, *p_corner)
+    corner = _with_mirrors(corner_sequences(damping, direction, n_ride), (t_c, v_c, p_c))
+    # the rides (from rest) and the corner rides in one batch
+    n_rides = rides.s0.shape[0]
+    seqs = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), rides, corner[0])
+    start = tuple(jnp.concatenate([jnp.zeros(n_rides), x]) for x in corner[1])
+    from_rest = jnp.arange(seqs.s0.shape[0]) < n_rides
+    p_ride_corner = rollout_pieces_batch(
+        seqs, sqrt_esl, damping, horizon, n_pieces, start, from_rest
+    )
+    seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride_corner)
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
     # or tangentially onto the far corner (-v_c, -A), with no ride before (sqrt_esl = 50,
     # D = 0.45 backward: no contact admits a ride, and the entry corner is never touched)
@@ -558,21 +575,27 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     leave = leave_sequences(damping, direction, n_leave)
     start = tuple(jnp.where(on, x, 0.0) for x in (t_l, v_l, -sqrt_esl))
     p_leave = _mirrored(leave, start, sqrt_esl, damping, horizon, n_pieces)
-    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, *p_push, *p_leave)
+    return jax.tree.map(lambda *x: jnp.concatenate(x), seen, p_push, p_leave)
 
 
-def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) -> list:
-    """Exact pieces of seqs and of their mirror images (first input sign flipped), each rolled
-    out from start = (t, v, p) and its mirror (t, -v, -p); t, v, p are scalars or one value per
+def _with_mirrors(seqs: Sequence, start) -> tuple[Sequence, tuple]:
+    """seqs and then their mirror images (first input sign flipped), with their starts
+    start = (t, v, p) and its mirror (t, -v, -p); t, v, p are scalars or one value per
     sequence."""
     n = seqs.s0.shape[0]
     t, v, p = (jnp.broadcast_to(jnp.asarray(x, float), (n,)) for x in start)
-    return [
-        rollout_pieces_batch(
-            seqs._replace(s0=m * seqs.s0), sqrt_esl, damping, horizon, n_pieces, (t, m * v, m * p)
-        )
-        for m in (1.0, -1.0)
-    ]
+    m = jnp.repeat(jnp.array([1.0, -1.0]), n)
+    both = jax.tree.map(lambda x: jnp.concatenate([x, x]), seqs)
+    both = both._replace(s0=m * both.s0)
+    return both, (jnp.concatenate([t, t]), m * jnp.concatenate([v, v]), m * jnp.concatenate([p, p]))
+
+
+def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) -> Pieces:
+    """Exact pieces of seqs and then of their mirror images (`_with_mirrors`), in one batch:
+    one copy of the rollout machinery in the program, whose size is what a second process
+    pays to load it."""
+    both, starts = _with_mirrors(seqs, start)
+    return rollout_pieces_batch(both, sqrt_esl, damping, horizon, n_pieces, starts)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:

@@ -297,19 +297,30 @@ def rollout_pieces(
 
 
 def rollout_pieces_batch(
-    seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int = N_PIECES, start=None
+    seqs: Sequence,
+    sqrt_esl,
+    damping,
+    horizon,
+    n_pieces: int = N_PIECES,
+    start=None,
+    from_rest=None,
 ) -> Pieces:
     """`rollout_pieces` of a batch of sequences (leading axis; start: (t, v, p), one value per
-    sequence), with the same pieces, stopping as soon as every rollout has ended.
+    sequence), with the same pieces, stopping as soon as every rollout has ended. from_rest
+    (with start; bool per sequence): these start at rest as without start, the others at
+    their start, so that families of both kinds are one batch (one copy in a program).
 
     The windows after a rollout's end repeat its last piece (an ended walker does not move), so
     the pieces are those of the full `n_pieces` windows; only windows in which some rollout is
     still going are computed (most extremals end after a fraction of the static bound; the
     random rollouts of `rollout_raster` end at the horizon, after a varying number)."""
-    if start is None:
-        w0 = jax.vmap(lambda q: _start_walker(q, sqrt_esl))(seqs)
-    else:
-        w0 = jax.vmap(lambda q, t, v, p: _start_walker(q, sqrt_esl, (t, v, p)))(seqs, *start)
+    w0 = jax.vmap(lambda q: _start_walker(q, sqrt_esl))(seqs)
+    if start is not None:
+        given = jax.vmap(lambda q, t, v, p: _start_walker(q, sqrt_esl, (t, v, p)))(seqs, *start)
+        if from_rest is None:
+            w0 = given
+        else:
+            w0 = jax.tree.map(lambda r, g: jnp.where(from_rest, r, g), w0, given)
     window = jax.vmap(lambda w, q: _window(w, q, sqrt_esl, damping, horizon))
     buf = jax.tree.map(lambda x: jnp.zeros((n_pieces,) + x.shape, x.dtype), _piece(w0))
 

@@ -80,7 +80,9 @@ def starts(draw):
                 np.float64,
                 (n_ext, n_pieces),
                 elements=st.sampled_from([0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.75, np.inf])
-                | st.floats(0.0, 4.0),
+                # XLA's CPU backend flushes subnormals to zero (2.2e-309 <= 0 there), numpy
+                # does not; no time of an extremal is subnormal
+                | st.floats(0.0, 4.0, allow_subnormal=False),
             )
         ),
         axis=1,
@@ -90,7 +92,8 @@ def starts(draw):
             hnp.arrays(
                 np.float64,
                 (draw(st.integers(1, 12)),),
-                elements=st.sampled_from([0.0, 0.5, 2.0]) | st.floats(0.0, 4.5),
+                elements=st.sampled_from([0.0, 0.5, 2.0])
+                | st.floats(0.0, 4.5, allow_subnormal=False),
             )
         )
     )
