@@ -554,7 +554,7 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     start = tuple(jnp.concatenate([jnp.zeros(n_rides), x]) for x in corner[1])
     from_rest = jnp.arange(seqs.s0.shape[0]) < n_rides
     p_ride_corner = rollout_pieces_batch(
-        seqs, sqrt_esl, damping, horizon, n_pieces, start, from_rest
+        seqs, sqrt_esl, damping, horizon, n_pieces, start, from_rest, fast=True
     )
     seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride_corner)
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
@@ -595,7 +595,7 @@ def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) 
     one copy of the rollout machinery in the program, whose size is what a second process
     pays to load it."""
     both, starts = _with_mirrors(seqs, start)
-    return rollout_pieces_batch(both, sqrt_esl, damping, horizon, n_pieces, starts)
+    return rollout_pieces_batch(both, sqrt_esl, damping, horizon, n_pieces, starts, fast=True)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
@@ -627,7 +627,7 @@ def directions(n: int = N_DIRECTIONS):
 
 
 def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
-    return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces)
+    return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces, fast=True)
 
 
 def level_pieces(t0, t_levels):
@@ -647,7 +647,8 @@ def _states(pieces, k, direction, t, sqrt_esl, damping):
     ended before t)."""
 
     def one(pc, k):
-        st = state_in_piece(pc, k, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, sqrt_esl, damping)
+        t_c = jnp.clip(t, pc.t0[0], pc.t0[-1])
+        st = state_in_piece(pc, k, t_c, direction, sqrt_esl, damping, fast=True)
         # before a rollout starts (the corner rides start at t_c > 0): the origin
         early = t < pc.t0[0]
         return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)

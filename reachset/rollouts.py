@@ -111,9 +111,9 @@ def half_period(damping):
 # --- phase 1: sequence -> pieces -------------------------------------------------------------
 
 
-def _deflection(p0, dp0, tau, dd):
+def _deflection(p0, dp0, tau, dd, fast=False):
     """(p, dp/dtau) after rollout time tau: p solves p'' + 2 dd p' + p = 0 (dd = direction * D)."""
-    return oscillator(p0, dp0, tau, dd), oscillator(dp0, -2.0 * dd * dp0 - p0, tau, dd)
+    return oscillator(p0, dp0, tau, dd, fast), oscillator(dp0, -2.0 * dd * dp0 - p0, tau, dd, fast)
 
 
 def _hermite_root(g0, m0, g1, m1, steps: int = 8):
@@ -134,7 +134,7 @@ def _hermite_root(g0, m0, g1, m1, steps: int = 8):
     return roots.safeguarded_newton(probe, jnp.zeros_like(s0), jnp.ones_like(s0), s0, steps)[2]
 
 
-def _contact_time(p0, dp0, level, lo, hi, ends, dd):
+def _contact_time(p0, dp0, level, lo, hi, ends, dd, fast=False):
     """Root of p(tau) = level in [lo, hi], where p is monotone and crosses the level.
 
     ends = ((p, p') at lo, (p, p') at hi). The cubic Hermite interpolant of the ends gives the
@@ -152,7 +152,7 @@ def _contact_time(p0, dp0, level, lo, hi, ends, dd):
     )
 
     def probe(x):
-        p, dp = _deflection(p0, dp0, x, dd)
+        p, dp = _deflection(p0, dp0, x, dd, fast)
         ratio = p / level
         # far below the level (p / level < 1/2, ln undefined or steep), plain Newton on
         # p - level: p is monotone on the bracket, and ln-Newton from a tiny p, or bisection
@@ -179,7 +179,7 @@ def _next_segment(w: _Walker, seq: Sequence) -> _Walker:
     )
 
 
-def _bang_step(w: _Walker, seq: Sequence, sqrt_esl, damping, horizon) -> _Walker:
+def _bang_step(w: _Walker, seq: Sequence, sqrt_esl, damping, horizon, fast=False) -> _Walker:
     """Advance under s = +-1 to the next switch, segment end or horizon, cut at |p| = A.
 
     The window is at most two monotone pieces of p (split at its extremum t_e; the next one is
@@ -188,19 +188,20 @@ def _bang_step(w: _Walker, seq: Sequence, sqrt_esl, damping, horizon) -> _Walker
     d = seq.direction
     dd = d * damping
     dp0 = d * (w.s - w.v)
-    t_e = first_zero(dp0, -2.0 * dd * dp0 - w.p, dd)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - w.p, dd, fast)
     left = horizon - w.t
     h = jnp.minimum(jnp.minimum(w.arc_left, w.seg_left), left)
     h = jnp.maximum(jnp.minimum(h, t_e + half_period(damping)), 0.0)
     t_m = jnp.minimum(t_e, h)
-    at_0, at_m, at_h = (w.p, dp0), _deflection(w.p, dp0, t_m, dd), _deflection(w.p, dp0, h, dd)
+    at_m, at_h = _deflection(w.p, dp0, t_m, dd, fast), _deflection(w.p, dp0, h, dd, fast)
+    at_0 = (w.p, dp0)
     in_first = jnp.abs(at_m[0]) > sqrt_esl
     hit = in_first | (jnp.abs(at_h[0]) > sqrt_esl)
     level = jnp.where(jnp.where(in_first, at_m[0], at_h[0]) > 0.0, sqrt_esl, -sqrt_esl)
     lo, hi = jnp.where(in_first, 0.0, t_m), jnp.where(in_first, t_m, h)
     ends = _select(in_first, (at_0, at_m), (at_m, at_h))
-    tc = jnp.where(hit, _contact_time(w.p, dp0, level, lo, hi, ends, dd), h)
-    v1, p1 = flow(w.v, w.p, w.s, d * tc, damping)
+    tc = jnp.where(hit, _contact_time(w.p, dp0, level, lo, hi, ends, dd, fast), h)
+    v1, p1 = flow(w.v, w.p, w.s, d * tc, damping, fast)
     p1 = jnp.where(hit, level, jnp.clip(p1, -sqrt_esl, sqrt_esl))
     moved = w._replace(t=w.t + tc, v=v1, p=p1, arc_left=w.arc_left - h, seg_left=w.seg_left - h)
     # contact: ride if some admissible input (s = v) holds the limit, else the rollout ends
@@ -264,9 +265,10 @@ def _start_walker(seq: Sequence, sqrt_esl, start=None) -> _Walker:
     return w0
 
 
-def _window(w: _Walker, seq: Sequence, sqrt_esl, damping, horizon) -> _Walker:
-    """One event window of `rollout_pieces` (an ended walker stays as it is)."""
-    bang = _bang_step(w, seq, sqrt_esl, damping, horizon)
+def _window(w: _Walker, seq: Sequence, sqrt_esl, damping, horizon, fast=False) -> _Walker:
+    """One event window of `rollout_pieces` (an ended walker stays as it is); fast: sin, cos
+    and atan2 without libm (`reachset.flow`)."""
+    bang = _bang_step(w, seq, sqrt_esl, damping, horizon, fast)
     ride = _ride_step(w, seq, sqrt_esl, horizon)
     return _select(w.kind == Kind.BANG, bang, _select(w.kind == Kind.RIDE, ride, w))
 
@@ -304,11 +306,13 @@ def rollout_pieces_batch(
     n_pieces: int = N_PIECES,
     start=None,
     from_rest=None,
+    fast: bool = False,
 ) -> Pieces:
     """`rollout_pieces` of a batch of sequences (leading axis; start: (t, v, p), one value per
     sequence), with the same pieces, stopping as soon as every rollout has ended. from_rest
     (with start; bool per sequence): these start at rest as without start, the others at
     their start, so that families of both kinds are one batch (one copy in a program).
+    fast: the flows' sin, cos and atan2 without libm (`reachset.flow`; within a few ulp).
 
     The windows after a rollout's end repeat its last piece (an ended walker does not move), so
     the pieces are those of the full `n_pieces` windows; only windows in which some rollout is
@@ -321,7 +325,7 @@ def rollout_pieces_batch(
             w0 = given
         else:
             w0 = jax.tree.map(lambda r, g: jnp.where(from_rest, r, g), w0, given)
-    window = jax.vmap(lambda w, q: _window(w, q, sqrt_esl, damping, horizon))
+    window = jax.vmap(lambda w, q: _window(w, q, sqrt_esl, damping, horizon, fast))
     buf = jax.tree.map(lambda x: jnp.zeros((n_pieces,) + x.shape, x.dtype), _piece(w0))
 
     def live(state):
@@ -359,12 +363,12 @@ def state_at(pieces: Pieces, t, direction, sqrt_esl, damping) -> Sample:
     return state_in_piece(pieces, jnp.sum(pieces.t0 <= t) - 1, t, direction, sqrt_esl, damping)
 
 
-def state_in_piece(pieces: Pieces, k, t, direction, sqrt_esl, damping) -> Sample:
+def state_in_piece(pieces: Pieces, k, t, direction, sqrt_esl, damping, fast=False) -> Sample:
     """`state_at` with the index k of the piece that holds t given (the last piece that starts
-    at or before t)."""
+    at or before t); fast: the flow's sin and cos without libm (`reachset.flow.flow`)."""
     t0, v0, p0, s, kind = (x[k] for x in pieces)
     dt = t - t0
-    v_bang, p_bang = flow(v0, p0, s, direction * dt, damping)
+    v_bang, p_bang = flow(v0, p0, s, direction * dt, damping, fast)
     v_ride = jnp.clip(v0 + direction * jnp.sign(p0) * sqrt_esl * dt, -1.0, 1.0)
     ride = kind == Kind.RIDE
     # clip: the pieces keep |p| <= A exactly; this removes rounding of a few ulps only
