@@ -309,12 +309,22 @@ def test_update_latency_is_measured(page):
     keys = [k for k, x in lat[0].items() if isinstance(x, int | float)]
     medians = {k: float(np.median([m[k] for m in lat])) for k in keys}
     draw = {k: float(np.median([m["draw"][k] for m in lat])) for k in lat[0]["draw"]}
+    # ms from the input event to each stage: requests sent, received, computed, answered (the
+    # server's clock), parsed, plots drawn
+    stages = {k for m in lat for k, x in m["marks"].items() if isinstance(x, int | float)}
+    marks = {
+        k: float(
+            np.median([m["marks"][k] for m in lat if isinstance(m["marks"].get(k), int | float)])
+        )
+        for k in stages
+    }
     report = {
         "moves": moves,
         "total_ms_median": medians["total_ms"],
         "total_ms_max": float(max(m["total_ms"] for m in lat)),
         "medians": medians,  # server_ms: view, iso_server_ms: isochrones (wall, server side)
         "draw_ms_median": draw,
+        "marks_ms_median": dict(sorted(marks.items(), key=lambda kv: kv[1])),
         "load_average": os.getloadavg(),
         "moves_ms": lat,
     }

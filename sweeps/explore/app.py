@@ -181,14 +181,19 @@ def create_app(backend: Backend) -> Starlette:
 
         async def route(request: Request):
             async def handle(query, timeout):
+                t_recv = 1e3 * time.time()
                 joint, params = joint_of(query)
 
                 def run():  # computed and encoded in the worker thread
                     t0, c0 = time.perf_counter(), time.process_time()
+                    t_start = 1e3 * time.time()
                     out = fn(joint)
                     out["compute_cpu_ms"] = 1e3 * (time.process_time() - c0)
                     out["compute_ms"] = 1e3 * (time.perf_counter() - t0)
                     out["params"] = params
+                    # the server's clock (epoch ms): the page places them on its timeline
+                    out["clock_ms"] = {"received": t_recv, "started": t_start}
+                    out["clock_ms"]["done"] = 1e3 * time.time()
                     t1 = time.perf_counter()
                     body = orjson.dumps(out, option=orjson.OPT_SERIALIZE_NUMPY)
                     return body, out["compute_ms"], 1e3 * (time.perf_counter() - t1)

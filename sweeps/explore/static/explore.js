@@ -118,7 +118,8 @@ async function getJSON(url) {
   const text = await res.text();
   const t1 = performance.now();
   const body = JSON.parse(text);
-  return { res, body, fetch_ms: t1 - t0, parse_ms: performance.now() - t1, bytes: text.length,
+  const rt = performance.getEntriesByName(res.url).pop();  // (cleared by each update: next)
+  return { res, body, rt, fetch_ms: t1 - t0, parse_ms: performance.now() - t1, bytes: text.length,
            encode_ms: serverTiming(res, "encode") };
 }
 
@@ -140,9 +141,11 @@ async function next() {
   try {
     const t1 = performance.now();
     const q = job.q.toString();
+    performance.clearResourceTimings();
     const views = getJSON("/api/view?" + q), isos = getJSON("/api/isochrones?" + q);
     const v = await views;
-    const times = {};
+    // marks: ms from the input event to each stage (a request's are set by `timeline`)
+    const times = {}, marks = { view: performance.now() - job.t0 };
     let drawn = false, traj = null;
     if (!v.res.ok) {
       if (!state.pending) { clearErrors(); showError(v.body); }
@@ -151,12 +154,16 @@ async function next() {
       traj = state.traj;
       state.traj = null;  // a trajectory belongs to the joint it was solved for
       await drawSets(v.body, times);
+      marks.sets = performance.now() - job.t0;
       drawn = true;
     }
     const iso = await isos;  // (awaited even when not drawn: one update in flight at a time)
+    marks.iso = performance.now() - job.t0;
+    for (const [k, r] of [["view", v], ["iso", iso]]) timeline(marks, k, r, job.t0);
     if (drawn && !iso.res.ok) showError(iso.body);
     if (drawn && iso.res.ok && !state.pending) {
       await drawIsochrones(iso.body, times);
+      marks.isodrawn = performance.now() - job.t0;
       await afterPaint();
       const t3 = performance.now();
       window.explorer.drawTimes = times;
@@ -167,7 +174,7 @@ async function next() {
         server_ms: v.body.compute_ms, iso_server_ms: iso.body.compute_ms,
         server_cpu_ms: v.body.compute_cpu_ms + iso.body.compute_cpu_ms,
         encode_ms: v.encode_ms + iso.encode_ms, parse_ms: v.parse_ms + iso.parse_ms,
-        bytes: v.bytes + iso.bytes,
+        bytes: v.bytes + iso.bytes, marks,
       });
     }
     // the same state, solved again for the new joint (after the update, outside its latency)
@@ -177,6 +184,21 @@ async function next() {
   } finally {
     state.inFlight = false;
     if (state.pending) next();
+  }
+}
+
+// when a request was sent, received, computed and answered, in ms from the input event (the
+// browser's resource timing and the server's clock: the same machine), for the latency record
+function timeline(marks, name, r, t0) {
+  const c = r.body && r.body.clock_ms, at = (x) => (x ? x - t0 : null);
+  if (r.rt) {
+    marks[name + "_sent"] = at(r.rt.requestStart);
+    marks[name + "_answered"] = at(r.rt.responseEnd);
+  }
+  if (c) {
+    for (const k of ["received", "started", "done"]) {
+      marks[`${name}_server_${k}`] = c[k] - performance.timeOrigin - t0;
+    }
   }
 }
 
@@ -241,9 +263,9 @@ function phaseTraces(v) {
   return traces;
 }
 
-function limits(phiMax) {
-  return [phiMax, -phiMax].map((y) => ({ type: "line", xref: "paper", x0: 0, x1: 1, y0: y, y1: y,
-    line: { color: "black", width: 1, dash: "dash" } }));
+function limits(phiMax, xaxis = "x", yaxis = "y") {
+  return [phiMax, -phiMax].map((y) => ({ type: "line", xref: xaxis + " domain", x0: 0, x1: 1,
+    yref: yaxis, y0: y, y1: y, line: { color: "black", width: 1, dash: "dash" } }));
 }
 
 // the phase plane's legend is the HTML list beside it (#phase-legend; plotly's own legend is
@@ -269,19 +291,80 @@ function drawPhaseLegend(traces) {
   }).join("");
 }
 
-// the minimum-time field as a heatmap, its isochrones as the server's lines (contourpy), and
-// the set's boundary
-function isoTraces(v, which) {
+// the minimum-time field as a heatmap (colours from 0 to its largest time), its isochrones as
+// the server's lines (contourpy), and the set's boundary, on the axes of its subplot
+// (ISO_AXES). The live plot has no plotly colorbar (an HTML one beside each subplot, placed by
+// placeColorbars: plotly's is redrawn, tick labels measured, on every update); the PNG export
+// draws plotly's (`colorbar`).
+const ISO_AXES = { reach: ["x", "y"], brake: ["x2", "y2"] };
+const ISO_DOMAINS = { reach: [0, 0.42], brake: [0.53, 0.95] }; // x: the colorbar right of each
+// plotly's "Viridis" colorscale (the heatmaps' and the HTML colorbars')
+const VIRIDIS = ["#440154", "#48186a", "#472d7b", "#424086", "#3b528b", "#33638d", "#2c728e",
+  "#26828e", "#21918c", "#1fa088", "#28ae80", "#3fbc73", "#5ec962", "#84d44b", "#addc30",
+  "#d8e219", "#fde725"];
+function largest(z) {
+  let hi = 0;
+  for (const row of z) for (const t of row) if (t !== null && t > hi) hi = t;
+  return hi;
+}
+function isoTraces(v, which, colorbar = false) {
   const iso = v.isochrones, poly = which === "reach" ? v.reach : v.brake;
+  const [xaxis, yaxis] = ISO_AXES[which];
   return [
     { x: iso.x, y: iso.y, z: iso[which], type: "heatmap", colorscale: "Viridis", name: "min. time",
-      colorbar: { title: { text: "t [s]" }, thickness: 10, tickangle: 0, ticklabeloverflow: "allow" },
+      xaxis, yaxis, zmin: 0, zmax: largest(iso[which]) || 1, showscale: colorbar,
+      colorbar: { title: { text: "t [s]" }, thickness: 10, x: ISO_DOMAINS[which][1] + 0.005,
+                  xanchor: "left", len: 1, y: 0.5 },
       hovertemplate: "qdot %{x:.4g}<br>phi %{y:.4g}<br>t %{z:.4g} s<extra></extra>" },
-    { x: iso.lines[which].x, y: iso.lines[which].y, type: "scatter", mode: "lines",
+    { x: iso.lines[which].x, y: iso.lines[which].y, type: "scatter", mode: "lines", xaxis, yaxis,
       line: { color: "black", width: 0.8 }, hoverinfo: "skip", name: "isochrones" },
-    { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B",
+    { ...poly, type: "scatter", mode: "lines", name: which === "reach" ? "R" : "B", xaxis, yaxis,
       line: { color: which === "reach" ? COLORS.R : COLORS.B, width: 2 }, showlegend: false },
   ];
+}
+
+// the HTML colorbar of each isochrone subplot: Viridis from 0 (bottom) to the heatmap's zmax,
+// labelled at 0 and the isochrone levels, beside the subplot
+function placeColorbars() {
+  const gd = $("iso"), fl = gd._fullLayout, v = state.view;
+  if (!fl || !v || !v.isochrones || !gd.data) return;
+  const gradient = `linear-gradient(to top, ${VIRIDIS.join(", ")})`;
+  for (const [k, which] of ["reach", "brake"].entries()) {
+    const xa = fl[k ? "xaxis2" : "xaxis"], ya = fl[k ? "yaxis2" : "yaxis"];
+    const zmax = gd.data[3 * k].zmax, h = ya._length;
+    const el = $("cb-" + which);
+    el.style.left = `${xa._offset + xa._length + 8}px`;
+    el.style.top = `${ya._offset}px`;
+    el.style.height = `${h}px`;
+    const ticks = [0, ...v.isochrones.lines[which].levels].map((t) =>
+      `<span class="tick" style="bottom:${(h * t) / zmax}px">${fmt(t)}</span>`);
+    el.innerHTML = `<span class="title">t [s]</span><span class="bar" style="background:${gradient}">` +
+      `</span>${ticks.join("")}`;
+    el.hidden = false;
+  }
+}
+
+// Both isochrone panels are subplots of one figure (#iso): one plotly redraw for the two
+// (each figure's redraw has a fixed cost; docs/explore.md, "Speed"). Their titles are
+// annotations over each subplot.
+function isoLayout(v) {
+  const iso = v.isochrones, half = (c) => (c.length > 1 ? 0.5 * Math.abs(c[1] - c[0]) : 0);
+  const edges = (c) => [c[0] - half(c), c[c.length - 1] + half(c)];
+  const xRange = edges(iso.x), yRange = edges(iso.y);
+  const layout = { margin: { t: 45, r: 10, b: 45, l: 60 }, showlegend: false, shapes: [],
+                   annotations: [] };
+  for (const which of ["reach", "brake"]) {
+    const [x, y] = ISO_AXES[which], n = x.slice(1);
+    const axes = axisTitles("qdot [rad/s]", "phi [rad]", xRange, yRange, ISO_TICKS);
+    layout["xaxis" + n] = { ...axes.xaxis, domain: ISO_DOMAINS[which], anchor: y };
+    layout["yaxis" + n] = { ...axes.yaxis, anchor: x, ...(n ? { title: { text: "" } } : {}) };
+    layout.shapes.push(...limits(v.summary.phi_max, x, y));
+    layout.annotations.push({ xref: x + " domain", yref: "paper", x: 0.5, y: 1, yanchor: "bottom",
+      yshift: 4, showarrow: false, font: { size: 12 },
+      text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)` +
+            `<br><sup>${levelText(iso.lines[which].levels)}</sup>` });
+  }
+  return layout;
 }
 
 // "t = 1.5, 3, 4.5 s" for a title
@@ -289,13 +372,15 @@ function levelText(levels) {
   return levels.length ? `lines at t = ${levels.map((x) => fmt(x)).join(", ")} s` : "";
 }
 
+const ISO_TICKS = 6; // at most this many ticks per isochrone axis (each label is measured)
+
 // Axes of the live plots. Their ranges are set from the data (no autorange pass), the tick
 // labels are not clipped at the plot's edge (ticklabeloverflow "allow") and stay horizontal
 // (tickangle 0): plotly's overflow and label-angle tests measure every label's box on each
 // redraw, the largest part of a redraw (docs/explore.md, "Speed").
-function axisTitles(x, y, xRange, yRange) {
+function axisTitles(x, y, xRange, yRange, nticks) {
   const axis = (text, range) => ({ title: { text }, zeroline: false, ticklabeloverflow: "allow",
-    tickangle: 0,
+    tickangle: 0, ...(nticks ? { nticks } : {}),
     ...(range ? { range, autorange: false } : {}) });
   return { xaxis: axis(x, xRange), yaxis: axis(y, yRange) };
 }
@@ -429,21 +514,20 @@ async function drawSets(v, times) {
   times.regions = performance.now() - t;
 }
 
-// the two isochrone panels, with the set boundaries of the view drawn last
+// the two isochrone panels (one figure), with the set boundaries of the view drawn last
+let isoHooked = false;
 async function drawIsochrones(body, times) {
   const v = state.view;
   v.isochrones = body.isochrones;
-  const iso = v.isochrones, half = (c) => (c.length > 1 ? 0.5 * Math.abs(c[1] - c[0]) : 0);
-  const edges = (c) => [c[0] - half(c), c[c.length - 1] + half(c)];
-  const isoLayout = (which) => ({ ...axisTitles("qdot [rad/s]", "phi [rad]", edges(iso.x), edges(iso.y)),
-    shapes: limits(v.summary.phi_max), margin: { t: 45, r: 10, b: 45, l: 60 }, showlegend: false,
-    title: { text: `isochrones: time to ${which === "reach" ? "reach from rest" : "brake to rest"} (rollouts)` +
-             `<br><sup>${levelText(v.isochrones.lines[which].levels)}</sup>`, font: { size: 12 } } });
-  for (const which of ["reach", "brake"]) {
-    const t = performance.now();
-    await Plotly.react("iso-" + which, isoTraces(v, which), isoLayout(which), PLOT_CONFIG);
-    times["iso-" + which] = performance.now() - t;
+  const t = performance.now();
+  await Plotly.react("iso", [...isoTraces(v, "reach"), ...isoTraces(v, "brake")], isoLayout(v),
+                     PLOT_CONFIG);
+  if (!isoHooked) {  // placed again after every redraw of the figure (a resize too)
+    $("iso").on("plotly_afterplot", placeColorbars);
+    isoHooked = true;
+    placeColorbars();
   }
+  times.iso = performance.now() - t;
 }
 
 async function solveState(qdot, phi) {
@@ -486,15 +570,16 @@ function onPhaseClick(ev) {
 }
 
 async function exportPng() {
-  const ids = ["phase", "iso-reach", "iso-brake", "regions", "time"];
-  const w = 700, h = 500, cols = 2;
+  // [plot, column, row, columns wide]: the isochrone figure (both panels) spans a row
+  const cells = [["phase", 0, 0, 1], ["regions", 1, 0, 1], ["iso", 0, 1, 2], ["time", 0, 2, 1]];
+  const w = 700, h = 500;
   const canvas = document.createElement("canvas");
-  canvas.width = cols * w;
-  canvas.height = Math.ceil(ids.length / cols) * h;
+  canvas.width = 2 * w;
+  canvas.height = 3 * h;
   const ctx = canvas.getContext("2d");
   ctx.fillStyle = "white";
   ctx.fillRect(0, 0, canvas.width, canvas.height);
-  for (const [i, id] of ids.entries()) {
+  for (const [id, col, row, span] of cells) {
     const gd = $(id);
     let fig = gd;
     if (id === "regions" && state.view) {
@@ -502,10 +587,14 @@ async function exportPng() {
       fig = { data: gd.data, layout: { ...gd.layout, annotations } };
     }
     if (id === "phase") fig = { data: gd.data, layout: { ...gd.layout, showlegend: true } };
-    const url = await Plotly.toImage(fig, { format: "png", width: w, height: h });
+    if (id === "iso" && state.view && state.view.isochrones) {  // with plotly's colorbars
+      fig = { data: [...isoTraces(state.view, "reach", true), ...isoTraces(state.view, "brake", true)],
+              layout: gd.layout };
+    }
+    const url = await Plotly.toImage(fig, { format: "png", width: span * w, height: h });
     const img = new Image();
     await new Promise((ok) => { img.onload = ok; img.src = url; });
-    ctx.drawImage(img, (i % cols) * w, Math.floor(i / cols) * h);
+    ctx.drawImage(img, col * w, row * h);
   }
   const link = document.createElement("a");
   link.download = "reachset-explore.png";
