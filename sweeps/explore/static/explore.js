@@ -275,7 +275,7 @@ function phaseLayout(v) {
   const xs = [v.reach.x, v.brake.x], ys = [[phiMax, -phiMax]];
   if (t && t.t) { xs.push(t.qdot); ys.push(t.phi); }
   if (t) { xs.push([t.record.qdot]); ys.push([t.record.phi]); }
-  return { ...axisTitles("qdot [rad/s]", "phi [rad]", span(xs, 0.04), span(ys, 0.06)),
+  return { ...axisTitles("qdot [rad/s]", "phi [rad]", span(xs, 0.04), span(ys, 0.06), PHASE_TICKS),
     shapes: limits(phiMax), margin: { t: 30, r: 10, b: 45, l: 60 }, dragmode: false,
     hovermode: "closest", showlegend: false,
     title: { text: `R and B, S_r and S_b (region ${v.summary.region_name})`, font: { size: 13 } },
@@ -372,13 +372,14 @@ function levelText(levels) {
   return levels.length ? `lines at t = ${levels.map((x) => fmt(x)).join(", ")} s` : "";
 }
 
-const ISO_TICKS = 6; // at most this many ticks per isochrone axis (each label is measured)
+// at most this many ticks per axis (plotly measures every tick label on each redraw)
+const ISO_TICKS = 6, PHASE_TICKS = 8;
 
 // Axes of the live plots. Their ranges are set from the data (no autorange pass), the tick
 // labels are not clipped at the plot's edge (ticklabeloverflow "allow") and stay horizontal
 // (tickangle 0): plotly's overflow and label-angle tests measure every label's box on each
 // redraw, the largest part of a redraw (docs/explore.md, "Speed").
-function axisTitles(x, y, xRange, yRange, nticks) {
+function axisTitles(x, y, xRange, yRange, nticks) {  // nticks: at most, each axis
   const axis = (text, range) => ({ title: { text }, zeroline: false, ticklabeloverflow: "allow",
     tickangle: 0, ...(nticks ? { nticks } : {}),
     ...(range ? { range, autorange: false } : {}) });
