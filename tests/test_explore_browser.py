@@ -7,7 +7,8 @@ for the drawn R and B boundaries, `reachset solve` for the clicked state's t_f.
 
 Update latency (input event -> every plot redrawn and the next frame painted) is measured and
 printed (and written as JSON to $REACHSET_EXPLORE_LATENCY when set); it is not asserted. With
-REACHSET_EXPLORE_SCREENSHOT=figures/explore.png the click test saves the README's screenshot.
+REACHSET_EXPLORE_SCREENSHOT=figures/explore.png the click test (slow: run with -m slow) saves the
+README's screenshot.
 
 Skipped, with the reason, only when /usr/bin/chromium is missing outside CI (`.ci/run`
 installs it).
