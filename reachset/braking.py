@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from reachset import roots
 from reachset.flow import flow
 from reachset.near_origin import near_origin_brake
-from reachset.switching import locate, switching_margin
+from reachset.switching import atan2_upper, law_constants, locate, switching_margin
 
 _STEPS = 64
 _ON_CURVE = 1e-12
@@ -36,26 +36,54 @@ class BangBang(NamedTuple):
     t_f: jnp.ndarray
 
 
-def _first_switch(v, p, s1, damping):
-    """First tau in (0, pi/wd] where the margin along the s1-arc from (v, p) changes sign."""
+def _margin_fast(v, p, law):
+    """`switching_margin` with `locate`'s expressions, but the angle from the polynomial
+    `switching.atan2_upper` (as `switching.brake_sign`): equal up to rounding (~1e-15)."""
+    y0 = v - 2.0 * law.damping * p
+    sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
+    y = sign * y0
+    grow = jnp.log1p((y - law.u1) / law.u1_plus_c) / law.grow_scale
+    k = jnp.where(law.positive, jnp.floor(grow) + 2.0, jnp.floor(y / 2.0) + 1.0)
+    k = jnp.maximum(k, 1.0)
+    a = jnp.exp((k - 1.0) * law.decay)
+    ratio = jnp.expm1((k - 1.0) * law.decay) / law.ratio_scale
+    b = jnp.where(law.positive, law.one_plus_f * ratio, 2.0 * (k - 1.0))
+    y1, p1 = (y - b) / a, sign * p / a
+    z2 = -((y1 - 1.0) + law.damping * p1) / law.wd
+    r_curve = jnp.exp(law.spiral_rate * atan2_upper(jnp.abs(p1), z2)) / law.wd
+    return sign * jnp.where(p1 > 0.0, p1 + 1.0, r_curve - jnp.hypot(p1, z2))
+
+
+def _first_switch(v, p, s1, damping, fast: bool = False):
+    """First tau in (0, pi/wd] where the margin along the s1-arc from (v, p) changes sign.
+
+    fast: the flow's sin and cos and the margin's angle without libm (`flow.flow`,
+    `_margin_fast`), for the time-optimal solver's inner loop."""
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     m0 = switching_margin(v, p, damping)
+    law = law_constants(damping)
+
+    def margin(v, p):
+        return _margin_fast(v, p, law) if fast else switching_margin(v, p, damping)
 
     def root_above(tau):
-        return switching_margin(*flow(v, p, s1, tau, damping), damping) * m0 > 0.0
+        return margin(*flow(v, p, s1, tau, damping, fast)) * m0 > 0.0
 
     _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)
     return hi
 
 
-def brake_unconstrained(v, p, damping) -> BangBang:
-    """Time-optimal bang-bang braking of (v, p) to the origin, deflection limit ignored."""
+def brake_unconstrained(v, p, damping, fast: bool = False) -> BangBang:
+    """Time-optimal bang-bang braking of (v, p) to the origin, deflection limit ignored.
+
+    fast: the first switch's bisection without libm calls (`_first_switch`; equal up to
+    rounding)."""
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     here = locate(v, p, damping)
     on_curve = (jnp.abs(here.margin) <= _ON_CURVE) & (here.k == 1)
     s1 = jnp.where(here.sign * here.margin > 0, -1.0, 1.0)
-    tau1 = jnp.where(on_curve, 0.0, _first_switch(v, p, s1, damping))
-    hit = locate(*flow(v, p, s1, tau1, damping), damping)
+    tau1 = jnp.where(on_curve, 0.0, _first_switch(v, p, s1, damping, fast))
+    hit = locate(*flow(v, p, s1, tau1, damping, fast), damping)
     n_half = jnp.where(on_curve, 0.0, hit.k - 1.0)
     tau_final = jnp.where(on_curve, here.tau_final, hit.tau_final)
     s1 = jnp.where(on_curve, here.sign, s1)  # a state on C_1 needs the final arc only

@@ -26,11 +26,32 @@ def _wd(damping):
     return jnp.sqrt(1.0 - damping * damping)
 
 
-def oscillator(y0, dy0, t, damping):
-    """y(t) for y'' + 2D y' + y = 0 with y(0) = y0, y'(0) = dy0 (eq. 17, corrected)."""
+def _sin_cos(x, fast: bool):
+    """(sin x, cos x): XLA's (scalar libm calls on CPU) or, with fast, the vectorizable
+    `time_optimal.fast_math.sincos` (within 2 ulp; for the solver's inner loops)."""
+    if fast:
+        from reachset.time_optimal.fast_math import sincos
+
+        return sincos(x)
+    return jnp.sin(x), jnp.cos(x)
+
+
+def _atan2(y, x, fast: bool):
+    if fast:
+        from reachset.time_optimal.fast_math import atan2
+
+        return atan2(y, x)
+    return jnp.arctan2(y, x)
+
+
+def oscillator(y0, dy0, t, damping, fast: bool = False):
+    """y(t) for y'' + 2D y' + y = 0 with y(0) = y0, y'(0) = dy0 (eq. 17, corrected).
+
+    fast: sin and cos without libm (`_sin_cos`); every function below takes it too."""
     wd = _wd(damping)
-    sinc = jnp.sin(wd * t) / wd  # well defined for every D < 1, = t at wd -> 0
-    return jnp.exp(-damping * t) * (y0 * jnp.cos(wd * t) + (dy0 + damping * y0) * sinc)
+    sn, cs = _sin_cos(wd * t, fast)
+    sinc = sn / wd  # well defined for every D < 1, = t at wd -> 0
+    return jnp.exp(-damping * t) * (y0 * cs + (dy0 + damping * y0) * sinc)
 
 
 def _derivative_initial(y0, dy0, damping):
@@ -38,7 +59,7 @@ def _derivative_initial(y0, dy0, damping):
     return dy0, -2.0 * damping * dy0 - y0
 
 
-def flow(v, p, s, t, damping):
+def flow(v, p, s, t, damping, fast: bool = False):
     """State (v, p) after time t under constant input s: exact solution of eq. (8).
 
     Args:
@@ -50,26 +71,26 @@ def flow(v, p, s, t, damping):
         (v(t), p(t)).
     """
     w0 = v - s
-    p_t = oscillator(p, -w0, t, damping)
-    w_t = oscillator(w0, -2.0 * damping * w0 + p, t, damping)
+    p_t = oscillator(p, -w0, t, damping, fast)
+    w_t = oscillator(w0, -2.0 * damping * w0 + p, t, damping, fast)
     return w_t + s, p_t
 
 
-def first_zero(y0, dy0, damping):
+def first_zero(y0, dy0, damping, fast: bool = False):
     """First t > 0 with y(t) = 0, in closed form (zeros are pi/wd apart); +inf if y == 0.
 
     If y(0) = 0 the answer is the next zero, pi / wd.
     """
     wd = _wd(damping)
     b = (dy0 + damping * y0) / wd
-    psi = jnp.arctan2(b, y0)  # y = R e^{-Dt} cos(wd t - psi)
+    psi = _atan2(b, y0, fast)  # y = R e^{-Dt} cos(wd t - psi)
     phase = jnp.mod(psi + 0.5 * jnp.pi, jnp.pi)
     phase = jnp.where(phase <= 0.0, jnp.pi, phase)
     trivial = (y0 == 0.0) & (dy0 == 0.0)
     return jnp.where(trivial, jnp.inf, phase / wd)
 
 
-def first_crossing(y0, dy0, level, damping):
+def first_crossing(y0, dy0, level, damping, fast: bool = False):
     """First t > 0 with y(t) = level, for y'' + 2D y' + y = 0; +inf if it never happens.
 
     y is monotone between consecutive extrema, which are pi/wd apart. The first monotone piece
@@ -82,15 +103,15 @@ def first_crossing(y0, dy0, level, damping):
     not count, and a constant y never crosses.
     """
     wd = _wd(damping)
-    t1 = first_zero(*_derivative_initial(y0, dy0, damping), damping)
+    t1 = first_zero(*_derivative_initial(y0, dy0, damping), damping, fast)
     t1 = jnp.where(jnp.isfinite(t1), t1, 0.0)
     t2 = t1 + jnp.pi / wd
     g0 = y0 - level
     # An extremum within rounding of the level is a tangency and counts as reaching it.
     tol = _TANGENCY_RTOL * (jnp.abs(y0) + jnp.abs(dy0) + jnp.abs(level))
     snap = lambda g: jnp.where(jnp.abs(g) <= tol, 0.0, g)  # noqa: E731
-    g1 = snap(oscillator(y0, dy0, t1, damping) - level)
-    g2 = snap(oscillator(y0, dy0, t2, damping) - level)
+    g1 = snap(oscillator(y0, dy0, t1, damping, fast) - level)
+    g2 = snap(oscillator(y0, dy0, t2, damping, fast) - level)
     in_first = (g0 != 0.0) & (g0 * g1 <= 0.0)
     in_second = g1 * g2 <= 0.0
     lo = jnp.where(in_first, 0.0, t1)
@@ -99,13 +120,13 @@ def first_crossing(y0, dy0, level, damping):
     dy_0, ddy_0 = _derivative_initial(y0, dy0, damping)
 
     def root_above(t):
-        return (oscillator(y0, dy0, t, damping) - level) * g_lo > 0.0
+        return (oscillator(y0, dy0, t, damping, fast) - level) * g_lo > 0.0
 
     def newton(t):
         # y is monotone on the bracket: Newton converges quadratically from inside it; a step
         # that would leave the bracket is replaced by bisection (rtsafe).
-        g = oscillator(y0, dy0, t, damping) - level
-        dg = oscillator(dy_0, ddy_0, t, damping)
+        g = oscillator(y0, dy0, t, damping, fast) - level
+        dg = oscillator(dy_0, ddy_0, t, damping, fast)
         same = g * g_lo > 0.0
         step = t - g / jnp.where(dg == 0.0, 1.0, dg)
         return same, ~same, step, dg != 0.0  # a converged step may sit on a or b
@@ -117,14 +138,14 @@ def first_crossing(y0, dy0, level, damping):
     return jnp.where(found, root, jnp.inf)
 
 
-def time_to_zero_deflection(v, p, s, damping):
+def time_to_zero_deflection(v, p, s, damping, fast: bool = False):
     """First t > 0 at which p = 0 under constant s, in closed form; +inf if p stays 0."""
-    return first_zero(p, s - v, damping)
+    return first_zero(p, s - v, damping, fast)
 
 
-def time_to_deflection(v, p, s, level, damping):
+def time_to_deflection(v, p, s, level, damping, fast: bool = False):
     """First t > 0 at which p reaches `level` under constant s; +inf if never."""
-    return first_crossing(p, s - v, level, damping)
+    return first_crossing(p, s - v, level, damping, fast)
 
 
 def time_to_velocity(v, p, s, level, damping):
@@ -146,8 +167,8 @@ def time_to_velocity_extremum(v, p, s, damping):
     return first_zero(dw0, -2.0 * damping * dw0 - w0, damping)
 
 
-def time_to_deflection_extremum(v, p, s, damping):
+def time_to_deflection_extremum(v, p, s, damping, fast: bool = False):
     """First t > 0 at which p has an extremum (p' = s - v = 0) under constant s; +inf if p is
     constant. Closed form; used where a level is met tangentially (ill-conditioned by bisection)."""
     w0 = v - s
-    return first_zero(-w0, 2.0 * damping * w0 - p, damping)
+    return first_zero(-w0, 2.0 * damping * w0 - p, damping, fast)

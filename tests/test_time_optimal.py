@@ -379,3 +379,62 @@ def test_atan2_property(y, x):
     normal = (np.abs(ref) >= np.finfo(float).tiny) | (ref == 0)
     assert np.all(np.abs(got - ref)[normal] <= _ULP_PI)
     assert np.all(np.abs(got[~normal]) <= np.finfo(float).tiny)
+
+
+# --- the solver's vectorizable sin and cos (fast_math.sincos) and the fast paths using them ---
+
+_SINCOS = jax.jit(fast_math.sincos)
+
+
+def test_sincos_matches_numpy():
+    """Within 2 ulp of 1 absolute (and 2 ulp of the value where it is >= 1e-3) for |x| up to
+    1e6, at multiples of pi/4 (the reduction's octant ends), tiny arguments and the specials."""
+    rng = np.random.default_rng(11)
+    n = 1 << 20
+    x = rng.uniform(-1.0, 1.0, n) * 10.0 ** rng.uniform(-12, 6, n)
+    x[:4000] = np.pi / 4 * rng.integers(-400, 400, 4000) * (1 + rng.uniform(-1e-15, 1e-15, 4000))
+    s, c = (np.asarray(z) for z in _SINCOS(x))
+    for got, ref in ((s, np.sin(x)), (c, np.cos(x))):
+        assert np.abs(got - ref).max() <= 2 * np.spacing(1.0)
+        big = np.abs(ref) >= 1e-3
+        assert np.all(np.abs(got - ref)[big] <= 2 * np.spacing(np.abs(ref[big])))
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan])
+    s, c = (np.asarray(z) for z in _SINCOS(special))
+    np.testing.assert_array_equal(s, np.sin(special))
+    np.testing.assert_array_equal(c, np.cos(special))
+    assert np.array_equal(np.signbit(s[:2]), [False, True])
+
+
+def test_fast_flow_and_unconstrained_braking_match_the_libm_paths():
+    """flow(..., fast=True) and brake_unconstrained(..., fast=True) (the solver's inner loops)
+    against the default paths: flows and extremum times within 1e-14, crossings and the
+    unconstrained optimum within 1e-12."""
+    from reachset.braking import brake_unconstrained
+    from reachset.flow import flow, time_to_deflection, time_to_deflection_extremum
+
+    rng = np.random.default_rng(12)
+    n = 20000
+    v, p = rng.uniform(-3, 3, n), rng.uniform(-3, 3, n)
+    s, t = rng.choice([-1.0, 1.0], n), rng.uniform(-4, 4, n)
+    d = rng.choice([0.0, 0.05, 0.21, 0.5, 0.84, 0.97], n)
+    pairs = (
+        (lambda *a: flow(*a, fast=True), flow, (v, p, s, t, d)),
+        (
+            lambda *a: time_to_deflection_extremum(*a, fast=True),
+            time_to_deflection_extremum,
+            (v, p, s, d),
+        ),
+    )
+    for fast_f, ref_f, args in pairs:
+        got, ref = jax.jit(fast_f)(*args), jax.jit(ref_f)(*args)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-14, atol=1e-14)
+    level = rng.uniform(-1, 1, n)
+    got = np.asarray(jax.jit(lambda *a: time_to_deflection(*a, fast=True))(v, p, s, level, d))
+    ref = np.asarray(jax.jit(time_to_deflection)(v, p, s, level, d))
+    assert np.array_equal(np.isfinite(got), np.isfinite(ref))
+    f = np.isfinite(ref)
+    np.testing.assert_allclose(got[f], ref[f], rtol=1e-12, atol=1e-12)
+    fast_bb = jax.jit(jax.vmap(lambda v, p, d: brake_unconstrained(v, p, d, fast=True)))(v, p, d)
+    ref_bb = jax.jit(jax.vmap(brake_unconstrained))(v, p, d)
+    for got, ref in zip(fast_bb, ref_bb, strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12, atol=1e-13)

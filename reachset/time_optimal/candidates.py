@@ -19,6 +19,7 @@ import numpy as np
 from reachset import roots
 from reachset.braking import brake_unconstrained
 from reachset.flow import flow, time_to_deflection
+from reachset.time_optimal.fast_math import atan2
 from reachset.time_optimal.geometry import (
     Arcs,
     _apply,
@@ -114,16 +115,20 @@ def _brackets(ts, vals, backs, h, gap):
     n = ts.shape[0] - 1
     finite = jnp.isfinite(vals)
     off = jnp.maximum(-backs, backs - h)  # distance of the backward time from [0, h]
+    near = off <= _WRAP_MARGIN
+    # materialized: XLA would otherwise fuse (and so repeat) the grid's arithmetic into each
+    # of the masks below
+    vals, finite, near = jax.lax.optimization_barrier((vals, finite, near))
     change = (vals[:-1] * vals[1:] <= 0) & finite[:-1] & finite[1:]
     change = change & ~((vals[:-1] == 0) & (jnp.arange(n) == 0))
-    change = change & (jnp.minimum(off[:-1], off[1:]) <= _WRAP_MARGIN)
+    change = jax.lax.optimization_barrier(change & (near[:-1] | near[1:]))
 
     sign = jnp.sign(vals)
     mag = jnp.abs(vals)
     inner = slice(1, -1)
     dip = (sign[:-2] == sign[inner]) & (sign[inner] == sign[2:]) & (sign[inner] != 0)
     dip = dip & (mag[inner] <= mag[:-2]) & (mag[inner] <= mag[2:]) & finite[inner]
-    dip = dip & finite[:-2] & finite[2:] & (off[inner] <= _WRAP_MARGIN)
+    dip = dip & finite[:-2] & finite[2:] & near[inner]
     score = jnp.where(dip, mag[inner], jnp.inf)
     ks = []
     for _ in range(_N_DIPS):  # the smallest local minima, by repeated argmin
@@ -145,15 +150,45 @@ def _brackets(ts, vals, backs, h, gap):
 
     t_e, g_e = jax.vmap(lowest)(k)
     crossed = ok_dip & (g_e * vals[k] < 0)
-    lo = jnp.concatenate([ts[:-1], ts[k - 1], t_e])
-    hi = jnp.concatenate([ts[1:], t_e, ts[k + 1]])
-    g_lo = jnp.concatenate([vals[:-1], vals[k - 1], g_e])
-    g_hi = jnp.concatenate([vals[1:], g_e, vals[k + 1]])
-    valid = jnp.concatenate([change, crossed, crossed])
-    rank = jnp.cumsum(valid) - 1
-    pick = jnp.stack([_first_index(valid & (rank == r)) for r in range(_N_ROOTS)])
-    found = jnp.arange(_N_ROOTS) < jnp.sum(valid)
-    return lo[pick], hi[pick], g_lo[pick], g_hi[pick], found
+    # The candidates, in order: the n cells, then [ts[k - 1], t_e] and [t_e, ts[k + 1]] of
+    # each dip; the first _N_ROOTS valid ones are kept. They are read off bit masks (the cells
+    # fit one int64: n <= 63) by lowest set bits, not by ranks over a concatenation (which
+    # XLA's CPU backend fused into one slow loop: a fifth of the solver's time).
+    assert n <= 63 and _N_DIPS <= 16
+    cell_bits = jnp.sum(jnp.where(change, jnp.left_shift(1, jnp.arange(n, dtype=jnp.int64)), 0))
+    dip_bits = jnp.sum(
+        jnp.where(
+            jnp.concatenate([crossed, crossed]),
+            jnp.left_shift(1, jnp.arange(2 * _N_DIPS, dtype=jnp.int64)),
+            0,
+        )
+    )
+    dip_lo = jnp.concatenate([ts[k - 1], t_e])
+    dip_hi = jnp.concatenate([t_e, ts[k + 1]])
+    dip_glo = jnp.concatenate([vals[k - 1], g_e])
+    dip_ghi = jnp.concatenate([g_e, vals[k + 1]])
+    picks = []
+    for _ in range(_N_ROOTS):
+        in_cells = (cell_bits != 0) | (dip_bits == 0)
+        bits = jnp.where(in_cells, cell_bits, dip_bits)
+        low = bits & -bits
+        i = jnp.where(low != 0, 63 - jax.lax.clz(low), 0)  # none left: cell 0 (as before)
+        i_cell = jnp.where(in_cells, i, 0)
+        i_dip = jnp.where(in_cells, 0, i)
+        picks.append(
+            (
+                jnp.where(in_cells, ts[i_cell], dip_lo[i_dip]),
+                jnp.where(in_cells, ts[i_cell + 1], dip_hi[i_dip]),
+                jnp.where(in_cells, vals[i_cell], dip_glo[i_dip]),
+                jnp.where(in_cells, vals[i_cell + 1], dip_ghi[i_dip]),
+            )
+        )
+        cell_bits = jnp.where(in_cells, cell_bits & (cell_bits - 1), cell_bits)
+        dip_bits = jnp.where(in_cells, dip_bits, dip_bits & (dip_bits - 1))
+    total = jnp.sum(change) + 2 * jnp.sum(crossed)
+    found = jnp.arange(_N_ROOTS) < total
+    lo, hi, g_lo, g_hi = (jnp.stack(z) for z in zip(*picks, strict=True))
+    return lo, hi, g_lo, g_hi, found
 
 
 class Rooted(NamedTuple):
@@ -193,7 +228,7 @@ def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
     base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
     xm = m[:, None] * x[None, :]  # the state in each row's mirrored frame
     back = delta < 0.0
-    first_end = jax.vmap(lambda y, s: jnp.stack(flow(y[0], y[1], s, h, delta)))(xm, s1)
+    first_end = jax.vmap(lambda y, s: jnp.stack(flow(y[0], y[1], s, h, delta, fast=True)))(xm, s1)
     start = jnp.where(back, base_pre, xm)
     s_move = jnp.where(back, s_pre, s1)
     s_fixed = jnp.where(back, s1, s_pre)
@@ -207,7 +242,7 @@ def _point(pb: _Problems, t, c, delta):
     y = pb.start[c]
     # materialized: XLA would otherwise copy the flow's sin, cos and exp into every consumer
     return jax.lax.optimization_barrier(
-        jnp.stack(flow(y[0], y[1], pb.s_move[c], pb.sigma * t, delta))
+        jnp.stack(flow(y[0], y[1], pb.s_move[c], pb.sigma * t, delta, fast=True))
     )
 
 
@@ -218,6 +253,21 @@ def _against(pb: _Problems, y, c, delta):
 
 def _gap(pb: _Problems, t, c, delta):
     return _against(pb, _point(pb, t, c, delta), c, delta)[0]
+
+
+def _materialized(fn, key):
+    """fn() (a pytree of arrays), kept in memory: computed in a branch of a conditional, so
+    that XLA's CPU backend cannot fuse its arithmetic into each consumer (and so repeat it per
+    consumer and per slice of it; `optimization_barrier` does not survive that backend's
+    pipeline). key: a traced scalar shared by the batch, here the damping (|key| < 1): the
+    other branch (zeros) is never taken. Under a vmap that batches key the conditional becomes
+    a select of both branches: the same values, only not kept apart."""
+    out = jax.eval_shape(fn)
+
+    def zeros():
+        return jax.tree_util.tree_map(lambda z: jnp.zeros(z.shape, z.dtype), out)
+
+    return jax.lax.cond(~(jnp.abs(key) >= 2.0), fn, zeros)
 
 
 class Brackets(NamedTuple):
@@ -243,13 +293,27 @@ def _bracket_all(pb: _Problems, delta) -> Brackets:
         jax.vmap(lambda e: jnp.stack(flow(e[0], e[1], e[2], pb.sigma * ts, delta)))(basis)
     )  # (3, 2, n_t)
 
-    def grid_gap(c):
-        y = pb.start[c]
-        pts = y[0] * response[0] + y[1] * response[1] + pb.s_move[c] * response[2]  # (2, n_t)
-        return jax.vmap(lambda y: _against(pb, y, c, delta), in_axes=1)(pts)
+    wd = jnp.sqrt(1.0 - delta * delta)
+    inv_wd = 1.0 / wd
+    # the responses in the spiral frame of `geometry._spiral` (z1 = p, z2 = (delta p - v) / wd,
+    # plus s_fixed / wd per row): no division per element
+    z_resp = jnp.stack([response[:, 1], (delta * response[:, 1] - response[:, 0]) * inv_wd], 1)
+
+    def grid_gap():
+        # every row at every grid time at once, as broadcasts (C, 1) x (n_t,): `_against` of
+        # `_point`'s flow, up to rounding
+        col = lambda z: z[:, None]  # noqa: E731
+        y0, y1, s = col(pb.start[:, 0]), col(pb.start[:, 1]), col(pb.s_move)
+        row = lambda k, i: z_resp[k, i][None, :]  # noqa: E731
+        z1, z2 = (y0 * row(0, i) + y1 * row(1, i) + s * row(2, i) for i in (0, 1))
+        z2 = z2 + col(pb.s_fixed) * inv_wd
+        lr, th = 0.5 * jnp.log(z1 * z1 + z2 * z2), atan2(z2, z1)
+        lr0, th0 = col(pb.target[0]), col(pb.target[1])
+        th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
+        return lr - lr0 - delta / wd * (th - th0), (th - th0) * inv_wd
 
     with jax.named_scope("grid"):
-        vals, backs = jax.vmap(grid_gap)(rows)  # (C, n_t) each
+        vals, backs = _materialized(grid_gap, delta)  # (C, n_t) each
     return Brackets(
         *jax.vmap(lambda g, b, c: _brackets(ts, g, b, h, lambda t: _gap(pb, t, c, delta)))(
             vals, backs, rows
@@ -268,7 +332,7 @@ def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c
     tau1 = jnp.where(back_mode, h - other, t)
     back = jnp.where(back_mode, t, other)
     m, s1, j, sf = pb.m[c], pb.s1[c], pb.j[c], pb.sf[c]
-    y0 = m * jnp.stack(flow(x[0], x[1], m * s1, tau1, delta))
+    y0 = m * jnp.stack(flow(x[0], x[1], m * s1, tau1, delta, fast=True))
     y = _apply((pb.scale[c], pb.shift[c]), y0)
     ok = ok & _within(_arc_peak(x, m * s1, tau1, delta), sqrt_esl)
     ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
@@ -491,11 +555,11 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         xm = m * x
         s1 = -_parity(j)  # the arc arriving at the ride is -1
         level = level_of(j)
-        tau1 = time_to_deflection(xm[0], xm[1], s1, level, delta)
+        tau1 = time_to_deflection(xm[0], xm[1], s1, level, delta, fast=True)
         tau1 = jnp.where(jnp.abs(xm[1] - level) <= 1e-12, 0.0, tau1)
         ok = jnp.isfinite(tau1) & (tau1 <= h)
         tau1 = jnp.where(ok, tau1, 0.0)
-        y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta))
+        y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta, fast=True))
         y = _chain(y0, -s1, j, delta)
         ok = ok & _within(_arc_peak(xm, s1, tau1, delta), sqrt_esl)
         ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
@@ -557,8 +621,8 @@ def _unconstrained(x, sqrt_esl, delta):
     Skipped (a branch, not a mask, for a damping shared by the batch) when delta < 0."""
 
     def candidate():
-        bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0))
-        y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta))
+        bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0), fast=True)
+        y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
         y = _chain(y0, -bb.s1, bb.n_half, delta)
         sf = bb.s1 * _parity(bb.n_half + 1.0)
         ok = jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)

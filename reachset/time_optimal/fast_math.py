@@ -64,3 +64,45 @@ def atan2(y, x):
     r = jnp.where(jnp.signbit(x), (2.0 * _PIO2 - r) + 2.0 * _MOREBITS, r)
     r = jnp.where(jnp.signbit(y), -r, r)
     return jnp.where(jnp.isnan(x) | jnp.isnan(y), jnp.nan, r)
+
+
+# Cephes sin.c: sin(z) = z + z^3 S(z^2), cos(z) = 1 - z^2/2 + z^4 C(z^2) for |z| <= pi/4,
+# after the reduction z = x - y pi/4 (y even) in three parts (Cody-Waite).
+_SIN = (
+    1.58962301576546568060e-10,
+    -2.50507477628578072866e-8,
+    2.75573136213857245213e-6,
+    -1.98412698295895385996e-4,
+    8.33333333332211858878e-3,
+    -1.66666666666666307295e-1,
+)
+_COS = (
+    -1.13585365213876817300e-11,
+    2.08757008419747316778e-9,
+    -2.75573141792967388112e-7,
+    2.48015872888517045348e-5,
+    -1.38888888888730564116e-3,
+    4.16666666666665929218e-2,
+)
+_DP1, _DP2, _DP3 = 7.85398125648498535156e-1, 3.77489470793079817668e-8, 2.69515142907905952645e-15
+_FOPI = 1.27323954473516268615  # 4 / pi
+
+
+def sincos(x):
+    """(sin x, cos x) with arithmetic only (vectorizable; XLA's float64 sin and cos are scalar
+    libm calls on CPU): the Cephes reduction to |z| <= pi/4 and its polynomials, one reduction
+    for both. Within 1-2 ulp of numpy for |x| <= 1e6 (tested); NaN for NaN and infinities."""
+    x = jnp.asarray(x, float)
+    ax = jnp.abs(x)
+    y = jnp.floor(ax * _FOPI)
+    y = y + jnp.mod(y, 2.0)  # to even: the octant pair [y pi/4 - pi/4, y pi/4 + pi/4]
+    j = jnp.mod(y, 8.0)  # 0, 2, 4 or 6
+    z = ((ax - y * _DP1) - y * _DP2) - y * _DP3
+    zz = z * z
+    s = z + z * zz * _horner(_SIN, zz)
+    c = 1.0 - 0.5 * zz + zz * zz * _horner(_COS, zz)
+    swap = (j == 2.0) | (j == 6.0)
+    sin_abs, cos_abs = jnp.where(swap, c, s), jnp.where(swap, s, c)
+    sin_sign = jnp.where(j >= 4.0, -1.0, 1.0) * jnp.where(jnp.signbit(x), -1.0, 1.0)
+    cos_sign = jnp.where((j == 2.0) | (j == 4.0), -1.0, 1.0)
+    return sin_sign * sin_abs, cos_sign * cos_abs

@@ -60,9 +60,9 @@ def _chain(y, s_first, j, delta):
 
 def _arc_peak(x, s, t, delta):
     """max |p| along the s-arc from x over [0, t] (endpoints and the interior extremum)."""
-    te = time_to_deflection_extremum(x[0], x[1], s, delta)
-    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta)[1]
-    pt = flow(x[0], x[1], s, t, delta)[1]
+    te = time_to_deflection_extremum(x[0], x[1], s, delta, fast=True)
+    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta, fast=True)[1]
+    pt = flow(x[0], x[1], s, t, delta, fast=True)[1]
     return jnp.maximum(jnp.maximum(jnp.abs(x[1]), jnp.abs(pt)), jnp.abs(pe))
 
 
@@ -70,9 +70,9 @@ def _arc_range(x, s, t, delta):
     """(min p, max p) along the s-arc from x over [0, t] (endpoints and the interior
     extremum; p is monotone between extrema, which are pi/wd apart, so for t <= pi/wd
     every level in between is met)."""
-    te = time_to_deflection_extremum(x[0], x[1], s, delta)
-    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta)[1]
-    pt = flow(x[0], x[1], s, t, delta)[1]
+    te = time_to_deflection_extremum(x[0], x[1], s, delta, fast=True)
+    pe = flow(x[0], x[1], s, jnp.where(te < t, te, 0.0), delta, fast=True)[1]
+    pt = flow(x[0], x[1], s, t, delta, fast=True)[1]
     return jnp.minimum(jnp.minimum(x[1], pt), pe), jnp.maximum(jnp.maximum(x[1], pt), pe)
 
 
