@@ -19,7 +19,6 @@ import numpy as np
 from reachset import roots
 from reachset.braking import brake_unconstrained
 from reachset.flow import flow, time_to_deflection
-from reachset.time_optimal.fast_math import atan2
 from reachset.time_optimal.geometry import (
     Arcs,
     _apply,
@@ -116,12 +115,9 @@ def _brackets(ts, vals, backs, h, gap):
     finite = jnp.isfinite(vals)
     off = jnp.maximum(-backs, backs - h)  # distance of the backward time from [0, h]
     near = off <= _WRAP_MARGIN
-    # materialized: XLA would otherwise fuse (and so repeat) the grid's arithmetic into each
-    # of the masks below
-    vals, finite, near = jax.lax.optimization_barrier((vals, finite, near))
     change = (vals[:-1] * vals[1:] <= 0) & finite[:-1] & finite[1:]
     change = change & ~((vals[:-1] == 0) & (jnp.arange(n) == 0))
-    change = jax.lax.optimization_barrier(change & (near[:-1] | near[1:]))
+    change = change & (near[:-1] | near[1:])
 
     sign = jnp.sign(vals)
     mag = jnp.abs(vals)
@@ -216,6 +212,7 @@ class _Problems(NamedTuple):
     sigma: jnp.ndarray  # +1: along the first arc; -1: back along the terminal arc
     s_fixed: jnp.ndarray
     target: tuple
+    pulled_back: tuple  # (start (C, 2), input) of the terminal trajectories pulled back: per joint
 
 
 def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
@@ -235,7 +232,9 @@ def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
     end = jnp.where(back, first_end, base_pre)
     target = jax.vmap(lambda y, s: _spiral(y, s, delta))(end, s_fixed)
     sigma = jnp.where(back, -1.0, 1.0)
-    return _Problems(m, s1, j, sf, scale, shift, start, s_move, sigma, s_fixed, target)
+    return _Problems(
+        m, s1, j, sf, scale, shift, start, s_move, sigma, s_fixed, target, (base_pre, s_pre)
+    )
 
 
 def _point(pb: _Problems, t, c, delta):
@@ -253,21 +252,6 @@ def _against(pb: _Problems, y, c, delta):
 
 def _gap(pb: _Problems, t, c, delta):
     return _against(pb, _point(pb, t, c, delta), c, delta)[0]
-
-
-def _materialized(fn, key):
-    """fn() (a pytree of arrays), kept in memory: computed in a branch of a conditional, so
-    that XLA's CPU backend cannot fuse its arithmetic into each consumer (and so repeat it per
-    consumer and per slice of it; `optimization_barrier` does not survive that backend's
-    pipeline). key: a traced scalar shared by the batch, here the damping (|key| < 1): the
-    other branch (zeros) is never taken. Under a vmap that batches key the conditional becomes
-    a select of both branches: the same values, only not kept apart."""
-    out = jax.eval_shape(fn)
-
-    def zeros():
-        return jax.tree_util.tree_map(lambda z: jnp.zeros(z.shape, z.dtype), out)
-
-    return jax.lax.cond(~(jnp.abs(key) >= 2.0), fn, zeros)
 
 
 class Brackets(NamedTuple):
@@ -294,26 +278,35 @@ def _bracket_all(pb: _Problems, delta) -> Brackets:
     )  # (3, 2, n_t)
 
     wd = jnp.sqrt(1.0 - delta * delta)
-    inv_wd = 1.0 / wd
-    # the responses in the spiral frame of `geometry._spiral` (z1 = p, z2 = (delta p - v) / wd,
-    # plus s_fixed / wd per row): no division per element
-    z_resp = jnp.stack([response[:, 1], (delta * response[:, 1] - response[:, 0]) * inv_wd], 1)
+    col = lambda z: z[:, None]  # noqa: E731
 
-    def grid_gap():
-        # every row at every grid time at once, as broadcasts (C, 1) x (n_t,): `_against` of
-        # `_point`'s flow, up to rounding
-        col = lambda z: z[:, None]  # noqa: E731
-        y0, y1, s = col(pb.start[:, 0]), col(pb.start[:, 1]), col(pb.s_move)
-        row = lambda k, i: z_resp[k, i][None, :]  # noqa: E731
-        z1, z2 = (y0 * row(0, i) + y1 * row(1, i) + s * row(2, i) for i in (0, 1))
-        z2 = z2 + col(pb.s_fixed) * inv_wd
-        lr, th = 0.5 * jnp.log(z1 * z1 + z2 * z2), atan2(z2, z1)
+    def spiral(start, s_move, s_fixed):
+        """`geometry._spiral` of every row's moving point at every grid time, as broadcasts
+        (C, 1) x (n_t,): the arithmetic of `_against` of `_point`'s flow, by the responses."""
+        y0, y1, s = col(start[:, 0]), col(start[:, 1]), col(s_move)
+        res = lambda k, i: response[k, i][None, :]  # noqa: E731
+        pts = [y0 * res(0, i) + y1 * res(1, i) + s * res(2, i) for i in (0, 1)]
+        return _spiral(pts, col(s_fixed), delta)
+
+    def gap(lr, th):  # the rest of `geometry._on_trajectory`
         lr0, th0 = col(pb.target[0]), col(pb.target[1])
         th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
-        return lr - lr0 - delta / wd * (th - th0), (th - th0) * inv_wd
+        return lr - lr0 - delta / wd * (th - th0), (th - th0) / wd
 
+    def forward():  # along the first arcs from the state: per state
+        return gap(*spiral(pb.start, pb.s_move, pb.s_fixed))
+
+    def backward():
+        # delta < 0: the moving trajectories are the pulled-back terminal ones and the fixed
+        # centre is s1 (`_problems`), so the spiral coordinates are per joint (computed once
+        # for a batch of states under vmap: the same values as `forward` would give)
+        return gap(*spiral(*pb.pulled_back, pb.s1))
+
+    # A conditional (delta is shared by a batch): also keeps vals and backs in memory, which
+    # XLA's CPU backend would otherwise fuse into (and so recompute for) every mask of
+    # `_brackets`, twice per slice; `optimization_barrier` does not survive that backend.
     with jax.named_scope("grid"):
-        vals, backs = _materialized(grid_gap, delta)  # (C, n_t) each
+        vals, backs = jax.lax.cond(delta < 0.0, backward, forward)  # (C, n_t) each
     return Brackets(
         *jax.vmap(lambda g, b, c: _brackets(ts, g, b, h, lambda t: _gap(pb, t, c, delta)))(
             vals, backs, rows
@@ -362,8 +355,9 @@ def _refine_all(pb: _Problems, br: Brackets, x, sqrt_esl, delta, n_peak: int) ->
         t = jnp.where(first + slots < n_found, t, jnp.inf)
         hit = row[idx][:, None] == jnp.arange(n_rows)[None, :]  # (K, C)
         t_rows = jnp.where(hit, t[:, None], jnp.inf)
-        k = jnp.argmin(t_rows, axis=0)
-        return Rooted(jnp.min(t_rows, axis=0), tau1[k], back[k])
+        t_min = jnp.min(t_rows, axis=0)
+        k = _first_index((t_rows == t_min[None, :]).T)  # argmin (t is never NaN), as a min
+        return Rooted(t_min, tau1[k], back[k])
 
     def more(carry):
         return carry[0] * _N_REFINE < n_found
