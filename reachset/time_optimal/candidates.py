@@ -278,40 +278,42 @@ def _bracket_all(pb: _Problems, delta) -> Brackets:
     )  # (3, 2, n_t)
 
     wd = jnp.sqrt(1.0 - delta * delta)
-    col = lambda z: z[:, None]  # noqa: E731
 
     def spiral(start, s_move, s_fixed):
-        """`geometry._spiral` of every row's moving point at every grid time, as broadcasts
-        (C, 1) x (n_t,): the arithmetic of `_against` of `_point`'s flow, by the responses."""
-        y0, y1, s = col(start[:, 0]), col(start[:, 1]), col(s_move)
-        res = lambda k, i: response[k, i][None, :]  # noqa: E731
-        pts = [y0 * res(0, i) + y1 * res(1, i) + s * res(2, i) for i in (0, 1)]
-        return _spiral(pts, col(s_fixed), delta)
+        """`geometry._spiral` of a row's moving point at every grid time: the arithmetic of
+        `_against` of `_point`'s flow, by the responses."""
+        pts = [
+            start[0] * response[0, i] + start[1] * response[1, i] + s_move * response[2, i]
+            for i in (0, 1)
+        ]
+        return _spiral(pts, s_fixed, delta)
 
-    def gap(lr, th):  # the rest of `geometry._on_trajectory`
-        lr0, th0 = col(pb.target[0]), col(pb.target[1])
-        th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
-        return lr - lr0 - delta / wd * (th - th0), (th - th0) / wd
+    def row_brackets(c):
+        def gap(lr, th):  # the rest of `geometry._on_trajectory`
+            lr0, th0 = pb.target[0][c], pb.target[1][c]
+            th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
+            return lr - lr0 - delta / wd * (th - th0), (th - th0) / wd
 
-    def forward():  # along the first arcs from the state: per state
-        return gap(*spiral(pb.start, pb.s_move, pb.s_fixed))
+        def forward():  # along the first arc from the state: per state
+            return gap(*spiral(pb.start[c], pb.s_move[c], pb.s_fixed[c]))
 
-    def backward():
-        # delta < 0: the moving trajectories are the pulled-back terminal ones and the fixed
-        # centre is s1 (`_problems`), so the spiral coordinates are per joint (computed once
-        # for a batch of states under vmap: the same values as `forward` would give)
-        return gap(*spiral(*pb.pulled_back, pb.s1))
+        def backward():
+            # delta < 0: the moving trajectory is the pulled-back terminal one and the fixed
+            # centre is s1 (`_problems`), so the spiral coordinates are per joint (computed
+            # once for a batch of states under vmap: the same values as `forward` would give)
+            start, s_pre = pb.pulled_back
+            return gap(*spiral(start[c], s_pre[c], pb.s1[c]))
 
-    # A conditional (delta is shared by a batch): also keeps vals and backs in memory, which
-    # XLA's CPU backend would otherwise fuse into (and so recompute for) every mask of
-    # `_brackets`, twice per slice; `optimization_barrier` does not survive that backend.
-    with jax.named_scope("grid"):
-        vals, backs = jax.lax.cond(delta < 0.0, backward, forward)  # (C, n_t) each
-    return Brackets(
-        *jax.vmap(lambda g, b, c: _brackets(ts, g, b, h, lambda t: _gap(pb, t, c, delta)))(
-            vals, backs, rows
-        )
-    )
+        # A conditional (delta is shared by a batch): also keeps vals and backs in memory,
+        # which XLA's CPU backend would otherwise fuse into (and so recompute for) every mask
+        # of `_brackets`, twice per slice; `optimization_barrier` does not survive it.
+        with jax.named_scope("grid"):
+            vals, backs = jax.lax.cond(delta < 0.0, backward, forward)  # (n_t,) each
+        return _brackets(ts, vals, backs, h, lambda t: _gap(pb, t, c, delta))
+
+    # one row at a time (a loop): under vmap a row's temporaries over a batch of states stay
+    # in cache, where all rows at once (batch x 16 x 64) did not
+    return Brackets(*jax.lax.map(row_brackets, rows))
 
 
 def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c):
