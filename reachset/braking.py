@@ -12,6 +12,7 @@ the state does.
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from reachset import roots
@@ -66,8 +67,19 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     def margin(v, p):
         return _margin_fast(v, p, law) if fast else switching_margin(v, p, damping)
 
+    def state(tau):
+        if not fast:
+            return flow(v, p, s1, tau, damping)
+        # kept in memory (a conditional on the damping, shared by a batch, never false): XLA's
+        # CPU backend would otherwise recompute the flow in each fusion of the margin
+        return jax.lax.cond(
+            damping < 2.0,
+            lambda: flow(v, p, s1, tau, damping, True),
+            lambda: (jnp.zeros_like(tau), jnp.zeros_like(tau)),
+        )
+
     def root_above(tau):
-        return margin(*flow(v, p, s1, tau, damping, fast)) * m0 > 0.0
+        return margin(*state(tau)) * m0 > 0.0
 
     _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)
     return hi
