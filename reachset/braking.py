@@ -18,7 +18,13 @@ import jax.numpy as jnp
 from reachset import roots
 from reachset.flow import flow
 from reachset.near_origin import near_origin_brake
-from reachset.switching import atan2_upper, law_constants, locate, switching_margin
+from reachset.switching import (
+    law_constants,
+    locate,
+    locate_piece,
+    piece_margin,
+    switching_margin,
+)
 
 _STEPS = 64
 _ON_CURVE = 1e-12
@@ -40,19 +46,8 @@ class BangBang(NamedTuple):
 def _margin_fast(v, p, law):
     """`switching_margin` with `locate`'s expressions, but the angle from the polynomial
     `switching.atan2_upper` (as `switching.brake_sign`): equal up to rounding (~1e-15)."""
-    y0 = v - 2.0 * law.damping * p
-    sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
-    y = sign * y0
-    grow = jnp.log1p((y - law.u1) / law.u1_plus_c) / law.grow_scale
-    k = jnp.where(law.positive, jnp.floor(grow) + 2.0, jnp.floor(y / 2.0) + 1.0)
-    k = jnp.maximum(k, 1.0)
-    a = jnp.exp((k - 1.0) * law.decay)
-    ratio = jnp.expm1((k - 1.0) * law.decay) / law.ratio_scale
-    b = jnp.where(law.positive, law.one_plus_f * ratio, 2.0 * (k - 1.0))
-    y1, p1 = (y - b) / a, sign * p / a
-    z2 = -((y1 - 1.0) + law.damping * p1) / law.wd
-    r_curve = jnp.exp(law.spiral_rate * atan2_upper(jnp.abs(p1), z2)) / law.wd
-    return sign * jnp.where(p1 > 0.0, p1 + 1.0, r_curve - jnp.hypot(p1, z2))
+    sign, _, a, b = locate_piece(v, p, law)
+    return sign * piece_margin(v, p, law, sign, a, b)
 
 
 def _first_switch(v, p, s1, damping, fast: bool = False):

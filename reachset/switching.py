@@ -222,21 +222,28 @@ class SignedPiece(NamedTuple):
     b: jnp.ndarray
 
 
-def _piece_bang(v, p, law, sign, a, b):
-    """The law's input at (v, p), the state's reflection sign and piece (a, b) given."""
+def piece_margin(v, p, law, sign, a, b):
+    """The signed margin of `switching_margin` at (v, p), its reflection sign and piece (a, b)
+    given, with the angle from `atan2_upper` (as `brake_sign`)."""
     y0 = v - 2.0 * law.damping * p
     y1, p1 = (sign * y0 - b) / a, sign * p / a
     z2 = -((y1 - 1.0) + law.damping * p1) / law.wd
     # theta - pi/2 of `spiral_coordinates` for p1 <= 0 (theta in [pi/2, 3pi/2])
     angle = atan2_upper(jnp.abs(p1), z2)
     r_curve = jnp.exp(law.spiral_rate * angle) / law.wd
-    margin = jnp.where(p1 > 0.0, p1 + 1.0, r_curve - jnp.hypot(p1, z2))
-    bang = jnp.where(margin == 0, jnp.sign(y0), -sign * jnp.sign(margin))
+    return jnp.where(p1 > 0.0, p1 + 1.0, r_curve - jnp.hypot(p1, z2))
+
+
+def _piece_bang(v, p, law, sign, a, b):
+    """The law's input at (v, p), the state's reflection sign and piece (a, b) given."""
+    margin = piece_margin(v, p, law, sign, a, b)
+    bang = jnp.where(margin == 0, jnp.sign(v - 2.0 * law.damping * p), -sign * jnp.sign(margin))
     return jnp.where((v == 0) & (p == 0), 0.0, bang)
 
 
-def brake_sign_located(v, p, law: LawConstants) -> SignedPiece:
-    """``brake_sign`` with the reflection sign and piece it used (`locate`'s expressions)."""
+def locate_piece(v, p, law: LawConstants):
+    """(sign, k, a, b): the reflection sign of (v, p), its piece k and the piece's map (a_k, b_k)
+    (`locate`'s expressions)."""
     y0 = v - 2.0 * law.damping * p
     sign = jnp.where(y0 >= 0.0, 1.0, -1.0)
     y = sign * y0
@@ -246,6 +253,12 @@ def brake_sign_located(v, p, law: LawConstants) -> SignedPiece:
     a = jnp.exp((k - 1.0) * law.decay)
     ratio = jnp.expm1((k - 1.0) * law.decay) / law.ratio_scale
     b = jnp.where(law.positive, law.one_plus_f * ratio, 2.0 * (k - 1.0))
+    return sign, k, a, b
+
+
+def brake_sign_located(v, p, law: LawConstants) -> SignedPiece:
+    """``brake_sign`` with the reflection sign and piece it used (`locate`'s expressions)."""
+    sign, k, a, b = locate_piece(v, p, law)
     return SignedPiece(_piece_bang(v, p, law, sign, a, b), sign, k, a, b)
 
 
