@@ -471,6 +471,31 @@ def test_batched_pieces_equal_the_full_scan(direction):
         for x, y in zip(full, fast, strict=True):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         assert np.any(np.asarray(fast.kind) == 1)  # some rollouts ride the limit
+    # one batch of both kinds (`from_rest`: the first half from the origin, the rest from
+    # their start) gives the pieces of the two batches, bit for bit
+    at_rest = np.arange(n) < n // 2
+    both = jax.jit(lambda q, *x: rollout_pieces_batch(q, a, d, hz, 32, x, jnp.asarray(at_rest)))(
+        seqs, *start
+    )
+    for st, rows in ((None, at_rest), (start, ~at_rest)):
+        alone = jax.jit(lambda q, *x: rollout_pieces_batch(q, a, d, hz, 32, x if x else None))(
+            seqs, *(st or ())
+        )
+        for x, y in zip(alone, both, strict=True):
+            np.testing.assert_array_equal(np.asarray(x)[rows], np.asarray(y)[rows])
+    # the vectorizable sin/cos/atan2 (fast, the extremal raster's) against libm's: the same
+    # kinds, times and states to rounding
+    for st in (None, start):
+        libm, quick = (
+            jax.jit(
+                lambda q, *x, f=f: rollout_pieces_batch(q, a, d, hz, 32, x if x else None, fast=f)
+            )(seqs, *(st or ()))
+            for f in (False, True)
+        )
+        np.testing.assert_array_equal(np.asarray(libm.kind), np.asarray(quick.kind))
+        for name in ("t0", "v0", "p0", "s"):
+            x, y = np.asarray(getattr(libm, name)), np.asarray(getattr(quick, name))
+            np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
 @pytest.mark.parametrize("direction", DIRECTIONS)
