@@ -400,8 +400,9 @@ def test_sincos_matches_numpy():
         assert np.all(np.abs(got - ref)[big] <= 2 * np.spacing(np.abs(ref[big])))
     special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan])
     s, c = (np.asarray(z) for z in _SINCOS(special))
-    np.testing.assert_array_equal(s, np.sin(special))
-    np.testing.assert_array_equal(c, np.cos(special))
+    with np.errstate(invalid="ignore"):  # numpy's own sin(inf) = nan warns
+        np.testing.assert_array_equal(s, np.sin(special))
+        np.testing.assert_array_equal(c, np.cos(special))
     assert np.array_equal(np.signbit(s[:2]), [False, True])
 
 
