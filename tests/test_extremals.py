@@ -450,7 +450,9 @@ def small_pieces():
 DIRECTIONS = tiered([1.0, -1.0], [])
 
 
-@pytest.mark.parametrize("direction", DIRECTIONS)
+# backward in the default tier: the batch of both kinds (from rest and from a start) and the
+# fast flows, which the extremal raster uses, are checked in every run
+@pytest.mark.parametrize("direction", tiered([1.0, -1.0], [-1.0]))
 def test_batched_pieces_equal_the_full_scan(direction):
     """`rollout_pieces_batch` (stops when every rollout has ended) gives the pieces of
     `rollout_pieces` (all n_pieces windows), bit for bit, from the origin and from a start."""
