@@ -77,6 +77,10 @@ N_LEAVE = 256  # leave points along the limit from their earliest arrival, per m
 # opposite limit waits for the next leave point, a ride of (spacing in v) / sqrt_esl
 N_LEAVE_FINE = 1024
 LEAVE_FINE_BELOW = 0.1  # sqrt_esl below which `extremal_raster` uses N_LEAVE_FINE
+# every flow of the extremals (arrivals, rollouts, states at the levels) uses the vectorizable
+# sin, cos and atan2 of `reachset.time_optimal.fast_math` (`reachset.flow`, fast): within a few
+# ulp of libm's, about 15 % less CPU for the raster (docs/performance.md, "Phase-plane sets")
+FAST = True
 
 
 # --- step 1: the extremal families ------------------------------------------------------------
@@ -206,10 +210,10 @@ def _arc_stays_inside(v, p, s, dur, sqrt_esl, damping, direction):
     and its extremum of p if that comes first (p' = direction (s - v) solves the oscillator)."""
     dd = direction * damping
     dp0 = direction * (s - v)
-    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=True)
-    p_e = oscillator(p, dp0, jnp.minimum(t_e, dur), dd, fast=True)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=FAST)
+    p_e = oscillator(p, dp0, jnp.minimum(t_e, dur), dd, fast=FAST)
     # p is monotone from t_e on: the next extremum is h later
-    p_end = oscillator(p, dp0, dur, dd, fast=True)
+    p_end = oscillator(p, dp0, dur, dd, fast=FAST)
     return (jnp.abs(p_e) <= sqrt_esl) & (jnp.abs(p_end) <= sqrt_esl)
 
 
@@ -220,7 +224,7 @@ def _arc_starts(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int):
     walk is cheap; what is evaluated on the arcs, `_tangent_gap` and `_contact_gap`, runs only
     on the arcs it is needed for: every arc on the search grid, one per root in the bisection.)"""
     h = half_period(damping)
-    v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping, fast=True)
+    v1, p1 = flow(0.0, 0.0, s_first, direction * tau0, damping, fast=FAST)
     inside = _first_arc_inside(tau0, -s_first, sqrt_esl, damping, direction)
 
     def arc(carry, m):
@@ -228,7 +232,7 @@ def _arc_starts(tau0, s_first, sqrt_esl, damping, direction, n_arcs: int):
         s = jnp.where(m % 2 == 0, -s_first, s_first)  # the input of the arc after m full arcs
         out = (v, p, jnp.broadcast_to(s, jnp.shape(v)), ok)
         ok = ok & _arc_stays_inside(v, p, s, h, sqrt_esl, damping, direction)
-        v, p = flow(v, p, s, direction * h, damping, fast=True)
+        v, p = flow(v, p, s, direction * h, damping, fast=FAST)
         return (v, p, ok), out
 
     return jax.lax.scan(arc, (v1, p1, inside), jnp.arange(n_arcs))[1]
@@ -241,8 +245,8 @@ def _tangent_gap(v, p, s, m, ok, tau0, s1, sqrt_esl, damping, direction):
     corner (s1, -A) after m + 2 arcs."""
     dd = direction * damping
     dp0 = direction * (s1 - v)
-    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=True)
-    p_e = oscillator(p, dp0, t_e, dd, fast=True)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=FAST)
+    p_e = oscillator(p, dp0, t_e, dd, fast=FAST)
     t = tau0 + m * half_period(damping) + t_e
     return p_e + sqrt_esl, t, ok & (p_e < 0.0) & (s == s1)
 
@@ -261,9 +265,9 @@ def _tangent_gap_across(v, p, s, m, ok, tau0, s1, sqrt_esl, damping, direction):
     dd = direction * damping
     h = half_period(damping)
     dp0 = direction * (s1 - v)
-    t_next = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=True)
+    t_next = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=FAST)
     t_e = jnp.where(t_next > 0.5 * h, t_next - h, t_next)  # extrema of p are h apart
-    p_e = oscillator(p, dp0, t_e, dd, fast=True)
+    p_e = oscillator(p, dp0, t_e, dd, fast=FAST)
     gap = p_e + sqrt_esl
     root = ok & (t_e >= 0.0) & (jnp.abs(gap) <= 1e-9 * (1.0 + sqrt_esl))
     t = jnp.where(root, tau0 + m * h + t_e, jnp.inf)
@@ -283,20 +287,20 @@ def _contact_gap(v, p, s, m, ok, tau0, v_corner, sqrt_esl, damping, direction, n
     # past its switch at h, so that the contact moves continuously with tau0 where it reaches
     # the switch (the arrival may need a contact just before it, as at sqrt_esl = 39.3989,
     # D = 0.7826); `arrival_at_corner` keeps roots with the contact by h.
-    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=True)
-    in_first = oscillator(p, dp0, t_e, dd, fast=True) < -sqrt_esl
-    crosses = in_first | (oscillator(p, dp0, t_e + h, dd, fast=True) < -sqrt_esl)
+    t_e = first_zero(dp0, -2.0 * dd * dp0 - p, dd, fast=FAST)
+    in_first = oscillator(p, dp0, t_e, dd, fast=FAST) < -sqrt_esl
+    crosses = in_first | (oscillator(p, dp0, t_e + h, dd, fast=FAST) < -sqrt_esl)
 
     def bisect(_, lohi):
         lo, hi = lohi
         mid = 0.5 * (lo + hi)
-        above = oscillator(p, dp0, mid, dd, fast=True) > -sqrt_esl
+        above = oscillator(p, dp0, mid, dd, fast=FAST) > -sqrt_esl
         return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
 
     start = (jnp.where(in_first, 0.0, t_e), jnp.where(in_first, t_e, t_e + h))
     lo, hi = jax.lax.fori_loop(0, n_bisect, bisect, start)
     t_x = 0.5 * (lo + hi)
-    v_x, _ = flow(v, p, s, direction * t_x, damping, fast=True)
+    v_x, _ = flow(v, p, s, direction * t_x, damping, fast=FAST)
     # no crossing: the limit of v_x - v_corner where the contact first appears, at the
     # minimum of p (v = s there), so that the gap is continuous across that onset
     gap = jnp.where(crosses, v_x - v_corner, s - v_corner)
@@ -326,8 +330,8 @@ def _first_arc_inside(tau0, s1, sqrt_esl, damping, direction):
     |p| <= A."""
     dd = direction * damping
     dq0 = -direction * s1
-    t_1 = first_zero(dq0, -2.0 * dd * dq0, dd, fast=True)
-    return jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd, fast=True)) <= sqrt_esl
+    t_1 = first_zero(dq0, -2.0 * dd * dq0, dd, fast=FAST)
+    return jnp.abs(oscillator(0.0, dq0, jnp.minimum(t_1, tau0), dd, fast=FAST)) <= sqrt_esl
 
 
 def _first_roots(gaps_at, gap_of, tau_hi, n_roots: int, n_grid: int, n_bisect: int):
@@ -555,7 +559,7 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     start = tuple(jnp.concatenate([jnp.zeros(n_rides), x]) for x in corner[1])
     from_rest = jnp.arange(seqs.s0.shape[0]) < n_rides
     p_ride_corner = rollout_pieces_batch(
-        seqs, sqrt_esl, damping, horizon, n_pieces, start, from_rest, fast=True
+        seqs, sqrt_esl, damping, horizon, n_pieces, start, from_rest, fast=FAST
     )
     seen = jax.tree.map(lambda *x: jnp.concatenate(x), p_bang, p_ride_corner)
     t_f, v_f, p_f = far_corner_time(seen, sqrt_esl, direction)
@@ -596,7 +600,7 @@ def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) 
     one copy of the rollout machinery in the program, whose size is what a second process
     pays to load it."""
     both, starts = _with_mirrors(seqs, start)
-    return rollout_pieces_batch(both, sqrt_esl, damping, horizon, n_pieces, starts, fast=True)
+    return rollout_pieces_batch(both, sqrt_esl, damping, horizon, n_pieces, starts, fast=FAST)
 
 
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
@@ -628,7 +632,7 @@ def directions(n: int = N_DIRECTIONS):
 
 
 def _pieces(seqs: Sequence, sqrt_esl, damping, horizon, n_pieces: int):
-    return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces, fast=True)
+    return rollout_pieces_batch(seqs, sqrt_esl, damping, horizon, n_pieces, fast=FAST)
 
 
 def level_pieces(t0, t_levels):
@@ -649,7 +653,7 @@ def _states(pieces, k, direction, t, sqrt_esl, damping):
 
     def one(pc, k):
         t_c = jnp.clip(t, pc.t0[0], pc.t0[-1])
-        st = state_in_piece(pc, k, t_c, direction, sqrt_esl, damping, fast=True)
+        st = state_in_piece(pc, k, t_c, direction, sqrt_esl, damping, fast=FAST)
         # before a rollout starts (the corner rides start at t_c > 0): the origin
         early = t < pc.t0[0]
         return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
