@@ -15,6 +15,15 @@ time-optimal solver and the extremal raster. So this module exports a traced fun
 * the argument shapes and dtypes, the static arguments (or the block of the batching layer),
   and the registries that the traced code reads (the controllers of `nbody.controller`).
 
+Beside each program, its compiled executable (``<name>.exe``,
+`jax.experimental.serialize_executable`): a second process loads it and skips the lowering and
+JAX's cache lookup too (a second `reachset sets` lowered its programs for about 0.9 s). An
+executable is only kept when this process compiled it: one that JAX read from its own cache
+cannot be serialized again (its object code is gone; it fails to run in the next process,
+"Function ... not found"). So a program kept here is not also written to JAX's cache
+(`compile_kept`), and one that JAX's cache had anyway is lowered as before. The executable's
+name holds the program's, the devices, ``XLA_FLAGS`` and the backend's version.
+
 Two users: `sweeps.engine.batching` (its vmapped blocks, `program`) and `jit`, a `jax.jit` for
 the package's own whole-array programs (the exact polygons, the switching curves and the
 extremal raster of `reachset sets`). Every program, cached or not, is compiled from the
@@ -26,6 +35,7 @@ device count in the export and is called on as many local devices, its arguments
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import functools
@@ -35,14 +45,16 @@ import os
 import pickle
 import sys
 import tempfile
+import threading
 import types
+import zlib
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import numpy as np
 
-FORMAT = 1  # bump when the entry layout changes
+FORMAT = 2  # bump when the entry layout changes
 OURS = ("reachset", "nbody", "sweeps")
 DATA_MODULES = ("mujoco",)  # dataclasses keyed by their fields (mjx.Model: arrays and enums)
 # module, attribute: global registries the traced code reads (part of every key once loaded)
@@ -237,26 +249,128 @@ def load(folder: Path, name: str) -> Program | None:
         return None
 
 
-def save(folder: Path, name: str, program: Program) -> None:
-    """Write the program atomically (a temporary file, then rename); an unwritable folder only
+def _write(path: Path, data: bytes) -> None:
+    """Write `data` atomically (a temporary file, then rename); an unwritable folder only
     means no cache."""
-    entry = {
-        "format": FORMAT,
-        "exported": bytes(program.exported.serialize()),
-        "out_tree": program.out_tree,
-    }
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=".tmp")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as f:
-                pickle.dump(entry, f, protocol=pickle.HIGHEST_PROTOCOL)
-            os.replace(tmp, folder / f"{name}.pkl")
+                f.write(data)
+            os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
     except OSError:
         pass
+
+
+def save(folder: Path, name: str, program: Program) -> None:
+    """Write the program to ``folder/name.pkl`` (atomically; never raises OSError)."""
+    entry = {
+        "format": FORMAT,
+        "exported": bytes(program.exported.serialize()),
+        "out_tree": program.out_tree,
+    }
+    _write(folder / f"{name}.pkl", pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+# --- compiled executables ---------------------------------------------------------------------
+
+_HIT = "/jax/compilation_cache/cache_hits"
+_jax_hits = threading.local()  # JAX's cache hits of this thread (its compiles run in it)
+_no_write = {"depth": 0, "saved": None, "lock": threading.Lock()}
+
+
+def _count_jax_hits(event: str, **_) -> None:
+    if event == _HIT:
+        _jax_hits.n = getattr(_jax_hits, "n", 0) + 1
+
+
+jax.monitoring.register_event_listener(_count_jax_hits)
+
+
+@contextlib.contextmanager
+def _not_in_jax_cache():
+    """JAX's cache writes no entry meanwhile (its minimum entry size is raised; nested and
+    threaded uses restore it once, when the last one ends)."""
+    option = "jax_persistent_cache_min_entry_size_bytes"
+    with _no_write["lock"]:
+        if _no_write["depth"] == 0:
+            _no_write["saved"] = getattr(jax.config, option)
+            jax.config.update(option, 1 << 62)
+        _no_write["depth"] += 1
+    try:
+        yield
+    finally:
+        with _no_write["lock"]:
+            _no_write["depth"] -= 1
+            if _no_write["depth"] == 0:
+                jax.config.update(option, _no_write["saved"])
+
+
+def executable_name(name: str | None, devices, *parts) -> str | None:
+    """The name of program `name`'s executable for `devices` (and `parts`, e.g. compiler
+    options), or None when the program has none."""
+    if name is None:
+        return None
+    backend = devices[0].client
+    flags = os.environ.get("XLA_FLAGS", "")
+    where = (backend.platform, backend.platform_version, tuple(d.id for d in devices))
+    return fingerprint((name, "executable", where, flags, parts))
+
+
+def load_executable(folder: Path | None, name: str | None, devices):
+    """(jax.stages.Compiled, result tree, the devices it runs on) of executable `name`, whose
+    devices are among `devices`, or None (absent, unreadable, stale)."""
+    if folder is None or name is None:
+        return None
+    try:
+        with open(folder / f"{name}.exe", "rb") as f:
+            entry = pickle.loads(zlib.decompress(f.read()))
+        if entry.get("format") != FORMAT:
+            return None
+        by_id = {d.id: d for d in devices}
+        used = tuple(by_id[i] for i in entry["devices"])
+        from jax.experimental import serialize_executable
+
+        compiled = serialize_executable.deserialize_and_load(
+            entry["executable"], entry["in_tree"], entry["out_tree"], execution_devices=used
+        )
+        return compiled, entry["result_tree"], used
+    except Exception:  # a missing, partial or stale entry is a miss, never an error
+        return None
+
+
+def compile_kept(lowered, folder: Path | None, name: str | None, devices, result_tree=None):
+    """``lowered.compile()``, its executable kept as ``folder/name.exe`` for `devices` (with
+    `result_tree`, the caller's structure of the results) when this process compiled it: then
+    JAX's cache is not written (see the module doc). Without a folder: a plain compile."""
+    if folder is None or name is None:
+        return lowered.compile()
+    before = getattr(_jax_hits, "n", 0)
+    with _not_in_jax_cache():
+        compiled = lowered.compile()
+    if getattr(_jax_hits, "n", 0) != before:  # read from JAX's cache: not serializable
+        return compiled
+    from jax.experimental import serialize_executable
+
+    try:
+        executable, in_tree, out_tree = serialize_executable.serialize(compiled)
+    except (ValueError, NotImplementedError):  # e.g. a host callback
+        return compiled
+    entry = {
+        "format": FORMAT,
+        "executable": executable,
+        "in_tree": in_tree,
+        "out_tree": out_tree,
+        "result_tree": result_tree,
+        "devices": [d.id for d in devices],
+    }
+    data = zlib.compress(pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL), 1)
+    _write(folder / f"{name}.exe", data)
+    return compiled
 
 
 def program(fn, flat, structs, parts, folder: Path | None) -> tuple[Program | None, bool]:
@@ -296,23 +410,43 @@ def _compiled(fun, tree, specs: tuple, static: tuple):
     def flat(*leaves):
         return fun(**jax.tree_util.tree_unflatten(tree, leaves), **keywords)
 
+    folder = _cache.programs_folder()
+    parts = (str(tree), specs, static)
+    devices = tuple(jax.local_devices())
+    exe = executable_name(key(fun, *parts) if folder is not None else None, devices)
+    found = load_executable(folder, exe, devices)
+    if found is not None:  # the executable itself: no tracing, no lowering
+        compiled, out_tree, used = found
+        return _caller(compiled, out_tree, used)
     structs = [jax.ShapeDtypeStruct(shape, np.dtype(dt)) for shape, dt in specs]
-    made, _ = program(fun, flat, structs, (str(tree), specs, static), _cache.programs_folder())
+    made, _ = program(fun, flat, structs, parts, folder)
     if made is None:  # not exportable: traced here, as jax.jit does
         return jax.jit(flat)
     call, out_tree = made.exported.call, made.out_tree
-    n_devices = made.exported.nr_devices
-    if n_devices == 1:
+    used = devices[: made.exported.nr_devices]
+    if len(used) == 1:
         run = jax.jit(lambda *leaves: call(*leaves))
-        return lambda *leaves: jax.tree_util.tree_unflatten(out_tree, run(*leaves))
-    # a program over several devices (a shard_map inside, its arguments whole on each):
-    # called on as many local devices, with the arguments replicated there
-    mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:n_devices]), ("devices",))
-    whole = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
-    run = jax.jit(lambda *leaves: call(*leaves), in_shardings=whole)
+    else:  # a shard_map inside: the arguments whole on each of its devices
+        run = jax.jit(lambda *leaves: call(*leaves), in_shardings=_whole(used))
+    compiled = compile_kept(run.lower(*structs), folder, exe, used, out_tree)
+    return _caller(compiled, out_tree, used)
+
+
+def _whole(devices) -> jax.sharding.NamedSharding:
+    """Arrays replicated, whole, on each of `devices`."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("devices",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+
+
+def _caller(compiled, out_tree, devices):
+    """The function of the leaves that runs `compiled` (on its `devices`) and returns the
+    results in `out_tree`'s structure."""
+    if len(devices) == 1:
+        return lambda *leaves: jax.tree_util.tree_unflatten(out_tree, compiled(*leaves))
+    whole = _whole(devices)
 
     def placed(*leaves):
-        return jax.tree_util.tree_unflatten(out_tree, run(*jax.device_put(leaves, whole)))
+        return jax.tree_util.tree_unflatten(out_tree, compiled(*jax.device_put(leaves, whole)))
 
     return placed
 

@@ -80,11 +80,12 @@ def test_second_process_finds_every_program_and_gets_the_same_bits(tmp_path):
     first = _run(_env(cache), "-c", SCRIPT)
     assert first["devices"] == 2 and not first["program_cached"]
     assert list((cache / "programs").glob("*.pkl")), "the traced program was not saved"
-    assert list((cache / "jax").iterdir()), "JAX's executables were not saved"
+    # each device's executable, kept beside the program (reachset._programs.compile_kept)
+    assert len(list((cache / "programs").glob("*.exe"))) == 2, "the executables were not kept"
     second = _run(_env(cache), "-c", SCRIPT)
     assert second["program_cached"]
-    # every compile of the second process (both devices' executables) is a cache hit
-    assert second["requests"] >= 2 and second["hits"] == second["requests"]
+    # the second process loads both executables: any compile it still does is a cache hit
+    assert second["hits"] == second["requests"]
     off = _run(_env(tmp_path / "unused", REACHSET_CACHE="0"), "-c", SCRIPT)
     assert not (tmp_path / "unused").exists(), "REACHSET_CACHE=0 wrote a cache"
     assert off["hits"] == 0 and not off["program_cached"]
@@ -211,7 +212,7 @@ def test_a_corrupt_entry_is_a_miss(tmp_path, monkeypatch):
     batching.clear_cache()
     monkeypatch.setattr(_cache, "programs_folder", lambda: tmp_path)
     parts = batching.evaluate(fn, *cols, block_per_device=4)
-    for path in tmp_path.glob("*.pkl"):
+    for path in [*tmp_path.glob("*.pkl"), *tmp_path.glob("*.exe")]:
         path.write_bytes(b"not a program")
     batching.clear_cache()
     again = batching.evaluate(fn, *cols, block_per_device=4)

@@ -7,6 +7,7 @@ eager call differently from one program, a few ulps)."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -50,6 +51,75 @@ def test_second_call_loads_the_program_and_gets_the_same_bits(folder, monkeypatc
     np.testing.assert_array_equal(again, first)
     np.testing.assert_array_equal(off, first)
     assert len(list(folder.glob("*.pkl"))) == 1
+
+
+def test_executable_names_follow_the_devices_and_the_xla_flags(monkeypatch):
+    devices = jax.local_devices()
+    name = _programs.executable_name("p", devices[:1])
+    assert _programs.executable_name(None, devices[:1]) is None
+    assert _programs.executable_name("q", devices[:1]) != name
+    assert _programs.executable_name("p", devices[:1], (("opt", 1),)) != name
+    if len(devices) > 1:
+        assert _programs.executable_name("p", devices[1:2]) != name
+    monkeypatch.setenv(
+        "XLA_FLAGS", os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_fast_math=false"
+    )
+    assert _programs.executable_name("p", devices[:1]) != name
+
+
+# one process: reachable_boundary's bits (hex). argv[1]: "plain"; "no-lowering" (tracing or
+# lowering fails); "both" (JAX's cache is written too, as a version without the guard of
+# `compile_kept` would)
+BOUNDARY = """
+import sys, contextlib, numpy as np
+from reachset import _programs
+from reachset.sets import reachable_boundary
+def refuse(*_):
+    raise AssertionError("traced or lowered again: the executable should come from the disk")
+if sys.argv[1] == "no-lowering":
+    _programs.program = _programs.export = _programs.compile_kept = refuse
+if sys.argv[1] == "both":
+    _programs._not_in_jax_cache = contextlib.nullcontext
+print(np.asarray(reachable_boundary(1.5, 0.4, 16)).tobytes().hex())
+"""
+
+
+def test_executables_are_kept_and_never_from_jax_cache(tmp_path):
+    """Whole processes, each with the bits of the first:
+    - the first keeps the executable beside the program; the second loads it, neither tracing
+      nor lowering; a corrupt executable is a miss;
+    - JAX's cache holds the program (written by an older version) but the folder lacks its
+      executable: the program is lowered and JAX's executable used, and not serialized again
+      (an executable read from JAX's cache loses its object code: the next process would fail,
+      "Function ... not found")."""
+    cache = tmp_path / "cache"
+    exe = cache / "programs"
+
+    def run(mode):
+        done = subprocess.run(
+            [sys.executable, "-c", BOUNDARY, mode],
+            env=_env(cache),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        return done.stdout.strip()
+
+    first = run("plain")
+    assert len(list(exe.glob("*.exe"))) == 1, "the executable was not kept"
+    assert run("no-lowering") == first
+    for path in exe.glob("*.exe"):
+        path.write_bytes(b"not an executable")
+    assert run("plain") == first
+    shutil.rmtree(cache)
+    assert run("both") == first
+    assert list(exe.glob("*.exe")) and list((cache / "jax").iterdir()), "both should hold it"
+    for path in exe.glob("*.exe"):
+        path.unlink()
+    assert run("plain") == first
+    assert not list(exe.glob("*.exe")), "an executable read from JAX's cache was kept"
+    assert run("plain") == first
 
 
 def test_one_program_for_every_joint_and_one_per_static_value(folder):

@@ -8,6 +8,7 @@ from reachset.api import sets as compute_sets
 from sweeps.cli.options import joint_from_options, joint_options, joint_params
 from sweeps.cli.validate import netcdf_path, plot_path
 from sweeps.engine.output import save_figure, write_netcdf
+from sweeps.engine.prefetch import prefetch
 
 
 @click.command("sets")
@@ -57,6 +58,8 @@ def sets(out, plot_file, cells, method, sequences, seed, no_raster, **joint_kw):
         if given and method != "random":
             raise click.UsageError(f"--{name} applies to --method random only")
     joint = joint_from_options(**joint_kw)
+    # the file's modules, imported while the programs load (sweeps.engine.prefetch)
+    prefetch("xarray", "dask.array")
     result = compute_sets(
         joint, raster=not no_raster, cells=cells, method=method, sequences=sequences, seed=seed
     )

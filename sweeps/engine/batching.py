@@ -147,27 +147,49 @@ def _compile(
         ] + [jax.ShapeDtypeStruct(shape, np.dtype(dt), **put) for shape, dt in shared_specs]
 
     start = time.perf_counter()
-    # the traced program: from the disk cache of a previous process, else exported now
-    # (sweeps.engine.programs); every device compiles the same program (its executable comes
-    # from JAX's persistent cache when a previous process compiled it)
+    folder = _cache.programs_folder()
     parts = (col_specs, shared_specs, block_per_device, compiler_options)
-    program, hit = programs.program(fn, batched, structs(None), parts, _cache.programs_folder())
+    name = programs.key(fn, *parts) if folder is not None else None
+    names = [programs.executable_name(name, (d,), compiler_options) for d in devices]
+    found = [
+        programs.load_executable(folder, exe, (d,)) for exe, d in zip(names, devices, strict=True)
+    ]
+    if all(f is not None for f in found):  # the executables themselves: nothing to lower
+        executables = tuple(compiled for compiled, _, _ in found)
+        tree = found[0][1]
+        out_leaves = tuple(
+            (leaf.shape[1:], np.dtype(leaf.dtype))
+            for leaf in jax.tree_util.tree_leaves(executables[0].out_info)
+        )
+        return Compiled(
+            executables, devices, block_per_device, time.perf_counter() - start, tree,
+            out_leaves, True,
+        )  # fmt: skip
+    # the traced program: from the disk cache of a previous process, else exported now
+    # (sweeps.engine.programs); every device compiles the same program, and its executable is
+    # kept beside it (reachset._programs.compile_kept)
+    program, hit = programs.program(fn, batched, structs(None), parts, folder)
     options = dict(compiler_options) or None
     if program is None:  # not exportable (a host callback): traced here, as jax.jit does
         jitted = jax.jit(batched, compiler_options=options)
         out = jax.eval_shape(batched, *structs(None))
         leaves, tree = jax.tree_util.tree_flatten(out)
         out_leaves = tuple((leaf.shape[1:], np.dtype(leaf.dtype)) for leaf in leaves)
+        names = [None] * len(devices)
     else:
         call = program.exported.call
         jitted = jax.jit(lambda *args: call(*args), compiler_options=options)
         tree = program.out_tree
         out_leaves = tuple((a.shape[1:], np.dtype(a.dtype)) for a in program.exported.out_avals)
     lowered = [jitted.lower(*structs(device)) for device in devices]
+
+    def compile_one(i):
+        return programs.compile_kept(lowered[i], folder, names[i], (devices[i],), tree)
+
     # XLA compiles outside the GIL: one thread per device costs the wall time of one compile
     # on an idle machine (the time-optimal solver takes tens of seconds).
     with ThreadPoolExecutor(len(lowered)) as pool:
-        executables = tuple(pool.map(lambda low: low.compile(), lowered))
+        executables = tuple(pool.map(compile_one, range(len(lowered))))
     compile_s = time.perf_counter() - start
     return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves, hit)
 
