@@ -321,6 +321,16 @@ def executable_name(name: str | None, devices, *parts) -> str | None:
     return fingerprint((name, "executable", where, flags, parts))
 
 
+def _initialize_lapack() -> None:
+    """Point jaxlib's LAPACK kernels at their functions (from scipy). Lowering a program does
+    it (`jax.export` calls it before inlining an exported one, jax-ml/jax#33522); an executable
+    loaded without lowering that calls LAPACK would otherwise jump to a null pointer (a
+    segfault: the braking arm's Cholesky solves). Raises when this jax lacks it: a miss."""
+    from jax._src.lax import linalg  # not public API; an AttributeError here is a miss
+
+    linalg.initialize_lapack()
+
+
 def load_executable(folder: Path | None, name: str | None, devices):
     """(jax.stages.Compiled, result tree, the devices it runs on) of executable `name`, whose
     devices are among `devices`, or None (absent, unreadable, stale)."""
@@ -333,6 +343,8 @@ def load_executable(folder: Path | None, name: str | None, devices):
             return None
         by_id = {d.id: d for d in devices}
         used = tuple(by_id[i] for i in entry["devices"])
+        if entry["lapack"]:
+            _initialize_lapack()
         from jax.experimental import serialize_executable
 
         compiled = serialize_executable.deserialize_and_load(
@@ -367,6 +379,8 @@ def compile_kept(lowered, folder: Path | None, name: str | None, devices, result
         "out_tree": out_tree,
         "result_tree": result_tree,
         "devices": [d.id for d in devices],
+        # its LAPACK custom calls (their targets are named in the executable's HLO)
+        "lapack": b"lapack_" in executable,
     }
     data = zlib.compress(pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL), 1)
     _write(folder / f"{name}.exe", data)

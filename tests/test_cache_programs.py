@@ -122,6 +122,39 @@ def test_executables_are_kept_and_never_from_jax_cache(tmp_path):
     assert run("plain") == first
 
 
+# one process: a program with LAPACK custom calls (Cholesky, triangular solves, eigh)
+DECOUPLE = """
+import numpy as np
+from nbody.decouple import decouple
+from reachset._programs import jit
+M = np.array([[2.0, 0.3, 0.1], [0.3, 1.5, 0.2], [0.1, 0.2, 1.0]])
+Q, m_q = jit(decouple)(M, np.diag([3.0, 2.0, 1.0]))
+print(np.asarray(Q).tobytes().hex() + np.asarray(m_q).tobytes().hex())
+"""
+
+
+def test_an_executable_with_lapack_calls_runs_in_a_second_process(tmp_path):
+    """The second process loads the executable without lowering, which is what initializes
+    jaxlib's LAPACK kernels: loaded alone, its LAPACK calls jumped to a null pointer (a
+    segfault of `reachset brake`'s second call). The same bits in both processes."""
+    cache = tmp_path / "cache"
+
+    def run():
+        done = subprocess.run(
+            [sys.executable, "-c", DECOUPLE],
+            env=_env(cache),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert done.returncode == 0, f"exit {done.returncode}: {done.stderr[-3000:]}"
+        return done.stdout.strip()
+
+    first = run()
+    assert list((cache / "programs").glob("*.exe")), "the executable was not kept"
+    assert run() == first
+
+
 def test_one_program_for_every_joint_and_one_per_static_value(folder):
     for a, d in JOINTS:
         reachable_boundary(a, d, 16)
