@@ -990,8 +990,6 @@ def sets(
     dense Pontryagin extremal families (`reachset.extremals`, every isochrone visited by
     construction); "random" from `sequences` random bang-bang rollouts (`reachset.rollouts`,
     the independent check)."""
-    from reachset.phase_sets import phase_sets
-
     if method not in RASTER_METHODS:
         raise ValueError(f"method must be one of {RASTER_METHODS}, got {method!r}")
     j = _scalar(joint)
@@ -1009,6 +1007,10 @@ def sets(
     settings = {"raster": bool(raster), "cells": cells, "method": method}
     if method == "random":
         settings |= {"sequences": sequences, "seed": seed}
+    # imported after the raster is dispatched: matplotlib (its polygon tests) loads while the
+    # raster runs, outside the GIL (0.2 s of a second `reachset sets`)
+    from reachset.phase_sets import phase_sets
+
     return Sets(joint=j, phase=phase_sets(j), raster=r, settings=settings)
 
 

@@ -126,7 +126,10 @@ class JointParams(NamedTuple):
         a = check_sqrt_esl(sqrt_esl)
         d = _check_damping("damping", damping)
         one = np.ones(np.broadcast(a, d).shape)
-        return cls(jnp.asarray(a * one), jnp.asarray(d * one), jnp.asarray(one), jnp.asarray(one))
+        # numpy leaves (validated, concrete): the unit conversions of a result are numpy
+        # arithmetic, not eager jax ops (a new process lowers each one); jit takes them as any
+        # array
+        return cls(np.asarray(a * one), np.asarray(d * one), one, one.copy())
 
     @classmethod
     def physical(
@@ -161,7 +164,7 @@ class JointParams(NamedTuple):
             )
         a = check_sqrt_esl(a, "phi_max", "sqrt_esl = omega phi_max / u_max")
         shape = np.broadcast(a, d, omega, u).shape
-        b = lambda x: jnp.asarray(np.broadcast_to(x, shape))  # noqa: E731
+        b = lambda x: np.array(np.broadcast_to(x, shape), float)  # noqa: E731 (numpy leaves)
         return cls(b(a), b(d), b(omega), b(u))
 
     # --- conversions between physical and normalized units (docs/theory.md) ------------

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from reachset import _programs, roots
@@ -627,13 +628,17 @@ class RolloutRaster(NamedTuple):
     damping: Float[Array, ""]
     horizon: Float[Array, ""]
 
+    # the cell centres, computed in numpy (a result's fields are concrete: no eager jax ops,
+    # each of which a new process lowers and loads)
     @property
-    def v_centres(self):
-        return 0.5 * (self.v_edges[1:] + self.v_edges[:-1])
+    def v_centres(self) -> np.ndarray:
+        e = np.asarray(self.v_edges)
+        return 0.5 * (e[1:] + e[:-1])
 
     @property
-    def p_centres(self):
-        return 0.5 * (self.p_edges[1:] + self.p_edges[:-1])
+    def p_centres(self) -> np.ndarray:
+        e = np.asarray(self.p_edges)
+        return 0.5 * (e[1:] + e[:-1])
 
     def plot(self, ax, which: str = "reach", levels=None, cmap: str = "viridis"):
         """pcolormesh of the min-time field (which = "reach" or "brake") with isochrone

@@ -1,5 +1,3 @@
-import sys
+from sweeps.cli import run
 
-from sweeps.cli import main
-
-sys.exit(main())
+run()

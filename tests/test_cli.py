@@ -719,3 +719,35 @@ def test_sets_writes_the_interface_layout(tmp_path):
     assert "sets" in ds.attrs["command_line"] and ds.attrs["reachset_version"]
     assert json.loads(ds.attrs["parameters"])["damping"] == pytest.approx(0.21)
     assert png.stat().st_size > 0
+
+
+# --- the process entry point: `run` ends the process without Python's teardown ------------------
+
+RUN = """
+import atexit, sys, threading
+out, mode = sys.argv[1], sys.argv[2]
+atexit.register(lambda: open(out, "w").write("atexit ran"))
+if mode == "thread":  # a non-daemon thread still running: the normal exit
+    threading.Thread(target=__import__("time").sleep, args=(0.5,)).start()
+sys.argv = ["reachset", "info", "--sqrt-esl", sys.argv[3], "--damping", "0.3", "--json"]
+from sweeps.cli import run
+run()
+"""
+
+
+@pytest.mark.parametrize("mode", ["plain", "thread"])
+@pytest.mark.parametrize(("sqrt_esl", "code"), [("1.3", 0), ("-1", 2)])
+def test_run_keeps_the_exit_code_the_output_and_the_atexit_handlers(tmp_path, mode, sqrt_esl, code):
+    flag = tmp_path / "flag"
+    done = subprocess.run(
+        [sys.executable, "-c", RUN, str(flag), mode, sqrt_esl],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == code, done.stderr[-2000:]
+    assert flag.read_text() == "atexit ran"
+    if code == 0:
+        assert json.loads(done.stdout)["sqrt_esl"] == 1.3  # the whole output, flushed
+    else:
+        assert done.stderr.count("\n") == 1 and "--sqrt-esl" in done.stderr

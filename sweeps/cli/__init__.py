@@ -141,5 +141,35 @@ def _silence_stdout() -> None:
         pass
 
 
+def run() -> None:
+    """The process entry point (the `reachset` script, ``python -m sweeps``): `main`, then exit
+    without tearing the interpreter down.
+
+    After a command, Python's finalization frees every module and object one by one: 0.4-0.5 s
+    of a second `reachset sets` on this machine (xarray, pandas, dask, matplotlib and the loaded
+    XLA executables), a tenth of the call. So, as Instagram's servers do (`atexit` then
+    `os._exit`), this runs the atexit handlers (logging's flush, jax.distributed's shutdown),
+    flushes stdout and stderr and ends the process. Every file the commands write is closed
+    (and renamed into place) before they return. Where a non-daemon thread still runs, or this
+    Python lacks `atexit._run_exitfuncs`, it exits the normal way. `main` itself (used by the
+    tests, in process) never exits."""
+    import atexit
+    import os
+    import threading
+
+    code = main()
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)  # CPython's own exit sequence
+    others = [t for t in threading.enumerate() if t is not threading.main_thread()]
+    if run_exitfuncs is None or any(not t.daemon for t in others):
+        sys.exit(code)
+    run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to say
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
