@@ -34,7 +34,12 @@ everywhere once every R_t is known. This module computes it in three steps:
    containing x, interpolated linearly between levels, is its time. The same along the
    column; the field is the smaller of the two estimates (both lie between the times of the
    last level that misses x and the first that contains it, and the one across the level
-   curves is the sharp one).
+   curves is the sharp one). A cell is covered when the final level holds its centre; its
+   time is that of the first level that comes within TIME_SLACK = 0.05 cells of the centre.
+   Without the slack a centre on the boundary of the final set (B at sqrt_esl = 1, D = 0.2:
+   3e-8 inside it) got the time of whichever later level's hull happened to close the last
+   4e-5 (its samples creep along that boundary): 4.10 against the solver's 3.30. Inside,
+   the slack moves a time by at most 5 % of one cell's travel time.
 
 Coverage is by construction: every cell inside the hull of the final level gets a time, and
 no sampling density is needed inside the sets, only along their boundaries (where the hull's
@@ -68,6 +73,8 @@ from reachset.rollouts import (
 N_SEGMENTS = 8  # free segment + boundary contacts per extremal (a contact ends a segment)
 N_DIRECTIONS = 1024  # support directions of the level sets (see `directions`)
 N_LEVELS = 256  # time levels t_j
+# cells: a covered centre's time is the first level that comes this close to it (step 3)
+TIME_SLACK = 0.05
 N_BANG = 1024  # bang-bang extremals per input sign s0 (first switch tau0)
 N_FIRST = 64  # first switches of the ride families, per sign
 N_RIDE = 24  # ride fractions / push durations of the ride families
@@ -861,13 +868,22 @@ def _first_level(x, ends, t_levels):
 
 def _field_along(h, dirs, t_levels, centres_a, centres_b, axis: int):
     """Times on cell centres (a along `axis`, lines at b) from the line intervals; shape
-    (n_b, n_a)."""
+    (n_b, n_a). A centre is covered iff the final interval holds it; its time is that of the
+    first level whose ends come within `TIME_SLACK` cells of it (module doc, step 3)."""
     lo, hi = _line_bounds(h, dirs, axis, centres_b)
+    slack = TIME_SLACK * (centres_a[1] - centres_a[0])
+
+    def ends_reach(x, lo_l, hi_l):
+        return jnp.maximum(_first_level(x, hi_l, t_levels), _first_level(-x, -lo_l, t_levels))
 
     def line(lo_l, hi_l):
-        return jnp.maximum(
-            _first_level(centres_a, hi_l, t_levels), _first_level(-centres_a, -lo_l, t_levels)
+        covered = jnp.isfinite(ends_reach(centres_a, lo_l, hi_l))
+        # both ends eased by the slack: x - slack against hi, -x - slack against -lo
+        eased = jnp.maximum(
+            _first_level(centres_a - slack, hi_l, t_levels),
+            _first_level(-centres_a - slack, -lo_l, t_levels),
         )
+        return jnp.where(covered, eased, jnp.inf)
 
     return jax.vmap(line, in_axes=(1, 1))(lo, hi)
 

@@ -183,6 +183,43 @@ def test_min_time_agrees_with_exact_solver(rasters, name, which):
     _check_min_times(rasters[name], *JOINTS[name], which, n=24, seed=1)
 
 
+BOUNDARY_CELL_JOINTS = [((1.0, 0.2), "brake"), ((1.0, 0.2), "reach"), ((2.31, 0.37), "brake")]
+
+
+@slow  # the solver's window programs and the raster program (~2 min cold)
+@pytest.mark.parametrize(("joint", "which"), BOUNDARY_CELL_JOINTS)
+def test_min_time_on_boundary_cells_agrees_with_exact_solver(compiled, joint, which):
+    """Every covered cell cut by the set's boundary (its centre in the set for the solver,
+    a corner not): |raster - solver(centre)| <= the spread of the solver's times over the
+    corners in the set + one level spacing + 0.5 %. At (1, 0.2) a cell whose centre lies 3e-8
+    inside B got 4.10 against 3.30 before `extremals.TIME_SLACK` (the first level whose hull
+    closed the last 4e-5 to it); next to |p| = A a level's ends stop within a step, which the
+    linear interpolation between levels overshoots by up to a level spacing (measured: 0.031
+    at (1, 0.2), half of it)."""
+    a, d = joint
+    raster = _raster(compiled, a, d)
+    c, cell = _centres(raster)
+    t_r = _field(raster, which)
+    idx = np.argwhere(np.isfinite(t_r))
+    corners = np.array([[0, 0], [-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]]) * cell
+    pts = c[idx[:, 0], idx[:, 1]][:, None, :] + corners[None]
+    t_ex = _solver_times(which, pts.reshape(-1, 2), a, d).reshape(len(idx), 5)
+    cut = np.isfinite(t_ex[:, 0]) & ~np.all(np.isfinite(t_ex[:, 1:]), axis=1)
+    assert cut.sum() >= 50, cut.sum()
+    got = t_r[idx[cut, 0], idx[cut, 1]]
+    spread = np.nanmax(np.abs(t_ex[cut, 1:] - t_ex[cut, :1]), axis=1)
+    spread = np.where(np.isfinite(spread), spread, 0.0)
+    level = float(raster.horizon) / (ex.N_LEVELS - 1)  # at most (levels stop at the last end)
+    err = np.abs(got - t_ex[cut, 0])
+    tol = spread + level + 0.005 * t_ex[cut, 0]
+    worst = int(np.argmax(err / tol))
+    print(
+        f"{joint} {which}: {cut.sum()} cut cells, worst {got[worst]:.4f} vs "
+        f"{t_ex[cut][worst, 0]:.4f} (tol {tol[worst]:.4f}), median error {np.median(err):.1e}"
+    )
+    assert np.all(err <= tol), (got[worst], t_ex[cut][worst], tol[worst])
+
+
 @slow  # the extremal raster program (~70 s to compile cold)
 @pytest.mark.parametrize(
     "name, which",
