@@ -873,11 +873,8 @@ def _field_along(h, dirs, t_levels, centres_a, centres_b, axis: int):
     lo, hi = _line_bounds(h, dirs, axis, centres_b)
     slack = TIME_SLACK * (centres_a[1] - centres_a[0])
 
-    def ends_reach(x, lo_l, hi_l):
-        return jnp.maximum(_first_level(x, hi_l, t_levels), _first_level(-x, -lo_l, t_levels))
-
     def line(lo_l, hi_l):
-        covered = jnp.isfinite(ends_reach(centres_a, lo_l, hi_l))
+        covered = (centres_a <= hi_l[-1]) & (centres_a >= lo_l[-1])  # in the final interval
         # both ends eased by the slack: x - slack against hi, -x - slack against -lo
         eased = jnp.maximum(
             _first_level(centres_a - slack, hi_l, t_levels),
