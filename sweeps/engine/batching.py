@@ -151,9 +151,11 @@ def _compile(
     parts = (col_specs, shared_specs, block_per_device, compiler_options)
     name = programs.key(fn, *parts) if folder is not None else None
     names = [programs.executable_name(name, (d,), compiler_options) for d in devices]
-    found = [
-        programs.load_executable(folder, exe, (d,)) for exe, d in zip(names, devices, strict=True)
-    ]
+    # XLA deserializes outside the GIL: one thread per device, as for the compile below
+    with ThreadPoolExecutor(len(devices)) as pool:
+        found = list(
+            pool.map(lambda exe, d: programs.load_executable(folder, exe, (d,)), names, devices)
+        )
     if all(f is not None for f in found):  # the executables themselves: nothing to lower
         executables = tuple(compiled for compiled, _, _ in found)
         tree = found[0][1]
