@@ -8,8 +8,9 @@ loaded, not compiled, by the next one. Everything the cache holds is under one f
   (``platformdirs.user_cache_dir("reachset")``: ``$XDG_CACHE_HOME/reachset`` or
   ``~/.cache/reachset`` on Linux);
 - ``<folder>/jax``: JAX's executables (``jax_compilation_cache_dir``);
-- ``<folder>/programs``: the traced programs of the batching layer (``sweeps.engine.programs``),
-  so that a second process skips tracing too (``<dir>/reachset-programs`` when JAX's cache
+- ``<folder>/programs``: the traced programs of the batching layer and of reachset's own
+  programs (``reachset._programs``), each with its compiled executable, so that a second
+  process skips tracing and lowering too (``<dir>/reachset-programs`` when JAX's cache
   folder ``<dir>`` was configured by the user).
 
 Turn it off with ``REACHSET_CACHE=0`` (before the import) or ``reachset --no-cache`` /
