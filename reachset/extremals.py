@@ -196,9 +196,11 @@ def ride_sequences(
       pi/wd arcs. 4 n_first n_ride extremals."""
     h = half_period(jnp.asarray(damping, float))
     n_first = tau_first.shape[1]
+    # per sign, fraction-major: neighbours in the batch are neighbours on the level sets
+    # (a chunk of `support_levels` then raises fewer blocks of directions)
     s0 = jnp.repeat(jnp.array([1.0, -1.0]), n_first * n_ride)
-    tau = jnp.repeat(tau_first.reshape(-1), n_ride)
-    frac = jnp.tile(jnp.arange(1, n_ride + 1) / n_ride, 2 * n_first)
+    tau = jnp.tile(tau_first[:, None, :], (1, n_ride, 1)).reshape(-1)
+    frac = jnp.tile(jnp.repeat(jnp.arange(1, n_ride + 1) / n_ride, n_first), 2)
     n = s0.shape[0]
     leave = _sequences(s0, tau, frac, jnp.zeros(n, bool), jnp.zeros(n), h, direction, n_segments)
     push = _sequences(
@@ -477,7 +479,7 @@ def far_corner_time(pieces, sqrt_esl, direction: float):
     return t[k], direction * sgn.reshape(-1)[k], sgn.reshape(-1)[k] * sqrt_esl
 
 
-def push_sequences(damping, direction: float, v_far, n_push: int = N_PUSH, n_segments=N_SEGMENTS):
+def push_sequences(damping, direction: float, v_far, n_push: int = N_PUSH, n_segments=2):
     """Family "push from the far corner": start at the far corner (v_far, +-A) at its earliest
     time (`far_corner_time`, rollouts started there with no ride), keep the ride's input
     s = v_far for (k + 1/2) / n_push pi/wd, then pi/wd arcs. The time-optimal braking paths
@@ -590,6 +592,19 @@ def extremal_pieces(sqrt_esl, damping, direction: float, horizon, sizes, n_piece
     return jax.tree.map(lambda *x: jnp.concatenate(x), seen, p_push, p_leave)
 
 
+def ride_dormancy(pieces, sqrt_esl, sizes):
+    """Per extremal of `extremal_pieces`, the time from which its states can matter to the
+    level sets: the first contact with the limit for the ride families (before it they follow
+    bang extremals whose first switch lies between two of the bang family's; +inf if they
+    never touch it), the start for the others (`support_levels`, since)."""
+    n_bang, n_first, n_ride = sizes[:3]
+    first, stop = 2 * n_bang, 2 * n_bang + 4 * n_first * n_ride
+    contact = (jnp.abs(pieces.p0) >= sqrt_esl * (1.0 - 1e-9)) & (pieces.t0 > 0.0)
+    t_contact = jnp.min(jnp.where(contact, pieces.t0, jnp.inf), axis=1)
+    rides = (jnp.arange(pieces.t0.shape[0]) >= first) & (jnp.arange(pieces.t0.shape[0]) < stop)
+    return jnp.where(rides, t_contact, pieces.t0[:, 0])
+
+
 def _with_mirrors(seqs: Sequence, start) -> tuple[Sequence, tuple]:
     """seqs and then their mirror images (first input sign flipped), with their starts
     start = (t, v, p) and its mirror (t, -v, -p); t, v, p are scalars or one value per
@@ -671,7 +686,13 @@ def _states(pieces, k, direction, t, sqrt_esl, damping):
 CHUNK = 512  # extremals per step of `support_levels`
 COARSE = 32  # every COARSE-th direction bounds the COARSE - 1 between it and the next
 BLOCK = 128  # directions per block that `raise_support` skips or raises
+LIVE_BAND = 16  # levels per band of the extremals' order (`support_levels`)
 N_TEST = 16  # vertices of the polygon inscribed in the previous level set (`support_levels`)
+# the levels are placed by how fast the sets grow (`_levels`): measured on N_GROWTH_LEVELS
+# intervals, GROWTH_DIRECTIONS support directions; UNIFORM_SHARE of them evenly in time
+N_GROWTH_LEVELS = 32
+GROWTH_DIRECTIONS = 64
+UNIFORM_SHARE = 0.25
 
 
 def last_levels(pieces, t_levels):
@@ -746,7 +767,16 @@ def raise_support(h, u, q, dirs, coarse: int = COARSE, block: int = BLOCK):
 
 
 def support_levels(
-    pieces, direction, sqrt_esl, damping, t_levels, scale, dirs, chunk=CHUNK, n_test=N_TEST
+    pieces,
+    direction,
+    sqrt_esl,
+    damping,
+    t_levels,
+    scale,
+    dirs,
+    chunk=CHUNK,
+    n_test=N_TEST,
+    since=None,
 ):
     """h[j, k] = max over extremals and times <= t_j of dirs[k] . (v / scale_v, p / scale_p)
     (the support function of the level set j's hull, cumulated: the sets grow).
@@ -763,18 +793,25 @@ def support_levels(
       are skipped (n_test cross products per state instead);
     * of the other chunks, only the blocks of directions that a bound from every COARSE-th
       direction says some state can raise (`raise_support`).
+    * an extremal counts as standing at the origin before its time `since` (default: its
+      start, where it does), and a chunk of such extremals only is skipped (`ride_dormancy`:
+      the ride families follow bang extremals up to their first contact).
     The states at the levels come from the piece that holds each level (`level_pieces`, one
     pass per extremal), not from a search per level."""
     n = pieces.t0.shape[0]
-    last = last_levels(pieces, t_levels)
-    order = jnp.argsort(-last, stable=True)
+    since = pieces.t0[:, 0] if since is None else since
+    # bands of LIVE_BAND levels: within a band the extremals keep their family order, in which
+    # neighbours lie close on the level sets, so that a chunk raises few blocks of directions
+    band = last_levels(pieces, t_levels) // LIVE_BAND
+    order = jnp.argsort(-band, stable=True)
     n_pad = -(-n // chunk) * chunk
     # padding repeats the first extremal: its states are in the sets anyway
     order = jnp.concatenate([order, jnp.full(n_pad - n, order[0])])
     ranked = jax.tree.map(lambda x: x[order], pieces)
+    since = since[order]
     piece_of = level_pieces(ranked.t0, t_levels)
     n_levels = t_levels.shape[0]
-    live = jnp.sum(last[None, :] >= jnp.arange(n_levels)[:, None], axis=1)
+    live = jnp.sum(band[None, :] >= jnp.arange(n_levels)[:, None] // LIVE_BAND, axis=1)
     live = live.at[0].set(n)
 
     def level(h, tj_live):
@@ -785,12 +822,13 @@ def support_levels(
             part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), ranked)
             k = jax.lax.dynamic_slice(piece_of, (i * chunk, j), (chunk, 1))[:, 0]
             v, p = _states(part, k, direction, t, sqrt_esl, damping)
-            u, q = v / scale[0], p / scale[1]
+            awake = t >= jax.lax.dynamic_slice_in_dim(since, i * chunk, chunk)
+            u, q = jnp.where(awake, v / scale[0], 0.0), jnp.where(awake, p / scale[1], 0.0)
             cross = edges[None, :, 0] * (q[:, None] - verts[None, :, 1]) - edges[None, :, 1] * (
                 u[:, None] - verts[None, :, 0]
             )
             inside = usable & jnp.all((cross > 0.0) | ~real[None, :])
-
+            inside = inside | ~jnp.any(awake)
             return jax.lax.cond(inside, lambda hj: hj, lambda hj: raise_support(hj, u, q, dirs), hj)
 
         h = jax.lax.fori_loop(0, (n_live + chunk - 1) // chunk, block, h)
@@ -901,17 +939,58 @@ def _grid(half_width, n_cells):
     return edges, centres
 
 
-def _levels(pieces, horizon, n_levels: int):
-    """The time levels t_j: up to the last end of an extremal, nothing grows after it
-    (backward at high damping every extremal leaves the slab within a few half periods). An
-    extremal whose start was never reached (no arrival at its corner: t0 = inf) does not
-    count: it would stretch the levels to the horizon, and along a final boundary that a
-    trajectory traces at speed ~|x|, the hull's chords between levels cut a sagitta of
+def _last_time(pieces, horizon):
+    """Where the levels end: the last end of an extremal, nothing grows after it (backward at
+    high damping every extremal leaves the slab within a few half periods), at most the
+    horizon. An extremal whose start was never reached (no arrival at its corner: t0 = inf)
+    does not count: it would stretch the levels to the horizon, and along a final boundary
+    that a trajectory traces at speed ~|x|, the hull's chords between levels cut a sagitta of
     (|x| dt)^2 / (8 |x|) off the set (B at sqrt_esl = 50, D = 0.1 is complete at t = 24.5,
     R's horizon is 79: 526 cells missed with levels to 79, 54 with levels to 24.5)."""
     t_end = pieces.t0[:, -1]
     last = jnp.max(jnp.where(jnp.isfinite(t_end), t_end, 0.0))
-    return jnp.linspace(0.0, jnp.minimum(horizon, last), n_levels)
+    return jnp.minimum(horizon, last)
+
+
+def _growth(pieces, direction, sqrt_esl, damping, t_coarse, scale):
+    """How far the hull of the extremals' states grows on each interval of t_coarse: the
+    largest increase of its support over GROWTH_DIRECTIONS directions, in coordinates
+    scaled by the raster's half-widths (the support cumulated: the sets grow)."""
+    k = level_pieces(pieces.t0, t_coarse)
+    dirs = directions(GROWTH_DIRECTIONS)
+
+    def support(t, k_t):
+        v, p = _states(pieces, k_t, direction, t, sqrt_esl, damping)
+        return _max_dots(v / scale[0], p / scale[1], dirs)
+
+    h = jax.lax.cummax(jax.vmap(support, in_axes=(0, 1))(t_coarse, k), axis=0)
+    return jnp.max(h[1:] - h[:-1], axis=1)
+
+
+def level_times(growth, t_coarse, n_levels: int, uniform_share: float):
+    """n_levels times from t_coarse[0] to t_coarse[-1], placed by the growth of the sets on
+    each coarse interval (`_growth`): the share 1 - uniform_share of the levels in
+    proportion to the growth, the rest evenly in time, evenly in time within each interval
+    (the inverse of the piecewise-linear cumulative weight)."""
+    n_c = growth.shape[0]
+    total = jnp.sum(growth)
+    by_growth = jnp.where(total > 0.0, growth / jnp.where(total > 0.0, total, 1.0), 1.0 / n_c)
+    weight = (1.0 - uniform_share) * by_growth + uniform_share / n_c
+    cdf = jnp.concatenate([jnp.zeros(1), jnp.cumsum(weight)])
+    cdf = cdf / cdf[-1]
+    return jnp.interp(jnp.linspace(0.0, 1.0, n_levels), cdf, t_coarse)
+
+
+def _levels(pieces, direction, sqrt_esl, damping, horizon, scale, n_levels: int):
+    """The time levels t_j on [0, `_last_time`], dense where the sets grow fast
+    (`level_times`). Evenly spaced levels left cells whose time is short against the span
+    one level step late: the sets are traced within a few time units but fill their last
+    cells slowly (R at sqrt_esl = 0.05, D = 0.9: span 62, step 0.24; cells next to the
+    origin with times of 0.01-0.06 all got the first level's 0.24), and a cell is crossed in
+    far less than a step there."""
+    t_coarse = jnp.linspace(0.0, _last_time(pieces, horizon), N_GROWTH_LEVELS + 1)
+    growth = _growth(pieces, direction, sqrt_esl, damping, t_coarse, scale)
+    return level_times(growth, t_coarse, n_levels, UNIFORM_SHARE)
 
 
 def _direction_field(
@@ -923,8 +1002,9 @@ def _direction_field(
     _, centres = _grid(half_width, n_cells)
     dirs = directions(n_dirs)
     pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
-    t_levels = _levels(pieces, horizon, n_levels)
-    h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs)
+    t_levels = _levels(pieces, direction, a, d, horizon, half_width, n_levels)
+    since = ride_dormancy(pieces, a, sizes)
+    h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs, since=since)
     return time_field(h, dirs, t_levels, *centres)
 
 
@@ -944,9 +1024,11 @@ def _split_fields(
     both = jax.lax.all_gather(extremal_pieces(a, d, sign[0], horizon, sizes, n_pieces), "set")
 
     def half(pieces, direction):
-        t_levels = _levels(pieces, horizon, n_levels)
+        t_levels = _levels(pieces, direction, a, d, horizon, half_width, n_levels)
         mine = jnp.take(t_levels, 2 * jnp.arange(n_levels // 2) + me)
-        return support_levels(pieces, direction, a, d, mine, half_width, dirs), t_levels
+        since = ride_dormancy(pieces, a, sizes)
+        h = support_levels(pieces, direction, a, d, mine, half_width, dirs, since=since)
+        return h, t_levels
 
     h_half, t_levels = jax.lax.map(lambda x: half(*x), (both, jnp.array([1.0, -1.0])))
     # (device, set, level / 2, K): level 2 m + i is device i's level m

@@ -1,5 +1,6 @@
 """How the bang family spreads its first switches (`extremals.first_switch_quantile`) and
-where the time levels stop (`extremals._levels`).
+where the time levels stop and how they are placed (`extremals._levels`, `level_times`; the
+placement against a direct loop).
 
 The spacing is checked against rollouts by scipy's DOP853 of eq. (8) run backward in time,
 not against the module's own flow: neighbouring extremals at the quantiles of the graded
@@ -81,7 +82,63 @@ def test_graded_spread_evens_the_gaps_at_high_damping():
 def test_levels_stop_at_the_last_end_of_a_reached_extremal():
     """Extremals whose start was never reached (t0 = inf) do not stretch the levels."""
     t0 = np.array([[0.0, 3.0, 5.0], [0.0, 2.0, 24.5], [np.inf, np.inf, np.inf]])
-    levels = np.asarray(ex._levels(SimpleNamespace(t0=t0), 79.0, 8))
-    np.testing.assert_allclose(levels, np.linspace(0.0, 24.5, 8))
-    capped = np.asarray(ex._levels(SimpleNamespace(t0=t0[:2] * 10.0), 79.0, 8))
-    np.testing.assert_allclose(capped, np.linspace(0.0, 79.0, 8))
+    assert float(ex._last_time(SimpleNamespace(t0=t0), 79.0)) == 24.5
+    assert float(ex._last_time(SimpleNamespace(t0=t0[:2] * 10.0), 79.0)) == 79.0
+
+
+def _level_times_reference(growth, t_coarse, n_levels, share):
+    """The same placement, written directly: level k sits where the cumulative weight
+    (growth share + even share, linear within each coarse interval) reaches k / (n - 1)."""
+    growth = np.asarray(growth, float)
+    n_c = growth.size
+    frac = growth / growth.sum() if growth.sum() > 0 else np.full(n_c, 1.0 / n_c)
+    weight = (1.0 - share) * frac + share / n_c
+    out = []
+    for k in range(n_levels):
+        target, acc = k / (n_levels - 1), 0.0
+        for i in range(n_c):
+            if acc + weight[i] >= target - 1e-15 or i == n_c - 1:
+                f = 0.0 if weight[i] == 0 else min(max((target - acc) / weight[i], 0.0), 1.0)
+                out.append(t_coarse[i] + f * (t_coarse[i + 1] - t_coarse[i]))
+                break
+            acc += weight[i]
+    return np.array(out)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    growth=st.lists(st.floats(0.0, 10.0), min_size=2, max_size=12),
+    span=st.floats(0.01, 100.0),
+    n_levels=st.integers(2, 64),
+    share=st.sampled_from([0.1, 0.25, 0.5, 1.0]),  # > 0: no flat stretch, one answer
+)
+def test_level_times_follow_the_growth(growth, span, n_levels, share):
+    """`level_times` against a direct loop: from 0 to the span, non-decreasing, dense where
+    the sets grow, even in time where nothing grows (or with share 1)."""
+    t_coarse = np.linspace(0.0, span, len(growth) + 1)
+    got = np.asarray(ex.level_times(np.asarray(growth), t_coarse, n_levels, share))
+    want = _level_times_reference(growth, t_coarse, n_levels, share)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * span)
+    assert got[0] == 0.0 and abs(got[-1] - span) <= 1e-12 * span
+    assert np.all(np.diff(got) >= -1e-12 * span)
+    if share == 1.0 or sum(growth) == 0.0:
+        np.testing.assert_allclose(got, np.linspace(0.0, span, n_levels), atol=1e-9 * span)
+
+
+def test_levels_are_dense_where_the_sets_grow():
+    """R at sqrt_esl = 0.05, D = 0.9 is traced within a few time units of a span of ~60: the
+    first level after 0 comes far sooner than an even step (which put the cells next to the
+    origin, times 0.01-0.06 by the exact solver, at the first level: 0.24)."""
+    import jax.numpy as jnp
+
+    from reachset.rollouts import default_extent, default_horizon
+
+    a, d = 0.05, 0.9
+    hz = float(default_horizon(a, d))
+    hw = jnp.asarray(default_extent(a, d))
+    sizes = ex.leave_sizes(a, (256, 32, 24))
+    pieces = ex.extremal_pieces(a, d, 1.0, hz, sizes, ex.pieces_needed(a, d, hz))
+    levels = np.asarray(ex._levels(pieces, 1.0, a, d, hz, hw, 256))
+    even = float(ex._last_time(pieces, hz)) / 255
+    assert levels[1] < 0.25 * even, (levels[1], even)
+    assert np.all(np.diff(levels) > 0.0)

@@ -183,41 +183,54 @@ def test_min_time_agrees_with_exact_solver(rasters, name, which):
     _check_min_times(rasters[name], *JOINTS[name], which, n=24, seed=1)
 
 
-BOUNDARY_CELL_JOINTS = [((1.0, 0.2), "brake"), ((1.0, 0.2), "reach"), ((2.31, 0.37), "brake")]
+# joints where a class of cells was once off (theory.md, "Where the levels lie", "Pushes end at
+# their next contact"): boundary cells at (1, 0.2) B; cells next to the opposite limit at
+# (0.3, 0.6) R and (0.05, 0.9) R; early cells at (0.05, 0.9) R, (0.7, 0.97) R, (0.15, 0) B
+EVERY_CELL_JOINTS = [
+    ((1.0, 0.2), "brake"),
+    ((1.0, 0.2), "reach"),
+    ((2.31, 0.37), "brake"),
+    ((0.3, 0.6), "reach"),
+    ((0.15, 0.0), "brake"),
+    ((0.7, 0.97), "reach"),
+    ((0.05, 0.9), "reach"),
+]
 
 
-@slow  # the solver's window programs and the raster program (~2 min cold)
-@pytest.mark.parametrize(("joint", "which"), BOUNDARY_CELL_JOINTS)
-def test_min_time_on_boundary_cells_agrees_with_exact_solver(compiled, joint, which):
-    """Every covered cell cut by the set's boundary (its centre in the set for the solver,
-    a corner not): |raster - solver(centre)| <= the spread of the solver's times over the
-    corners in the set + one level spacing + 0.5 %. At (1, 0.2) a cell whose centre lies 3e-8
-    inside B got 4.10 against 3.30 before `extremals.TIME_SLACK` (the first level whose hull
-    closed the last 4e-5 to it); next to |p| = A a level's ends stop within a step, which the
-    linear interpolation between levels overshoots by up to a level spacing (measured: 0.031
-    at (1, 0.2), half of it)."""
+@slow  # the solver on every covered cell and its corners (~250,000 states, 30-60 s a joint)
+@pytest.mark.parametrize(("joint", "which"), EVERY_CELL_JOINTS)
+def test_min_time_on_every_cell_agrees_with_exact_solver(joint, which):
+    """Every covered cell of the default 256 x 256 raster (`extremal_raster`) whose centre the
+    solver brakes or reaches: |raster - solver(centre)| <= the spread of the solver's times
+    over the cell's corners in the set + 0.5 % (the issue's "one cell's travel time"); cells
+    cut by the boundary included. At (1, 0.2) a cell whose centre lies 3e-8 inside B got
+    4.10 against 3.30 before `extremals.TIME_SLACK`; the other joints failed before the
+    levels were placed by the sets' growth or the pushes ended at their next contact."""
     a, d = joint
-    raster = _raster(compiled, a, d)
+    raster = jax.device_get(ex.extremal_raster(a, d))
     c, cell = _centres(raster)
     t_r = _field(raster, which)
     idx = np.argwhere(np.isfinite(t_r))
     corners = np.array([[0, 0], [-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]]) * cell
     pts = c[idx[:, 0], idx[:, 1]][:, None, :] + corners[None]
     t_ex = _solver_times(which, pts.reshape(-1, 2), a, d).reshape(len(idx), 5)
-    cut = np.isfinite(t_ex[:, 0]) & ~np.all(np.isfinite(t_ex[:, 1:]), axis=1)
-    assert cut.sum() >= 50, cut.sum()
-    got = t_r[idx[cut, 0], idx[cut, 1]]
-    spread = np.nanmax(np.abs(t_ex[cut, 1:] - t_ex[cut, :1]), axis=1)
-    spread = np.where(np.isfinite(spread), spread, 0.0)
-    level = float(raster.horizon) / (ex.N_LEVELS - 1)  # at most (levels stop at the last end)
-    err = np.abs(got - t_ex[cut, 0])
-    tol = spread + level + 0.005 * t_ex[cut, 0]
+    solved = np.isfinite(t_ex[:, 0])
+    # covered centres the solver finds no path for lie on the boundary (the K-gon's overshoot)
+    assert np.sum(~solved) <= 1e-3 * len(idx), np.sum(~solved)
+    got = t_r[idx[solved, 0], idx[solved, 1]]
+    some = np.isfinite(t_ex[solved, 1:])
+    diff = np.abs(t_ex[solved, 1:] - t_ex[solved, :1])
+    spread = np.max(np.where(some, diff, 0.0), axis=1)
+    err = np.abs(got - t_ex[solved, 0])
+    tol = spread + 0.005 * t_ex[solved, 0] + 1e-9
     worst = int(np.argmax(err / tol))
+    cut = int(np.sum(~np.all(some, axis=1)))
     print(
-        f"{joint} {which}: {cut.sum()} cut cells, worst {got[worst]:.4f} vs "
-        f"{t_ex[cut][worst, 0]:.4f} (tol {tol[worst]:.4f}), median error {np.median(err):.1e}"
+        f"{joint} {which}: {solved.sum()} cells ({cut} cut by the boundary), worst "
+        f"{got[worst]:.4f} vs {t_ex[solved][worst, 0]:.4f} (tol {tol[worst]:.4f}), median "
+        f"error {np.median(err):.1e}"
     )
-    assert np.all(err <= tol), (got[worst], t_ex[cut][worst], tol[worst])
+    assert np.all(err <= tol), (got[worst], t_ex[solved][worst], tol[worst])
 
 
 @slow  # the extremal raster program (~70 s to compile cold)
@@ -537,6 +550,13 @@ def test_batched_pieces_equal_the_full_scan(direction):
             np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
+def _test_levels(pieces):
+    """24 levels to 1.1 times the last finite end (B has extremals whose corner is never
+    reached, t0 = inf: a level at inf made every support NaN, which equalled NaN)."""
+    t_end = np.asarray(pieces.t0[:, -1])
+    return jnp.linspace(0.0, float(np.max(t_end[np.isfinite(t_end)])) * 1.1, 24)
+
+
 @pytest.mark.parametrize("direction", DIRECTIONS)
 def test_support_levels_equal_brute_force(small_pieces, direction):
     """`support_levels` (live extremals only, chunks inside the previous level skipped)
@@ -547,7 +567,7 @@ def test_support_levels_equal_brute_force(small_pieces, direction):
     a, d = JOINTS["r2-b2"]
     pieces = small_pieces[direction]
     scale = np.asarray(default_extent(a, d))
-    t_levels = jnp.linspace(0.0, float(np.max(pieces.t0[:, -1])) * 1.1, 24)
+    t_levels = _test_levels(pieces)
     dirs = ex.directions(64)
     h = np.asarray(ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16))
     assert np.any(ex.last_levels(pieces, t_levels) < len(t_levels) // 2)  # some end early
@@ -563,4 +583,47 @@ def test_support_levels_equal_brute_force(small_pieces, direction):
         pts = np.stack([v / scale[0], p / scale[1]], axis=1)
         acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
         ref.append(acc)
+    assert np.all(np.isfinite(h))
     np.testing.assert_allclose(h, np.array(ref), rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("direction", DIRECTIONS)
+def test_support_levels_leave_out_dormant_extremals(small_pieces, direction):
+    """With `since` (`ride_dormancy`: the ride families before their first contact),
+    `support_levels` equals numpy's max over the extremals at the levels, each taken to stand
+    at the origin before its time `since`, cumulated; and leaving the rides out before their
+    contact moves no support by more than 1e-3 of the raster's half-width (a 256-cell raster's
+    cell is 7.8e-3): the bang family traces those states already."""
+    from reachset.rollouts import state_at
+
+    a, d = JOINTS["r2-b2"]
+    pieces = small_pieces[direction]
+    scale = np.asarray(default_extent(a, d))
+    t_levels = _test_levels(pieces)
+    dirs = ex.directions(64)
+    since = np.asarray(ex.ride_dormancy(pieces, a, ex.leave_sizes(a, SMALL)))
+    n_bang, n_first, n_ride = SMALL
+    rides = slice(2 * n_bang, 2 * n_bang + 4 * n_first * n_ride)
+    assert np.all(since[rides] > 0.0) and np.all(np.isfinite(since[rides]))
+    assert np.all(since[: 2 * n_bang] == 0.0)
+    h = np.asarray(
+        ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16, since=since)
+    )
+
+    def one(pc, t):
+        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
+        early = t < pc.t0[0]
+        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
+
+    states = jax.jit(jax.vmap(lambda t: jax.vmap(lambda pc: one(pc, t))(pieces)))(t_levels)
+    ref, acc = [], np.full(64, -np.inf)
+    for t, v, p in zip(np.asarray(t_levels), *(np.asarray(x) for x in states), strict=True):
+        pts = np.stack([v / scale[0], p / scale[1]], axis=1)
+        pts = np.where((t >= since)[:, None], pts, 0.0)  # before `since`: at the origin
+        acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
+        ref.append(acc)
+    assert np.all(np.isfinite(h))
+    np.testing.assert_allclose(h, np.array(ref), rtol=0, atol=1e-13)
+    full = np.asarray(ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16))
+    assert np.all(h <= full + 1e-13)
+    assert np.max(full - h) <= 1e-3, np.max(full - h)
