@@ -550,6 +550,28 @@ def test_batched_pieces_equal_the_full_scan(direction):
             np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
+def _brute_support(pieces, direction, a, d, t_levels, scale, dirs, since=None):
+    """numpy's max of dirs . (v / scale_v, p / scale_p) over every extremal at every level
+    (states from `rollouts.state_at`; an extremal stands at the origin before its start, and
+    before `since` where given), cumulated over the levels."""
+    from reachset.rollouts import state_at
+
+    def one(pc, t):
+        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
+        early = t < pc.t0[0]
+        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
+
+    states = jax.jit(jax.vmap(lambda t: jax.vmap(lambda pc: one(pc, t))(pieces)))(t_levels)
+    since = np.full(pieces.t0.shape[0], -np.inf) if since is None else np.asarray(since)
+    ref, acc = [], np.full(dirs.shape[0], -np.inf)
+    for t, v, p in zip(np.asarray(t_levels), *(np.asarray(x) for x in states), strict=True):
+        pts = np.stack([v / scale[0], p / scale[1]], axis=1)
+        pts = np.where((t >= since)[:, None], pts, 0.0)  # before `since`: at the origin
+        acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
+        ref.append(acc)
+    return np.array(ref)
+
+
 def _test_levels(pieces):
     """24 levels to 1.1 times the last finite end (B has extremals whose corner is never
     reached, t0 = inf: a level at inf made every support NaN, which equalled NaN)."""
@@ -562,7 +584,6 @@ def test_support_levels_equal_brute_force(small_pieces, direction):
     """`support_levels` (live extremals only, chunks inside the previous level skipped)
     against numpy's max over every extremal at every level (states from
     `rollouts.state_at`), cumulated over the levels."""
-    from reachset.rollouts import state_at
 
     a, d = JOINTS["r2-b2"]
     pieces = small_pieces[direction]
@@ -572,19 +593,9 @@ def test_support_levels_equal_brute_force(small_pieces, direction):
     h = np.asarray(ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16))
     assert np.any(ex.last_levels(pieces, t_levels) < len(t_levels) // 2)  # some end early
 
-    def one(pc, t):
-        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
-        early = t < pc.t0[0]
-        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
-
-    states = jax.jit(jax.vmap(lambda t: jax.vmap(lambda pc: one(pc, t))(pieces)))(t_levels)
-    ref, acc = [], np.full(64, -np.inf)
-    for v, p in zip(*(np.asarray(x) for x in states), strict=True):
-        pts = np.stack([v / scale[0], p / scale[1]], axis=1)
-        acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
-        ref.append(acc)
+    ref = _brute_support(pieces, direction, a, d, t_levels, scale, dirs)
     assert np.all(np.isfinite(h))
-    np.testing.assert_allclose(h, np.array(ref), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(h, ref, rtol=0, atol=1e-13)
 
 
 @pytest.mark.parametrize("direction", DIRECTIONS)
@@ -594,7 +605,6 @@ def test_support_levels_leave_out_dormant_extremals(small_pieces, direction):
     at the origin before its time `since`, cumulated; and leaving the rides out before their
     contact moves no support by more than 1e-3 of the raster's half-width (a 256-cell raster's
     cell is 7.8e-3): the bang family traces those states already."""
-    from reachset.rollouts import state_at
 
     a, d = JOINTS["r2-b2"]
     pieces = small_pieces[direction]
@@ -610,20 +620,9 @@ def test_support_levels_leave_out_dormant_extremals(small_pieces, direction):
         ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16, since=since)
     )
 
-    def one(pc, t):
-        st = state_at(pc, jnp.clip(t, pc.t0[0], pc.t0[-1]), direction, a, d)
-        early = t < pc.t0[0]
-        return jnp.where(early, 0.0, st.v), jnp.where(early, 0.0, st.p)
-
-    states = jax.jit(jax.vmap(lambda t: jax.vmap(lambda pc: one(pc, t))(pieces)))(t_levels)
-    ref, acc = [], np.full(64, -np.inf)
-    for t, v, p in zip(np.asarray(t_levels), *(np.asarray(x) for x in states), strict=True):
-        pts = np.stack([v / scale[0], p / scale[1]], axis=1)
-        pts = np.where((t >= since)[:, None], pts, 0.0)  # before `since`: at the origin
-        acc = np.maximum(acc, np.max(pts @ np.asarray(dirs).T, axis=0))
-        ref.append(acc)
+    ref = _brute_support(pieces, direction, a, d, t_levels, scale, dirs, since)
     assert np.all(np.isfinite(h))
-    np.testing.assert_allclose(h, np.array(ref), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(h, ref, rtol=0, atol=1e-13)
     full = np.asarray(ex.support_levels(pieces, direction, a, d, t_levels, scale, dirs, chunk=16))
     assert np.all(h <= full + 1e-13)
     assert np.max(full - h) <= 1e-3, np.max(full - h)
