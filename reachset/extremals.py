@@ -23,8 +23,8 @@ everywhere once every R_t is known. This module computes it in three steps:
    time-optimal solutions (`reachset.time_optimal`: at most one boundary arc). Each is
    rolled out EXACTLY, forward in time for R and backward in time for B
    (`reachset.rollouts.rollout_pieces`).
-2. **Level sets.** All rollouts are sampled at common times t_j (a sample taken after a rollout
-   ended is its last state, which lies in every later R_t). The samples up to t_j lie in
+2. **Level sets.** All rollouts are sampled at common times t_j, placed where the sets grow
+   fast (`level_times`; a sample taken after a rollout ended is its last state, which lies in every later R_t). The samples up to t_j lie in
    R_{t_j}, so their convex hull does too. The hull is kept as its support function on K
    directions, h_j(c) = max c . x, in coordinates scaled by the raster extent (cumulative
    max over j, since R_t grows; `support_levels` leaves out the states that cannot change a
@@ -785,9 +785,11 @@ def support_levels(
     with the terms that cannot change them left out:
     * an extremal that has ended stays at its last state, which the level at or after its end
       already holds (`last_levels`), and level 0 holds the origin, where every extremal that
-      has not started yet stands: so the extremals are ordered by their last level and level
-      j takes the prefix that is still live, `chunk` at a time (backward in time most
-      extremals leave the slab within a few half periods: B costs a fraction of R);
+      has not started yet stands: so the extremals are ordered by their last level, in bands
+      of LIVE_BAND levels (the family order kept within a band, so that a chunk's states lie
+      close together), and level j takes the bands still live, `chunk` at a time (backward
+      in time most extremals leave the slab within a few half periods: B costs a fraction
+      of R);
     * a chunk whose states all lie strictly inside a polygon inscribed in the previous level's
       K-gon (`_inscribed`) has c . x < h_{j-1}(c) for every direction c: its K dot products
       are skipped (n_test cross products per state instead);
