@@ -173,6 +173,18 @@ def test_regressions_match_lp(problem, a, d, x, dt):
     _check(problem, a, d, np.asarray(x), dt=dt)
 
 
+# Found 2026-12-24 by comparing the extremal raster with the solver on every cell, not yet
+# fixed: braking at (sqrt_esl, D) = (0.05, 0.9) next to B's boundary, between family b (the +1
+# arc enters p = +A with |v| <= 1) and family c, where the +1 arc meets the limit at |v| > 1.
+# The LP brakes this state in 21.88 (dt 0.02), the raster gives 21.83, the solver reports it
+# infeasible; along v = -1.1217 it misses p = -0.015 and -0.01. Strict: a fix fails this test
+# until the mark is removed.
+@slow  # the LP over ~1100 steps (~10 s)
+@pytest.mark.xfail(strict=True, reason="no candidate enters the limit at the corner |v| = 1")
+def test_brakes_between_the_ride_entry_and_lambda():
+    _check("brake", 0.05, 0.9, np.array([-1.1216684, -0.01726563]), dt=0.02)
+
+
 @slow  # 300 states per call: a second compile of the solver's windows (~40 s cold)
 def test_feasible_exactly_inside_the_exact_sets():
     """Every state well inside R or B is solved; states well outside are infeasible."""
