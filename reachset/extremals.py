@@ -24,11 +24,12 @@ everywhere once every R_t is known. This module computes it in three steps:
    rolled out EXACTLY, forward in time for R and backward in time for B
    (`reachset.rollouts.rollout_pieces`).
 2. **Level sets.** All rollouts are sampled at common times t_j, placed where the sets grow
-   fast (`level_times`; a sample taken after a rollout ended is its last state, which lies in every later R_t). The samples up to t_j lie in
-   R_{t_j}, so their convex hull does too. The hull is kept as its support function on K
-   directions, h_j(c) = max c . x, in coordinates scaled by the raster extent (cumulative
-   max over j, since R_t grows; `support_levels` leaves out the states that cannot change a
-   maximum: ended extremals, and chunks inside the previous level).
+   fast (`level_times`; a sample taken after a rollout ended is its last state, which lies
+   in every later R_t). The samples up to t_j lie in R_{t_j}, so their convex hull does too.
+   The hull is kept as its support function on K directions, h_j(c) = max c . x, in
+   coordinates scaled by the raster extent (cumulative max over j, since R_t grows;
+   `support_levels` leaves out the states that cannot change a maximum: ended extremals,
+   and chunks inside the previous level).
 3. **Raster.** A cell centre x lies in the level set j iff c . x <= h_j(c) for every c. Along
    a row of cells this is an interval whose ends move monotonically with j; the first level
    containing x, interpolated linearly between levels, is its time. The same along the
