@@ -185,7 +185,9 @@ def test_min_time_agrees_with_exact_solver(rasters, name, which):
 
 # joints where a class of cells was once off (theory.md, "Where the levels lie", "Pushes end at
 # their next contact"): boundary cells at (1, 0.2) B; cells next to the opposite limit at
-# (0.3, 0.6) R and (0.05, 0.9) R; early cells at (0.05, 0.9) R, (0.7, 0.97) R, (0.15, 0) B
+# (0.3, 0.6) R and (0.05, 0.9) R; early cells at (0.05, 0.9) R, (0.7, 0.97) R, (0.15, 0) B;
+# and the solver's false "infeasible" next to Lambda's corner at (0.05, 0.9) B
+# (tests/test_time_optimal.py, "first arcs past the corner")
 EVERY_CELL_JOINTS = [
     ((1.0, 0.2), "brake"),
     ((1.0, 0.2), "reach"),
@@ -194,16 +196,18 @@ EVERY_CELL_JOINTS = [
     ((0.15, 0.0), "brake"),
     ((0.7, 0.97), "reach"),
     ((0.05, 0.9), "reach"),
+    ((0.05, 0.9), "brake"),
 ]
 
 
 @slow  # the solver on every covered cell and its corners (~250,000 states, 30-60 s a joint)
 @pytest.mark.parametrize(("joint", "which"), EVERY_CELL_JOINTS)
 def test_min_time_on_every_cell_agrees_with_exact_solver(joint, which):
-    """Every covered cell of the default 256 x 256 raster (`extremal_raster`) whose centre the
-    solver brakes or reaches: |raster - solver(centre)| <= the spread of the solver's times
-    over the cell's corners in the set + 0.5 % (the issue's "one cell's travel time"); cells
-    cut by the boundary included. At (1, 0.2) a cell whose centre lies 3e-8 inside B got
+    """Every covered cell of the default 256 x 256 raster (`extremal_raster`) wholly inside the
+    exact set is solved at its centre, and every one whose centre the solver brakes or
+    reaches has |raster - solver(centre)| <= the spread of the solver's times over the cell's
+    corners in the set + 0.5 % (the issue's "one cell's travel time"); cells cut by the
+    boundary included. At (1, 0.2) a cell whose centre lies 3e-8 inside B got
     4.10 against 3.30 before `extremals.TIME_SLACK`; the other joints failed before the
     levels were placed by the sets' growth or the pushes ended at their next contact."""
     a, d = joint
@@ -215,8 +219,11 @@ def test_min_time_on_every_cell_agrees_with_exact_solver(joint, which):
     pts = c[idx[:, 0], idx[:, 1]][:, None, :] + corners[None]
     t_ex = _solver_times(which, pts.reshape(-1, 2), a, d).reshape(len(idx), 5)
     solved = np.isfinite(t_ex[:, 0])
-    # covered centres the solver finds no path for lie on the boundary (the K-gon's overshoot)
-    assert np.sum(~solved) <= 1e-3 * len(idx), np.sum(~solved)
+    # a covered centre the solver finds no path for lies in a cell cut by the exact boundary
+    # (the raster's K-gon overshoots it): every cell wholly inside the exact set is solved
+    whole = Path(np.asarray(BOUNDARY[which](a, d, 2048))).contains_points(pts.reshape(-1, 2))
+    whole = np.all(whole.reshape(len(idx), 5), axis=1)
+    assert not np.any(whole & ~solved), pts[whole & ~solved][:, 0]
     got = t_r[idx[solved, 0], idx[solved, 1]]
     some = np.isfinite(t_ex[solved, 1:])
     diff = np.abs(t_ex[solved, 1:] - t_ex[solved, :1])

@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 from matplotlib.path import Path
+from scipy.integrate import solve_ivp
 
 from reachset.arc_structure import compress, structure_name, sub_case
 from reachset.sets import brakable_boundary, reachable_boundary
@@ -61,8 +62,6 @@ def _replay(x0, arcs, damping, sqrt_esl):
             assert abs(x[0]) <= 1 + 1e-6  # boundary control needs |qdot| <= u_max
         else:
             t = np.linspace(0, dur, 50)
-            from scipy.integrate import solve_ivp
-
             sol = solve_ivp(
                 ode.rhs(damping, float(kind)),
                 (0, max(dur, 1e-300)),
@@ -173,16 +172,62 @@ def test_regressions_match_lp(problem, a, d, x, dt):
     _check(problem, a, d, np.asarray(x), dt=dt)
 
 
-# Found 2026-12-24 by comparing the extremal raster with the solver on every cell, not yet
-# fixed: braking at (sqrt_esl, D) = (0.05, 0.9) next to B's boundary, between family b (the +1
-# arc enters p = +A with |v| <= 1) and family c, where the +1 arc meets the limit at |v| > 1.
-# The LP brakes this state in 21.88 (dt 0.02), the raster gives 21.83, the solver reports it
-# infeasible; along v = -1.1217 it misses p = -0.015 and -0.01. Strict: a fix fails this test
-# until the mark is removed.
-@slow  # the LP over ~1100 steps (~10 s)
-@pytest.mark.xfail(strict=True, reason="no candidate enters the limit at the corner |v| = 1")
-def test_brakes_between_the_ride_entry_and_lambda():
-    _check("brake", 0.05, 0.9, np.array([-1.1216684, -0.01726563]), dt=0.02)
+# Family c whose first arc passes next to the corner (-1, +A) where Lambda touches the limit
+# (mirror m = -1): +1 for tau1, then -1 arriving tangentially at the corner, then the ride. The
+# corner is a distance A from Lambda's centre, so at small A such a first arc sweeps the angle
+# about that centre at a rate ~ 1/A, faster than the solver's grid resolves: it lost those roots
+# and called the states infeasible (found at (0.05, 0.9) by comparing the raster on every cell;
+# the LP brakes (-1.1216684, -0.01726563) there in 21.88). The states are built backwards from
+# the corner by scipy, at joints and arc lengths that appear nowhere else.
+def _before_the_corner(a, d, back, tau1):
+    """The state from which +1 for tau1, then -1 for `back` reach the corner (-1, +A) (scipy's
+    DOP853, backwards); None where that path leaves |p| <= A."""
+    x = np.array([-1.0, a])
+    for s, t in ((-1.0, back), (1.0, tau1)):
+        if t < 1e-9:  # no arc (scipy needs an interval)
+            continue
+        arc = solve_ivp(
+            ode.rhs(d, s), (0.0, -t), x, method="DOP853", rtol=1e-12, atol=1e-13,
+            t_eval=np.linspace(0.0, -t, 400),
+        )  # fmt: skip
+        if arc.y[1].min() < -a or arc.y[1].max() > a * (1 + 1e-12):
+            return None
+        x = arc.y[:, -1]
+    return x
+
+
+CORNER_JOINTS = [  # (sqrt_esl, D, back as a fraction of pi / wd, tau1 as a fraction of A, dt)
+    (0.083, 0.93, 0.02, 0.7, 0.05),
+    (0.037, 0.81, 0.03, 0.6, 0.05),
+    (0.019, 0.44, 0.05, 0.0, 0.05),  # no +1 arc: the state lies on the -1 arc into the corner
+    (0.061, 0.12, 0.03, 0.0, 0.05),
+]
+
+
+@pytest.mark.parametrize("a,d,back,tau1,dt", tiered(CORNER_JOINTS, CORNER_JOINTS[:1]))
+def test_first_arcs_past_the_corner_match_lp(a, d, back, tau1, dt):
+    x = _before_the_corner(a, d, back * np.pi / np.sqrt(1 - d * d), tau1 * a)
+    assert x is not None  # the path respects the limit (its arcs are short)
+    _check("brake", a, d, x, dt=dt, t_max=2.5 / a)
+
+
+@hypothesis.settings(max_examples=40, deadline=None)
+@hypothesis.given(
+    a=st.floats(0.004, 0.2),
+    d=st.floats(0.0, 0.97),
+    back=st.floats(0.0, 0.3),
+    tau1=st.floats(0.0, 1.0),
+)
+def test_first_arcs_past_the_corner_are_solved(a, d, back, tau1):
+    """Every state a short +1, -1 path takes to the corner is brakable, and the solver's time
+    is at most that path's time plus the solver's time from the corner (Bellman)."""
+    back = back * np.pi / np.sqrt(1 - d * d)
+    x = _before_the_corner(a, d, back, tau1 * a)
+    hypothesis.assume(x is not None)
+    sol = batched_brake(np.array([x[0], -1.0]), np.array([x[1], a]), a, d)
+    assert np.all(sol.feasible), (a, d, x)
+    t_x, t_corner = np.asarray(sol.t_f)
+    assert t_x <= back + tau1 * a + t_corner + 1e-7 * (1 + t_corner), (t_x, t_corner)
 
 
 @slow  # 300 states per call: a second compile of the solver's windows (~40 s cold)

@@ -28,8 +28,9 @@ meets a terminal trajectory: the roots of a gap function of tau1 on (0, h]. All 
 problems (both mirrors, every j and s1) are one vectorized array program: a shared grid of
 first-arc flows locates sign changes (`_brackets`, which also finds near-double zeros), and
 Illinois (modified regula falsi, `reachset.roots`) refines the brackets found, a few at a time
-over all root problems (`_refine_all`: a state has about one); for delta < 0 the search runs
-along the terminal arc pulled back through the chain instead, in the same program (`_rooted`).
+over all root problems (`_refine_all`: a state has about one); for delta < 0, and for Lambda
+at any delta, the search runs along the terminal arc pulled back through the chain instead, in
+the same program (`_rooted`).
 docs/performance.md ("Time-optimal solver") has the profile.
 
 Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken

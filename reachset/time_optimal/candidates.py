@@ -209,7 +209,7 @@ class _Problems(NamedTuple):
     shift: jnp.ndarray
     start: jnp.ndarray  # (C, 2)
     s_move: jnp.ndarray
-    sigma: jnp.ndarray  # +1: along the first arc; -1: back along the terminal arc
+    sigma: jnp.ndarray  # per row, +1: along the first arc; -1: back along the terminal arc
     s_fixed: jnp.ndarray
     target: tuple
     pulled_back: tuple  # (start (C, 2), input) of the terminal trajectories pulled back: per joint
@@ -224,12 +224,17 @@ def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
     s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
     base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
     xm = m[:, None] * x[None, :]  # the state in each row's mirrored frame
-    back = delta < 0.0
+    # per row, which arc is the parameter: the terminal arc for delta < 0 (see `_rooted`), and
+    # for Lambda always: it starts at the corner (1, -A), a distance A from its own centre
+    # (1, 0), so a first arc passing the corner sweeps the angle about that centre at a rate
+    # ~ 1/A, faster than the grid resolves at small A (sqrt_esl = 0.05, D = 0.9 lost its
+    # crossings); about the first arc's centre (-1, 0) it sweeps at a rate ~ 1.
+    back = (delta < 0.0) | (lam == 1.0)
     first_end = jax.vmap(lambda y, s: jnp.stack(flow(y[0], y[1], s, h, delta, fast=True)))(xm, s1)
-    start = jnp.where(back, base_pre, xm)
+    start = jnp.where(back[:, None], base_pre, xm)
     s_move = jnp.where(back, s_pre, s1)
     s_fixed = jnp.where(back, s1, s_pre)
-    end = jnp.where(back, first_end, base_pre)
+    end = jnp.where(back[:, None], first_end, base_pre)
     target = jax.vmap(lambda y, s: _spiral(y, s, delta))(end, s_fixed)
     sigma = jnp.where(back, -1.0, 1.0)
     return _Problems(
@@ -241,7 +246,7 @@ def _point(pb: _Problems, t, c, delta):
     y = pb.start[c]
     # materialized: XLA would otherwise copy the flow's sin, cos and exp into every consumer
     return jax.lax.optimization_barrier(
-        jnp.stack(flow(y[0], y[1], pb.s_move[c], pb.sigma * t, delta, fast=True))
+        jnp.stack(flow(y[0], y[1], pb.s_move[c], pb.sigma[c] * t, delta, fast=True))
     )
 
 
@@ -273,15 +278,16 @@ def _bracket_all(pb: _Problems, delta) -> Brackets:
     # not per state and row), and kept apart from the per-state arithmetic, which XLA would
     # otherwise fuse with them and so re-evaluate their sin, cos and exp for every element.
     basis = jnp.eye(3)
-    response = jax.lax.optimization_barrier(
-        jax.vmap(lambda e: jnp.stack(flow(e[0], e[1], e[2], pb.sigma * ts, delta)))(basis)
-    )  # (3, 2, n_t)
+    responses = jax.lax.optimization_barrier(
+        jax.vmap(lambda e: jnp.stack(flow(e[0], e[1], e[2], jnp.stack([ts, -ts]), delta)))(basis)
+    )  # (3, 2, 2, n_t): along the first arc (forward in time) and back along the terminal arc
 
     wd = jnp.sqrt(1.0 - delta * delta)
 
-    def spiral(start, s_move, s_fixed):
+    def spiral(start, s_move, s_fixed, direction: int):
         """`geometry._spiral` of a row's moving point at every grid time: the arithmetic of
-        `_against` of `_point`'s flow, by the responses."""
+        `_against` of `_point`'s flow, by the responses (direction 0 forward, 1 backward)."""
+        response = responses[:, :, direction]
         pts = [
             start[0] * response[0, i] + start[1] * response[1, i] + s_move * response[2, i]
             for i in (0, 1)
@@ -295,20 +301,21 @@ def _bracket_all(pb: _Problems, delta) -> Brackets:
             return lr - lr0 - delta / wd * (th - th0), (th - th0) / wd
 
         def forward():  # along the first arc from the state: per state
-            return gap(*spiral(pb.start[c], pb.s_move[c], pb.s_fixed[c]))
+            return gap(*spiral(pb.start[c], pb.s_move[c], pb.s_fixed[c], 0))
 
         def backward():
-            # delta < 0: the moving trajectory is the pulled-back terminal one and the fixed
-            # centre is s1 (`_problems`), so the spiral coordinates are per joint (computed
-            # once for a batch of states under vmap: the same values as `forward` would give)
+            # the moving trajectory is the pulled-back terminal one and the fixed centre is s1
+            # (`_problems`), so the spiral coordinates are per joint (computed once for a batch
+            # of states under vmap: the same values as `forward` would give)
             start, s_pre = pb.pulled_back
-            return gap(*spiral(start[c], s_pre[c], pb.s1[c]))
+            return gap(*spiral(start[c], s_pre[c], pb.s1[c], 1))
 
-        # A conditional (delta is shared by a batch): also keeps vals and backs in memory,
-        # which XLA's CPU backend would otherwise fuse into (and so recompute for) every mask
-        # of `_brackets`, twice per slice; `optimization_barrier` does not survive it.
+        # A conditional (the row's direction is shared by a batch: it depends on delta and the
+        # table only): also keeps vals and backs in memory, which XLA's CPU backend would
+        # otherwise fuse into (and so recompute for) every mask of `_brackets`, twice per
+        # slice; `optimization_barrier` does not survive it.
         with jax.named_scope("grid"):
-            vals, backs = jax.lax.cond(delta < 0.0, backward, forward)  # (n_t,) each
+            vals, backs = jax.lax.cond(pb.sigma[c] < 0.0, backward, forward)  # (n_t,) each
         return _brackets(ts, vals, backs, h, lambda t: _gap(pb, t, c, delta))
 
     # one row at a time (a loop): under vmap a row's temporaries over a batch of states stay
@@ -323,7 +330,7 @@ def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c
     g, other = _against(pb, _point(pb, t, c, delta), c, delta)
     ok = _crossing_ok(g, other, h)
     other = jnp.clip(other, 0.0, h)
-    back_mode = pb.sigma < 0.0
+    back_mode = pb.sigma[c] < 0.0
     tau1 = jnp.where(back_mode, h - other, t)
     back = jnp.where(back_mode, t, other)
     m, s1, j, sf = pb.m[c], pb.s1[c], pb.j[c], pb.sf[c]
@@ -385,7 +392,9 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
     be the parameter. With delta >= 0 the chain contracts and the first arc is searched. With
     delta < 0 the chain expands by F2^-j (up to ~1e6), the preimage is tiny, and the first arc
     sweeps around it faster than any grid resolves; then the terminal arc is the parameter,
-    against the first arc's spiral. Both are one program (`_Problems`: the sign of delta picks
+    against the first arc's spiral. Lambda rows always take the terminal arc: Lambda starts a
+    distance A from its own centre, so at small A a first arc passing its corner sweeps around
+    it just as fast. Both are one program (`_Problems`: the sign of delta and the family pick
     the moving and the fixed trajectory per row, no branch). The table's j are shifted by j0;
     chains are checked against |p| <= A over at most n_peak half periods."""
     pb = _problems(x, table, sqrt_esl, delta, j0)
