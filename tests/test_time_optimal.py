@@ -164,10 +164,12 @@ REGRESSIONS = [
     ("brake", 1.7, 0.23, (-2.34802358, 1.02803815), 0.01),
     ("reach", 3.0, 0.05, (-1.0142433, -2.6494653), 0.01),
     ("reach", 1.87, 0.84, (0.87071964, -0.08058831), 0.02),
+    # 2.6e-4 inside B: an unconverged Illinois root rejected at Lambda's tangency (`_REFINE`)
+    ("brake", 0.8375, 0.5817, (-2.662011823718909, -0.009146621448511997), 0.01),
 ]
 
 
-@pytest.mark.parametrize("problem,a,d,x,dt", tiered(REGRESSIONS, REGRESSIONS[:1]))
+@pytest.mark.parametrize("problem,a,d,x,dt", tiered(REGRESSIONS, [REGRESSIONS[0], REGRESSIONS[-1]]))
 def test_regressions_match_lp(problem, a, d, x, dt):
     _check(problem, a, d, np.asarray(x), dt=dt)
 
@@ -228,6 +230,27 @@ def test_first_arcs_past_the_corner_are_solved(a, d, back, tau1):
     assert np.all(sol.feasible), (a, d, x)
     t_x, t_corner = np.asarray(sol.t_f)
     assert t_x <= back + tau1 * a + t_corner + 1e-7 * (1 + t_corner), (t_x, t_corner)
+
+
+# States just inside the exact sets (a relative 1e-4 to 1e-2 inside the boundary, towards the
+# origin: the sets are convex and hold it, so these lie inside by at least 1e-4 of the distance
+# from the origin to the limit). At these joints the Illinois refinement stopped 7.6e-9 short
+# of a root next to a second zero, which put Lambda's tangency past the limit, and 7 of 2000
+# states called infeasible (found by this scan at 32 random joints; `candidates._REFINE`).
+NEAR_BOUNDARY_JOINTS = [(0.2289, 0.8971), (0.8375, 0.5817), (0.0713, 0.4452), (6.31, 0.7034)]
+
+
+@pytest.mark.parametrize("a,d", tiered(NEAR_BOUNDARY_JOINTS, NEAR_BOUNDARY_JOINTS[:2]))
+@pytest.mark.parametrize("problem", ["brake", "reach"])
+def test_states_just_inside_the_sets_are_solved(problem, a, d):
+    boundary = brakable_boundary if problem == "brake" else reachable_boundary
+    poly = np.asarray(boundary(a, d, 4096))
+    rng = np.random.default_rng(zlib.crc32(f"inside{problem}{a}{d}".encode()))
+    k = rng.integers(0, len(poly) - 1, 4000)
+    w = rng.uniform(0.0, 1.0, (4000, 1))
+    x = (poly[k] * (1 - w) + poly[k + 1] * w) * (1 - 10 ** rng.uniform(-4, -2, (4000, 1)))
+    sol = _BATCHED[problem](x[:, 0], x[:, 1], a, d)
+    assert np.all(sol.feasible), x[~np.asarray(sol.feasible)][:3]
 
 
 @slow  # 300 states per call: a second compile of the solver's windows (~40 s cold)

@@ -42,7 +42,12 @@ _N_CLUSTER = 31  # ... plus cubically clustered ones near 0 (two crossings withi
 _N_ROOTS = 4  # brackets refined per root problem
 _N_DIPS = 2  # near-double zeros looked for per root problem
 _DIP_STEPS = 4  # parabolic steps towards a local minimum of |gap|
-_REFINE = 10  # Illinois steps from a bracket of <= h/32 (order ~1.44 per step: ~1e-15 from 1e-2)
+# Illinois steps from a bracket of <= h/32. Order ~1.44 per step gives ~1e-15 from 1e-2 once
+# it converges, but a bracket whose end lies next to a second zero starts slowly: 10 steps left
+# |gap| = 7.6e-9 at (sqrt_esl, D) = (0.8375, 0.5817), which passes `_crossing_ok` (1e-8) but
+# puts Lambda's tangency 1.4e-8 beyond the limit, so the root was rejected and the state called
+# infeasible (7 of 2000 states just inside B at (0.2289, 0.8971)); 12 steps converge there.
+_REFINE = 16
 _N_REFINE = 4  # brackets refined per round, over all rows of a table (docs/performance.md)
 _WRAP_MARGIN = 0.25  # a valid crossing has a backward time in [0, h]; wraps sit >= 0.5 off
 
