@@ -1005,10 +1005,23 @@ def _direction_field(
     _, centres = _grid(half_width, n_cells)
     dirs = directions(n_dirs)
     pieces = extremal_pieces(a, d, direction, horizon, sizes, n_pieces)
-    t_levels = _levels(pieces, direction, a, d, horizon, half_width, n_levels)
-    since = ride_dormancy(pieces, a, sizes)
-    h = support_levels(pieces, direction, a, d, t_levels, half_width, dirs, since=since)
+    h, t_levels = _level_supports(
+        pieces, direction, a, d, horizon, half_width, dirs, sizes, n_levels
+    )
     return time_field(h, dirs, t_levels, *centres)
+
+
+def _level_supports(
+    pieces, direction, sqrt_esl, damping, horizon, half_width, dirs, sizes, n_levels, part=None
+):
+    """(support values, all level times) of one set: its levels (`_levels`), and the supports
+    (`support_levels`, the ride families dormant until their first contact) at the levels of
+    index `part` (default: every level)."""
+    t_levels = _levels(pieces, direction, sqrt_esl, damping, horizon, half_width, n_levels)
+    mine = t_levels if part is None else jnp.take(t_levels, part)
+    since = ride_dormancy(pieces, sqrt_esl, sizes)
+    h = support_levels(pieces, direction, sqrt_esl, damping, mine, half_width, dirs, since=since)
+    return h, t_levels
 
 
 def _split_fields(
@@ -1027,11 +1040,10 @@ def _split_fields(
     both = jax.lax.all_gather(extremal_pieces(a, d, sign[0], horizon, sizes, n_pieces), "set")
 
     def half(pieces, direction):
-        t_levels = _levels(pieces, direction, a, d, horizon, half_width, n_levels)
-        mine = jnp.take(t_levels, 2 * jnp.arange(n_levels // 2) + me)
-        since = ride_dormancy(pieces, a, sizes)
-        h = support_levels(pieces, direction, a, d, mine, half_width, dirs, since=since)
-        return h, t_levels
+        part = 2 * jnp.arange(n_levels // 2) + me
+        return _level_supports(
+            pieces, direction, a, d, horizon, half_width, dirs, sizes, n_levels, part
+        )
 
     h_half, t_levels = jax.lax.map(lambda x: half(*x), (both, jnp.array([1.0, -1.0])))
     # (device, set, level / 2, K): level 2 m + i is device i's level m
