@@ -52,6 +52,7 @@ polygons. Normalized units throughout (docs/theory.md, "Extremal rasters").
 
 import functools
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -67,6 +68,7 @@ from reachset.rollouts import (
     default_extent,
     default_horizon,
     half_period,
+    may_be_truncated,
     rollout_pieces_batch,
     state_in_piece,
 )
@@ -626,6 +628,24 @@ def _mirrored(seqs: Sequence, start, sqrt_esl, damping, horizon, n_pieces: int) 
     return rollout_pieces_batch(both, sqrt_esl, damping, horizon, n_pieces, starts, fast=FAST)
 
 
+# Event windows of `extremal_raster`'s first try. `pieces_needed` bounds a free oscillation that
+# lasts the whole horizon, but the extremals end after their N_SEGMENTS contacts: at most 18
+# windows at 22 of 23 joints (sqrt_esl 0.01-50, D 0-0.97), 32 at sqrt_esl = 50, D = 0, where
+# they never touch the limit. At sqrt_esl = 0.01 the bound is 256 windows, and the static size
+# alone took 40 % of the 512 x 512 raster's time (1.15 s against 0.66 s with 64, the same
+# raster bit for bit; 32 gave 0.61 s but a second try at sqrt_esl = 50, D = 0). A try that may
+# have cut an extremal short is repeated with the bound (`piece_tries`).
+N_PIECES_FIRST = 64
+
+
+def piece_tries(sqrt_esl, damping, horizon=None) -> tuple[int, ...]:
+    """The static numbers of event windows `extremal_raster` tries in turn, until no extremal
+    may have been cut short (`rollouts.may_be_truncated`): N_PIECES_FIRST, then
+    `pieces_needed`, then four times that."""
+    needed = pieces_needed(sqrt_esl, damping, horizon)
+    return tuple(sorted({min(N_PIECES_FIRST, needed), needed, 4 * needed}))
+
+
 def pieces_needed(sqrt_esl, damping, horizon=None, n_segments: int = N_SEGMENTS) -> int:
     """Event windows an extremal needs up to the horizon (static size for `rollout_pieces`):
     two per half period (switch and extremum of p), two per contact, rounded up to a power of
@@ -999,7 +1019,8 @@ def _levels(pieces, direction, sqrt_esl, damping, horizon, scale, n_levels: int)
 def _direction_field(
     sqrt_esl, damping, horizon, half_width, direction, n_cells, n_levels, n_dirs, sizes, n_pieces
 ):
-    """Minimum-time field of R (direction +1) or B (-1) on the cell centres (inf outside)."""
+    """Minimum-time field of R (direction +1) or B (-1) on the cell centres (inf outside), and
+    whether n_pieces may have cut an extremal short (`rollouts.may_be_truncated`)."""
     a = jnp.asarray(sqrt_esl, float)
     d = jnp.asarray(damping, float)
     _, centres = _grid(half_width, n_cells)
@@ -1008,7 +1029,7 @@ def _direction_field(
     h, t_levels = _level_supports(
         pieces, direction, a, d, horizon, half_width, dirs, sizes, n_levels
     )
-    return time_field(h, dirs, t_levels, *centres)
+    return time_field(h, dirs, t_levels, *centres), may_be_truncated(pieces)
 
 
 def _level_supports(
@@ -1050,7 +1071,8 @@ def _split_fields(
     h_all = jax.lax.all_gather(h_half, "set")[:, me]
     h = jax.lax.cummax(jnp.moveaxis(h_all, 0, 1).reshape(n_levels, -1), axis=0)
     _, centres = _grid(half_width, n_cells)
-    return time_field(h, dirs, t_levels[me], *centres)[None]
+    field = time_field(h, dirs, t_levels[me], *centres)
+    return field[None], may_be_truncated(both)[None]
 
 
 def _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells) -> RolloutRaster:
@@ -1071,7 +1093,8 @@ def _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells) -> 
 def _fields(
     sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices
 ):
-    """Minimum-time fields of R and B stacked, shape (2, n_v, n_p). With n_devices = 2 they
+    """Minimum-time fields of R and B stacked, shape (2, n_v, n_p), and whether n_pieces may
+    have cut an extremal of either set short (`rollouts.may_be_truncated`). With n_devices = 2 they
     run on two CPU devices at once (`_split_fields`; XLA runs a program's partition on one
     CPU thread, and one program for both means one executable to load); else one after the
     other. The same maxima either way; the sign of the direction is traced in both."""
@@ -1083,28 +1106,38 @@ def _fields(
 
     args = (sqrt_esl, damping, horizon, half_width)
     if n_devices < 2 or n_levels % 2:
-        return jax.lax.map(lambda sign: field(*args, sign), signs)
+        fields, cut = jax.lax.map(lambda sign: field(*args, sign), signs)
+        return fields, jnp.any(cut)
     mesh = jax.sharding.Mesh(np.array(jax.local_devices()[:2]), ("set",))
-    return jax.shard_map(
+    fields, cut = jax.shard_map(
         lambda a, d, t, hw, sign: _split_fields(a, d, t, hw, sign, *static),
         mesh=mesh,
         in_specs=(P(), P(), P(), P(), P("set")),
-        out_specs=P("set"),
+        out_specs=(P("set"), P("set")),
         check_vma=False,  # the scans' carries start unvarying and become varying
     )(*args, signs)
+    return fields, jnp.any(cut)
+
+
+def _checked_raster(
+    sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices=1
+):
+    """(raster, whether n_pieces may have cut an extremal short)."""
+    sizes_ = (n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices)
+    (reach, brake), cut = _fields(sqrt_esl, damping, horizon, half_width, *sizes_)
+    return _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells), cut
 
 
 def _extremal_raster(
     sqrt_esl, damping, horizon, half_width, n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices=1
 ):
     sizes_ = (n_cells, n_levels, n_dirs, sizes, n_pieces, n_devices)
-    reach, brake = _fields(sqrt_esl, damping, horizon, half_width, *sizes_)
-    return _assemble(sqrt_esl, damping, horizon, half_width, reach, brake, n_cells)
+    return _checked_raster(sqrt_esl, damping, horizon, half_width, *sizes_)[0]
 
 
 _STATIC = ("n_cells", "n_levels", "n_dirs", "sizes", "n_pieces", "n_devices")
 # traced once per machine: the program is kept on disk (reachset._programs)
-_extremal_raster_jit = _programs.jit(_extremal_raster, static_argnames=_STATIC)
+_checked_raster_jit = _programs.jit(_checked_raster, static_argnames=_STATIC)
 
 
 def extremal_raster_fn(
@@ -1163,7 +1196,9 @@ def extremal_raster(
             LEAVE_FINE_BELOW (`leave_sizes`).
         horizon: normalized time span (default `rollouts.default_horizon`).
         extent: (v_max, p_max) half-widths of the grid (default `rollouts.default_extent`).
-        n_pieces: event windows per extremal (default `pieces_needed`).
+        n_pieces: event windows per extremal (static). Default: the first of `piece_tries`
+            that cuts no extremal short (the same raster as any larger number); given, that
+            number, with a warning if it may have cut one short (a loss of coverage).
     Returns:
         `RolloutRaster` (same fields and .plot as the rollout rasters): times at cell centres,
         NaN outside the sets.
@@ -1171,19 +1206,24 @@ def extremal_raster(
     a, d = float(sqrt_esl), float(damping)
     horizon = float(default_horizon(a, d)) if horizon is None else float(horizon)
     half_width = default_extent(a, d) if extent is None else jnp.asarray(extent, float)
-    n_pieces = pieces_needed(a, d, horizon) if n_pieces is None else n_pieces
+    tries = piece_tries(a, d, horizon) if n_pieces is None else (int(n_pieces),)
     sizes = leave_sizes(a, sizes)
-    static = dict(
-        n_cells=tuple(n_cells),
-        n_levels=n_levels,
-        n_dirs=n_dirs,
-        sizes=tuple(sizes),
-        n_pieces=n_pieces,
-    )
+    static = dict(n_cells=tuple(n_cells), n_levels=n_levels, n_dirs=n_dirs, sizes=tuple(sizes))
     n_devices = min(2, len(jax.local_devices()))
-    return _extremal_raster_jit(
-        a, d, horizon, np.asarray(half_width), n_devices=n_devices, **static
+    for n in tries:
+        raster, cut = _checked_raster_jit(
+            a, d, horizon, np.asarray(half_width), n_devices=n_devices, n_pieces=n, **static
+        )
+        if not bool(cut):
+            return raster
+    warnings.warn(
+        f"extremal_raster: {tries[-1]} event windows may have cut an extremal short at "
+        f"sqrt_esl = {a}, damping = {d} (cells near the sets' boundaries may be missed); "
+        "pass a larger n_pieces",
+        RuntimeWarning,
+        stacklevel=2,
     )
+    return raster
 
 
 __all__ = [
@@ -1203,6 +1243,7 @@ __all__ = [
     "limit_arrival",
     "n_extremals",
     "push_sequences",
+    "piece_tries",
     "pieces_needed",
     "support_levels",
     "time_field",

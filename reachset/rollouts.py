@@ -346,6 +346,17 @@ def rollout_pieces_batch(
     return jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]]).T, pieces, last)
 
 
+def may_be_truncated(pieces: Pieces):
+    """Whether some rollout of `pieces` (one, or a batch on the leading axis) may have been cut
+    short by its static number of windows: it was still going when its last window began
+    (the piece before the final END is not END). False means every rollout ended on its
+    own (horizon, sequence used up, or leaving the slab), so a larger n_pieces gives the same
+    pieces up to repeats of the END piece. True for a rollout that ended in exactly its last
+    window too (the pieces cannot tell): a caller that retries with more windows only pays
+    for a run it did not need."""
+    return jnp.any(pieces.kind[..., -2] != Kind.END)
+
+
 # --- phase 2: pieces -> states at sample times ------------------------------------------------
 
 
