@@ -149,7 +149,8 @@ def _brackets(ts, vals, backs, h, gap):
         b, fb = roots.parabolic_minimum(f, a, b, c, fa, fb, fc, _DIP_STEPS)
         return b, sg * fb
 
-    t_e, g_e = jax.vmap(lowest)(k)
+    with jax.named_scope("dips"):
+        t_e, g_e = jax.vmap(lowest)(k)
     crossed = ok_dip & (g_e * vals[k] < 0)
     # The candidates, in order: the n cells, then [ts[k - 1], t_e] and [t_e, ts[k + 1]] of
     # each dip; the first _N_ROOTS valid ones are kept. They are read off bit masks (the cells
