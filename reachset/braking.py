@@ -27,6 +27,14 @@ from reachset.switching import (
 )
 
 _STEPS = 64
+# The fast path (the time-optimal solver's inner loop, `_first_switch`): bisection down to a
+# bracket of h 2^-20 (~3e-6: the margin is smooth there, next to S_b, except within that of a
+# jump of its magnitude), then Illinois, superlinear from there: 28 margin evaluations (with
+# the bracket ends') instead of 64. tau_1 within 3.4e-13 of the libm path's 64 bisection steps
+# at 400,000 states (|x| up to 30, D 0-0.97; 6.0e-13 with 4 Illinois steps), t_f within
+# 6.7e-13 (tests/test_time_optimal.py checks 1e-12).
+_FAST_BISECT = 20
+_FAST_ILLINOIS = 6
 _ON_CURVE = 1e-12
 
 
@@ -54,7 +62,8 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     """First tau in (0, pi/wd] where the margin along the s1-arc from (v, p) changes sign.
 
     fast: the flow's sin and cos and the margin's angle without libm (`flow.flow`,
-    `_margin_fast`), for the time-optimal solver's inner loop."""
+    `_margin_fast`), and fewer steps (`_FAST_BISECT` of bisection, then `_FAST_ILLINOIS` of
+    Illinois), for the time-optimal solver's inner loop."""
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     m0 = switching_margin(v, p, damping)
     law = law_constants(damping)
@@ -76,8 +85,16 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     def root_above(tau):
         return margin(*state(tau)) * m0 > 0.0
 
-    _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)
-    return hi
+    if not fast:
+        return roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)[1]
+    lo, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _FAST_BISECT)
+
+    def signed(tau):  # > 0 on lo's side
+        return margin(*state(tau)) * m0
+
+    g_lo, g_hi = signed(lo), signed(hi)
+    refined = roots.illinois(signed, lo, hi, g_lo, g_hi, _FAST_ILLINOIS)
+    return jnp.where(g_lo * g_hi <= 0.0, refined, hi)  # no sign change: hi, as bisection's
 
 
 def brake_unconstrained(v, p, damping, fast: bool = False) -> BangBang:
