@@ -1,0 +1,58 @@
+"""Bang-bang braking paths that end in a near-double zero of the family-a root search.
+
+A state built backwards from the origin along a bang-bang path (final arc, j half periods of
+pi/wd, a first arc), with switches pi/wd apart, is braked optimally by that path where it
+respects the limit (an extremal of the linear problem; its time bounds the optimum in any
+case: Bellman). With a first arc just short of pi/wd, family a's gap has two zeros within one
+grid cell, next to the end of [0, pi/wd] or to a wrap of the gap, where no dip is seen: the
+solver finds these states only through the unconstrained candidate (docs/performance.md,
+"the candidate as a backup"; without it 7 of the 4014 states of a scan were infeasible or up
+to 7 % slow, and 30-45 % of the states here). The paths are integrated by scipy (DOP853), at
+joints from that scan.
+"""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from reachset.time_optimal import batched_brake
+from tests.reference import ode
+
+JOINTS = [(20.6727, 0.0931), (12.9412, 0.0868), (1.6335, 0.1811), (3.7, 0.05)]
+
+
+def _paths(a, d, n, seed):
+    """(states, path times) of n random paths that stay within |p| <= A (1 - 1e-9)."""
+    rng = np.random.default_rng(seed)
+    h = np.pi / np.sqrt(1.0 - d * d)
+    states, times = [], []
+    for _ in range(n):
+        s = rng.choice([-1.0, 1.0])
+        arcs = [h * 10 ** rng.uniform(-3, -0.3)] + [h] * int(rng.integers(0, 4))
+        arcs.append(h * (1.0 - 10 ** rng.uniform(-4, -1)))  # the first arc, just short of h
+        x, ok = np.zeros(2), True
+        for t in arcs:  # backwards from the origin: the final arc first
+            arc = solve_ivp(
+                ode.rhs(d, s), (0.0, -t), x, method="DOP853", rtol=1e-12, atol=1e-13,
+                t_eval=np.linspace(0.0, -t, 300),
+            )  # fmt: skip
+            ok = ok and np.abs(arc.y[1]).max() <= a * (1.0 - 1e-9)
+            x, s = arc.y[:, -1], -s
+        if ok:
+            states.append(x)
+            times.append(sum(arcs))
+    return np.array(states), np.array(times)
+
+
+@pytest.mark.parametrize("a,d", JOINTS)
+def test_paths_with_a_first_arc_just_short_of_a_half_period_are_not_beaten(a, d):
+    states, times = _paths(a, d, 120, seed=int(1e4 * a + 1e3 * d))
+    assert len(states) >= 20
+    pad = np.arange(128) % len(states)  # one batch shape for every joint: one compile
+    sol = batched_brake(states[pad, 0], states[pad, 1], a, d)
+    sol = sol._replace(feasible=sol.feasible[: len(states)], t_f=sol.t_f[: len(states)])
+    assert np.all(sol.feasible)
+    # the path is a bound (and, an extremal within the limit, the optimum): scipy's path
+    # times are exact sums, its end states within ~1e-10 of the solver's flows
+    np.testing.assert_array_less(np.asarray(sol.t_f), times * (1.0 + 1e-8) + 1e-8)
+    assert np.max(np.abs(np.asarray(sol.t_f) - times) / times) < 1e-6
