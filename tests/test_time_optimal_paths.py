@@ -4,11 +4,11 @@ A state built backwards from the origin along a bang-bang path (final arc, j hal
 pi/wd, a first arc), with switches pi/wd apart, is braked optimally by that path where it
 respects the limit (an extremal of the linear problem; its time bounds the optimum in any
 case: Bellman). With a first arc just short of pi/wd, family a's gap has two zeros within one
-grid cell, next to the end of [0, pi/wd] or to a wrap of the gap, where no dip is seen: the
-solver finds these states only through the unconstrained candidate (docs/performance.md,
-"the candidate as a backup"; without it 7 of the 4014 states of a scan were infeasible or up
-to 7 % slow, and 30-45 % of the states here). The paths are integrated by scipy (DOP853), at
-joints from that scan.
+grid cell, next to the end of [0, pi/wd] or to a wrap of the gap, where no dip is seen. For
+braking the solver takes these paths from the unconstrained candidate, not from family a's
+root problems (docs/performance.md, "the candidate as a backup"; by the root problems alone 7
+of the 4014 states of a scan were infeasible or up to 7 % slow, and 30-45 % of the states
+here). The paths are integrated by scipy (DOP853), at joints from that scan.
 """
 
 import numpy as np

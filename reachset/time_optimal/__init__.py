@@ -35,7 +35,11 @@ docs/performance.md ("Time-optimal solver") has the profile.
 
 Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken
 when its whole trajectory respects |p| <= A (it is then optimal for the constrained problem
-too), with up to MAX_HALF half periods. One call enumerates j0..j0+J half periods before the
+too), with up to MAX_HALF half periods. It replaces family a there: a family-a path has its
+switches pi/wd apart, so it is an extremal of the unconstrained (linear) problem, hence its
+unique optimum; family a's root problems are searched for delta < 0 only (`solver`), which
+halves the root problems of braking and avoids the near-double zeros that their grid misses
+(tests/test_time_optimal_paths.py). One call enumerates j0..j0+J half periods before the
 terminal piece and K after an exit (static bounds; j0 = 0 by default); `windows` searches the
 further windows up to MAX_HALF for the states that need them. A state that needs more reports
 infeasible.

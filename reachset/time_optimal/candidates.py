@@ -275,8 +275,10 @@ class Brackets(NamedTuple):
     found: jnp.ndarray
 
 
-def _bracket_all(pb: _Problems, delta) -> Brackets:
-    """The brackets of every row: the gap sampled on `_grid`, then `_brackets`."""
+def _bracket_all(pb: _Problems, delta, active=None) -> Brackets:
+    """The brackets of every row: the gap sampled on `_grid`, then `_brackets`. A row that is
+    not `active` (per row; shared by a batch, like the table and delta) is skipped: no
+    brackets, and under vmap no work (a conditional on a value the batch shares)."""
     _, h, _ = _consts(delta)
     ts = _grid(h)
     rows = jnp.arange(pb.m.shape[0])
@@ -324,9 +326,15 @@ def _bracket_all(pb: _Problems, delta) -> Brackets:
             vals, backs = jax.lax.cond(pb.sigma[c] < 0.0, backward, forward)  # (n_t,) each
         return _brackets(ts, vals, backs, h, lambda t: _gap(pb, t, c, delta))
 
+    def row_or_none(c):
+        if active is None:
+            return row_brackets(c)
+        none = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(row_brackets, c))
+        return jax.lax.cond(active[c], row_brackets, lambda c: none, c)
+
     # one row at a time (a loop): under vmap a row's temporaries over a batch of states stay
     # in cache, where all rows at once (batch x 16 x 64) did not
-    return Brackets(*jax.lax.map(row_brackets, rows))
+    return Brackets(*jax.lax.map(row_or_none, rows))
 
 
 def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c):
@@ -387,7 +395,7 @@ def _refine_all(pb: _Problems, br: Brackets, x, sqrt_esl, delta, n_peak: int) ->
     return jax.lax.while_loop(more, step, (jnp.asarray(0), none))[1]
 
 
-def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
+def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0, active=None) -> Rooted:
     """Solve the root problems of `table` for the state x; per row (candidate), the fastest
     admissible root.
 
@@ -402,21 +410,24 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0) -> Rooted:
     distance A from its own centre, so at small A a first arc passing its corner sweeps around
     it just as fast. Both are one program (`_Problems`: the sign of delta and the family pick
     the moving and the fixed trajectory per row, no branch). The table's j are shifted by j0;
-    chains are checked against |p| <= A over at most n_peak half periods."""
+    chains are checked against |p| <= A over at most n_peak half periods. Rows that are not
+    `active` (per row, shared by a batch; default all) are skipped: no root (t = inf)."""
     pb = _problems(x, table, sqrt_esl, delta, j0)
     with jax.named_scope("brackets"):
-        br = _bracket_all(pb, delta)
+        br = _bracket_all(pb, delta, active)
     with jax.named_scope("refine"):
         return _refine_all(pb, br, x, sqrt_esl, delta, n_peak)
 
 
-def root_counts(x, table: Table, sqrt_esl, delta, j0=0.0) -> dict:
+def root_counts(x, table: Table, sqrt_esl, delta, j0=0.0, active=None) -> dict:
     """Debug path: how much root-finding work one state's `_rooted` does, for profiling
-    (docs/performance.md): brackets found (each refined by _REFINE Illinois steps) and the
-    rounds of _N_REFINE refinements they take."""
-    br = _bracket_all(_problems(x, table, sqrt_esl, delta, j0), delta)
+    (docs/performance.md): brackets found (each refined by _REFINE Illinois steps), the
+    rounds of _N_REFINE refinements they take, and the rows searched (`active`, as the solver
+    passes it: family a only for delta < 0)."""
+    br = _bracket_all(_problems(x, table, sqrt_esl, delta, j0), delta, active)
     n = jnp.sum(br.found)
-    return {"brackets": n, "rounds": jnp.maximum(1, -(-n // _N_REFINE)), "rows": table.m.size}
+    rows = table.m.size if active is None else jnp.sum(active)
+    return {"brackets": n, "rounds": jnp.maximum(1, -(-n // _N_REFINE)), "rows": rows}
 
 
 # ---------------------------------------------------------------------------------------------

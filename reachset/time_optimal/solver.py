@@ -71,10 +71,16 @@ def brake_time_optimal(
         jnp.where(use_touch, touch_arcs.duration, ride1_arcs.duration),
     )
 
-    # families a and c
+    # families a and c. With delta >= 0 a family-a path (switches pi/wd apart, into the
+    # origin along C_1) is an extremal of the unconstrained problem, hence its optimum (linear
+    # dynamics, 0 inside the input set), which is unique: the unconstrained candidate below.
+    # So family a's rows are skipped there (half the root problems), and the candidate also
+    # finds the paths whose near-double zeros the root search misses (tests/
+    # test_time_optimal_paths.py). With delta < 0 (reaching) every row is searched.
     table = _table(n_j)
+    active = (jnp.asarray(table.lam) == 1.0) | (delta < 0.0)
     with jax.named_scope("families_a_c"):
-        r = _rooted(x, table, a, delta, n_peak, j0)
+        r = _rooted(x, table, a, delta, n_peak, j0, active)
     cm, cs1, cj, csf, clam = _columns(table, j0)
     t_ac = jnp.where(clam == 1.0, r.t + end_t, r.t)
     t_ac = jnp.where((clam == 1.0) & ~jnp.isfinite(end_t), jnp.inf, t_ac)
