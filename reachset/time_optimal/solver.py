@@ -75,8 +75,8 @@ def brake_time_optimal(
     # origin along C_1) is an extremal of the unconstrained problem, hence its optimum (linear
     # dynamics, 0 inside the input set), which is unique: the unconstrained candidate below.
     # So family a's rows are skipped there (half the root problems), and the candidate also
-    # finds the paths whose near-double zeros the root search misses (tests/
-    # test_time_optimal_paths.py). With delta < 0 (reaching) every row is searched.
+    # finds the paths whose near-double zeros the root search misses
+    # (tests/test_time_optimal_paths.py). With delta < 0 (reaching) every row is searched.
     table = _table(n_j)
     active = (jnp.asarray(table.lam) == 1.0) | (delta < 0.0)
     with jax.named_scope("families_a_c"):
