@@ -26,22 +26,19 @@ from reachset.switching import (
     switching_margin,
 )
 
+# Bisection steps for the first switch. Not fewer on the fast path: 20 steps and 6 of Illinois
+# (28 evaluations) agreed within 3.4e-13 at 400,000 random states, but where the path ends
+# within ~1e-6 of the origin along C_1 the margin jumps at the root (p1 = 0, `piece_margin`),
+# Illinois converges slowly, and t_f was 4.3e-7 off at (0.0014554, -0.0539329), D = 0.
 _STEPS = 64
-# The fast path (the time-optimal solver's inner loop, `_first_switch`): bisection down to a
-# bracket of h 2^-20 (~3e-6: the margin is smooth there, next to S_b, except within that of a
-# jump of its magnitude), then Illinois, superlinear from there: 28 margin evaluations (with
-# the bracket ends') instead of 64. tau_1 within 3.4e-13 of the libm path's 64 bisection steps
-# at 400,000 states (|x| up to 30, D 0-0.97; 6.0e-13 with 4 Illinois steps), t_f within
-# 6.7e-13 (tests/test_time_optimal.py checks 1e-12).
-_FAST_BISECT = 20
-_FAST_ILLINOIS = 6
 _ON_CURVE = 1e-12
 
 
 class BangBang(NamedTuple):
     """tau_1 with sign s_1, then n_half half periods of alternating sign, then tau_final.
 
-    The final arc's sign is s_1 * (-1)^(n_half + 1) when tau_1 > 0.
+    The final arc's sign is s_1 * (-1)^(n_half + 1) when tau_1 > 0, and s_1 when tau_1 = 0
+    (a state on C_1 needs the final arc only): `final_sign`.
     """
 
     s1: jnp.ndarray
@@ -49,6 +46,12 @@ class BangBang(NamedTuple):
     n_half: jnp.ndarray
     tau_final: jnp.ndarray
     t_f: jnp.ndarray
+
+
+def final_sign(bb: BangBang):
+    """The final arc's input of a `BangBang` solution (its docstring's rule)."""
+    alternated = bb.s1 * (1.0 - 2.0 * jnp.mod(bb.n_half + 1.0, 2.0))
+    return jnp.where(bb.tau1 > 0.0, alternated, bb.s1)
 
 
 def _margin_fast(v, p, law):
@@ -62,8 +65,7 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     """First tau in (0, pi/wd] where the margin along the s1-arc from (v, p) changes sign.
 
     fast: the flow's sin and cos and the margin's angle without libm (`flow.flow`,
-    `_margin_fast`), and fewer steps (`_FAST_BISECT` of bisection, then `_FAST_ILLINOIS` of
-    Illinois), for the time-optimal solver's inner loop."""
+    `_margin_fast`), for the time-optimal solver's inner loop."""
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     m0 = switching_margin(v, p, damping)
     law = law_constants(damping)
@@ -85,16 +87,8 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     def root_above(tau):
         return margin(*state(tau)) * m0 > 0.0
 
-    if not fast:
-        return roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)[1]
-    lo, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _FAST_BISECT)
-
-    def signed(tau):  # > 0 on lo's side
-        return margin(*state(tau)) * m0
-
-    g_lo, g_hi = signed(lo), signed(hi)
-    refined = roots.illinois(signed, lo, hi, g_lo, g_hi, _FAST_ILLINOIS)
-    return jnp.where(g_lo * g_hi <= 0.0, refined, hi)  # no sign change: hi, as bisection's
+    _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)
+    return hi
 
 
 def brake_unconstrained(v, p, damping, fast: bool = False) -> BangBang:
@@ -116,8 +110,10 @@ def brake_unconstrained(v, p, damping, fast: bool = False) -> BangBang:
     # near the origin the curve's margin loses its digits: the exact two-arc path instead
     near = near_origin_brake(v, p, damping)
     pick = lambda a, b: jnp.where(near.ok & ~origin, a, b)  # noqa: E731
+    # the two-arc path (s1 for tau1, then -s1); with tau1 = 0 it is the final arc alone, whose
+    # input the docstring's rule reads from s1
     return BangBang(
-        pick(near.s1, s1),
+        pick(jnp.where(near.tau1 > 0.0, near.s1, -near.s1), s1),
         pick(near.tau1, tau1),
         pick(0.0, n_half),
         pick(near.tau2, tau_final),

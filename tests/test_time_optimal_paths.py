@@ -56,3 +56,30 @@ def test_paths_with_a_first_arc_just_short_of_a_half_period_are_not_beaten(a, d)
     # times are exact sums, its end states within ~1e-10 of the solver's flows
     np.testing.assert_array_less(np.asarray(sol.t_f), times * (1.0 + 1e-8) + 1e-8)
     assert np.max(np.abs(np.asarray(sol.t_f) - times) / times) < 1e-6
+
+
+@pytest.mark.parametrize("a,d", [(2.0, 0.0), (2.0, 0.31), (50.0, 0.9)])
+def test_states_on_the_final_arc_are_braked_along_it(a, d):
+    """States on C_1, as scipy integrates it backwards from the origin (where it stays within
+    the limit): the final arc alone is their optimum (an extremal). The unconstrained candidate
+    read such a state (tau1 = 0) as ending with the opposite input and rejected it; with
+    family a's rows skipped for braking, 24 of 200 of them at (2.0, 0.0) were infeasible
+    (`braking.final_sign`)."""
+    h = np.pi / np.sqrt(1.0 - d * d)
+    rng = np.random.default_rng(int(100 * d) + 7)
+    states, times = [], []
+    for s, t in zip(rng.choice([-1.0, 1.0], 100), rng.uniform(0.02, 0.98, 100) * h, strict=True):
+        arc = solve_ivp(
+            ode.rhs(d, s), (0.0, -t), np.zeros(2), method="DOP853", rtol=1e-12, atol=1e-13,
+            t_eval=np.linspace(0.0, -t, 300),
+        )  # fmt: skip
+        if np.abs(arc.y[1]).max() <= a * (1.0 - 1e-9):
+            states.append(arc.y[:, -1])
+            times.append(t)
+    states, times = np.array(states), np.array(times)
+    assert len(states) >= 20
+    pad = np.arange(128) % len(states)
+    sol = batched_brake(states[pad, 0], states[pad, 1], a, d)
+    n = len(states)
+    assert np.all(sol.feasible[:n])
+    np.testing.assert_allclose(np.asarray(sol.t_f[:n]), times, rtol=1e-9, atol=1e-9)

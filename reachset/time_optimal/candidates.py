@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachset import roots
-from reachset.braking import brake_unconstrained
+from reachset.braking import brake_unconstrained, final_sign
 from reachset.flow import flow, time_to_deflection
 from reachset.time_optimal.geometry import (
     Arcs,
@@ -646,7 +646,7 @@ def _unconstrained(x, sqrt_esl, delta):
         bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0), fast=True)
         y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
         y = _chain(y0, -bb.s1, bb.n_half, delta)
-        sf = bb.s1 * _parity(bb.n_half + 1.0)
+        sf = final_sign(bb)
         ok = jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)
         ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
         ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)

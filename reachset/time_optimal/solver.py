@@ -6,6 +6,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from reachset.braking import final_sign
 from reachset.near_origin import near_origin_brake, path_peak
 from reachset.time_optimal.candidates import (
     MAX_J,
@@ -23,7 +24,7 @@ from reachset.time_optimal.candidates import (
     _unconstrained,
     n_half,
 )
-from reachset.time_optimal.geometry import Arcs, _consts, _parity, _within
+from reachset.time_optimal.geometry import Arcs, _consts, _within
 
 FAMILY_A, FAMILY_B, FAMILY_C = 0, 1, 2
 
@@ -126,7 +127,7 @@ def brake_time_optimal(
         bb.s1,
         bb.n_half,
         bb.tau1,
-        bb.s1 * _parity(bb.n_half + 1.0),
+        final_sign(bb),
         bb.tau_final,
         0.0,
         no_tail,
