@@ -26,11 +26,14 @@ from reachset.switching import (
     switching_margin,
 )
 
-# Bisection steps for the first switch. Not fewer on the fast path: 20 steps and 6 of Illinois
-# (28 evaluations) agreed within 3.4e-13 at 400,000 random states, but where the path ends
-# within ~1e-6 of the origin along C_1 the margin jumps at the root (p1 = 0, `piece_margin`),
-# Illinois converges slowly, and t_f was 4.3e-7 off at (0.0014554, -0.0539329), D = 0.
+# Bisection steps for the first switch: 64 (tau_1 to its last bit), and 48 on the fast path
+# (the time-optimal solver's inner loop): a bracket of h 2^-48, below 5e-14 for D <= 0.97,
+# whatever the margin does there. Not a secant method: 20 steps and 6 of Illinois agreed
+# within 3.4e-13 at 400,000 random states, but where the path ends within ~1e-6 of the origin
+# along C_1 the margin jumps at the root (p1 = 0, `piece_margin`), Illinois converges
+# slowly, and t_f was 4.3e-7 off at (0.0014554, -0.0539329), D = 0.
 _STEPS = 64
+_FAST_STEPS = 48
 _ON_CURVE = 1e-12
 
 
@@ -65,7 +68,8 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     """First tau in (0, pi/wd] where the margin along the s1-arc from (v, p) changes sign.
 
     fast: the flow's sin and cos and the margin's angle without libm (`flow.flow`,
-    `_margin_fast`), for the time-optimal solver's inner loop."""
+    `_margin_fast`), and `_FAST_STEPS` bisection steps, for the time-optimal solver's inner
+    loop."""
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     m0 = switching_margin(v, p, damping)
     law = law_constants(damping)
@@ -87,7 +91,7 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     def root_above(tau):
         return margin(*state(tau)) * m0 > 0.0
 
-    _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _STEPS)
+    _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _FAST_STEPS if fast else _STEPS)
     return hi
 
 
