@@ -1203,6 +1203,10 @@ def extremal_raster(
         `RolloutRaster` (same fields and .plot as the rollout rasters): times at cell centres,
         NaN outside the sets.
     """
+    if n_pieces is not None and (
+        isinstance(n_pieces, bool) or not float(n_pieces).is_integer() or n_pieces < 1
+    ):
+        raise ValueError(f"n_pieces must be an integer >= 1 (or None), got {n_pieces!r}")
     a, d = float(sqrt_esl), float(damping)
     horizon = float(default_horizon(a, d)) if horizon is None else float(horizon)
     half_width = default_extent(a, d) if extent is None else jnp.asarray(extent, float)

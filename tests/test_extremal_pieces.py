@@ -84,6 +84,12 @@ def test_too_few_given_windows_warn(monkeypatch):
         ex.extremal_raster(0.3, 0.2, n_pieces=ex.pieces_needed(0.3, 0.2), **SMALL)
 
 
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True])
+def test_bad_windows_are_refused_before_any_compute(bad):
+    with pytest.raises(ValueError, match="n_pieces must be an integer >= 1"):
+        ex.extremal_raster(0.3, 0.2, n_pieces=bad, **SMALL)
+
+
 @slow  # three raster programs (64, 128 and 256 windows)
 @pytest.mark.parametrize("joint", [(0.01, 0.0), (50.0, 0.0), (0.0213, 0.0)])
 def test_default_windows_give_the_bound_s_raster(monkeypatch, joint):
