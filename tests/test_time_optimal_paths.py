@@ -21,6 +21,29 @@ from tests.reference import ode
 JOINTS = [(20.6727, 0.0931), (12.9412, 0.0868), (1.6335, 0.1811), (3.7, 0.05)]
 
 
+def _backwards(s, arcs, a, d):
+    """The state from which the bang-bang path of `arcs` (durations, the final arc first, its
+    input s, alternating) reaches the origin (scipy, backwards), or None where the path leaves
+    |p| <= A (1 - 1e-9)."""
+    x = np.zeros(2)
+    for t in arcs:
+        arc = solve_ivp(
+            ode.rhs(d, s), (0.0, -t), x, method="DOP853", rtol=1e-12, atol=1e-13,
+            t_eval=np.linspace(0.0, -t, 300),
+        )  # fmt: skip
+        if np.abs(arc.y[1]).max() > a * (1.0 - 1e-9):
+            return None
+        x, s = arc.y[:, -1], -s
+    return x
+
+
+def _solved(states, a, d):
+    """`batched_brake` of up to 128 states, padded to 128 (one compile for every joint)."""
+    pad = np.arange(128) % len(states)
+    sol = batched_brake(states[pad, 0], states[pad, 1], a, d)
+    return sol._replace(feasible=sol.feasible[: len(states)], t_f=sol.t_f[: len(states)])
+
+
 def _paths(a, d, n, seed):
     """(states, path times) of n random paths that stay within |p| <= A (1 - 1e-9)."""
     rng = np.random.default_rng(seed)
@@ -30,15 +53,8 @@ def _paths(a, d, n, seed):
         s = rng.choice([-1.0, 1.0])
         arcs = [h * 10 ** rng.uniform(-3, -0.3)] + [h] * int(rng.integers(0, 4))
         arcs.append(h * (1.0 - 10 ** rng.uniform(-4, -1)))  # the first arc, just short of h
-        x, ok = np.zeros(2), True
-        for t in arcs:  # backwards from the origin: the final arc first
-            arc = solve_ivp(
-                ode.rhs(d, s), (0.0, -t), x, method="DOP853", rtol=1e-12, atol=1e-13,
-                t_eval=np.linspace(0.0, -t, 300),
-            )  # fmt: skip
-            ok = ok and np.abs(arc.y[1]).max() <= a * (1.0 - 1e-9)
-            x, s = arc.y[:, -1], -s
-        if ok:
+        x = _backwards(s, arcs, a, d)
+        if x is not None:
             states.append(x)
             times.append(sum(arcs))
     return np.array(states), np.array(times)
@@ -48,9 +64,7 @@ def _paths(a, d, n, seed):
 def test_paths_with_a_first_arc_just_short_of_a_half_period_are_not_beaten(a, d):
     states, times = _paths(a, d, 120, seed=int(1e4 * a + 1e3 * d))
     assert len(states) >= 20
-    pad = np.arange(128) % len(states)  # one batch shape for every joint: one compile
-    sol = batched_brake(states[pad, 0], states[pad, 1], a, d)
-    sol = sol._replace(feasible=sol.feasible[: len(states)], t_f=sol.t_f[: len(states)])
+    sol = _solved(states, a, d)
     assert np.all(sol.feasible)
     # the path is a bound (and, an extremal within the limit, the optimum): scipy's path
     # times are exact sums, its end states within ~1e-10 of the solver's flows
@@ -69,17 +83,12 @@ def test_states_on_the_final_arc_are_braked_along_it(a, d):
     rng = np.random.default_rng(int(100 * d) + 7)
     states, times = [], []
     for s, t in zip(rng.choice([-1.0, 1.0], 100), rng.uniform(0.02, 0.98, 100) * h, strict=True):
-        arc = solve_ivp(
-            ode.rhs(d, s), (0.0, -t), np.zeros(2), method="DOP853", rtol=1e-12, atol=1e-13,
-            t_eval=np.linspace(0.0, -t, 300),
-        )  # fmt: skip
-        if np.abs(arc.y[1]).max() <= a * (1.0 - 1e-9):
-            states.append(arc.y[:, -1])
+        x = _backwards(s, [t], a, d)
+        if x is not None:
+            states.append(x)
             times.append(t)
     states, times = np.array(states), np.array(times)
     assert len(states) >= 20
-    pad = np.arange(128) % len(states)
-    sol = batched_brake(states[pad, 0], states[pad, 1], a, d)
-    n = len(states)
-    assert np.all(sol.feasible[:n])
-    np.testing.assert_allclose(np.asarray(sol.t_f[:n]), times, rtol=1e-9, atol=1e-9)
+    sol = _solved(states, a, d)
+    assert np.all(sol.feasible)
+    np.testing.assert_allclose(np.asarray(sol.t_f), times, rtol=1e-9, atol=1e-9)
