@@ -54,7 +54,7 @@ from typing import Any, NamedTuple
 import jax
 import numpy as np
 
-FORMAT = 2  # bump when the entry layout changes
+FORMAT = 3  # bump when the entry layout changes
 OURS = ("reachset", "nbody", "sweeps")
 DATA_MODULES = ("mujoco",)  # dataclasses keyed by their fields (mjx.Model: arrays and enums)
 # module, attribute: global registries the traced code reads (part of every key once loaded)
@@ -331,6 +331,56 @@ def _initialize_lapack() -> None:
     linalg.initialize_lapack()
 
 
+def _loaded(entry: dict, devices):
+    """The `jax.stages.Compiled` of an executable entry, loaded on `devices`: the devices it
+    was compiled for, or (`relocated`) one other device."""
+    from jax.experimental import serialize_executable
+
+    if entry["lapack"]:
+        _initialize_lapack()
+    if [d.id for d in devices] == entry["compiled_for"]:
+        return serialize_executable.deserialize_and_load(
+            entry["executable"], entry["in_tree"], entry["out_tree"], execution_devices=devices
+        )
+    return _relocated(entry, devices[0])
+
+
+def _relocated(entry: dict, device):
+    """A one-device executable compiled for another device, loaded to run on `device`: XLA
+    compiles the same code for every device of a backend, and the device is only its
+    assignment, which the loader takes from the compile options it is given. JAX's own
+    compilation cache does this on GPUs (`jax._src.cache_key` strips the device assignment, and
+    `compilation_cache` deserializes with the compile options of the devices it loads for).
+    Uses JAX's unpickler of `serialize_executable` and `compiler.get_compile_options`, which
+    are not public: any failure is a miss (the caller compiles for `device` instead)."""
+    import io
+
+    from jax._src import compiler
+    from jax.experimental import serialize_executable
+
+    options = compiler.get_compile_options(
+        num_replicas=1, num_partitions=1, device_assignment=np.array([[device.id]])
+    )
+
+    class Unpickler(serialize_executable._JaxPjrtUnpickler):
+        def persistent_load(self, pid):
+            if pid[0] == "exec":
+                return self.backend.deserialize_executable(
+                    pid[1], executable_devices=self.execution_devices, compile_options=options
+                )
+            if pid[0] == "device":  # the device it was compiled for: `device` now
+                return device
+            return super().persistent_load(pid)
+
+    unloaded, args_info, no_kwargs = Unpickler(
+        io.BytesIO(entry["executable"]), device.client, [device]
+    ).load()
+    return jax.stages.Compiled(
+        unloaded.load(), [], entry["in_tree"].unflatten(args_info), entry["out_tree"],
+        no_kwargs=no_kwargs,
+    )  # fmt: skip
+
+
 def load_executable(folder: Path | None, name: str | None, devices):
     """(jax.stages.Compiled, result tree, the devices it runs on) of executable `name`, whose
     devices are among `devices`, or None (absent, unreadable, stale)."""
@@ -343,16 +393,36 @@ def load_executable(folder: Path | None, name: str | None, devices):
             return None
         by_id = {d.id: d for d in devices}
         used = tuple(by_id[i] for i in entry["devices"])
-        if entry["lapack"]:
-            _initialize_lapack()
-        from jax.experimental import serialize_executable
-
-        compiled = serialize_executable.deserialize_and_load(
-            entry["executable"], entry["in_tree"], entry["out_tree"], execution_devices=used
-        )
-        return compiled, entry["result_tree"], used
+        return _loaded(entry, used), entry["result_tree"], used
     except Exception:  # a missing, partial or stale entry is a miss, never an error
         return None
+
+
+def _entry(compiled, devices, result_tree) -> dict | None:
+    """The executable entry of `compiled` (for `devices`), or None if it cannot be serialized
+    (a host callback; one that JAX read from its own cache, see the module doc)."""
+    from jax.experimental import serialize_executable
+
+    try:
+        executable, in_tree, out_tree = serialize_executable.serialize(compiled)
+    except (ValueError, NotImplementedError):
+        return None
+    return {
+        "format": FORMAT,
+        "executable": executable,
+        "in_tree": in_tree,
+        "out_tree": out_tree,
+        "result_tree": result_tree,
+        "devices": [d.id for d in devices],
+        "compiled_for": [d.id for d in devices],
+        # its LAPACK custom calls (their targets are named in the executable's HLO)
+        "lapack": b"lapack_" in executable,
+    }
+
+
+def _keep(folder: Path, name: str, entry: dict) -> None:
+    data = zlib.compress(pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL), 1)
+    _write(folder / f"{name}.exe", data)
 
 
 def compile_kept(lowered, folder: Path | None, name: str | None, devices, result_tree=None):
@@ -361,30 +431,46 @@ def compile_kept(lowered, folder: Path | None, name: str | None, devices, result
     JAX's cache is not written (see the module doc). Without a folder: a plain compile."""
     if folder is None or name is None:
         return lowered.compile()
-    before = getattr(_jax_hits, "n", 0)
-    with _not_in_jax_cache():
-        compiled = lowered.compile()
-    if getattr(_jax_hits, "n", 0) != before:  # read from JAX's cache: not serializable
-        return compiled
-    from jax.experimental import serialize_executable
+    return _compile_and_keep(lowered, folder, name, devices, result_tree)[0]
 
+
+def _compile_and_keep(lowered, folder: Path | None, name: str | None, devices, result_tree):
+    """(`compile_kept`'s executable, its entry: None where JAX's cache had it, or where it
+    cannot be serialized)."""
+    before = getattr(_jax_hits, "n", 0)
+    if folder is None or name is None:
+        compiled = lowered.compile()
+    else:
+        with _not_in_jax_cache():
+            compiled = lowered.compile()
+    if getattr(_jax_hits, "n", 0) != before:  # read from JAX's cache: not serializable
+        return compiled, None
+    entry = _entry(compiled, devices, result_tree)
+    if entry is not None and folder is not None and name is not None:
+        _keep(folder, name, entry)
+    return compiled, entry
+
+
+def compile_relocated(lowered, folder: Path | None, names, devices, result_tree=None):
+    """The executables of one one-device program for each of `devices`: compiled for the
+    first (`compile_kept`) and loaded on the others instead of compiled again (`_relocated`:
+    the same code, so the same results bit for bit), each kept as ``folder/names[i].exe``.
+    Returns (the first one, the others, or None where they cannot be relocated: then the
+    caller compiles for them)."""
+    if len(devices) == 1:
+        return compile_kept(lowered, folder, names[0], devices, result_tree), []
+    first, entry = _compile_and_keep(lowered, folder, names[0], devices[:1], result_tree)
+    if entry is None:
+        return first, None
     try:
-        executable, in_tree, out_tree = serialize_executable.serialize(compiled)
-    except (ValueError, NotImplementedError):  # e.g. a host callback
-        return compiled
-    entry = {
-        "format": FORMAT,
-        "executable": executable,
-        "in_tree": in_tree,
-        "out_tree": out_tree,
-        "result_tree": result_tree,
-        "devices": [d.id for d in devices],
-        # its LAPACK custom calls (their targets are named in the executable's HLO)
-        "lapack": b"lapack_" in executable,
-    }
-    data = zlib.compress(pickle.dumps(entry, protocol=pickle.HIGHEST_PROTOCOL), 1)
-    _write(folder / f"{name}.exe", data)
-    return compiled
+        moved = [_relocated(entry, d) for d in devices[1:]]
+    except Exception:  # a jax whose private API moved: compile for each device instead
+        return first, None
+    if folder is not None:
+        for d, name in zip(devices[1:], names[1:], strict=True):
+            if name is not None:
+                _keep(folder, name, {**entry, "devices": [d.id]})
+    return first, moved
 
 
 def program(fn, flat, structs, parts, folder: Path | None) -> tuple[Program | None, bool]:

@@ -15,6 +15,19 @@ import jax
 import jax.numpy as jnp
 
 
+def varying_with(tree, x):
+    """`tree`, unchanged in value, but varying with x: under `jax.vmap`, batched wherever x is.
+
+    For the initial carry of a loop whose body makes the carry depend on x: jax's batching rules
+    for `while_loop` and `scan` find which carries are batched by a fixpoint, one tracing pass
+    of the body per round, and a body whose initial carry is already batched takes one pass
+    instead of two or three (nested loops multiply them): the time-optimal solver's tracing.
+    (`jnp.zeros_like(x)` and its kin do not vary with x; a select on a constant does, and XLA
+    removes it.)"""
+    anchor = jnp.ravel(jnp.asarray(x))[0]
+    return jax.tree_util.tree_map(lambda z: jnp.where(True, z, anchor.astype(z.dtype)), tree)
+
+
 def arithmetic_mean(a, b):
     return 0.5 * (a + b)
 

@@ -243,3 +243,57 @@ def test_two_host_devices_give_what_one_device_gives(tmp_path):
     fn = jq.point_function(QUANTITIES, physical=True)
     here = batching.evaluate(fn, *_points(50), block_per_device=7)
     _assert_equal(here, {k: results[1][k] for k in here})
+
+
+_RELOCATED = textwrap.dedent("""
+    import sys
+    import numpy as np
+    import jax
+    from reachset import _programs
+    from sweeps.engine import batching
+    from sweeps.studies import joint_quantities as jq
+    sys.path.insert(0, {tests!r})
+    from test_batching import QUANTITIES, _points
+    d0, d1 = jax.local_devices()
+    moved = []
+    relocate = _programs._relocated
+
+    def spy(entry, device):
+        if {fail}:
+            raise RuntimeError("a jax without the private loader")
+        moved.append(device.id)
+        return relocate(entry, device)
+
+    _programs._relocated = spy
+    fn = jq.point_function(QUANTITIES, physical=True)
+    zero = np.float64(0.0)
+    got = batching.compiled(fn, zero, zero, zero, zero, block_per_device=8)
+    assert moved == ([] if {fail} else [1]), moved
+    # the executable of device 1 runs there, and gives what a compile for device 1 gives
+    cols = [np.asarray(c[:8], np.float64) for c in _points(8)]
+    on1 = [jax.device_put(c, d1) for c in cols]
+    ref = jax.jit(jax.vmap(fn)).lower(*on1).compile()
+    out, want = got.executables[1](*on1), ref(*on1)
+    leaves = jax.tree_util.tree_leaves(out)
+    assert all(leaf.devices() == {{d1}} for leaf in leaves)
+    for a, b in zip(leaves, jax.tree_util.tree_leaves(want), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    print("ok")
+""")
+
+
+@pytest.mark.parametrize("fail", [False, True])
+def test_other_devices_load_the_first_devices_executable(fail):
+    """`batching` compiles a program once, for the first device, and the other devices load
+    that executable (`reachset._programs.compile_relocated`), with a compile per device where
+    the loader fails. Both give what a compile for the device gives, bit for bit, there."""
+    flags = "--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags, REACHSET_CACHE="0")
+    for name in ("JAX_PLATFORMS", "JAX_COMPILATION_CACHE_DIR"):  # compiled here, not read
+        env.pop(name, None)
+    code = _RELOCATED.format(tests=str(ROOT / "tests"), fail=fail)
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0 and "ok" in done.stdout, done.stderr[-3000:]

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from reachset import roots
-from reachset.braking import brake_unconstrained, final_sign
+from reachset.braking import BangBang, brake_unconstrained, final_sign
 from reachset.flow import flow, time_to_deflection
 from reachset.time_optimal.geometry import (
     Arcs,
@@ -329,7 +329,7 @@ def _bracket_all(pb: _Problems, delta, active=None) -> Brackets:
     def row_or_none(c):
         if active is None:
             return row_brackets(c)
-        none = jax.tree_util.tree_map(jnp.zeros_like, jax.eval_shape(row_brackets, c))
+        none = (*(jnp.zeros(_N_ROOTS) for _ in range(4)), jnp.zeros(_N_ROOTS, bool))  # untraced
         return jax.lax.cond(active[c], row_brackets, lambda c: none, c)
 
     # one row at a time (a loop): under vmap a row's temporaries over a batch of states stay
@@ -392,7 +392,8 @@ def _refine_all(pb: _Problems, br: Brackets, x, sqrt_esl, delta, n_peak: int) ->
         return r + 1, jax.tree_util.tree_map(lambda a, b: jnp.where(better, a, b), new, best)
 
     none = Rooted(jnp.full(n_rows, jnp.inf), jnp.zeros(n_rows), jnp.zeros(n_rows))
-    return jax.lax.while_loop(more, step, (jnp.asarray(0), none))[1]
+    init = roots.varying_with((jnp.asarray(0), none), x)  # one batching pass (trace time)
+    return jax.lax.while_loop(more, step, init)[1]
 
 
 def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0, active=None) -> Rooted:
@@ -595,9 +596,9 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         margin = 1e-9 * (1.0 + jnp.abs(level) + jnp.abs(lo) + jnp.abs(hi))
         return (level >= lo - margin) & (level <= hi + margin)
 
-    none = jax.eval_shape(one, ms[0], js[0])
-    default = jax.tree_util.tree_map(lambda z: jnp.zeros((ms.shape[0], *z.shape), z.dtype), none)
-    default = (jnp.full(ms.shape[0], jnp.inf), -_parity(js), *default[2:])
+    n_rows, n_len = ms.shape[0], exits[0].tail.kind.shape[0]  # `one`'s outputs, untraced
+    tail = Arcs(jnp.zeros((n_rows, n_len)), jnp.zeros((n_rows, n_len)))
+    default = (jnp.full(n_rows, jnp.inf), -_parity(js), jnp.zeros(n_rows), jnp.zeros(n_rows), tail)
     t, s1, tau1, ride, tail = _compacted(one, jax.vmap(may_meet)(ms, js), (ms, js), default, _N_B)
     return ms, js, t, s1, tau1, ride, tail
 
@@ -630,7 +631,8 @@ def _compacted(fn, mask, rows, default, k: int):
     def more(carry):
         return carry[0] * k < count
 
-    return jax.lax.while_loop(more, step, (jnp.asarray(0), default))[1]
+    init = roots.varying_with((jnp.asarray(0), default), mask)  # one batching pass (trace)
+    return jax.lax.while_loop(more, step, init)[1]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -653,9 +655,7 @@ def _unconstrained(x, sqrt_esl, delta):
         ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
         return jnp.where(ok, bb.t_f, jnp.inf), bb
 
-    def skipped():
-        t, bb = jax.eval_shape(candidate)
-        zeros = jax.tree_util.tree_map(lambda z: jnp.zeros(z.shape, z.dtype), bb)
-        return jnp.full(t.shape, jnp.inf), zeros
+    def skipped():  # the candidate's outputs, not traced again (`jax.eval_shape` would)
+        return jnp.asarray(jnp.inf), BangBang(*(jnp.zeros(()) for _ in BangBang._fields))
 
     return jax.lax.cond(delta >= 0.0, candidate, skipped)

@@ -183,15 +183,24 @@ def _compile(
         jitted = jax.jit(lambda *args: call(*args), compiler_options=options)
         tree = program.out_tree
         out_leaves = tuple((a.shape[1:], np.dtype(a.dtype)) for a in program.exported.out_avals)
-    lowered = [jitted.lower(*structs(device)) for device in devices]
+    lowered = [jitted.lower(*structs(device)) for device in devices[:1]]
+    lowered += [None] * (len(devices) - 1)  # lowered only if they must be compiled (below)
 
     def compile_one(i):
+        if lowered[i] is None:
+            lowered[i] = jitted.lower(*structs(devices[i]))
         return programs.compile_kept(lowered[i], folder, names[i], (devices[i],), tree)
 
-    # XLA compiles outside the GIL: one thread per device costs the wall time of one compile
-    # on an idle machine (the time-optimal solver takes tens of seconds).
-    with ThreadPoolExecutor(len(lowered)) as pool:
-        executables = tuple(pool.map(compile_one, range(len(lowered))))
+    # One compile, for the first device; the other devices load its executable (the same
+    # code: `programs.relocate_kept`). On the 2-core machine the time-optimal solver's two
+    # compiles, one per device in parallel, took 9.8 and 12.8 s where one takes 9.5 s and a
+    # relocation about 1 s. Where that is not possible, one compile per device, each in its
+    # own thread (XLA compiles outside the GIL).
+    first, moved = programs.compile_relocated(lowered[0], folder, names, devices, tree)
+    if moved is None:
+        with ThreadPoolExecutor(max(1, len(lowered) - 1)) as pool:
+            moved = list(pool.map(compile_one, range(1, len(lowered))))
+    executables = (first, *moved)
     compile_s = time.perf_counter() - start
     return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves, hit)
 

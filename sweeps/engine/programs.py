@@ -7,6 +7,7 @@ from reachset._programs import (  # noqa: F401
     Program,
     Unkeyable,
     compile_kept,
+    compile_relocated,
     executable_name,
     export,
     fingerprint,
