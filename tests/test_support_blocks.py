@@ -18,7 +18,9 @@ raise_jit = jax.jit(ex.raise_support)
 plain_jit = jax.jit(lambda h, u, q, dirs: jnp.maximum(h, ex._max_dots(u, q, dirs)))
 pieces_jit = jax.jit(ex.level_pieces)
 
-coords = st.floats(-3.0, 3.0, allow_nan=False, width=64)
+# No subnormal numbers: XLA's CPU backend flushes them to zero (denormals-are-zero), so a point
+# or a support of 2.2e-311 reads as 0 there and not in numpy (hypothesis found both).
+coords = st.floats(-3.0, 3.0, allow_nan=False, allow_subnormal=False, width=64)
 
 
 @st.composite
@@ -50,7 +52,8 @@ def clouds(draw):
         m = draw(st.integers(0, DIRS.shape[0] - 1))
         h[m] = own[m] - draw(st.sampled_from([1e-12, 1e-6, 0.01]))
     else:
-        h = own + draw(hnp.arrays(np.float64, (DIRS.shape[0],), elements=st.floats(-0.02, 0.02)))
+        noise = st.floats(-0.02, 0.02, allow_subnormal=False)
+        h = own + draw(hnp.arrays(np.float64, (DIRS.shape[0],), elements=noise))
     return pts, h
 
 

@@ -25,12 +25,11 @@ exact-discretization LP minimum time in every case (tests/test_time_optimal.py).
 
 Families a and c need the first-arc duration tau1 at which the arc, continued by j half periods,
 meets a terminal trajectory: the roots of a gap function of tau1 on (0, h]. All those root
-problems (both mirrors, every j and s1) are one vectorized array program: a shared grid of
-first-arc flows locates sign changes (`_brackets`, which also finds near-double zeros), and
-Illinois (modified regula falsi, `reachset.roots`) refines the brackets found, a few at a time
-over all root problems (`_refine_all`: a state has about one); for delta < 0, and for Lambda
-at any delta, the search runs along the terminal arc pulled back through the chain instead, in
-the same program (`_rooted`).
+problems (both mirrors, every j and s1) are one vectorized array program, parametrized by the
+time along the terminal arc pulled back through the chain, against the first arc's spiral
+(`_rooted`): a shared grid locates sign changes (`_brackets`, which also finds near-double
+zeros), and Illinois (modified regula falsi, `reachset.roots`) refines the brackets found, a
+few at a time over all root problems (`_refine_all`: a state has about one).
 docs/performance.md ("Time-optimal solver") has the profile.
 
 Braking with delta >= 0 adds one more candidate: the unconstrained optimum (`braking`), taken
@@ -39,10 +38,15 @@ too), with up to MAX_HALF half periods. It replaces family a there: a family-a p
 switches pi/wd apart, so it is an extremal of the unconstrained (linear) problem, hence its
 unique optimum; family a's root problems are searched for delta < 0 only (`solver`), which
 halves the root problems of braking and avoids the near-double zeros that their grid misses
-(tests/test_time_optimal_paths.py). One call enumerates j0..j0+J half periods before the
-terminal piece and K after an exit (static bounds; j0 = 0 by default); `windows` searches the
-further windows up to MAX_HALF for the states that need them. A state that needs more reports
-infeasible.
+(tests/test_time_optimal_paths.py). For the same reason the ways on from the two tangent
+points of p = -A (after Lambda, and the ride's tangential end), which are family-a paths, are
+the unconstrained optima from those points when delta >= 0 (`_tangent_tails`). One call
+enumerates j0..j0+J half periods before the terminal piece and K after an exit (static bounds;
+j0 = 0 by default); `windows` searches the further windows up to MAX_HALF for the states that
+need them. A state that needs more reports infeasible. A caller that knows the sign of delta on
+the host passes it (`sign`, static: `FIRST_WINDOW`, `LATER_WINDOW`, `damping_sign`), and the
+program holds only that problem's candidates: the braking program compiles in about 3/4 of the
+time of the one for either sign (docs/performance.md).
 
 Near the origin the candidates lose their digits (absolute tolerances); there the exact two-arc
 path of `reachset.near_origin` is taken, so t_f -> 0 continuously as the state does.
@@ -61,12 +65,15 @@ from reachset.time_optimal.solver import (
     FAMILY_C,
     Solution,
     brake_time_optimal,
+    damping_sign,
     reach_time_optimal,
     reversed_arcs,
 )
 from reachset.time_optimal.windows import (
     DEEP_BLOCK,
     FAST_COMPILE,
+    FIRST_WINDOW,
+    LATER_WINDOW,
     MAX_DEPTH,
     WINDOW_OFFSETS,
     WINDOW_STEP,
@@ -94,6 +101,8 @@ __all__ = [
     "FAMILY_B",
     "FAMILY_C",
     "FAST_COMPILE",
+    "FIRST_WINDOW",
+    "LATER_WINDOW",
     "MAX_DEPTH",
     "MAX_HALF",
     "MAX_J",
@@ -107,6 +116,7 @@ __all__ = [
     "batched_reach",
     "brake_time_optimal",
     "brake_time_optimal_windows",
+    "damping_sign",
     "first_window",
     "from_columns",
     "later_window",

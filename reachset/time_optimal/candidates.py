@@ -67,11 +67,13 @@ class Table(NamedTuple):
     lam: np.ndarray
 
 
-def _table(n_j: int, mirrors=(1.0, -1.0), with_c: bool = True, only_s1=None) -> Table:
+def _table(
+    n_j: int, mirrors=(1.0, -1.0), with_c: bool = True, only_s1=None, with_a: bool = True
+) -> Table:
     """Family a for both first signs (its mirror images are the same candidates: -C_1^s is
     C_1^-s), family c for each mirror (Lambda is tied to one side of the slab)."""
     rows = []
-    for j in range(n_j + 1):
+    for j in range(n_j + 1) if with_a else ():
         for s1 in (1.0, -1.0) if only_s1 is None else (only_s1,):
             rows.append((1.0, s1, j, s1 * (-1.0) ** (j + 1), 0.0))
     if with_c:
@@ -203,9 +205,10 @@ class Rooted(NamedTuple):
 
 
 class _Problems(NamedTuple):
-    """The root problems of a table for one state, in one parametrization: a point runs along
-    the moving trajectory (from `start` under `s_move`, for time sigma * t) and is measured
-    against the fixed trajectory (input `s_fixed`, spiral coordinates `target` of its end)."""
+    """The root problems of a table for one state: a point runs back along the terminal
+    trajectory pulled back through the chain (from `start` under `s_move`, per joint) and is
+    measured against the first arc from the state (input `s1`, spiral coordinates `target` of
+    its end after h)."""
 
     m: jnp.ndarray
     s1: jnp.ndarray
@@ -215,10 +218,7 @@ class _Problems(NamedTuple):
     shift: jnp.ndarray
     start: jnp.ndarray  # (C, 2)
     s_move: jnp.ndarray
-    sigma: jnp.ndarray  # per row, +1: along the first arc; -1: back along the terminal arc
-    s_fixed: jnp.ndarray
     target: tuple
-    pulled_back: tuple  # (start (C, 2), input) of the terminal trajectories pulled back: per joint
 
 
 def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
@@ -230,35 +230,23 @@ def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
     s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
     base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
     xm = m[:, None] * x[None, :]  # the state in each row's mirrored frame
-    # per row, which arc is the parameter: the terminal arc for delta < 0 (see `_rooted`), and
-    # for Lambda always: it starts at the corner (1, -A), a distance A from its own centre
-    # (1, 0), so a first arc passing the corner sweeps the angle about that centre at a rate
-    # ~ 1/A, faster than the grid resolves at small A (sqrt_esl = 0.05, D = 0.9 lost its
-    # crossings); about the first arc's centre (-1, 0) it sweeps at a rate ~ 1.
-    back = (delta < 0.0) | (lam == 1.0)
     first_end = jax.vmap(lambda y, s: jnp.stack(flow(y[0], y[1], s, h, delta, fast=True)))(xm, s1)
-    start = jnp.where(back[:, None], base_pre, xm)
-    s_move = jnp.where(back, s_pre, s1)
-    s_fixed = jnp.where(back, s1, s_pre)
-    end = jnp.where(back[:, None], first_end, base_pre)
-    target = jax.vmap(lambda y, s: _spiral(y, s, delta))(end, s_fixed)
-    sigma = jnp.where(back, -1.0, 1.0)
-    return _Problems(
-        m, s1, j, sf, scale, shift, start, s_move, sigma, s_fixed, target, (base_pre, s_pre)
-    )
+    target = jax.vmap(lambda y, s: _spiral(y, s, delta))(first_end, s1)
+    return _Problems(m, s1, j, sf, scale, shift, base_pre, s_pre, target)
 
 
 def _point(pb: _Problems, t, c, delta):
+    """The point at time t back along row c's pulled-back terminal trajectory."""
     y = pb.start[c]
     # materialized: XLA would otherwise copy the flow's sin, cos and exp into every consumer
     return jax.lax.optimization_barrier(
-        jnp.stack(flow(y[0], y[1], pb.s_move[c], pb.sigma[c] * t, delta, fast=True))
+        jnp.stack(flow(y[0], y[1], pb.s_move[c], -t, delta, fast=True))
     )
 
 
 def _against(pb: _Problems, y, c, delta):
-    """(gap, time along the fixed trajectory) of the point y in row c."""
-    return _on_trajectory(y, pb.s_fixed[c], (pb.target[0][c], pb.target[1][c]), delta)
+    """(gap, time back along the first arc from its end) of the point y in row c."""
+    return _on_trajectory(y, pb.s1[c], (pb.target[0][c], pb.target[1][c]), delta)
 
 
 def _gap(pb: _Problems, t, c, delta):
@@ -287,43 +275,36 @@ def _bracket_all(pb: _Problems, delta, active=None) -> Brackets:
     # otherwise fuse with them and so re-evaluate their sin, cos and exp for every element.
     basis = jnp.eye(3)
     responses = jax.lax.optimization_barrier(
-        jax.vmap(lambda e: jnp.stack(flow(e[0], e[1], e[2], jnp.stack([ts, -ts]), delta)))(basis)
-    )  # (3, 2, 2, n_t): along the first arc (forward in time) and back along the terminal arc
+        jax.vmap(lambda e: jnp.stack(flow(e[0], e[1], e[2], -ts, delta)))(basis)
+    )  # (3, 2, n_t): back along the terminal arc
 
     wd = jnp.sqrt(1.0 - delta * delta)
 
-    def spiral(start, s_move, s_fixed, direction: int):
-        """`geometry._spiral` of a row's moving point at every grid time: the arithmetic of
-        `_against` of `_point`'s flow, by the responses (direction 0 forward, 1 backward)."""
-        response = responses[:, :, direction]
-        pts = [
-            start[0] * response[0, i] + start[1] * response[1, i] + s_move * response[2, i]
-            for i in (0, 1)
-        ]
-        return _spiral(pts, s_fixed, delta)
-
     def row_brackets(c):
-        def gap(lr, th):  # the rest of `geometry._on_trajectory`
+        def gap():
+            # `_against` of `_point` at every grid time, by the responses: the moving point and
+            # the fixed centre s1 are per joint, so its spiral coordinates are too (computed once
+            # for a batch of states under vmap); the rest of `geometry._on_trajectory` is per
+            # state
+            start, s_move = pb.start[c], pb.s_move[c]
+            pts = [
+                start[0] * responses[0, i] + start[1] * responses[1, i] + s_move * responses[2, i]
+                for i in (0, 1)
+            ]
+            lr, th = _spiral(pts, pb.s1[c], delta)
             lr0, th0 = pb.target[0][c], pb.target[1][c]
             th = jnp.where(th >= th0 - 0.5, th, th + 2.0 * jnp.pi)
             return lr - lr0 - delta / wd * (th - th0), (th - th0) / wd
 
-        def forward():  # along the first arc from the state: per state
-            return gap(*spiral(pb.start[c], pb.s_move[c], pb.s_fixed[c], 0))
+        def unused():
+            return jnp.zeros_like(ts), jnp.zeros_like(ts)
 
-        def backward():
-            # the moving trajectory is the pulled-back terminal one and the fixed centre is s1
-            # (`_problems`), so the spiral coordinates are per joint (computed once for a batch
-            # of states under vmap: the same values as `forward` would give)
-            start, s_pre = pb.pulled_back
-            return gap(*spiral(start[c], s_pre[c], pb.s1[c], 1))
-
-        # A conditional (the row's direction is shared by a batch: it depends on delta and the
-        # table only): also keeps vals and backs in memory, which XLA's CPU backend would
-        # otherwise fuse into (and so recompute for) every mask of `_brackets`, twice per
-        # slice; `optimization_barrier` does not survive it.
+        # A conditional on a value shared by the batch, never false: it keeps vals and backs in
+        # memory, which XLA's CPU backend would otherwise fuse into (and so recompute for)
+        # every mask of `_brackets`, twice per slice; `optimization_barrier` does not survive
+        # it.
         with jax.named_scope("grid"):
-            vals, backs = jax.lax.cond(pb.sigma[c] < 0.0, backward, forward)  # (n_t,) each
+            vals, backs = jax.lax.cond(delta < 2.0, gap, unused)  # (n_t,) each
         return _brackets(ts, vals, backs, h, lambda t: _gap(pb, t, c, delta))
 
     def row_or_none(c):
@@ -343,10 +324,8 @@ def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c
     t = roots.illinois(lambda t: _gap(pb, t, c, delta), a, b, ga, gb, _REFINE)
     g, other = _against(pb, _point(pb, t, c, delta), c, delta)
     ok = _crossing_ok(g, other, h)
-    other = jnp.clip(other, 0.0, h)
-    back_mode = pb.sigma[c] < 0.0
-    tau1 = jnp.where(back_mode, h - other, t)
-    back = jnp.where(back_mode, t, other)
+    tau1 = h - jnp.clip(other, 0.0, h)  # the first arc, up to where the point meets it
+    back = t  # the time back along the terminal trajectory
     m, s1, j, sf = pb.m[c], pb.s1[c], pb.j[c], pb.sf[c]
     y0 = m * jnp.stack(flow(x[0], x[1], m * s1, tau1, delta, fast=True))
     y = _apply((pb.scale[c], pb.shift[c]), y0)
@@ -403,16 +382,16 @@ def _rooted(x, table: Table, sqrt_esl, delta, n_peak: int, j0=0.0, active=None) 
     A root problem asks where the first arc (s1 from the mirrored state, duration tau1 in
     [0, h]) meets the preimage, under the affine chain of j half periods, of the terminal
     trajectory (sf into `base`, backward time in [0, h]); the preimage is itself a trajectory,
-    of input (sf - shift) / scale, because the dynamics commute with such maps. Either arc can
-    be the parameter. With delta >= 0 the chain contracts and the first arc is searched. With
-    delta < 0 the chain expands by F2^-j (up to ~1e6), the preimage is tiny, and the first arc
-    sweeps around it faster than any grid resolves; then the terminal arc is the parameter,
-    against the first arc's spiral. Lambda rows always take the terminal arc: Lambda starts a
-    distance A from its own centre, so at small A a first arc passing its corner sweeps around
-    it just as fast. Both are one program (`_Problems`: the sign of delta and the family pick
-    the moving and the fixed trajectory per row, no branch). The table's j are shifted by j0;
-    chains are checked against |p| <= A over at most n_peak half periods. Rows that are not
-    `active` (per row, shared by a batch; default all) are skipped: no root (t = inf)."""
+    of input (sf - shift) / scale, because the dynamics commute with such maps. The parameter
+    is the time back along that preimage, against the first arc's spiral (`_Problems`). Along
+    the first arc instead, two cases sweep faster than any grid resolves: with delta < 0 the
+    chain expands by F2^-j (up to ~1e6), the preimage is tiny and the first arc sweeps around
+    it; and Lambda starts a distance A from its own centre, so at small A a first arc passing
+    its corner sweeps around it as fast (sqrt_esl = 0.05, D = 0.9 lost its crossings). Family
+    a with delta >= 0, where the first arc would do, is not searched at all (`solver`: the
+    unconstrained candidate is that path). The table's j are shifted by j0; chains are checked
+    against |p| <= A over at most n_peak half periods. Rows that are not `active` (per row,
+    shared by a batch; default all) are skipped: no root (t = inf)."""
     pb = _problems(x, table, sqrt_esl, delta, j0)
     with jax.named_scope("brackets"):
         br = _bracket_all(pb, delta, active)
@@ -463,25 +442,22 @@ def _assemble(m, s1, j, tau1, mid_kind, mid_dur, ride, tail: Arcs, n_slots: int,
     return Arcs(m * kinds, durs)
 
 
+def _tail_arcs(s1, j, tau1, sf, back, n_j: int, n_len: int, h) -> Arcs:
+    """[first arc, j half periods (of n_j slots), final arc], padded to n_len: a tail."""
+    arcs = _assemble(1.0, s1, j, tau1, sf, back, 0.0, Arcs(jnp.zeros(0), jnp.zeros(0)), n_j, h)
+    kinds, durs = arcs.kind[: n_j + 2], arcs.duration[: n_j + 2]  # drop the (empty) ride slot
+    pad = n_len - kinds.shape[0]
+    return Arcs(jnp.pad(kinds, (0, pad)), jnp.pad(durs, (0, pad)))
+
+
 def _bang_bang_arcs(table: Table, r: Rooted, n_j: int, n_len: int, h):
     """(time, Arcs) of the fastest family-a candidate of a table (for the per-joint tails)."""
     c = jnp.argmin(r.t)
-    t = r.t[c]
-    arcs = _assemble(
-        1.0,
-        jnp.asarray(table.s1)[c],
-        jnp.asarray(table.j)[c],
-        r.tau1[c],
-        jnp.asarray(table.sf)[c],
-        r.back[c],
-        0.0,
-        Arcs(jnp.zeros(0), jnp.zeros(0)),
-        n_j,
-        h,
+    column = lambda z: jnp.asarray(z)[c]  # noqa: E731
+    tail = _tail_arcs(
+        column(table.s1), column(table.j), r.tau1[c], column(table.sf), r.back[c], n_j, n_len, h
     )
-    kinds, durs = arcs.kind[: n_j + 2], arcs.duration[: n_j + 2]  # drop the (empty) ride slot
-    pad = n_len - kinds.shape[0]
-    return t, Arcs(jnp.pad(kinds, (0, pad)), jnp.pad(durs, (0, pad)))
+    return r.t[c], tail
 
 
 # ---------------------------------------------------------------------------------------------
@@ -498,6 +474,7 @@ def _tangent_roots(sqrt_esl, delta, n_j: int):
     """The per-joint root problems at the two tangent points of p = -A: from (1, -A) with
     s1 = +1 (on from the touch point of Lambda) and from (-1, -A) with s1 = -1 (the
     tangential end of the ride), as one vmapped `_rooted` (one copy in the compiled graph).
+    For delta < 0 (family a's root problems are searched for delta < 0 only, see `_rooted`).
     Returns ((touch table, Rooted), (end table, Rooted))."""
     tables = [_table(n_j, mirrors=(1.0,), with_c=False, only_s1=s) for s in (1.0, -1.0)]
     stacked = Table(*(np.stack(c) for c in zip(*tables, strict=True)))
@@ -507,9 +484,41 @@ def _tangent_roots(sqrt_esl, delta, n_j: int):
     return (tables[0], pick(0)), (tables[1], pick(1))
 
 
-def _exits(sqrt_esl, delta, n_j: int, n_k: int, end_roots=None):
+def _tangent_tails(sqrt_esl, delta, n_j: int, n_len: int, sign: int | None = None):
+    """The ways on to the origin from the two tangent points of p = -A, per joint, as
+    ((time, Arcs) from (1, -A), (time, Arcs) from (-1, -A)): on from where Lambda touches the
+    limit, and from the tangential end of the ride. Each is the fastest family-a path (at most
+    n_j half periods) with an admissible trajectory, inf if there is none.
+
+    For delta >= 0 that is the unconstrained optimum from the point (`_unconstrained_path`),
+    for the reason family a's rows are skipped for the states (`solver`): a family-a path is an
+    extremal of the unconstrained problem, hence its unique optimum (a path from the point whose
+    first sign differs from the arc that arrives there is admissible all the same: its arcs are
+    checked against the limit). For delta < 0, the root problems of `_tangent_roots`. sign: the
+    sign of delta when the caller knows it (static), else None (a branch on delta)."""
+    _, h, _ = _consts(delta)
+
+    def by_unconstrained():
+        points = jnp.stack([jnp.stack([1.0, -sqrt_esl]), jnp.stack([-1.0, -sqrt_esl])])
+        t, bb = jax.vmap(lambda y: _unconstrained_path(y, sqrt_esl, delta, n_j))(points)
+        sf = jax.vmap(final_sign)(bb)
+        tail = lambda i: _tail_arcs(  # noqa: E731
+            bb.s1[i], bb.n_half[i], bb.tau1[i], sf[i], bb.tau_final[i], n_j, n_len, h
+        )
+        return (t[0], tail(0)), (t[1], tail(1))
+
+    def by_roots():
+        touch, end = _tangent_roots(sqrt_esl, delta, n_j)
+        return _bang_bang_arcs(*touch, n_j, n_len, h), _bang_bang_arcs(*end, n_j, n_len, h)
+
+    if sign is None:
+        return jax.lax.cond(delta >= 0.0, by_unconstrained, by_roots)
+    return by_unconstrained() if sign > 0 else by_roots()
+
+
+def _exits(sqrt_esl, delta, n_j: int, n_k: int, end):
     """Exits E_k (k half periods and a final arc after leaving) and the tangential end (-1, -A)
-    (end_roots: its (table, Rooted) from `_tangent_roots`, else solved here)."""
+    (end: its (time, Arcs) from `_tangent_tails`)."""
     _, h, f2 = _consts(delta)
     n_len = _tail_len(n_j, n_k)
     out = []
@@ -538,9 +547,7 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int, end_roots=None):
             jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad),
         )
         out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
-    if end_roots is None:
-        end_roots = _tangent_roots(sqrt_esl, delta, n_j)[1]
-    t_end, arcs_end = _bang_bang_arcs(*end_roots, n_j, n_len, h)
+    t_end, arcs_end = end
     out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
     return out
 
@@ -639,23 +646,32 @@ def _compacted(fn, mask, rows, default, k: int):
 # the unconstrained candidate (delta >= 0)
 
 
-def _unconstrained(x, sqrt_esl, delta):
-    """The unconstrained optimum (`braking.brake_unconstrained`) as a candidate: its time if its
-    whole trajectory respects |p| <= A and it has at most MAX_HALF half periods, else inf.
-    Skipped (a branch, not a mask, for a damping shared by the batch) when delta < 0."""
+def _unconstrained_path(x, sqrt_esl, delta, max_half: int):
+    """The unconstrained optimum from x (`braking.brake_unconstrained`, delta >= 0) as a
+    candidate: (its time if its whole trajectory respects |p| <= A and it has at most max_half
+    half periods, else inf; its BangBang)."""
+    bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0), fast=True)
+    y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
+    y = _chain(y0, -bb.s1, bb.n_half, delta)
+    ok = jnp.isfinite(bb.t_f) & (bb.n_half <= max_half)
+    ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
+    ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, max_half, delta), sqrt_esl)
+    ok = ok & _within(_arc_peak(y, final_sign(bb), bb.tau_final, delta), sqrt_esl)
+    return jnp.where(ok, bb.t_f, jnp.inf), bb
+
+
+def _unconstrained(x, sqrt_esl, delta, sign: int | None = None):
+    """The unconstrained candidate of a state (`_unconstrained_path`, up to MAX_HALF half
+    periods), for delta >= 0 only: skipped when delta < 0, statically with sign = -1 (the sign
+    of delta when the caller knows it), else by a branch (not a mask: the damping is shared by
+    a batch)."""
 
     def candidate():
-        bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0), fast=True)
-        y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
-        y = _chain(y0, -bb.s1, bb.n_half, delta)
-        sf = final_sign(bb)
-        ok = jnp.isfinite(bb.t_f) & (bb.n_half <= MAX_HALF)
-        ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
-        ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, MAX_HALF, delta), sqrt_esl)
-        ok = ok & _within(_arc_peak(y, sf, bb.tau_final, delta), sqrt_esl)
-        return jnp.where(ok, bb.t_f, jnp.inf), bb
+        return _unconstrained_path(x, sqrt_esl, delta, MAX_HALF)
 
     def skipped():  # the candidate's outputs, not traced again (`jax.eval_shape` would)
         return jnp.asarray(jnp.inf), BangBang(*(jnp.zeros(()) for _ in BangBang._fields))
 
-    return jax.lax.cond(delta >= 0.0, candidate, skipped)
+    if sign is None:
+        return jax.lax.cond(delta >= 0.0, candidate, skipped)
+    return candidate() if sign > 0 else skipped()

@@ -12,7 +12,6 @@ from reachset.time_optimal.candidates import (
     MAX_J,
     MAX_K,
     _assemble,
-    _bang_bang_arcs,
     _columns,
     _exits,
     _family_b,
@@ -20,7 +19,7 @@ from reachset.time_optimal.candidates import (
     _rooted,
     _table,
     _tail_len,
-    _tangent_roots,
+    _tangent_tails,
     _unconstrained,
     n_half,
 )
@@ -37,7 +36,15 @@ class Solution(NamedTuple):
 
 
 def brake_time_optimal(
-    v, p, sqrt_esl, delta, n_j: int = MAX_J, n_k: int = MAX_K, j0=0.0, n_peak: int | None = None
+    v,
+    p,
+    sqrt_esl,
+    delta,
+    n_j: int = MAX_J,
+    n_k: int = MAX_K,
+    j0=0.0,
+    n_peak: int | None = None,
+    sign: int | None = None,
 ) -> Solution:
     """Time-optimal braking of (v, p) to the origin under |p| <= sqrt_esl, signed damping delta.
 
@@ -50,7 +57,14 @@ def brake_time_optimal(
     traced; n_peak >= j0 + n_j, static, bounds the chain checks). `windows` widens the
     window for states that need more, as braking with delta < 0 (reaching) near the limit
     cycle does.
+
+    sign (static): the sign of delta, +1 for delta >= 0 (braking) and -1 for delta < 0
+    (reaching), when the caller knows it: the program then holds only that problem's
+    candidates (a smaller compile); None (default) decides by branches on delta. The same
+    candidates either way.
     """
+    if sign not in (None, 1, -1):
+        raise ValueError(f"sign must be None, 1 or -1, got {sign!r}")
     n_peak = n_j if n_peak is None else n_peak
     a = jnp.asarray(sqrt_esl, float)
     delta = jnp.asarray(delta, float)
@@ -60,9 +74,8 @@ def brake_time_optimal(
     no_tail = Arcs(jnp.zeros(n_len), jnp.zeros(n_len))
 
     with jax.named_scope("joint_tails"):  # per joint: shared by all states of a batch
-        touch, end = _tangent_roots(a, delta, n_j)
+        (touch_t, touch_arcs), end = _tangent_tails(a, delta, n_j, n_len, sign)
         exits = _exits(a, delta, n_j, n_k, end)
-        touch_t, touch_arcs = _bang_bang_arcs(*touch, n_j, n_len, h)
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     end_t = jnp.minimum(ride1_t, touch_t)
@@ -78,8 +91,9 @@ def brake_time_optimal(
     # So family a's rows are skipped there (half the root problems), and the candidate also
     # finds the paths whose near-double zeros the root search misses
     # (tests/test_time_optimal_paths.py). With delta < 0 (reaching) every row is searched.
-    table = _table(n_j)
-    active = (jnp.asarray(table.lam) == 1.0) | (delta < 0.0)
+    # With a static sign the table holds the rows searched; else a per-row branch skips them.
+    table = _table(n_j, with_a=sign != 1)
+    active = None if sign is not None else (jnp.asarray(table.lam) == 1.0) | (delta < 0.0)
     with jax.named_scope("families_a_c"):
         r = _rooted(x, table, a, delta, n_peak, j0, active)
     cm, cs1, cj, csf, clam = _columns(table, j0)
@@ -90,7 +104,7 @@ def brake_time_optimal(
         mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
     # the unconstrained optimum
     with jax.named_scope("unconstrained"):
-        t_u, bb = _unconstrained(x, a, delta)
+        t_u, bb = _unconstrained(x, a, delta, sign)
 
     times = jnp.concatenate([t_ac, t_b, jnp.stack([t_u])])
     k = jnp.argmin(times)
@@ -174,3 +188,9 @@ def reach_time_optimal(
     """Time-optimal reaching of (v, p) from the origin: braking of (v, -p) with damping -D,
     arcs in reverse order (boundary arcs stay boundary arcs, on the mirrored side)."""
     return reversed_arcs(brake_time_optimal(v, -p, sqrt_esl, -damping, n_j, n_k, j0, n_peak))
+
+
+def damping_sign(delta) -> int:
+    """The static `sign` of a signed damping known on the host: +1 for delta >= 0 (-0.0
+    included, as the traced branches of `brake_time_optimal` decide), -1 for delta < 0."""
+    return 1 if float(delta) >= 0.0 else -1

@@ -6,7 +6,9 @@ periods. The search is made of three pure pieces, for one state or (by broadcast
 
 * the per-state kernels: `first_window(v, p, sqrt_esl, delta)` (j0 = 0, the plain
   `brake_time_optimal`) and `later_window(v, p, sqrt_esl, delta, j0)` (j0 traced, chains checked
-  over MAX_HALF half periods: one compile serves every later window);
+  over MAX_HALF half periods: one compile serves every later window), and the same kernels for
+  one sign of delta (`FIRST_WINDOW[sign]`, `LATER_WINDOW[sign]`, sign = `damping_sign(delta)`),
+  which hold only that problem's candidates (a smaller program; the same candidates);
 * the predicate `needs_window(t_f, j0, delta)`: window j0 can still improve a state whose time
   so far is t_f iff t_f > j0 h, the least time of any path in that window (each half period
   takes h = pi/wd); an infeasible state (t_f = inf) always needs it;
@@ -26,13 +28,20 @@ Two drivers use them, and give the same results:
   for scripts and tests. `times_only` drops the arc list for callers that keep t_f only.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from reachset.time_optimal.candidates import MAX_HALF, MAX_J
 from reachset.time_optimal.geometry import _TOL, Arcs
-from reachset.time_optimal.solver import Solution, brake_time_optimal, reversed_arcs
+from reachset.time_optimal.solver import (
+    Solution,
+    brake_time_optimal,
+    damping_sign,
+    reversed_arcs,
+)
 
 WINDOW_STEP = MAX_J + 1  # half periods per window
 MAX_DEPTH = MAX_HALF - MAX_J  # largest window offset j0
@@ -43,14 +52,22 @@ WINDOW_OFFSETS = tuple(range(WINDOW_STEP, MAX_DEPTH + 1, WINDOW_STEP))  # later 
 FAST_COMPILE = {"xla_llvm_disable_expensive_passes": True}
 
 
-def first_window(v, p, sqrt_esl, delta) -> Solution:
-    """Window j0 = 0 of one state: `brake_time_optimal` with its default bounds."""
-    return brake_time_optimal(v, p, sqrt_esl, delta)
+def first_window(v, p, sqrt_esl, delta, sign: int | None = None) -> Solution:
+    """Window j0 = 0 of one state: `brake_time_optimal` with its default bounds (sign: the
+    static sign of delta, if known)."""
+    return brake_time_optimal(v, p, sqrt_esl, delta, sign=sign)
 
 
-def later_window(v, p, sqrt_esl, delta, j0) -> Solution:
+def later_window(v, p, sqrt_esl, delta, j0, sign: int | None = None) -> Solution:
     """Window j0 (J+1 half periods from j0 on, j0 may be traced) of one state."""
-    return brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF)
+    return brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF, sign=sign)
+
+
+# The window kernels of one problem, by the sign of delta (`damping_sign`): for the drivers
+# that know it on the host. Module constants, so that compile caches keyed by the function
+# find them again.
+FIRST_WINDOW = {s: functools.partial(first_window, sign=s) for s in (1, -1)}
+LATER_WINDOW = {s: functools.partial(later_window, sign=s) for s in (1, -1)}
 
 
 def times_only(sol: Solution) -> Solution:
@@ -197,20 +214,23 @@ def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
 
 DEEP_BLOCK = 256  # states per later-window call of `widen`: one compile for any batch size
 
-_first_batch = jax.jit(
-    jax.vmap(first_window, in_axes=(0, 0, None, None)), compiler_options=FAST_COMPILE
-)
-_later_batch = jax.jit(
-    jax.vmap(later_window, in_axes=(0, 0, None, None, None)), compiler_options=FAST_COMPILE
-)
+_first_batch = {
+    s: jax.jit(jax.vmap(f, in_axes=(0, 0, None, None)), compiler_options=FAST_COMPILE)
+    for s, f in FIRST_WINDOW.items()
+}
+_later_batch = {
+    s: jax.jit(jax.vmap(f, in_axes=(0, 0, None, None, None)), compiler_options=FAST_COMPILE)
+    for s, f in LATER_WINDOW.items()
+}
 
 
 def _later_blocks(v, p, sqrt_esl, delta, j0) -> Solution:
     """`later_window` over any number of states of one joint, in fixed blocks of DEEP_BLOCK."""
     n = v.size
     idx = np.pad(np.arange(n), (0, -n % DEEP_BLOCK), mode="edge")
+    solve = _later_batch[damping_sign(delta)]
     parts = [
-        _later_batch(v[idx[k : k + DEEP_BLOCK]], p[idx[k : k + DEEP_BLOCK]], sqrt_esl, delta, j0)
+        solve(v[idx[k : k + DEEP_BLOCK]], p[idx[k : k + DEEP_BLOCK]], sqrt_esl, delta, j0)
         for k in range(0, idx.size, DEEP_BLOCK)
     ]
     return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a])[:n], *parts)
@@ -226,7 +246,8 @@ def batched_brake(v, p, sqrt_esl, delta) -> Solution:
     """brake_time_optimal with every window over a batch of states of one joint, on one device:
     one jitted pass, then `widen`. Returns numpy arrays."""
     v, p = np.asarray(v, float), np.asarray(p, float)
-    return widen(_first_batch(v, p, sqrt_esl, delta), v, p, sqrt_esl, delta)
+    first = _first_batch[damping_sign(delta)](v, p, sqrt_esl, delta)
+    return widen(first, v, p, sqrt_esl, delta)
 
 
 def batched_reach(v, p, sqrt_esl, damping) -> Solution:

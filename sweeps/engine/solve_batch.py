@@ -46,7 +46,7 @@ def states_per_device(n: int, devices: int | None = None) -> int:
 def later_windows(v, p, sqrt_esl, delta, j0) -> Solution:
     """Window j0 of the states (v, p) of one joint (the solve of the window driver)."""
     return batching.evaluate(
-        time_optimal.later_window,
+        time_optimal.LATER_WINDOW[time_optimal.damping_sign(delta)],
         v,
         p,
         shared=(sqrt_esl, delta, j0),
@@ -80,7 +80,7 @@ def solve(
         progress = v.size >= PROGRESS_MIN_STATES
     per_device = block_per_device or states_per_device(v.size)
     sol = batching.evaluate(
-        time_optimal.first_window,
+        time_optimal.FIRST_WINDOW[time_optimal.damping_sign(delta)],  # one problem's kernel
         v,
         sign * p,
         shared=(a, delta),
