@@ -11,7 +11,8 @@ braking study) goes through `evaluate` (or `evaluate_range` for points generated
 * the block size is an argument (`block_per_device` points on each device), never module state;
   device memory is bounded by one block, and the last block is padded by repeating the last point;
 * one device policy: each local device runs its own copy of the same one-device executable on
-  its share of a block (a caller with few points may use fewer, `devices_for`: the solve
+  its share of a block, compiled once, for the first device, and loaded on the others
+  (`programs.compile_relocated`; a caller with few points may use fewer, `devices_for`: the solve
   compiles a one-state call for one device only). Letting XLA partition one program
   instead (`jit` with shardings, `shard_map`, `pmap`) compiles it with num_partitions > 1,
   which fuses differently (eps_max moved by 1 ulp at 29 of 391 points on 2 CPU devices). So a
