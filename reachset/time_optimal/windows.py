@@ -214,21 +214,26 @@ def widen_batch(solution: Solution, v, p, sqrt_esl, delta, solve) -> Solution:
 
 DEEP_BLOCK = 256  # states per later-window call of `widen`: one compile for any batch size
 
-_first_batch = {
+_FIRST_BATCH = {
     s: jax.jit(jax.vmap(f, in_axes=(0, 0, None, None)), compiler_options=FAST_COMPILE)
     for s, f in FIRST_WINDOW.items()
 }
-_later_batch = {
+_LATER_BATCH = {
     s: jax.jit(jax.vmap(f, in_axes=(0, 0, None, None, None)), compiler_options=FAST_COMPILE)
     for s, f in LATER_WINDOW.items()
 }
+
+
+def _first_batch(v, p, sqrt_esl, delta) -> Solution:
+    """`first_window` over a batch of states of one joint (delta known on the host), jitted."""
+    return _FIRST_BATCH[damping_sign(delta)](v, p, sqrt_esl, delta)
 
 
 def _later_blocks(v, p, sqrt_esl, delta, j0) -> Solution:
     """`later_window` over any number of states of one joint, in fixed blocks of DEEP_BLOCK."""
     n = v.size
     idx = np.pad(np.arange(n), (0, -n % DEEP_BLOCK), mode="edge")
-    solve = _later_batch[damping_sign(delta)]
+    solve = _LATER_BATCH[damping_sign(delta)]
     parts = [
         solve(v[idx[k : k + DEEP_BLOCK]], p[idx[k : k + DEEP_BLOCK]], sqrt_esl, delta, j0)
         for k in range(0, idx.size, DEEP_BLOCK)
@@ -246,7 +251,7 @@ def batched_brake(v, p, sqrt_esl, delta) -> Solution:
     """brake_time_optimal with every window over a batch of states of one joint, on one device:
     one jitted pass, then `widen`. Returns numpy arrays."""
     v, p = np.asarray(v, float), np.asarray(p, float)
-    first = _first_batch[damping_sign(delta)](v, p, sqrt_esl, delta)
+    first = _first_batch(v, p, sqrt_esl, delta)
     return widen(first, v, p, sqrt_esl, delta)
 
 
