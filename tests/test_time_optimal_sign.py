@@ -21,7 +21,7 @@ from reachset import time_optimal
 from reachset.time_optimal import candidates
 from reachset.time_optimal.candidates import MAX_J, MAX_K
 from tests.reference import ode
-from tests.tiers import tiered
+from tests.tiers import slow
 
 # sqrt_esl from 0.01 to 50, D from 0 to 0.97, and negative (reaching) dampings
 JOINTS = [(0.01, 0.0), (0.05, 0.9), (0.43, 0.21), (1.3, 0.0), (2.0, 0.7), (5.0, 0.97), (50.0, 0.3)]
@@ -113,7 +113,8 @@ def _kernel(sign):
     )
 
 
-@pytest.mark.parametrize("a,d", tiered(JOINTS, [(0.43, 0.21), (0.43, -0.21)]))
+@slow  # three programs of the solver (~15 s each, cold); the traced window driver's slow test
+@pytest.mark.parametrize("a,d", JOINTS)  # compares the two kinds of kernel as well
 def test_static_sign_kernel_equals_the_kernel_for_either_sign(a, d):
     x = _states(a, d, 256, seed=int(1000 * a + 100 * abs(d)))
     v, p = jnp.asarray(x[:, 0]), jnp.asarray(x[:, 1])
