@@ -255,35 +255,36 @@ _RELOCATED = textwrap.dedent("""
     sys.path.insert(0, {tests!r})
     from test_batching import QUANTITIES, _points
     d0, d1 = jax.local_devices()
-    moved = []
     relocate = _programs._relocated
-
-    def spy(entry, device):
-        if {fail}:
-            raise RuntimeError("a jax without the private loader")
-        moved.append(device.id)
-        return relocate(entry, device)
-
-    _programs._relocated = spy
-    fn = jq.point_function(QUANTITIES, physical=True)
     zero = np.float64(0.0)
-    got = batching.compiled(fn, zero, zero, zero, zero, block_per_device=8)
-    assert moved == ([] if {fail} else [1]), moved
-    # the executable of device 1 runs there, and gives what a compile for device 1 gives
     cols = [np.asarray(c[:8], np.float64) for c in _points(8)]
     on1 = [jax.device_put(c, d1) for c in cols]
-    ref = jax.jit(jax.vmap(fn)).lower(*on1).compile()
-    out, want = got.executables[1](*on1), ref(*on1)
-    leaves = jax.tree_util.tree_leaves(out)
-    assert all(leaf.devices() == {{d1}} for leaf in leaves)
-    for a, b in zip(leaves, jax.tree_util.tree_leaves(want), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for fail in (False, True):  # the loader as it is, and failing (a jax without it)
+        moved = []
+
+        def spy(entry, device, fail=fail):
+            if fail:
+                raise RuntimeError("a jax without the private loader")
+            moved.append(device.id)
+            return relocate(entry, device)
+
+        _programs._relocated = spy
+        batching.clear_cache()
+        fn = jq.point_function(QUANTITIES, physical=not fail)  # two programs: no JAX cache hit
+        got = batching.compiled(fn, zero, zero, zero, zero, block_per_device=8)
+        assert moved == ([] if fail else [1]), moved
+        # the executable of device 1 runs there, and gives what a compile for device 1 gives
+        ref = jax.jit(jax.vmap(fn)).lower(*on1).compile()
+        out, want = got.executables[1](*on1), ref(*on1)
+        leaves = jax.tree_util.tree_leaves(out)
+        assert all(leaf.devices() == {{d1}} for leaf in leaves)
+        for a, b in zip(leaves, jax.tree_util.tree_leaves(want), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     print("ok")
 """)
 
 
-@pytest.mark.parametrize("fail", [False, True])
-def test_other_devices_load_the_first_devices_executable(fail):
+def test_other_devices_load_the_first_devices_executable():
     """`batching` compiles a program once, for the first device, and the other devices load
     that executable (`reachset._programs.compile_relocated`), with a compile per device where
     the loader fails. Both give what a compile for the device gives, bit for bit, there."""
@@ -291,7 +292,7 @@ def test_other_devices_load_the_first_devices_executable(fail):
     env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags, REACHSET_CACHE="0")
     for name in ("JAX_PLATFORMS", "JAX_COMPILATION_CACHE_DIR"):  # compiled here, not read
         env.pop(name, None)
-    code = _RELOCATED.format(tests=str(ROOT / "tests"), fail=fail)
+    code = _RELOCATED.format(tests=str(ROOT / "tests"))
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
         timeout=600,

@@ -9,6 +9,7 @@ all about equally far apart (the even spread leaves its widest gaps at the small
 
 from types import SimpleNamespace
 
+import jax
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -137,8 +138,15 @@ def test_levels_are_dense_where_the_sets_grow():
     hz = float(default_horizon(a, d))
     hw = jnp.asarray(default_extent(a, d))
     sizes = ex.leave_sizes(a, (256, 32, 24))
-    pieces = ex.extremal_pieces(a, d, 1.0, hz, sizes, ex.pieces_needed(a, d, hz))
-    levels = np.asarray(ex._levels(pieces, 1.0, a, d, hz, hw, 256))
-    even = float(ex._last_time(pieces, hz)) / 255
+    n_pieces = ex.pieces_needed(a, d, hz)
+
+    @jax.jit  # one compile, not thousands of eager dispatches (40 s -> a few)
+    def traced(a, d, hz, hw):
+        pieces = ex.extremal_pieces(a, d, 1.0, hz, sizes, n_pieces)
+        return ex._levels(pieces, 1.0, a, d, hz, hw, 256), ex._last_time(pieces, hz)
+
+    levels, last = traced(a, d, hz, hw)
+    levels = np.asarray(levels)
+    even = float(last) / 255
     assert levels[1] < 0.25 * even, (levels[1], even)
     assert np.all(np.diff(levels) > 0.0)

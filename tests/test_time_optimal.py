@@ -32,6 +32,20 @@ def _one(problem):
 
 
 SOLVE = {"brake": _one("brake"), "reach": _one("reach")}
+CHUNK = 128  # states per call of `_chunked`: the shape of tests/test_time_optimal_paths.py
+
+
+def _chunked(problem, v, p, a, d):
+    """`_BATCHED[problem]` over any number of states in calls of CHUNK (the last one padded),
+    so that the test files share one compile per problem (JAX's persistent cache)."""
+    idx = np.pad(np.arange(v.size), (0, -v.size % CHUNK), mode="edge")
+    parts = [
+        _BATCHED[problem](v[idx[k : k + CHUNK]], p[idx[k : k + CHUNK]], a, d)
+        for k in range(0, idx.size, CHUNK)
+    ]
+    return jax.tree_util.tree_map(lambda *c: np.concatenate(c)[: v.size], *parts)
+
+
 # One joint per case and sub-case family; none of them round.
 JOINTS = {
     "r3,b2": (0.43, 0.21),
@@ -226,9 +240,9 @@ def test_first_arcs_past_the_corner_are_solved(a, d, back, tau1):
     back = back * np.pi / np.sqrt(1 - d * d)
     x = _before_the_corner(a, d, back, tau1 * a)
     hypothesis.assume(x is not None)
-    sol = batched_brake(np.array([x[0], -1.0]), np.array([x[1], a]), a, d)
-    assert np.all(sol.feasible), (a, d, x)
-    t_x, t_corner = np.asarray(sol.t_f)
+    sols = [SOLVE["brake"](*y, a, d) for y in (x, (-1.0, a))]  # one state a call: one compile
+    assert all(bool(sol.feasible) for sol in sols), (a, d, x)
+    t_x, t_corner = (float(sol.t_f) for sol in sols)
     assert t_x <= back + tau1 * a + t_corner + 1e-7 * (1 + t_corner), (t_x, t_corner)
 
 
@@ -249,7 +263,7 @@ def test_states_just_inside_the_sets_are_solved(problem, a, d):
     k = rng.integers(0, len(poly) - 1, 4000)
     w = rng.uniform(0.0, 1.0, (4000, 1))
     x = (poly[k] * (1 - w) + poly[k + 1] * w) * (1 - 10 ** rng.uniform(-4, -2, (4000, 1)))
-    sol = _BATCHED[problem](x[:, 0], x[:, 1], a, d)
+    sol = _chunked(problem, x[:, 0], x[:, 1], a, d)
     assert np.all(sol.feasible), x[~np.asarray(sol.feasible)][:3]
 
 
