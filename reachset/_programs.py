@@ -22,7 +22,9 @@ executable is only kept when this process compiled it: one that JAX read from it
 cannot be serialized again (its object code is gone; it fails to run in the next process,
 "Function ... not found"). So a program kept here is not also written to JAX's cache
 (`compile_kept`), and one that JAX's cache had anyway is lowered as before. The executable's
-name holds the program's, the devices, ``XLA_FLAGS`` and the backend's version.
+name holds the program's, the devices, ``XLA_FLAGS`` and the backend's version. A one-device
+program is compiled once, for the first device, and loaded on the others (`compile_relocated`;
+their entries hold the same executable, loaded with their own device assignment).
 
 Two users: `sweeps.engine.batching` (its vmapped blocks, `program`) and `jit`, a `jax.jit` for
 the package's own whole-array programs (the exact polygons, the switching curves and the

@@ -193,9 +193,9 @@ def _compile(
         return programs.compile_kept(lowered[i], folder, names[i], (devices[i],), tree)
 
     # One compile, for the first device; the other devices load its executable (the same
-    # code: `programs.relocate_kept`). On the 2-core machine the time-optimal solver's two
+    # code: `programs.compile_relocated`). On the 2-core machine the time-optimal solver's two
     # compiles, one per device in parallel, took 9.8 and 12.8 s where one takes 9.5 s and a
-    # relocation about 1 s. Where that is not possible, one compile per device, each in its
+    # relocation 1.7 s. Where that is not possible, one compile per device, each in its
     # own thread (XLA compiles outside the GIL).
     first, moved = programs.compile_relocated(lowered[0], folder, names, devices, tree)
     if moved is None:
