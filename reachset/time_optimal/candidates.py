@@ -474,7 +474,7 @@ def _tangent_roots(sqrt_esl, delta, n_j: int):
     """The per-joint root problems at the two tangent points of p = -A: from (1, -A) with
     s1 = +1 (on from the touch point of Lambda) and from (-1, -A) with s1 = -1 (the
     tangential end of the ride), as one vmapped `_rooted` (one copy in the compiled graph).
-    For delta < 0 (family a's root problems are searched for delta < 0 only, see `_rooted`).
+    Used for delta < 0 (`_tangent_tails`; for delta >= 0 the unconstrained optima replace it).
     Returns ((touch table, Rooted), (end table, Rooted))."""
     tables = [_table(n_j, mirrors=(1.0,), with_c=False, only_s1=s) for s in (1.0, -1.0)]
     stacked = Table(*(np.stack(c) for c in zip(*tables, strict=True)))

@@ -251,8 +251,7 @@ def batched_brake(v, p, sqrt_esl, delta) -> Solution:
     """brake_time_optimal with every window over a batch of states of one joint, on one device:
     one jitted pass, then `widen`. Returns numpy arrays."""
     v, p = np.asarray(v, float), np.asarray(p, float)
-    first = _first_batch(v, p, sqrt_esl, delta)
-    return widen(first, v, p, sqrt_esl, delta)
+    return widen(_first_batch(v, p, sqrt_esl, delta), v, p, sqrt_esl, delta)
 
 
 def batched_reach(v, p, sqrt_esl, damping) -> Solution:
