@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from reachset import roots
 from reachset.flow import flow
-from reachset.near_origin import near_origin_brake
+from reachset.near_origin import NearOrigin, near_origin_brake
 from reachset.switching import (
     law_constants,
     locate,
@@ -95,11 +95,22 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     return hi
 
 
-def brake_unconstrained(v, p, damping, fast: bool = False) -> BangBang:
+def brake_unconstrained(
+    v, p, damping, fast: bool = False, near: NearOrigin | None = None
+) -> BangBang:
     """Time-optimal bang-bang braking of (v, p) to the origin, deflection limit ignored.
 
     fast: the first switch's bisection without libm calls (`_first_switch`; equal up to
-    rounding)."""
+    rounding). near: the state's `near_origin.near_origin_brake` if the caller has it (the
+    time-optimal solver uses it too), computed here if None."""
+    near = near_origin_brake(v, p, damping) if near is None else near
+    return with_near_origin(by_switching_curve(v, p, damping, fast), near, v, p)
+
+
+def by_switching_curve(v, p, damping, fast: bool = False) -> BangBang:
+    """The solution read off the switching curve (the module docstring), without the
+    near-origin path: exact up to rounding where the braking time exceeds
+    `near_origin.T_NEAR`, as at every state of `near_origin.far_from_origin`."""
     h = jnp.pi / jnp.sqrt(1.0 - damping * damping)
     here = locate(v, p, damping)
     on_curve = (jnp.abs(here.margin) <= _ON_CURVE) & (here.k == 1)
@@ -111,15 +122,20 @@ def brake_unconstrained(v, p, damping, fast: bool = False) -> BangBang:
     s1 = jnp.where(on_curve, here.sign, s1)  # a state on C_1 needs the final arc only
     origin = (v == 0.0) & (p == 0.0)
     t_f = jnp.where(origin, 0.0, tau1 + n_half * h + tau_final)
-    # near the origin the curve's margin loses its digits: the exact two-arc path instead
-    near = near_origin_brake(v, p, damping)
+    return BangBang(s1, tau1, n_half, tau_final, t_f)
+
+
+def with_near_origin(bb: BangBang, near: NearOrigin, v, p) -> BangBang:
+    """bb, replaced by the exact two-arc path `near` where that exists (near the origin the
+    curve's margin loses its digits)."""
+    origin = (v == 0.0) & (p == 0.0)
     pick = lambda a, b: jnp.where(near.ok & ~origin, a, b)  # noqa: E731
     # the two-arc path (s1 for tau1, then -s1); with tau1 = 0 it is the final arc alone, whose
     # input the docstring's rule reads from s1
     return BangBang(
-        pick(jnp.where(near.tau1 > 0.0, near.s1, -near.s1), s1),
-        pick(near.tau1, tau1),
-        pick(0.0, n_half),
-        pick(near.tau2, tau_final),
-        pick(near.t_f, t_f),
+        pick(jnp.where(near.tau1 > 0.0, near.s1, -near.s1), bb.s1),
+        pick(near.tau1, bb.tau1),
+        pick(0.0, bb.n_half),
+        pick(near.tau2, bb.tau_final),
+        pick(near.t_f, bb.t_f),
     )

@@ -71,11 +71,12 @@ def _series(delta):
     """Coefficient lists of e(t)/t, e'(t), int_0^t e / t^2 and int_0^t e' / t."""
     u = _chebyshev_u(delta, N_SERIES + 1)
     inv = np.array([1.0 / math.factorial(k) for k in range(N_SERIES + 3)])
-    e_over_t = [u[n - 1] * inv[n] for n in range(1, N_SERIES + 1)]  # e = sum U_{n-1} t^n / n!
-    de = [u[m] * inv[m] for m in range(N_SERIES)]  # e' = sum U_m t^m / m!
-    int_e = [u[n - 1] * inv[n + 1] for n in range(1, N_SERIES + 1)]  # t^(n+1) / (n+1)!
-    int_de = [u[m] * inv[m + 1] for m in range(N_SERIES)]  # t^(m+1) / (m+1)!
-    return e_over_t, de, int_e, int_de
+    n = np.arange(1, N_SERIES + 1)
+    e_over_t = u[n - 1] * inv[n]  # e = sum U_{n-1} t^n / n!
+    de = u[n - 1] * inv[n - 1]  # e' = sum U_m t^m / m!
+    int_e = u[n - 1] * inv[n + 1]  # t^(n+1) / (n+1)!
+    int_de = u[n - 1] * inv[n]  # t^(m+1) / (m+1)!
+    return tuple(list(c) for c in (e_over_t, de, int_e, int_de))
 
 
 def _k_and_dk(t, series):
@@ -100,17 +101,18 @@ def _two_arc(y, p, s1, series, refine):
         f = s1 * (k_t - 2.0 * k_1) - jnp.stack([y, p])
         return f, s1 * dk_t, -2.0 * s1 * dk_1  # F, dF/dT, dF/dtau1
 
-    def newton(_, st):
-        tau1, t = st
+    def newton(i, st):  # _NEWTON steps, then the residual at the result (one copy of it)
+        tau1, t, _ = st
         f, d_t, d_1 = residual(tau1, t)
         det = d_1[0] * d_t[1] - d_1[1] * d_t[0]
         det = jnp.where(det != 0.0, det, 1.0)
         step1 = (f[0] * d_t[1] - f[1] * d_t[0]) / det
         step_t = (d_1[0] * f[1] - d_1[1] * f[0]) / det
-        return tau1 - step1, t - step_t
+        last = i == _NEWTON
+        return jnp.where(last, tau1, tau1 - step1), jnp.where(last, t, t - step_t), f
 
-    tau1_n, t_n = jax.lax.fori_loop(0, _NEWTON, newton, (tau1, t))
-    f, _, _ = residual(tau1_n, t_n)
+    start = (tau1, t, jnp.zeros(2))
+    tau1_n, t_n, f = jax.lax.fori_loop(0, _NEWTON + 1, newton, start)
     scale = jnp.stack([t_n * t_n, t_n])  # sizes of the two components of K
     converged = jnp.all(jnp.abs(f) <= _RESIDUAL * scale) & jnp.isfinite(t_n)
     tau1, t = jnp.where(refine, tau1_n, tau1), jnp.where(refine, t_n, t)
@@ -118,6 +120,20 @@ def _two_arc(y, p, s1, series, refine):
     ok = (disc >= 0.0) & (converged | ~refine) & (t > 0.0)
     ok = ok & (tau1 >= -slack) & (t - tau1 >= -slack)
     return jnp.clip(tau1, 0.0, t), t, ok
+
+
+def far_from_origin(v, p, delta):
+    """True where no braking path of `near_origin_brake` can exist: max(|y|, |p|) >
+    T_NEAR exp(3 T_NEAR) (about 0.058), y = v - 2 delta p.
+
+    Braking x0 = (y, p) to the origin in time T with |s| <= 1 means x0 = -int_0^T exp(-M r) b
+    s(r) dr (x' = M x + b s, the module docstring), so |x0| <= int_0^T |exp(-M r) b| dr <=
+    T exp(|M| T) in the max norm, where |M| = 1 + 2 |delta| < 3. A state beyond T_NEAR exp(3
+    T_NEAR) is therefore braked in more than T_NEAR, and the path is not ok there. The
+    tangent points (+-1, -A) of the time-optimal solver are such states for every A and
+    delta: |p| = A, and |y| = |+-1 + 2 delta A| >= 1 - 2 A > 1/3 where A < 1/3."""
+    y = v - 2.0 * delta * p
+    return jnp.maximum(jnp.abs(y), jnp.abs(p)) > T_NEAR * math.exp(3.0 * T_NEAR)
 
 
 def near_origin_brake(v, p, delta) -> NearOrigin:

@@ -24,9 +24,10 @@ from hypothesis import strategies as st
 from reachset import closed_forms as cf
 from reachset import rollouts
 from reachset.areas import brakable_area, reachable_area
-from reachset.braking import brake_unconstrained
+from reachset.braking import brake_unconstrained, by_switching_curve
 from reachset.feedback import brake_feedback
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE, Joint, check_state
+from reachset.near_origin import T_NEAR, far_from_origin, near_origin_brake
 from reachset.regions import label, rsubb
 from reachset.sets import (
     brakable_boundary,
@@ -352,6 +353,43 @@ test_unconstrained_continuous_at_origin, test_unconstrained_continuous_at_origin
     st.tuples(dampings, st.floats(0.0, 2 * math.pi), st.floats(-320.0, -4.0)),
     20,
 )
+
+
+_switching_curve_time = jax.jit(lambda v, p, d: by_switching_curve(v, p, d).t_f)
+_near = jax.jit(near_origin_brake)
+_far = jax.jit(far_from_origin)
+_FAR = T_NEAR * math.exp(3.0 * T_NEAR)  # far_from_origin's radius (its docstring)
+
+
+def _beyond_far_radius(args):
+    """Just beyond far_from_origin's radius (max |y|, |p|, y = v - 2 D p) the switching curve's
+    braking time (`braking.by_switching_curve`, code independent of `near_origin`) exceeds
+    T_NEAR, and the near-origin path is not ok: the bound that lets the time-optimal solver
+    drop that path at the tangent points."""
+    d, angle = args
+    y, p = np.array([math.cos(angle), math.sin(angle)])
+    y, p = np.array([y, p]) / max(abs(y), abs(p)) * _FAR * (1.0 + 1e-9)  # the max-norm sphere
+    v = y + 2.0 * d * p
+    assert bool(_far(v, p, d)) and not bool(_near(v, p, d).ok)
+    assert float(_switching_curve_time(v, p, d)) > T_NEAR, (d, v, p)
+    assert not bool(_near(v, p, -d).ok)  # reaching (delta = -D): the bound holds for |delta| < 1
+
+
+test_beyond_far_radius, test_beyond_far_radius_slow = both(
+    _beyond_far_radius, st.tuples(dampings, st.floats(0.0, 2 * math.pi)), 20
+)
+
+
+def test_tangent_points_are_far_from_origin():
+    """The time-optimal solver's tangent points (+-1, -A), over the whole joint range and both
+    signs of delta: far from the origin, and no near-origin path."""
+    a = np.geomspace(LO, HI, 61)
+    d = np.concatenate([-np.linspace(0.0, D_MAX, 15), np.linspace(0.0, D_MAX, 15)])
+    a, d = (z.ravel() for z in np.meshgrid(a, d))
+    for v in (1.0, -1.0):
+        far = jax.vmap(far_from_origin)(np.full_like(a, v), -a, d)
+        near = jax.vmap(near_origin_brake)(np.full_like(a, v), -a, d)
+        assert np.all(np.asarray(far)) and not np.any(np.asarray(near.ok))
 
 
 @slow  # the exact solver (~1 min to trace and compile cold)

@@ -40,7 +40,10 @@ unique optimum; family a's root problems are searched for delta < 0 only (`solve
 halves the root problems of braking and avoids the near-double zeros that their grid misses
 (tests/test_time_optimal_paths.py). For the same reason the ways on from the two tangent
 points of p = -A (after Lambda, and the ride's tangential end), which are family-a paths, are
-the unconstrained optima from those points when delta >= 0 (`_tangent_tails`). One call
+the unconstrained optima from those points when delta >= 0 (`_tangent_tails`); under vmap
+over the states of one joint they are evaluated in the states' batch (`_with_tangents_batched`,
+two more points), so the program holds one copy of the unconstrained machinery, and the
+states' near-origin path (below) is the one the unconstrained optimum takes. One call
 enumerates j0..j0+J half periods before the terminal piece and K after an exit (static bounds;
 j0 = 0 by default); `windows` searches the further windows up to MAX_HALF for the states that
 need them. A state that needs more reports infeasible. A caller that knows the sign of delta on

@@ -19,6 +19,7 @@ import numpy as np
 from reachset import roots
 from reachset.braking import BangBang, brake_unconstrained, final_sign
 from reachset.flow import flow, time_to_deflection
+from reachset.near_origin import NearOrigin
 from reachset.time_optimal.geometry import (
     Arcs,
     _apply,
@@ -484,7 +485,7 @@ def _tangent_roots(sqrt_esl, delta, n_j: int):
     return (tables[0], pick(0)), (tables[1], pick(1))
 
 
-def _tangent_tails(sqrt_esl, delta, n_j: int, n_len: int, sign: int | None = None):
+def _tangent_tails(sqrt_esl, delta, n_j: int, n_len: int, sign: int | None = None, optima=None):
     """The ways on to the origin from the two tangent points of p = -A, per joint, as
     ((time, Arcs) from (1, -A), (time, Arcs) from (-1, -A)): on from where Lambda touches the
     limit, and from the tangential end of the ride. Each is the fastest family-a path (at most
@@ -494,13 +495,15 @@ def _tangent_tails(sqrt_esl, delta, n_j: int, n_len: int, sign: int | None = Non
     for the reason family a's rows are skipped for the states (`solver`): a family-a path is an
     extremal of the unconstrained problem, hence its unique optimum (a path from the point whose
     first sign differs from the arc that arrives there is admissible all the same: its arcs are
-    checked against the limit). For delta < 0, the root problems of `_tangent_roots`. sign: the
-    sign of delta when the caller knows it (static), else None (a branch on delta)."""
+    checked against the limit). optima: those optima (t, BangBang) at the two points if the
+    caller has them (the solver evaluates them with the state's, `_unconstrained`), else
+    evaluated here. For delta < 0, the root problems of `_tangent_roots`. sign: the sign of
+    delta when the caller knows it (static), else None (a branch on delta)."""
     _, h, _ = _consts(delta)
 
     def by_unconstrained():
-        points = jnp.stack([jnp.stack([1.0, -sqrt_esl]), jnp.stack([-1.0, -sqrt_esl])])
-        t, bb = jax.vmap(lambda y: _unconstrained_path(y, sqrt_esl, delta, n_j))(points)
+        t, bb = _tangent_optima(sqrt_esl, delta) if optima is None else optima
+        t = jnp.where(bb.n_half <= n_j, t, jnp.inf)  # a tail has n_j half-period slots
         sf = jax.vmap(final_sign)(bb)
         tail = lambda i: _tail_arcs(  # noqa: E731
             bb.s1[i], bb.n_half[i], bb.tau1[i], sf[i], bb.tau_final[i], n_j, n_len, h
@@ -516,52 +519,53 @@ def _tangent_tails(sqrt_esl, delta, n_j: int, n_len: int, sign: int | None = Non
     return by_unconstrained() if sign > 0 else by_roots()
 
 
-def _exits(sqrt_esl, delta, n_j: int, n_k: int, end):
-    """Exits E_k (k half periods and a final arc after leaving) and the tangential end (-1, -A)
-    (end: its (time, Arcs) from `_tangent_tails`)."""
+def _exits(sqrt_esl, delta, n_j: int, n_k: int, end) -> Exit:
+    """Exits E_k (k = 0..n_k half periods and a final arc after leaving) and the tangential end
+    (-1, -A) (end: its (time, Arcs) from `_tangent_tails`), stacked along a leading axis.
+
+    E_k is the point where C_1^sf (sf = (-1)^k), followed back from the origin until p reaches
+    the level it has after k backward half periods, then back through those half periods, meets
+    p = -A. One vmapped program over k, the half periods in a loop masked beyond k (per joint:
+    the run time is nothing, the copies in the graph were a tenth of the solver's)."""
     _, h, f2 = _consts(delta)
     n_len = _tail_len(n_j, n_k)
-    out = []
-    for k in range(n_k + 1):
-        sf = (-1.0) ** k
-        level = sqrt_esl * (-f2) ** k  # -p(c) on C_1^sf: the mirrored forward flow with -delta
+
+    def exit_k(k):
+        sf = _parity(k)
+        power = jax.lax.fori_loop(0, n_k, lambda i, w: jnp.where(i < k, w * -f2, w), 1.0)
+        level = sqrt_esl * power  # -p(c) on C_1^sf: the mirrored forward flow with -delta
         tc = time_to_deflection(0.0, 0.0, sf, level, -delta)
         tc_safe = jnp.where(jnp.isfinite(tc) & (tc <= h), tc, 0.0)
         c = jnp.stack(flow(0.0, 0.0, sf, -tc_safe, delta))
         ok = jnp.isfinite(tc) & (tc <= h) & _within(_arc_peak(c, sf, tc_safe, delta), sqrt_esl)
-        z, s = c, sf
-        kinds, durs = [sf], [tc_safe]
-        for _ in range(k):  # backward through k half periods
-            s = -s
-            prev = jnp.stack(flow(z[0], z[1], s, -h, delta))
-            ok = ok & _within(_arc_peak(prev, s, h, delta), sqrt_esl)
-            kinds.insert(0, s)
-            durs.insert(0, h)
-            z = prev
+
+        def back(i, carry):  # one half period backward, for i < k
+            z, s, ok = carry
+            prev = jnp.stack(flow(z[0], z[1], -s, -h, delta))
+            ok_prev = ok & _within(_arc_peak(prev, -s, h, delta), sqrt_esl)
+            here = i < k
+            return jnp.where(here, prev, z), jnp.where(here, -s, s), jnp.where(here, ok_prev, ok)
+
+        z, s, ok = jax.lax.fori_loop(0, n_k, back, (c, sf, ok))
         ok = ok & (jnp.abs(z[1] + sqrt_esl) <= 1e-7 * (1 + sqrt_esl)) & (jnp.abs(z[0]) <= 1.0)
-        if k >= 1:
-            ok = ok & (kinds[0] == 1.0)  # leaving p = -A upward needs s = +1
-        pad = n_len - len(kinds)
-        tail = Arcs(
-            jnp.asarray(kinds + [0.0] * pad, float),
-            jnp.stack([jnp.asarray(d, float) for d in durs] + [jnp.zeros(())] * pad),
-        )
-        out.append(Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), tail))
+        ok = ok & ((k == 0) | (s == 1.0))  # leaving p = -A upward needs s = +1
+        i = jnp.arange(n_len)
+        kinds = jnp.where(i <= k, sf * _parity(k - i), 0.0)  # [s after k flips, ..., sf]
+        durs = jnp.where(i < k, h, jnp.where(i == k, tc_safe, 0.0))
+        return Exit(z[0], jnp.where(ok, k * h + tc_safe, jnp.inf), Arcs(kinds, durs))
+
+    exits = jax.vmap(exit_k)(jnp.arange(n_k + 1, dtype=float))
     t_end, arcs_end = end
-    out.append(Exit(jnp.asarray(-1.0), t_end, arcs_end))
-    return out
+    tangential = Exit(jnp.asarray(-1.0), t_end, arcs_end)
+    return jax.tree_util.tree_map(lambda e, t: jnp.concatenate([e, t[None]]), exits, tangential)
 
 
-def _ride_tail(vb, exits, sqrt_esl):
+def _ride_tail(vb, exits: Exit, sqrt_esl):
     """Fastest way on from (vb, -A): ride down to an exit at v_e <= vb, then its tail."""
-    ts = jnp.stack(
-        [jnp.where(e.v <= vb + 1e-12, (vb - e.v) / sqrt_esl + e.tail_t, jnp.inf) for e in exits]
-    )
+    rides = (vb - exits.v) / sqrt_esl
+    ts = jnp.where(exits.v <= vb + 1e-12, rides + exits.tail_t, jnp.inf)
     i = jnp.argmin(ts)
-    rides = jnp.stack([(vb - e.v) / sqrt_esl for e in exits])
-    kinds = jnp.stack([e.tail.kind for e in exits])[i]
-    durs = jnp.stack([e.tail.duration for e in exits])[i]
-    return ts[i], rides[i], Arcs(kinds, durs)
+    return ts[i], rides[i], Arcs(exits.tail.kind[i], exits.tail.duration[i])
 
 
 _N_B = 4  # family-b rows evaluated per round (of 2 (n_j + 1); most states need 1 to 3)
@@ -603,7 +607,7 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         margin = 1e-9 * (1.0 + jnp.abs(level) + jnp.abs(lo) + jnp.abs(hi))
         return (level >= lo - margin) & (level <= hi + margin)
 
-    n_rows, n_len = ms.shape[0], exits[0].tail.kind.shape[0]  # `one`'s outputs, untraced
+    n_rows, n_len = ms.shape[0], exits.tail.kind.shape[1]  # `one`'s outputs, untraced
     tail = Arcs(jnp.zeros((n_rows, n_len)), jnp.zeros((n_rows, n_len)))
     default = (jnp.full(n_rows, jnp.inf), -_parity(js), jnp.zeros(n_rows), jnp.zeros(n_rows), tail)
     t, s1, tau1, ride, tail = _compacted(one, jax.vmap(may_meet)(ms, js), (ms, js), default, _N_B)
@@ -646,11 +650,12 @@ def _compacted(fn, mask, rows, default, k: int):
 # the unconstrained candidate (delta >= 0)
 
 
-def _unconstrained_path(x, sqrt_esl, delta, max_half: int):
+def _unconstrained_path(x, sqrt_esl, delta, max_half: int, near: NearOrigin):
     """The unconstrained optimum from x (`braking.brake_unconstrained`, delta >= 0) as a
     candidate: (its time if its whole trajectory respects |p| <= A and it has at most max_half
-    half periods, else inf; its BangBang)."""
-    bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0), fast=True)
+    half periods, else inf; its BangBang). near: x's near-origin path
+    (`near_origin.near_origin_brake`)."""
+    bb = brake_unconstrained(x[0], x[1], jnp.maximum(delta, 0.0), fast=True, near=near)
     y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
     y = _chain(y0, -bb.s1, bb.n_half, delta)
     ok = jnp.isfinite(bb.t_f) & (bb.n_half <= max_half)
@@ -660,17 +665,75 @@ def _unconstrained_path(x, sqrt_esl, delta, max_half: int):
     return jnp.where(ok, bb.t_f, jnp.inf), bb
 
 
-def _unconstrained(x, sqrt_esl, delta, sign: int | None = None):
-    """The unconstrained candidate of a state (`_unconstrained_path`, up to MAX_HALF half
-    periods), for delta >= 0 only: skipped when delta < 0, statically with sign = -1 (the sign
-    of delta when the caller knows it), else by a branch (not a mask: the damping is shared by
-    a batch)."""
+def _optima(points, nears, sqrt_esl, delta):
+    """`_unconstrained_path` (up to MAX_HALF half periods) at each of the points."""
+    return jax.vmap(lambda y, n: _unconstrained_path(y, sqrt_esl, delta, MAX_HALF, n))(
+        points, nears
+    )
+
+
+def _tangent_points(sqrt_esl):
+    return jnp.stack([jnp.stack([1.0, -sqrt_esl]), jnp.stack([-1.0, -sqrt_esl])])
+
+
+def _not_near(n: int) -> NearOrigin:
+    """No near-origin path at n points (the tangent points: `near_origin.far_from_origin`)."""
+    return NearOrigin(jnp.zeros(n, bool), jnp.full(n, jnp.inf), *(jnp.zeros(n) for _ in range(3)))
+
+
+def _tangent_optima(sqrt_esl, delta):
+    """`_unconstrained_path` at the tangent points (1, -A) and (-1, -A)."""
+    return _optima(_tangent_points(sqrt_esl), _not_near(2), sqrt_esl, delta)
+
+
+def _with_tangents(x, near, sqrt_esl, delta):
+    """(the state's optimum, the tangent points' optima) as one `_optima` of three points."""
+    points = jnp.concatenate([x[None], _tangent_points(sqrt_esl)])
+    nears = jax.tree_util.tree_map(lambda z, f: jnp.concatenate([z[None], f]), near, _not_near(2))
+    t, bb = _optima(points, nears, sqrt_esl, delta)
+    head, tail = (lambda z: z[0]), (lambda z: z[1:])
+    return (t[0], BangBang(*map(head, bb))), (t[1:], BangBang(*map(tail, bb)))
+
+
+# Under vmap over the states of one joint, the tangent points join the batch once (N + 2
+# points), not once per state: one copy of the unconstrained machinery in the compiled program,
+# where a separate per-joint evaluation was a second (a tenth of the solver's graph).
+_with_tangents_batched = jax.custom_batching.custom_vmap(_with_tangents)
+
+
+@_with_tangents_batched.def_vmap
+def _with_tangents_rule(axis_size, in_batched, x, near, sqrt_esl, delta):
+    x_b, near_b, a_b, d_b = in_batched
+    if x_b and all(jax.tree_util.tree_leaves(near_b)) and not a_b and not d_b:
+        points = jnp.concatenate([x, _tangent_points(sqrt_esl)])
+        nears = jax.tree_util.tree_map(lambda z, f: jnp.concatenate([z, f]), near, _not_near(2))
+        t, bb = _optima(points, nears, sqrt_esl, delta)
+        head, tail = (lambda z: z[:axis_size]), (lambda z: z[axis_size:])
+        out = (t[:axis_size], BangBang(*map(head, bb))), (t[axis_size:], BangBang(*map(tail, bb)))
+        return out, ((True, BangBang(*[True] * 5)), (False, BangBang(*[False] * 5)))
+    # the joint varies along the batch too: every element on its own
+    args = jax.tree_util.tree_map(
+        lambda z, b: z if b else jnp.broadcast_to(z, (axis_size, *jnp.shape(z))),
+        (x, near, sqrt_esl, delta),
+        (x_b, near_b, a_b, d_b),
+    )
+    out = jax.vmap(_with_tangents)(*args)
+    return out, jax.tree_util.tree_map(lambda _: True, out)
+
+
+def _unconstrained(x, sqrt_esl, delta, near: NearOrigin, sign: int | None = None):
+    """The unconstrained candidates: (t, BangBang) of the state (near: its near-origin path)
+    and of the two tangent points (for `_tangent_tails`), evaluated together
+    (`_with_tangents_batched`), for delta >= 0 only: skipped when delta < 0, statically with
+    sign = -1 (the sign of delta when the caller knows it), else by a branch (not a mask: the
+    damping is shared by a batch)."""
 
     def candidate():
-        return _unconstrained_path(x, sqrt_esl, delta, MAX_HALF)
+        return _with_tangents_batched(x, near, sqrt_esl, delta)
 
     def skipped():  # the candidate's outputs, not traced again (`jax.eval_shape` would)
-        return jnp.asarray(jnp.inf), BangBang(*(jnp.zeros(()) for _ in BangBang._fields))
+        zeros = lambda n: BangBang(*(jnp.zeros(n) for _ in BangBang._fields))  # noqa: E731
+        return (jnp.asarray(jnp.inf), zeros(())), (jnp.full(2, jnp.inf), zeros(2))
 
     if sign is None:
         return jax.lax.cond(delta >= 0.0, candidate, skipped)

@@ -73,8 +73,14 @@ def brake_time_optimal(
     n_len, slots = _tail_len(n_j, n_k), n_half(n_j)
     no_tail = Arcs(jnp.zeros(n_len), jnp.zeros(n_len))
 
+    # the exact two-arc path near the origin (below), which the unconstrained optimum takes
+    with jax.named_scope("near_origin"):
+        near = near_origin_brake(x[0], x[1], delta)
+    # the unconstrained optima of the state and of the tangent points
+    with jax.named_scope("unconstrained"):
+        (t_u, bb), tangent_optima = _unconstrained(x, a, delta, near, sign)
     with jax.named_scope("joint_tails"):  # per joint: shared by all states of a batch
-        (touch_t, touch_arcs), end = _tangent_tails(a, delta, n_j, n_len, sign)
+        (touch_t, touch_arcs), end = _tangent_tails(a, delta, n_j, n_len, sign, tangent_optima)
         exits = _exits(a, delta, n_j, n_k, end)
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
@@ -102,9 +108,6 @@ def brake_time_optimal(
     # family b
     with jax.named_scope("family_b"):
         mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
-    # the unconstrained optimum
-    with jax.named_scope("unconstrained"):
-        t_u, bb = _unconstrained(x, a, delta, sign)
 
     times = jnp.concatenate([t_ac, t_b, jnp.stack([t_u])])
     k = jnp.argmin(times)
@@ -159,7 +162,6 @@ def brake_time_optimal(
     t_f = times[k]
     # near the origin the other candidates lose their digits; the exact two-arc path wins there
     with jax.named_scope("near_origin"):
-        near = near_origin_brake(x[0], x[1], delta)
         near = near._replace(ok=near.ok & _within(path_peak(x[0], x[1], near, delta), a))
     arcs_near = _assemble(1.0, near.s1, 0.0, near.tau1, -near.s1, near.tau2, 0.0, no_tail, slots, h)
     t_f = jnp.where(near.ok, near.t_f, t_f)
