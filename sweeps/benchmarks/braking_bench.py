@@ -43,15 +43,8 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
     from sweeps.engine.solve_batch import solve
 
     pts = _states_in_b(rng, n, sqrt_esl)
-    # one state first: its block (512) fills one device, so it compiles for one device only
     t0 = time.perf_counter()
-    solve("brake", pts[:1, 0], pts[:1, 1], sqrt_esl, DAMPING)
-    one_first_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    solve("brake", pts[:1, 0], pts[:1, 1], sqrt_esl, DAMPING)
-    one_run_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # compiles (block shape fixed)
+    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # trace, compile, load on all devices
     first_s = time.perf_counter() - t0
     runs = []
     for _ in range(3):
@@ -59,6 +52,12 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
         sol = solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)
         runs.append(time.perf_counter() - t0)
     run_s = statistics.median(runs)
+    one_runs = []  # one state: the same program (one block size for every solve)
+    for _ in range(3):
+        t0 = time.perf_counter()
+        solve("brake", pts[:1, 0], pts[:1, 1], sqrt_esl, DAMPING)
+        one_runs.append(time.perf_counter() - t0)
+    one_run_s = statistics.median(one_runs)
     cap = "time-optimal braking, deflection limit active"
     from reachset.time_optimal import batched_brake
 
@@ -78,10 +77,11 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
         ),
         Row(
             cap,
-            "reachset solve, one state (first call: compile for one device)",
+            "reachset solve, one state (the same program: no compile of its own)",
             1,
-            one_first_s - one_run_s,
+            None,
             one_run_s,
+            "latency of one call",
         ),
         Row(
             cap,

@@ -18,12 +18,14 @@ from reachset import time_optimal
 from reachset.time_optimal import FAST_COMPILE, Solution, reversed_arcs
 from sweeps.engine import batching
 
-# At most this many states per device and call. Smaller blocks keep the solver's temporaries in
-# cache: on this project's 2-core machine (1 MiB of L2 per core) 1e4 braking states took
-# 0.099-0.104 s in calls of 2 x 5120 and 0.089-0.099 s in 2 x 2560, 1e5 states 1.02 s with
-# blocks of 7168 and 0.93 s with 2560 (the same solutions bit for bit: a state's solution
-# does not depend on the block). 1536 pads 1e4 states to 12,288 and was slower.
-BLOCK_PER_DEVICE = 2560
+# At most this many states per device and call. One block size for every solve, so that every
+# solve of a problem runs one program: a one-state solve and a 1e5-state one share their trace
+# and compile (each block size was a trace and a compile of its own, ~8 s). Small blocks cost
+# nothing on this project's 2-core machine: on 2026-12-24 (docs/performance.md) 1e4
+# braking states took 0.110 / 0.105 / 0.112-0.119 s in blocks of 512 / 1024 / 2560 per device,
+# 1e5 states 1.048 / 1.043 / 1.040 s (medians; the same solutions bit for bit: a state's
+# solution does not depend on the block).
+BLOCK_PER_DEVICE = 512
 BLOCK_QUANTUM = 512  # block sizes are multiples of this: few distinct shapes, little padding
 # Later windows: few states (those that need them), so one device and blocks of 256: one compile
 # instead of one per device. (The first window, too, compiles only for the devices its blocks
@@ -35,8 +37,8 @@ PROGRESS_MIN_STATES = 1 << 16
 
 def states_per_device(n: int, devices: int | None = None) -> int:
     """States per device and call: the fewest calls of at most BLOCK_PER_DEVICE states per
-    device, split evenly, rounded up to BLOCK_QUANTUM (1e4 states on 2 devices: two calls of
-    2 x 2560, not four of 2 x 1536). A state's solution does not depend on it (tested)."""
+    device, split evenly, rounded up to BLOCK_QUANTUM (with BLOCK_PER_DEVICE = BLOCK_QUANTUM,
+    as now, always that one size). A state's solution does not depend on it (tested)."""
     devices = devices or jax.local_device_count()
     calls = math.ceil(max(n, 1) / (BLOCK_PER_DEVICE * devices))
     per = math.ceil(max(n, 1) / (calls * devices) / BLOCK_QUANTUM) * BLOCK_QUANTUM
