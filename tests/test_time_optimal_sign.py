@@ -18,6 +18,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from reachset import time_optimal
+from reachset.near_origin import near_origin_brake
 from reachset.time_optimal import candidates
 from reachset.time_optimal.candidates import MAX_J, MAX_K
 from tests.reference import ode
@@ -132,3 +133,45 @@ def test_sign_is_checked_and_follows_the_traced_branches():
     assert time_optimal.damping_sign(-1e-300) == -1
     with pytest.raises(ValueError, match="sign"):
         time_optimal.brake_time_optimal(0.1, 0.1, 1.0, 0.2, sign=0)
+
+
+def _optima_one_by_one(x, a, d):
+    near = near_origin_brake(x[0], x[1], d)
+    return candidates._with_tangents_batched(x, near, a, d)
+
+
+@functools.cache
+def _optima_kernels():
+    one = jax.jit(_optima_one_by_one)
+    states = jax.jit(jax.vmap(_optima_one_by_one, in_axes=(0, None, None)))
+    joints = jax.jit(jax.vmap(_optima_one_by_one))
+    return one, states, joints
+
+
+def test_tangent_points_join_the_batch_with_the_same_results():
+    """The unconstrained optima of the states and of the tangent points
+    (`candidates._with_tangents_batched`): under vmap over the states of one joint (the tangent
+    points join the batch once: their optima come out unbatched) and under vmap over joints as
+    well (every element on its own), equal to one state at a time (bit for bit for one joint)."""
+    one, states, joints = _optima_kernels()
+    rng = np.random.default_rng(7)
+    for a, d in ((0.43, 0.21), (0.05, 0.9), (5.0, 0.0)):
+        x = rng.uniform(-1.0, 1.0, (6, 2)) * np.array([2.0, a])
+        x[0] = [1e-4, -2e-5]  # a near-origin path
+        (t_s, bb_s), (t_tan, bb_tan) = states(x, a, d)
+        assert t_tan.shape == (len(x), 2)  # vmap broadcasts the per-joint outputs
+        for i in range(len(x)):
+            (t1, bb1), (t1_tan, bb1_tan) = one(x[i], a, d)
+            assert float(t_s[i]) == float(t1) and float(bb_s.tau1[i]) == float(bb1.tau1)
+            np.testing.assert_array_equal(t_tan[i], t1_tan)
+            np.testing.assert_array_equal(bb_tan.tau_final[i], bb1_tan.tau_final)
+        assert np.isfinite(t_s[0])
+    joint_a = np.array([0.43, 0.05, 5.0, 1.3])
+    joint_d = np.array([0.21, 0.9, 0.0, 0.5])
+    x = rng.uniform(-1.0, 1.0, (4, 2)) * np.stack([np.full(4, 2.0), joint_a], axis=1)
+    (t_s, _), (t_tan, _) = joints(x, joint_a, joint_d)
+    assert t_tan.shape == (4, 2)
+    for i in range(4):  # per-element joint constants: vectorized arithmetic, to an ulp or so
+        (t1, _), (t1_tan, _) = one(x[i], joint_a[i], joint_d[i])
+        np.testing.assert_allclose(t_s[i], t1, rtol=1e-14)
+        np.testing.assert_allclose(t_tan[i], t1_tan, rtol=1e-14)
