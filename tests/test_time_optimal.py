@@ -14,7 +14,7 @@ from scipy.integrate import solve_ivp
 
 from reachset.arc_structure import compress, structure_name, sub_case
 from reachset.sets import brakable_boundary, reachable_boundary
-from reachset.time_optimal import batched_brake, batched_reach, fast_math
+from reachset.time_optimal import batched_brake, batched_reach, candidates, fast_math
 from tests.reference import lp, ode
 from tests.tiers import slow, tiered
 
@@ -533,3 +533,22 @@ def test_fast_flow_and_unconstrained_braking_match_the_libm_paths():
     ref_bb = jax.jit(jax.vmap(brake_unconstrained))(v, p, d)
     for got, ref in zip(fast_bb, ref_bb, strict=True):
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-12, atol=1e-13)
+
+
+_smallest_two = jax.jit(jax.vmap(lambda s: candidates._smallest(s, 2)))
+
+
+@hypothesis.settings(max_examples=30, deadline=None)
+@hypothesis.given(
+    hnp.arrays(
+        np.float64,
+        st.tuples(st.integers(1, 8), st.integers(2, 64)),
+        elements=st.sampled_from([0.0, 5e-324 * 2**60, 1e-300, 0.25, 0.5, 1.0, 3.0, 1e300, np.inf]),
+    )
+)
+def test_smallest_entries_like_a_stable_sort(score):
+    """`candidates._smallest` (the dips' selection: integer keys with the index in their low
+    bits) picks what numpy's stable argsort puts first, ties and infinities included."""
+    got = np.asarray(_smallest_two(score))
+    want = np.argsort(score, axis=-1, kind="stable")[:, :2]
+    np.testing.assert_array_equal(got, want)

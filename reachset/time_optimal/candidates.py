@@ -109,6 +109,24 @@ def _first_index(mask):
     return jnp.where(first < n, first, 0)
 
 
+def _smallest(score, k: int):
+    """The indices of the k smallest entries of score (>= 0 or inf, at most 64 entries), the
+    first of equal ones first; where fewer than k are finite, the first indices not yet taken.
+
+    One integer min per index, over keys that carry the index in their low 6 bits: a
+    nonnegative double's bits order like the double, so only entries within 64 ulp of each other
+    are ordered by index instead of by value (`jnp.argmin` is a slow scalar reduction on XLA's
+    CPU backend, and a min followed by `_first_index` two reductions)."""
+    assert score.shape[-1] <= 64
+    index = jnp.arange(score.shape[-1], dtype=jnp.int64)
+    keys = (jax.lax.bitcast_convert_type(score, jnp.int64) & ~63) | index
+    picks = []
+    for _ in range(k):
+        picks.append(jnp.min(keys, axis=-1) & 63)
+        keys = jnp.where(index == picks[-1][..., None], jnp.iinfo(jnp.int64).max, keys)
+    return jnp.stack(picks, axis=-1).astype(int)
+
+
 def _brackets(ts, vals, backs, h, gap):
     """Up to _N_ROOTS brackets (lo, hi, g_lo, g_hi, found) of valid-looking zeros of one gap
     function sampled at ts.
@@ -134,11 +152,7 @@ def _brackets(ts, vals, backs, h, gap):
     dip = dip & (mag[inner] <= mag[:-2]) & (mag[inner] <= mag[2:]) & finite[inner]
     dip = dip & finite[:-2] & finite[2:] & near[inner]
     score = jnp.where(dip, mag[inner], jnp.inf)
-    ks = []
-    for _ in range(_N_DIPS):  # the smallest local minima, by repeated argmin
-        ks.append(_first_index(score == jnp.min(score)))
-        score = jnp.where(jnp.arange(score.shape[0]) == ks[-1], jnp.inf, score)
-    k = jnp.stack(ks) + 1
+    k = _smallest(score, _N_DIPS) + 1
     ok_dip = dip[k - 1]
 
     def lowest(k):
@@ -161,6 +175,7 @@ def _brackets(ts, vals, backs, h, gap):
     # XLA's CPU backend fused into one slow loop: a fifth of the solver's time).
     assert n <= 63 and _N_DIPS <= 16
     cell_bits = jnp.sum(jnp.where(change, jnp.left_shift(1, jnp.arange(n, dtype=jnp.int64)), 0))
+    changes = cell_bits  # one set bit per sign change (cell_bits is used up below)
     dip_bits = jnp.sum(
         jnp.where(
             jnp.concatenate([crossed, crossed]),
@@ -190,7 +205,7 @@ def _brackets(ts, vals, backs, h, gap):
         )
         cell_bits = jnp.where(in_cells, cell_bits & (cell_bits - 1), cell_bits)
         dip_bits = jnp.where(in_cells, dip_bits, dip_bits & (dip_bits - 1))
-    total = jnp.sum(change) + 2 * jnp.sum(crossed)
+    total = jax.lax.population_count(changes) + 2 * jnp.sum(crossed)  # no sum over the cells
     found = jnp.arange(_N_ROOTS) < total
     lo, hi, g_lo, g_hi = (jnp.stack(z) for z in zip(*picks, strict=True))
     return lo, hi, g_lo, g_hi, found
