@@ -7,6 +7,8 @@
   (`_tangent_roots`, valid at any delta), which it replaces.
 * `first_window` with the static sign holds only that problem's candidates: it must give what
   the kernel for either sign (branches on delta) gives.
+* The tangent points' unconstrained optima join the states' batch under vmap
+  (`candidates._with_tangents_batched`): the same results as one state at a time.
 """
 
 import functools
