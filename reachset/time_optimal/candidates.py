@@ -701,13 +701,23 @@ def _tangent_optima(sqrt_esl, delta):
     return _optima(_tangent_points(sqrt_esl), _not_near(2), sqrt_esl, delta)
 
 
-def _with_tangents(x, near, sqrt_esl, delta):
-    """(the state's optimum, the tangent points' optima) as one `_optima` of three points."""
-    points = jnp.concatenate([x[None], _tangent_points(sqrt_esl)])
-    nears = jax.tree_util.tree_map(lambda z, f: jnp.concatenate([z[None], f]), near, _not_near(2))
+def _joined(xs, nears, sqrt_esl, delta):
+    """The optima of the states xs (N, 2) (nears: their near-origin paths) and of the two
+    tangent points, as one `_optima` of N + 2 points: ((t, BangBang) of the states, (t,
+    BangBang) of the points)."""
+    n = xs.shape[0]
+    points = jnp.concatenate([xs, _tangent_points(sqrt_esl)])
+    nears = jax.tree_util.tree_map(lambda z, f: jnp.concatenate([z, f]), nears, _not_near(2))
     t, bb = _optima(points, nears, sqrt_esl, delta)
-    head, tail = (lambda z: z[0]), (lambda z: z[1:])
-    return (t[0], BangBang(*map(head, bb))), (t[1:], BangBang(*map(tail, bb)))
+    head, tail = (lambda z: z[:n]), (lambda z: z[n:])
+    return (t[:n], BangBang(*map(head, bb))), (t[n:], BangBang(*map(tail, bb)))
+
+
+def _with_tangents(x, near, sqrt_esl, delta):
+    """(the state's optimum, the tangent points' optima): `_joined` of the one state."""
+    one = jax.tree_util.tree_map(lambda z: z[None], near)
+    (t, bb), tangents = _joined(x[None], one, sqrt_esl, delta)
+    return (t[0], BangBang(*(z[0] for z in bb))), tangents
 
 
 # Under vmap over the states of one joint, the tangent points join the batch once (N + 2
@@ -720,11 +730,7 @@ _with_tangents_batched = jax.custom_batching.custom_vmap(_with_tangents)
 def _with_tangents_rule(axis_size, in_batched, x, near, sqrt_esl, delta):
     x_b, near_b, a_b, d_b = in_batched
     if x_b and all(jax.tree_util.tree_leaves(near_b)) and not a_b and not d_b:
-        points = jnp.concatenate([x, _tangent_points(sqrt_esl)])
-        nears = jax.tree_util.tree_map(lambda z, f: jnp.concatenate([z, f]), near, _not_near(2))
-        t, bb = _optima(points, nears, sqrt_esl, delta)
-        head, tail = (lambda z: z[:axis_size]), (lambda z: z[axis_size:])
-        out = (t[:axis_size], BangBang(*map(head, bb))), (t[axis_size:], BangBang(*map(tail, bb)))
+        out = _joined(x, near, sqrt_esl, delta)
         return out, ((True, BangBang(*[True] * 5)), (False, BangBang(*[False] * 5)))
     # the joint varies along the batch too: every element on its own
     args = jax.tree_util.tree_map(
