@@ -12,6 +12,7 @@ numpy's `arctan2` to 2 ulp of pi, signed zeros and infinities included
 (tests/test_time_optimal.py).
 """
 
+import jax
 import jax.numpy as jnp
 
 # Cephes atan.c: atan(x) = x + x z P(z) / Q(z), z = x^2, for |x| <= 0.66 (Q monic).
@@ -50,6 +51,12 @@ def _atan_unit(q):
     return jnp.where(upper, _PIO4 + (r + 0.5 * _MOREBITS), r)
 
 
+# `atan2` and `sincos` are each a `jax.jit`: a program calls them at some 90 places, and a jit
+# is traced once per argument shape (and batched once per vmap) where a plain function is
+# traced at every call. XLA inlines the calls, so the compiled program is the same, bit for bit.
+# The braking kernel's trace went from 1.74 to 1.18 s, its lowering from 0.42 to 0.26 s
+# (docs/performance.md, "Tracing the kernel once per helper").
+@jax.jit
 def atan2(y, x):
     """The angle of (x, y) in [-pi, pi], as `numpy.arctan2` (signed zeros, infinities)."""
     y, x = jnp.asarray(y, float), jnp.asarray(x, float)
@@ -88,6 +95,7 @@ _DP1, _DP2, _DP3 = 7.85398125648498535156e-1, 3.77489470793079817668e-8, 2.69515
 _FOPI = 1.27323954473516268615  # 4 / pi
 
 
+@jax.jit
 def sincos(x):
     """(sin x, cos x) with arithmetic only (vectorizable; XLA's float64 sin and cos are scalar
     libm calls on CPU): the Cephes reduction to |z| <= pi/4 and its polynomials, one reduction
