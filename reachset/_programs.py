@@ -23,8 +23,9 @@ cannot be serialized again (its object code is gone; it fails to run in the next
 "Function ... not found"). So a program kept here is not also written to JAX's cache
 (`compile_kept`), and one that JAX's cache had anyway is lowered as before. The executable's
 name holds the program's, the devices, ``XLA_FLAGS`` and the backend's version. A one-device
-program is compiled once, for the first device, and loaded on the others (`compile_relocated`;
-their entries hold the same executable, loaded with their own device assignment).
+program is compiled once, for the first device, and loaded on the others in the background
+(`compile_relocated`; their entries hold the same executable, loaded with their own device
+assignment).
 
 Two users: `sweeps.engine.batching` (its vmapped blocks, `program`) and `jit`, a `jax.jit` for
 the package's own whole-array programs (the exact polygons, the switching curves and the
@@ -50,6 +51,7 @@ import tempfile
 import threading
 import types
 import zlib
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -430,49 +432,115 @@ def _keep(folder: Path, name: str, entry: dict) -> None:
 def compile_kept(lowered, folder: Path | None, name: str | None, devices, result_tree=None):
     """``lowered.compile()``, its executable kept as ``folder/name.exe`` for `devices` (with
     `result_tree`, the caller's structure of the results) when this process compiled it: then
-    JAX's cache is not written (see the module doc). Without a folder: a plain compile."""
+    JAX's cache is not written (see the module doc). The executable is serialized and written
+    in the background (`in_background`: 0.2-0.5 s for the time-optimal solver), while it runs.
+    Without a folder: a plain compile."""
     if folder is None or name is None:
         return lowered.compile()
-    return _compile_and_keep(lowered, folder, name, devices, result_tree)[0]
+    compiled, fresh = _compile_fresh(lowered, folder, name)
+    in_background(_kept_entry, compiled, fresh, devices, result_tree, folder, name, yielding=True)
+    return compiled
 
 
-def _compile_and_keep(lowered, folder: Path | None, name: str | None, devices, result_tree):
-    """(`compile_kept`'s executable, its entry: None where JAX's cache had it, or where it
-    cannot be serialized)."""
+def _compile_fresh(lowered, folder: Path | None, name: str | None):
+    """(``lowered.compile()``, whether this process compiled it: not read from JAX's cache,
+    which is not written meanwhile when the executable is to be kept)."""
     before = getattr(_jax_hits, "n", 0)
     if folder is None or name is None:
         compiled = lowered.compile()
     else:
         with _not_in_jax_cache():
             compiled = lowered.compile()
-    if getattr(_jax_hits, "n", 0) != before:  # read from JAX's cache: not serializable
-        return compiled, None
+    return compiled, getattr(_jax_hits, "n", 0) == before
+
+
+def _kept_entry(compiled, fresh: bool, devices, result_tree, folder: Path | None, name):
+    """The executable entry of `compiled`, kept as ``folder/name.exe`` where there is a folder;
+    None where JAX's cache had it (not `fresh`) or it cannot be serialized."""
+    if not fresh:  # read from JAX's cache: not serializable
+        return None
     entry = _entry(compiled, devices, result_tree)
     if entry is not None and folder is not None and name is not None:
         _keep(folder, name, entry)
-    return compiled, entry
+    return entry
 
 
-def compile_relocated(lowered, folder: Path | None, names, devices, result_tree=None):
+def compile_relocated(lowered, folder: Path | None, names, devices, compile_for, result_tree=None):
     """The executables of one one-device program for each of `devices`: compiled for the
     first (`compile_kept`) and loaded on the others instead of compiled again (`_relocated`:
     the same code, so the same results bit for bit), each kept as ``folder/names[i].exe``.
-    Returns (the first one, the others, or None where they cannot be relocated: then the
-    caller compiles for them)."""
+
+    Returns (the first one, a `Future` of each other one). The first is serialized and the
+    others load in the background, one thread each (XLA serializes and deserializes outside
+    the GIL), so that the first device can start meanwhile: a relocation took 0.6 s of a 7 s
+    first solve. Where an executable cannot be relocated (JAX's cache had it, a host callback,
+    a jax whose private loader moved), `compile_for(i)` compiles the program for
+    ``devices[i]`` in that thread instead."""
     if len(devices) == 1:
         return compile_kept(lowered, folder, names[0], devices, result_tree), []
-    first, entry = _compile_and_keep(lowered, folder, names[0], devices[:1], result_tree)
-    if entry is None:
-        return first, None
+    first, fresh = _compile_fresh(lowered, folder, names[0])
+    entry = in_background(
+        _kept_entry, first, fresh, devices[:1], result_tree, folder, names[0], yielding=True
+    )
+
+    def load(i: int):
+        kept = entry.result()
+        if kept is not None:
+            try:
+                moved = _relocated(kept, devices[i])
+            except Exception:  # a jax whose private API moved: compile for the device instead
+                moved = None
+            if moved is not None:
+                if folder is not None and names[i] is not None:
+                    _keep(folder, names[i], {**kept, "devices": [devices[i].id]})
+                return moved
+        return compile_for(i)
+
+    return first, [in_background(load, i, yielding=True) for i in range(1, len(devices))]
+
+
+def in_background(fn, *args, yielding: bool = False) -> Future:
+    """A `Future` of ``fn(*args)``, run in a thread of its own: not a pool's, whose idle
+    threads would outlive the work and keep `sweeps.cli.run` from its quick exit.
+
+    yielding: the thread runs at the lowest CPU priority (Linux: a thread's own nice value),
+    for work that may wait while the cores compute (keeping an executable, loading it on
+    another device, which meanwhile hands its share to the first device)."""
+    future: Future = Future()
+
+    def work():
+        if yielding:
+            _lowest_priority()
+        if future.set_running_or_notify_cancel():
+            try:
+                future.set_result(fn(*args))
+            except BaseException as error:  # handed to whoever waits for the result
+                future.set_exception(error)
+
+    thread = threading.Thread(target=work, name=f"reachset-{fn.__name__}")
+    _loading.append(thread)
+    thread.start()
+    return future
+
+
+def _lowest_priority() -> None:
+    """This thread at nice 19, where the OS allows it (on Linux a thread id is a process id for
+    `setpriority`); elsewhere, or if refused, as it was."""
     try:
-        moved = [_relocated(entry, d) for d in devices[1:]]
-    except Exception:  # a jax whose private API moved: compile for each device instead
-        return first, None
-    if folder is not None:
-        for d, name in zip(devices[1:], names[1:], strict=True):
-            if name is not None:
-                _keep(folder, name, {**entry, "devices": [d.id]})
-    return first, moved
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+    except (AttributeError, OSError):
+        pass
+
+
+_loading: list[threading.Thread] = []  # the threads of `in_background` not yet joined
+
+
+def wait_for_loads() -> None:
+    """Wait until every executable loading in the background (`in_background`) is ready and
+    kept, and its thread is gone: before timing the runs that follow a first call, and before
+    a process exits. Errors surface where a result is used."""
+    while _loading:
+        _loading.pop().join()
 
 
 def program(fn, flat, structs, parts, folder: Path | None) -> tuple[Program | None, bool]:

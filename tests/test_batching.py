@@ -120,6 +120,38 @@ def test_a_call_uses_no_more_devices_than_it_has_blocks():
     assert batching.devices_for(10**6, 8) == jax.local_device_count()
 
 
+def _toy_first(x, k, scale):
+    """A first stage: a pytree of several dtypes and a trailing axis."""
+    return {"i": (x * 10).astype(jnp.int8), "v": jnp.stack([x, jnp.sin(x) * scale + k])}
+
+
+def _toy_then(x, k, scale, i, v):
+    """A second stage: the columns, the shared argument and the first stage's leaves."""
+    return {"f": v[1] * i + x, "g": jnp.cos(v[0]) * scale - k}
+
+
+def test_staged_equals_its_composition_and_a_loop():
+    """`Staged` compiles its stages as two programs (the first in the background): the same
+    bits as the composition as one program, and as a per-point loop, for any block."""
+    staged = batching.Staged(_toy_first, _toy_then)
+    x = np.linspace(-3.0, 3.0, 37)
+    k = np.arange(37) % 5
+    for block in (4, 16):
+        got = batching.evaluate(staged, x, k, shared=(1.5,), block_per_device=block)
+        one = batching.evaluate(lambda *a: staged(*a), x, k, shared=(1.5,), block_per_device=block)
+        _assert_equal(got, one)
+    # a jitted loop, by hand: `then` gets the columns, the shared argument, then the leaves
+    first = jax.jit(_toy_first)
+    leaves = [jax.tree_util.tree_leaves(first(xi, ki, 1.5)) for xi, ki in zip(x, k, strict=True)]
+    then = jax.jit(_toy_then)
+    loop = [then(xi, ki, 1.5, *lv) for xi, ki, lv in zip(x, k, leaves, strict=True)]
+    for name in ("f", "g"):
+        np.testing.assert_array_equal(got[name], np.stack([np.asarray(o[name]) for o in loop]))
+    engine = batching.compiled(staged, 0.0, 0, shared=(1.5,), block_per_device=16)
+    assert engine.first is not None and engine.first.first is None  # two programs
+    assert engine.out_leaves == (((), np.dtype(np.float64)), ((), np.dtype(np.float64)))
+
+
 def test_empty_input_keeps_names_dtypes_and_trailing_shape():
     got = batching.evaluate(_toy, np.zeros(0), np.zeros(0), shared=(1.0,), block_per_device=4)
     assert {k: (v.shape, v.dtype) for k, v in got.items()} == {
@@ -246,6 +278,7 @@ def test_two_host_devices_give_what_one_device_gives(tmp_path):
 
 
 _RELOCATED = textwrap.dedent("""
+    import concurrent.futures
     import sys
     import numpy as np
     import jax
@@ -272,13 +305,27 @@ _RELOCATED = textwrap.dedent("""
         batching.clear_cache()
         fn = jq.point_function(QUANTITIES, physical=not fail)  # two programs: no JAX cache hit
         got = batching.compiled(fn, zero, zero, zero, zero, block_per_device=8)
+        executables = got.executables  # waits for device 1's, loaded in the background
         assert moved == ([] if fail else [1]), moved
         # the executable of device 1 runs there, and gives what a compile for device 1 gives
         ref = jax.jit(jax.vmap(fn)).lower(*on1).compile()
-        out, want = got.executables[1](*on1), ref(*on1)
+        out, want = executables[1](*on1), ref(*on1)
         leaves = jax.tree_util.tree_leaves(out)
         assert all(leaf.devices() == {{d1}} for leaf in leaves)
         for a, b in zip(leaves, jax.tree_util.tree_leaves(want), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        # while device 1's executable still loads, device 0 runs its share: the same bits
+        block = [np.asarray(c[:16], np.float64) for c in _points(16)]
+        shared_on = got.put_shared([])
+        ready = got.launch(block, shared_on)
+        still = got._replace(loading=(got.loading[0], concurrent.futures.Future()))
+        waiting = still.launch(block, shared_on)
+        assert [leaf.devices() for leaf in jax.tree_util.tree_leaves(waiting[1])] == [
+            {{d0}} for _ in jax.tree_util.tree_leaves(waiting[1])
+        ]
+        for a, b in zip(
+            jax.tree_util.tree_leaves(ready), jax.tree_util.tree_leaves(waiting), strict=True
+        ):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     print("ok")
 """)
@@ -286,8 +333,9 @@ _RELOCATED = textwrap.dedent("""
 
 def test_other_devices_load_the_first_devices_executable():
     """`batching` compiles a program once, for the first device, and the other devices load
-    that executable (`reachset._programs.compile_relocated`), with a compile per device where
-    the loader fails. Both give what a compile for the device gives, bit for bit, there."""
+    that executable in the background (`reachset._programs.compile_relocated`), with a compile
+    per device where the loader fails. Both give what a compile for the device gives, bit for
+    bit, there; and while it loads, the first device runs its share with the same bits."""
     flags = "--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count=2"
     env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=flags, REACHSET_CACHE="0")
     for name in ("JAX_PLATFORMS", "JAX_COMPILATION_CACHE_DIR"):  # compiled here, not read

@@ -34,13 +34,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from reachset.time_optimal.candidates import MAX_HALF, MAX_J
+from reachset.near_origin import NearOrigin, near_origin_brake
+from reachset.time_optimal.candidates import MAX_HALF, MAX_J, Rooted
 from reachset.time_optimal.geometry import _TOL, Arcs
 from reachset.time_optimal.solver import (
     Solution,
     brake_time_optimal,
     damping_sign,
+    families_a_c,
+    other_candidates,
     reversed_arcs,
+    select,
 )
 
 WINDOW_STEP = MAX_J + 1  # half periods per window
@@ -63,11 +67,56 @@ def later_window(v, p, sqrt_esl, delta, j0, sign: int | None = None) -> Solution
     return brake_time_optimal(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF, sign=sign)
 
 
+def first_window_rows(v, p, sqrt_esl, delta, sign: int | None = None):
+    """Stage one of `first_window`: (the near-origin path, `near_origin.near_origin_brake`, and
+    the root problems of families a and c, `solver.families_a_c`), the half of the program
+    that needs no per-joint work. Each stage is a program of its own, compiled while the next
+    is traced (`sweeps.engine.batching.Staged`)."""
+    near = near_origin_brake(jnp.asarray(v, float), jnp.asarray(p, float), delta)
+    return near, families_a_c(v, p, sqrt_esl, delta, sign=sign)
+
+
+def first_window_given(v, p, sqrt_esl, delta, *leaves, sign: int | None = None) -> Solution:
+    """Stage two of `first_window`, given the leaves of stage one: the other candidates
+    (`solver.other_candidates`) and the selection (`solver.select`). The same Solution as
+    `first_window`, bit for bit (tests/test_batching.py)."""
+    near, rooted = _near_and_rows(leaves)
+    others = other_candidates(v, p, sqrt_esl, delta, sign=sign, near=near)
+    return select(v, p, delta, rooted, others, sign=sign)
+
+
+def later_window_rows(v, p, sqrt_esl, delta, j0, sign: int | None = None):
+    """Stage one of `later_window` (as `first_window_rows`)."""
+    near = near_origin_brake(jnp.asarray(v, float), jnp.asarray(p, float), delta)
+    return near, families_a_c(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF, sign=sign)
+
+
+def later_window_given(v, p, sqrt_esl, delta, j0, *leaves, sign: int | None = None) -> Solution:
+    """Stage two of `later_window` (as `first_window_given`)."""
+    near, rooted = _near_and_rows(leaves)
+    others = other_candidates(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF, sign=sign, near=near)
+    return select(v, p, delta, rooted, others, j0=j0, sign=sign)
+
+
+def _near_and_rows(leaves) -> tuple[NearOrigin, Rooted]:
+    n = len(NearOrigin._fields)
+    return NearOrigin(*leaves[:n]), Rooted(*leaves[n:])
+
+
 # The window kernels of one problem, by the sign of delta (`damping_sign`): for the drivers
 # that know it on the host. Module constants, so that compile caches keyed by the function
-# find them again.
+# find them again. `*_STAGES`: the same kernels as two stages, for a batching layer
+# that compiles each as a program of its own (`sweeps.engine.batching.Staged`).
 FIRST_WINDOW = {s: functools.partial(first_window, sign=s) for s in (1, -1)}
 LATER_WINDOW = {s: functools.partial(later_window, sign=s) for s in (1, -1)}
+FIRST_WINDOW_STAGES = {
+    s: tuple(functools.partial(f, sign=s) for f in (first_window_rows, first_window_given))
+    for s in (1, -1)
+}
+LATER_WINDOW_STAGES = {
+    s: tuple(functools.partial(f, sign=s) for f in (later_window_rows, later_window_given))
+    for s in (1, -1)
+}
 
 
 def times_only(sol: Solution) -> Solution:

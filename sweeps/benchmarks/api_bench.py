@@ -8,6 +8,7 @@ import time
 
 from reachset import Joint
 from sweeps.benchmarks.timing import Row, load_test_reference
+from sweeps.engine import programs
 
 JOINT = {"stiffness": 100.0, "inertia": 0.5, "joint_damping": 2.0, "phi_max": 0.1, "u_max": 2.0}
 STATE = (1.5, 0.02)
@@ -17,6 +18,7 @@ def _timed(fn, repeats: int = 3):
     t0 = time.perf_counter()
     fn()
     first = time.perf_counter() - t0
+    programs.wait_for_loads()  # other devices' executables, loaded meanwhile: not in the runs
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -40,12 +40,14 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
     (extrapolated). "compile" is the first call's excess over a run."""
     import statistics
 
+    from sweeps.engine import programs
     from sweeps.engine.solve_batch import solve
 
     pts = _states_in_b(rng, n, sqrt_esl)
     t0 = time.perf_counter()
-    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # trace, compile, load on all devices
+    solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)  # trace, compile, start
     first_s = time.perf_counter() - t0
+    programs.wait_for_loads()  # the other devices' executables, loaded meanwhile: runs below
     runs = []
     for _ in range(3):
         t0 = time.perf_counter()

@@ -29,6 +29,7 @@ import tomllib
 import numpy as np
 
 from sweeps.benchmarks.timing import Row
+from sweeps.engine import programs
 
 JOINT_SETS = {  # name: (sqrt_esl range, damping range, |v| and |p| extent of the states)
     "shallow": ((0.5, 1.0), (0.2, 0.6), (1.2, 0.8)),
@@ -70,6 +71,7 @@ def _timed(fn, repeats: int):
     t0 = time.perf_counter()
     out = fn()
     first = time.perf_counter() - t0
+    programs.wait_for_loads()  # other devices' executables, loaded meanwhile: not in the runs
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -158,6 +158,9 @@ def run() -> None:
     import threading
 
     code = main()
+    loading = sys.modules.get("reachset._programs")
+    if loading is not None:  # executables still loading in the background: kept for the next run
+        loading.wait_for_loads()
     run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)  # CPython's own exit sequence
     others = [t for t in threading.enumerate() if t is not threading.main_thread()]
     if run_exitfuncs is None or any(not t.daemon for t in others):

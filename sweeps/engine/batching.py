@@ -11,13 +11,16 @@ braking study) goes through `evaluate` (or `evaluate_range` for points generated
 * the block size is an argument (`block_per_device` points on each device), never module state;
   device memory is bounded by one block, and the last block is padded by repeating the last point;
 * one device policy: each local device runs its own copy of the same one-device executable on
-  its share of a block, compiled once, for the first device, and loaded on the others
-  (`programs.compile_relocated`; a caller with few points may use fewer, `devices_for`: the solve
+  its share of a block, compiled once, for the first device, and loaded on the others in the
+  background, the first device taking their shares meanwhile (`programs.compile_relocated`,
+  `Compiled.launch`; a caller with few points may use fewer, `devices_for`: the solve
   compiles a one-state call for one device only). Letting XLA partition one program
   instead (`jit` with shardings, `shard_map`, `pmap`) compiles it with num_partitions > 1,
   which fuses differently (eps_max moved by 1 ulp at 29 of 391 points on 2 CPU devices). So a
   point's result depends on the block size only, never on how many devices or processes
   computed it;
+* a `Staged` fn is compiled as one program per stage, each stage's XLA compile in the
+  background while the next is traced (the time-optimal solver's windows: two programs);
 * blocks are dispatched one ahead: the devices work on block k while the host copies block k-1;
 * with ``processes=True`` (a `jax.distributed` run), process i computes a contiguous share of
   the blocks and an all-gather (gloo on CPU) gives every process the whole result.
@@ -28,10 +31,11 @@ The only module state is the compile cache (`clear_cache`, needed when the backe
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import cache
 from typing import Any, NamedTuple
 
@@ -79,32 +83,95 @@ def fixed_block(n_points: int, block_per_device: int) -> int:
     )
 
 
+class Staged:
+    """A per-point function in stages, each compiled as a program of its own: each stage's XLA
+    compile runs in the background while the next stage is traced (XLA compiles outside the
+    GIL), so that one core compiles while the other traces. The time-optimal solver's first
+    window as two programs (`reachset.time_optimal.FIRST_WINDOW_STAGES`): the first call of a
+    1e4-state solve took 5.35-6.18 s against 6.49-7.87 s as one program, on the 2-core machine,
+    the same bits and the same run time (docs/performance.md, "Two programs per window").
+
+    ``Staged(f1, f2, ...)``: ``f1(*cols, *shared)`` returns a pytree of arrays per point; each
+    later stage ``fk(*cols, *shared, *leaves)`` takes the previous stage's output leaves; the
+    last one's output is the result. Called as a function, it is the composition."""
+
+    def __init__(self, *stages: Callable):
+        if not stages:
+            raise ValueError("Staged needs at least one stage")
+        self.stages = tuple(stages)
+
+    def __call__(self, *args):
+        out = self.stages[0](*args)
+        for stage in self.stages[1:]:
+            out = stage(*args, *jax.tree_util.tree_leaves(out))
+        return out
+
+    def __eq__(self, other):
+        return isinstance(other, Staged) and other.stages == self.stages
+
+    def __hash__(self):
+        return hash(("Staged", self.stages))
+
+
+def _then_columns(then: Callable, n_cols: int, n_first: int, *args):
+    """A later stage of a `Staged` with the previous stage's leaves as columns: args = (*cols,
+    *leaves, *shared), the order of the batching layer's programs (columns, then shared)."""
+    cols, leaves, shared = args[:n_cols], args[n_cols : n_cols + n_first], args[n_cols + n_first :]
+    return then(*cols, *shared, *leaves)
+
+
+def _ready(run):
+    """An executable, or None while its Future is not done."""
+    if not isinstance(run, Future):
+        return run
+    return run.result() if run.done() else None
+
+
 class Compiled(NamedTuple):
     """`fn` vmapped over its columns and compiled for blocks of `block_per_device` points, once
-    per local device (all from the same program)."""
+    per local device (all from the same program); for a `Staged` fn, its last stage, with the
+    earlier ones in `first` (and theirs)."""
 
-    executables: tuple  # one per device
+    loading: tuple  # per device: its executable, or a Future of it while it loads (`launch`)
     devices: tuple
     block_per_device: int
     compile_s: float
     out_tree: Any  # pytree structure of fn's output
     out_leaves: tuple  # (trailing shape, numpy dtype) of each output leaf, per point
     program_cached: bool = False  # the traced program came from the disk cache
+    first: Any = None  # a Staged fn's previous stage (a Compiled), whose outputs are columns here
+
+    @property
+    def executables(self) -> tuple:
+        """One per device (waits for those still loading)."""
+        return tuple(e.result() if isinstance(e, Future) else e for e in self.loading)
 
     @property
     def block(self) -> int:
         """Points per launch, over all devices of this process."""
         return self.block_per_device * len(self.devices)
 
+    def _stages(self) -> list:
+        return ([] if self.first is None else self.first._stages()) + [self]
+
     def launch(self, cols: Sequence[np.ndarray], shared_on: Sequence[tuple]) -> list:
-        """Run one block (`cols` of length `block`) asynchronously: the per-device outputs."""
+        """Run one block (`cols` of length `block`) asynchronously: the per-device outputs (a
+        list of output leaves each). A device whose executable of some stage is still loading
+        (`programs.compile_relocated`) hands its share to the first device, which runs the same
+        code: the same bits."""
         b = self.block_per_device
-        return [
-            run(*(jax.device_put(c[i * b : (i + 1) * b], dev) for c in cols), *shared)
-            for i, (dev, run, shared) in enumerate(
-                zip(self.devices, self.executables, shared_on, strict=True)
-            )
-        ]
+        stages = self._stages()
+        outs = []
+        for i, (dev, shared) in enumerate(zip(self.devices, shared_on, strict=True)):
+            runs = [_ready(stage.loading[i]) for stage in stages]
+            if any(run is None for run in runs):
+                dev, runs, shared = self.devices[0], [st.loading[0] for st in stages], shared_on[0]
+            part = [jax.device_put(c[i * b : (i + 1) * b], dev) for c in cols]
+            out = runs[0](*part, *shared)
+            for run in runs[1:]:  # a later stage: the earlier one's leaves, after the columns
+                out = run(*part, *out, *shared)
+            outs.append(out)
+        return outs
 
     def put_shared(self, shared: Sequence) -> list[tuple]:
         """The shared arguments placed once on every device."""
@@ -137,6 +204,40 @@ def _compile(
     devices: tuple,
     compiler_options: tuple,
 ) -> Compiled:
+    if not isinstance(fn, Staged):
+        args = (col_specs, shared_specs, block_per_device, devices, compiler_options)
+        return _prepare(fn, *args)[1]()
+    start = time.perf_counter()
+    specs, n_leaves, stages = col_specs, 0, []
+    for k, stage in enumerate(fn.stages):
+        if k > 0:  # the previous stage's leaves as columns, after the points' own
+            stage = functools.partial(_then_columns, stage, len(col_specs), n_leaves)
+        leaves, finish = _prepare(
+            stage, specs, shared_specs, block_per_device, devices, compiler_options
+        )
+        last = k == len(fn.stages) - 1
+        stages.append(finish() if last else programs.in_background(finish))  # compiled meanwhile
+        specs = col_specs + tuple((shape, np.dtype(dt).str) for shape, dt in leaves)
+        n_leaves = len(leaves)
+    chained = None
+    for stage in stages:
+        stage = stage.result() if isinstance(stage, Future) else stage
+        chained = stage if chained is None else stage._replace(first=chained)
+    cached = all(st.program_cached for st in chained._stages())
+    return chained._replace(compile_s=time.perf_counter() - start, program_cached=cached)
+
+
+def _prepare(
+    fn: Callable,
+    col_specs: tuple,
+    shared_specs: tuple,
+    block_per_device: int,
+    devices: tuple,
+    compiler_options: tuple,
+) -> tuple[tuple, Callable[[], Compiled]]:
+    """(fn's output leaves: trailing shape and dtype per point, a function that compiles it):
+    the executables loaded, or the program loaded or exported here, and its XLA compile left
+    to the function returned (which a caller may run in another thread)."""
     in_axes = (0,) * len(col_specs) + (None,) * len(shared_specs)
     batched = jax.vmap(fn, in_axes=in_axes)
 
@@ -164,10 +265,11 @@ def _compile(
             (leaf.shape[1:], np.dtype(leaf.dtype))
             for leaf in jax.tree_util.tree_leaves(executables[0].out_info)
         )
-        return Compiled(
+        done = Compiled(
             executables, devices, block_per_device, time.perf_counter() - start, tree,
             out_leaves, True,
         )  # fmt: skip
+        return out_leaves, lambda: done
     # the traced program: from the disk cache of a previous process, else exported now
     # (sweeps.engine.programs); every device compiles the same program, and its executable is
     # kept beside it (reachset._programs.compile_kept)
@@ -184,26 +286,27 @@ def _compile(
         jitted = jax.jit(lambda *args: call(*args), compiler_options=options)
         tree = program.out_tree
         out_leaves = tuple((a.shape[1:], np.dtype(a.dtype)) for a in program.exported.out_avals)
-    lowered = [jitted.lower(*structs(device)) for device in devices[:1]]
-    lowered += [None] * (len(devices) - 1)  # lowered only if they must be compiled (below)
+    lowered = jitted.lower(*structs(devices[0]))  # the others only if they must compile
 
     def compile_one(i):
-        if lowered[i] is None:
-            lowered[i] = jitted.lower(*structs(devices[i]))
-        return programs.compile_kept(lowered[i], folder, names[i], (devices[i],), tree)
+        lowered_i = jitted.lower(*structs(devices[i]))
+        return programs.compile_kept(lowered_i, folder, names[i], (devices[i],), tree)
 
-    # One compile, for the first device; the other devices load its executable (the same
-    # code: `programs.compile_relocated`). On the 2-core machine the time-optimal solver's two
-    # compiles, one per device in parallel, took 9.8 and 12.8 s where one takes 9.5 s and a
-    # relocation 1.7 s. Where that is not possible, one compile per device, each in its
-    # own thread (XLA compiles outside the GIL).
-    first, moved = programs.compile_relocated(lowered[0], folder, names, devices, tree)
-    if moved is None:
-        with ThreadPoolExecutor(max(1, len(lowered) - 1)) as pool:
-            moved = list(pool.map(compile_one, range(1, len(lowered))))
-    executables = (first, *moved)
-    compile_s = time.perf_counter() - start
-    return Compiled(executables, devices, block_per_device, compile_s, tree, out_leaves, hit)
+    def finish() -> Compiled:
+        # One compile, for the first device; the other devices load its executable (the same
+        # code: `programs.compile_relocated`), in the background while the first one starts.
+        # On the 2-core machine the time-optimal solver's two compiles, one per device in
+        # parallel, took 9.8 and 12.8 s where one takes 9.5 s and a relocation 1.7 s. Where
+        # that is not possible, a compile per other device, in that background thread.
+        first, moved = programs.compile_relocated(
+            lowered, folder, names, devices, compile_one, tree
+        )
+        compile_s = time.perf_counter() - start
+        return Compiled(
+            (first, *moved), devices, block_per_device, compile_s, tree, out_leaves, hit
+        )
+
+    return out_leaves, finish
 
 
 def compiled(
@@ -217,7 +320,8 @@ def compiled(
     """`fn` compiled for blocks of `block_per_device` points on each local device (cached per
     fn, block, argument dtypes and shapes, and options). `cols` are example columns (only their
     dtype matters: `np.float64(0)` will do); `compiler_options` go to `jax.jit` (e.g.
-    `reachset.time_optimal.FAST_COMPILE`). `.compile_s` is the compile time of a fresh entry.
+    `reachset.time_optimal.FAST_COMPILE`). `.compile_s` is the compile time of a fresh entry (until
+    the first device can run: the others load meanwhile, `Compiled.launch`).
     `max_devices`: use only the first local devices (e.g. 1 for a pass over a few points whose
     compile would cost more than it saves; results do not depend on it)."""
     block_per_device = int(block_per_device)

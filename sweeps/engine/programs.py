@@ -11,6 +11,7 @@ from reachset._programs import (  # noqa: F401
     executable_name,
     export,
     fingerprint,
+    in_background,
     jit,
     key,
     load,
@@ -18,4 +19,5 @@ from reachset._programs import (  # noqa: F401
     program,
     save,
     source_digest,
+    wait_for_loads,
 )

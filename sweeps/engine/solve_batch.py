@@ -48,7 +48,7 @@ def states_per_device(n: int, devices: int | None = None) -> int:
 def later_windows(v, p, sqrt_esl, delta, j0) -> Solution:
     """Window j0 of the states (v, p) of one joint (the solve of the window driver)."""
     return batching.evaluate(
-        time_optimal.LATER_WINDOW[time_optimal.damping_sign(delta)],
+        batching.Staged(*time_optimal.LATER_WINDOW_STAGES[time_optimal.damping_sign(delta)]),
         v,
         p,
         shared=(sqrt_esl, delta, j0),
@@ -82,7 +82,8 @@ def solve(
         progress = v.size >= PROGRESS_MIN_STATES
     per_device = block_per_device or states_per_device(v.size)
     sol = batching.evaluate(
-        time_optimal.FIRST_WINDOW[time_optimal.damping_sign(delta)],  # one problem's kernel
+        # one problem's kernel, as two programs compiled side by side (`batching.Staged`)
+        batching.Staged(*time_optimal.FIRST_WINDOW_STAGES[time_optimal.damping_sign(delta)]),
         v,
         sign * p,
         shared=(a, delta),
