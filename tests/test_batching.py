@@ -8,10 +8,12 @@ import sys
 import textwrap
 from pathlib import Path
 
+import hypothesis
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import strategies as st
 
 from reachset import time_optimal
 from sweeps.engine import batching, solve_batch
@@ -150,6 +152,28 @@ def test_staged_equals_its_composition_and_a_loop():
     engine = batching.compiled(staged, 0.0, 0, shared=(1.5,), block_per_device=16)
     assert engine.first is not None and engine.first.first is None  # two programs
     assert engine.out_leaves == (((), np.dtype(np.float64)), ((), np.dtype(np.float64)))
+
+
+@hypothesis.settings(max_examples=12)
+@hypothesis.given(
+    n=st.integers(0, 40), block=st.sampled_from([1, 3, 8]), scale=st.floats(-5.0, 5.0)
+)
+def test_staged_equals_its_composition_for_any_size_and_block(n, block, scale):
+    """The same bits as the composition for any number of points (none included: the
+    names, dtypes and trailing shapes of the last stage) and any block."""
+    staged = batching.Staged(_toy_first, _toy_then)
+    x = np.linspace(-2.0, 2.0, n)
+    k = np.arange(n) % 3
+    got = batching.evaluate(staged, x, k, shared=(scale,), block_per_device=block)
+    want = batching.evaluate(_toy_composed, x, k, shared=(scale,), block_per_device=block)
+    assert {name: (v.shape, v.dtype) for name, v in got.items()} == {
+        name: (v.shape, v.dtype) for name, v in want.items()
+    }
+    _assert_equal(got, want)
+
+
+def _toy_composed(x, k, scale):
+    return _toy_then(x, k, scale, *jax.tree_util.tree_leaves(_toy_first(x, k, scale)))
 
 
 def test_empty_input_keeps_names_dtypes_and_trailing_shape():
