@@ -151,6 +151,8 @@ def test_staged_equals_its_composition_and_a_loop():
         np.testing.assert_array_equal(got[name], np.stack([np.asarray(o[name]) for o in loop]))
     engine = batching.compiled(staged, 0.0, 0, shared=(1.5,), block_per_device=16)
     assert engine.first is not None and engine.first.first is None  # two programs
+    with pytest.raises(ValueError, match="at least one stage"):
+        batching.Staged()
     assert engine.out_leaves == (((), np.dtype(np.float64)), ((), np.dtype(np.float64)))
 
 
