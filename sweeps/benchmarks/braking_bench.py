@@ -34,6 +34,9 @@ def _states_in_b(rng, n: int, sqrt_esl: float) -> np.ndarray:
     return pts[Path(poly).contains_points(pts)][:n]
 
 
+RUNS = 7  # runs of 0.1 s each: a median of 7, steadier than of 3 on this noisy machine
+
+
 def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: int = 3):
     """The full solver (deflection limit active: case r3/b2) on states inside B, sharded over
     all local devices (`sweeps.engine.solve_batch`), and on one device, against the LP per state
@@ -49,13 +52,13 @@ def _constrained_rows(rng, n: int = 10_000, sqrt_esl: float = 0.43, lp_sample: i
     first_s = time.perf_counter() - t0
     programs.wait_for_loads()  # the other devices' executables, loaded meanwhile: runs below
     runs = []
-    for _ in range(3):
+    for _ in range(RUNS):
         t0 = time.perf_counter()
         sol = solve("brake", pts[:, 0], pts[:, 1], sqrt_esl, DAMPING)
         runs.append(time.perf_counter() - t0)
     run_s = statistics.median(runs)
     one_runs = []  # one state: the same program (one block size for every solve)
-    for _ in range(3):
+    for _ in range(RUNS):
         t0 = time.perf_counter()
         solve("brake", pts[:1, 0], pts[:1, 1], sqrt_esl, DAMPING)
         one_runs.append(time.perf_counter() - t0)
