@@ -13,9 +13,6 @@ All functions are written for one example and are jit- and vmap-able; negative t
 backward in time. An event that never happens is reported as t = +inf.
 """
 
-import functools
-
-import jax
 import jax.numpy as jnp
 
 from reachset import roots
@@ -47,7 +44,6 @@ def _atan2(y, x, fast: bool):
     return jnp.arctan2(y, x)
 
 
-@functools.partial(jax.jit, static_argnames="fast")  # traced once per shape: see fast_math
 def oscillator(y0, dy0, t, damping, fast: bool = False):
     """y(t) for y'' + 2D y' + y = 0 with y(0) = y0, y'(0) = dy0 (eq. 17, corrected).
 
