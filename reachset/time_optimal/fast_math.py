@@ -54,8 +54,8 @@ def _atan_unit(q):
 # `atan2` and `sincos` are each a `jax.jit`: a program calls them at some 90 places, and a jit
 # is traced once per argument shape (and batched once per vmap) where a plain function is
 # traced at every call. XLA inlines the calls, so the compiled program is the same, bit for bit.
-# The braking kernel's trace went from 1.74 to 1.18 s, its lowering from 0.42 to 0.26 s
-# (docs/performance.md, "Tracing the kernel once per helper").
+# The braking kernel's trace went from 1.7-1.9 to 1.1-1.4 s, its lowering from 0.40-0.46 to
+# 0.26-0.29 s (docs/performance.md, "Two programs per window", "Helpers traced once").
 @jax.jit
 def atan2(y, x):
     """The angle of (x, y) in [-pi, pi], as `numpy.arctan2` (signed zeros, infinities)."""

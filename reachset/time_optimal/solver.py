@@ -48,7 +48,7 @@ def families_a_c(
     misses (tests/test_time_optimal_paths.py). With delta < 0 (reaching) every row is
     searched. With a static sign the table holds the rows searched; else a per-row branch
     skips them. They need nothing of the solver's other candidates, so they can be a program
-    of their own (`brake_time_optimal`'s `rooted`)."""
+    of their own (`windows.FIRST_WINDOW_STAGES`, then `select`)."""
     n_peak = n_j if n_peak is None else n_peak
     a = jnp.asarray(sqrt_esl, float)
     delta = jnp.asarray(delta, float)
@@ -89,8 +89,9 @@ def brake_time_optimal(
 
     The solve is two independent halves, joined by `select`: `other_candidates` (the
     unconstrained optimum, the near-origin path, family b, the tails after Lambda) and
-    `families_a_c` (root problems). `sweeps.engine.batching.Staged` compiles them as two
-    programs, side by side (`windows.FIRST_WINDOW_STAGES`).
+    `families_a_c` (root problems). `windows.FIRST_WINDOW_STAGES` cuts it into two programs
+    that `sweeps.engine.batching.Staged` compiles side by side: the near-origin path with
+    families a and c, then the other candidates with `select`.
     """
     if sign not in (None, 1, -1):
         raise ValueError(f"sign must be None, 1 or -1, got {sign!r}")
