@@ -178,6 +178,53 @@ def _toy_composed(x, k, scale):
     return _toy_then(x, k, scale, *jax.tree_util.tree_leaves(_toy_first(x, k, scale)))
 
 
+def _toy_then_batch(x, k, scale, i, v):
+    """`_toy_then` written for a batch, as a `WithBatch` form is: the columns and leaves with
+    a leading axis, the shared argument whole; a per-joint term computed once, not per point
+    (as the solver's tangent points), and a mark that it was this form that ran."""
+    once = jnp.cos(scale) - jnp.cos(scale)  # 0, shared by the batch
+    return {"f": v[:, 1] * i + x + once, "g": jnp.cos(v[:, 0]) * scale - k, "form": x * 0 + 1}
+
+
+def _toy_then_point(x, k, scale, i, v):
+    return {**_toy_then(x, k, scale, i, v), "form": x * 0}
+
+
+def test_a_stage_with_a_batch_form_runs_that_form_with_the_same_bits():
+    """A `WithBatch` stage: the layer calls its batch form (form = 1), with the columns, the
+    shared arguments and the previous stage's leaves in the order of the per-point form, and
+    gets what the vmap of the per-point form gives (f, g); called, it is the per-point form."""
+    with_batch = time_optimal.WithBatch(_toy_then_point, _toy_then_batch)
+    staged = batching.Staged(_toy_first, with_batch)
+    plain = batching.Staged(_toy_first, _toy_then_point)
+    x = np.linspace(-3.0, 3.0, 29)
+    k = np.arange(29) % 4
+    for block in (1, 8):
+        got = batching.evaluate(staged, x, k, shared=(0.7,), block_per_device=block)
+        want = batching.evaluate(plain, x, k, shared=(0.7,), block_per_device=block)
+        np.testing.assert_array_equal(got.pop("form"), np.ones(29))
+        np.testing.assert_array_equal(want.pop("form"), np.zeros(29))
+        _assert_equal(got, want)
+    one = with_batch(x[0], k[0], 0.7, *jax.tree_util.tree_leaves(_toy_first(x[0], k[0], 0.7)))
+    assert float(one["form"]) == 0.0
+    # a one-stage fn with a batch form: the same rule
+    alone = time_optimal.WithBatch(_toy_composed_point, _toy_composed_batch)
+    got = batching.evaluate(alone, x, k, shared=(0.7,), block_per_device=4)
+    np.testing.assert_array_equal(got.pop("form"), np.ones(29))
+    want = batching.evaluate(_toy_composed_point, x, k, shared=(0.7,), block_per_device=4)
+    want.pop("form")
+    _assert_equal(got, want)
+
+
+def _toy_composed_point(x, k, scale):
+    return _toy_then_point(x, k, scale, *jax.tree_util.tree_leaves(_toy_first(x, k, scale)))
+
+
+def _toy_composed_batch(x, k, scale):
+    leaves = jax.tree_util.tree_leaves(jax.vmap(_toy_first, (0, 0, None))(x, k, scale))
+    return _toy_then_batch(x, k, scale, *leaves)
+
+
 def test_empty_input_keeps_names_dtypes_and_trailing_shape():
     got = batching.evaluate(_toy, np.zeros(0), np.zeros(0), shared=(1.0,), block_per_device=4)
     assert {k: (v.shape, v.dtype) for k, v in got.items()} == {

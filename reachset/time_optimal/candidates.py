@@ -745,16 +745,28 @@ def _with_tangents_rule(axis_size, in_batched, x, near, sqrt_esl, delta):
 def _unconstrained(x, sqrt_esl, delta, near: NearOrigin, sign: int | None = None):
     """The unconstrained candidates: (t, BangBang) of the state (near: its near-origin path)
     and of the two tangent points (for `_tangent_tails`), evaluated together
-    (`_with_tangents_batched`), for delta >= 0 only: skipped when delta < 0, statically with
-    sign = -1 (the sign of delta when the caller knows it), else by a branch (not a mask: the
-    damping is shared by a batch)."""
+    (`_with_tangents_batched`), for delta >= 0 only (`_if_damped`)."""
+    return _if_damped(lambda: _with_tangents_batched(x, near, sqrt_esl, delta), (), delta, sign)
 
-    def candidate():
-        return _with_tangents_batched(x, near, sqrt_esl, delta)
+
+def unconstrained_batch(xs, sqrt_esl, delta, nears: NearOrigin, sign: int | None = None):
+    """`_unconstrained` of a batch of states of one joint, written for the batch: xs (N, 2),
+    nears with a leading axis of N. ((t, BangBang) per state, (t, BangBang) of the tangent
+    points), as `jax.vmap` of `_unconstrained` over the states gives them, bit for bit
+    (tests/test_batching.py), without tracing `_with_tangents` for one state as well (the
+    primal of its `custom_vmap`: 0.3-0.4 s of the staged solver's trace)."""
+    n = xs.shape[0]
+    return _if_damped(lambda: _joined(xs, nears, sqrt_esl, delta), (n,), delta, sign)
+
+
+def _if_damped(candidate, shape: tuple, delta, sign: int | None):
+    """candidate() for delta >= 0, else its outputs at inf (shape: the states' axes): skipped
+    statically with sign = -1 (the sign of delta when the caller knows it), else by a branch
+    (not a mask: the damping is shared by a batch)."""
 
     def skipped():  # the candidate's outputs, not traced again (`jax.eval_shape` would)
         zeros = lambda n: BangBang(*(jnp.zeros(n) for _ in BangBang._fields))  # noqa: E731
-        return (jnp.asarray(jnp.inf), zeros(())), (jnp.full(2, jnp.inf), zeros(2))
+        return (jnp.full(shape, jnp.inf), zeros(shape)), (jnp.full(2, jnp.inf), zeros(2))
 
     if sign is None:
         return jax.lax.cond(delta >= 0.0, candidate, skipped)

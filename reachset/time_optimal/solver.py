@@ -90,8 +90,9 @@ def brake_time_optimal(
     The solve is two independent halves, joined by `select`: `other_candidates` (the
     unconstrained optimum, the near-origin path, family b, the tails after Lambda) and
     `families_a_c` (root problems). `windows.FIRST_WINDOW_STAGES` cuts it into two programs
-    that `sweeps.engine.batching.Staged` compiles side by side: the near-origin path with
-    families a and c, then the other candidates with `select`.
+    that `sweeps.engine.batching.Staged` compiles side by side: the near-origin path,
+    families a and c and the unconstrained candidates, then the other candidates with
+    `select`.
     """
     if sign not in (None, 1, -1):
         raise ValueError(f"sign must be None, 1 or -1, got {sign!r}")
@@ -136,10 +137,13 @@ def other_candidates(
     n_peak=None,
     sign=None,
     near: NearOrigin | None = None,
+    unconstrained=None,
 ) -> Others:
     """The candidates of `brake_time_optimal` (same arguments) other than families a and c:
     the near-origin path (`near`: `near_origin_brake` of the state, if the caller has it),
-    the unconstrained optimum, the tails after Lambda and family b."""
+    the unconstrained optimum, the tails after Lambda and family b. unconstrained: the
+    state's and the tangent points' unconstrained candidates, if the caller has them
+    (`candidates.unconstrained_batch`, `windows.first_window_given_batch`)."""
     n_peak = n_j if n_peak is None else n_peak
     a = jnp.asarray(sqrt_esl, float)
     delta = jnp.asarray(delta, float)
@@ -153,8 +157,10 @@ def other_candidates(
         with jax.named_scope("near_origin"):
             near = near_origin_brake(x[0], x[1], delta)
     # the unconstrained optima of the state and of the tangent points
-    with jax.named_scope("unconstrained"):
-        (t_u, bb), tangent_optima = _unconstrained(x, a, delta, near, sign)
+    if unconstrained is None:
+        with jax.named_scope("unconstrained"):
+            unconstrained = _unconstrained(x, a, delta, near, sign)
+    (t_u, bb), tangent_optima = unconstrained
     with jax.named_scope("joint_tails"):  # per joint: shared by all states of a batch
         (touch_t, touch_arcs), end = _tangent_tails(a, delta, n_j, n_len, sign, tangent_optima)
         exits = _exits(a, delta, n_j, n_k, end)

@@ -28,14 +28,23 @@ Two drivers use them, and give the same results:
   for scripts and tests. `times_only` drops the arc list for callers that keep t_f only.
 """
 
+import dataclasses
 import functools
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reachset.braking import BangBang
 from reachset.near_origin import NearOrigin, near_origin_brake
-from reachset.time_optimal.candidates import MAX_HALF, MAX_J, Rooted
+from reachset.time_optimal.candidates import (
+    MAX_HALF,
+    MAX_J,
+    Rooted,
+    _unconstrained,
+    unconstrained_batch,
+)
 from reachset.time_optimal.geometry import _TOL, Arcs
 from reachset.time_optimal.solver import (
     Solution,
@@ -68,53 +77,156 @@ def later_window(v, p, sqrt_esl, delta, j0, sign: int | None = None) -> Solution
 
 
 def first_window_rows(v, p, sqrt_esl, delta, sign: int | None = None):
-    """Stage one of `first_window`: (the near-origin path, `near_origin.near_origin_brake`, and
-    the root problems of families a and c, `solver.families_a_c`), the half of the program
-    that needs no per-joint work. Each stage is a program of its own, compiled while the next
-    is traced (`sweeps.engine.batching.Staged`)."""
-    near = near_origin_brake(jnp.asarray(v, float), jnp.asarray(p, float), delta)
-    return near, families_a_c(v, p, sqrt_esl, delta, sign=sign)
+    """Stage one of `first_window`: (the near-origin path, `near_origin.near_origin_brake`;
+    the root problems of families a and c, `solver.families_a_c`; the unconstrained candidates
+    of the state and of the joint's tangent points, `candidates._unconstrained`). Each stage
+    is a program of its own, compiled while the next is traced
+    (`sweeps.engine.batching.Staged`)."""
+    return _rows(v, p, sqrt_esl, delta, sign, {})
 
 
 def first_window_given(v, p, sqrt_esl, delta, *leaves, sign: int | None = None) -> Solution:
     """Stage two of `first_window`, given the leaves of stage one: the other candidates
     (`solver.other_candidates`) and the selection (`solver.select`). The same Solution as
     `first_window`, bit for bit (tests/test_batching.py)."""
-    near, rooted = _near_and_rows(leaves)
-    others = other_candidates(v, p, sqrt_esl, delta, sign=sign, near=near)
-    return select(v, p, delta, rooted, others, sign=sign)
+    return _given(v, p, sqrt_esl, delta, _stage_one(leaves), sign, {})
 
 
 def later_window_rows(v, p, sqrt_esl, delta, j0, sign: int | None = None):
     """Stage one of `later_window` (as `first_window_rows`)."""
-    near = near_origin_brake(jnp.asarray(v, float), jnp.asarray(p, float), delta)
-    return near, families_a_c(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF, sign=sign)
+    return _rows(v, p, sqrt_esl, delta, sign, {"j0": j0, "n_peak": MAX_HALF})
 
 
 def later_window_given(v, p, sqrt_esl, delta, j0, *leaves, sign: int | None = None) -> Solution:
     """Stage two of `later_window` (as `first_window_given`)."""
-    near, rooted = _near_and_rows(leaves)
-    others = other_candidates(v, p, sqrt_esl, delta, j0=j0, n_peak=MAX_HALF, sign=sign, near=near)
-    return select(v, p, delta, rooted, others, j0=j0, sign=sign)
+    window = {"j0": j0, "n_peak": MAX_HALF}
+    return _given(v, p, sqrt_esl, delta, _stage_one(leaves), sign, window)
 
 
-def _near_and_rows(leaves) -> tuple[NearOrigin, Rooted]:
-    n = len(NearOrigin._fields)
-    return NearOrigin(*leaves[:n]), Rooted(*leaves[n:])
+# The stages written for a batch of states of one joint (v, p and the leaves with a leading
+# axis of states; sqrt_esl, delta and j0 shared), for a batching layer that calls them in place
+# of `jax.vmap` (`WithBatch`): the same bits as the vmap (tests/test_batching.py). Stage one
+# evaluates the unconstrained candidates of the states and of the tangent points as one batch
+# (`candidates.unconstrained_batch`), as the `custom_vmap` of `candidates._unconstrained` does
+# under a vmap, without tracing them for one state as well (that custom_vmap's primal: 0.3-0.4 s
+# of the trace, on the first call's critical path; docs/performance.md). The tangent points'
+# candidates are the joint's, the same in every row of a block: stage two takes row 0's.
+
+
+def first_window_rows_batch(v, p, sqrt_esl, delta, sign: int | None = None):
+    """`first_window_rows` written for a batch (see above)."""
+    return _rows_batch(v, p, sqrt_esl, delta, sign, {})
+
+
+def first_window_given_batch(v, p, sqrt_esl, delta, *leaves, sign: int | None = None):
+    """`first_window_given` written for a batch (see above)."""
+    return _given_batch(v, p, sqrt_esl, delta, leaves, sign, {})
+
+
+def later_window_rows_batch(v, p, sqrt_esl, delta, j0, sign: int | None = None):
+    """`later_window_rows` written for a batch (see above)."""
+    return _rows_batch(v, p, sqrt_esl, delta, sign, {"j0": j0, "n_peak": MAX_HALF})
+
+
+def later_window_given_batch(v, p, sqrt_esl, delta, j0, *leaves, sign: int | None = None):
+    """`later_window_given` written for a batch (see above)."""
+    window = {"j0": j0, "n_peak": MAX_HALF}
+    return _given_batch(v, p, sqrt_esl, delta, leaves, sign, window)
+
+
+def _near_rows(v, p, sqrt_esl, delta, sign, window: dict):
+    near = near_origin_brake(jnp.asarray(v, float), jnp.asarray(p, float), delta)
+    return near, families_a_c(v, p, sqrt_esl, delta, sign=sign, **window)
+
+
+def _rows(v, p, sqrt_esl, delta, sign, window: dict):
+    near, rooted = _near_rows(v, p, sqrt_esl, delta, sign, window)
+    x = jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)])
+    a, d = jnp.asarray(sqrt_esl, float), jnp.asarray(delta, float)
+    return near, rooted, _unconstrained(x, a, d, near, sign)
+
+
+def _rows_batch(v, p, sqrt_esl, delta, sign, window: dict):
+    near, rooted = jax.vmap(lambda v, p: _near_rows(v, p, sqrt_esl, delta, sign, window))(v, p)
+    xs = jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)], axis=-1)
+    a, d = jnp.asarray(sqrt_esl, float), jnp.asarray(delta, float)
+    states, tangents = unconstrained_batch(xs, a, d, near, sign)
+    n = xs.shape[0]
+    per_row = jax.tree_util.tree_map(lambda z: jnp.broadcast_to(z, (n, *z.shape)), tangents)
+    return near, rooted, (states, per_row)
+
+
+def _given(v, p, sqrt_esl, delta, one: tuple, sign, window: dict) -> Solution:
+    near, rooted, unconstrained = one
+    others = other_candidates(
+        v, p, sqrt_esl, delta, sign=sign, near=near, unconstrained=unconstrained, **window
+    )
+    return select(v, p, delta, rooted, others, j0=window.get("j0", 0.0), sign=sign)
+
+
+def _given_batch(v, p, sqrt_esl, delta, leaves, sign, window: dict) -> Solution:
+    near, rooted, (states, per_row) = _stage_one(leaves)
+    tangents = jax.tree_util.tree_map(lambda z: z[0], per_row)  # the joint's: row 0's
+
+    def one(v, p, near, rooted, states):
+        return _given(v, p, sqrt_esl, delta, (near, rooted, (states, tangents)), sign, window)
+
+    return jax.vmap(one)(v, p, near, rooted, states)
+
+
+def _stage_one(leaves) -> tuple:
+    """Stage one's outputs from their leaves: (near, rooted, ((t, BangBang) of the state,
+    (t, BangBang) of the tangent points))."""
+    return jax.tree_util.tree_unflatten(_STAGE_ONE, leaves)
+
+
+def _placeholder(kind):
+    return kind(*[0] * len(kind._fields))
+
+
+_STAGE_ONE = jax.tree_util.tree_structure(
+    (_placeholder(NearOrigin), _placeholder(Rooted), ((0, _placeholder(BangBang)),) * 2)
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class WithBatch:
+    """A per-point kernel with the same kernel written for a batch (`batch`: the points'
+    arguments with a leading axis, the shared ones whole), which a batching layer calls in
+    place of `jax.vmap(point)` (`sweeps.engine.batching`). Called, it is `point`."""
+
+    point: Callable
+    batch: Callable
+
+    def __call__(self, *args):
+        return self.point(*args)
 
 
 # The window kernels of one problem, by the sign of delta (`damping_sign`): for the drivers
 # that know it on the host. Module constants, so that compile caches keyed by the function
-# find them again. `*_STAGES`: the same kernels as two stages, for a batching layer
-# that compiles each as a program of its own (`sweeps.engine.batching.Staged`).
+# find them again. `*_STAGES`: the same kernels as two stages, each with its form for a batch
+# (`WithBatch`), for a batching layer that compiles each as a program of its own
+# (`sweeps.engine.batching.Staged`).
 FIRST_WINDOW = {s: functools.partial(first_window, sign=s) for s in (1, -1)}
 LATER_WINDOW = {s: functools.partial(later_window, sign=s) for s in (1, -1)}
+
+
+def _with_batch(point, batch, sign: int) -> WithBatch:
+    return WithBatch(functools.partial(point, sign=sign), functools.partial(batch, sign=sign))
+
+
 FIRST_WINDOW_STAGES = {
-    s: tuple(functools.partial(f, sign=s) for f in (first_window_rows, first_window_given))
+    s: (
+        _with_batch(first_window_rows, first_window_rows_batch, s),
+        _with_batch(first_window_given, first_window_given_batch, s),
+    )
     for s in (1, -1)
 }
 LATER_WINDOW_STAGES = {
-    s: tuple(functools.partial(f, sign=s) for f in (later_window_rows, later_window_given))
+    s: (
+        _with_batch(later_window_rows, later_window_rows_batch, s),
+        _with_batch(later_window_given, later_window_given_batch, s),
+    )
     for s in (1, -1)
 }
 

@@ -21,6 +21,10 @@ braking study) goes through `evaluate` (or `evaluate_range` for points generated
   computed it;
 * a `Staged` fn is compiled as one program per stage, each stage's XLA compile in the
   background while the next is traced (the time-optimal solver's windows: two programs);
+* a fn (or stage) may carry its own form for a block, ``fn.batch`` (its columns with a leading
+  axis of points, its shared arguments whole), used in place of `jax.vmap(fn)`: the solver's
+  stages evaluate the joint's tangent points in one batch with the states
+  (`reachset.time_optimal.WithBatch`); it must give what the vmap gives;
 * blocks are dispatched one ahead: the devices work on block k while the host copies block k-1;
 * with ``processes=True`` (a `jax.distributed` run), process i computes a contiguous share of
   the blocks and an all-gather (gloo on CPU) gives every process the whole result.
@@ -206,14 +210,16 @@ def _compile(
 ) -> Compiled:
     if not isinstance(fn, Staged):
         args = (col_specs, shared_specs, block_per_device, devices, compiler_options)
-        return _prepare(fn, *args)[1]()
+        return _prepare(fn, _over_block(fn, len(col_specs), len(shared_specs)), *args)[1]()
     start = time.perf_counter()
     specs, n_leaves, stages = col_specs, 0, []
     for k, stage in enumerate(fn.stages):
+        n_first = n_leaves if k > 0 else None
+        batched = _over_block(stage, len(col_specs), len(shared_specs), n_first)
         if k > 0:  # the previous stage's leaves as columns, after the points' own
             stage = functools.partial(_then_columns, stage, len(col_specs), n_leaves)
         leaves, finish = _prepare(
-            stage, specs, shared_specs, block_per_device, devices, compiler_options
+            stage, batched, specs, shared_specs, block_per_device, devices, compiler_options
         )
         last = k == len(fn.stages) - 1
         stages.append(finish() if last else programs.in_background(finish))  # compiled meanwhile
@@ -227,8 +233,24 @@ def _compile(
     return chained._replace(compile_s=time.perf_counter() - start, program_cached=cached)
 
 
+def _over_block(fn: Callable, n_cols: int, n_shared: int, n_first: int | None = None):
+    """fn over a block of points, with the layer's arguments (the columns, then the shared
+    ones): ``fn.batch`` where fn has one (fn written for a batch: its columns with a leading
+    axis of points, its shared arguments whole; the time-optimal solver's second stages,
+    `reachset.time_optimal.FIRST_WINDOW_STAGES`), else `jax.vmap` of fn over its columns.
+    n_first: for a later stage of a `Staged`, the previous stage's leaves, columns after the
+    n_cols of the points (`_then_columns`)."""
+    batch = getattr(fn, "batch", None)
+    if n_first is not None:
+        fn = functools.partial(_then_columns, fn, n_cols, n_first)
+        batch = batch and functools.partial(_then_columns, batch, n_cols, n_first)
+        n_cols += n_first
+    return batch or jax.vmap(fn, in_axes=(0,) * n_cols + (None,) * n_shared)
+
+
 def _prepare(
     fn: Callable,
+    batched: Callable,
     col_specs: tuple,
     shared_specs: tuple,
     block_per_device: int,
@@ -237,9 +259,8 @@ def _prepare(
 ) -> tuple[tuple, Callable[[], Compiled]]:
     """(fn's output leaves: trailing shape and dtype per point, a function that compiles it):
     the executables loaded, or the program loaded or exported here, and its XLA compile left
-    to the function returned (which a caller may run in another thread)."""
-    in_axes = (0,) * len(col_specs) + (None,) * len(shared_specs)
-    batched = jax.vmap(fn, in_axes=in_axes)
+    to the function returned (which a caller may run in another thread). batched: fn over a
+    block (`_over_block`); fn keys the program."""
 
     def structs(device):
         put = {} if device is None else {"sharding": SingleDeviceSharding(device)}
