@@ -236,7 +236,7 @@ def _compile(
 def _over_block(fn: Callable, n_cols: int, n_shared: int, n_first: int | None = None):
     """fn over a block of points, with the layer's arguments (the columns, then the shared
     ones): ``fn.batch`` where fn has one (fn written for a batch: its columns with a leading
-    axis of points, its shared arguments whole; the time-optimal solver's second stages,
+    axis of points, its shared arguments whole; the time-optimal solver's stages,
     `reachset.time_optimal.FIRST_WINDOW_STAGES`), else `jax.vmap` of fn over its columns.
     n_first: for a later stage of a `Staged`, the previous stage's leaves, columns after the
     n_cols of the points (`_then_columns`)."""
