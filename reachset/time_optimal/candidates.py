@@ -27,11 +27,11 @@ from reachset.time_optimal.geometry import (
     _arc_range,
     _chain,
     _chain_affine,
-    _chain_peak,
     _consts,
     _crossing_ok,
     _on_trajectory,
     _parity,
+    _path_within,
     _spiral,
     _within,
 )
@@ -345,9 +345,8 @@ def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c
     m, s1, j, sf = pb.m[c], pb.s1[c], pb.j[c], pb.sf[c]
     y0 = m * jnp.stack(flow(x[0], x[1], m * s1, tau1, delta, fast=True))
     y = _apply((pb.scale[c], pb.shift[c]), y0)
-    ok = ok & _within(_arc_peak(x, m * s1, tau1, delta), sqrt_esl)
-    ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
-    ok = ok & _within(_arc_peak(y, sf, back, delta), sqrt_esl)
+    arcs = ((x, m * s1, tau1), (y, sf, back))  # the first and the last
+    ok = ok & _path_within(arcs, (y0, -s1, j, n_peak), sqrt_esl, delta)
     return jnp.where(ok, tau1 + j * h + back, jnp.inf), tau1, back
 
 
@@ -610,8 +609,7 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         tau1 = jnp.where(ok, tau1, 0.0)
         y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta, fast=True))
         y = _chain(y0, -s1, j, delta)
-        ok = ok & _within(_arc_peak(xm, s1, tau1, delta), sqrt_esl)
-        ok = ok & _within(_chain_peak(y0, -s1, j, n_peak, delta), sqrt_esl)
+        ok = ok & _path_within(((xm, s1, tau1),), (y0, -s1, j, n_peak), sqrt_esl, delta)
         ok = ok & (jnp.abs(y[0]) <= 1.0 + 1e-12)
         t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
         return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
@@ -674,9 +672,8 @@ def _unconstrained_path(x, sqrt_esl, delta, max_half: int, near: NearOrigin):
     y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
     y = _chain(y0, -bb.s1, bb.n_half, delta)
     ok = jnp.isfinite(bb.t_f) & (bb.n_half <= max_half)
-    ok = ok & _within(_arc_peak(x, bb.s1, bb.tau1, delta), sqrt_esl)
-    ok = ok & _within(_chain_peak(y0, -bb.s1, bb.n_half, max_half, delta), sqrt_esl)
-    ok = ok & _within(_arc_peak(y, final_sign(bb), bb.tau_final, delta), sqrt_esl)
+    arcs = ((x, bb.s1, bb.tau1), (y, final_sign(bb), bb.tau_final))  # the first and the last
+    ok = ok & _path_within(arcs, (y0, -bb.s1, bb.n_half, max_half), sqrt_esl, delta)
     return jnp.where(ok, bb.t_f, jnp.inf), bb
 
 

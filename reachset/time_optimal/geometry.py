@@ -84,14 +84,26 @@ def _within(peak, sqrt_esl):
     return peak <= sqrt_esl * (1 + _TOL) + _TOL
 
 
-def _chain_peak(y0, s_first, j, n_max: int, delta):
-    """max |p| over the first j (<= n_max) half-period arcs of the chain from y0."""
+def _path_within(arcs: tuple, chain: tuple, sqrt_esl, delta):
+    """Whether |p| <= A (`_within`) along each of `arcs` ((start, sign, duration) each) and
+    along the first j half-period arcs of the chain from y0 (chain = (y0, s_first, j, n_max),
+    j <= n_max). One `_arc_peak` over all of these arcs, stacked: one copy of the peak's
+    machinery in the compiled program, where one per arc and one for the chain were 9 % of the
+    solver's instructions (the same bits; docs/performance.md, "One arc peak per path")."""
+    y0, s_first, j, n_max = chain
     _, h, _ = _consts(delta)
     i = jnp.arange(n_max, dtype=float)
     nodes = jax.vmap(lambda k: _chain(y0, s_first, k, delta))(i)
-    signs = s_first * _parity(i)
-    peaks = jax.vmap(lambda y, s: _arc_peak(y, s, h, delta))(nodes, signs)
-    return jnp.max(jnp.where(i < j, peaks, 0.0))
+    starts = jnp.concatenate([jnp.stack([x for x, _, _ in arcs]), nodes])
+    signs = jnp.concatenate([_stacked(s for _, s, _ in arcs), s_first * _parity(i)])
+    durations = jnp.concatenate([_stacked(t for _, _, t in arcs), jnp.full(n_max, h)])
+    peaks = jax.vmap(_arc_peak, in_axes=(0, 0, 0, None))(starts, signs, durations, delta)
+    chain_peak = jnp.max(jnp.where(i < j, peaks[len(arcs) :], 0.0))
+    return jnp.all(_within(peaks[: len(arcs)], sqrt_esl)) & _within(chain_peak, sqrt_esl)
+
+
+def _stacked(scalars):
+    return jnp.stack(jnp.broadcast_arrays(*(jnp.asarray(z, float) for z in scalars)))
 
 
 def _spiral(y, s, delta):
