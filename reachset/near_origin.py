@@ -182,9 +182,11 @@ def _arc_peak(x, s, t, delta):
 
 
 def path_peak(v, p, path: NearOrigin, delta):
-    """max |p| along the two arcs of `path` from (v, p)."""
+    """max |p| along the two arcs of `path` from (v, p), as one `_arc_peak` over the pair of
+    arcs (one copy of its machinery in a compiled program; the same bits)."""
     x = jnp.stack([jnp.asarray(v, float), jnp.asarray(p, float)])
     x1 = jnp.stack(flow(x[0], x[1], path.s1, path.tau1, delta))
-    return jnp.maximum(
-        _arc_peak(x, path.s1, path.tau1, delta), _arc_peak(x1, -path.s1, path.tau2, delta)
-    )
+    signs = jnp.stack(jnp.broadcast_arrays(path.s1, -path.s1))
+    times = jnp.stack(jnp.broadcast_arrays(path.tau1, path.tau2))
+    peaks = jax.vmap(_arc_peak, in_axes=(0, 0, 0, None))(jnp.stack([x, x1]), signs, times, delta)
+    return jnp.maximum(peaks[0], peaks[1])

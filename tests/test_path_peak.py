@@ -1,7 +1,10 @@
-"""`geometry._path_within`, the solver's check of |p| <= A along a candidate path (its first and
-last arcs, its chain of half periods, evaluated as one stacked `_arc_peak`), against scipy's
-integration of eq. (8) (`tests/reference/ode.py`, no code shared): true with A just above the
-integrated peak of the whole path, false just below it."""
+"""The solver's peaks of |p| along a path, against scipy's integration of eq. (8)
+(`tests/reference/ode.py`, no code shared):
+
+* `geometry._path_within`, the check of |p| <= A along a candidate path (its first and last
+  arcs, its chain of half periods, evaluated as one stacked `_arc_peak`): true with A just above
+  the integrated peak of the whole path, false just below it;
+* `near_origin.path_peak`, the peak along a two-arc path (its arcs stacked too)."""
 
 import hypothesis
 import jax
@@ -9,6 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 from hypothesis import strategies as st
 
+from reachset import near_origin
+from reachset.near_origin import NearOrigin
 from reachset.time_optimal import geometry
 from tests.reference import ode
 
@@ -61,3 +66,22 @@ def test_path_within_against_integration(first, last, chain, damping):
     args = (jnp.asarray(y0), s_first, float(j))
     assert bool(_within(traced, *args, peak * (1 + 1e-6), damping))
     assert not bool(_within(traced, *args, peak * (1 - 1e-4), damping))
+
+
+@jax.jit
+def _two_arc_peak(v, p, s1, tau1, tau2, delta):
+    path = NearOrigin(jnp.asarray(True), tau1 + tau2, s1, tau1, tau2)
+    return near_origin.path_peak(v, p, path, delta)
+
+
+@hypothesis.settings(max_examples=30, deadline=None)
+@hypothesis.given(x=state, s1=sign, f1=unit, f2=unit, damping=st.floats(0.0, 0.97))
+def test_two_arc_peak_against_integration(x, s1, f1, f2, damping):
+    """`near_origin.path_peak` (its two arcs as one stacked `_arc_peak`): the integrated max |p|
+    along s1 for tau1, then -s1 for tau2."""
+    h = np.pi / np.sqrt(1.0 - damping * damping)
+    tau1, tau2 = f1 * h, f2 * h
+    x1 = ode.integrate(np.asarray(x, float), s1, tau1, damping)
+    want = max(_arc_peak(x, s1, tau1, damping), _arc_peak(x1, -s1, tau2, damping))
+    got = float(_two_arc_peak(*x, s1, tau1, tau2, damping))
+    assert abs(got - want) <= 1e-9 * max(1.0, want)
