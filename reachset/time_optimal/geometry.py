@@ -64,9 +64,7 @@ def _arc_peak(x, s, t, delta):
     The flow at both times is one flow over a pair (broadcast), not two calls: one copy of its
     sin, cos and exp in the compiled program, where two were a tenth of the solver's (the same
     bits; docs/performance.md, "Sin, cos and atan2 computed once")."""
-    te = time_to_deflection_extremum(x[0], x[1], s, delta, fast=True)
-    both = jnp.stack(jnp.broadcast_arrays(jnp.where(te < t, te, 0.0), t))
-    pe, pt = flow(x[0], x[1], s, both, delta, fast=True)[1]
+    pe, pt = _extremum_and_end(x, s, t, delta)
     return jnp.maximum(jnp.maximum(jnp.abs(x[1]), jnp.abs(pt)), jnp.abs(pe))
 
 
@@ -74,10 +72,16 @@ def _arc_range(x, s, t, delta):
     """(min p, max p) along the s-arc from x over [0, t] (endpoints and the interior
     extremum; p is monotone between extrema, which are pi/wd apart, so for t <= pi/wd
     every level in between is met). One flow over both times, as `_arc_peak`."""
+    pe, pt = _extremum_and_end(x, s, t, delta)
+    return jnp.minimum(jnp.minimum(x[1], pt), pe), jnp.maximum(jnp.maximum(x[1], pt), pe)
+
+
+def _extremum_and_end(x, s, t, delta):
+    """p along the s-arc from x at its interior extremum in (0, t) (at 0 if there is none) and
+    at t, from one flow over the pair of times."""
     te = time_to_deflection_extremum(x[0], x[1], s, delta, fast=True)
     both = jnp.stack(jnp.broadcast_arrays(jnp.where(te < t, te, 0.0), t))
-    pe, pt = flow(x[0], x[1], s, both, delta, fast=True)[1]
-    return jnp.minimum(jnp.minimum(x[1], pt), pe), jnp.maximum(jnp.maximum(x[1], pt), pe)
+    return flow(x[0], x[1], s, both, delta, fast=True)[1]
 
 
 def _within(peak, sqrt_esl):
