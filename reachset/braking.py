@@ -91,7 +91,8 @@ def _first_switch(v, p, s1, damping, fast: bool = False):
     def root_above(tau):
         return margin(*state(tau)) * m0 > 0.0
 
-    _, hi = roots.bisect(root_above, jnp.zeros_like(h), h, _FAST_STEPS if fast else _STEPS)
+    lo, hi = roots.varying_with((jnp.zeros_like(h), h), v)  # one batching pass (trace time)
+    _, hi = roots.bisect(root_above, lo, hi, _FAST_STEPS if fast else _STEPS)
     return hi
 
 

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from reachset import roots
 from reachset.flow import flow, time_to_deflection_extremum
 
 # Terms of the series. With |U_m| <= m + 1 the first term left out is at most (N + 1) t^N / N!
@@ -115,7 +116,7 @@ def _two_arc(y, p, s1, series, refine):
         last = i == _NEWTON
         return jnp.where(last, tau1, tau1 - step1), jnp.where(last, t, t - step_t), f
 
-    start = (tau1, t, jnp.zeros(2))
+    start = roots.varying_with((tau1, t, jnp.zeros(2)), t)  # one batching pass (trace time)
     tau1_n, t_n, f = jax.lax.fori_loop(0, _NEWTON + 1, newton, start)
     scale = jnp.stack([t_n * t_n, t_n])  # sizes of the two components of K
     converged = jnp.all(jnp.abs(f) <= _RESIDUAL * scale) & jnp.isfinite(t_n)
