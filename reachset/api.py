@@ -211,10 +211,13 @@ class Joint:
         method: str = "extremal",
         sequences: int = 200_000,
         seed=0,
+        extent="both",
     ):
         """R, B and the switching manifolds; with ``raster`` also rollout rasters with
-        minimum-time fields (isochrones) on ``cells`` x ``cells`` cells."""
-        return sets(self, raster, cells, method, sequences, seed)
+        minimum-time fields (isochrones) on ``cells`` x ``cells`` cells over ``extent``:
+        "both" (the box of R and B), "reachable", "brakable" (that set's box) or half-widths
+        (qdot [rad/s], phi [rad]) (`raster_half_width`)."""
+        return sets(self, raster, cells, method, sequences, seed, extent)
 
     def brake(self, state):
         """Time-optimal braking of ``state = (qdot [rad/s], phi [rad])`` to rest."""
@@ -951,6 +954,13 @@ class Sets:
         self.phase.plot(axes[0], manifolds=manifolds)
         if self.raster is not None:
             f = self.raster_fields()
+            if self.settings.get("extent", "both") != "both":  # where the isochrone panels look
+                from matplotlib.patches import Rectangle
+
+                (q0, q1), (p0, p1) = _cell_span(f["qdot"]), _cell_span(f["phi"])
+                axes[0].add_patch(
+                    Rectangle((q0, p0), q1 - q0, p1 - p0, fill=False, ls="--", lw=0.9, zorder=5)
+                )
             for ax, which, poly in zip(
                 axes[1:], ("reach", "brake"), (self.reachable, self.brakable), strict=True
             ):
@@ -958,9 +968,16 @@ class Sets:
         return fig
 
 
+def _cell_span(centres) -> tuple[float, float]:
+    """The interval that evenly spaced cell centres cover (half a cell beyond each end)."""
+    half = 0.5 * (centres[-1] - centres[0]) / max(len(centres) - 1, 1)
+    return float(centres[0] - half), float(centres[-1] + half)
+
+
 def plot_isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
     """A minimum-time field [s] over (qdot, phi) with a colour bar and labelled contours."""
     mesh = ax.pcolormesh(qdot, phi, t.T, cmap="viridis", shading="nearest", rasterized=True)
+    window = ax.get_xlim(), ax.get_ylim()  # the raster's grid: the polygon is clipped to it
     ax.figure.colorbar(mesh, ax=ax, label=f"minimum time to {which} [s]")
     if np.isfinite(t).sum() > 4:
         top = float(np.nanmax(t))
@@ -968,6 +985,7 @@ def plot_isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
         cs = ax.contour(qdot, phi, t.T, levels=levels, colors="white", linewidths=0.7)
         ax.clabel(cs, fmt=lambda x: f"{x:.3g} s", fontsize=7)
     ax.plot(*poly.T, color="black", lw=0.9)
+    ax.set(xlim=window[0], ylim=window[1])
     ax.set_xlabel(r"link velocity $\dot q$ [rad/s]")
     ax.set_ylabel(r"deflection $\varphi$ [rad]")
     ax.set_title(
@@ -976,6 +994,42 @@ def plot_isochrones(ax, qdot, phi, t, poly, which: str, n_levels: int = 8):
 
 
 RASTER_METHODS = ("extremal", "random")
+RASTER_EXTENTS = ("both", "reachable", "brakable")
+
+
+def raster_half_width(joint: Joint, extent="both"):
+    """The raster grid's normalized (v, p) half-widths for `extent`, or None for the default.
+
+    "both": the bounding box of R and B (the default; `rollouts.default_extent`);
+    "reachable" / "brakable": that set's own box, so that a set much smaller than the other
+    (R at large sqrt(e_SL): a few cells of the shared grid) gets every cell; or
+    (qdot [rad/s], phi [rad]): the half-widths in physical units. Each box is enlarged by
+    `rollouts.EXTENT_MARGIN`, except the physical one, which is taken as given."""
+    if isinstance(extent, str):
+        if extent not in RASTER_EXTENTS:
+            raise ValueError(
+                f"extent must be one of {RASTER_EXTENTS} or (qdot, phi), got {extent!r}"
+            )
+        if extent == "both":
+            return None
+        from reachset.rollouts import polygon_extent
+        from reachset.sets import brakable_boundary, reachable_boundary
+
+        boundary = reachable_boundary if extent == "reachable" else brakable_boundary
+        a, d = float(joint.sqrt_esl), float(joint.damping)
+        return np.asarray(polygon_extent(boundary(a, d, 256)))
+    try:
+        qdot, phi = (float(x) for x in extent)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"extent: expected {RASTER_EXTENTS} or (qdot, phi), got {extent!r}"
+        ) from None
+    if not all(math.isfinite(x) and x > 0 for x in (qdot, phi)):
+        raise ValueError(
+            f"extent: (qdot, phi) half-widths must be finite and > 0, got ({qdot}, {phi})"
+        )
+    v, p = joint.to_normalized_state(qdot, phi)
+    return np.array([float(v), float(p)])
 
 
 def sets(
@@ -985,26 +1039,36 @@ def sets(
     method: str = "extremal",
     sequences: int = 200_000,
     seed=0,
+    extent="both",
 ):
     """`joint.sets()`: see :class:`Sets`. method "extremal" (default) builds the rasters from
     dense Pontryagin extremal families (`reachset.extremals`, every isochrone visited by
     construction); "random" from `sequences` random bang-bang rollouts (`reachset.rollouts`,
-    the independent check)."""
+    the independent check). `extent` picks the raster's grid (`raster_half_width`)."""
     if method not in RASTER_METHODS:
         raise ValueError(f"method must be one of {RASTER_METHODS}, got {method!r}")
     j = _scalar(joint)
+    half_width = raster_half_width(j, extent)
     r = None
     if raster and method == "extremal":
         from reachset.extremals import extremal_raster
 
-        r = extremal_raster(float(j.sqrt_esl), float(j.damping), n_cells=(cells, cells))
+        r = extremal_raster(
+            float(j.sqrt_esl), float(j.damping), n_cells=(cells, cells), extent=half_width
+        )
     elif raster:
         from reachset.rollouts import rollout_raster_jit
 
         r = rollout_raster_jit(
-            j.sqrt_esl, j.damping, n_cells=(cells, cells), n_sequences=sequences, seed=seed
+            j.sqrt_esl,
+            j.damping,
+            n_cells=(cells, cells),
+            n_sequences=sequences,
+            seed=seed,
+            extent=half_width,
         )
     settings = {"raster": bool(raster), "cells": cells, "method": method}
+    settings["extent"] = extent if isinstance(extent, str) else [float(x) for x in extent]
     if method == "random":
         settings |= {"sequences": sequences, "seed": seed}
     # imported after the raster is dispatched: matplotlib (its polygon tests) loads while the

@@ -671,13 +671,21 @@ class RolloutRaster(NamedTuple):
         return mesh
 
 
+EXTENT_MARGIN = 0.04  # a grid's half-widths exceed its polygons' bounding box by 4 %
+
+
+def polygon_extent(points, margin: float = EXTENT_MARGIN):
+    """(v, p) half-widths of the origin-centred box that holds `points`, enlarged by `margin`."""
+    return (1.0 + margin) * jnp.max(jnp.abs(points), axis=0)
+
+
 @_programs.jit
-def default_extent(sqrt_esl, damping, margin: float = 0.04):
+def default_extent(sqrt_esl, damping, margin: float = EXTENT_MARGIN):
     """(v, p) half-widths: bounding box of the exact R and B polygons, enlarged by `margin`."""
     pts = jnp.concatenate(
         [reachable_boundary(sqrt_esl, damping, 256), brakable_boundary(sqrt_esl, damping, 256)]
     )
-    return (1.0 + margin) * jnp.max(jnp.abs(pts), axis=0)
+    return polygon_extent(pts, margin)
 
 
 def _cell_index(sample: Sample, lo, width, shape):

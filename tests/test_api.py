@@ -291,6 +291,26 @@ def test_sets_xarray_and_plot():
     assert len(s.plot().axes) == 1
 
 
+def test_raster_extent_is_the_box_of_the_chosen_set_or_the_given_half_widths():
+    """`extent=` of `Joint.sets`: a set's own box is its LP support along the axes (HiGHS,
+    exact discretization) enlarged by 4 %; physical half-widths are normalized as in docs/theory.md
+    (v = qdot / u_max, p = omega phi / u_max)."""
+    from reachset.api import raster_half_width
+
+    j = joint()
+    a, d = float(j.sqrt_esl), float(j.damping)
+    assert raster_half_width(j, "both") is None
+    for which, support in (("reachable", lp.support_reachable), ("brakable", lp.support_brakable)):
+        box = raster_half_width(j, which)
+        ref = [support(a, d, axis, 40.0, 0.02) for axis in ((1.0, 0.0), (0.0, 1.0))]
+        np.testing.assert_allclose(box / 1.04, ref, rtol=5e-3, err_msg=which)
+    omega = math.sqrt(K / M)
+    np.testing.assert_allclose(raster_half_width(j, (3.0, 0.05)), [3.0 / U, omega * 0.05 / U])
+    for bad in ("all", (1.0,), (1.0, 0.0), (1.0, math.nan), (-1.0, 1.0), "1,2"):
+        with pytest.raises(ValueError, match="extent"):
+            raster_half_width(j, bad)
+
+
 # --- property: any supported physical joint --------------------------------------------------
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402

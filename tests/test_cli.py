@@ -375,6 +375,18 @@ def test_sets_out_needs_a_netcdf_suffix(tmp_path, capsys, no_compute):
     assert ".nc" in one_error_line(capsys)
 
 
+@pytest.mark.parametrize("extent", ["all", "0,1", "1,nan", "1,2,3", "inf,1", "-1,1", ","])
+def test_sets_extent_is_checked_before_compute(tmp_path, capsys, no_compute, extent):
+    assert main(["sets", *JOINT, "--out", str(tmp_path / "o.nc"), "--extent", extent]) == 2
+    assert "--extent" in one_error_line(capsys)
+
+
+def test_sets_extent_needs_the_raster(tmp_path, capsys, no_compute):
+    out = tmp_path / "o.nc"
+    assert main(["sets", *JOINT, "--out", str(out), "--extent", "reachable", "--no-raster"]) == 2
+    assert "--extent applies to the rasters only" in one_error_line(capsys)
+
+
 def test_bench_json_path_checked_first(tmp_path, capsys):
     assert main(["bench", "--only", "flow", "--json", str(tmp_path / "missing" / "b.json")]) == 2
     assert "--json" in one_error_line(capsys)
@@ -679,6 +691,31 @@ def test_sets_default_raster_is_extremal_and_covers_the_exact_sets(tmp_path):
         mask = ds[f"{name}_mask"].values.astype(bool)
         assert (mask & exact).sum() / (mask | exact).sum() >= 0.99, name
     assert json.loads(ds.attrs["parameters"])["method"] == "extremal"
+
+
+@pytest.mark.slow
+def test_sets_extent_gives_a_small_set_its_own_grid(tmp_path):
+    """At large sqrt(e_SL) R spans a few cells of the shared grid; `--extent reachable` gives
+    it the whole raster, still against the exact polygon (matplotlib's Path), and B's mask
+    fills that window."""
+    from matplotlib.path import Path as MplPath
+
+    joint = ["--damping", "0.57", "--sqrt-esl", "36.1"]
+    for extent, r_cells in (("both", (1, 200)), ("reachable", (20_000, 65_536))):
+        out = tmp_path / f"{extent}.nc"
+        assert main(["sets", *joint, "--extent", extent, "--out", str(out)]) == 0
+        ds = xr.open_dataset(out)
+        qq, pp = np.meshgrid(ds.qdot.values, ds.phi.values, indexing="ij")
+        centres = np.stack([qq.ravel(), pp.ravel()], axis=1)
+        for name in ("reachable", "brakable"):
+            poly = np.stack([ds[f"{name}_qdot"].values, ds[f"{name}_phi"].values], axis=1)
+            exact = MplPath(poly).contains_points(centres).reshape(qq.shape)
+            mask = ds[f"{name}_mask"].values.astype(bool)
+            assert (mask & exact).sum() / (mask | exact).sum() >= 0.99, (extent, name)
+        assert r_cells[0] <= ds.reachable_mask.values.sum() <= r_cells[1], extent
+        assert json.loads(ds.attrs["parameters"])["extent"] == extent
+    assert ds.brakable_mask.values.all()  # R's box lies inside B there
+    assert np.isfinite(ds.min_time_brake.values).all()
 
 
 @slow  # a `reachset sets` run with its plot (~45 s cold)
