@@ -457,3 +457,32 @@ def test_valid_csv_variants_parse_to_the_same_states():
             path = Path(tmp) / f"v{i}.csv"
             path.write_bytes(data)
             assert read_states(path).tolist() == states.tolist(), i
+
+
+# --- invalid raster extents (`reachset sets --extent`) -------------------------------------
+@st.composite
+def bad_extent(draw):
+    """`--extent` text that names no set and is not two finite half-widths > 0."""
+    if draw(st.booleans()):
+        word = draw(st.text("abcdefghijklmnopqrstuvwxyz,", min_size=1, max_size=10))
+        assume(word not in ("both", "reachable", "brakable"))
+        return word
+    good = st.floats(1e-6, 1e6)
+    bad = st.one_of(st.floats(max_value=0.0), st.sampled_from([math.inf, -math.inf, math.nan]))
+    pair = draw(st.sampled_from([(bad, good), (good, bad), (bad, bad)]))
+    values = [draw(pair[0]), draw(pair[1])] + draw(st.lists(good, max_size=1))
+    assume(len(values) != 2 or not all(math.isfinite(x) and x > 0 for x in values))
+    return ",".join(repr(x) for x in values)
+
+
+@FAST
+@given(bad_extent())
+def test_bad_extent_is_one_line_exit_2(extent):
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "o.nc"
+        code, _, err = call(
+            ["sets", "--damping", "0.3", "--sqrt-esl", "2", "--out", out, "--extent", extent]
+        )
+        assert code == 2 and not out.exists()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "--extent" in lines[0] and "Traceback" not in err, err
