@@ -21,6 +21,7 @@ are refined by bisection (to ~1e-12 in D), within the supported range of (sqrt(e
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -588,13 +589,19 @@ class Info:
     """Summary of one joint: parameters, cases, region, qdot_max, boundaries (`joint.info()`).
 
     boundaries: sqrt(e_SL) of r12, r23, b12 and rsubb at this D (inf: no boundary; rsubb 0:
-    R subset of B for every sqrt(e_SL)); crossings: {boundary: {parameter: Crossing}}."""
+    R subset of B for every sqrt(e_SL)); crossings: {boundary: {parameter: Crossing}},
+    computed when first asked for (about 0.4 s: `crossings`, four boundaries x five
+    parameters), so that a loop over joints that needs only the cases pays nothing for it."""
 
     joint: Joint
     region: Region
     eps_max: float
     boundaries: dict
-    crossings: dict
+
+    @functools.cached_property
+    def crossings(self) -> dict:
+        """{boundary: {parameter: Crossing}} (`crossings`), computed once per Info."""
+        return crossings(self.joint)
 
     @property
     def qdot_max(self) -> float:
@@ -811,7 +818,6 @@ def info(joint: Joint) -> Info:
         region=region_of(j),
         eps_max=float(_labels(a, d)[4]),
         boundaries={k: float(v) for k, v in zip(BOUNDARY_NAMES, values, strict=True)},
-        crossings=crossings(j),
     )
 
 

@@ -45,10 +45,18 @@ def run() -> list[Row]:
     from sweeps.engine.solve_batch import solve as solve_batch
 
     joint = Joint(**JOINT)
-    compile_info, run_info = _timed(joint.info)
+    compile_info, run_info = _timed(lambda: joint.info().crossings)
+    _, run_cases = _timed(joint.info)  # the crossings computed on access only
     rows = [
         Row(
             "api: Joint.info()", "reachset (4 boundaries x 5 parameters)", 1, compile_info, run_info
+        ),
+        Row(
+            "api: Joint.info()",
+            "reachset, cases, region and boundaries (crossings not asked for)",
+            1,
+            None,
+            run_cases,
         ),
     ]
     try:
