@@ -678,19 +678,28 @@ def test_sets_sequences_need_the_random_method(tmp_path, capsys):
 def test_sets_default_raster_is_extremal_and_covers_the_exact_sets(tmp_path):
     """The default raster (extremal families) against the exact polygons: IoU of the masks with
     the cells whose centres lie inside the exact R and B (matplotlib's Path, not our code)."""
-    from matplotlib.path import Path as MplPath
-
     out = tmp_path / "sets.nc"
     assert main(["sets", "--damping", "0.7", "--sqrt-esl", "2.0", "--out", str(out)]) == 0
     ds = xr.open_dataset(out)
+    for name, iou in _iou_against_exact_polygons(ds).items():
+        assert iou >= 0.99, name
+    assert json.loads(ds.attrs["parameters"])["method"] == "extremal"
+
+
+def _iou_against_exact_polygons(ds) -> dict:
+    """{set: IoU of its mask with the cells whose centres lie inside its exact polygon} of a
+    `reachset sets` file (matplotlib's Path, not our code)."""
+    from matplotlib.path import Path as MplPath
+
     qq, pp = np.meshgrid(ds.qdot.values, ds.phi.values, indexing="ij")
     centres = np.stack([qq.ravel(), pp.ravel()], axis=1)
+    out = {}
     for name in ("reachable", "brakable"):
         poly = np.stack([ds[f"{name}_qdot"].values, ds[f"{name}_phi"].values], axis=1)
         exact = MplPath(poly).contains_points(centres).reshape(qq.shape)
         mask = ds[f"{name}_mask"].values.astype(bool)
-        assert (mask & exact).sum() / (mask | exact).sum() >= 0.99, name
-    assert json.loads(ds.attrs["parameters"])["method"] == "extremal"
+        out[name] = (mask & exact).sum() / (mask | exact).sum()
+    return out
 
 
 @pytest.mark.slow
@@ -698,20 +707,13 @@ def test_sets_extent_gives_a_small_set_its_own_grid(tmp_path):
     """At large sqrt(e_SL) R spans a few cells of the shared grid; `--extent reachable` gives
     it the whole raster, still against the exact polygon (matplotlib's Path), and B's mask
     fills that window."""
-    from matplotlib.path import Path as MplPath
-
     joint = ["--damping", "0.57", "--sqrt-esl", "36.1"]
     for extent, r_cells in (("both", (1, 200)), ("reachable", (20_000, 65_536))):
         out = tmp_path / f"{extent}.nc"
         assert main(["sets", *joint, "--extent", extent, "--out", str(out)]) == 0
         ds = xr.open_dataset(out)
-        qq, pp = np.meshgrid(ds.qdot.values, ds.phi.values, indexing="ij")
-        centres = np.stack([qq.ravel(), pp.ravel()], axis=1)
-        for name in ("reachable", "brakable"):
-            poly = np.stack([ds[f"{name}_qdot"].values, ds[f"{name}_phi"].values], axis=1)
-            exact = MplPath(poly).contains_points(centres).reshape(qq.shape)
-            mask = ds[f"{name}_mask"].values.astype(bool)
-            assert (mask & exact).sum() / (mask | exact).sum() >= 0.99, (extent, name)
+        for name, iou in _iou_against_exact_polygons(ds).items():
+            assert iou >= 0.99, (extent, name)
         assert r_cells[0] <= ds.reachable_mask.values.sum() <= r_cells[1], extent
         assert json.loads(ds.attrs["parameters"])["extent"] == extent
     assert ds.brakable_mask.values.all()  # R's box lies inside B there
