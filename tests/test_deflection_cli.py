@@ -52,7 +52,14 @@ def test_ratio_is_the_recorded_deflection_over_the_limit(limits, tmp_path, capsy
         assert ds.max_deflection_ratio.attrs["units"] == "1" and ds.phi_max.attrs["units"] == "rad"
         k = round(0.1 / 1e-3)
         while_braking = np.abs(ds.phi.values[:, k:] / phi_max).max(axis=(1, 2))
+        at = np.abs(ds.phi.values[:, k] / phi_max).max(axis=1)  # (run,), the activation step
+        np.testing.assert_allclose(ds.deflection_ratio_activation.values, at, rtol=1e-12)
     lim = s["deflection_limit"]
+    np.testing.assert_allclose(lim["run_deflection_ratio_activation"], at, rtol=1e-12)
+    assert lim["runs_over_limit_at_activation"] == int(np.sum(at > 1))
+    assert lim["runs_exceeding_from_within_at_activation"] == int(
+        np.sum((at <= 1) & (while_braking > 1))
+    )
     assert s["max_deflection_ratio"] == pytest.approx(ratio.max(), rel=1e-12)
     np.testing.assert_allclose(lim["run_max_deflection_ratio"], ratio, rtol=1e-12)
     assert lim["phi_max"] == list(phi_max)

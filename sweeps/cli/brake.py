@@ -368,16 +368,19 @@ _SERIES = ("q", "qdot", "theta_d", "u")
 
 
 def _limit_metrics(traj, activation_time, phi_max):
-    """max_deflection_ratio over the run and from activation on, of a full-rate Trajectory."""
+    """max_deflection_ratio over the run, from activation on and at activation, of a full-rate
+    Trajectory."""
     import jax.numpy as jnp
 
     from nbody.braking_metrics import deflection_ratio
 
     limits = jnp.asarray(phi_max, dtype=float)
     k_act = jnp.round(activation_time / lwr4.DT).astype(int)
+    at = (traj.q[k_act][None], traj.theta_d[k_act][None])  # the activation step alone
     return {
         "max_deflection_ratio": deflection_ratio(traj.q, traj.theta_d, limits),
         "braking_deflection_ratio": deflection_ratio(traj.q, traj.theta_d, limits, k_act),
+        "activation_deflection_ratio": deflection_ratio(*at, limits),
     }
 
 
@@ -469,7 +472,7 @@ def run_batch(p, feedback):
 
 
 _LIMITS: dict = {}  # the last run_batch's deflection ratios (--phi-max), for summary and dataset
-_RATIOS = ("max_deflection_ratio", "braking_deflection_ratio")
+_RATIOS = ("max_deflection_ratio", "braking_deflection_ratio", "activation_deflection_ratio")
 
 
 def _keep_limits(p, out):
@@ -515,11 +518,25 @@ def summary(met, limits=None) -> dict:
 def deflection_summary(status, limits) -> dict:
     """The --phi-max fields of the --json record (absent without --phi-max): the largest
     max_i,t |phi_i| / phi_max,i over the valid (not diverged) runs, over the whole run and
-    from activation on, the runs past a limit (ratio > 1) in each, and every run's ratio."""
+    from activation on, the runs past a limit (ratio > 1) in each, and every run's ratio; with
+    the ratios at activation (`limits["activation"]`), the runs already past a limit there and
+    those within it there that went past it while braking (the law's excess from an admissible
+    start: within the limits is necessary for the modal B's of docs/nbody.md, not sufficient)."""
     if not limits:
         return {}
     valid = np.asarray(status) != DIVERGED
     whole, braking = (np.asarray(limits[k], float) for k in ("run", "braking"))
+    at = limits.get("activation")
+    start = {}
+    if at is not None:
+        at = np.asarray(at, float)
+        start = {
+            "runs_over_limit_at_activation": limit_counts(at[valid])["exceeded"],
+            "runs_exceeding_from_within_at_activation": int(
+                np.sum(valid & (at <= 1.0) & (braking > 1.0))
+            ),
+            "run_deflection_ratio_activation": at,
+        }
     return {
         "max_deflection_ratio": float(whole[valid].max()) if valid.any() else None,
         "deflection_limit": {
@@ -530,6 +547,7 @@ def deflection_summary(status, limits) -> dict:
             if valid.any()
             else None,
             "run_max_deflection_ratio": whole,
+            **start,
         },
     }
 
@@ -543,6 +561,7 @@ def _limits_of(limits):
     return {
         "run": _LIMITS["max_deflection_ratio"],
         "braking": _LIMITS["braking_deflection_ratio"],
+        "activation": _LIMITS["activation_deflection_ratio"],
         "phi_max": _LIMITS["phi_max"],
     }
 
@@ -676,6 +695,9 @@ def dataset(p, feedback, scs, series, met):
         ratio = {"units": "1", "long_name": "max_i,t |phi_i| / phi_max,i over the run (> 1: past "
                  "a limit; NaN: diverged)"}  # fmt: skip
         data["max_deflection_ratio"] = ("run", _LIMITS["max_deflection_ratio"], ratio)
+        at = {"units": "1", "long_name": "max_i |phi_i| / phi_max,i at activation (> 1: past a "
+              "limit before the braking law starts; NaN: diverged)"}  # fmt: skip
+        data["deflection_ratio_activation"] = ("run", _LIMITS["activation_deflection_ratio"], at)
         limit = {"units": "rad", "long_name": "joint deflection limit (--phi-max)"}
         data["phi_max"] = ("joint", np.asarray(_LIMITS["phi_max"], float), limit)
     counts = status_counts(met.status)
