@@ -138,3 +138,37 @@ def test_batched_polygons_equal_looped():
         np.testing.assert_allclose(
             batched[k], reachable_boundary(a[k], d[k], 64), rtol=1e-12, atol=1e-13
         )
+
+
+# --- the polygons lie within 1e-4 of the true boundary (docs/data.md), at the range's ends ---
+EXTREME_JOINTS = [(0.0013, 0.31), (977.0, 0.07), (640.0, 0.91), (47.3, 0.968), (2.2, 0.9987)]
+
+
+def _max_distance_to_edges(points, polygon) -> float:
+    """The largest distance from `points` to the closed polygon's edges (point to segment)."""
+    a, b = polygon[:-1], polygon[1:]
+    ab = b - a
+    length2 = np.maximum((ab**2).sum(1), 1e-300)
+    worst = 0.0
+    for q in np.array_split(points, max(1, len(points) // 256)):
+        t = np.clip(((q[:, None, :] - a[None]) * ab[None]).sum(-1) / length2[None], 0.0, 1.0)
+        d = np.linalg.norm(q[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=-1)
+        worst = max(worst, float(d.min(axis=1).max()))
+    return worst
+
+
+@slow
+@pytest.mark.parametrize("which", ["reach", "brake"])
+@pytest.mark.parametrize("a, d", EXTREME_JOINTS)
+def test_polygon_within_1e4_of_the_scipy_boundary(a, d, which):
+    """Both ways: the points of scipy's boundary (tests/reference/slow_labels: solve_ivp arcs
+    and events, 3000 samples per arc) lie within 1e-4 of the polygon's edges, and the polygon's
+    vertices within 1e-4 of scipy's."""
+    from tests.reference import slow_labels
+
+    ours = reachable_boundary if which == "reach" else brakable_boundary
+    ref = slow_labels.reachable_right if which == "reach" else slow_labels.brakable_right
+    polygon = np.asarray(ours(a, d))
+    exact = slow_labels._polygon(ref(a, d, 3000))
+    assert _max_distance_to_edges(exact, polygon) <= 1e-4
+    assert _max_distance_to_edges(polygon[:-1], exact) <= 1e-4
