@@ -47,6 +47,7 @@ import contextlib
 import dataclasses
 import enum
 import functools
+import gc
 import hashlib
 import inspect
 import os
@@ -250,8 +251,26 @@ def traced(flat, structs, compiler_options=None):
         return flat_out
 
     jitted = jax.jit(leaves, compiler_options=compiler_options)
-    trace = jitted.trace(*structs)
+    with gc_paused():
+        trace = jitted.trace(*structs)
     return jitted, trace, box["tree"]
+
+
+@contextlib.contextmanager
+def gc_paused():
+    """Python's cyclic garbage collector off for the block (a trace, a lowering), and back as
+    it was after it. Tracing allocates some 10^5 short-lived objects, so the collector ran
+    hundreds of times during a trace, each older-generation run a walk over all of JAX's
+    objects: 0.34 s of the time-optimal solver's first call on the main thread, where it
+    delays the first XLA compile (docs/performance.md, "The garbage collector"). The cycles
+    a trace leaves are collected at the collector's next run after the block."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 _deferred: list[tuple] = []  # programs of `export_later` not yet exported

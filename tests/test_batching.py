@@ -2,6 +2,7 @@
 the split into calls and of the device count (2 forced host devices in a subprocess), and the
 solve batches on it equal the single-device reference driver."""
 
+import gc
 import os
 import subprocess
 import sys
@@ -241,6 +242,43 @@ def test_compiled_once_per_function_and_block():
     assert batching.compiled(fn, zero, zero, zero, zero, block_per_device=32) is first
     assert batching.compiled(fn, zero, zero, zero, zero, block_per_device=16) is not first
     assert first.block == 32 * len(jax.local_devices()) and first.compile_s > 0
+
+
+def test_stages_are_traced_with_the_collector_paused_and_it_resumes_after():
+    seen = []
+
+    def first(x, scale):
+        seen.append(gc.isenabled())  # Python runs at trace time only
+        return {"y": x * scale}
+
+    def then(x, scale, y):
+        seen.append(gc.isenabled())
+        return {"z": y + x}
+
+    assert gc.isenabled()
+    x = np.linspace(0.0, 1.0, 5)
+    got = batching.evaluate(batching.Staged(first, then), x, shared=(3.0,), block_per_device=4)
+    np.testing.assert_array_equal(got["z"], x * 3.0 + x)
+    assert seen == [False, False] and gc.isenabled()
+
+
+def test_gc_paused_restores_the_collector_as_it_found_it():
+    from sweeps.engine import programs
+
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), programs.gc_paused():
+        with programs.gc_paused():  # nested: the outer one resumes it
+            pass
+        assert not gc.isenabled()
+        raise RuntimeError
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with programs.gc_paused():
+            pass
+        assert not gc.isenabled()  # a collector the caller had off stays off
+    finally:
+        gc.enable()
 
 
 def test_bad_arguments():

@@ -12,6 +12,7 @@ from reachset._programs import (  # noqa: F401
     export,
     export_later,
     fingerprint,
+    gc_paused,
     in_background,
     jit,
     key,
