@@ -228,25 +228,8 @@ def _shared_value(x):
 
 
 @cache
+@programs.gc_paused()  # while the stages are traced and lowered (`programs.gc_paused`)
 def _compile(
-    fn: Callable,
-    col_specs: tuple,
-    shared_specs: tuple,
-    block_per_device: int,
-    devices: tuple,
-    compiler_options: tuple,
-) -> Compiled:
-    # Python's cyclic garbage collector paused while the stages are traced and lowered: it
-    # took 0.34 s of a first 1e4-state `solve` (29 of its 299 collections of the older
-    # generations, each a walk over JAX's ~230,000 objects), on the main thread, much of it
-    # before the first XLA compile could start (docs/performance.md, "The garbage collector").
-    with programs.gc_paused():
-        return _compile_paused(
-            fn, col_specs, shared_specs, block_per_device, devices, compiler_options
-        )
-
-
-def _compile_paused(
     fn: Callable,
     col_specs: tuple,
     shared_specs: tuple,
