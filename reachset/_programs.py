@@ -260,11 +260,11 @@ def traced(flat, structs, compiler_options=None):
 def gc_paused():
     """Python's cyclic garbage collector off for the block or the decorated function (a trace,
     a lowering: `sweeps.engine.batching` traces and lowers a program's stages under it), and
-    back as it was after it. Tracing allocates some 10^5 short-lived objects, so the collector ran
-    hundreds of times during a trace, each older-generation run a walk over all of JAX's
-    objects: 0.34 s of the time-optimal solver's first call on the main thread, where it
-    delays the first XLA compile (docs/performance.md, "The garbage collector"). The cycles
-    a trace leaves are collected at the collector's next run after the block."""
+    back as it was after it. A trace allocates some 10^5 short-lived objects, so the
+    collector ran hundreds of times in one, each older-generation run a walk over all of
+    JAX's objects: 0.34 s of the time-optimal solver's first call on the main thread, where
+    it delays the first XLA compile (docs/performance.md, "The garbage collector"). The
+    cycles a trace leaves are collected at the collector's next run after the block."""
     enabled = gc.isenabled()
     gc.disable()
     try:

@@ -1,5 +1,6 @@
 """The batching layer's traced programs on disk: `reachset._programs` (the one place for the
-whole package: `sweeps.engine.batching` uses `program`, reachset's own programs `jit`)."""
+whole package: `sweeps.engine.batching` uses `traced`, `export_later` and `load`, reachset's
+own programs `jit`)."""
 
 from reachset._programs import (  # noqa: F401
     FORMAT,
