@@ -79,6 +79,7 @@ def label(sqrt_esl, damping):
 
 _RSUBB_FLOOR = 1e-9  # below this sqrt(e_SL) the containment is taken as its A -> 0 limit
 _RSUBB_STEPS = 80  # bisection in log(A): far below 1e-6 relative over a 1e9..1e15 wide bracket
+_RSUBB_CEILING = 1e15  # the bisection's largest bracket end (beyond it: r12, see `rsubb`)
 
 
 def rsubb(damping):
@@ -88,14 +89,23 @@ def rsubb(damping):
     `corner_gap` in (0, r12), found by bisection in log sqrt(e_SL) to far below 1e-6 relative.
     Returns 0 if R subset of B for every sqrt(e_SL) (down to 1e-9) and +inf if for none (D = 0,
     where B is the mirror image of R and the two are never nested).
+
+    At small D the root lies about 1 below r12 (r12 - rsubb = 1.35, 1.03, 1.003 and 1.0003 at
+    D = 0.1, 0.01, 0.001 and 1e-4; tests/test_regions.py). Where r12 exceeds 1e15 (D below about
+    6e-16) that is below float64's resolution of r12, so rsubb is r12 itself, not the bracket's
+    end: the bisection over (1e-9, r12) would overflow there. For D below about 1e-6 the corner
+    gap itself loses its digits at A ~ r12 (flows of length ~ A), and the root found is r12, so
+    rsubb is then within about 1 / r12 relative (1e-6 or better), not far below it.
     """
-    hi0 = jnp.minimum(sqrt_esl_r12(damping), 1e15)
+    r12 = sqrt_esl_r12(damping)
+    hi0 = jnp.minimum(r12, _RSUBB_CEILING)
     lo0 = jnp.asarray(_RSUBB_FLOOR)
 
     def root_above(mid):
         return ~(corner_gap(mid, damping) <= 0.0)
 
     _, hi = roots.bisect(root_above, lo0, hi0, _RSUBB_STEPS, midpoint=roots.geometric_mean)
+    hi = jnp.where(r12 > _RSUBB_CEILING, r12, hi)
     always = corner_gap(lo0, damping) <= 0.0
     never = damping <= 0.0
     return jnp.where(never, jnp.inf, jnp.where(always, 0.0, hi))

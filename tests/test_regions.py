@@ -92,3 +92,16 @@ def test_region_table_matches_notes():
         assert int(regions.region(r, b, jnp.asarray(bool(s)))) == reg
     assert int(regions.region(3, 1, jnp.asarray(True))) == 0
     assert int(regions.region(1, 2, jnp.asarray(False))) == 0
+
+
+def test_rsubb_lies_about_one_below_r12_at_small_damping():
+    """The fact `rsubb` extends beyond its bracket: at small D, r12 - rsubb -> 1 (the root of the
+    corner gap, bisected where the gap keeps its digits), and the bracket's end is never
+    returned as if it were the root (it was: rsubb = 1e15 for every D below 6e-16)."""
+    for d in [1e-2, 1e-3, 1e-4, 1e-5]:
+        r12, b = float(rs.sqrt_esl_r12(d)), float(regions.rsubb(d))
+        assert 1.0 < r12 - b < 1.0 + 4.0 * d
+    for d in [1e-16, 1e-20, 1e-100, 1e-300]:
+        r12, b = float(rs.sqrt_esl_r12(d)), float(regions.rsubb(d))
+        assert np.isfinite(b) and abs(b - r12) <= 1e-15 * r12
+        assert b != regions._RSUBB_CEILING
