@@ -29,11 +29,17 @@ DAMPING_RATIO = BoundedFloat(*DAMPING_RANGE, hi_open=DAMPING_RANGE[1] >= 1.0)
 SQRT_ESL = BoundedFloat(*SQRT_ESL_RANGE, lo_open=SQRT_ESL_RANGE[0] <= 0.0)
 NONNEGATIVE = BoundedFloat(0.0, math.inf)
 
+# the joint when none is given, and the value the normalized form takes for an option left out
+DEFAULT_NORMALIZED = {"sqrt_esl": 1.5, "damping": 0.1}
+
 JOINT_OPTIONS = [
     click.option("--stiffness", type=POSITIVE, help="K_J [Nm/rad] (physical form)."),
     click.option("--inertia", type=POSITIVE, help="M [kg m^2] (physical form)."),
     click.option(
-        "--damping", type=DAMPING_RATIO, help=f"Damping ratio D in {DAMPING_RATIO.range_text()}."
+        "--damping",
+        type=DAMPING_RATIO,
+        help=f"Damping ratio D in {DAMPING_RATIO.range_text()} (normalized form: default "
+        f"{DEFAULT_NORMALIZED['damping']:g}).",
     ),
     click.option(
         "--joint-damping",
@@ -45,11 +51,10 @@ JOINT_OPTIONS = [
     click.option(
         "--sqrt-esl",
         type=SQRT_ESL,
-        help=f"sqrt(e_SL) in {SQRT_ESL.range_text()} (normalized form, with --damping).",
+        help=f"sqrt(e_SL) in {SQRT_ESL.range_text()} (normalized form, with --damping; default "
+        f"{DEFAULT_NORMALIZED['sqrt_esl']:g}).",
     ),
 ]
-
-DEFAULT_NORMALIZED = {"sqrt_esl": 1.5, "damping": 0.1}
 
 # The physical form's derived scales must keep every physical output finite: times are
 # tau / omega, velocities v * u_max, deflections p * u_max / omega.
