@@ -869,13 +869,24 @@ class Sets:
         }
 
     def to_xarray(self):
-        """The `reachset sets` layout (docs/data.md): each polygon and manifold as separate
-        qdot and phi variables (so `.plot()` works on every one), rasters on (qdot, phi)."""
+        """The `reachset sets` layout (docs/data.md): each polygon as `<set>_boundary` (vertex,
+        xy) and as separate qdot and phi variables (so `.plot()` works on every one), each
+        manifold as the latter, rasters on (qdot, phi)."""
         import xarray as xr
 
         q = api_cf.attrs
         data, p = {}, self.phase
         for name, poly, what in (("reachable", p.reachable, "R"), ("brakable", p.brakable, "B")):
+            # the interface's form (vertex, xy), kept beside the plottable pair below
+            data[f"{name}_boundary"] = (
+                ("vertex", "xy"),
+                poly,
+                q(
+                    f"closed CCW boundary polygon of {what}",
+                    "rad/s, rad",  # one per column: mixed, so not one UDUNITS unit
+                    comment="columns (xy): qdot [rad/s], phi [rad]",
+                ),
+            )
             data[f"{name}_qdot"] = (
                 ("vertex",),
                 poly[:, 0],
@@ -906,6 +917,7 @@ class Sets:
                 np.array([1, -1], np.int8),
                 q("input sign of the manifold's branch", "1"),
             ),
+            "xy": ("xy", np.array(["qdot", "phi"]), q("polygon column", "1")),
         }
         ds = xr.Dataset(data, coords=coords)
         if self.raster is not None:

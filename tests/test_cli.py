@@ -790,3 +790,25 @@ def test_run_keeps_the_exit_code_the_output_and_the_atexit_handlers(tmp_path, mo
         assert json.loads(done.stdout)["sqrt_esl"] == 1.3  # the whole output, flushed
     else:
         assert done.stderr.count("\n") == 1 and "--sqrt-esl" in done.stderr
+
+
+def test_sets_file_has_the_interface_polygons(tmp_path):
+    """`reachable_boundary` and `brakable_boundary` over (vertex, xy), as the interface names
+    them: closed counter-clockwise polygons (shoelace area > 0) in physical units, equal to the
+    qdot/phi pair, spanning |phi| <= phi_max exactly."""
+    out = tmp_path / "sets.nc"
+    phys = ["--stiffness", "31", "--inertia", "0.6", "--damping", "0.37"]
+    phys += ["--phi-max", "0.042", "--u-max", "1.3"]
+    assert main(["sets", *phys, "--out", str(out), "--no-raster"]) == 0
+    ds = xr.open_dataset(out)
+    assert api_cf.problems(ds) == []
+    assert list(ds.xy.values) == ["qdot", "phi"]
+    for name in ("reachable", "brakable"):
+        poly = ds[f"{name}_boundary"]
+        assert poly.dims == ("vertex", "xy")
+        np.testing.assert_array_equal(poly.sel(xy="qdot"), ds[f"{name}_qdot"])
+        np.testing.assert_array_equal(poly.sel(xy="phi"), ds[f"{name}_phi"])
+        q, p = poly.values.T
+        np.testing.assert_array_equal(poly.values[0], poly.values[-1])
+        assert 0.5 * np.sum(q[:-1] * p[1:] - q[1:] * p[:-1]) > 0
+        assert np.max(np.abs(p)) == pytest.approx(0.042, rel=1e-9)
