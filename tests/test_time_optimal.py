@@ -267,6 +267,33 @@ def test_states_just_inside_the_sets_are_solved(problem, a, d):
     assert np.all(sol.feasible), x[~np.asarray(sol.feasible)][:3]
 
 
+# D close to 1: the first arc's end after a half period lies e^(-D h) ~ 1e-10 from its centre,
+# so its spiral coordinates, computed from that point, kept few digits; the root problems'
+# crossings then missed the limit by ~1e-7 and states well inside B were called infeasible, in
+# no order along a ray (found at (1.0, 0.99), e.g. (3.2, 0) and (3.41, 0), by an audit against
+# the LP). B and R are convex, so along a ray from the origin every state inside is solved.
+NEAR_ONE = [(1.13, 0.987, "brake"), (0.27, 0.9935, "brake"), (0.61, 0.998, "reach")]
+
+
+@pytest.mark.parametrize("a,d,problem", tiered(NEAR_ONE, NEAR_ONE[:1]))
+def test_damping_near_one_solves_every_state_inside_along_rays(a, d, problem):
+    boundary = brakable_boundary if problem == "brake" else reachable_boundary
+    poly = np.asarray(boundary(a, d, 4096))
+    rng = np.random.default_rng(zlib.crc32(f"near one{a}{d}".encode()))
+    k = rng.integers(0, len(poly) - 1, 24)
+    ends = poly[k] + rng.uniform(0.0, 1.0, (24, 1)) * (poly[k + 1] - poly[k])
+    frac = np.linspace(0.3, 0.99, 16)
+    x = (ends[:, None, :] * frac[None, :, None]).reshape(-1, 2)
+    sol = _chunked(problem, x[:, 0], x[:, 1], a, d)
+    assert np.all(sol.feasible), x[~np.asarray(sol.feasible)][:3]
+
+
+@slow  # the LP at D close to 1 (~20 s)
+@pytest.mark.parametrize("a,d,x", [(1.0, 0.99, (3.41, 0.0)), (0.2, 0.9993, (1.37, -0.03))])
+def test_damping_near_one_matches_lp(a, d, x):
+    _check("brake", a, d, np.asarray(x), dt=0.02, t_max=20.0)
+
+
 @slow  # 300 states per call: a second compile of the solver's windows (~40 s cold)
 def test_feasible_exactly_inside_the_exact_sets():
     """Every state well inside R or B is solved; states well outside are infeasible."""

@@ -29,6 +29,7 @@ from reachset.time_optimal.geometry import (
     _chain_affine,
     _consts,
     _crossing_ok,
+    _half_period_spiral,
     _on_trajectory,
     _parity,
     _path_within,
@@ -246,8 +247,7 @@ def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
     s_pre = (sf - shift) / scale  # the terminal trajectory pulled back through the chain
     base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
     xm = m[:, None] * x[None, :]  # the state in each row's mirrored frame
-    first_end = jax.vmap(lambda y, s: jnp.stack(flow(y[0], y[1], s, h, delta, fast=True)))(xm, s1)
-    target = jax.vmap(lambda y, s: _spiral(y, s, delta))(first_end, s1)
+    target = jax.vmap(lambda y, s: _half_period_spiral(y, s, delta))(xm, s1)  # the end after h
     return _Problems(m, s1, j, sf, scale, shift, base_pre, s_pre, target)
 
 

@@ -119,6 +119,18 @@ def _spiral(y, s, delta):
     return 0.5 * jnp.log(z1 * z1 + z2 * z2), atan2(z2, z1)
 
 
+def _half_period_spiral(x, s, delta):
+    """`_spiral` of the s-arc's point a half period h = pi/wd after x, from x's own: log r
+    falls by delta h and the angle turns by pi (clockwise), to (-pi, pi] as `_spiral` gives
+    it. The point itself lies e^(-delta h) closer to the centre, e.g. 2.6e-10 at D = 0.99:
+    computed by a flow, its spiral coordinates keep few digits there, and the root problems'
+    crossings then missed the limit by up to 1e-7 (states inside B at D >= 0.985 called
+    infeasible)."""
+    _, h, _ = _consts(delta)
+    lr, th = _spiral(x, s, delta)
+    return lr - delta * h, jnp.where(th > 0.0, th - jnp.pi, th + jnp.pi)
+
+
 def _on_trajectory(y, s, base_spiral, delta):
     """(signed gap, backward time) of y against the s-trajectory ending at the point whose
     spiral coordinates are `base_spiral`.
