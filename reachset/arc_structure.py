@@ -21,7 +21,9 @@ def compress(kinds, durations, eps: float = 0.0):
     return out
 
 
-_ROUNDING = 1e-12  # relative: a few thousand ulp, far below any real excess
+# relative: the replayed flows put a ride's link velocity up to 1.3e-12 past the bound (found at
+# D = 0.97 by an audit); 1e-10 is far above that rounding and far below any real excess
+_ROUNDING = 1e-10
 
 
 def boundary_input(v):

@@ -361,12 +361,12 @@ def test_structure_names():
 
 @hypothesis.given(st.floats(-3.0, 3.0), st.sampled_from([1.0, -1.0]), st.integers(0, 4000))
 def test_boundary_input_keeps_the_bound_and_nothing_else(v, side, ulps):
-    """`arc_structure.boundary_input`: a link velocity within rounding (1e-12) beyond the input
+    """`arc_structure.boundary_input`: a link velocity within rounding (1e-10) beyond the input
     bound is the bound; any other value, inside or truly beyond, is left as it is."""
     from reachset.arc_structure import boundary_input
 
-    assert float(boundary_input(v)) == (v if abs(v) <= 1.0 or abs(v) > 1.0 + 1e-12 else np.sign(v))
-    past = side * (1.0 + ulps * np.spacing(1.0))  # up to 4000 ulp (9e-13) past the bound
+    assert float(boundary_input(v)) == (v if abs(v) <= 1.0 or abs(v) > 1.0 + 1e-10 else np.sign(v))
+    past = side * (1.0 + 100 * ulps * np.spacing(1.0))  # up to 4e5 ulp (9e-11) past the bound
     assert float(boundary_input(past)) == side
     assert float(boundary_input(side * (1.0 + 1e-9))) == side * (1.0 + 1e-9)
 
