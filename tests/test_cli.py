@@ -427,6 +427,7 @@ def test_states_csv_bounded_by_the_memory_limit(tmp_path, capsys, monkeypatch, n
         ("qdot,phi\n1,2\n3,4,5\n", ["line 3", "3 fields", "header has 2"]),
         ("qdot,phi\n1,2\n3\n", ["line 3", "1 fields"]),
         ("qdot,phi\n1,2\n3,abc\n", ["line 3", "numbers", "abc"]),
+        ("qdot,phi\n1,2\n1_0,0.1\n", ["line 3", "numbers", "1_0"]),  # not Python's 10
         ("qdot,phi\n1,2\n\n3,inf\n", ["line 4", "finite"]),
         ("qdot,phi\n1,2\n3,nan\n", ["line 3", "finite"]),
         (b"qdot,phi\n1,2\n0.5,0.\xe91\n", ["line 3", "UTF-8", "0xe9", "s.csv"]),

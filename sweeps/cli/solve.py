@@ -63,6 +63,14 @@ def _decoded_lines(f, path):
             ) from None
 
 
+def _csv_number(text: str) -> float:
+    """A CSV field as a float, as `float` reads it but without Python's digit separators
+    ("1_0" is not 10 in a CSV)."""
+    if "_" in text:
+        raise ValueError(text)
+    return float(text)
+
+
 def read_states(path) -> np.ndarray:
     """(n, 2) array of (qdot, phi) from a CSV with a header naming the columns qdot and phi
     (any order, other columns ignored). Every bad line is a usage error naming the file and
@@ -95,7 +103,7 @@ def read_states(path) -> np.ndarray:
                             f"has {width}"
                         )
                     try:
-                        q, p = float(row[iq]), float(row[ip])
+                        q, p = _csv_number(row[iq]), _csv_number(row[ip])
                     except ValueError:
                         raise click.UsageError(
                             f"{where}: line {reader.line_num}: qdot and phi must be numbers, got "
