@@ -37,6 +37,20 @@ def test_frame_has_one_row_per_point_and_a_column_per_state():
     assert float(row["min_time_brake[state=1]"].iloc[0]) == ds.min_time_brake.values[2, 3, 1]
 
 
+def test_var_selects_columns_and_keeps_the_rows():
+    """--var of a variable with further dims: the same rows (the file's points) and that
+    variable's columns per value, not a long table over its own dims (found by an audit)."""
+    ds = sweep()
+    f = to_frame(ds, ["min_time_brake"])
+    assert len(f) == 30
+    assert set(f.columns) == {"sqrt_esl", "damping"} | {
+        f"min_time_brake[state={k}]" for k in (0, 1)
+    }
+    np.testing.assert_array_equal(
+        f["min_time_brake[state=1]"].values, ds.min_time_brake.values[:, :, 1].ravel()
+    )
+
+
 def test_where_and_sort_match_numpy(tmp_path, capsys):
     ds = sweep()
     path = tmp_path / "s.nc"

@@ -20,13 +20,14 @@ def point_dims(ds, names) -> list[str]:
 
 
 def to_frame(ds, names=None):
-    """The table of `ds`: one row per point, one column per axis, coordinate and variable."""
+    """The table of `ds`: one row per point, one column per axis, coordinate and variable
+    (names: only those variables; the rows are the file's points either way)."""
     import pandas as pd
 
-    names = list(names or ds.data_vars)
-    if not names:
+    if not ds.data_vars:
         raise click.UsageError("the file has no variables to tabulate")
-    base = point_dims(ds, names)
+    base = point_dims(ds, list(ds.data_vars))
+    names = list(names or ds.data_vars)
     columns = {}
     for name in names:
         da = ds[name]
