@@ -288,10 +288,34 @@ def test_damping_near_one_solves_every_state_inside_along_rays(a, d, problem):
     assert np.all(sol.feasible), x[~np.asarray(sol.feasible)][:3]
 
 
+# Reaching at D close to 1, 1e-4 inside R (found by a scan of random joints): the last arc,
+# along Lambda to its touch point, was followed forward from the crossing, where the flow grows
+# a rounding error by e^(D back) (1e4 here), and its peak passed `_within` or not depending on
+# the compile's rounding (feasible, infeasible, feasible along the ray). R(T) is convex and
+# holds the origin, so along a ray the minimum time never decreases.
+RAY_NEAR_ONE = (0.31509953750657155, 0.9906612598062655, (-0.9472189104058055, 0.02649865549548991))
+
+
+def test_reach_near_one_close_to_the_boundary_is_solved_and_monotone_along_the_ray():
+    a, d, x = RAY_NEAR_ONE
+    frac = np.array([0.5, 0.9, 0.999, 0.9995, 0.9997, 0.9998, 0.99985, 0.9999])
+    xs = np.asarray(x)[None, :] / 0.9999 * frac[:, None]
+    sol = _chunked("reach", xs[:, 0], xs[:, 1], a, d)
+    assert np.all(sol.feasible), frac[~np.asarray(sol.feasible)]
+    assert np.all(np.diff(np.asarray(sol.t_f)) >= 0)
+
+
 @slow  # the LP at D close to 1 (~20 s)
-@pytest.mark.parametrize("a,d,x", [(1.0, 0.99, (3.41, 0.0)), (0.2, 0.9993, (1.37, -0.03))])
-def test_damping_near_one_matches_lp(a, d, x):
-    _check("brake", a, d, np.asarray(x), dt=0.02, t_max=20.0)
+@pytest.mark.parametrize(
+    "problem,a,d,x",
+    [
+        ("brake", 1.0, 0.99, (3.41, 0.0)),
+        ("brake", 0.2, 0.9993, (1.37, -0.03)),
+        ("reach", *RAY_NEAR_ONE[:2], tuple(np.asarray(RAY_NEAR_ONE[2]) * (0.99 / 0.9999))),
+    ],
+)
+def test_damping_near_one_matches_lp(problem, a, d, x):
+    _check(problem, a, d, np.asarray(x), dt=0.02, t_max=30.0)
 
 
 @slow  # 300 states per call: a second compile of the solver's windows (~40 s cold)

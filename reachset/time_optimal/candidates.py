@@ -33,6 +33,7 @@ from reachset.time_optimal.geometry import (
     _on_trajectory,
     _parity,
     _path_within,
+    _reversed_arc,
     _spiral,
     _within,
 )
@@ -236,6 +237,7 @@ class _Problems(NamedTuple):
     start: jnp.ndarray  # (C, 2)
     s_move: jnp.ndarray
     target: tuple
+    end: jnp.ndarray  # (C, 2): where the terminal trajectory ends (the origin, or Lambda's touch)
 
 
 def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
@@ -248,7 +250,7 @@ def _problems(x, table: Table, sqrt_esl, delta, j0) -> _Problems:
     base_pre = jnp.stack([(base[:, 0] - shift) / scale, base[:, 1] / scale], axis=1)
     xm = m[:, None] * x[None, :]  # the state in each row's mirrored frame
     target = jax.vmap(lambda y, s: _half_period_spiral(y, s, delta))(xm, s1)  # the end after h
-    return _Problems(m, s1, j, sf, scale, shift, base_pre, s_pre, target)
+    return _Problems(m, s1, j, sf, scale, shift, base_pre, s_pre, target, base)
 
 
 def _point(pb: _Problems, t, c, delta):
@@ -345,7 +347,18 @@ def _refine_slot(pb: _Problems, x, sqrt_esl, delta, n_peak: int, a, b, ga, gb, c
     m, s1, j, sf = pb.m[c], pb.s1[c], pb.j[c], pb.sf[c]
     y0 = m * jnp.stack(flow(x[0], x[1], m * s1, tau1, delta, fast=True))
     y = _apply((pb.scale[c], pb.shift[c]), y0)
-    arcs = ((x, m * s1, tau1), (y, sf, back))  # the first and the last
+    # the last arc from its exact end where the flow expands (delta < 0): from y, a crossing's
+    # rounding grew e^(-delta back) (1e4 at D = 0.99) past `_within` at Lambda's touch point
+    # (reach states 1e-4 inside R called infeasible, depending on the compile)
+    from_end = _reversed_arc(pb.end[c], sf, back, delta)
+    backward = delta < 0.0
+    last = (
+        jnp.where(backward, from_end[0], y),
+        sf,
+        back,
+        jnp.where(backward, from_end[3], delta),
+    )
+    arcs = ((x, m * s1, tau1, delta), last)  # the first and the last
     ok = ok & _path_within(arcs, (y0, -s1, j, n_peak), sqrt_esl, delta)
     return jnp.where(ok, tau1 + j * h + back, jnp.inf), tau1, back
 
@@ -609,7 +622,7 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         tau1 = jnp.where(ok, tau1, 0.0)
         y0 = jnp.stack(flow(xm[0], xm[1], s1, tau1, delta, fast=True))
         y = _chain(y0, -s1, j, delta)
-        ok = ok & _path_within(((xm, s1, tau1),), (y0, -s1, j, n_peak), sqrt_esl, delta)
+        ok = ok & _path_within(((xm, s1, tau1, delta),), (y0, -s1, j, n_peak), sqrt_esl, delta)
         ok = ok & (jnp.abs(y[0]) <= 1.0 + 1e-12)
         t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
         return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
@@ -672,7 +685,7 @@ def _unconstrained_path(x, sqrt_esl, delta, max_half: int, near: NearOrigin):
     y0 = jnp.stack(flow(x[0], x[1], bb.s1, bb.tau1, delta, fast=True))
     y = _chain(y0, -bb.s1, bb.n_half, delta)
     ok = jnp.isfinite(bb.t_f) & (bb.n_half <= max_half)
-    arcs = ((x, bb.s1, bb.tau1), (y, final_sign(bb), bb.tau_final))  # the first and the last
+    arcs = ((x, bb.s1, bb.tau1, delta), (y, final_sign(bb), bb.tau_final, delta))  # first, last
     ok = ok & _path_within(arcs, (y0, -bb.s1, bb.n_half, max_half), sqrt_esl, delta)
     return jnp.where(ok, bb.t_f, jnp.inf), bb
 

@@ -89,21 +89,32 @@ def _within(peak, sqrt_esl):
 
 
 def _path_within(arcs: tuple, chain: tuple, sqrt_esl, delta):
-    """Whether |p| <= A (`_within`) along each of `arcs` ((start, sign, duration) each) and
-    along the first j half-period arcs of the chain from y0 (chain = (y0, s_first, j, n_max),
+    """Whether |p| <= A (`_within`) along each of `arcs` ((start, sign, duration, delta of the
+    arc's flow) each: `delta`, or -delta for an arc given by its end, `_reversed_arc`) and along
+    the first j half-period arcs of the chain from y0 (chain = (y0, s_first, j, n_max),
     j <= n_max). One `_arc_peak` over all of these arcs, stacked: one copy of the peak's
     machinery in the compiled program, where one per arc and one for the chain were 9 % of the
-    solver's instructions (the same bits; docs/performance.md, "One arc peak per path")."""
+    solver's instructions (docs/performance.md, "One arc peak per path")."""
     y0, s_first, j, n_max = chain
     _, h, _ = _consts(delta)
     i = jnp.arange(n_max, dtype=float)
     nodes = jax.vmap(lambda k: _chain(y0, s_first, k, delta))(i)
-    starts = jnp.concatenate([jnp.stack([x for x, _, _ in arcs]), nodes])
-    signs = jnp.concatenate([_stacked(s for _, s, _ in arcs), s_first * _parity(i)])
-    durations = jnp.concatenate([_stacked(t for _, _, t in arcs), jnp.full(n_max, h)])
-    peaks = jax.vmap(_arc_peak, in_axes=(0, 0, 0, None))(starts, signs, durations, delta)
+    starts = jnp.concatenate([jnp.stack([x for x, _, _, _ in arcs]), nodes])
+    signs = jnp.concatenate([_stacked(s for _, s, _, _ in arcs), s_first * _parity(i)])
+    durations = jnp.concatenate([_stacked(t for _, _, t, _ in arcs), jnp.full(n_max, h)])
+    deltas = jnp.concatenate([_stacked(d for _, _, _, d in arcs), jnp.full(n_max, delta)])
+    peaks = jax.vmap(_arc_peak)(starts, signs, durations, deltas)
     chain_peak = jnp.max(jnp.where(i < j, peaks[len(arcs) :], 0.0))
     return jnp.all(_within(peaks[: len(arcs)], sqrt_esl)) & _within(chain_peak, sqrt_esl)
+
+
+def _reversed_arc(end, s, t, delta):
+    """The s-arc of duration t that ends at `end`, as an arc of `_path_within` that starts
+    there: run backward, (v, p) -> (v, -p) makes it a forward flow with -delta and the same
+    |p| (w(tau) = v(t - tau), q(tau) = -p(t - tau) obey the dynamics with -delta). Where the
+    flow expands (delta < 0) a last arc is better followed from its exact end than from its
+    start, whose rounding it would grow by e^(-delta t)."""
+    return jnp.stack([end[0], -end[1]]), s, t, -delta
 
 
 def _stacked(scalars):
