@@ -72,6 +72,7 @@ class Arm:
     home: tuple
     ranges: tuple
     ee_body: str
+    file: str = ""  # the MJCF file it was read from ("": a text); relative paths start there
 
     @property
     def n(self) -> int:
@@ -79,7 +80,7 @@ class Arm:
 
     def model(self, gravity: bool = True) -> mujoco.MjModel:
         """The compiled native model (gravity compensated by gravcomp when on)."""
-        return _compiled(self.xml, gravity)
+        return _compiled(self.xml, self.file, gravity)
 
     @property
     def ee_id(self) -> int:
@@ -118,21 +119,23 @@ def _joint_values(source, key, raw, n):
     return tuple(float(x) for x in np.broadcast_to(values, (n,)))
 
 
-def _spec(text: str, source: str) -> mujoco.MjSpec:
+def _spec(text: str, source: str, file: str = "") -> mujoco.MjSpec:
     try:
-        return mujoco.MjSpec.from_string(text)
+        return _parsed(text, file)
     except Exception as err:  # MuJoCo's parser raises ValueError with a multi-line message
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         _fail(source, f"not a valid MJCF file ({first})")
 
 
-def from_string(text: str, source: str = "<string>", **overrides) -> Arm:
+def from_string(text: str, source: str = "<string>", file: str = "", **overrides) -> Arm:
     """The Arm of an MJCF text; ``overrides`` (stiffness=, velocity_limit=, joint_damping=,
-    deflection_limit=: one value or one per joint; ee_body=) replace the file's values."""
+    deflection_limit=: one value or one per joint; ee_body=) replace the file's values.
+    file: the MJCF file the text was read from (``load``), whose relative paths (meshes,
+    textures, includes) start in its folder; "" for a text of its own."""
     unknown = set(overrides) - set(ATTRIBUTES) - {"ee_body"}
     if unknown:
         raise TypeError(f"unknown overrides {sorted(unknown)}")
-    spec = _spec(text, source)
+    spec = _spec(text, source, file)
     joints = list(spec.joints)
     if not joints:
         _fail(source, "has no joints; a hinge joint per elastic joint is required")
@@ -195,6 +198,7 @@ def from_string(text: str, source: str = "<string>", **overrides) -> Arm:
         home=tuple(float(x) for x in home),
         ranges=ranges,
         ee_body=ee_body,
+        file=file,
         **values,
     )
 
@@ -206,7 +210,7 @@ def load(path, **overrides) -> Arm:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as err:
         raise ModelError(f"model {path}: cannot be read ({err.__class__.__name__})") from None
-    return from_string(text, str(path), **overrides)
+    return from_string(text, str(path), str(path.resolve()), **overrides)
 
 
 def builtin_path() -> Path:
@@ -248,9 +252,17 @@ def _compile(spec, source) -> mujoco.MjModel:
         _fail(source, f"does not compile ({first})")
 
 
+def _parsed(xml: str, file: str) -> mujoco.MjSpec:
+    """The MjSpec of an MJCF text, or of the file it was read from (``file``): MuJoCo's parser
+    then resolves the file's relative paths (meshdir, meshes, textures, includes) from its
+    folder. Parsed from the text alone, they were looked for in the current folder: a model
+    with meshdir="meshes" was refused unless run from its own folder."""
+    return mujoco.MjSpec.from_file(file) if file else mujoco.MjSpec.from_string(xml)
+
+
 @lru_cache(maxsize=16)
-def _compiled(xml: str, gravity: bool) -> mujoco.MjModel:
-    spec = mujoco.MjSpec.from_string(xml)
+def _compiled(xml: str, file: str, gravity: bool) -> mujoco.MjModel:
+    spec = _parsed(xml, file)
     _normalize(spec)
     if not gravity:
         return spec.compile()

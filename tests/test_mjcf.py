@@ -332,3 +332,94 @@ def test_any_two_link_arm_has_the_closed_form_mass_matrix(m1, m2, l1, c1, c2, i1
         ]
     )
     assert np.allclose(M, expect, rtol=1e-10, atol=1e-12)
+
+
+BOX_OBJ = """v -0.1 -0.02 -0.02
+v 0.1 -0.02 -0.02
+v 0.1 0.02 -0.02
+v -0.1 0.02 -0.02
+v -0.1 -0.02 0.02
+v 0.1 -0.02 0.02
+v 0.1 0.02 0.02
+v -0.1 0.02 0.02
+f 1 3 2
+f 1 4 3
+f 5 6 7
+f 5 7 8
+f 1 2 6
+f 1 6 5
+f 2 3 7
+f 2 7 6
+f 3 4 8
+f 3 8 7
+f 4 1 5
+f 4 5 8
+"""
+
+
+def test_relative_meshes_and_includes_start_in_the_model_folder(tmp_path, monkeypatch):
+    """A model with meshdir="meshes" and an <include> loads from any current folder, and
+    compiles to what MuJoCo's own file loader makes of it (found by an audit: the meshes were
+    looked for in the current folder and the model refused)."""
+    folder = tmp_path / "arm"
+    (folder / "meshes").mkdir(parents=True)
+    (folder / "meshes" / "box.obj").write_text(BOX_OBJ)
+    (folder / "fore.xml").write_text(
+        '<mujocoinclude><body name="fore" pos="0.31 0 0"><joint name="elbow" type="hinge" '
+        'axis="0 1 0"/><geom type="mesh" mesh="box" mass="0.7"/></body></mujocoinclude>'
+    )
+    (folder / "arm.xml").write_text(
+        """<mujoco model="mesh_arm">
+  <compiler meshdir="meshes"/>
+  <asset><mesh name="box" file="box.obj"/></asset>
+  <worldbody>
+    <body name="upper"><joint name="shoulder" type="hinge" axis="0 1 0"/>
+      <geom type="mesh" mesh="box" mass="1.3"/>
+      <include file="fore.xml"/>
+    </body>
+  </worldbody>
+  <custom><numeric name="reachset_stiffness" data="90 40"/>
+    <numeric name="reachset_velocity_limit" data="2.1"/></custom>
+</mujoco>"""
+    )
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    arm = mjcf.load(folder / "arm.xml")
+    assert arm.joints == ("shoulder", "elbow")
+    ours, native = arm.model(False), mujoco.MjModel.from_xml_path(str(folder / "arm.xml"))
+    assert ours.nmesh == native.nmesh == 1
+    np.testing.assert_array_equal(ours.body_mass, native.body_mass)
+    np.testing.assert_array_equal(ours.body_inertia, native.body_inertia)
+
+
+def test_phi_max_count_follows_the_model(double, tmp_path, capsys):
+    """--phi-max on a 2-joint model: 2 values (or 1) are its joints' limits; 7 (the built-in
+    arm's count) is one line naming --phi-max, before any compute (it was a traceback)."""
+    path = tmp_path / "two_link.xml"
+    path.write_text(two_link())
+    base = RUN + ["--model", str(path), "--engine", "native"]
+    assert main(base + ["--phi-max", ",".join(["0.1"] * 7)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--phi-max" in err[0] and "2 joints" in err[0]
+
+
+@slow  # two native braking runs of the 2-link arm, recorded at every step (~10 s)
+def test_phi_max_of_a_model_from_the_option_or_the_file(double, tmp_path, capsys):
+    """The limits reported are the option's, one per joint of the model, and without it the
+    file's reachset_deflection_limit (0.2 for both joints); the ratio is recomputed from the
+    recorded deflections."""
+    import xarray as xr
+
+    path = tmp_path / "two_link.xml"
+    path.write_text(two_link())
+    base = RUN + ["--model", str(path), "--engine", "native", "--push", "0.5", "--json"]
+    base += ["--record-every", "1"]  # the file then has every step the summary measures
+    for extra, limits in ((["--phi-max", "0.13,0.07"], [0.13, 0.07]), ([], [0.2, 0.2])):
+        out = tmp_path / f"r{len(extra)}.nc"
+        assert main(base + extra + ["--out", str(out)]) == 0
+        s = json.loads(capsys.readouterr().out)
+        assert s["deflection_limit"]["phi_max"] == limits
+        ds = xr.open_dataset(out)
+        ratio = np.max(np.abs(ds.phi.values) / np.asarray(limits))
+        assert s["max_deflection_ratio"] == pytest.approx(ratio, rel=1e-12)

@@ -78,7 +78,9 @@ def test_json_summary_and_netcdf(tmp_path, capsys):
     ds = xr.open_dataset(out)
     assert ds.q.dims == ("run", "time", "joint") and ds.q.shape == (2, 40, 7)
     assert np.allclose(ds.phi, ds.theta_d - ds.q)
-    cmd = shlex.split(ds.attrs["command_line"])
+    typed = BASE + ["--engine", "native", "--json", "--out", str(out)]
+    assert ds.attrs["command_line"] == shlex.join(["reachset", *typed])  # exactly as typed
+    cmd = shlex.split(ds.attrs["command_line_expanded"])  # every option spelled out
     assert cmd[:2] == ["reachset", "brake"] and "--controller" in cmd
     ctx = brake_cmd.brake.make_context("brake", cmd[2:])  # the recorded line parses back
     assert ctx.params["seed"] == 3 and ctx.params["controller"] == "decoupled"

@@ -79,7 +79,8 @@ class ControllerChoice(click.Choice):
 
 class JointLimits(click.ParamType):
     """--phi-max PHI[,PHI...]: one deflection limit for every joint or one per joint [rad],
-    each in (0, lwr4.PHI_MAX] (beyond it the model leaves its valid range anyway)."""
+    each in (0, lwr4.PHI_MAX] (beyond it the model leaves its valid range anyway). The count
+    is checked against the arm's joints once the model is known (`resolve_phi_max`)."""
 
     name = "PHI[,PHI...]"
 
@@ -90,17 +91,41 @@ class JointLimits(click.ParamType):
             limits = tuple(float(x) for x in str(value).split(","))
         except ValueError:
             limits = ()
-        n = lwr4.N_JOINTS
-        if len(limits) not in (1, n) or not all(
-            math.isfinite(x) and 0.0 < x <= lwr4.PHI_MAX for x in limits
-        ):
+        if not limits or not all(math.isfinite(x) and 0.0 < x <= lwr4.PHI_MAX for x in limits):
             self.fail(
-                f"must be 1 or {n} comma-separated deflection limits in (0, "
-                f"{number(lwr4.PHI_MAX)}] rad, got {value!r}",
+                f"must be comma-separated deflection limits in (0, {lwr4.PHI_MAX!r}] rad (pi/2), "
+                f"one for every joint or one per joint, got {value!r}",
                 param,
                 ctx,
             )
-        return limits if len(limits) == n else limits * n
+        return limits
+
+
+def resolve_phi_max(p) -> tuple | None:
+    """The per-joint deflection limits [rad] of the run: --phi-max (one value for every joint,
+    or one per joint of the arm), else the model file's reachset_deflection_limit (a joint
+    without one: pi/2, the valid range), else None (no limits). A wrong count, or a file limit
+    beyond pi/2, is one line naming the option (exit 2)."""
+    arm = resolve_arm(p)
+    given = p.get("phi_max")
+    if given is not None:
+        if len(given) not in (1, arm.n):
+            raise click.BadParameter(
+                f"{len(given)} deflection limits for the {arm.n} joints of {arm.name}; give one "
+                f"for every joint or {arm.n}",
+                param_hint="--phi-max",
+            )
+        return tuple(given) * (arm.n // len(given))
+    limits = np.asarray(arm.deflection_limit, float)
+    if not np.isfinite(limits).any():
+        return None
+    if np.any(np.isfinite(limits) & (limits > lwr4.PHI_MAX)):
+        raise click.BadParameter(
+            f"{arm.source}: reachset_deflection_limit must lie in (0, {lwr4.PHI_MAX!r}] rad "
+            f"(pi/2), got {_values(limits[np.isfinite(limits)])}",
+            param_hint="--model",
+        )
+    return tuple(float(x) for x in np.minimum(limits, lwr4.PHI_MAX))
 
 
 class Direction(click.ParamType):
@@ -319,7 +344,7 @@ def memory_estimate(p) -> float:
     kept = 256 + (3 * series if p["out"] is not None else 0)  # result, dataset, writer copy
     devices = len(jax.local_devices())
     block = BLOCK_PER_DEVICE * devices
-    full_rate = steps * lwr4.N_JOINTS * 8 * 4 if p.get("phi_max") else 0  # --phi-max records all
+    full_rate = steps * resolve_arm(p).n * 8 * 4 if p.get("phi_max") else 0  # limits: every step
     in_flight = 2 * block * (steps * 5 * 8 + series + full_rate + _MJX_BYTES_PER_RUN)
     return float(p["batch"]) * kept + in_flight
 
@@ -389,7 +414,7 @@ _RUNNERS: dict = {}
 
 
 def _mjx_model(arm, gravity):
-    key = (arm.xml, gravity)
+    key = (arm.xml, arm.file, gravity)
     if key not in _MODELS:
         from nbody.simulate import mjx
 
@@ -862,6 +887,7 @@ def brake(**p):
     |qdot| > 500 rad/s or |phi| > pi/2) or at_rest. Statistics are over braked runs only.
     """
     _validate(p)
+    p["phi_max"] = resolve_phi_max(p)
     check_memory(
         memory_estimate(p),
         f"--batch {p['batch']} of {n_steps_of(p)} steps"
@@ -881,7 +907,8 @@ def brake(**p):
             if k not in ("out", "as_json", "plot")
         }
         params = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in params.items()}
-        write_netcdf(ds, str(p["out"]), params, command_line(p))
+        ds.attrs["command_line_expanded"] = command_line(p)  # every option spelled out
+        write_netcdf(ds, str(p["out"]), params)  # command_line: exactly as typed
     if p["plot"] is not None:
         from sweeps.engine.output import save_figure
         from sweeps.plots_braking import braking_figure
