@@ -62,10 +62,25 @@ def test_path_within_against_integration(first, last, chain, damping):
         *(_arc_peak(x, s, t, damping) for x, s, t in arcs), _chain_peak(y0, s_first, j, damping)
     )
     hypothesis.assume(peak > 1e-3)
-    traced = tuple((jnp.asarray(x), s, t) for x, s, t in arcs)
+    traced = tuple((jnp.asarray(x), s, t, damping) for x, s, t in arcs)
     args = (jnp.asarray(y0), s_first, float(j))
     assert bool(_within(traced, *args, peak * (1 + 1e-6), damping))
     assert not bool(_within(traced, *args, peak * (1 - 1e-4), damping))
+
+
+@hypothesis.settings(max_examples=30, deadline=None)
+@hypothesis.given(x=state, s=sign, frac=unit, damping=st.floats(-0.97, 0.97))
+def test_an_arc_given_by_its_end_has_the_integrated_peak(x, s, frac, damping):
+    """`geometry._reversed_arc`: the arc that ends where scipy's integration from x ends, run
+    from there (the solver checks a reaching path's last arc so), has the peak of |p| the
+    integration finds along the arc from x, for either sign of the damping."""
+    t = frac * np.pi / np.sqrt(1.0 - damping * damping)
+    peak = _arc_peak(x, s, t, damping)
+    hypothesis.assume(peak > 1e-3)
+    end = ode.integrate(np.asarray(x, float), s, t, damping)
+    arc = geometry._reversed_arc(jnp.asarray(end), s, t, damping)
+    got = float(geometry._arc_peak(*arc))
+    assert abs(got - max(peak, abs(end[1]))) <= 1e-8 * (1.0 + peak)
 
 
 @jax.jit
