@@ -65,46 +65,53 @@ class Metrics(NamedTuple):
     max_command_excess: jnp.ndarray
 
 
+def reference_peaks(qdot_peak, phi_peak, activation_time, dt):
+    """(qdot, phi) references of the braked threshold: max_i,t |qdot_i| and max_i,t |phi_i|
+    over the steps before activation (k dt < activation_time), i.e. of the push and the free
+    oscillation after it. The same for every controller of a scenario, and a braking that
+    first swings the arm wider does not earn itself a laxer threshold. Args: full-rate
+    envelopes (n_steps,)."""
+    before = jnp.arange(qdot_peak.shape[-1]) * dt < activation_time
+    return jnp.max(jnp.where(before, qdot_peak, 0.0)), jnp.max(jnp.where(before, phi_peak, 0.0))
+
+
 def settle_step(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACTION, peaks=None):
     """The step from which the run stays braked (``braking_time`` = settle_step dt -
     activation_time); n_steps if it never settles. Same arguments as ``braking_time``."""
     n = qdot_peak.shape[-1]
     k = jnp.arange(n)
-    ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
-    above = (qdot_peak >= fraction * ref_qdot) | (phi_peak >= fraction * ref_phi)
+    if peaks is None:
+        peaks = reference_peaks(qdot_peak, phi_peak, activation_time, dt)
+    above = (qdot_peak >= fraction * peaks[0]) | (phi_peak >= fraction * peaks[1])
     above = above | (k * dt < activation_time)
     return jnp.max(jnp.where(above, k, -1)) + 1
 
 
 def braking_time(qdot_peak, phi_peak, activation_time, dt, fraction=BRAKED_FRACTION, peaks=None):
     """First time after activation [s] from which max_i |qdot_i| and max_i |phi_i| both stay
-    below ``fraction`` of their peaks over the whole run (push included); inf if the last sample
-    is still above (never braked, as far as the run shows).
+    below ``fraction`` of their peaks before activation (``reference_peaks``); inf if the last
+    sample is still above (never braked, as far as the run shows).
 
     The peaks are taken over all joints together: a joint the push hardly moved does not get a
     threshold of its own at the noise level. Args: full-rate envelopes (n_steps,); peaks:
-    optional (qdot, phi) reference peaks replacing the run's own maxima (the braking study uses
-    the peaks before activation, the same for every controller of a scenario).
+    optional (qdot, phi) reference peaks replacing ``reference_peaks``.
 
     This is the settling time of the envelopes only; ``run_status`` says whether it means
     anything (a diverged run's envelopes are not a braking).
     """
     n = qdot_peak.shape[-1]
-    k = jnp.arange(n)
-    ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
-    above = (qdot_peak >= fraction * ref_qdot) | (phi_peak >= fraction * ref_phi)
-    above = above | (k * dt < activation_time)
-    last = jnp.max(jnp.where(above, k, -1))
+    last = settle_step(qdot_peak, phi_peak, activation_time, dt, fraction, peaks) - 1
     return jnp.where(last < n - 1, (last + 1) * dt - activation_time, jnp.inf)
 
 
-def run_status(settle_time, qdot_peak, phi_peak, peaks=None):
-    """(status int8, braking time) of one run from its settling time (``braking_time``) and its
-    full-rate envelopes: diverged if any step is outside ``lwr4.valid_state`` (NaN time), else
-    at rest if the reference peaks (default: the run's maxima) are below the rest floors (time
-    0), else braked (finite time) or never braked (inf)."""
+def run_status(settle_time, qdot_peak, phi_peak, peaks):
+    """(status int8, braking time) of one run from its settling time (``braking_time``), its
+    full-rate envelopes and its reference peaks (``reference_peaks``): diverged if any step is
+    outside ``lwr4.valid_state`` (NaN time), else at rest if the reference peaks are below the
+    rest floors (time 0: nothing moved before activation), else braked (finite time) or never
+    braked (inf)."""
     valid = jnp.all(lwr4.valid_state(qdot_peak, phi_peak, jnp))
-    ref_qdot, ref_phi = (jnp.max(qdot_peak), jnp.max(phi_peak)) if peaks is None else peaks
+    ref_qdot, ref_phi = peaks
     rest = (ref_qdot <= REST_QDOT) & (ref_phi <= REST_PHI)
     status = jnp.where(
         ~valid,
@@ -118,8 +125,9 @@ def run_status(settle_time, qdot_peak, phi_peak, peaks=None):
 def metrics(traj, activation_time, dt) -> Metrics:
     """Metrics of one run from its Trajectory (``nbody.scenario.Trajectory``)."""
     k_act = jnp.clip(jnp.round(activation_time / dt).astype(int), 0, traj.energy.shape[-1] - 1)
-    settle = braking_time(traj.qdot_peak, traj.phi_peak, activation_time, dt)
-    status, time = run_status(settle, traj.qdot_peak, traj.phi_peak)
+    peaks = reference_peaks(traj.qdot_peak, traj.phi_peak, activation_time, dt)
+    settle = braking_time(traj.qdot_peak, traj.phi_peak, activation_time, dt, peaks=peaks)
+    status, time = run_status(settle, traj.qdot_peak, traj.phi_peak, peaks)
     return Metrics(
         time,
         status,

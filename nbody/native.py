@@ -127,9 +127,6 @@ def rollout_native(
             u = np.where(active, u, 0.0)
             env["qdot_peak"][:, k] = np.abs(qdot).max(axis=1)
             env["phi_peak"][:, k] = np.abs(phi).max(axis=1)
-            env["energy"][:, k] = 0.5 * np.einsum("bi,bij,bj->b", qdot, M, qdot) + 0.5 * np.sum(
-                sc.stiffness * phi * phi, axis=1
-            )
             env["ratio"][:, k] = np.where(active[:, 0], ratio, 0.0)
             env["excess"][:, k] = np.where(active[:, 0], excess, 0.0)
             if dead.any():
@@ -144,7 +141,13 @@ def rollout_native(
             xfrc[:] = 0.0
             xfrc[:, ee_body, :3] = np.where(on[:, None], sc.push / sc.push_duration[:, None], 0.0)
             batch.step()
-            dead |= (batch.warning[:, bad, 0] > 0).any(axis=1)
+            # the energy at q with M(q) of this step's forward pass (as simulate.rollout)
+            M_at_q = _dense_m(m, packed_m)
+            energy = 0.5 * np.einsum("bi,bij,bj->b", qdot, M_at_q, qdot)
+            energy += 0.5 * np.sum(sc.stiffness * phi * phi, axis=1)
+            newly_dead = (batch.warning[:, bad, 0] > 0).any(axis=1)
+            env["energy"][:, k] = np.where(dead | newly_dead, np.nan, energy)
+            dead |= newly_dead
     finally:
         mujoco.set_mju_user_warning(previous)
     return Trajectory(

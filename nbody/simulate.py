@@ -9,7 +9,8 @@ Time convention at step k (t_k = k dt, dt = 1 ms): the controller reads (q_k, qd
 and the mass matrix of the simulator's last forward pass (M(q_{k-1}); M(q_0) at k = 0), the
 motor command is integrated, theta_d,k+1 = theta_d,k + u_k dt, and the impedance torque
 tau_k = K_J (theta_d,k+1 - q_k) - D_J qdot_k is applied over the step. Recorded signals are those
-at t_k.
+at t_k; the energy at t_k takes the state's own mass matrix M(q_k) (computed by the step's
+forward pass), not the controller's.
 
 ``rollout`` is written for one run; ``rollout_batch`` vmaps it over Scenario leaves (initial
 configurations, pushes, stiffnesses, dampings, velocity limits, times), so a sweep never
@@ -113,10 +114,14 @@ def rollout(
         tau = impedance_torque(theta_next, q, qdot, sc.stiffness, sc.joint_damping)
         push = _push_force(mx, sc, t, ee_body)
         d_next = _mjx(mjx.step, mx, d.replace(ctrl=tau, xfrc_applied=push))
+        # M is the mass matrix of the last forward pass, at the previous step's q (what the
+        # controller reads). The energy takes M(q) of this step's forward pass, done by
+        # mjx.step at q before it integrates: d_next's qM
+        M_at_q = _mjx(mjx.full_m, mx, d_next)
         out = (
             jnp.max(jnp.abs(qdot)),
             jnp.max(jnp.abs(phi)),
-            _energy(M, qdot, phi, sc.stiffness),
+            _energy(M_at_q, qdot, phi, sc.stiffness),
             jnp.where(active, cmd.ratio, 0.0),
             jnp.where(active, cmd.excess, 0.0),
             q,

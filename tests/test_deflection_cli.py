@@ -32,7 +32,8 @@ def test_bad_limits_are_one_line_exit_2_nothing_written(value, tmp_path, capsys)
     out = tmp_path / "o.nc"
     assert main([*BASE, "--phi-max", value, "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--phi-max" in err and "(0, 1.5708] rad" in err, err
+    allowed = "for the 7 joints" if value == "0.1,0.2" else "(0, pi/2] rad"  # count or range
+    assert err.count("\n") == 1 and "--phi-max" in err and allowed in err, err
     assert "Traceback" not in err and not out.exists()
 
 

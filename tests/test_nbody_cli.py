@@ -404,3 +404,61 @@ def test_braking_figure_of_a_file(tmp_path, capsys):
             unitless = "flag_values" in var.attrs or var.dtype.kind in "USO"  # labels, names
             assert "long_name" in var.attrs and ("units" in var.attrs or unitless), name
     assert ds.attrs["Conventions"] == "CF-1.10"
+
+
+def _recomputed_from_the_file(ds):
+    """Energy at activation and at the end, and the braking time, recomputed from the recorded
+    states of every step with native MuJoCo's mass matrix at each state's own q (mj_forward,
+    mj_fullM) and numpy loops: the definitions of docs/data.md, not the package's code."""
+    import mujoco
+
+    from nbody import lwr4
+
+    m = lwr4.model()
+    d = mujoco.MjData(m)
+    t = ds.time.values
+    k_act = int(np.sum(t < ds.attrs["activation_time"] - 1e-12))
+
+    def energy(i, k):
+        d.qpos[:] = ds.q.values[i, k]
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        qdot, phi = ds.qdot.values[i, k], ds.phi.values[i, k]
+        return 0.5 * qdot @ M @ qdot + 0.5 * np.sum(ds.stiffness.values[i] * phi**2)
+
+    out = []
+    for i in range(ds.sizes["run"]):
+        qdot = np.abs(ds.qdot.values[i]).max(axis=1)
+        phi = np.abs(ds.phi.values[i]).max(axis=1)
+        ref_qdot, ref_phi = qdot[:k_act].max(), phi[:k_act].max()
+        last = max(
+            k
+            for k in range(len(t))
+            if k < k_act or qdot[k] >= 0.01 * ref_qdot or phi[k] >= 0.01 * ref_phi
+        )
+        time = (last + 1) * 1e-3 - ds.attrs["activation_time"] if last < len(t) - 1 else np.nan
+        out.append((energy(i, k_act), energy(i, len(t) - 1), time))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("engine", tiered(["native", "mjx"], default=["native"]))
+def test_energy_and_braking_time_from_the_recorded_states(engine, tmp_path):
+    """The energies use M(q) at the state's own q (the controller's M is one step behind: it
+    put energy_at_activation 0.2 % off), and the braking time's 1 % thresholds are of the peaks
+    before activation, not over the run."""
+    out = tmp_path / "runs.nc"
+    args = BASE + ["--engine", engine, "--record-every", "1", "--push", "4", "--out", str(out)]
+    assert main(args) == 0
+    ds = xr.open_dataset(out)
+    ref = _recomputed_from_the_file(ds)
+    np.testing.assert_allclose(ds.energy_at_activation.values, ref[:, 0], rtol=1e-10)
+    np.testing.assert_allclose(ds.energy_final.values, ref[:, 1], rtol=1e-10)
+    assert np.all(ds.status.values == 0)
+    np.testing.assert_allclose(ds.braking_time.values, ref[:, 2], rtol=0, atol=1e-12)
+
+
+def test_activation_before_the_push_ends_is_refused(capsys):
+    assert rc(BASE + ["--push-start", "0.1", "--push-duration", "0.06"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--activation-time" in err[0] and "0.16 s" in err[0]

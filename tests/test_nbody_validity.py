@@ -24,6 +24,7 @@ from nbody.braking_metrics import (
     NEVER_BRAKED,
     braking_time,
     metrics,
+    reference_peaks,
     run_status,
     status_counts,
 )
@@ -194,13 +195,14 @@ def test_pushes_beyond_the_refusal_bound_leave_the_valid_range(model, configs, s
 
 
 def _numpy_status(qdot_peak, phi_peak, k_act, fraction=0.01):
-    """The status rule re-implemented with numpy loops (the reference)."""
+    """The status rule re-implemented with numpy loops (the reference): the thresholds are 1 %
+    of the peaks before activation (docs/data.md)."""
     valid = np.isfinite(qdot_peak) & np.isfinite(phi_peak)
     valid &= np.nan_to_num(qdot_peak, nan=np.inf) <= lwr4.QDOT_MAX
     valid &= np.nan_to_num(phi_peak, nan=np.inf) <= lwr4.PHI_MAX
     if not valid.all():
         return DIVERGED, np.nan
-    rq, rp = qdot_peak.max(), phi_peak.max()
+    rq, rp = (qdot_peak[:k_act].max(), phi_peak[:k_act].max()) if k_act else (0.0, 0.0)
     if rq <= 1e-6 and rp <= 1e-6:
         return AT_REST, 0.0
     last = -1
@@ -229,8 +231,10 @@ def test_status_rule_against_numpy(qdot, phi, k_act, scale):
     with np.errstate(invalid="ignore"):  # inf * 0 is NaN: a non-finite state too
         qdot = np.asarray(qdot) * scale
         phi = np.asarray(phi) * scale
-    settle = braking_time(jnp.asarray(qdot), jnp.asarray(phi), k_act * lwr4.DT, lwr4.DT)
-    status, time = run_status(settle, jnp.asarray(qdot), jnp.asarray(phi))
+    qdot, phi = jnp.asarray(qdot), jnp.asarray(phi)
+    peaks = reference_peaks(qdot, phi, k_act * lwr4.DT, lwr4.DT)
+    settle = braking_time(qdot, phi, k_act * lwr4.DT, lwr4.DT)
+    status, time = run_status(settle, qdot, phi, peaks)
     ref_status, ref_time = _numpy_status(qdot, phi, k_act)
     assert int(status) == ref_status
     if np.isnan(ref_time):

@@ -93,7 +93,7 @@ class JointLimits(click.ParamType):
             limits = ()
         if not limits or not all(math.isfinite(x) and 0.0 < x <= lwr4.PHI_MAX for x in limits):
             self.fail(
-                f"must be comma-separated deflection limits in (0, {lwr4.PHI_MAX!r}] rad (pi/2), "
+                "must be comma-separated deflection limits in (0, pi/2] rad (pi/2 = 1.5707963...), "
                 f"one for every joint or one per joint, got {value!r}",
                 param,
                 ctx,
@@ -121,8 +121,8 @@ def resolve_phi_max(p) -> tuple | None:
         return None
     if np.any(np.isfinite(limits) & (limits > lwr4.PHI_MAX)):
         raise click.BadParameter(
-            f"{arm.source}: reachset_deflection_limit must lie in (0, {lwr4.PHI_MAX!r}] rad "
-            f"(pi/2), got {_values(limits[np.isfinite(limits)])}",
+            f"{arm.source}: reachset_deflection_limit must lie in (0, pi/2] rad "
+            f"(pi/2 = 1.5707963...), got {_values(limits[np.isfinite(limits)])}",
             param_hint="--model",
         )
     return tuple(float(x) for x in np.minimum(limits, lwr4.PHI_MAX))
@@ -228,6 +228,12 @@ def _validate(p):
         p["activation_time"] < p["duration"],
         f"--activation-time ({number(p['activation_time'])} s) must be before --duration "
         f"({number(p['duration'])} s)",
+    )
+    push_end = p["push_start"] + p["push_duration"]
+    _check(  # the braked threshold is 1 % of the peaks before activation: the push's own
+        p["activation_time"] >= push_end,
+        f"--activation-time must be at least the push's end (--push-start + --push-duration = "
+        f"{number(push_end)} s), got {number(p['activation_time'])} s",
     )
     steps = round(p["duration"] / lwr4.DT)
     _check(
@@ -682,10 +688,10 @@ def dataset(p, feedback, scs, series, met):
             bt,
             "s",
             "time after activation until all |qdot|, |phi| stay below "
-            "1% of their peaks; 0: at rest; NaN: never braked or "
+            "1% of their peaks before activation; 0: at rest; NaN: never braked or "
             "diverged (see status)",
         ),
-        "max_deflection": var("run", met.max_deflection, "rad", "max_i,t |phi_i| after activation"),
+        "max_deflection": var("run", met.max_deflection, "rad", "max_i,t |phi_i| over the run"),
         "max_motor_velocity_ratio": var(
             "run", met.max_motor_velocity_ratio, "1", "max_i,t |u_i| / u_max,i"
         ),

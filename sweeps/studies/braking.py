@@ -518,13 +518,9 @@ def run_summary(traj, k_activation: int, record_every: int, dt: float, phi_max=N
     activation."""
     import jax.numpy as jnp
 
-    from nbody.braking_metrics import braking_time, deflection_ratio, run_status
+    from nbody.braking_metrics import braking_time, deflection_ratio, reference_peaks, run_status
 
-    before = jnp.arange(traj.qdot_peak.shape[0]) < k_activation
-    peaks = (
-        jnp.max(jnp.where(before, traj.qdot_peak, 0.0)),
-        jnp.max(jnp.where(before, traj.phi_peak, 0.0)),
-    )
+    peaks = reference_peaks(traj.qdot_peak, traj.phi_peak, k_activation * dt, dt)
     at = k_activation // record_every
     settle = braking_time(traj.qdot_peak, traj.phi_peak, k_activation * dt, dt, peaks=peaks)
     status, time = run_status(settle, traj.qdot_peak, traj.phi_peak, peaks)
