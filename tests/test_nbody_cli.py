@@ -252,6 +252,8 @@ def test_batches_larger_than_a_block(tmp_path, capsys):
         "0.05",
         "--activation-time",
         "0.03",
+        "--push-start",
+        "0.01",
         "--push-direction",
         "1,0,0",
         "--record-every",
@@ -366,6 +368,8 @@ def test_json_stdout_is_pure_json_in_a_fresh_process(tmp_path):
         "0.05",
         "--activation-time",
         "0.02",
+        "--push-start",
+        "0",
         "--json",
     ]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
