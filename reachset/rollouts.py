@@ -623,10 +623,13 @@ def default_horizon(sqrt_esl, damping, tol: float = 1e-3):
 class RolloutRaster(NamedTuple):
     """Rollout rasters over a (qdot, phi) grid, normalized units (index [i_v, i_p]).
 
-    min_time_reach / min_time_brake: smallest time at which a rollout passed through the cell
-    (Sec. III-A / III-B): an UPPER BOUND on the minimum time to reach the best point of the
-    cell from rest / to brake it to rest. NaN where no rollout came (outside the set, or beyond
-    the horizon). mask_* is where the time is finite.
+    min_time_reach / min_time_brake: the minimum time to reach the cell from rest / to brake
+    it to rest (Sec. III-A / III-B). From random rollouts (`rollout_raster`): the smallest time
+    at which a rollout passed through the cell, an UPPER BOUND on the minimum time of the
+    cell's best point. From the extremal families (`reachset.extremals`): the cell centre's
+    time, interpolated between the two level sets around it, within one cell's travel time
+    plus 0.5 % of the exact solver, on either side (docs/theory.md). NaN where no rollout came
+    (outside the set, or beyond the horizon). mask_* is where the time is finite.
     """
 
     v_edges: Float[Array, " nv1"]
@@ -667,7 +670,7 @@ class RolloutRaster(NamedTuple):
             ax.contour(*centres, t.T, levels=levels, colors="k", linewidths=0.6)
         ax.set_xlabel("normalized link velocity v")
         ax.set_ylabel("normalized deflection p")
-        ax.set_title(f"minimum time to {which} (upper bound)")
+        ax.set_title(f"minimum time to {which}")
         return mesh
 
 

@@ -381,10 +381,15 @@ def test_sets_extent_is_checked_before_compute(tmp_path, capsys, no_compute, ext
     assert "--extent" in one_error_line(capsys)
 
 
-def test_sets_extent_needs_the_raster(tmp_path, capsys, no_compute):
+@pytest.mark.parametrize(
+    "option", [["--extent", "reachable"], ["--cells", "32"], ["--method", "random"]]
+)
+def test_raster_options_need_the_raster(tmp_path, capsys, no_compute, option):
+    """Not silently ignored (--cells was, found by an audit)."""
     out = tmp_path / "o.nc"
-    assert main(["sets", *JOINT, "--out", str(out), "--extent", "reachable", "--no-raster"]) == 2
-    assert "--extent applies to the rasters only" in one_error_line(capsys)
+    assert main(["sets", *JOINT, "--out", str(out), *option, "--no-raster"]) == 2
+    assert f"{option[0]} applies to the rasters only" in one_error_line(capsys)
+    assert not out.exists()
 
 
 def test_bench_json_path_checked_first(tmp_path, capsys):

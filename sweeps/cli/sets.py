@@ -92,8 +92,9 @@ def sets(out, plot_file, cells, method, sequences, seed, extent, no_raster, **jo
     for name in ("sequences", "seed"):
         if given(name) and method != "random":
             raise click.UsageError(f"--{name} applies to --method random only")
-    if given("extent") and no_raster:
-        raise click.UsageError("--extent applies to the rasters only (not with --no-raster)")
+    for name in ("cells", "method", "extent"):
+        if given(name) and no_raster:
+            raise click.UsageError(f"--{name} applies to the rasters only (not with --no-raster)")
     joint = joint_from_options(**joint_kw)
     # the file's modules, imported while the programs load (sweeps.engine.prefetch)
     prefetch("xarray", "dask.array")
