@@ -233,11 +233,25 @@ def default_variable(ds: xr.Dataset) -> str:
 
 
 def _is_log(values) -> bool:
+    """A log axis: positive values in geometric progression (3 or more), or two positive values
+    whose linear cell edges would reach 0 or below (v1 >= 3 v0: a stiffness or a deflection
+    limit drawn from a negative value)."""
     v = np.asarray(values, dtype=float)
-    if v.size < 3 or np.any(v <= 0) or not np.all(np.isfinite(v)):
+    if v.size < 2 or np.any(v <= 0) or not np.all(np.isfinite(v)):
         return False
+    if v.size == 2:
+        lo, hi = np.sort(v)
+        return bool(lo - (hi - lo) / 2 <= 0)  # the lower cell edge of a linear axis
     r = v[1:] / v[:-1]
     return bool(np.allclose(r, r[0], rtol=1e-6) and abs(r[0] - 1) > 1e-3)
+
+
+def _scales(da: xr.DataArray, dims) -> dict:
+    """xscale / yscale of the first two dims: log where `_is_log`."""
+    return {
+        k: "log" if d in da.coords and _is_log(da[d].values) else "linear"
+        for k, d in zip(("xscale", "yscale"), dims, strict=False)
+    }
 
 
 def _flag_levels(da: xr.DataArray) -> dict:
@@ -249,10 +263,9 @@ def _flag_levels(da: xr.DataArray) -> dict:
     return {"levels": np.concatenate([v - 0.5, [v[-1] + 0.5]]), "cmap": "tab10"}
 
 
-def _flag_ticks(da: xr.DataArray, mesh) -> None:
+def _flag_ticks(da: xr.DataArray, bar) -> None:
     """A label's colour bar ticks at its flag values, named by its flag meanings."""
     values, meanings = da.attrs.get("flag_values"), str(da.attrs.get("flag_meanings", "")).split()
-    bar = getattr(mesh, "colorbar", None)
     if values is None or bar is None or len(meanings) != len(np.atleast_1d(values)):
         return
     order = np.argsort(np.atleast_1d(values))
@@ -277,16 +290,13 @@ def sweep_figure(ds: xr.Dataset, var: str):
 
         fig = Figure(figsize=(6.4, 4.6), layout="constrained")
         ax = fig.subplots()
-        scale = {
-            k: "log" if d in da.coords and _is_log(da[d].values) else "linear"
-            for k, d in zip(("xscale", "yscale"), dims, strict=False)
-        }
+        scale = _scales(da, dims)
         if len(dims) == 1:
             da.plot.line(ax=ax, x=dims[0], marker="." if da.sizes[dims[0]] < 40 else None)
             ax.set_xscale(scale["xscale"])
         else:
             mesh = da.plot(ax=ax, x=dims[0], y=dims[1], **scale, **_flag_levels(da))
-            _flag_ticks(da, mesh)
+            _flag_ticks(da, getattr(mesh, "colorbar", None))
         from matplotlib.ticker import NullFormatter
 
         for axis in (ax.xaxis, ax.yaxis):
@@ -298,7 +308,8 @@ def sweep_figure(ds: xr.Dataset, var: str):
         kw["row"] = dims[3]
     else:
         kw["col_wrap"] = min(4, da.sizes[dims[2]])
-    grid = da.plot(**kw)
+    grid = da.plot(**kw, **_scales(da, dims), **_flag_levels(da))
+    _flag_ticks(da, grid.cbar)
     grid.fig.suptitle(f"{var}{note}", fontsize=10)
     return grid.fig
 

@@ -89,13 +89,29 @@ def test_sweeps_are_lines_images_and_facets(n_dims):
     else:  # one panel per value of the third (and fourth) axis, plus the colour bar
         panels = 3 if n_dims == 3 else 3 * 2
         assert len(images) == panels
+        assert {a.get_xscale() for a in images} == {"log"}  # the facets too (found by an audit)
     fig.savefig(__import__("io").BytesIO(), format="png")
 
 
-def test_label_colour_bar_is_named_by_flag_meanings():
-    fig = plots.figure_for(sweep(2))
+@pytest.mark.parametrize("n_dims", [2, 3, 4])
+def test_label_colour_bar_is_named_by_flag_meanings(n_dims):
+    fig = plots.figure_for(sweep(n_dims))
     bar = [a for a in fig.axes if a.get_ylabel().startswith("design region")][0]
     assert [t.get_text() for t in bar.get_yticklabels()][:3] == ["none", "I", "II"]
+
+
+@pytest.mark.parametrize(
+    "values, log",
+    [([0.1, 0.2], False), ([0.1, 0.31], True), ([50.0, 400.0], True), ([0.0, 5.0], False),
+     ([-1.0, 5.0], False), ([1.0, 2.0, 4.0], True), ([1.0, 2.0, 3.0], False)],
+)  # fmt: skip
+def test_log_axes_where_linear_cells_would_reach_zero(values, log):
+    """Two positive values drawn linearly put a cell edge at v0 - (v1 - v0) / 2, at or below 0
+    from v1 >= 3 v0 (an inertia axis [0.23, 4.4] was drawn from -1)."""
+    assert plots._is_log(values) is log
+    if len(values) == 2 and min(values) > 0:
+        lo, hi = sorted(values)
+        assert (lo - (hi - lo) / 2 <= 0) is log
 
 
 def test_a_variable_with_one_value_is_refused():

@@ -109,6 +109,8 @@ problem = "reach"
 
 BAD_MIN_TIME = [
     ('"reach"', '"stop"', "quantities.min_time.problem: must be"),
+    ('"reach"', "[]", "quantities.min_time.problem: must be"),  # exit 0 with no data before
+    ('"reach"', '["reach", 1]', "quantities.min_time.problem: must be"),
     ("[[0.5, 0.1]]", "[[0.5]]", "quantities.min_time.states[0]: must be [qdot, phi]"),
     ("[[0.5, 0.1]]", "[]", "quantities.min_time.states: must hold 1 to"),
 ]

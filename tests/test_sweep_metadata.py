@@ -55,7 +55,7 @@ damping = [0.0, 0.5]
 {joint}
 
 [quantities]
-compute = ["labels", "min_time"]
+compute = ["labels", "qdot_max", "min_time"]
 
 [quantities.min_time]
 states = [[0.5, 0.0], [1.0, 0.5]]
@@ -141,6 +141,7 @@ def test_min_time_coordinates_and_units_follow_the_mode(joint, physical):
     assert coords["state_qdot"][2]["units"] == ("rad/s" if physical else "1")
     assert coords["state_phi"][2]["units"] == ("rad" if physical else "1")
     assert variables["min_time_brake"][1]["units"] == ("s" if physical else "1")
+    assert variables["qdot_max"][1]["units"] == ("rad/s" if physical else "1")  # was rad/s
     assert "normalized" not in variables["min_time_reach"][1]["units"]
 
 

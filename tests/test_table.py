@@ -85,3 +85,21 @@ def test_bad_options_are_one_line_exit_2(args, words, tmp_path, capsys):
     assert main(["table", str(path), *args]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0] and "Traceback" not in err[0]
+
+
+def test_where_and_sort_see_every_column_and_scalar_coordinates_are_columns(tmp_path, capsys):
+    """--where / --sort on a variable that --var leaves out, and a fixed joint parameter (a
+    scalar coordinate) as a column (both were missing, found by an audit)."""
+    ds = sweep().assign_coords(u_max=2.5)
+    path = tmp_path / "s.nc"
+    ds.to_netcdf(path)
+    args = ["table", str(path), "--where", "r_subset_b == 1 and u_max == 2.5"]
+    assert main([*args, "--sort", "-min_time_brake[state=1]", "--var", "qdot_max"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split() == ["sqrt_esl", "damping", "u_max", "qdot_max"]
+    keep = ds.r_subset_b.values == 1
+    order = np.argsort(-ds.min_time_brake.values[:, :, 1][keep], kind="stable")
+    want = ds.qdot_max.values[keep][order]
+    got = [float(x.split()[3]) for x in lines[1:]]
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert {float(x.split()[2]) for x in lines[1:]} == {2.5}

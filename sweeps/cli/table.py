@@ -19,43 +19,59 @@ def point_dims(ds, names) -> list[str]:
     return [d for d in dims if all(d in ds[n].dims for n in names)]
 
 
+def _variable_columns(ds, name, base) -> dict:
+    """The columns of one variable over the point dims `base`: itself, or one per value of its
+    further dims (`min_time_brake[state=0]`)."""
+    da = ds[name]
+    extra = [d for d in da.dims if d not in base]
+    if not extra:
+        return {name: da.transpose(*base).values.ravel()}
+    stacked = da.transpose(*base, *extra).values.reshape(
+        int(np.prod([ds.sizes[d] for d in base], dtype=int)), -1
+    )
+    labels = [
+        ",".join(
+            f"{d}={ds[d].values[i] if d in ds.coords else i}"
+            for d, i in zip(extra, idx, strict=True)
+        )
+        for idx in np.ndindex(*[ds.sizes[d] for d in extra])
+    ]
+    return {f"{name}[{label}]": stacked[:, k] for k, label in enumerate(labels)}
+
+
+def _coordinate_columns(ds, base) -> dict:
+    """The axes, the coordinates along them (zip sweeps) and the scalar coordinates (a fixed
+    joint parameter, e.g. u_max: the same value in every row), one column each."""
+    grid = np.meshgrid(*[np.arange(ds.sizes[d]) for d in base], indexing="ij")
+    rows = int(np.prod([ds.sizes[d] for d in base], dtype=int))
+    out = {}
+    for d, ix in zip(base, grid, strict=True):
+        out[d] = ds[d].values[ix.ravel()] if d in ds.coords else ix.ravel()
+    for c in ds.coords:
+        if c in base or not set(ds[c].dims) <= set(base):
+            continue
+        grow = {d: ds.sizes[d] for d in base if d not in ds[c].dims}
+        out[c] = ds[c].expand_dims(grow).transpose(*base).values.reshape(rows)
+    return out
+
+
+def columns_of(ds) -> tuple[dict, dict]:
+    """(the axis and coordinate columns, {variable: its columns}) of the table of `ds`."""
+    if not ds.data_vars:
+        raise click.UsageError("the file has no variables to tabulate")
+    base = point_dims(ds, list(ds.data_vars))
+    per_variable = {name: _variable_columns(ds, name, base) for name in ds.data_vars}
+    return _coordinate_columns(ds, base), per_variable
+
+
 def to_frame(ds, names=None):
     """The table of `ds`: one row per point, one column per axis, coordinate and variable
     (names: only those variables; the rows are the file's points either way)."""
     import pandas as pd
 
-    if not ds.data_vars:
-        raise click.UsageError("the file has no variables to tabulate")
-    base = point_dims(ds, list(ds.data_vars))
-    names = list(names or ds.data_vars)
-    columns = {}
-    for name in names:
-        da = ds[name]
-        extra = [d for d in da.dims if d not in base]
-        if not extra:
-            columns[name] = da.transpose(*base).values.ravel()
-            continue
-        stacked = da.transpose(*base, *extra).values.reshape(
-            int(np.prod([ds.sizes[d] for d in base], dtype=int)), -1
-        )
-        labels = [
-            ",".join(
-                f"{d}={ds[d].values[i] if d in ds.coords else i}"
-                for d, i in zip(extra, idx, strict=True)
-            )
-            for idx in np.ndindex(*[ds.sizes[d] for d in extra])
-        ]
-        for k, label in enumerate(labels):
-            columns[f"{name}[{label}]"] = stacked[:, k]
-    grid = np.meshgrid(*[np.arange(ds.sizes[d]) for d in base], indexing="ij")
-    index = {}
-    for d, ix in zip(base, grid, strict=True):
-        index[d] = ds[d].values[ix.ravel()] if d in ds.coords else ix.ravel()
-    for c in ds.coords:  # coordinates along the point dims (zip sweeps)
-        if c not in base and ds[c].dims and set(ds[c].dims) <= set(base):
-            grow = {d: ds.sizes[d] for d in base if d not in ds[c].dims}
-            index[c] = ds[c].expand_dims(grow).transpose(*base).values.ravel()
-    return pd.DataFrame(index | columns)
+    coords, per_variable = columns_of(ds)
+    chosen = {c: v for name in names or ds.data_vars for c, v in per_variable[name].items()}
+    return pd.DataFrame(coords | chosen)
 
 
 @click.command("table")
@@ -78,8 +94,11 @@ def table(file, where, sort, variables, limit):
             f"(variables: {', '.join(list(ds.data_vars)[:12])})",
             param_hint="--var",
         )
-    frame = to_frame(ds, variables)
-    if where:
+    import pandas as pd
+
+    coords, per_variable = columns_of(ds)
+    frame = pd.DataFrame(coords | {c: v for cols in per_variable.values() for c, v in cols.items()})
+    if where:  # --where and --sort see every column; --var picks the columns printed
         try:
             frame = frame.query(where)
         except Exception as err:  # noqa: BLE001 (pandas raises many kinds for a bad expression)
@@ -94,6 +113,8 @@ def table(file, where, sort, variables, limit):
                 param_hint="--sort",
             )
         frame = frame.sort_values(column, ascending=not descending, kind="stable")
+    if variables:
+        frame = frame[[*coords, *(c for name in variables for c in per_variable[name])]]
     if limit:
         frame = frame.head(limit)
     click.echo(frame.to_string(index=False, float_format=lambda x: f"{x:.6g}"))

@@ -147,11 +147,11 @@ def _quantities(doc: dict, physical: bool):
         states = _states(get(mt, "states", list, "quantities.min_time"))
         problem = get(mt, "problem", (str, list), "quantities.min_time")
         problems = tuple([problem] if isinstance(problem, str) else problem)
-        for p in problems:
+        for p in problems or [[]]:  # an empty list too: a sweep of no minimum time
             if p not in PROBLEMS:
                 raise ConfigError(
                     "quantities.min_time.problem",
-                    f'must be "reach", "brake" or a list of them, got {p!r}',
+                    f'must be "reach", "brake" or a non-empty list of them, got {p!r}',
                 )
     elif "min_time" in table:
         raise ConfigError(

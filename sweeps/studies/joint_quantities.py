@@ -327,8 +327,14 @@ register(
         "qdot_max",
         lambda j, _: {"qdot_max": closed_forms.eps_max(j.sqrt_esl, j.damping) * j.u_max},
         doc="maximum link velocity",
-        variables=(
-            Variable("qdot_max", "float64", "maximum link velocity eps_max * u_max", units="rad/s"),
+        variables=lambda options: (
+            Variable(
+                "qdot_max",
+                "float64",
+                "maximum link velocity eps_max * u_max"
+                + ("" if options.physical else " (normalized: in units of u_max, = eps_max)"),
+                units="rad/s" if options.physical else "1",
+            ),
         ),
     )
 )
