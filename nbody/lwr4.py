@@ -60,6 +60,14 @@ _RADIUS = 0.06
 _FLANGE_RADIUS = 0.04
 
 
+def whole_steps(seconds: float) -> int | None:
+    """seconds / DT as an int where it is a whole number of steps (to 1e-9 relative: 0.3 s is
+    300 steps, although 0.3 / 1e-3 = 299.99999999999994), else None."""
+    steps = seconds / DT
+    k = round(steps)
+    return k if abs(steps - k) <= 1e-9 * max(1.0, abs(steps)) else None
+
+
 def _cylinder_inertia(mass, length, radius):
     """Principal inertias (Ixx, Iyy, Izz) of a solid cylinder along z [kg m^2]."""
     side = mass * (3.0 * radius**2 + length**2) / 12.0

@@ -26,7 +26,7 @@ from nbody.controller import (
     keep_active,
     tracked_state,
 )
-from nbody.scenario import Scenario, Trajectory
+from nbody.scenario import Scenario, Trajectory, push_force
 
 
 def _dense_m(m, packed):
@@ -137,9 +137,8 @@ def rollout_native(
                     rec[key][:, k // record_every] = np.where(dead[:, None], np.nan, val)
             theta_d = theta_d + u * dt
             ctrl[:] = impedance_torque(theta_d, q, qdot, sc.stiffness, sc.joint_damping)
-            on = (t >= sc.push_start) & (t < sc.push_start + sc.push_duration)
             xfrc[:] = 0.0
-            xfrc[:, ee_body, :3] = np.where(on[:, None], sc.push / sc.push_duration[:, None], 0.0)
+            xfrc[:, ee_body, :3] = push_force(sc, k, dt)
             batch.step()
             # the energy at q with M(q) of this step's forward pass (as simulate.rollout)
             M_at_q = _dense_m(m, packed_m)

@@ -8,6 +8,7 @@ Nothing here imports MuJoCo or MJX, so the engines depend on this module and not
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from nbody import lwr4
 
@@ -77,6 +78,20 @@ def scenario(
         jnp.asarray(push_start, dtype=float),
         jnp.asarray(push_duration, dtype=float),
     )
+
+
+def push_force(sc: Scenario, k, dt):
+    """The push's constant force [N] (3,) at step k (t = k dt): push / (n dt) on the n steps
+    from round(push_start / dt) on, n = round(push_duration / dt), else 0. Counted in steps,
+    not by comparing k dt with push_start + push_duration, whose rounding took one step more
+    for many pairs (0.05 + 0.01 = 0.060000000000000005: 11 steps, 1.1 times the impulse). So
+    the delivered impulse is `push` (the CLI and the study take whole steps only). numpy for
+    numpy leaves (the native engine's, with a batch axis), else jnp."""
+    xp = np if isinstance(sc.push, np.ndarray) else jnp
+    k0 = xp.round(sc.push_start / dt)
+    n = xp.round(sc.push_duration / dt)
+    on = (k >= k0) & (k < k0 + n)
+    return xp.where(xp.expand_dims(on, -1), sc.push / xp.expand_dims(n * dt, -1), 0.0)
 
 
 # Scenario <-> the scalar columns of the batching layer (``sweeps.engine.batching.evaluate``

@@ -36,7 +36,7 @@ from nbody.controller import (
     keep_active,
     tracked_state,
 )
-from nbody.scenario import Scenario, Trajectory, scenario
+from nbody.scenario import Scenario, Trajectory, push_force, scenario
 
 __all__ = ["Scenario", "Trajectory", "mjx", "rollout", "rollout_batch", "scenario"]
 
@@ -48,10 +48,8 @@ def _mjx(fn, *args):
         return fn(*args)
 
 
-def _push_force(mx, sc, t, ee_body):
-    on = (t >= sc.push_start) & (t < sc.push_start + sc.push_duration)
-    force = jnp.where(on, sc.push / sc.push_duration, 0.0)
-    return jnp.zeros((mx.nbody, 6)).at[ee_body, :3].set(force)
+def _push_force(mx, sc, k, dt, ee_body):
+    return jnp.zeros((mx.nbody, 6)).at[ee_body, :3].set(push_force(sc, k, dt))
 
 
 def _energy(M, qdot, phi, stiffness):
@@ -112,7 +110,7 @@ def rollout(
         u = jnp.where(active, cmd.u, 0.0)
         theta_next = theta_d + u * dt
         tau = impedance_torque(theta_next, q, qdot, sc.stiffness, sc.joint_damping)
-        push = _push_force(mx, sc, t, ee_body)
+        push = _push_force(mx, sc, k, dt, ee_body)
         d_next = _mjx(mjx.step, mx, d.replace(ctrl=tau, xfrc_applied=push))
         # M is the mass matrix of the last forward pass, at the previous step's q (what the
         # controller reads). The energy takes M(q) of this step's forward pass, done by

@@ -23,6 +23,7 @@ from nbody.controller_limited import LIMITED
 from sweeps.cli import main
 from sweeps.studies import braking as bs
 from tests.test_nbody_linear import DT, plant, simulate, two_dof
+from tests.test_sweep_metadata import check_cf
 from tests.tiers import slow
 
 # --- the baseline ------------------------------------------------------------------------------
@@ -215,6 +216,9 @@ def test_diverged_scenarios_are_never_braked(tiny):
     assert np.all(diverged[left])
     bad_state = ~np.isfinite(out["q_activation"]).all(axis=1)
     assert np.all(np.isnan(out["lp_bound"][bad_state]))
+    # past the range before activation, finite or not: no state to bound, no bound at all
+    for name in ("lp_bound", "decoupled_optimum", "lp_rest"):
+        assert np.all(np.isnan(out[name][left])), name
 
 
 @slow  # the tiny study: MJX kernels of two controllers (~1.5 min cold)
@@ -222,8 +226,10 @@ def test_results_are_consistent(tiny):
     study, spec, out = tiny
     n = study.size(spec)
     assert out["braking_time"].shape == (n, 2) and out["q0"].shape == (n, 7)
-    with np.errstate(invalid="ignore"):
-        np.testing.assert_array_equal(out["gap"], out["braking_time"] / out["lp_bound"][:, None])
+    bound = out["lp_bound"][:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        want = np.where(np.isfinite(bound), out["braking_time"] / bound, np.nan)
+    np.testing.assert_array_equal(out["gap"], want)
     assert np.all(out["lp_bound"] > 0) and np.all(out["lp_solves"] >= 1)
     assert np.all(out["max_motor_velocity_ratio"] <= 1.0)
     assert np.all(out["max_command_excess"] <= 1e-9)
@@ -259,8 +265,24 @@ def test_sweep_cli_end_to_end_and_figure(tiny, tmp_path, capsys):
         np.testing.assert_array_equal(ds.lp_bound.values.ravel(), out["lp_bound"])
         assert ds.attrs["study"] == "braking" and ds.attrs["seed"] == 11
         assert "reachset sweep" in ds.attrs["command_line"]
+        check_cf(ds)  # every variable and coordinate of the written file (q0, push, ... had none)
     path = fig_braking_study.main(out_dir=str(tmp_path), data=str(nc))
     assert path.name == "fig_braking_study.png" and path.read_bytes().startswith(b"\x89PNG")
+
+
+@slow  # the tiny study's shape: its executables
+def test_sweep_with_diverged_runs_exits_3_with_one_line(tiny, tmp_path, capsys):
+    cfg = tmp_path / "wild.toml"
+    cfg.write_text(
+        TINY.replace("push = { min = 1.0, max = 3.0 }", "push = { min = 150.0, max = 150.0 }")
+    )
+    capsys.readouterr()
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "w.nc"), "--no-progress"]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (
+        len(err) == 1 and err[0].startswith("reachset: error: runs diverged") and "of 6" in err[0]
+    )
+    assert (tmp_path / "w.nc").exists()
 
 
 GOOD = TINY.replace("chunk_size = 4", 'chunk_size = 4\nout = "x.nc"')
@@ -279,7 +301,17 @@ BAD = [
     (
         "activation_time = 0.1",
         "activation_time = 0.06",
-        "scenarios.activation_time: must be after the push ends",
+        "scenarios.activation_time: must be at least the push's end",
+    ),
+    (
+        "activation_time = 0.1",
+        "activation_time = 0.1\npush_duration = 0.0155",  # 15.5 steps: 1.03 x the push
+        "scenarios.push_duration: must be a whole number of 1 ms",
+    ),
+    (
+        "activation_time = 0.1",
+        "activation_time = 0.1\npush_start = 0.0305",
+        "scenarios.push_start: must be a whole number of 1 ms",
     ),
     (
         "push = { min = 1.0, max = 3.0 }",
@@ -410,5 +442,40 @@ def test_limits_study_ratios_and_the_limited_bound():
     lim, free = out["lp_bound_limited"], out["lp_bound"]
     assert np.all(lim[np.isfinite(lim)] >= free[np.isfinite(lim)])
     with np.errstate(divide="ignore", invalid="ignore"):
-        expected = out["braking_time"] / lim[:, None]
+        expected = np.where(np.isfinite(lim)[:, None], out["braking_time"] / lim[:, None], np.nan)
     np.testing.assert_allclose(out["gap_limited"], expected)
+
+
+def test_gap_is_nan_without_a_bound():
+    """t / inf is 0, which read as infinitely better than the optimum (found by an audit)."""
+    t = np.array([[0.2, np.inf, np.nan], [0.3, 0.1, np.inf], [0.4, 0.5, 0.6]])
+    g = bs.gap(t, np.array([0.1, np.inf, np.nan]))
+    np.testing.assert_array_equal(g[0], [2.0, np.inf, np.nan])
+    assert np.all(np.isnan(g[1:]))
+
+
+def test_diverged_runs_are_a_failure_line():
+    import xarray as xr
+
+    status = np.array([[0, 2], [2, 2], [1, 0]], np.int8)
+    ds = xr.Dataset(
+        {"status": (("replicate", "controller"), status)},
+        coords={"controller": ["decoupled", "off"]},
+    )
+    line = bs.BrakingStudy().failures(None, ds)
+    assert "decoupled 1 of 3" in line and "off 2 of 3" in line and "\n" not in line
+    assert bs.BrakingStudy().failures(None, ds.where(ds.status != 2, 0)) is None
+
+
+def test_random_axes_take_the_sweep_seed():
+    """A zip sweep of random stiffnesses (it was refused: "needs a seed", with the seed set)."""
+    text = GOOD.replace(  # GOOD has sweep.seed = 11
+        "stiffness = [100.0, 400.0]",
+        'combine = "zip"\nstiffness = { min = 100.0, max = 400.0, n = 4, random = "uniform" }',
+    ).replace("velocity_limit_scale = 1.0", "velocity_limit_scale = [0.5, 1.0, 1.5, 2.0]")
+    assert "[axes]" in text and "random" in text
+    spec = _spec(text)
+    values = np.asarray(spec.axes.coords({})["stiffness"][1])
+    assert values.shape == (4,) and np.all((100.0 <= values) & (values <= 400.0))
+    again = _spec(text)
+    np.testing.assert_array_equal(np.asarray(again.axes.coords({})["stiffness"][1]), values)

@@ -466,3 +466,25 @@ def test_activation_before_the_push_ends_is_refused(capsys):
     assert rc(BASE + ["--push-start", "0.1", "--push-duration", "0.06"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--activation-time" in err[0] and "0.16 s" in err[0]
+
+
+@pytest.mark.parametrize(
+    "args, word",
+    [
+        (["--push-duration", "0.0155"], "--push-duration"),
+        (["--push-start", "0.0305"], "--push-start"),
+        (["--activation-time", "0.1505"], "--activation-time"),
+    ],
+)
+def test_times_are_whole_steps(args, word, capsys):
+    """The push and the activation are counted in 1 ms steps: a fraction of a step is refused,
+    not dropped or added (a 15.5-step push delivered 1.03 times its impulse)."""
+    assert rc(BASE + args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and word in err[0] and "whole number of 1 ms steps" in err[0]
+
+
+def test_activation_at_the_push_end_is_accepted(capsys):
+    """0.05 + 0.01 s is 60 steps, although 0.05 + 0.01 > 0.06 in floating point."""
+    args = ["--push-start", "0.05", "--push-duration", "0.01", "--activation-time", "0.06"]
+    assert rc(BASE + ["--engine", "native", *args]) == 0

@@ -87,10 +87,9 @@ def test_native_batch_equals_plain_mj_step(model):
     ee = model.nbody - 1
     for k in range(200):
         assert np.allclose(nat.q[0, k], d.qpos, rtol=0, atol=1e-12)
-        t = k * model.opt.timestep
         d.ctrl[:] = 150.0 * (np.asarray(sc.q0[0]) - d.qpos)
         d.xfrc_applied[:] = 0.0
-        if 0.05 <= t < 0.07:
+        if 50 <= k < 70:  # the push's 20 steps from 0.05 s, counted in steps
             d.xfrc_applied[ee, :3] = np.asarray(sc.push[0]) / 0.02
         mujoco.mj_step(model, d)
 

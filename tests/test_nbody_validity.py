@@ -357,3 +357,50 @@ def test_one_device_fallback_equals_the_batching_layer(monkeypatch):
     monkeypatch.undo()
     if len(jax.local_devices()) == 1:
         assert bs.lapack_safe_devices()
+
+
+# --- the push ----------------------------------------------------------------------------------
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 300),
+    st.integers(1, 100),
+    st.lists(st.floats(-50.0, 50.0), min_size=3, max_size=3),
+    st.booleans(),
+)
+def test_the_push_delivers_its_impulse_on_its_whole_steps(start, steps, push, as_numpy):
+    """Summed over the steps, the force is the configured impulse, on exactly `steps` steps from
+    step `start` (k dt against push_start + push_duration took one step more for many pairs:
+    0.05 + 0.01 s gave 11 steps, 1.1 times the impulse; found by an audit)."""
+    from nbody.scenario import push_force
+
+    sc = scenario(lwr4.HOME, push, push_start=start * lwr4.DT, push_duration=steps * lwr4.DT)
+    if as_numpy:  # the native engine's leaves
+        sc = type(sc)(*(np.asarray(x)[None] for x in sc))
+    forces = np.array([np.asarray(push_force(sc, k, lwr4.DT)).reshape(3) for k in range(420)])
+    on = np.flatnonzero(np.any(forces != 0.0, axis=1))
+    if np.any(np.asarray(push) != 0.0):
+        assert on.tolist() == list(range(start, start + steps))
+    np.testing.assert_allclose(forces.sum(axis=0) * lwr4.DT, push, rtol=1e-12, atol=1e-12)
+
+
+def test_native_push_against_a_plain_mj_step_loop(model):
+    """The native twin with a 10-step push from 0.05 s (the pair that took 11 steps) against
+    MuJoCo's own mj_step with the force on steps 50-59 (free oscillation, no braking)."""
+    sc = scenario(
+        lwr4.HOME, [1.5, -0.5, 2.0], push_start=0.05, push_duration=0.01, activation_time=1.0
+    )
+    sc = jax.tree.map(lambda x: x[None], sc)
+    nat = rollout_native(model, sc, controller="off", feedback=bang_bang_brake_d0, n_steps=150)
+    d = mujoco.MjData(model)
+    d.qpos[:] = lwr4.HOME
+    mujoco.mj_forward(model, d)
+    ee = model.nbody - 1
+    for k in range(150):
+        np.testing.assert_allclose(nat.q[0, k], d.qpos, rtol=0, atol=1e-12)
+        d.ctrl[:] = lwr4.STIFFNESS * (lwr4.HOME - d.qpos)  # theta_d held at q0
+        d.xfrc_applied[:] = 0.0
+        if 50 <= k < 60:
+            d.xfrc_applied[ee, :3] = np.array([1.5, -0.5, 2.0]) / 0.01
+        mujoco.mj_step(model, d)

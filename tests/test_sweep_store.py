@@ -118,7 +118,7 @@ class FakeStudy:
     def coords(self, spec):
         return {
             "cell": ("cell", np.array([10.0, 20.0, 30.0])),
-            "controller": ("controller", np.array(["off", "per-joint"])),
+            "controller": ("controller", np.array(["off", "per-joint"]), {"long_name": "law"}),
             "label": ((), "fake"),
         }
 
@@ -165,6 +165,7 @@ def test_study_protocol_round_trip(tmp_path, monkeypatch, fmt):
     np.testing.assert_array_equal(ds["count"].values, i * 3)
     assert ds["count"].dtype == np.int32 and ds.flag.dtype == bool
     assert list(ds.controller.values) == ["off", "per-joint"] and ds.time.attrs["units"] == "s"
+    assert ds.controller.attrs["long_name"] == "law"  # a string coordinate's too (NetCDF lost it)
     assert ds.attrs["about"] == "a fake study" and ds.attrs["study"] == "fake"
     assert "nothing to do" in runner.run_sweep(str(cfg), str(out), progress=False)
 

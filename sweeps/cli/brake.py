@@ -229,11 +229,11 @@ def _validate(p):
         f"--activation-time ({number(p['activation_time'])} s) must be before --duration "
         f"({number(p['duration'])} s)",
     )
-    push_end = p["push_start"] + p["push_duration"]
+    push_end = lwr4.whole_steps(p["push_start"]) + lwr4.whole_steps(p["push_duration"])
     _check(  # the braked threshold is 1 % of the peaks before activation: the push's own
-        p["activation_time"] >= push_end,
+        lwr4.whole_steps(p["activation_time"]) >= push_end,
         f"--activation-time must be at least the push's end (--push-start + --push-duration = "
-        f"{number(push_end)} s), got {number(p['activation_time'])} s",
+        f"{number(push_end * lwr4.DT)} s), got {number(p['activation_time'])} s",
     )
     steps = round(p["duration"] / lwr4.DT)
     _check(
@@ -754,6 +754,22 @@ def _seconds(lo, hi, lo_open=False):
     return BoundedFloat(lo, hi, lo_open=lo_open)
 
 
+class StepSeconds(BoundedFloat):
+    """A time [s] in [lo, hi] that is a whole number of the simulation's steps (the push and the
+    activation are counted in steps: a fraction of one would be dropped or added silently)."""
+
+    def convert(self, value, param, ctx):
+        x = super().convert(value, param, ctx)
+        if lwr4.whole_steps(x) is None:
+            self.fail(
+                f"must be a whole number of {number(lwr4.DT * 1e3)} ms steps in {self._range()} "
+                f"s, got {value!r}",
+                param,
+                ctx,
+            )
+        return x
+
+
 @click.command(
     "brake",
     short_help="Push the elastic LWR4-like arm and brake it (Sec. IV-C).",
@@ -819,14 +835,18 @@ def _seconds(lo, hi, lo_open=False):
     help="Impulse direction x,y,z (world); default: random per run.",
 )
 @click.option(
-    "--push-start", type=_seconds(0.0, MAX_DURATION), default=0.05, show_default=True, help="[s]"
+    "--push-start",
+    type=StepSeconds(0.0, MAX_DURATION),
+    default=0.05,
+    show_default=True,
+    help="[s], whole 1 ms steps",
 )
 @click.option(
     "--push-duration",
-    type=_seconds(lwr4.DT, MAX_DURATION),
+    type=StepSeconds(lwr4.DT, MAX_DURATION),
     default=0.02,
     show_default=True,
-    help="[s], at least one step",
+    help="[s], whole 1 ms steps, at least one",
 )
 @click.option(
     "--configs",
@@ -845,10 +865,10 @@ def _seconds(lo, hi, lo_open=False):
 )
 @click.option(
     "--activation-time",
-    type=_seconds(0.0, MAX_DURATION),
+    type=StepSeconds(0.0, MAX_DURATION),
     default=0.5,
     show_default=True,
-    help="Braking controller on from this time [s].",
+    help="Braking controller on from this time [s], whole 1 ms steps, at least the push's end.",
 )
 @click.option(
     "--duration", type=_seconds(lwr4.DT, MAX_DURATION), default=1.5, show_default=True, help="[s]"

@@ -363,7 +363,7 @@ class Store:
         """The whole store in memory, strings as numpy unicode (for NetCDF)."""
         ds = self.open().load()
         strings = {
-            name: (ds[name].dims, np.array(ds[name].values.tolist(), dtype=str))
+            name: (ds[name].dims, np.array(ds[name].values.tolist(), dtype=str), ds[name].attrs)
             for name in ds.variables
             if ds[name].dtype.kind in "OT"
         }

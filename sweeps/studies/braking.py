@@ -61,7 +61,7 @@ from typing import NamedTuple
 import numpy as np
 
 from nbody import lwr4
-from nbody.braking_metrics import BRAKED_FRACTION, status_attrs, status_counts
+from nbody.braking_metrics import BRAKED_FRACTION, DIVERGED, status_attrs, status_counts
 from nbody.controller import CONTROLLERS
 from sweeps.engine.config import (
     NONNEGATIVE,
@@ -198,25 +198,26 @@ def _scenarios(table: dict) -> dict:
     if hi <= 0:
         raise ConfigError(f"{p}.push", "the push must not be 0 (nothing to brake)")
     out |= {"push_min": lo, "push_max": hi}
-    if out["push_start"] + out["push_duration"] > out["activation_time"]:
-        raise ConfigError(
-            f"{p}.activation_time",
-            "must be after the push ends (push_start + "
-            f"push_duration = {out['push_start'] + out['push_duration']:g} s), "
-            f"got {out['activation_time']:g}",
-        )
     if out["push_duration"] < lwr4.DT:
         raise ConfigError(
             f"{p}.push_duration",
             f"must be at least one step ({lwr4.DT:g} s), got {out['push_duration']!r}",
         )
-    for key in ("activation_time", "horizon"):
-        steps = out[key] / lwr4.DT
-        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+    steps = {}
+    for key in ("push_start", "push_duration", "activation_time", "horizon"):
+        steps[key] = lwr4.whole_steps(out[key])  # the push, too, is counted in steps
+        if steps[key] is None:
             raise ConfigError(
                 f"{p}.{key}",
                 f"must be a whole number of {lwr4.DT * 1e3:g} ms steps, got {out[key]!r}",
             )
+    if steps["push_start"] + steps["push_duration"] > steps["activation_time"]:
+        raise ConfigError(  # in steps: 0.05 + 0.01 > 0.06 in floating point
+            f"{p}.activation_time",
+            "must be at least the push's end (push_start + "
+            f"push_duration = {out['push_start'] + out['push_duration']:g} s), "
+            f"got {out['activation_time']:g}",
+        )
     if round((out["activation_time"] + out["horizon"]) / lwr4.DT) > lwr4.MAX_STEPS:
         raise ConfigError(
             f"{p}.horizon",
@@ -710,11 +711,10 @@ def lp_point(
     (``lp_bound.braking_bound_limited``)."""
     from nbody import lp_bound
 
-    nan = math.nan
     if not (
         np.all(np.isfinite(q_a)) and np.all(np.isfinite(qdot_a)) and np.all(np.isfinite(phi_a))
     ):
-        return nan, 0, nan, nan, nan  # the run diverged before activation: no state to bound
+        return _no_state()  # the run diverged before activation: no state to bound
     M = lwr4.mass_matrix(q_a, _native_model(gravity, model))
     n = len(q_a)
     stiffness = np.broadcast_to(np.asarray(stiffness, dtype=float), (n,))
@@ -759,7 +759,7 @@ class BrakingStudy:
     def parse(self, doc: dict) -> BrakingSpec:
         check_keys(doc, ("sweep", "axes", "scenarios", "study"))
         seed = doc["sweep"].get("seed", 0)
-        axes = parse_axes(table_of(doc, "axes", required=False), AXES)
+        axes = parse_axes(table_of(doc, "axes", required=False), AXES, seed=seed)
         sc = _scenarios(table_of(doc, "scenarios", required=False))
         arm = None if sc["model"] is None else _arm(sc["model"])
         _check_stiffness(axes, arm)
@@ -812,8 +812,18 @@ class BrakingStudy:
                 },
             ),
             "status": (c, status_attrs()),
-            "gap": (c, {"units": "1", "long_name": "braking_time / lp_bound"}),
-            "max_motor_velocity_ratio": (c, {"units": "1"}),
+            "gap": (
+                c,
+                {
+                    "units": "1",
+                    "long_name": "braking_time / lp_bound; NaN: no bound (lp_bound inf or "
+                    "NaN); inf: never braked",
+                },
+            ),
+            "max_motor_velocity_ratio": (
+                c,
+                {"units": "1", "long_name": "max_i,t |theta_dot_d,i| / theta_dot_max,i"},
+            ),
             "max_command_excess": (
                 c,
                 {"units": "1", "long_name": "max |u_i|/u_max,i - 1 before the safety clip"},
@@ -844,12 +854,15 @@ class BrakingStudy:
                     "nbody.decoupled_time)",
                 },
             ),
-            "lp_solves": ((), {"units": "1"}),
-            "q0": (j, {"units": "rad"}),
-            "push": (("axis",), {"units": "N s"}),
-            "q_activation": (j, {"units": "rad"}),
-            "qdot_activation": (j, {"units": "rad/s"}),
-            "phi_activation": (j, {"units": "rad"}),
+            "lp_solves": ((), {"units": "1", "long_name": "LPs solved for lp_bound"}),
+            "q0": (j, {"units": "rad", "long_name": "initial configuration"}),
+            "push": (("axis",), {"units": "N s", "long_name": "end-effector impulse"}),
+            "q_activation": (j, {"units": "rad", "long_name": "link position at activation"}),
+            "qdot_activation": (
+                j,
+                {"units": "rad/s", "long_name": "link velocity at activation"},
+            ),
+            "phi_activation": (j, {"units": "rad", "long_name": "deflection at activation"}),
             "qdot_peak": (
                 (),
                 {"units": "rad/s", "long_name": "max_i,t |qdot_i| before activation"},
@@ -886,8 +899,8 @@ class BrakingStudy:
                 c,
                 {
                     "units": "1",
-                    "long_name": "braking_time / lp_bound_limited (0 where lp_bound_limited is "
-                    "inf: no admissible braking within the limits)",
+                    "long_name": "braking_time / lp_bound_limited; NaN where "
+                    "lp_bound_limited is inf (no admissible braking within the limits) or NaN",
                 },
             ),
         }
@@ -912,6 +925,19 @@ class BrakingStudy:
         """Runs per status and controller of a finished study (``status_report``), for the
         sweep's closing message."""
         return status_report(ds)
+
+    def failures(self, spec: BrakingSpec, ds) -> str | None:
+        """One line when runs diverged (the CLI then exits 3, as `reachset brake` does)."""
+        diverged = {
+            str(c): int(np.sum(ds.status.sel(controller=c).values == DIVERGED))
+            for c in ds.controller.values
+        }
+        if not any(diverged.values()):
+            return None
+        runs = int(ds.status.sel(controller=ds.controller.values[0]).size)
+        return "runs diverged (left the valid range; status 2, NaN braking time): " + ", ".join(
+            f"{c} {n} of {runs}" for c, n in diverged.items() if n
+        )
 
     def compute(self, spec: BrakingSpec, lo: int, hi: int) -> dict:
         """Results at flat points lo..hi-1. The aligned blocks the range touches are simulated
@@ -947,10 +973,9 @@ class BrakingStudy:
             n: np.concatenate([p[n] for p in parts])[lo - first * b : hi - first * b]
             for n in parts[0]
         }
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out["gap"] = out["braking_time"] / out["lp_bound"][:, None]
-            if spec.limits:
-                out["gap_limited"] = out["braking_time"] / out["lp_bound_limited"][:, None]
+        out["gap"] = gap(out["braking_time"], out["lp_bound"])
+        if spec.limits:
+            out["gap_limited"] = gap(out["braking_time"], out["lp_bound_limited"])
         return out
 
     def _block(self, spec: BrakingSpec, index: np.ndarray, pool) -> dict:
@@ -989,6 +1014,15 @@ class BrakingStudy:
         return out
 
 
+def gap(braking_time, bound):
+    """braking_time / bound per controller (points x controllers), NaN where there is no bound
+    (inf: none within the horizon; NaN: not computed or the run diverged before activation),
+    not 0 (t / inf read as infinitely better than the optimum); inf: never braked."""
+    bound = np.asarray(bound, float)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.isfinite(bound), braking_time / bound, np.nan)
+
+
 def status_report(ds) -> str:
     """One line per controller of a braking-study dataset: runs per status (they sum to the
     scenarios), e.g. ``decoupled: 1190 braked, 10 never braked, 0 diverged, 0 at rest``."""
@@ -1016,6 +1050,11 @@ def _model_attrs(arm) -> dict:
     }
 
 
+def _no_state():
+    """`lp_point`'s result without a state to bound."""
+    return math.nan, 0, math.nan, math.nan, math.nan
+
+
 def _point(values, i):
     """Point i of a per-point (scalar: all joints) or per-point-and-joint array."""
     v = np.asarray(values, dtype=float)[i]
@@ -1030,8 +1069,13 @@ class _LpBlock:
     def __init__(self, spec, index, arrays, ref, times, pool):
         # the fastest controller: the LP search starts there (a diverged run's NaN is no hint)
         hints = np.where(np.isnan(times), np.inf, times).min(axis=1)
+        # a run that left the valid range before activation (a deflection past pi/2, say, with
+        # a finite state) has no state to bound: no LP, NaN bounds (as for a non-finite state)
+        valid = lwr4.valid_state(ref["qdot_peak"], ref["phi_peak"])
         self.futures = [
-            pool.submit(
+            pool.submit(_no_state)
+            if not valid[i]
+            else pool.submit(
                 lp_point,
                 ref["q_activation"][i],
                 ref["qdot_activation"][i],
