@@ -125,6 +125,34 @@ def test_overlap_areas_against_closed_forms_and_point_tests(a, d):
     assert compute.polygon_area(both_poly) == pytest.approx(both, abs=5 * sigma + 1e-3 * got["R"])
 
 
+@pytest.mark.parametrize("a, d", [(1000.0, 0.5), (1.0, 0.999), (5.0, 0.3)])
+def test_overlap_lies_in_both_sets_in_case_r1(a, d):
+    """R's polygon tops out an ulp above its right half's end; the width there was NaN and a
+    NaN-ignoring min took B's: the drawn R and B spiked to B's edge (|v| 1833 against R's 1.7
+    at sqrt(e_SL) = 1000) and its area exceeded R's (found by an audit). The reference: R's own
+    polygon (shoelace area, point tests), since R lies in B at these joints."""
+    reach = np.asarray(reachable_boundary(a, d, compute.N_ARC))
+    brake = np.asarray(brakable_boundary(a, d, compute.N_ARC))
+    both = compute.overlap_polygon(reach, brake)
+    assert np.all(np.isfinite(both))
+    assert np.abs(both[:, 0]).max() <= np.abs(reach[:, 0]).max() * (1 + 1e-9)
+    near = Path(reach).contains_points(both[:, :2] * (1 - 1e-6))
+    assert near.all()
+    got = compute.overlap_areas(reach, brake)
+    assert got["R_and_B"] <= got["R"] * (1 + 1e-6)
+    if Path(brake).contains_points(reach[:-1] * (1 - 1e-9)).all():  # R inside B
+        assert got["R_and_B"] == pytest.approx(compute.polygon_area(reach), rel=1e-4)
+
+
+def test_a_click_may_lie_anywhere_in_b():
+    """The click limit is 100 times the sets' extent, B's too (it was R's eps_max only, so a
+    state inside B at sqrt(e_SL) = 1000 was refused)."""
+    joint = Joint.normalized(1000.0, 0.5)
+    brake = np.asarray(brakable_boundary(1000.0, 0.5, compute.N_ARC))
+    q_lim, p_lim = compute.state_scale(joint)
+    assert q_lim >= 100 * np.abs(brake[:, 0]).max() and p_lim >= 100 * 1000.0
+
+
 def _on_grid_line(px, py, x, y, z):
     """The field's linear interpolation at a point on a grid line (numpy's interp along it)."""
     i, j = np.argmin(np.abs(x - px)), np.argmin(np.abs(y - py))
@@ -217,6 +245,9 @@ def test_view_is_physical(client):
         (PHYSICAL | {"joint_damping": "1e6"}, "joint_damping", ["--joint-damping", "[0, 0.999]"]),
         (PHYSICAL | {"phi_max": "1e-9"}, "phi_max", ["--phi-max", "sqrt_esl", "[0.001, 1000]"]),
         (PHYSICAL | {"damping": "0.1"}, "joint_damping", ["exactly one"]),
+        # a field of the other form is refused, not ignored (as the CLI refuses the mix)
+        (NORMAL | {"stiffness": "abc"}, "stiffness", ["--stiffness", "not a parameter of the"]),
+        (PHYSICAL | {"sqrt_esl": "nan"}, "sqrt_esl", ["--sqrt-esl", "physical form"]),
     ],
 )
 def test_bad_parameters_are_refused_with_the_range(client, params, field, words):

@@ -77,6 +77,13 @@ def web_joint(query) -> tuple:
         if len(dampings) != 1:
             raise ParamError("joint_damping", "physical form needs exactly one of D_J or D")
         needed = ("stiffness", "inertia", dampings[0], "phi_max", "u_max")
+    for name in FIELDS:  # as the CLI refuses --sqrt-esl with --stiffness: never ignored
+        if name in query and name not in needed:
+            raise ParamError(
+                name,
+                f"{FIELDS[name][0]}: not a parameter of the {mode} form "
+                f"(it takes {', '.join(FIELDS[n][0] for n in needed)})",
+            )
     values = {}
     for name in needed:
         option, kind, _slider, _unit = FIELDS[name]

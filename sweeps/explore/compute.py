@@ -219,6 +219,17 @@ def _width(poly: np.ndarray, p):
     return np.where(ok, np.interp(p, pp, g), np.nan), np.where(ok, np.interp(-p, pp, g), np.nan)
 
 
+def _common_top(reach: np.ndarray, brake: np.ndarray) -> float:
+    """The half-height of the slab both right boundaries cover (`right_boundary`): the top of
+    the polygons themselves lies up to an ulp above their right halves' ends, where `_width`
+    is NaN (and a min with NaN took the other set's width: R and B spiked to B's edge)."""
+    tops = []
+    for poly in (reach, brake):
+        pp, _ = right_boundary(poly)
+        tops += [pp[-1], -pp[0]]
+    return float(min(tops))
+
+
 def polygon_area(poly: np.ndarray) -> float:
     """Shoelace area of a closed polygon."""
     x, y = poly[:, 0], poly[:, 1]
@@ -230,11 +241,11 @@ def overlap_areas(reach: np.ndarray, brake: np.ndarray) -> dict:
     shoelace formula; R and B together by the trapezoidal rule over p of the width
     min(g_R(p), g_B(p)) + min(g_R(-p), g_B(-p)) on the common slab, with nodes clustered at its
     ends, where a limit-cycle boundary turns."""
-    top = min(np.abs(reach[:, 1]).max(), np.abs(brake[:, 1]).max())
+    top = _common_top(reach, brake)
     p = top * np.sin(np.linspace(-0.5 * np.pi, 0.5 * np.pi, AREA_SAMPLES))
     p = np.clip(p, -top, top)
     (gr, gr_m), (gb, gb_m) = _width(reach, p), _width(brake, p)
-    w_both = np.clip(np.nan_to_num(np.fmin(gr, gb) + np.fmin(gr_m, gb_m)), 0.0, None)
+    w_both = np.clip(np.minimum(gr, gb) + np.minimum(gr_m, gb_m), 0.0, None)
     both = float(np.trapezoid(w_both, p))
     area_r, area_b = polygon_area(reach), polygon_area(brake)
     return {
@@ -250,10 +261,10 @@ def overlap_polygon(reach: np.ndarray, brake: np.ndarray, n: int = OVERLAP_NODES
     """The closed polygon of R and B (both convex and point-symmetric, `right_boundary`), for
     drawing: its right boundary min(g_R(p), g_B(p)) at n heights on the common slab, clustered
     at its ends like `overlap_areas`' nodes, then the point reflection."""
-    top = min(np.abs(reach[:, 1]).max(), np.abs(brake[:, 1]).max())
+    top = _common_top(reach, brake)
     p = np.clip(top * np.sin(np.linspace(-0.5 * np.pi, 0.5 * np.pi, n)), -top, top)
     (gr, _), (gb, _) = _width(reach, p), _width(brake, p)
-    right = np.stack([np.fmin(gr, gb), p], axis=-1)
+    right = np.stack([np.minimum(gr, gb), p], axis=-1)
     return np.concatenate([right, -right, right[:1]])
 
 
@@ -455,10 +466,13 @@ def trajectory(joint, problem: str, record: dict, n_per_arc: int = 60) -> dict:
 
 def state_scale(joint) -> tuple[float, float]:
     """Largest |qdot| and |phi| a clicked state may have: 100x the sets' extent (a state
-    further out is outside both sets; the limit keeps the solver's inputs sane)."""
+    further out is outside both sets; the limit keeps the solver's inputs sane). The extent
+    in v is B's as well as R's (B reaches |v| ~ sqrt(e_SL) at large sqrt(e_SL), R only
+    eps_max: clicks inside B were refused)."""
     a, d = float(joint.sqrt_esl), float(joint.damping)
-    eps = float(rs.eps_max(a, d))
-    q, phi = joint.to_physical_state(max(eps, 1.0) * 100.0 + 100.0, a * 100.0)
+    sets = _cached_sets(a, d)
+    v_max = max(float(np.abs(sets[k][:, 0]).max()) for k in ("reach", "brake"))
+    q, phi = joint.to_physical_state(max(v_max, 1.0) * 100.0 + 100.0, a * 100.0)
     return float(q), float(phi)
 
 
