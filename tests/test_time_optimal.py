@@ -305,6 +305,37 @@ def test_reach_near_one_close_to_the_boundary_is_solved_and_monotone_along_the_r
     assert np.all(np.diff(np.asarray(sol.t_f)) >= 0)
 
 
+# A state close to B's (and R's) boundary at low damping: its optimal path touches the limit
+# at Lambda's point (1, -A) after one arc and needs 4-5 half periods on from there. The ways on
+# from the limit had at most 3 (MAX_J), so states within 6e-4 of the boundary were called
+# infeasible, "needs more than 24 half periods" (found by an audit against the LP).
+LOW_DAMPING_EDGE = (10.0, 0.005, (-11.076846391914145, -0.3593139404299045))  # B's edge
+
+
+def test_low_damping_close_to_the_boundary_is_solved_and_monotone_along_the_ray():
+    a, d, x = LOW_DAMPING_EDGE
+    frac = np.array([0.99, 0.999, 0.9994, 0.9996, 0.9998, 0.9999, 0.99995])
+    xs = np.asarray(x)[None, :] * frac[:, None]
+    sol = _chunked("brake", xs[:, 0], xs[:, 1], a, d)
+    assert np.all(sol.feasible), frac[~np.asarray(sol.feasible)]
+    assert np.all(np.diff(np.asarray(sol.t_f)) >= 0)
+    assert int(sol.family[-1]) == 2  # via Lambda's touch point
+    outside = _chunked("brake", np.array([x[0] * 1.0001]), np.array([x[1] * 1.0001]), a, d)
+    assert not bool(outside.feasible[0])
+
+
+@slow  # the LP over 17 time units (~30 s each)
+@pytest.mark.parametrize(
+    "problem, x",
+    [
+        ("brake", tuple(np.asarray(LOW_DAMPING_EDGE[2]) * 0.9998)),
+        ("reach", (10.920539961089835, -0.056532009305741905)),
+    ],
+)
+def test_low_damping_close_to_the_boundary_matches_lp(problem, x):
+    _check(problem, *LOW_DAMPING_EDGE[:2], np.asarray(x), dt=0.01, t_max=30.0)
+
+
 @slow  # the LP at D close to 1 (~20 s)
 @pytest.mark.parametrize(
     "problem,a,d,x",

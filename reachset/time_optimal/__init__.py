@@ -44,12 +44,14 @@ the unconstrained optima from those points when delta >= 0 (`_tangent_tails`); u
 over the states of one joint they are evaluated in the states' batch (`_with_tangents_batched`,
 two more points), so the program holds one copy of the unconstrained machinery, and the
 states' near-origin path (below) is the one the unconstrained optimum takes. One call
-enumerates j0..j0+J half periods before the terminal piece and K after an exit (static bounds;
-j0 = 0 by default); `windows` searches the further windows up to MAX_HALF for the states that
-need them. A state that needs more reports infeasible. A caller that knows the sign of delta on
-the host passes it (`sign`, static: `FIRST_WINDOW`, `LATER_WINDOW`, `damping_sign`), and the
-program holds only that problem's candidates: the braking program compiles in about 3/4 of the
-time of the one for either sign (docs/performance.md).
+enumerates j0..j0+J half periods before the terminal piece (static J = MAX_J; j0 = 0 by
+default), and the ways on from the limit (after an exit, from the touch point, from the ride's
+tangential end: per joint) up to MAX_HALF half periods, as the unconstrained candidate;
+`windows` searches the further windows up to MAX_HALF for the states that need them. A state
+that needs more reports infeasible. A caller that knows the sign of delta on the host passes
+it (`sign`, static: `FIRST_WINDOW`, `LATER_WINDOW`, `damping_sign`), and the program holds
+only that problem's candidates: the braking program compiles in about 3/4 of the time of the
+one for either sign (docs/performance.md).
 
 Near the origin the candidates lose their digits (absolute tolerances); there the exact two-arc
 path of `reachset.near_origin` is taken, so t_f -> 0 continuously as the state does.

@@ -38,8 +38,14 @@ from reachset.time_optimal.geometry import (
     _within,
 )
 
-MAX_J, MAX_K = 3, 2
 MAX_HALF = 24  # half-period slots of a Solution: the unconstrained candidate's structure bound
+# MAX_J: half periods before the terminal piece in one window (`windows` widens it). MAX_K:
+# half periods after an exit of the ride. The ways on from the limit (after an exit, from
+# Lambda's touch point, from the ride's tangential end) may take as many half periods as the
+# unconstrained candidate: at low damping the way on from the touch point takes 4-5 (sqrt(e_SL)
+# = 10, D = 0.005), and with 3 (MAX_J, as they had) states within 6e-4 of B's boundary were
+# called infeasible (found by an audit against the LP)
+MAX_J, MAX_K = 3, MAX_HALF
 _N_UNIFORM = 33  # uniform grid points on [0, h] for the root search ...
 _N_CLUSTER = 31  # ... plus cubically clustered ones near 0 (two crossings within one cell)
 _N_ROOTS = 4  # brackets refined per root problem
@@ -443,7 +449,7 @@ def root_counts(x, table: Table, sqrt_esl, delta, j0=0.0, active=None) -> dict:
 
 
 def _tail_len(n_j: int, n_k: int) -> int:
-    return max(n_j + 2, n_k + 1)
+    return max(n_half(n_j) + 2, n_k + 1)
 
 
 def n_half(n_j: int = MAX_J) -> int:

@@ -162,8 +162,10 @@ def other_candidates(
             unconstrained = _unconstrained(x, a, delta, near, sign)
     (t_u, bb), tangent_optima = unconstrained
     with jax.named_scope("joint_tails"):  # per joint: shared by all states of a batch
-        (touch_t, touch_arcs), end = _tangent_tails(a, delta, n_j, n_len, sign, tangent_optima)
-        exits = _exits(a, delta, n_j, n_k, end)
+        # the ways on from the limit, with as many half periods as the unconstrained candidate
+        n_tail = n_half(n_j)
+        (touch_t, touch_arcs), end = _tangent_tails(a, delta, n_tail, n_len, sign, tangent_optima)
+        exits = _exits(a, delta, n_tail, n_k, end)
     ride1_t, ride1, ride1_arcs = _ride_tail(1.0, exits, a)
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     # family b
