@@ -818,3 +818,31 @@ def test_sets_file_has_the_interface_polygons(tmp_path):
         np.testing.assert_array_equal(poly.values[0], poly.values[-1])
         assert 0.5 * np.sum(q[:-1] * p[1:] - q[1:] * p[:-1]) > 0
         assert np.max(np.abs(p)) == pytest.approx(0.042, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "args, option",
+    [
+        (["info", "--sqrt-esl", "1_5"], "--sqrt-esl"),
+        (["info", "--stiffness", "1_000", "--inertia", "1", "--damping", "0.1",
+          "--phi-max", "0.1", "--u-max", "1"], "--stiffness"),
+        (["map", "--sqrt-esl", "0.1,1_0", "--out", "m.nc"], "--sqrt-esl"),
+        (["map", "--damping", "0:0.5:1_0", "--out", "m.nc"], "--damping"),
+        (["sets", "--cells", "1_024", "--out", "s.nc"], "--cells"),
+        (["sets", "--method", "random", "--seed", "1_0", "--out", "s.nc"], "--seed"),
+        (["sets", "--extent", "1_0,2", "--out", "s.nc"], "--extent"),
+        (["brake", "--phi-max", "0_1"], "--phi-max"),
+        (["brake", "--push-direction", "1,0,1_0"], "--push-direction"),
+        (["brake", "--stiffness", "2_00"], "--stiffness"),
+        (["brake", "--batch", "1_6"], "--batch"),
+        (["design", "--minimize", "brake_time", "--state", "1_0,0", "--out", "d.nc"], "--state"),
+    ],
+)  # fmt: skip
+def test_digit_separators_are_refused_everywhere(args, option, tmp_path, capsys, no_compute,
+                                                 monkeypatch):  # fmt: skip
+    """Python reads "1_5" as 15 (`reachset info --sqrt-esl 1_5` gave sqrt(e_SL) = 15, found by
+    an audit): every number a user types is refused with a separator, one line naming it."""
+    monkeypatch.chdir(tmp_path)
+    assert main(args) == 2
+    line = one_error_line(capsys)
+    assert option in line, line

@@ -49,6 +49,7 @@ from sweeps.cli.validate import (
     plot_path,
     strict_json,
 )
+from sweeps.engine.numbers import user_float
 from sweeps.engine.output import write_netcdf
 
 ENGINES = ("mjx", "native")
@@ -88,7 +89,7 @@ class JointLimits(click.ParamType):
         if isinstance(value, tuple):
             return value
         try:
-            limits = tuple(float(x) for x in str(value).split(","))
+            limits = tuple(user_float(x) for x in str(value).split(","))
         except ValueError:
             limits = ()
         if not limits or not all(math.isfinite(x) and 0.0 < x <= lwr4.PHI_MAX for x in limits):
@@ -137,7 +138,7 @@ class Direction(click.ParamType):
         if isinstance(value, np.ndarray):
             return value
         try:
-            direction = np.array([float(x) for x in str(value).split(",")])
+            direction = np.array([user_float(x) for x in str(value).split(",")])
         except ValueError:
             direction = np.zeros(0)
         if (
@@ -159,7 +160,7 @@ class JointValues(BoundedFloat):
             return value
         parts = str(value).split(",")
         try:
-            values = tuple(float(x) for x in parts)
+            values = tuple(user_float(x) for x in parts)
         except ValueError:
             self.fail(
                 f"must be one number or one per joint (x1,x2,...), each in {self._range()}, got "

@@ -18,6 +18,7 @@ from reachset.design import NAMES, Admissibility, Problem, solve
 from sweeps.cli.options import joint_options
 from sweeps.cli.validate import BoundedInt, netcdf_path, number, plot_path, strict_json
 from sweeps.engine.config import ConfigError, StrictModel, validate
+from sweeps.engine.numbers import user_float
 from sweeps.engine.output import save_figure, write_netcdf
 
 
@@ -68,7 +69,7 @@ def _parse_state(text):
         return None
     parts = text.split(",")
     try:
-        state = tuple(float(x) for x in parts)
+        state = tuple(user_float(x) for x in parts)
     except ValueError:
         state = ()
     if len(state) != 2 or not all(math.isfinite(x) for x in state):

@@ -9,7 +9,8 @@ import click
 from reachset.api import RASTER_EXTENTS
 from reachset.api import sets as compute_sets
 from sweeps.cli.options import joint_from_options, joint_options, joint_params
-from sweeps.cli.validate import netcdf_path, plot_path
+from sweeps.cli.validate import BoundedInt, netcdf_path, plot_path
+from sweeps.engine.numbers import user_float
 from sweeps.engine.output import save_figure, write_netcdf
 from sweeps.engine.prefetch import prefetch
 
@@ -23,7 +24,7 @@ class RasterExtent(click.ParamType):
         if not isinstance(value, str) or value in RASTER_EXTENTS:
             return value
         try:
-            pair = tuple(float(x) for x in value.split(","))
+            pair = tuple(user_float(x) for x in value.split(","))
         except ValueError:
             pair = ()
         if len(pair) != 2 or not all(math.isfinite(x) and x > 0 for x in pair):
@@ -50,7 +51,7 @@ class RasterExtent(click.ParamType):
 )
 @click.option(
     "--cells",
-    type=click.IntRange(16, 4096),
+    type=BoundedInt(16, 4096),
     default=256,
     show_default=True,
     help="Raster cells per axis.",
@@ -66,13 +67,17 @@ class RasterExtent(click.ParamType):
 )
 @click.option(
     "--sequences",
-    type=click.IntRange(1000, 10_000_000),
+    type=BoundedInt(1000, 10_000_000),
     default=200_000,
     show_default=True,
     help="With --method random: rollouts (half forward, half backward).",
 )
 @click.option(
-    "--seed", type=int, default=0, show_default=True, help="With --method random: the PRNG seed."
+    "--seed",
+    type=BoundedInt(0, 2**63 - 1),
+    default=0,
+    show_default=True,
+    help="With --method random: the PRNG seed.",
 )
 @click.option(
     "--extent",

@@ -29,6 +29,7 @@ from reachset.arc_structure import structure_name, sub_case
 from sweeps.cli.options import joint_from_options, joint_options
 from sweeps.cli.progress import Progress
 from sweeps.cli.validate import InputPath, OutputPath, jsonable, memory_limit, plot_path
+from sweeps.engine.numbers import user_float
 
 CHUNK_STATES = 1 << 14  # states solved, built and written together (at least one block
 # of the solver on every device: see `_chunk_states`)
@@ -63,14 +64,6 @@ def _decoded_lines(f, path):
             ) from None
 
 
-def _csv_number(text: str) -> float:
-    """A CSV field as a float, as `float` reads it but without Python's digit separators
-    ("1_0" is not 10 in a CSV)."""
-    if "_" in text:
-        raise ValueError(text)
-    return float(text)
-
-
 def read_states(path) -> np.ndarray:
     """(n, 2) array of (qdot, phi) from a CSV with a header naming the columns qdot and phi
     (any order, other columns ignored). Every bad line is a usage error naming the file and
@@ -103,7 +96,7 @@ def read_states(path) -> np.ndarray:
                             f"has {width}"
                         )
                     try:
-                        q, p = _csv_number(row[iq]), _csv_number(row[ip])
+                        q, p = user_float(row[iq]), user_float(row[ip])
                     except ValueError:
                         raise click.UsageError(
                             f"{where}: line {reader.line_num}: qdot and phi must be numbers, got "

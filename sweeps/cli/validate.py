@@ -13,6 +13,8 @@ from pathlib import Path
 import click
 import numpy as np
 
+from sweeps.engine.numbers import user_float, user_int
+
 # matplotlib's raster and vector writers that need no extra package (Agg, PDF, PS, SVG).
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".eps", ".ps", ".jpg", ".jpeg", ".tif", ".tiff", ".webp")
 
@@ -196,7 +198,7 @@ def parse_bytes(text: str) -> int:
     if t and t[-1] in "KMGT":
         scale = 1024 ** ("KMGT".index(t[-1]) + 1)
         t = t[:-1]
-    x = float(t) * scale
+    x = user_float(t) * scale
     if not math.isfinite(x) or x <= 0:
         raise ValueError(text)
     return int(x)
@@ -228,7 +230,7 @@ class BoundedInt(click.ParamType):
 
     def convert(self, value, param, ctx):
         try:
-            n = int(value)
+            n = user_int(value)
         except (TypeError, ValueError):
             self.fail(f"must be an integer in [{self.lo}, {self.hi}], got {value!r}", param, ctx)
         if not self.lo <= n <= self.hi:
@@ -262,7 +264,7 @@ class BoundedFloat(click.ParamType):
 
     def convert(self, value, param, ctx):
         try:
-            x = float(value)
+            x = user_float(value)
         except (TypeError, ValueError):
             self.fail(f"must be a number in {self._range()}, got {value!r}", param, ctx)
         below = x <= self.lo if self.lo_open else x < self.lo

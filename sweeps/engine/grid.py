@@ -13,6 +13,7 @@ import click
 import numpy as np
 
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
+from sweeps.engine.numbers import user_float, user_int
 
 _A_LO, _A_HI = SQRT_ESL_RANGE
 _D_LO, _D_HI = DAMPING_RANGE
@@ -44,7 +45,7 @@ def _fail(axis: Axis, spec: str, why: str) -> NoReturn:
 
 def _number(axis: Axis, spec: str, text: str) -> float:
     try:
-        value = float(text)
+        value = user_float(text)
     except ValueError:
         _fail(axis, spec, f"{text.strip()!r} is not a number")
     if not axis.valid(value):
@@ -54,7 +55,7 @@ def _number(axis: Axis, spec: str, text: str) -> float:
 
 def _count(axis: Axis, spec: str, text: str) -> int:
     try:
-        n = int(text)
+        n = user_int(text)
     except ValueError:
         _fail(axis, spec, f"N = {text.strip()!r} is not an integer")
     if not 1 <= n <= MAX_AXIS_POINTS:
