@@ -378,7 +378,8 @@ def test_the_push_delivers_its_impulse_on_its_whole_steps(start, steps, push, as
     sc = scenario(lwr4.HOME, push, push_start=start * lwr4.DT, push_duration=steps * lwr4.DT)
     if as_numpy:  # the native engine's leaves
         sc = type(sc)(*(np.asarray(x)[None] for x in sc))
-    forces = np.array([np.asarray(push_force(sc, k, lwr4.DT)).reshape(3) for k in range(420)])
+    k = np.arange(420)[:, None] if as_numpy else jnp.arange(420)  # every step at once
+    forces = np.asarray(push_force(sc, k, lwr4.DT)).reshape(420, 3)
     on = np.flatnonzero(np.any(forces != 0.0, axis=1))
     if np.any(np.asarray(push) != 0.0):
         assert on.tolist() == list(range(start, start + steps))
