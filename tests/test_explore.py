@@ -272,6 +272,20 @@ def test_bad_state_and_problem_are_refused(client):
         assert res.json()["field"] == field
 
 
+def test_repeated_empty_and_unknown_names_are_refused_on_every_route(client):
+    """A second value was silently the one taken, and /api/config and /api/health took any
+    parameter (found by an audit)."""
+    res = client.get("/api/view?mode=normalized&sqrt_esl=1.5&damping=0.1&damping=0.2")
+    assert res.status_code == 400 and res.json()["field"] == "damping"
+    assert "more than once" in res.json()["error"]
+    res = client.get("/api/view?&&&=&")
+    assert res.status_code == 400 and "''" in res.json()["error"]
+    for route in ("/api/config", "/api/health"):
+        res = client.get(route, params={"evil": "1"})
+        assert res.status_code == 400 and res.json()["field"] == "evil", route
+        assert client.get(route).status_code == 200
+
+
 def test_big_requests_are_bounded(client):
     res = client.get("/api/view", params=NORMAL | {"damping": "0." + "1" * 3000})
     assert res.status_code == 400 and "query string longer" in res.json()["error"]

@@ -144,8 +144,12 @@ def create_app(backend: Backend) -> Starlette:
         unknown = sorted(set(request.query_params) - set(allowed))
         if unknown:
             raise ParamError(
-                unknown[0], f"{unknown[0]}: unknown parameter (allowed: {', '.join(allowed)})"
+                unknown[0],
+                f"{unknown[0]!r}: unknown parameter (allowed: {', '.join(allowed) or 'none'})",
             )
+        for name in request.query_params:  # a second value is not silently the one taken
+            if len(request.query_params.getlist(name)) > 1:
+                raise ParamError(name, f"{name}: given more than once")
         return request.query_params
 
     def joint_of(query):
@@ -169,10 +173,16 @@ def create_app(backend: Backend) -> Starlette:
         return FileResponse(str(resources.files("plotly") / "package_data" / "plotly.min.js"))
 
     async def health(request: Request):
-        return JSONResponse(dict(backend.state))
+        async def handle(query, timeout):
+            return JSONResponse(dict(backend.state))
+
+        return await guarded(request, (), handle, 0.0)
 
     async def config(request: Request):
-        return JSONResponse({"ranges": backend.ranges, "initial": backend.initial})
+        async def handle(query, timeout):
+            return JSONResponse({"ranges": backend.ranges, "initial": backend.initial})
+
+        return await guarded(request, (), handle, 0.0)
 
     def timed_view(fn: Callable, name: str):
         """A GET route answering fn(joint) with the joint's `params`, the computation's wall
