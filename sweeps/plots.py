@@ -236,6 +236,8 @@ def _is_log(values) -> bool:
     """A log axis: positive values in geometric progression (3 or more), or two positive values
     whose linear cell edges would reach 0 or below (v1 >= 3 v0: a stiffness or a deflection
     limit drawn from a negative value)."""
+    if np.asarray(values).dtype.kind not in "iuf":  # labels (strings), times: no log axis
+        return False
     v = np.asarray(values, dtype=float)
     if v.size < 2 or np.any(v <= 0) or not np.all(np.isfinite(v)):
         return False
@@ -291,7 +293,11 @@ def sweep_figure(ds: xr.Dataset, var: str):
         fig = Figure(figsize=(6.4, 4.6), layout="constrained")
         ax = fig.subplots()
         scale = _scales(da, dims)
-        if len(dims) == 1:
+        labels = [d for d in dims if d in da.coords and da[d].dtype.kind in "OUS"]
+        if len(dims) == 2 and len(labels) == 1:  # e.g. a polygon's (vertex, xy): a line per label
+            x = next(d for d in dims if d not in labels)
+            da.plot.line(ax=ax, x=x, hue=labels[0])
+        elif len(dims) == 1:
             da.plot.line(ax=ax, x=dims[0], marker="." if da.sizes[dims[0]] < 40 else None)
             ax.set_xscale(scale["xscale"])
         else:

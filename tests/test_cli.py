@@ -760,7 +760,10 @@ def test_sets_writes_the_interface_layout(tmp_path):
         assert ds[name].dims == ("qdot", "phi")
     assert api_cf.problems(ds) == []  # CF: units and long_name everywhere, flags
     for name in ds.data_vars:  # xarray's own plot works on every variable
-        ds[name].plot()
+        if "xy" in ds[name].dims:  # a polygon's columns (labels qdot, phi): one line each
+            ds[name].plot.line(x="vertex", hue="xy")
+        else:
+            ds[name].plot()
     assert "sets" in ds.attrs["command_line"] and ds.attrs["reachset_version"]
     assert json.loads(ds.attrs["parameters"])["damping"] == pytest.approx(0.21)
     assert png.stat().st_size > 0

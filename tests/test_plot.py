@@ -150,3 +150,15 @@ def test_plot_command_writes_the_figure_and_refuses_bad_input(tmp_path, capsys):
     broken.write_text("not netcdf")
     assert main(["plot", str(broken)]) == 2
     assert "cannot be read" in capsys.readouterr().err
+
+
+def test_a_variable_over_a_label_dim_is_one_line_per_label():
+    """A polygon over (vertex, xy), xy = [qdot, phi] (the sets file's `*_boundary`): one line
+    per column; it was "could not convert string to float: 'qdot'" (exit 2)."""
+    poly = np.stack([np.cos(np.linspace(0, 6.3, 50)), np.sin(np.linspace(0, 6.3, 50))], 1)
+    ds = xr.Dataset(
+        {"reachable_boundary": (("vertex", "xy"), poly, {"units": "1", "long_name": "R"})},
+        coords={"xy": ("xy", np.array(["qdot", "phi"], dtype=object))},
+    )
+    fig = plots.figure_for(ds, "reachable_boundary")
+    assert [len(a.lines) for a in fig.axes if a.lines] == [2]
