@@ -35,7 +35,8 @@ def test_truncation_flag_is_exactly_a_rollout_live_into_its_last_window(joint):
     big = roll(seqs, a, d, horizon, 512)
     used = _windows_used(big)
     assert not bool(may_be_truncated(big)) and used.max() < 512
-    for n in sorted({2, 4, int(used.max()) - 1, int(used.max()), int(used.max()) + 1, 64}):
+    # the edge of the flag (a program per window count: the fewest that test it)
+    for n in sorted({2, int(used.max()) - 1, int(used.max()), int(used.max()) + 1}):
         if n < 1:
             continue
         pieces = roll(seqs, a, d, horizon, n)
@@ -64,6 +65,7 @@ def _counting_tries(monkeypatch):
     return calls
 
 
+@slow  # two raster programs (8 and 17 windows): 41 s of a cold default suite
 def test_a_try_cut_short_is_repeated_and_gives_the_bound_s_raster(monkeypatch):
     a, d = 0.3, 0.2  # extremals of 10-17 windows; a first try of 8 cuts them short
     monkeypatch.setattr(ex, "N_PIECES_FIRST", 8)
@@ -76,6 +78,7 @@ def test_a_try_cut_short_is_repeated_and_gives_the_bound_s_raster(monkeypatch):
     assert int(np.sum(raster.mask_reach)) > 0 and int(np.sum(raster.mask_brake)) > 0
 
 
+@slow  # the same two raster programs
 def test_too_few_given_windows_warn(monkeypatch):
     with pytest.warns(RuntimeWarning, match="n_pieces"):
         ex.extremal_raster(0.3, 0.2, n_pieces=8, **SMALL)
