@@ -199,10 +199,12 @@ def _env(cache: Path, **extra) -> dict:
     return env
 
 
+# every variable's bytes; a string coordinate (an object array: its bytes would be pointers) as
+# fixed-width unicode
 READ = (
     "import json, sys, xarray as xr, numpy as np; ds = xr.open_dataset(sys.argv[1]); "
-    "print(json.dumps({k: np.ascontiguousarray(ds[k].values).tobytes().hex() "
-    "for k in sorted(ds.variables)}))"
+    "b = lambda v: np.ascontiguousarray(v.astype(str) if v.dtype == object else v); "
+    "print(json.dumps({k: b(ds[k].values).tobytes().hex() for k in sorted(ds.variables)}))"
 )
 
 

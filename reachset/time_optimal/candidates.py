@@ -593,12 +593,20 @@ def _exits(sqrt_esl, delta, n_j: int, n_k: int, end) -> Exit:
     return jax.tree_util.tree_map(lambda e, t: jnp.concatenate([e, t[None]]), exits, tangential)
 
 
-def _ride_tail(vb, exits: Exit, sqrt_esl):
-    """Fastest way on from (vb, -A): ride down to an exit at v_e <= vb, then its tail."""
+def _ride_exit(vb, exits: Exit, sqrt_esl):
+    """Fastest way on from (vb, -A): ride down to an exit at v_e <= vb, then its tail, as
+    (time, ride, index of the exit): a per-state candidate carries the index, and the exit's
+    arcs (per joint) are gathered once, for the selected candidate (`solver.select`)."""
     rides = (vb - exits.v) / sqrt_esl
     ts = jnp.where(exits.v <= vb + 1e-12, rides + exits.tail_t, jnp.inf)
     i = jnp.argmin(ts)
-    return ts[i], rides[i], Arcs(exits.tail.kind[i], exits.tail.duration[i])
+    return ts[i], rides[i], i
+
+
+def _ride_tail(vb, exits: Exit, sqrt_esl):
+    """`_ride_exit` with the exit's arcs: (time, ride, Arcs)."""
+    t, ride, i = _ride_exit(vb, exits, sqrt_esl)
+    return t, ride, Arcs(exits.tail.kind[i], exits.tail.duration[i])
 
 
 _N_B = 4  # family-b rows evaluated per round (of 2 (n_j + 1); most states need 1 to 3)
@@ -630,8 +638,8 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         y = _chain(y0, -s1, j, delta)
         ok = ok & _path_within(((xm, s1, tau1, delta),), (y0, -s1, j, n_peak), sqrt_esl, delta)
         ok = ok & (jnp.abs(y[0]) <= 1.0 + 1e-12)
-        t_tail, ride, tail = _ride_tail(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
-        return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, tail
+        t_tail, ride, exit_ = _ride_exit(jnp.clip(y[0], -1.0, 1.0), exits, sqrt_esl)
+        return jnp.where(ok, tau1 + j * h + t_tail, jnp.inf), s1, tau1, ride, exit_
 
     def may_meet(m, j):
         lo, hi = _arc_range(m * x, -_parity(j), h, delta)
@@ -639,11 +647,11 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         margin = 1e-9 * (1.0 + jnp.abs(level) + jnp.abs(lo) + jnp.abs(hi))
         return (level >= lo - margin) & (level <= hi + margin)
 
-    n_rows, n_len = ms.shape[0], exits.tail.kind.shape[1]  # `one`'s outputs, untraced
-    tail = Arcs(jnp.zeros((n_rows, n_len)), jnp.zeros((n_rows, n_len)))
-    default = (jnp.full(n_rows, jnp.inf), -_parity(js), jnp.zeros(n_rows), jnp.zeros(n_rows), tail)
-    t, s1, tau1, ride, tail = _compacted(one, jax.vmap(may_meet)(ms, js), (ms, js), default, _N_B)
-    return ms, js, t, s1, tau1, ride, tail
+    n_rows = ms.shape[0]  # `one`'s outputs, untraced
+    exit0 = jnp.zeros(n_rows, jnp.argmin(exits.tail_t).dtype)
+    default = (jnp.full(n_rows, jnp.inf), -_parity(js), jnp.zeros(n_rows), jnp.zeros(n_rows), exit0)
+    t, s1, tau1, ride, exit_ = _compacted(one, jax.vmap(may_meet)(ms, js), (ms, js), default, _N_B)
+    return ms, js, t, s1, tau1, ride, exit_
 
 
 def _compacted(fn, mask, rows, default, k: int):

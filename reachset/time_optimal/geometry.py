@@ -92,20 +92,53 @@ def _path_within(arcs: tuple, chain: tuple, sqrt_esl, delta):
     """Whether |p| <= A (`_within`) along each of `arcs` ((start, sign, duration, delta of the
     arc's flow) each: `delta`, or -delta for an arc given by its end, `_reversed_arc`) and along
     the first j half-period arcs of the chain from y0 (chain = (y0, s_first, j, n_max),
-    j <= n_max). One `_arc_peak` over all of these arcs, stacked: one copy of the peak's
-    machinery in the compiled program, where one per arc and one for the chain were 9 % of the
-    solver's instructions (docs/performance.md, "One arc peak per path")."""
+    j <= n_max).
+
+    One `_arc_peak` in a loop over the given arcs, then the chain's first min(j, n_max): one
+    copy of the peak's machinery in the compiled program (one per arc and one for the chain
+    were 9 % of the solver's instructions; docs/performance.md, "One arc peak per path"), and
+    under vmap as many peaks as the batch's longest chain needs, not n_max + 2 per path
+    (docs/performance.md, "The chain's peaks up to its length")."""
     y0, s_first, j, n_max = chain
     _, h, _ = _consts(delta)
-    i = jnp.arange(n_max, dtype=float)
-    nodes = jax.vmap(lambda k: _chain(y0, s_first, k, delta))(i)
-    starts = jnp.concatenate([jnp.stack([x for x, _, _, _ in arcs]), nodes])
-    signs = jnp.concatenate([_stacked(s for _, s, _, _ in arcs), s_first * _parity(i)])
-    durations = jnp.concatenate([_stacked(t for _, _, t, _ in arcs), jnp.full(n_max, h)])
-    deltas = jnp.concatenate([_stacked(d for _, _, _, d in arcs), jnp.full(n_max, delta)])
-    peaks = jax.vmap(_arc_peak)(starts, signs, durations, deltas)
-    chain_peak = jnp.max(jnp.where(i < j, peaks[len(arcs) :], 0.0))
-    return jnp.all(_within(peaks[: len(arcs)], sqrt_esl)) & _within(chain_peak, sqrt_esl)
+    n_given = len(arcs)
+    starts = jnp.stack([x for x, _, _, _ in arcs])
+    signs = _stacked(s for _, s, _, _ in arcs)
+    durations = _stacked(t for _, _, t, _ in arcs)
+    deltas = _stacked(d for _, _, _, d in arcs)
+    n_chain = jnp.minimum(jnp.asarray(j, float), float(n_max))
+    n_chain = jnp.where(n_chain > 0.0, n_chain, 0.0)  # (a NaN j: the given arcs alone)
+
+    # the chain's nodes y0 -> scale y0 + s_first shift e_v (`_chain_affine` of s_first = 1:
+    # the same bits, s_first being +-1), tabulated once for the joint, not per state and arc
+    nodes = jax.vmap(lambda k: _chain_affine(1.0, k, delta))(jnp.arange(n_max, dtype=float))
+
+    def arc(k):  # the k-th arc: a given one, then the chain's (k - n_given)-th
+        i = jnp.minimum(k, n_given - 1)
+        c = jnp.clip(k - n_given, 0, n_max - 1)
+        given = k < n_given
+        scale, shift = nodes[0][c], nodes[1][c] * s_first
+        node = jnp.stack([scale * y0[0] + shift, scale * y0[1]])
+        start = jnp.where(given, starts[i], node)
+        sign = jnp.where(given, signs[i], s_first * _parity(jnp.asarray(c, float)))
+        return start, sign, jnp.where(given, durations[i], h), jnp.where(given, deltas[i], delta)
+
+    def body(carry):
+        k, given_ok, chain_peak = carry
+        peak = _arc_peak(*arc(k))
+        given = k < n_given
+        return (
+            k + 1,
+            given_ok & jnp.where(given, _within(peak, sqrt_esl), True),
+            jnp.where(given, chain_peak, jnp.maximum(chain_peak, peak)),
+        )
+
+    def more(carry):
+        return carry[0] < n_given + n_chain
+
+    init = (jnp.asarray(0), jnp.asarray(True), jnp.asarray(0.0, starts.dtype))
+    _, given_ok, chain_peak = jax.lax.while_loop(more, body, init)
+    return given_ok & _within(chain_peak, sqrt_esl)
 
 
 def _reversed_arc(end, s, t, delta):

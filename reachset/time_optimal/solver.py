@@ -102,8 +102,8 @@ def brake_time_optimal(
 
 
 class Others(NamedTuple):
-    """Every candidate of `brake_time_optimal` but families a and c, per state: flat arrays (a
-    program's outputs, `windows.FIRST_WINDOW_STAGES`), ready for `select`."""
+    """Every candidate of `brake_time_optimal` but families a and c, per state (and the
+    joint's exits, whose tails family b's rows refer to by index), ready for `select`."""
 
     t_u: jnp.ndarray  # the unconstrained optimum's time and arcs
     u_kind: jnp.ndarray
@@ -112,14 +112,15 @@ class Others(NamedTuple):
     end_ride: jnp.ndarray
     end_kind: jnp.ndarray
     end_duration: jnp.ndarray
-    mb: jnp.ndarray  # family b, per row: mirror, half periods, time, first arc, ride, tail
+    mb: jnp.ndarray  # family b, per row: mirror, half periods, time, first arc, ride, exit
     jb: jnp.ndarray
     t_b: jnp.ndarray
     s1b: jnp.ndarray
     tau1b: jnp.ndarray
     rideb: jnp.ndarray
-    tailb_kind: jnp.ndarray
-    tailb_duration: jnp.ndarray
+    exitb: jnp.ndarray  # the exit each row rides to (an index into the joint's exits)
+    exit_kind: jnp.ndarray  # the joint's exits' tails (`candidates._exits`): (exits, slots)
+    exit_duration: jnp.ndarray
     near_ok: jnp.ndarray  # the exact two-arc path near the origin, where admissible
     near_t_f: jnp.ndarray
     near_kind: jnp.ndarray
@@ -170,7 +171,7 @@ def other_candidates(
     use_touch = touch_t < ride1_t  # after Lambda: on through the touch point, or ride from it
     # family b
     with jax.named_scope("family_b"):
-        mb, jb, t_b, s1b, tau1b, rideb, tailb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
+        mb, jb, t_b, s1b, tau1b, rideb, exitb = _family_b(x, a, delta, exits, n_j, n_peak, j0)
     arcs_u = _assemble(
         1.0, bb.s1, bb.n_half, bb.tau1, final_sign(bb), bb.tau_final, 0.0, no_tail, slots, h
     )
@@ -184,7 +185,7 @@ def other_candidates(
         jnp.where(use_touch, 0.0, ride1),
         jnp.where(use_touch, touch_arcs.kind, ride1_arcs.kind),
         jnp.where(use_touch, touch_arcs.duration, ride1_arcs.duration),
-        mb, jb, t_b, s1b, tau1b, rideb, tailb.kind, tailb.duration,
+        mb, jb, t_b, s1b, tau1b, rideb, exitb, exits.tail.kind, exits.tail.duration,
         ok, near.t_f, arcs_near.kind, arcs_near.duration,
     )  # fmt: skip
 
@@ -229,7 +230,7 @@ def select(v, p, delta, r: Rooted, o: Others, n_j: int = MAX_J, j0=0.0, sign=Non
         0.0,
         0.0,
         o.rideb[kb],
-        Arcs(o.tailb_kind[kb], o.tailb_duration[kb]),
+        Arcs(o.exit_kind[o.exitb[kb]], o.exit_duration[o.exitb[kb]]),
         slots,
         h,
     )
