@@ -14,44 +14,40 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 
 import click
 
 SQRT_ESL = 0.43
 
 
-def _serve() -> None:
-    """The worker: one solve per line read on stdin, its seconds printed (the first: compile)."""
-    os.environ["REACHSET_CACHE_DIR"] = tempfile.mkdtemp()
-    from sweeps.engine import xla_env  # (before jax) the CLI's devices: one per core
-
-    xla_env.use_all_cores()
-    import numpy as np
-
-    from sweeps.benchmarks.braking_bench import DAMPING, _states_in_b
-    from sweeps.engine import programs
-    from sweeps.engine.solve_batch import solve
-
-    pts = _states_in_b(np.random.default_rng(0), 10_000, SQRT_ESL)
-
-    def once() -> float:
-        t0 = time.perf_counter()
-        solve("brake", pts[:, 0], pts[:, 1], SQRT_ESL, DAMPING, progress=False)
-        return time.perf_counter() - t0
-
-    first = once()
-    programs.wait_for_loads()  # the cache's background work: not in the rounds
-    print(f"{first:.5f}", flush=True)
-    for _ in sys.stdin:
-        print(f"{once():.5f}", flush=True)
+# The worker, as source: the old tree need not have this module. One solve per line read on
+# stdin, its seconds printed (the first line: the first call, compile included).
+WORKER = f"""
+import os, sys, tempfile, time
+os.environ["REACHSET_CACHE_DIR"] = tempfile.mkdtemp()
+from sweeps.engine import xla_env  # (before jax) the CLI's devices: one per core
+xla_env.use_all_cores()
+import numpy as np
+from sweeps.benchmarks.braking_bench import DAMPING, _states_in_b
+from sweeps.engine import programs
+from sweeps.engine.solve_batch import solve
+pts = _states_in_b(np.random.default_rng(0), 10_000, {SQRT_ESL})
+def once():
+    t0 = time.perf_counter()
+    solve("brake", pts[:, 0], pts[:, 1], {SQRT_ESL}, DAMPING, progress=False)
+    return time.perf_counter() - t0
+first = once()
+programs.wait_for_loads()  # the cache's background work: not in the rounds
+print(f"{{first:.5f}}", flush=True)
+for _ in sys.stdin:
+    print(f"{{once():.5f}}", flush=True)
+"""
 
 
 def _worker(tree: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=os.path.abspath(tree))
-    code = "from sweeps.benchmarks.interleaved import _serve; _serve()"
     return subprocess.Popen(
-        [sys.executable, "-c", code], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        [sys.executable, "-c", WORKER], env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
         text=True, cwd=tempfile.gettempdir(),
     )  # fmt: skip
 
