@@ -3,29 +3,44 @@
 so a KeyboardInterrupt raised there was lost and an interrupted sweep ran on to exit 0."""
 
 import gc
+import os
+import subprocess
 import sys
-import time
-
-import pytest
+from pathlib import Path
 
 from sweeps.engine import interrupts
 
-
-def _raise_once_in_a_gc_callback():
-    def callback(phase, info):
-        if phase == "start":
-            gc.callbacks.remove(callback)
-            raise KeyboardInterrupt  # as the SIGINT handler does when it runs in a callback
-
-    gc.callbacks.append(callback)
+# In a process of its own, as the CLI runs. Inside a test worker that had run other files the
+# interrupt once never arrived and once arrived only after 5.9 s (two clean-clone CI runs of
+# 2026-12-25; not diagnosed: pytest's unraisable-exception hook, execnet's threads and every
+# earlier test's state share that process); alone it arrives within 0.1 s.
+SWALLOWED = """
+import gc, sys, time
+import jax  # its gc callback, `_xla_gc_callback`, as in every command
+import sweeps.cli  # installs the hook (`interrupts.redeliver_swallowed_interrupts`)
+def callback(phase, info):
+    if phase == "start":
+        gc.callbacks.remove(callback)
+        raise KeyboardInterrupt  # as the SIGINT handler does when it runs in a callback
+gc.callbacks.append(callback)
+t0 = time.perf_counter()
+try:
+    gc.collect()  # the callback's KeyboardInterrupt is ignored here ...
+    time.sleep(20.0)  # ... and delivered again 10 ms later, outside it
+except KeyboardInterrupt:
+    print(f"interrupted after {time.perf_counter() - t0:.3f} s")
+    sys.exit(0)
+sys.exit("not interrupted")
+"""
 
 
 def test_an_interrupt_swallowed_by_a_gc_callback_arrives_again():
-    interrupts.redeliver_swallowed_interrupts()  # importing sweeps has installed it already
-    _raise_once_in_a_gc_callback()
-    with pytest.raises(KeyboardInterrupt):
-        gc.collect()  # the callback's KeyboardInterrupt is ignored here ...
-        time.sleep(5.0)  # ... and delivered again 10 ms later, outside it
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    done = subprocess.run(
+        [sys.executable, "-c", SWALLOWED], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.startswith("interrupted after"), done.stdout
 
 
 def test_other_unraisable_exceptions_reach_the_previous_hook(monkeypatch):
