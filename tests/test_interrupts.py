@@ -10,12 +10,12 @@ from pathlib import Path
 
 from sweeps.engine import interrupts
 
-# In a process of its own, as the CLI runs. Inside a test worker that had run other files the
-# interrupt once never arrived and once arrived only after 5.9 s (two clean-clone CI runs of
-# 2026-12-25; not diagnosed: pytest's unraisable-exception hook, execnet's threads and every
-# earlier test's state share that process); alone it arrives within 0.1 s.
+# In a process of its own, with Python's own SIGINT handler: a process started from a
+# background job (`.ci/run &`) inherits SIGINT ignored, and Python then installs no handler,
+# so the interrupt sent again was dropped (two clean-clone CI runs of 2026-12-25 failed so).
 SWALLOWED = """
-import gc, sys, time
+import gc, signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal
 import jax  # its gc callback, `_xla_gc_callback`, as in every command
 import sweeps.cli  # installs the hook (`interrupts.redeliver_swallowed_interrupts`)
 def callback(phase, info):
