@@ -648,7 +648,7 @@ def _family_b(x, sqrt_esl, delta, exits, n_j: int, n_peak: int, j0=0.0):
         return (level >= lo - margin) & (level <= hi + margin)
 
     n_rows = ms.shape[0]  # `one`'s outputs, untraced
-    exit0 = jnp.zeros(n_rows, jnp.argmin(exits.tail_t).dtype)
+    exit0 = jnp.zeros(n_rows, int)  # an exit's index, as `_ride_exit` gives it
     default = (jnp.full(n_rows, jnp.inf), -_parity(js), jnp.zeros(n_rows), jnp.zeros(n_rows), exit0)
     t, s1, tau1, ride, exit_ = _compacted(one, jax.vmap(may_meet)(ms, js), (ms, js), default, _N_B)
     return ms, js, t, s1, tau1, ride, exit_
