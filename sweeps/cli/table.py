@@ -67,11 +67,14 @@ def columns_of(ds) -> tuple[dict, dict]:
 def to_frame(ds, names=None):
     """The table of `ds`: one row per point, one column per axis, coordinate and variable
     (names: only those variables; the rows are the file's points either way)."""
+    coords, per_variable = columns_of(ds)
+    return _frame(coords, per_variable, names or ds.data_vars)
+
+
+def _frame(coords: dict, per_variable: dict, names):
     import pandas as pd
 
-    coords, per_variable = columns_of(ds)
-    chosen = {c: v for name in names or ds.data_vars for c, v in per_variable[name].items()}
-    return pd.DataFrame(coords | chosen)
+    return pd.DataFrame(coords | {c: v for name in names for c, v in per_variable[name].items()})
 
 
 @click.command("table")
@@ -94,10 +97,8 @@ def table(file, where, sort, variables, limit):
             f"(variables: {', '.join(list(ds.data_vars)[:12])})",
             param_hint="--var",
         )
-    import pandas as pd
-
     coords, per_variable = columns_of(ds)
-    frame = pd.DataFrame(coords | {c: v for cols in per_variable.values() for c, v in cols.items()})
+    frame = _frame(coords, per_variable, per_variable)
     if where:  # --where and --sort see every column; --var picks the columns printed
         try:
             frame = frame.query(where)

@@ -147,12 +147,13 @@ def _quantities(doc: dict, physical: bool):
         states = _states(get(mt, "states", list, "quantities.min_time"))
         problem = get(mt, "problem", (str, list), "quantities.min_time")
         problems = tuple([problem] if isinstance(problem, str) else problem)
-        for p in problems or [[]]:  # an empty list too: a sweep of no minimum time
-            if p not in PROBLEMS:
-                raise ConfigError(
-                    "quantities.min_time.problem",
-                    f'must be "reach", "brake" or a non-empty list of them, got {p!r}',
-                )
+        unknown = [p for p in problems if p not in PROBLEMS]
+        if unknown or not problems:  # an empty list too: a sweep of no minimum time
+            raise ConfigError(
+                "quantities.min_time.problem",
+                'must be "reach", "brake" or a non-empty list of them, got '
+                f"{unknown[0] if unknown else problem!r}",
+            )
     elif "min_time" in table:
         raise ConfigError(
             "quantities.min_time", 'given but "min_time" is not in quantities.compute'
