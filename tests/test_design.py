@@ -306,6 +306,7 @@ BASE = ["design", "--inertia", "0.8", "--joint-damping", "5", "--phi-max", "0.15
         (["--free", "stiffness=2000:100", "--maximize", "qdot_max"], "inverted"),
         (["--free", "stiffness=5:5", "--maximize", "qdot_max"], "empty"),
         (["--free", "stiffness=a:b", "--maximize", "qdot_max"], "numbers"),
+        (["--free", "stiffness=-7:640", "--maximize", "qdot_max"], "--free stiffness: MIN"),
         (FREE + ["--maximize", "speed"], "objective"),
         (FREE + ["--maximize", "qdot_max", "--require", "x>>1"], "parse"),
         (FREE + ["--maximize", "qdot_max", "--require", "region=IX"], "region"),
@@ -358,3 +359,65 @@ def test_config_file_with_a_misspelt_key_is_one_line(tmp_path, capsys):
     cfg.write_text('[design]\nfree = { stiffness = [100.0, 2000.0] }\nmaximise = "qdot_max"\n')
     assert main(["design", str(cfg)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+# --- the state objectives' set margin and kinks of the minimum time ------------------------------
+
+
+@jax.jit
+def _gauges(a, d, x):
+    """The gauges of states x (n, 2) in R and in B of one joint (`implicit.gauge`)."""
+    r = implicit.reachable_arcs(a, d)
+    b = implicit.deflection_bounded_arcs(a, -d)
+    mirror = jnp.array([1.0, -1.0])
+    return (
+        jax.vmap(lambda y: implicit.gauge(r, y))(x),
+        jax.vmap(lambda y: implicit.gauge(b, y * mirror))(x),
+    )
+
+
+# D = 0, D near 1, tiny and large sqrt_esl, both sides of r12 and b12
+GAUGE_JOINTS = [(0.37, 0.0), (1.41, 0.113), (3.7, 0.41), (17.0, 0.07), (0.004, 0.97), (600.0, 0.3)]
+
+
+@pytest.mark.parametrize("a,d", GAUGE_JOINTS)
+def test_set_gauge_against_the_exact_polygons(a, d):
+    """x is in R (B) iff its gauge is <= 1, and x / gauge lies on the boundary, against the
+    sampled exact polygons of `reachset.sets` (a point-in-polygon test of matplotlib; chord
+    error below 2e-8 at 8192 samples per arc), at random states out to 1.3 times the sets'
+    extent, and on both sides of the boundary by 1e-5."""
+    from matplotlib.path import Path
+
+    from reachset.sets import brakable_boundary, reachable_boundary
+
+    rng = np.random.default_rng(int(100 * a + 10 * d))
+    for polygon, which in (
+        (np.asarray(reachable_boundary(a, d, n=8192)), 0),
+        (np.asarray(brakable_boundary(a, d, n=8192)), 1),
+    ):
+        path = Path(polygon)
+        x = rng.uniform(-1.3, 1.3, (600, 2)) * np.abs(polygon).max(axis=0)
+        g = np.asarray(_gauges(a, d, jnp.asarray(x))[which])
+        assert np.all(np.isfinite(g))
+        clear = np.abs(g - 1.0) > 1e-4
+        np.testing.assert_array_equal(path.contains_points(x[clear]), g[clear] <= 1.0)
+        on = x / g[:, None]
+        assert path.contains_points(on * (1 - 1e-5)).all()
+        assert not path.contains_points(on * (1 + 1e-5)).any()
+
+
+def test_set_gauge_gradient_matches_central_differences():
+    """The gauge's derivative (bisection on the ray, IFT) in sqrt_esl and D against central
+    differences of its value, for states on the arcs and on the edges of R and B."""
+
+    def value(a, d, x):
+        g_r, g_b = _gauges(a, d, x)
+        return jnp.concatenate([g_r, g_b])
+
+    x = jnp.array([[1.2, 0.3], [0.4, -0.9], [-0.2, 1.1], [2.0, 0.05]])
+    for a, d in [(1.41, 0.113), (0.7, 0.55)]:
+        jac = jax.jacfwd(value, argnums=(0, 1))(a, d, x)
+        for k, h in ((0, 1e-6 * a), (1, 1e-6)):
+            up = value(*(np.array([a, d]) + h * np.eye(2)[k]), x)
+            down = value(*(np.array([a, d]) - h * np.eye(2)[k]), x)
+            np.testing.assert_allclose(jac[k], (up - down) / (2 * h), rtol=1e-5, atol=1e-7)

@@ -69,8 +69,14 @@ def test_min_time_gradient_matches_central_differences(a, d, sign):
         hi = np.asarray(_VG(v + dv, p + dp, a + da, delta + dd)[0])
         lo = np.asarray(_VG(v - dv, p - dp, a - da, delta - dd)[0])
         fd = (hi - lo) / (2 * eps)
+        # the solver's times are exact to about 1e-15 of t_f, so the difference quotient
+        # carries a rounding noise of about 1e-15 t_f / eps (1e-9 t_f): at (6, 0.2) a small
+        # derivative gave 1.5681518e-3 at this step, 1.5681550e-3 at 1e-5 and 1.5681551e-3 at
+        # 1e-4, against the IFT's 1.5681554e-3; a larger step has a larger truncation error
+        noise = 1e-15 * np.abs(t) / eps
         for i in np.nonzero(ok & np.isfinite(fd))[0]:
-            assert rel_err(gk[i], fd[i]) <= 1e-6, (a, delta, k, i, gk[i], fd[i])
+            err = abs(gk[i] - fd[i])
+            assert err <= 1e-6 * max(abs(fd[i]), 1e-3) + noise[i], (a, delta, k, i, gk[i], fd[i])
 
 
 def test_worst_brake_time_gradient_matches_central_differences():
@@ -300,3 +306,60 @@ def test_pareto_front_against_brute_force(tmp_path):
         # maximum up to ~1e-6 relative above it (1.3e-6 measured at the loose bound)
         assert w <= c * (1 + 1e-5), (c, w)
         assert w == pytest.approx(float(ds["worst_brake_time"][j]), rel=1e-4)
+
+
+# A state exactly on Lambda where the unconstrained path touches the limit at (1, -A) (so on
+# R's boundary, in reaching form): the optimal arc list (+1, +1 through the touch, -1) has 3
+# unknowns and 4 equations, and the IFT does not apply (an audit found SLSQP stopped there on a
+# NaN gradient). K = 23.9, M = 0.047, u_max = 0.86, D_J = 0.240383, phi_max = 0.0538889, state
+# (1.3, 0.05), normalized.
+KINK = (1.5116279069767442, 1.3110570028687032, 1.4130290491809359, 0.11340348385525802)
+
+
+def test_min_time_derivative_at_a_kink_lies_between_its_one_sided_slopes():
+    """Where the switching-time system is not square the derivative is the solver's central
+    difference: finite in every input, and in D (whose neighbours on both sides are inside R)
+    between the one-sided secants of the solver over 1e-4."""
+    v, p, a, d = KINK
+    kinds, durations = (np.asarray(x) for x in implicit._solve_brake(v, -p, a, -d).arcs)
+    unknowns, equations = implicit.structure_counts(kinds, durations, v, -p, a, -d)
+    assert int(unknowns) != int(equations)  # the case this test is about
+    g = np.asarray(jax.grad(implicit.reach_time, argnums=(0, 1, 2, 3))(v, p, a, d))
+    assert np.all(np.isfinite(g))
+    t0, h = float(implicit.reach_time(v, p, a, d)), 1e-4 * d
+    up = (float(implicit.reach_time(v, p, a, d + h)) - t0) / h
+    down = (t0 - float(implicit.reach_time(v, p, a, d - h))) / h
+    lo, hi = sorted([up, down])
+    assert lo - 1e-3 * abs(lo) <= g[3] <= hi + 1e-3 * abs(hi), (g, up, down)
+
+
+def test_reach_time_optimum_on_the_boundary_of_r_against_brute_force():
+    """The audit's problem: minimize the reaching time of (1.3 rad/s, 0.05 rad) over D_J and
+    phi_max with qdot_max <= 1.9. The optimum lies where the qdot_max bound meets R's boundary
+    (through the state), beyond which the time is +inf: the design must find it (the implied
+    'state in R' margin is active), beat the best admissible point of a 41 x 41 sweep of the
+    solver and `reachset.eps_max`, and agree with the exact-ZOH LP minimum time (HiGHS)."""
+    fixed = {"stiffness": 23.9, "inertia": 0.047, "u-max": 0.86}
+    free = {"joint-damping": (0.05, 1.2), "phi-max": (0.04, 0.3)}
+    state = (1.3, 0.05)
+    design = solve(Problem.make(fixed, free, "reach_time", "minimize",
+                                require=["qdot_max<=1.9"], state=state))  # fmt: skip
+    assert design.feasible
+    assert "qdot_max<=1.9" in design.active
+    assert any(a.startswith("state in R") for a in design.active)
+    dj, phi = np.meshgrid(np.geomspace(0.05, 1.2, 41), np.geomspace(0.04, 0.3, 41))
+    a, d, omega = physical_to_normalized(23.9, 0.047, dj.ravel(), phi.ravel(), 0.86)
+    ok = 0.86 * np.asarray(rs.eps_max(a, d)) <= 1.9
+    v, p = state[0] / 0.86, omega * state[1] / 0.86
+    t = np.full(a.size, np.inf)
+    for i in np.flatnonzero(ok):
+        t[i] = float(batched_reach(np.array([v]), np.array([p]), a[i], d[i]).t_f[0]) / omega
+    best = float(np.min(t))
+    assert math.isfinite(best)
+    assert design.objective["value"] <= best * (1 + 1e-9), (design.objective, best)
+    a_o, d_o = design.normalized["sqrt_esl"], design.normalized["D"]
+    x = np.array([v, p])
+    dt = 0.005
+    ref = lp.min_time_reach(x, a_o, d_o, dt, 10.0)
+    tau = design.objective["value"] * omega
+    assert ref - 0.01 * ref - 2 * dt <= tau <= ref + 1e-6, (tau, ref)

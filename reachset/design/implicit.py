@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 import reachset.flow  # noqa: F401  (the module; `reachset.flow` the attribute is the function)
-from reachset import regions
+from reachset import regions, roots
 from reachset.closed_forms import sqrt_esl_r12
 from reachset.sets import Arcs
 from reachset.time_optimal import brake_time_optimal_windows
@@ -88,6 +88,57 @@ def reachable_arcs(sqrt_esl, damping) -> Arcs:
     z = _flow.flow(*arcs.start, arcs.s1, arcs.t1, damping)
     t_bottom = time_to_deflection_extremum(z[0], z[1], -arcs.s1, damping)
     return arcs._replace(t2=jnp.where(sqrt_esl >= r12, t_bottom, arcs.t2))
+
+
+def boundary_point(arcs: Arcs, sigma):
+    """Point of a set's right boundary (`arcs`) at sigma in [0, 2]: arc 1 for sigma < 1, then
+    arc 2."""
+    z = _flow.flow(*arcs.start, arcs.s1, arcs.t1, arcs.damping)
+    first = _flow.flow(*arcs.start, arcs.s1, jnp.clip(sigma, 0, 1) * arcs.t1, arcs.damping)
+    t2 = jnp.clip(sigma - 1.0, 0.0, 1.0) * arcs.t2
+    second = _flow.flow(z[0], z[1], -arcs.s1, t2, arcs.damping)
+    return jnp.where(sigma < 1.0, jnp.stack(first), jnp.stack(second))
+
+
+def _cross(b, y):
+    return b[0] * y[1] - b[1] * y[0]
+
+
+def _ray_residual(sigma, sv, sp, s1, t1, t2, d, yv, yp):
+    """cross(b(sigma), y): < 0 before the boundary point on the ray through y, > 0 after."""
+    arcs = Arcs(jnp.stack([sv, sp]), s1, t1, t2, d)
+    return _cross(boundary_point(arcs, sigma), jnp.stack([yv, yp]))
+
+
+def _ray_solve(*args):
+    lo, hi = roots.bisect(lambda m: _ray_residual(m, *args) < 0.0, 0.0, 2.0, 64)
+    return 0.5 * (lo + hi)
+
+
+_ray_sigma = _implicit(_ray_solve, _ray_residual)
+
+
+def gauge(arcs: Arcs, x):
+    """The gauge (Minkowski functional) of x for the convex, point-symmetric set whose right
+    boundary is `arcs` (clockwise from (1, A') to its end on p = -A'), closed by its point
+    reflection and the edges |p| = A' (A' = arcs.start[1]): x is inside iff gauge <= 1,
+    and x / gauge is the boundary point on the ray through x. Differentiable: the ray meets
+    the arcs at a sigma found by bisection, differentiated by the IFT; on the edges it is
+    |p| / A'. R is `reachable_arcs`; B is the mirror p -> -p of the set of
+    `deflection_bounded_arcs` with -D (`reachset.sets`)."""
+    x = jnp.asarray(x, float)
+    start, end = arcs.start, boundary_point(arcs, 2.0)
+
+    def in_sector(y):  # clockwise from the start, counterclockwise from the end
+        return (_cross(start, y) <= 0.0) & (_cross(end, y) >= 0.0)
+
+    right, left = in_sector(x), in_sector(-x)
+    y = jnp.where(left & ~right, -x, x)
+    sigma = _ray_sigma(*start, arcs.s1, arcs.t1, arcs.t2, arcs.damping, *y)
+    b = boundary_point(arcs, sigma)
+    on_arcs = jnp.dot(y, b) / jnp.dot(b, b)
+    on_edges = jnp.abs(x[1]) / start[1]
+    return jnp.where(right | left, on_arcs, on_edges)
 
 
 def corner_gap(sqrt_esl, damping):
@@ -213,7 +264,7 @@ def structure_counts(kinds, durations, v, p, sqrt_esl, delta):
 
 def _time_tangent(kinds, durations, theta, dtheta):
     """d t_f along dtheta by the IFT on the switching-time equations; NaN if the structure is
-    not recognized (unknowns != equations)."""
+    not recognized (unknowns != equations; `_min_time_jvp` then takes `_secant_gradient`)."""
     kc, dc = _compress(kinds, durations)
     n = dc.shape[0]
     delta = theta[3]
@@ -253,13 +304,42 @@ def min_time(v, p, sqrt_esl, delta):
     return _solve_brake(v, p, sqrt_esl, delta).t_f
 
 
+_SECANT_STEP = 1e-6  # relative step of the central differences where the IFT does not apply
+
+
+def _secant_gradient(t, theta):
+    """The gradient of t_f in (v, p, A, delta) by central differences of the solver, one per
+    input (one-sided where a neighbour is outside B; 0 where both are).
+
+    For arc lists whose switching-time system is not square: a state where two structures
+    meet, such as a path that touches the limit at the point of Lambda where it starts (family
+    c with a first arc of zero length). t_f has a kink there; the central difference is the
+    mean of its one-sided slopes, so SLSQP moves on instead of stopping where a derivative of
+    0 or NaN would say the point is stationary. A gradient, so the tangent map stays linear
+    (reverse mode transposes it)."""
+    steps = _SECANT_STEP * (1.0 + jnp.abs(theta))
+    shifts = jnp.concatenate([jnp.diag(steps), -jnp.diag(steps)])
+    times = jax.vmap(lambda q: _solve_brake(*q).t_f)(theta[None, :] + shifts)
+    t_up, t_down = times[:4], times[4:]
+    up, down = jnp.isfinite(t_up), jnp.isfinite(t_down)
+    central = (t_up - t_down) / (2.0 * steps)
+    one_sided = jnp.where(up, t_up - t, t - t_down) / steps
+    return jnp.where(up & down, central, jnp.where(up | down, one_sided, 0.0))
+
+
 @min_time.defjvp
 def _min_time_jvp(primals, tangents):
     primals = tuple(jnp.asarray(x, float) for x in primals)
     tangents = tuple(jnp.asarray(x, float) for x in tangents)
     sol = _solve_brake(*primals)
     ok = jnp.isfinite(sol.t_f)
-    dt = _time_tangent(sol.arcs.kind, sol.arcs.duration, primals, tangents)
+    unknowns, equations = structure_counts(sol.arcs.kind, sol.arcs.duration, *primals)
+    square = unknowns == equations
+    dt = jnp.where(
+        square,
+        _time_tangent(sol.arcs.kind, sol.arcs.duration, primals, tangents),
+        _secant_gradient(sol.t_f, jnp.stack(primals)) @ jnp.stack(tangents),
+    )
     return sol.t_f, jnp.where(ok, dt, 0.0)
 
 

@@ -126,6 +126,15 @@ class Program:
             common.append(
                 add("r_subset_b (implied: worst_brake_time is finite only then)", case("subset"))
             )
+        for name in Q.STATE_OBJECTIVES:  # the state's time is finite only inside R (B)
+            if p.objective == name or any(c.quantity == name for c in p.constraints):
+                where = "R" if name == "reach_time" else "B"
+                common.append(
+                    add(
+                        f"state in {where} (implied: {name} is finite only there)",
+                        lambda x, _b, s, n=name: Q.inside_margin(n, x, s),
+                    )
+                )
         for c in p.constraints:
             if c.kind == "subset":
                 common.append(add(c.text, case("subset")))
@@ -209,7 +218,8 @@ class Program:
     def value_jac(self, u):
         self.evaluations += 1
         f, j = self._value_jac(jnp.asarray(u, float), jnp.asarray(self.bounds), self.consts)
-        # a NaN derivative (an arc structure the IFT does not recognize) must not stop SLSQP
+        # a guard: SLSQP fails on NaN. No quantity is known to give one (a minimum time's kink
+        # takes a central difference, `implicit._secant_gradient`), and a zero would stall it
         return np.asarray(f), np.nan_to_num(np.asarray(j), nan=0.0, posinf=0.0, neginf=0.0)
 
 

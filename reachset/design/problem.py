@@ -113,11 +113,13 @@ class Problem:
             try:
                 lo, hi = (float(x) for x in bounds)
             except (TypeError, ValueError):
-                raise ValueError(f"{name}: a free range is MIN:MAX, got {bounds!r}") from None
-            _check_value(name, lo, name == "joint-damping", "MIN")
-            _check_value(name, hi, name == "joint-damping", "MAX")
+                raise ValueError(f"free {name}: a free range is MIN:MAX, got {bounds!r}") from None
+            _check_value(f"free {name}", lo, name == "joint-damping", "MIN")
+            _check_value(f"free {name}", hi, name == "joint-damping", "MAX")
             if not lo < hi:
-                raise ValueError(f"{name}: empty or inverted range {lo:g}:{hi:g}; need MIN < MAX")
+                raise ValueError(
+                    f"free {name}: empty or inverted range {lo:g}:{hi:g}; need MIN < MAX"
+                )
             free[name] = (lo, hi)
         missing = [n for n in NAMES if n not in fixed and n not in free]
         if missing:

@@ -16,7 +16,6 @@ import jax.numpy as jnp
 
 from reachset import areas, closed_forms
 from reachset.design import implicit
-from reachset.flow import flow
 from reachset.joint import DAMPING_RANGE, SQRT_ESL_RANGE
 from reachset.regions import label
 
@@ -84,15 +83,6 @@ def brake_area(a, d):
     return areas.arcs_area(implicit.deflection_bounded_arcs(a, -d))
 
 
-def _r_point(arcs, sigma):
-    """Point of R's right boundary at sigma in [0, 2] (arc 1 for sigma < 1, then arc 2)."""
-    z = flow(*arcs.start, arcs.s1, arcs.t1, arcs.damping)
-    first = jnp.stack(flow(*arcs.start, arcs.s1, jnp.clip(sigma, 0, 1) * arcs.t1, arcs.damping))
-    t2 = jnp.clip(sigma - 1.0, 0.0, 1.0) * arcs.t2
-    second = jnp.stack(flow(z[0], z[1], -arcs.s1, t2, arcs.damping))
-    return jnp.where(sigma < 1.0, first, second)
-
-
 def worst_brake_time(a, d):
     """max over R of the minimum braking time (normalized), +inf unless R subset of B.
 
@@ -107,7 +97,7 @@ def worst_brake_time(a, d):
     step = 2.0 / (n - 1)
 
     def one_pass(sigmas, _):  # one traced body for both passes: the solver compiles once
-        pts = jax.vmap(lambda s: _r_point(arcs, s))(sigmas)
+        pts = jax.vmap(lambda s: implicit.boundary_point(arcs, s))(sigmas)
         t = jax.vmap(lambda x: implicit.brake_time(x[0], x[1], a, d))(pts)
         k = jnp.argmax(jnp.where(jnp.isnan(t), -jnp.inf, t))
         centre = jax.lax.stop_gradient(sigmas[k])
@@ -115,6 +105,22 @@ def worst_brake_time(a, d):
 
     _, ts = jax.lax.scan(one_pass, jnp.linspace(0.0, 2.0, n), None, length=2)
     return jnp.max(ts[1])
+
+
+INSIDE = 1e-7  # relative margin kept inside R or B for a state objective (its time is finite)
+
+
+def inside_margin(name: str, params, state):
+    """1 - gauge of the state (physical) in the set that `name` (reach_time: R, brake_time: B)
+    needs, less INSIDE: >= 0 where the time is finite, with a gradient on both sides of the
+    set's boundary (`implicit.gauge`), where the time itself jumps to +inf."""
+    a, d, omega = normalized(params)
+    v, p = state[0] / params[4], omega * state[1] / params[4]
+    if name == "reach_time":
+        g = implicit.gauge(implicit.reachable_arcs(a, d), jnp.stack([v, p]))
+    else:  # B is the mirror p -> -p of the construction with -D (reachset.sets)
+        g = implicit.gauge(implicit.deflection_bounded_arcs(a, -d), jnp.stack([v, -p]))
+    return 1.0 - g - INSIDE
 
 
 def quantity(name: str, params, state=None):

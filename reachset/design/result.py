@@ -84,6 +84,7 @@ class Design:
             if worst is not None:
                 reason += (
                     f"; closest: {program.margins[worst][0]} misses by {max(-ms[worst], 0):.3g}"
+                    " (its margin: (Q - c) / |c| for an inequality)"
                 )
         p = program.problem
         return cls(

@@ -197,7 +197,8 @@ def design(
     except ValueError as err:
         msg = str(err)
         name = msg.split(":")[0]
-        prefix = "--" if name in NAMES or name in ("state", "require", "free", "starts") else ""
+        option = name.split(" ")[0]  # "free stiffness: ..." names --free
+        prefix = "--" if option in NAMES or option in ("state", "require", "free", "starts") else ""
         raise click.UsageError(prefix + msg) from None
     if out:
         write_netcdf(result.to_xarray(), out, problem.to_dict())
