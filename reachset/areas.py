@@ -48,9 +48,13 @@ def _arc_integral(v0, p0, s, duration, damping):
     a_q = -aw * aw + 2.0 * d * aw * ap - ap * ap  # cos^2 coefficient of the quadratic part
     b_q = -2.0 * aw * bw + 2.0 * d * (aw * bp + bw * ap) - 2.0 * ap * bp  # sin cos
     c_q = -bw * bw + 2.0 * d * bw * bp - bp * bp  # sin^2
-    small = jnp.abs(d) < 1e-300
-    d_safe = jnp.where(small, 1.0, d)
-    i0 = jnp.where(small, t, -jnp.expm1(-2.0 * d_safe * t) / (2.0 * d_safe))
+    # int exp(-2Dt) = t (1 - exp(-x)) / x, x = 2 D t; its Taylor series where x is small (to
+    # x^3: the rest is below 1e-18 for |x| < 1e-4), so that D = 0 keeps its derivative -t^2
+    x = 2.0 * d * t
+    small = jnp.abs(x) < 1e-4
+    x_safe = jnp.where(small, 1.0, x)
+    i0 = jnp.where(small, t * (1.0 - x / 2.0 + x * x / 6.0 - x * x * x / 24.0),
+                   -jnp.expm1(-x_safe) / x_safe * t)  # fmt: skip
     lam = -d + 1j * wd  # |lam| = 1: never zero
     i2 = (jnp.exp(2.0 * lam * t) - 1.0) / (2.0 * lam)  # int exp(-2Dt) (cos + i sin)(2 wd t)
     i1 = (jnp.exp(lam * t) - 1.0) / lam  # int exp(-Dt) (cos + i sin)(wd t)

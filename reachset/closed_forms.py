@@ -71,9 +71,14 @@ def deflection_at_max_velocity(sqrt_esl, damping):
 
 
 def sqrt_esl_r12(damping):
-    """Boundary between reaching cases r1 and r2, eq. (25); +inf at D = 0 (no limit cycle)."""
-    safe = 2.0 * f1(damping) / (_one_minus_f2(damping) * f3(damping))
-    return jnp.where(damping > 0, safe, jnp.inf)
+    """Boundary between reaching cases r1 and r2, eq. (25); +inf at D = 0 (no limit cycle).
+
+    The formula is evaluated at a stand-in damping where D = 0, so that its 0/0 there is not
+    in the derivative either (a NaN in the branch `where` drops still propagates)."""
+    positive = damping > 0
+    d = jnp.where(positive, damping, 0.5)
+    safe = 2.0 * f1(d) / (_one_minus_f2(d) * f3(d))
+    return jnp.where(positive, safe, jnp.inf)
 
 
 def sqrt_esl_r23(damping):

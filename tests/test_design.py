@@ -421,3 +421,20 @@ def test_set_gauge_gradient_matches_central_differences():
             up = value(*(np.array([a, d]) + h * np.eye(2)[k]), x)
             down = value(*(np.array([a, d]) - h * np.eye(2)[k]), x)
             np.testing.assert_allclose(jac[k], (up - down) / (2 * h), rtol=1e-5, atol=1e-7)
+
+
+def test_reach_margins_differentiable_at_zero_damping():
+    """At D_J = 0 (a free joint damping may start there) the R-based quantities have finite
+    gradients that match the one-sided difference into D_J > 0 (r12 is +inf at D = 0; its
+    formula's 0/0 must not reach the derivative)."""
+    state = jnp.array([1.3, 0.05])
+    x0 = jnp.array([23.9, 0.047, 0.0, 0.0538, 0.86])
+    h = 1e-7
+    for f in (
+        lambda x: Q.inside_margin("reach_time", x, state),
+        lambda x: Q.reach_area(*Q.normalized(x)[:2]),
+    ):
+        g = np.asarray(jax.grad(f)(x0))
+        assert np.all(np.isfinite(g)), g
+        one_sided = (float(f(x0.at[2].set(h))) - float(f(x0))) / h
+        assert abs(g[2] - one_sided) <= 1e-5 * max(abs(one_sided), 1.0), (g[2], one_sided)
