@@ -434,7 +434,8 @@ def test_reach_margins_differentiable_at_zero_damping():
         lambda x: Q.inside_margin("reach_time", x, state),
         lambda x: Q.reach_area(*Q.normalized(x)[:2]),
     ):
-        g = np.asarray(jax.grad(f)(x0))
+        g = np.asarray(jax.jit(jax.grad(f))(x0))  # compiled: eager dispatch took 10 s
         assert np.all(np.isfinite(g)), g
-        one_sided = (float(f(x0.at[2].set(h))) - float(f(x0))) / h
+        value = jax.jit(f)
+        one_sided = (float(value(x0.at[2].set(h))) - float(value(x0))) / h
         assert abs(g[2] - one_sided) <= 1e-5 * max(abs(one_sided), 1.0), (g[2], one_sided)
