@@ -63,6 +63,12 @@ def normalized(params):
     return omega * phi / u, dj / (2.0 * jnp.sqrt(k * m)), omega
 
 
+def normalized_state(params, state):
+    """(v, p) of a physical state (qdot [rad/s], phi [rad]): qdot / u_max, omega phi / u_max."""
+    omega = jnp.sqrt(params[0] / params[1])
+    return state[0] / params[4], omega * state[1] / params[4]
+
+
 def qdot_max(a, d):
     """eps_max (eqs. 19, 22) in normalized units, safe to differentiate at D = 0 (where the
     limit cycle does not exist)."""
@@ -114,8 +120,8 @@ def inside_margin(name: str, params, state):
     """1 - gauge of the state (physical) in the set that `name` (reach_time: R, brake_time: B)
     needs, less INSIDE: >= 0 where the time is finite, with a gradient on both sides of the
     set's boundary (`implicit.gauge`), where the time itself jumps to +inf."""
-    a, d, omega = normalized(params)
-    v, p = state[0] / params[4], omega * state[1] / params[4]
+    a, d, _ = normalized(params)
+    v, p = normalized_state(params, state)
     if name == "reach_time":
         g = implicit.gauge(implicit.reachable_arcs(a, d), jnp.stack([v, p]))
     else:  # B is the mirror p -> -p of the construction with -D (reachset.sets)
@@ -138,7 +144,7 @@ def quantity(name: str, params, state=None):
     if name == "worst_brake_time":
         return worst_brake_time(a, d) / omega
     if name in STATE_OBJECTIVES:
-        v, p = state[0] / u, omega * state[1] / u
+        v, p = normalized_state(params, state)
         fn = implicit.brake_time if name == "brake_time" else implicit.reach_time
         return fn(v, p, a, d) / omega
     raise KeyError(name)
